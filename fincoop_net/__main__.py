@@ -1,0 +1,3 @@
+from fincoop_net.cli import app
+
+app(prog_name="fincoop")

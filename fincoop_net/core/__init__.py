@@ -1,0 +1,1 @@
+"""Pure math of the algorithm: no I/O, no processes, no network."""

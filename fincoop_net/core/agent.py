@@ -1,0 +1,152 @@
+"""One robot as a plain object: its state, its own short history, and one call per tick.
+
+The simulator and the robot process both drive an ``Agent`` with the same ``Tick`` and
+the same neighbour states, so they compute the same floats. Nothing here does I/O.
+
+Consensus laws (scenario ``[algorithm] law``, MODEL.md §7):
+- ``paper``:  e_ij = z_i(t_k) - z_j(t_j), whatever old the neighbour's state is.
+- ``robust``: e_ij = z_i(t_j) - z_j(t_j), the own state taken from the history at the
+  neighbour's tick. With fresh states (t_j = t_k, as in simulate and lockstep) both are
+  the same floats, so the robust law reduces exactly to the paper's.
+With ``consensus = "sat"`` and ``phi = 0`` the boundary layer follows the measured delay:
+phi = max(xi1 deg dt / q, 2.5 xi1 delay), the first term the width below which the
+discrete-time layer itself chatters.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from fincoop_net.core.geometry import World
+from fincoop_net.core.neurodynamics import StepResult, step
+from fincoop_net.core.params import LawParams
+
+Vec = tuple[float, float]
+HISTORY_S = 2.0  # seconds of own states kept for time-aligned disagreement
+
+
+@dataclass(frozen=True)
+class Tick:
+    k: int
+    t: float
+    dt: float
+    U: tuple[float, float]
+    dU: tuple[float, float]  # exact U'(t_k), recorded
+    U_next: tuple[float, float] | None = None  # U(t_{k+1}), for the prediction term
+
+    def feedforward(self) -> tuple[float, float]:
+        """Target velocity used in the prediction term of eq. (5): the secant
+        (U(t_{k+1}) - U(t_k)) / dt when known, which makes explicit Euler follow any
+        trajectory exactly (U'(t_k) alone leaves an O(dt^2) error every tick), else U'(t_k)."""
+        if self.U_next is None:
+            return self.dU
+        return ((self.U_next[0] - self.U[0]) / self.dt, (self.U_next[1] - self.U[1]) / self.dt)
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    id: int
+    k: int  # tick the state belongs to
+    t: float
+    z: tuple[float, float]  # z_j = x_j - d_j at t
+
+
+def tick_of(scn, k: int) -> Tick:
+    """The clock's tick k: t_k = k dt (multiplied, never accumulated, so every process
+    computes the same t_k), target and velocity from the scenario's trajectory."""
+    dt = 1.0 / scn.rate
+    t = k * dt
+    U, dU = scn.target.at(t)
+    U1, _ = scn.target.at((k + 1) * dt)
+    return Tick(k, t, dt, _pair(U), _pair(dU), _pair(U1))
+
+
+def _pair(v) -> tuple[float, float]:
+    return (float(v[0]), float(v[1]))
+
+
+class Agent:
+    """Robot i of the swarm. ``x`` is x(t_k) before ``act(tick_k)`` and x(t_{k+1}) after."""
+
+    def __init__(
+        self,
+        i: int,
+        x0,
+        offset,
+        neighbours: tuple[int, ...],
+        params: LawParams,
+        world: World,
+        rate: float,
+    ) -> None:
+        self.id = i
+        self._x: Vec = (float(x0[0]), float(x0[1]))
+        self._v: Vec = (0.0, 0.0)
+        self.d: Vec = (float(offset[0]), float(offset[1]))
+        self.neighbours = tuple(sorted(neighbours))
+        self.params = params
+        self.world = world
+        self.k = 0  # tick of self.x
+        self.last: StepResult | None = None
+        self.delay_s = 0.0  # smoothed age of neighbour states at use (realtime runs)
+        self._hist: deque[tuple[int, Vec]] = deque(maxlen=max(2, int(HISTORY_S * rate)))
+        self._hist.append((0, self.z_tuple))
+        deg = max(1, len(self.neighbours))
+        self._phi_floor = params.xi1 * deg / (rate * params.q)
+
+    @classmethod
+    def from_scenario(cls, scn, i: int) -> Agent:
+        return cls(i, scn.initial[i], scn.formation[i], scn.graph[i], scn.params, World.from_scenario(scn), scn.rate)
+
+    @property
+    def x(self) -> np.ndarray:
+        return np.array(self._x)
+
+    @property
+    def v(self) -> np.ndarray:
+        return np.array(self._v)
+
+    @property
+    def z_tuple(self) -> Vec:
+        return (self._x[0] - self.d[0], self._x[1] - self.d[1])
+
+    @property
+    def z(self) -> np.ndarray:
+        return np.array(self.z_tuple)
+
+    def own_z_at(self, k: int) -> Vec:
+        """Own z at tick k from the history (the nearest kept tick at or before k)."""
+        for kk, z in reversed(self._hist):
+            if kk <= k:
+                return z
+        return self._hist[0][1]
+
+    def phi(self) -> float:
+        p = self.params
+        if p.consensus == "sign":
+            return 0.0
+        if p.phi > 0:
+            return p.phi
+        return max(self._phi_floor, 2.5 * p.xi1 * self.delay_s)
+
+    def act(self, tick: Tick, nbrs: dict[int, Neighbour]) -> StepResult:
+        """One eq. (5) step from x(t_k) with the neighbour states heard (missing ones skipped)."""
+        heard = [nbrs[j] for j in self.neighbours if j in nbrs]
+        z_now = self.z_tuple
+        nbr_z = [n.z for n in heard]
+        if self.params.law == "robust":
+            ref = [self.own_z_at(n.k) if n.k < tick.k else z_now for n in heard]
+        else:
+            ref = [z_now] * len(heard)
+        if heard:
+            age = max(tick.t - n.t for n in heard)
+            self.delay_s += 0.1 * (max(age, 0.0) - self.delay_s)
+        res = step(
+            self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(), tick.t, tick.dt,
+            self.params, self.world, self.phi(),
+        )  # fmt: skip
+        self._x, self._v, self.k, self.last = res.x, res.v, tick.k + 1, res
+        self._hist.append((self.k, self.z_tuple))
+        return res

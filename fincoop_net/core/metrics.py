@@ -1,0 +1,64 @@
+"""What we measure (MODEL.md §6), as pure functions of recorded arrays.
+
+Shapes: positions (K, N, 2), offsets (N, 2), targets (K, 2), times (K,).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+SETTLE_TRACK = 0.01  # CONTRACT.md: settling means tracking error < 0.01 ...
+SETTLE_CONS = 0.05  # ... and consensus error < 0.05 for the rest of the run
+
+
+def tracking_error(positions: np.ndarray, offsets: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """e_track(t) = || mean_i(z_i) - U(t) ||, z_i = x_i - d_i."""
+    z = positions - offsets[None, :, :]
+    return np.linalg.norm(z.mean(axis=1) - targets, axis=1)
+
+
+def consensus_error(positions: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """e_cons(t) = max_i || z_i - mean_j(z_j) ||."""
+    z = positions - offsets[None, :, :]
+    return np.linalg.norm(z - z.mean(axis=1, keepdims=True), axis=2).max(axis=1)
+
+
+def clearances(positions: np.ndarray, obs_c: np.ndarray, obs_r: np.ndarray, radius: float) -> np.ndarray:
+    """(K, N): min over obstacles of ||x_i - o_k|| - rho_k - r; +inf with no obstacles."""
+    if len(obs_r) == 0:
+        return np.full(positions.shape[:2], np.inf)
+    d = np.linalg.norm(positions[:, :, None, :] - obs_c[None, None, :, :], axis=3)
+    return (d - obs_r[None, None, :] - radius).min(axis=2)
+
+
+def separation(positions: np.ndarray, radius: float) -> np.ndarray:
+    """(K,): min over pairs i != j of ||x_i - x_j|| - 2r; +inf with one robot."""
+    n = positions.shape[1]
+    if n < 2:
+        return np.full(positions.shape[0], np.inf)
+    iu, ju = np.triu_indices(n, 1)
+    d = np.linalg.norm(positions[:, iu, :] - positions[:, ju, :], axis=2)
+    return d.min(axis=1) - 2 * radius
+
+
+def settling_index(e_track: np.ndarray, e_cons: np.ndarray, eps_t=SETTLE_TRACK, eps_c=SETTLE_CONS) -> int | None:
+    """First index after which both errors stay below their thresholds to the end; None if never."""
+    ok = (e_track < eps_t) & (e_cons < eps_c)
+    if len(ok) == 0 or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return 0 if len(bad) == 0 else int(bad[-1]) + 1
+
+
+def lemma2_bound(grad_sum0: np.ndarray, xi2: float, kappa: float) -> float:
+    """Theorem 1 + Lemma 2: T <= V(0)^(1-kappa) / (mu (1-kappa)), mu = xi2 2^kappa,
+    V = 1/2 || sum_i grad L_i ||^2 at t = 0."""
+    v0 = 0.5 * float(np.dot(grad_sum0, grad_sum0))
+    return v0 ** (1 - kappa) / (xi2 * 2**kappa * (1 - kappa))
+
+
+def finite(x: float) -> float | None:
+    """JSON has no inf/nan: report them as None."""
+    return float(x) if math.isfinite(x) else None

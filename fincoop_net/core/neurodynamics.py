@@ -1,0 +1,162 @@
+"""One robot's step of the finite-time neurodynamic law, paper eq. (5) (MODEL.md §4).
+
+    x_dot = -H^{-1} [ xi1 sum_j a_ij sign(z_i - z_j) + eta_i + d/dt grad L_i ]
+    eta_i = xi2 tanh(g) * |g|^kappa / ||g||^(1 - kappa),   g = grad L_i   (0 where g = 0)
+
+discretised by explicit Euler with a fraction-to-boundary rule, so that every step ends
+strictly inside the current cell LF(p), hence collision-free:
+
+    x+ = x + alpha dt x_dot,  alpha = min(1, tau min_{k: a_k^T x_dot > 0} s_k / (dt a_k^T x_dot))
+
+All quantities are evaluated at x = p (the robot's own position is its decision
+variable), where the slacks have the closed form of geometry.slack_at_robot. The moving
+half-planes enter d/dt grad L_i through the robot's previous applied velocity (the cell
+moves with the robot; see docs/model.md for why it is lagged by one tick).
+
+This function is the only implementation of the law: the in-process simulator and the
+robot process both call it, so their results agree bit for bit. It works on plain floats:
+in 2-D, numpy's per-call overhead costs more than the arithmetic (docs/benchmarks.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from fincoop_net.core.barrier import barrier_c
+from fincoop_net.core.geometry import World
+from fincoop_net.core.params import LawParams
+
+Vec = tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    x: Vec  # position after the step, x(t_{k+1})
+    v: Vec  # applied velocity alpha * x_dot (what the robot really moved with)
+    alpha: float  # fraction-to-boundary scale in (0, 1]
+    grad: Vec  # grad L_i at the start of the step
+
+
+def _sgn(e: float) -> float:
+    return 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
+
+
+def consensus_term(ref: Sequence[Vec], nbr_z: Sequence[Vec], xi1: float, phi: float) -> Vec:
+    """xi1 sum_j sign(e_ij) (phi = 0, the paper's) or xi1 sum_j sat(e_ij / phi) (boundary
+    layer), e_ij = ref_j - z_j element-wise, summed in neighbour order."""
+    ux = uy = 0.0
+    for (rx, ry), (zx, zy) in zip(ref, nbr_z, strict=True):
+        ex, ey = rx - zx, ry - zy
+        if phi <= 0.0:
+            ux += _sgn(ex)
+            uy += _sgn(ey)
+        else:
+            ux += min(1.0, max(-1.0, ex / phi))
+            uy += min(1.0, max(-1.0, ey / phi))
+    return xi1 * ux, xi1 * uy
+
+
+def finite_time_term(gx: float, gy: float, xi2: float, kappa: float) -> Vec:
+    """eta_i of eq. (5): xi2 tanh(g) |g|^kappa / ||g||^(1-kappa), element-wise; 0 at g = 0."""
+    ng = math.hypot(gx, gy)
+    if ng == 0.0:
+        return 0.0, 0.0
+    f = xi2 / ng ** (1.0 - kappa)
+    return f * math.tanh(gx) * abs(gx) ** kappa, f * math.tanh(gy) * abs(gy) ** kappa
+
+
+def step(
+    p: Vec,
+    v_prev: Vec,
+    d: Vec,
+    ref: Sequence[Vec],
+    nbr_z: Sequence[Vec],
+    U: Vec,
+    dU: Vec,
+    t: float,
+    dt: float,
+    params: LawParams,
+    world: World,
+    phi: float = 0.0,
+) -> StepResult:
+    """Advance robot i by one tick of eq. (5).
+
+    p, v_prev, d: own position x(t_k), last applied velocity, formation offset d_i.
+    ref, nbr_z:   own reference z and neighbour z_j, one pair per neighbour heard (ref is
+                  z_i itself for the paper's law, or z_i at the neighbour's tick for the
+                  time-aligned law).
+    U, dU:        target at t_k and the target velocity of the prediction term.
+    phi:          consensus boundary-layer width (0 = the paper's sign).
+    """
+    q, r = params.q, world.radius
+    c, c_dot = barrier_c(t, params)
+    px, py = p
+    vx, vy = v_prev
+    obstacles, walls = world.rows
+
+    # One pass over the cell rows at x = p (MODEL.md §2-3), accumulating
+    #   S = sum_k a_k / s_k,  H_b = sum_k a_k a_k^T / s_k^2,
+    #   R = sum_obs [ p' / s_k + r a_k (a_k^T p') / (||a_k|| s_k^2) ]   (moving half-planes,
+    #       from a'_k = -p' and b'_k - a'_k^T p = r a_k^T p' / ||a_k||; walls are static).
+    rows: list[tuple[float, float, float]] = []  # (a_x, a_y, s) for fraction to boundary
+    sx = sy = hxx = hxy = hyy = rx = ry = 0.0
+    for ox, oy, rho2 in obstacles:
+        ax, ay = ox - px, oy - py
+        na = math.sqrt(ax * ax + ay * ay)
+        s = 0.5 * ((na - r) ** 2 - rho2)
+        w = 1.0 / s
+        wx, wy = ax * w, ay * w
+        sx += wx
+        sy += wy
+        hxx += wx * wx
+        hxy += wx * wy
+        hyy += wy * wy
+        pr = r * (ax * vx + ay * vy) * w * w / na
+        rx += vx * w + ax * pr
+        ry += vy * w + ay * pr
+        rows.append((ax, ay, s))
+    for nx, ny, h in walls:
+        s = h - (nx * px + ny * py)
+        wx, wy = nx / s, ny / s
+        sx += wx
+        sy += wy
+        hxx += wx * wx
+        hxy += wx * wy
+        hyy += wy * wy
+        rows.append((nx, ny, s))
+
+    inv_c = 1.0 / c
+    gx = 2.0 * q * (px - d[0] - U[0]) + sx * inv_c
+    gy = 2.0 * q * (py - d[1] - U[1]) + sy * inv_c
+    # d/dt grad L at fixed x = p: target motion, growth of c, moving half-planes.
+    kc = c_dot * inv_c * inv_c
+    gtx = -2.0 * q * dU[0] - kc * sx - rx * inv_c
+    gty = -2.0 * q * dU[1] - kc * sy - ry * inv_c
+
+    cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
+    ex, ey = finite_time_term(gx, gy, params.xi2, params.kappa)
+    bx, by = cx + ex + gtx, cy + ey + gty
+
+    # Solve H x_dot = -b in closed form (H = 2q I + H_b / c is symmetric positive definite).
+    h00 = 2.0 * q + hxx * inv_c
+    h01 = hxy * inv_c
+    h11 = 2.0 * q + hyy * inv_c
+    det = h00 * h11 - h01 * h01
+    xdx = -(h11 * bx - h01 * by) / det
+    xdy = -(h00 * by - h01 * bx) / det
+
+    if params.max_speed is not None:
+        sp = math.hypot(xdx, xdy)
+        if sp > params.max_speed:
+            xdx, xdy = xdx * params.max_speed / sp, xdy * params.max_speed / sp
+
+    # Fraction to boundary: stop a factor tau short of every row the step moves towards.
+    alpha = 1.0
+    for ax, ay, s in rows:
+        ad = ax * xdx + ay * xdy
+        if ad > 0.0:
+            alpha = min(alpha, params.tau * s / (dt * ad))
+    vx_new, vy_new = alpha * xdx, alpha * xdy
+    return StepResult((px + dt * vx_new, py + dt * vy_new), (vx_new, vy_new), alpha, (gx, gy))

@@ -1,0 +1,62 @@
+"""Parameters of the tracking law (paper eq. (5)) and of its discrete-time realisation.
+
+Defaults are the paper's gains (xi1 = 2, xi2 = 3, kappa = 0.8) and q = 1 (MODEL.md §3).
+The barrier schedule c(t) = min(c0 exp(growth t), c_max) is our choice (the paper gives
+none); see docs/model.md for why these numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+CONSENSUS = ("sign", "sat")
+LAWS = ("robust", "paper")
+
+
+@dataclass(frozen=True)
+class LawParams:
+    xi1: float = 2.0  # consensus (sliding-mode) gain
+    xi2: float = 3.0  # finite-time gradient gain
+    kappa: float = 0.8  # finite-time exponent, in (0, 1)
+    q: float = 1.0  # tracking weight in f_i = q ||x - d_i - U||^2
+    c0: float = 10.0  # barrier parameter c(0)
+    c_growth: float = 1.0  # gamma in c(t) = c0 exp(gamma t), 1/s
+    c_max: float = 1.0e4  # cap of c(t): sets the steady barrier bias
+    tau: float = 0.95  # fraction-to-boundary factor, in [0.9, 0.995]
+    consensus: str = "sign"  # "sign" (paper) or "sat" (boundary layer of width phi)
+    phi: float = 0.0  # boundary-layer width for "sat"; 0 means "follow the measured delay"
+    law: str = "robust"  # "paper": sign(z_i(t) - z_j(t - delay)); "robust": time-aligned
+    max_speed: float | None = None  # saturates ||x_dot||; None: no limit
+
+    def __post_init__(self) -> None:
+        problems = validate_params(self)
+        if problems:
+            raise ValueError("; ".join(problems))
+
+
+def validate_params(p: LawParams) -> list[str]:
+    """Return one message per bad field (key name first), empty when all are fine."""
+    out = []
+    for name in ("xi1", "xi2", "q", "c0", "c_max"):
+        if not getattr(p, name) > 0:
+            out.append(f"{name}: must be > 0, got {getattr(p, name)!r}")
+    if not 0 < p.kappa < 1:
+        out.append(f"kappa: must be in (0, 1), got {p.kappa!r}")
+    if not p.c_growth >= 0:
+        out.append(f"c_growth: must be >= 0, got {p.c_growth!r}")
+    if not p.c0 <= p.c_max:
+        out.append(f"c0: must be <= c_max ({p.c_max!r}), got {p.c0!r}")
+    if not 0.5 <= p.tau < 1:
+        out.append(f"tau: must be in [0.5, 1), got {p.tau!r}")
+    if p.consensus not in CONSENSUS:
+        out.append(f"consensus: must be one of {', '.join(CONSENSUS)}, got {p.consensus!r}")
+    if not p.phi >= 0:
+        out.append(f"phi: must be >= 0, got {p.phi!r}")
+    if p.law not in LAWS:
+        out.append(f"law: must be one of {', '.join(LAWS)}, got {p.law!r}")
+    if p.max_speed is not None and not p.max_speed > 0:
+        out.append(f"max_speed: must be > 0, got {p.max_speed!r}")
+    return out
+
+
+PARAM_NAMES = tuple(f.name for f in fields(LawParams))

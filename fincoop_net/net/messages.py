@@ -1,0 +1,444 @@
+"""The wire schema (version 1): msgpack maps on the keys of CONTRACT.md, validated on receipt.
+
+Keys (``<swarm>`` defaults to the scenario name):
+
+    fincoop/<swarm>/clock              tick and stop messages from the clock
+    fincoop/<swarm>/robot/<id>/state   state and stats messages from robot <id>
+    fincoop/<swarm>/alive/<role>/<id>  liveliness tokens (no payload)
+
+Messages (every map has ``v`` = SCHEMA_VERSION, ``type`` and ``swarm``; unknown extra keys
+are ignored so that version 1 can grow):
+
+    state  id:int k:int t:float pos:[x,y] vel:[vx,vy] z:[zx,zy] [ready:bool pid:int host:str]
+           pos = x_i(t_k); z = x_i(t_k) - d_i; vel = velocity applied over [t_{k-1}, t_k]
+           (zeros at k = 0). ``ready`` (tick 0 only): the robot holds every neighbour's
+           state 0, so the clock may start.
+    stats  id:int pid:int published:int received:int rejected:int skipped:int
+           per_sender:{"<id>"|"clock": int}  -- a robot's counters, sent once at exit
+    tick   k:int t:float dt:float U:[x,y] dU:[vx,vy] sent:float (wall clock, s since epoch)
+    stop   k:int t:float reason:str [pid:int published:int received:int rejected:int]
+
+Floats travel as msgpack float64, so a receiver gets the sender's numbers bit for bit.
+Every decoder raises ``BadMessage`` and nothing else, whatever bytes it is given.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from dataclasses import dataclass, field
+
+import msgpack
+
+SCHEMA_VERSION = 1
+PREFIX = "fincoop"
+
+MAX_PAYLOAD = 16 * 1024  # bytes; the largest legal message (stats of a robot with ~1000 neighbours)
+_LIMITS = dict(
+    max_str_len=256,
+    max_bin_len=0,
+    max_array_len=64,
+    max_map_len=1100,
+    max_ext_len=0,
+)
+MAX_TICK = 10**9  # 115 days at 100 Hz: anything larger is garbage
+MAX_ID = 10**6
+_SWARM_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+
+Vec = tuple[float, float]
+
+
+class BadMessage(ValueError):
+    """A received payload that is not a valid version-1 message. ``reason`` is one line."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+# ---------------------------------------------------------------- key expressions
+
+
+def check_swarm(swarm: str) -> str:
+    """A swarm name must be one key chunk: letters, digits, ``_ . -`` (no ``/ * $ # ?``)."""
+    if not isinstance(swarm, str) or not _SWARM_RE.match(swarm):
+        raise ValueError(f"swarm name {swarm!r} must be 1-64 characters of letters, digits, '_', '.', '-'")
+    return swarm
+
+
+def clock_key(swarm: str) -> str:
+    return f"{PREFIX}/{swarm}/clock"
+
+
+def state_key(swarm: str, robot: int) -> str:
+    return f"{PREFIX}/{swarm}/robot/{robot}/state"
+
+
+def states_pattern(swarm: str) -> str:
+    return f"{PREFIX}/{swarm}/robot/*/state"
+
+
+def alive_key(swarm: str, role: str, ident: int | str) -> str:
+    return f"{PREFIX}/{swarm}/alive/{role}/{ident}"
+
+
+def alive_pattern(swarm: str) -> str:
+    return f"{PREFIX}/{swarm}/alive/**"
+
+
+def swarm_pattern(swarm: str) -> str:
+    return f"{PREFIX}/{swarm}/**"
+
+
+def parse_state_key(key: str, swarm: str) -> int:
+    """Robot id of ``fincoop/<swarm>/robot/<id>/state``; BadMessage for any other key."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[:3] != [PREFIX, swarm, "robot"] or parts[4] != "state":
+        raise BadMessage(f"not a state key: {key[:80]!r}")
+    ident = parts[3]
+    if not ident.isdigit() or len(ident) > 7 or (len(ident) > 1 and ident[0] == "0"):
+        raise BadMessage(f"bad robot id in key: {key[:80]!r}")
+    return int(ident)
+
+
+def parse_alive_key(key: str, swarm: str) -> tuple[str, str]:
+    """(role, id) of ``fincoop/<swarm>/alive/<role>/<id>``; BadMessage otherwise."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[:3] != [PREFIX, swarm, "alive"]:
+        raise BadMessage(f"not a liveliness key: {key[:80]!r}")
+    return parts[3], parts[4]
+
+
+# ---------------------------------------------------------------- decoded messages
+
+
+@dataclass(frozen=True)
+class StateMsg:
+    swarm: str
+    id: int
+    k: int
+    t: float
+    pos: Vec
+    vel: Vec
+    z: Vec
+    ready: bool = False
+    pid: int | None = None
+    host: str | None = None
+
+
+@dataclass(frozen=True)
+class StatsMsg:
+    swarm: str
+    id: int
+    pid: int
+    published: int
+    received: int
+    rejected: int
+    skipped: int
+    per_sender: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TickMsg:
+    swarm: str
+    k: int
+    t: float
+    dt: float
+    U: Vec
+    dU: Vec
+    sent: float
+
+
+@dataclass(frozen=True)
+class StopMsg:
+    swarm: str
+    k: int
+    t: float
+    reason: str
+    pid: int | None = None
+    published: int | None = None
+    received: int | None = None
+    rejected: int | None = None
+
+
+# ---------------------------------------------------------------- encoding
+
+
+def _vec(v) -> list[float]:
+    return [float(v[0]), float(v[1])]
+
+
+def _pack(obj: dict) -> bytes:
+    out = msgpack.packb(obj, use_bin_type=True)
+    if len(out) > MAX_PAYLOAD:  # never send what a receiver must reject
+        raise ValueError(f"message of {len(out)} bytes exceeds MAX_PAYLOAD ({MAX_PAYLOAD})")
+    return out
+
+
+def encode_state(m: StateMsg) -> bytes:
+    d = {
+        "v": SCHEMA_VERSION,
+        "type": "state",
+        "swarm": m.swarm,
+        "id": int(m.id),
+        "k": int(m.k),
+        "t": float(m.t),
+        "pos": _vec(m.pos),
+        "vel": _vec(m.vel),
+        "z": _vec(m.z),
+    }
+    if m.k == 0:
+        d["ready"] = bool(m.ready)
+    if m.pid is not None:
+        d["pid"] = int(m.pid)
+    if m.host is not None:
+        d["host"] = str(m.host)[:64]
+    return _pack(d)
+
+
+def encode_stats(m: StatsMsg) -> bytes:
+    return _pack(
+        {
+            "v": SCHEMA_VERSION,
+            "type": "stats",
+            "swarm": m.swarm,
+            "id": int(m.id),
+            "pid": int(m.pid),
+            "published": int(m.published),
+            "received": int(m.received),
+            "rejected": int(m.rejected),
+            "skipped": int(m.skipped),
+            "per_sender": {str(k): int(v) for k, v in m.per_sender.items()},
+        }
+    )
+
+
+def encode_tick(m: TickMsg) -> bytes:
+    return _pack(
+        {
+            "v": SCHEMA_VERSION,
+            "type": "tick",
+            "swarm": m.swarm,
+            "k": int(m.k),
+            "t": float(m.t),
+            "dt": float(m.dt),
+            "U": _vec(m.U),
+            "dU": _vec(m.dU),
+            "sent": float(m.sent),
+        }
+    )
+
+
+def encode_stop(m: StopMsg) -> bytes:
+    d = {"v": SCHEMA_VERSION, "type": "stop", "swarm": m.swarm, "k": int(m.k), "t": float(m.t)}
+    d["reason"] = str(m.reason)[:200]
+    for name in ("pid", "published", "received", "rejected"):
+        if getattr(m, name) is not None:
+            d[name] = int(getattr(m, name))
+    return _pack(d)
+
+
+# ---------------------------------------------------------------- decoding and validation
+
+
+def _unpack(payload) -> dict:
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise BadMessage(f"payload is {type(payload).__name__}, not bytes")
+    if len(payload) > MAX_PAYLOAD:
+        raise BadMessage(f"oversized: {len(payload)} bytes > {MAX_PAYLOAD}")
+    if len(payload) == 0:
+        raise BadMessage("empty payload")
+    try:
+        obj = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, **_LIMITS)
+    except Exception as e:  # noqa: BLE001 -- msgpack raises many kinds; all mean "not our message"
+        raise BadMessage(f"not msgpack: {type(e).__name__}") from None
+    if not isinstance(obj, dict):
+        raise BadMessage(f"not a map but {type(obj).__name__}")
+    v = obj.get("v")
+    if type(v) is not int or v != SCHEMA_VERSION:
+        raise BadMessage(f"schema version {v!r:.20}, want {SCHEMA_VERSION}")
+    return obj
+
+
+def _int(d: dict, name: str, lo: int, hi: int) -> int:
+    x = d.get(name)
+    if type(x) is not int:
+        raise BadMessage(f"{name}: want int, got {type(x).__name__}")
+    if not lo <= x <= hi:
+        raise BadMessage(f"{name}: {x} outside [{lo}, {hi}]")
+    return x
+
+
+def _float(d: dict, name: str) -> float:
+    x = d.get(name)
+    if type(x) not in (float, int):
+        raise BadMessage(f"{name}: want number, got {type(x).__name__}")
+    x = float(x)
+    if not math.isfinite(x):
+        raise BadMessage(f"{name}: not finite")
+    return x
+
+
+def _vec2(d: dict, name: str) -> Vec:
+    x = d.get(name)
+    if not isinstance(x, list) or len(x) != 2:
+        raise BadMessage(f"{name}: want [x, y]")
+    out = []
+    for c in x:
+        if type(c) not in (float, int):
+            raise BadMessage(f"{name}: want numbers, got {type(c).__name__}")
+        c = float(c)
+        if not math.isfinite(c):
+            raise BadMessage(f"{name}: not finite")
+        out.append(c)
+    return out[0], out[1]
+
+
+def _str(d: dict, name: str, maxlen: int = 200) -> str:
+    x = d.get(name)
+    if not isinstance(x, str) or len(x) > maxlen:
+        raise BadMessage(f"{name}: want a string of at most {maxlen} characters")
+    return x
+
+
+def _opt_int(d: dict, name: str, lo: int = 0, hi: int = 2**62) -> int | None:
+    return None if name not in d else _int(d, name, lo, hi)
+
+
+def _head(d: dict, types: tuple[str, ...], swarm: str | None) -> str:
+    kind = d.get("type")
+    if kind not in types:
+        raise BadMessage(f"type {kind!r:.20} not one of {', '.join(types)}")
+    sw = _str(d, "swarm", 64)
+    if swarm is not None and sw != swarm:
+        raise BadMessage(f"swarm {sw!r} is not {swarm!r}")
+    return kind
+
+
+def decode_state(payload, key_id: int, swarm: str | None = None) -> StateMsg | StatsMsg:
+    """A message from a robot's state key; its ``id`` must equal ``key_id`` (the key's id)."""
+    d = _unpack(payload)
+    kind = _head(d, ("state", "stats"), swarm)
+    ident = _int(d, "id", 0, MAX_ID)
+    if ident != key_id:
+        raise BadMessage(f"sender id {ident} does not match key id {key_id}")
+    if kind == "stats":
+        per = d.get("per_sender")
+        if not isinstance(per, dict) or not all(
+            isinstance(k, str) and len(k) <= 16 and type(v) is int and v >= 0 for k, v in per.items()
+        ):
+            raise BadMessage("per_sender: want {str: non-negative int}")
+        return StatsMsg(
+            d["swarm"],
+            ident,
+            _int(d, "pid", 0, 2**31),
+            _int(d, "published", 0, 2**62),
+            _int(d, "received", 0, 2**62),
+            _int(d, "rejected", 0, 2**62),
+            _int(d, "skipped", 0, 2**62),
+            dict(per),
+        )
+    k = _int(d, "k", 0, MAX_TICK)
+    ready = d.get("ready", False)
+    if type(ready) is not bool:
+        raise BadMessage("ready: want bool")
+    host = d.get("host")
+    if host is not None:
+        host = _str(d, "host", 64)
+    return StateMsg(
+        d["swarm"],
+        ident,
+        k,
+        _float(d, "t"),
+        _vec2(d, "pos"),
+        _vec2(d, "vel"),
+        _vec2(d, "z"),
+        ready,
+        _opt_int(d, "pid", 0, 2**31),
+        host,
+    )
+
+
+def decode_clock(payload, swarm: str | None = None) -> TickMsg | StopMsg:
+    """A message from the clock key: a tick or the stop message."""
+    d = _unpack(payload)
+    kind = _head(d, ("tick", "stop"), swarm)
+    k = _int(d, "k", 0, MAX_TICK)
+    t = _float(d, "t")
+    if kind == "stop":
+        return StopMsg(
+            d["swarm"],
+            k,
+            t,
+            _str(d, "reason"),
+            _opt_int(d, "pid", 0, 2**31),
+            _opt_int(d, "published"),
+            _opt_int(d, "received"),
+            _opt_int(d, "rejected"),
+        )
+    dt = _float(d, "dt")
+    if not dt > 0:
+        raise BadMessage(f"dt: {dt} is not > 0")
+    return TickMsg(d["swarm"], k, t, dt, _vec2(d, "U"), _vec2(d, "dU"), _float(d, "sent"))
+
+
+def decode_tick(payload, swarm: str | None = None) -> TickMsg:
+    """Like decode_clock, but only a tick is acceptable."""
+    m = decode_clock(payload, swarm)
+    if not isinstance(m, TickMsg):
+        raise BadMessage("stop message where a tick was expected")
+    return m
+
+
+# ---------------------------------------------------------------- receiver-side state
+
+
+class TickOrder:
+    """The 'tick never goes backwards' rule, per sender. ``accept`` returns False for an exact
+    repeat of the newest tick (robots re-send state 0 until the clock starts) and raises
+    BadMessage for an older one."""
+
+    def __init__(self) -> None:
+        self.newest: dict[object, int] = {}
+
+    def accept(self, sender: object, k: int) -> bool:
+        last = self.newest.get(sender)
+        if last is not None:
+            if k < last:
+                raise BadMessage(f"tick went backwards for {sender}: {k} after {last}")
+            if k == last:
+                return False
+        self.newest[sender] = k
+        return True
+
+
+class Rejects:
+    """Counts rejected messages and logs them at most once per ``every_s`` (one line with the
+    count since the last line and the latest reason), so junk floods cannot flood the log."""
+
+    def __init__(self, log: logging.Logger, every_s: float = 1.0) -> None:
+        self.log = log
+        self.every_s = every_s
+        self.total = 0
+        self.by_reason: dict[str, int] = {}
+        self._unlogged = 0
+        self._last_log = -math.inf
+
+    def reject(self, key: str, err: BadMessage) -> None:
+        self.total += 1
+        self._unlogged += 1
+        short = err.reason.split(":")[0][:40]
+        self.by_reason[short] = self.by_reason.get(short, 0) + 1
+        now = time.monotonic()
+        if now - self._last_log >= self.every_s:
+            self.log.warning(
+                "rejected %d message(s) (total %d); latest on %s: %s",
+                self._unlogged,
+                self.total,
+                key[:80],
+                err.reason,
+            )
+            self._unlogged = 0
+            self._last_log = now

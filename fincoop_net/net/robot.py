@@ -1,0 +1,325 @@
+"""The robot process: one ``Agent`` driven by the clock, talking only to its graph neighbours.
+
+Protocol (docs/runtime.md): the state at tick k is x(t_k). Once subscribed, the robot
+publishes its state 0 and re-publishes it every ``REPUBLISH_S`` (and at once when a new
+neighbour shows up) until tick 0 arrives, so late joiners still hear it; the copy sent
+once it holds every neighbour's state 0 carries ``ready = True``. On tick k it calls
+``agent.act(tick_k, neighbour states)`` -- the step ``simulate`` uses -- and publishes its
+state k+1.
+
+- ``lockstep``: act on tick k only with every neighbour's state of tick k (deterministic).
+- ``realtime``: act at once on the newest tick with the newest state of each neighbour;
+  ticks that arrive while the robot is busy are skipped and counted.
+
+Subscriptions: the clock key and the state key of each graph neighbour, nothing else of
+other robots. Every sample is counted per sender (``per_sender``, from the key the sample
+came on) and reported in the stats message sent at exit, so a test can check it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import socket
+import time
+from dataclasses import dataclass
+
+import zenoh
+
+from fincoop_net.core.agent import Agent, Neighbour, Tick
+from fincoop_net.net import messages as m
+from fincoop_net.net.session import StopSignals, open_session
+
+REPUBLISH_S = 0.05  # state-0 re-send period before the clock starts
+MODES = ("lockstep", "realtime")
+
+_CLOCK, _STATE, _ALIVE, _WAKE = "clock", "state", "alive", "wake"
+
+
+@dataclass(frozen=True)
+class RoleResult:
+    """How a role ended: process exit code and a one-line reason."""
+
+    code: int
+    reason: str
+
+
+class _Counters:
+    def __init__(self) -> None:
+        self.published = 0
+        self.received = 0
+        self.rejected = 0
+        self.skipped = 0
+        self.per_sender: dict[str, int] = {}
+
+    def heard(self, sender: str) -> None:
+        self.received += 1
+        self.per_sender[sender] = self.per_sender.get(sender, 0) + 1
+
+
+def run_robot(
+    scn,
+    robot_id: int,
+    conf: zenoh.Config,
+    *,
+    mode: str = "lockstep",
+    swarm: str | None = None,
+    connect_timeout_s: float = 10.0,
+    start_timeout_s: float | None = None,
+    stall_s: float = 10.0,
+) -> RoleResult:
+    """Run robot ``robot_id`` of ``scn`` until the clock's stop message (or a signal).
+
+    ``start_timeout_s``: give up if no tick arrives that long after start (None: wait).
+    ``stall_s``: give up when the clock goes silent that long after it started."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if not 0 <= robot_id < scn.n:
+        raise ValueError(f"robot id {robot_id} is outside 0..{scn.n - 1} for scenario {scn.name!r}")
+    swarm = m.check_swarm(swarm or scn.name)
+    log = logging.getLogger(f"fincoop.robot.{robot_id}")
+    agent = Agent.from_scenario(scn, robot_id)
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
+        loop = _RobotLoop(session, agent, swarm, mode, q, log, scn.dt)
+        try:
+            return loop.run(sig, start_timeout_s, stall_s)
+        finally:
+            loop.close()
+
+
+class _RobotLoop:
+    def __init__(
+        self, session: zenoh.Session, agent: Agent, swarm: str, mode: str, q, log, dt: float
+    ) -> None:
+        self.session, self.agent, self.swarm, self.mode, self.q, self.log = (
+            session,
+            agent,
+            swarm,
+            mode,
+            q,
+            log,
+        )
+        self._dt = dt  # replaced by the tick's own dt (the same float) once ticks arrive
+        self.last_clock = 0.0
+        self.c = _Counters()
+        self.rejects = m.Rejects(log)
+        self.order = m.TickOrder()
+        self.nbr_ids = agent.neighbours
+        # lockstep: states by tick per neighbour; realtime: only the newest one is used
+        self.buf: dict[int, dict[int, m.StateMsg]] = {j: {} for j in self.nbr_ids}
+        self.newest: dict[int, m.StateMsg] = {}
+        self.ticks: dict[int, m.TickMsg] = {}
+        self.newest_tick: m.TickMsg | None = None
+        self.stop: m.StopMsg | None = None
+        self.clock_gone = False
+        self.started = False  # tick 0 seen
+        self.vel = (0.0, 0.0)
+        self.pid = os.getpid()
+        self.host = socket.gethostname()
+        cc = zenoh.CongestionControl.BLOCK if mode == "lockstep" else zenoh.CongestionControl.DROP
+        self.pub = session.declare_publisher(
+            m.state_key(swarm, agent.id), express=True, congestion_control=cc
+        )
+
+        def put(kind: str):
+            return lambda s: q.put((kind, str(s.key_expr), s.payload.to_bytes()))
+
+        self.subs = [session.declare_subscriber(m.clock_key(swarm), put(_CLOCK))]
+        self.subs += [session.declare_subscriber(m.state_key(swarm, j), put(_STATE)) for j in self.nbr_ids]
+        self.subs.append(
+            session.liveliness().declare_subscriber(
+                m.alive_key(swarm, "clock", "*"),
+                lambda s: q.put((_ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+                history=True,
+            )
+        )
+        # Declared after the subscriptions: a robot that is alive is listening.
+        self.token = session.liveliness().declare_token(m.alive_key(swarm, "robot", agent.id))
+
+    # ------------------------------------------------------------ publishing
+
+    def _publish_state(self) -> None:
+        a = self.agent
+        k = a.k
+        t = 0.0 if k == 0 else k * self._dt
+        ready = k == 0 and all(0 in self.buf[j] for j in self.nbr_ids)
+        msg = m.StateMsg(
+            self.swarm,
+            a.id,
+            k,
+            t,
+            (float(a.x[0]), float(a.x[1])),
+            self.vel,
+            (float(a.z[0]), float(a.z[1])),
+            ready=ready,
+            pid=self.pid if k == 0 else None,
+            host=self.host if k == 0 else None,
+        )
+        self.pub.put(m.encode_state(msg))
+        self.c.published += 1
+
+    def _publish_stats(self) -> None:
+        c = self.c
+        stats = m.StatsMsg(
+            self.swarm,
+            self.agent.id,
+            self.pid,
+            c.published + 1,
+            c.received,
+            c.rejected,
+            c.skipped,
+            c.per_sender,
+        )
+        try:
+            self.pub.put(m.encode_stats(stats))
+        except Exception as e:  # noqa: BLE001 -- the session may already be closing
+            self.log.warning("could not publish final stats: %s", e)
+
+    # ------------------------------------------------------------ receiving
+
+    def _handle(self, item: tuple) -> bool:
+        """Process one queue item; True when it changed what the robot can do."""
+        kind = item[0]
+        if kind == _WAKE:
+            return False
+        if kind == _ALIVE:
+            if not item[2] and self.started:
+                self.clock_gone = True
+            return True
+        key, payload = item[1], item[2]
+        if kind == _CLOCK:
+            self.c.heard("clock")
+            try:
+                msg = m.decode_clock(payload, self.swarm)
+                if isinstance(msg, m.StopMsg):
+                    self.stop = msg
+                    return True
+                if not self.order.accept("clock", msg.k):
+                    return False
+            except m.BadMessage as e:
+                self.c.rejected += 1
+                self.rejects.reject(key, e)
+                return False
+            if self.mode == "lockstep":
+                if msg.k >= self.agent.k:
+                    self.ticks[msg.k] = msg
+            else:
+                self.newest_tick = msg
+            self.started = True
+            return True
+        # a neighbour's state key
+        try:
+            sender = m.parse_state_key(key, self.swarm)
+        except m.BadMessage as e:
+            self.c.heard("other")
+            self.c.rejected += 1
+            self.rejects.reject(key, e)
+            return False
+        self.c.heard(str(sender))
+        try:
+            msg = m.decode_state(payload, sender, self.swarm)
+            if isinstance(msg, m.StatsMsg):
+                return False
+            if sender not in self.buf:
+                raise m.BadMessage(f"robot {sender} is not a neighbour")
+            fresh = self.order.accept(sender, msg.k)
+        except m.BadMessage as e:
+            self.c.rejected += 1
+            self.rejects.reject(key, e)
+            return False
+        if not fresh:
+            return False
+        if self.mode == "lockstep":
+            if msg.k >= self.agent.k:
+                self.buf[sender][msg.k] = msg
+        else:
+            self.buf[sender].setdefault(0, msg)  # readiness only needs state 0
+            self.newest[sender] = msg
+        if msg.k == 0 and not self.started:
+            # A neighbour just joined: make sure it hears our state 0 soon (ready if now complete).
+            self._publish_state()
+        return True
+
+    # ------------------------------------------------------------ acting
+
+    def _act(self, tick: m.TickMsg, nbrs: dict[int, m.StateMsg]) -> None:
+        a = self.agent
+        if tick.k > a.k:
+            self.c.skipped += tick.k - a.k
+        self._dt = tick.dt
+        heard = {j: Neighbour(j, s.k, s.t, s.z) for j, s in nbrs.items()}
+        a.act(Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU), heard)
+        self.vel = (float(a.v[0]), float(a.v[1]))
+        self._publish_state()
+
+    def _advance(self) -> None:
+        a = self.agent
+        if self.mode == "lockstep":
+            while a.k in self.ticks and all(a.k in self.buf[j] for j in self.nbr_ids):
+                k = a.k
+                tick = self.ticks.pop(k)
+                self._act(tick, {j: self.buf[j][k] for j in self.nbr_ids})
+                for j in self.nbr_ids:  # drop states no longer needed
+                    self.buf[j] = {kk: s for kk, s in self.buf[j].items() if kk > k}
+        else:
+            tick = self.newest_tick
+            if tick is not None and tick.k >= a.k:
+                self.newest_tick = None
+                self._act(tick, dict(self.newest))
+
+    # ------------------------------------------------------------ main loop
+
+    def _drain(self, first: tuple | None) -> bool:
+        """Handle ``first`` and everything already queued behind it, so that a step uses the
+        newest tick and the newest neighbour states. True if anything changed."""
+        changed = False
+        item = first
+        while item is not None:
+            if item[0] == _CLOCK:
+                self.last_clock = time.monotonic()
+            changed = self._handle(item) or changed
+            try:
+                item = self.q.get_nowait()
+            except queue.Empty:
+                item = None
+        return changed
+
+    def run(self, sig: StopSignals, start_timeout_s: float | None, stall_s: float) -> RoleResult:
+        a = self.agent
+        t_start = time.monotonic()
+        self.last_clock = t_start
+        next_republish = t_start
+        self.log.info("robot %d up: neighbours %s, mode %s", a.id, list(self.nbr_ids), self.mode)
+        while True:
+            now = time.monotonic()
+            if not self.started and now >= next_republish:
+                self._publish_state()
+                next_republish = now + REPUBLISH_S
+            timeout = max(0.0, next_republish - now) if not self.started else 0.5
+            try:
+                first = self.q.get(timeout=timeout)
+            except queue.Empty:
+                first = None
+            if self._drain(first):
+                self._advance()
+            if sig.signum is not None:
+                return RoleResult(128 + sig.signum, f"robot {a.id}: stopped by signal {sig.signum}")
+            if self.stop is not None:
+                self.log.info("stop at tick %d: %s", self.stop.k, self.stop.reason)
+                return RoleResult(0, f"robot {a.id}: stopped by the clock ({self.stop.reason})")
+            if self.clock_gone:
+                return RoleResult(1, f"robot {a.id}: the clock left before the end of the run")
+            now = time.monotonic()
+            if not self.started and start_timeout_s is not None and now - t_start > start_timeout_s:
+                return RoleResult(1, f"robot {a.id}: no tick from the clock within {start_timeout_s:g} s")
+            if self.started and now - self.last_clock > stall_s:
+                return RoleResult(1, f"robot {a.id}: no message from the clock for {stall_s:g} s")
+
+    def close(self) -> None:
+        self._publish_stats()
+        for s in self.subs:
+            s.undeclare()
+        self.token.undeclare()
+        self.pub.undeclare()

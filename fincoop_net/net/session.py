@@ -1,0 +1,159 @@
+"""Zenoh configuration and opening, for a run on this machine and for a LAN.
+
+Topology (docs/runtime.md): ``fincoop run`` holds one Python Zenoh session in **router**
+mode on a free loopback TCP port; every role connects to it as a **client**. Peers do not
+relay for each other (FIELD-NOTES.md), so a star through one router is the simplest layout
+in which everyone hears exactly the keys they subscribe to. Multicast scouting is off
+unless a ``-c`` config file turns it on.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import queue
+import signal
+import socket
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import zenoh
+
+
+class SessionError(RuntimeError):
+    """Zenoh could not be configured or opened; the message is one line for the user."""
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (bind to port 0, read it, release it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def loopback_endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def _insert(conf: zenoh.Config, key: str, value) -> None:
+    try:
+        conf.insert_json5(key, json.dumps(value))
+    except Exception as e:  # noqa: BLE001 -- zenoh raises ZError/ValueError for a bad value
+        raise SessionError(f"bad Zenoh setting {key} = {value!r}: {_one_line(e)}") from None
+
+
+def _one_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    # Zenoh appends " at /root/.cargo/...rs:NN." source locations: useless to a user.
+    return text.split(" at /")[0]
+
+
+def make_config(
+    mode: str = "client",
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    config_file: str | Path | None = None,
+    lease_ms: int | None = None,
+) -> zenoh.Config:
+    """The config of one role, zenoh-tool style: ``-c`` file first, then ``-e``/``-l``.
+
+    Without a file: the given mode, multicast scouting off, gossip off. With a file the
+    file decides everything except the endpoints given on the command line."""
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise SessionError(f"Zenoh config file {str(path)!r} does not exist")
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except Exception as e:  # noqa: BLE001
+            raise SessionError(f"cannot read Zenoh config {str(path)!r}: {_one_line(e)}") from None
+    else:
+        conf = zenoh.Config()
+        _insert(conf, "mode", mode)
+        _insert(conf, "scouting/multicast/enabled", False)
+        _insert(conf, "scouting/gossip/enabled", False)
+    if connect:
+        _insert(conf, "connect/endpoints", list(connect))
+    if listen:
+        _insert(conf, "listen/endpoints", list(listen))
+    if lease_ms is not None:
+        _insert(conf, "transport/link/tx/lease", int(lease_ms))
+    return conf
+
+
+def open_session(conf: zenoh.Config, timeout_s: float = 0.0) -> zenoh.Session:
+    """``zenoh.open`` that retries (every 0.2 s) for up to ``timeout_s`` while the router is
+    not up yet, e.g. a LAN robot started before ``fincoop run``. Use it in ``with``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(conf)
+        except Exception as e:  # noqa: BLE001
+            if time.monotonic() >= deadline:
+                raise SessionError(f"cannot open Zenoh session: {_one_line(e)}") from None
+            time.sleep(0.2)
+
+
+def open_local_router(listen: Sequence[str] = (), attempts: int = 8) -> tuple[zenoh.Session, str]:
+    """A router session on a free loopback port (plus ``listen``); returns (session, endpoint).
+
+    The free port can be taken by someone else between probe and bind: retry on a new one."""
+    last = ""
+    for _ in range(attempts):
+        ep = loopback_endpoint(free_port())
+        conf = make_config("router", listen=[ep, *listen])
+        try:
+            return zenoh.open(conf), ep
+        except Exception as e:  # noqa: BLE001
+            last = _one_line(e)
+            if any(ep2 in last for ep2 in listen):  # the user's endpoint is the problem
+                break
+    raise SessionError(f"cannot start the local Zenoh router: {last}")
+
+
+# ---------------------------------------------------------------- process plumbing of a role
+
+PARENT_ENV = "FINCOOP_PARENT_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """When started by ``fincoop run`` (``FINCOOP_PARENT_PID`` set), ask Linux to SIGKILL this
+    process if the launcher dies, even by SIGKILL: no orphan outlives it. Done in the child
+    itself, not in ``preexec_fn`` (unsafe: the launcher runs Zenoh threads)."""
+    parent = os.environ.get(PARENT_ENV)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if str(os.getppid()) != parent:  # the launcher died before prctl took effect
+        os._exit(1)
+
+
+class StopSignals:
+    """SIGTERM/SIGINT set ``signum`` and wake the role's loop by putting ``wake`` on its queue
+    (``queue.SimpleQueue.put`` is safe in a signal handler). Restores the old handlers on exit."""
+
+    def __init__(self, q: queue.SimpleQueue, wake: object) -> None:
+        self.q, self.wake = q, wake
+        self.signum: int | None = None
+        self._old: dict[int, object] = {}
+
+    def _handler(self, signum: int, _frame: object) -> None:
+        self.signum = signum
+        self.q.put(self.wake)
+
+    def __enter__(self) -> StopSignals:
+        for s in (signal.SIGTERM, signal.SIGINT):
+            self._old[s] = signal.signal(s, self._handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)

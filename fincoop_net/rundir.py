@@ -1,0 +1,138 @@
+"""Run directories: where every run (simulated or distributed) leaves its results.
+
+    logs/<scenario>-<UTC timestamp>/
+        summary.json   CONTRACT.md keys
+        run.fclog      the crash-safe run log (docs/runlog.md)
+        *.png          figures drawn from the log (fincoop_net.replay)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from fincoop_net import __version__
+from fincoop_net.runlog import LOG_NAME, RunLogWriter, to_plain
+
+SUMMARY_NAME = "summary.json"
+
+
+def default_out_dir(name: str, root: str | Path = "logs") -> Path:
+    """logs/<scenario>-<UTC timestamp>/, made unique if two runs start in the same second."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    base = Path(root) / f"{name}-{stamp}"
+    out, n = base, 1
+    while out.exists():
+        n += 1
+        out = base.with_name(f"{base.name}-{n}")
+    return out
+
+
+def run_header(scn, mode: str, swarm: str | None = None, **extra: Any) -> dict[str, Any]:
+    """The header record of a run log: enough to rebuild the scenario and read the run."""
+    return {
+        "package_version": __version__,
+        "started_utc": datetime.now(UTC).isoformat(timespec="milliseconds"),
+        "started_unix": time.time(),
+        "mode": mode,
+        "swarm": swarm or scn.name,
+        "scenario": scn.raw,
+        "params": dataclasses.asdict(scn.params),
+        "robots": scn.n,
+        "rate": scn.rate,
+        **extra,
+    }
+
+
+def tick_record(k: int, t: float, U, dU, pos, vel, **extra: Any) -> dict[str, Any]:
+    rec = {
+        "kind": "tick",
+        "k": int(k),
+        "t": float(t),
+        "target": [float(U[0]), float(U[1])],
+        "target_vel": [float(dU[0]), float(dU[1])],
+        "pos": to_plain(pos),
+        "vel": to_plain(vel),
+    }
+    rec.update(extra)
+    return rec
+
+
+def _json_safe(obj: Any) -> Any:
+    """JSON has no inf or nan: write them as null rather than as invalid JSON."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def write_summary(out_dir: Path, summary: dict[str, Any]) -> Path:
+    path = Path(out_dir) / SUMMARY_NAME
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(_json_safe(summary), indent=2) + "\n")
+    tmp.replace(path)  # never leave a half-written summary behind
+    return path
+
+
+def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
+    """Run ``scn`` in process, record every tick in ``out_dir``/run.fclog, write summary.json."""
+    from fincoop_net.sim import simulate, summarize
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with RunLogWriter(out_dir / LOG_NAME, run_header(scn, "simulate")) as log:
+
+        def record(k, tick, pos, vel):
+            log.write(tick_record(k, tick.t, tick.U, tick.dU, pos, vel))
+
+        result = simulate(scn, on_tick=record)
+        log.write({"kind": "end", "t": float(result.times[-1]), "ticks": scn.ticks, "reason": "completed"})
+    summary = summarize(scn, result.times, result.positions, result.targets, "simulate")
+    summary["wall_time_s"] = time.perf_counter() - t0
+    summary["log"] = LOG_NAME
+    write_summary(out_dir, summary)
+    return summary
+
+
+def summary_table(summary: dict[str, Any]):
+    """A rich Table of the headline numbers of a summary."""
+    from rich.table import Table
+
+    def num(v, fmt="{:.3g}"):
+        return "—" if v is None else fmt.format(v)
+
+    te, ce = summary.get("tracking_error", {}), summary.get("consensus_error", {})
+    table = Table(title=f"{summary.get('scenario')} ({summary.get('mode')})", show_header=False)
+    table.add_column("metric", style="bold")
+    table.add_column("value", justify="right")
+    rows = [
+        ("robots", str(summary.get("robots"))),
+        ("simulated time", num(summary.get("duration_s"), "{:.2f} s")),
+        ("ticks", str(summary.get("ticks"))),
+        ("settling time", num(summary.get("settling_time_s"), "{:.2f} s")),
+        ("Lemma 2 bound", num(summary.get("lemma2_bound_s"), "{:.2f} s")),
+        ("tracking error final / max after settling", f"{num(te.get('final'))} / {num(te.get('max_after_settling'))}"),
+        ("consensus error final / max after settling", f"{num(ce.get('final'))} / {num(ce.get('max_after_settling'))}"),
+        ("min clearance (robot-obstacle)", num(summary.get("min_clearance"), "{:.4f}")),
+        ("min separation (robot-robot)", num(summary.get("min_separation"), "{:.4f}")),
+        ("collisions", str(summary.get("collisions"))),
+    ]
+    if "latency_ms" in summary:
+        lat = summary["latency_ms"]
+        rows.append(("latency p50 / p99", f"{num(lat.get('p50'))} / {num(lat.get('p99'))} ms"))
+        rows.append(("missed ticks", str(summary.get("missed_ticks"))))
+    if "messages" in summary:
+        m = summary["messages"]
+        rows.append(("messages published / received / rejected", f"{m.get('published')} / {m.get('received')} / {m.get('rejected')}"))
+    for r in rows:
+        table.add_row(*r)
+    return table

@@ -1,0 +1,852 @@
+"""The TOML scenario: load, validate, built-ins (CONTRACT.md, "Scenario file").
+
+A scenario fixes everything a run needs: robots (radius, starts, graph, formation offsets
+d_i of MODEL.md §1), the law's gains (``LawParams``), the target U(t), the box workspace W
+and the disk obstacles. Loading is all or nothing: every problem found is reported at once,
+one line each, as ``<file>: <key>: <what is wrong>``, and no partial Scenario escapes.
+
+Defaults where the file is silent: ``name`` = file stem, ``description`` = "",
+``duration`` = 40 s, ``rate`` = 100 Hz, ``robots.graph`` = "ring", no formation (d_i = 0),
+no obstacles, the paper's gains for ``[algorithm]``. ``radius``, ``initial``, ``[target]``
+and ``[workspace]`` are required: they have no sensible default.
+
+Geometric checks follow MODEL.md §2/§6: a start must lie strictly inside W ⊖ r and have
+clearance ||x - o_k|| - ρ_k - r > 0 (the log barrier is infinite on the boundary); robots
+must not overlap (||x_i - x_j|| >= 2r); obstacles are disjoint disks inside W; and the
+point each robot is asked to reach, U(t) + d_i sampled over the run, must itself be a
+collision-free spot for a robot (otherwise the barrier can never let it settle).
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from fincoop_net.core import graphs
+from fincoop_net.core.params import PARAM_NAMES, LawParams, validate_params
+from fincoop_net.core.trajectories import KIND_KEYS, KINDS, Trajectory, sample_path
+
+DEFAULT_SCENARIO = "paper-ring5"
+DEFAULT_DURATION = 40.0
+DEFAULT_RATE = 100.0
+MAX_TICKS = 10**8  # a run longer than this is a typo, not a plan
+MAX_PATH_SAMPLES = 20001  # target-path check resolution cap (one sample per tick below it)
+
+TOP_KEYS = (
+    "name",
+    "description",
+    "duration",
+    "rate",
+    "robots",
+    "algorithm",
+    "target",
+    "workspace",
+    "obstacles",
+)
+ROBOT_KEYS = ("radius", "initial", "graph", "edges", "formation", "max_speed")
+WORKSPACE_KEYS = ("min", "max")
+OBSTACLE_KEYS = ("center", "radius")
+ALGORITHM_KEYS = tuple(n for n in PARAM_NAMES if n != "max_speed")  # max_speed lives in [robots]
+_STR_PARAMS = {f.name for f in fields(LawParams) if isinstance(f.default, str)}
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+Vec = tuple[float, float]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used. ``str(e)`` is one line per problem; ``e.errors`` lists them."""
+
+    def __init__(self, errors: list[str] | str) -> None:
+        self.errors = [errors] if isinstance(errors, str) else list(errors)
+        super().__init__("\n".join(self.errors))
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    center: Vec
+    radius: float
+
+
+@dataclass(frozen=True)
+class Workspace:
+    min: Vec
+    max: Vec
+
+    def halfplanes(self) -> list[tuple[Vec, float]]:
+        """The four walls as (n, h) with n^T x <= h and unit n (MODEL.md §2)."""
+        return [
+            ((1.0, 0.0), self.max[0]),
+            ((-1.0, 0.0), -self.min[0]),
+            ((0.0, 1.0), self.max[1]),
+            ((0.0, -1.0), -self.min[1]),
+        ]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration: float
+    rate: float
+    radius: float
+    initial: tuple[Vec, ...]
+    graph: tuple[tuple[int, ...], ...]
+    formation: tuple[Vec, ...]  # d_i, zeros when the file has none
+    params: LawParams
+    target: Trajectory
+    workspace: Workspace
+    obstacles: tuple[Obstacle, ...]
+    # Where it came from and the dict it was built from: not part of what the scenario *is*.
+    source: str = field(default="<dict>", compare=False)
+    raw: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def n(self) -> int:
+        return len(self.initial)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate
+
+    @property
+    def ticks(self) -> int:
+        return round(self.duration * self.rate)
+
+
+# ---------------------------------------------------------------------------------------------
+# Error collection and typed readers. Each reader returns None after recording an error, so
+# later checks that depend on the value can skip quietly instead of piling up noise.
+
+
+class _Errors:
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.items: list[str] = []
+
+    def add(self, key: str, what: str) -> None:
+        self.items.append(f"{self.label}: {key}: {what}")
+
+    def raise_if_any(self) -> None:
+        if self.items:
+            raise ScenarioError(self.items)
+
+
+def _kind(v: Any) -> str:
+    if isinstance(v, bool):
+        return "a boolean"
+    if isinstance(v, int):
+        return "an integer"
+    if isinstance(v, float):
+        return "a float"
+    if isinstance(v, str):
+        return "a string"
+    if isinstance(v, list | tuple):
+        return "an array"
+    if isinstance(v, dict):
+        return "a table"
+    return f"a {type(v).__name__}"
+
+
+def _show(v: Any) -> str:
+    s = repr(v)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def _num(v: Any, key: str, errs: _Errors) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        errs.add(key, f"expected a number, got {_kind(v)} {_show(v)}")
+        return None
+    try:
+        f = float(v)
+    except OverflowError:
+        errs.add(key, f"number out of range: {_show(v)}")
+        return None
+    if not math.isfinite(f):
+        errs.add(key, f"must be a finite number, got {f!r}")
+        return None
+    return f
+
+
+def _positive(v: Any, key: str, errs: _Errors) -> float | None:
+    f = _num(v, key, errs)
+    if f is not None and not f > 0:
+        errs.add(key, f"must be > 0, got {_fmt(f)}")
+        return None
+    return f
+
+
+def _pair(v: Any, key: str, errs: _Errors) -> Vec | None:
+    if not isinstance(v, list | tuple) or len(v) != 2:
+        errs.add(key, f"expected an [x, y] pair of numbers, got {_kind(v)} {_show(v)}")
+        return None
+    sub = _Errors(errs.label)
+    xy = [_num(c, key, sub) for c in v]
+    if sub.items:
+        errs.add(key, f"expected an [x, y] pair of finite numbers, got {_show(v)}")
+        return None
+    return (xy[0], xy[1])  # type: ignore[return-value]
+
+
+def _pairs(v: Any, key: str, errs: _Errors, *, nonempty: bool) -> tuple[Vec, ...] | None:
+    if not isinstance(v, list | tuple):
+        errs.add(key, f"expected an array of [x, y] pairs, got {_kind(v)} {_show(v)}")
+        return None
+    if nonempty and not v:
+        errs.add(key, "must not be empty")
+        return None
+    out = [_pair(p, f"{key}[{i}]", errs) for i, p in enumerate(v)]
+    if any(p is None for p in out):
+        return None
+    return tuple(out)  # type: ignore[arg-type]
+
+
+def _table(d: dict, key: str, errs: _Errors, *, required: bool) -> dict | None:
+    if key not in d:
+        if required:
+            errs.add(key, f"missing table [{key}]")
+        return None
+    v = d[key]
+    if not isinstance(v, dict):
+        errs.add(key, f"expected a table [{key}], got {_kind(v)} {_show(v)}")
+        return None
+    return v
+
+
+def _check_keys(table: dict, allowed: tuple[str, ...], prefix: str, errs: _Errors) -> None:
+    """Typo protection: every key must be one we know."""
+    for k in table:
+        if k in allowed:
+            continue
+        name = str(k)
+        full = f"{prefix}.{name}" if prefix else name
+        hint = difflib.get_close_matches(name, allowed, n=1)
+        more = f"; did you mean {hint[0]}?" if hint else ""
+        errs.add(full, f"unknown key {full} (expected one of: {', '.join(allowed)}{more})")
+
+
+def _plain(v: Any) -> Any:
+    """Deep copy into plain dict/list/scalars, so ``raw`` serialises to JSON and msgpack."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_plain(x) for x in v]
+    return copy.copy(v)
+
+
+def _label(source: str) -> str:
+    """What error messages call the scenario: the file name, or the built-in's tag."""
+    if source.startswith("builtin:") or source.startswith("<"):
+        return source
+    return Path(source).name
+
+
+def _default_name(source: str) -> str:
+    if source.startswith("builtin:"):
+        return source[len("builtin:") :]
+    if source.startswith("<"):
+        return "scenario"
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "-", Path(source).stem).strip("-.")
+    return stem[:64] or "scenario"
+
+
+# ---------------------------------------------------------------------------------------------
+# Sections
+
+
+def _parse_params(alg: dict | None, robots: dict | None, errs: _Errors) -> LawParams | None:
+    """[algorithm] onto LawParams fields, plus robots.max_speed; validate_params on the result."""
+    kw: dict[str, Any] = {}
+    n_before = len(errs.items)
+    if alg is not None:
+        if "max_speed" in alg:
+            errs.add("algorithm.max_speed", "belongs in [robots] (robots.max_speed), not [algorithm]")
+        _check_keys({k: v for k, v in alg.items() if k != "max_speed"}, ALGORITHM_KEYS, "algorithm", errs)
+        for k in ALGORITHM_KEYS:
+            if k not in alg:
+                continue
+            v = alg[k]
+            if k in _STR_PARAMS:
+                if isinstance(v, str):
+                    kw[k] = v
+                else:
+                    errs.add(f"algorithm.{k}", f"expected a string, got {_kind(v)} {_show(v)}")
+            elif (f := _num(v, f"algorithm.{k}", errs)) is not None:
+                kw[k] = f
+    if robots is not None and "max_speed" in robots:
+        f = _num(robots["max_speed"], "robots.max_speed", errs)
+        if f is not None:
+            kw["max_speed"] = f
+    # validate_params only reads attributes: check a stand-in holding the well-typed values
+    # (defaults for the rest), so its "field: msg" lines map onto our keys one by one.
+    trial = SimpleNamespace(**{f.name: f.default for f in fields(LawParams)} | kw)
+    for p in validate_params(trial):  # type: ignore[arg-type]
+        fname, _, msg = p.partition(": ")
+        key = "robots.max_speed" if fname == "max_speed" else f"algorithm.{fname}"
+        errs.add(key, msg or p)
+    if len(errs.items) > n_before:
+        return None
+    try:
+        return LawParams(**kw)
+    except (ValueError, TypeError) as e:  # a rule validate_params did not report
+        errs.add("algorithm", str(e))
+        return None
+
+
+def _parse_target(tgt: dict | None, errs: _Errors) -> Trajectory | None:
+    if tgt is None:
+        return None
+    if "kind" not in tgt:
+        errs.add("target.kind", f"missing (one of: {', '.join(KINDS)})")
+        return None
+    kind = tgt["kind"]
+    if not isinstance(kind, str) or kind not in KINDS:
+        errs.add("target.kind", f"unknown target kind {_show(kind)} (one of: {', '.join(KINDS)})")
+        return None
+    required, optional = KIND_KEYS[kind]
+    _check_keys(tgt, ("kind", *required, *optional), "target", errs)
+    n_before = len(errs.items)
+    kw: dict[str, Any] = {}
+    for k in required:
+        if k not in tgt:
+            errs.add(f"target.{k}", f"missing (a {kind} target needs: {', '.join(required)})")
+    for k in (*required, *optional):
+        if k not in tgt:
+            continue
+        v, key = tgt[k], f"target.{k}"
+        if k in ("points",):
+            kw[k] = _pairs(v, key, errs, nonempty=True)
+        elif k in ("times",):
+            if not isinstance(v, list | tuple) or not v:
+                errs.add(key, f"expected a non-empty array of numbers, got {_kind(v)} {_show(v)}")
+            else:
+                ts = [_num(x, f"{key}[{i}]", errs) for i, x in enumerate(v)]
+                kw[k] = None if any(t is None for t in ts) else tuple(ts)
+        elif k in ("point", "start", "velocity", "center"):
+            kw[k] = _pair(v, key, errs)
+        elif k == "radius":
+            kw[k] = _positive(v, key, errs)
+        else:  # omega, phase
+            kw[k] = _num(v, key, errs)
+    if kind == "waypoints" and kw.get("points") is not None and kw.get("times") is not None:
+        pts, ts = kw["points"], kw["times"]
+        if len(pts) != len(ts):
+            errs.add("target.times", f"has {len(ts)} entries for {len(pts)} points (need one time per point)")
+        for i in range(1, len(ts)):
+            if not ts[i] > ts[i - 1]:
+                errs.add(
+                    f"target.times[{i}]",
+                    f"times must increase strictly, got {_fmt(ts[i - 1])} then {_fmt(ts[i])}",
+                )
+                break
+    if len(errs.items) > n_before:
+        return None
+    for k, default in optional.items():
+        kw.setdefault(k, default)
+    return KINDS[kind](**kw)
+
+
+def _parse_workspace(ws: dict | None, errs: _Errors) -> Workspace | None:
+    if ws is None:
+        return None
+    _check_keys(ws, WORKSPACE_KEYS, "workspace", errs)
+    lo = _pair(ws["min"], "workspace.min", errs) if "min" in ws else None
+    hi = _pair(ws["max"], "workspace.max", errs) if "max" in ws else None
+    for k in WORKSPACE_KEYS:
+        if k not in ws:
+            errs.add(f"workspace.{k}", "missing (need min = [x, y] and max = [x, y])")
+    if lo is None or hi is None:
+        return None
+    if not (lo[0] < hi[0] and lo[1] < hi[1]):
+        errs.add("workspace", f"min must be < max in both coordinates, got min {list(lo)} max {list(hi)}")
+        return None
+    return Workspace(lo, hi)
+
+
+def _parse_obstacles(d: dict, errs: _Errors) -> tuple[Obstacle, ...] | None:
+    if "obstacles" not in d:
+        return ()
+    obs = d["obstacles"]
+    if not isinstance(obs, list | tuple):
+        errs.add("obstacles", f"expected an array of tables [[obstacles]], got {_kind(obs)} {_show(obs)}")
+        return None
+    out: list[Obstacle | None] = []
+    for k, o in enumerate(obs):
+        key = f"obstacles[{k}]"
+        if not isinstance(o, dict):
+            errs.add(key, f"expected a table with center and radius, got {_kind(o)} {_show(o)}")
+            out.append(None)
+            continue
+        _check_keys(o, OBSTACLE_KEYS, key, errs)
+        for q in OBSTACLE_KEYS:
+            if q not in o:
+                errs.add(f"{key}.{q}", "missing (an obstacle needs center = [x, y] and radius)")
+        c = _pair(o["center"], f"{key}.center", errs) if "center" in o else None
+        r = _positive(o["radius"], f"{key}.radius", errs) if "radius" in o else None
+        out.append(Obstacle(c, r) if c is not None and r is not None else None)
+    if any(o is None for o in out):
+        return None
+    return tuple(out)  # type: ignore[arg-type]
+
+
+def _parse_graph(robots: dict, n: int | None, errs: _Errors) -> tuple[tuple[int, ...], ...] | None:
+    if "graph" in robots and "edges" in robots:
+        errs.add(
+            "robots.graph", 'give either graph = "ring|path|complete" or edges = [[i, j], ...], not both'
+        )
+        return None
+    if "edges" in robots:
+        key, v = "robots.edges", robots["edges"]
+        if not isinstance(v, list | tuple):
+            errs.add(key, f"expected an array of [i, j] robot pairs, got {_kind(v)} {_show(v)}")
+            return None
+        bad = False
+        for i, e in enumerate(v):
+            if (
+                not isinstance(e, list | tuple)
+                or len(e) != 2
+                or any(isinstance(x, bool) or not isinstance(x, int) for x in e)
+            ):
+                errs.add(
+                    f"{key}[{i}]", f"expected an [i, j] pair of robot indices (integers), got {_show(e)}"
+                )
+                bad = True
+        if bad or n is None:
+            return None
+        try:
+            g = graphs.from_edges(n, v)
+        except ValueError as e:
+            errs.add(key, str(e))
+            return None
+    else:
+        key, name = "robots.graph", robots.get("graph", "ring")
+        if not isinstance(name, str) or name not in graphs.NAMED:
+            names = ", ".join(graphs.NAMED)
+            errs.add(key, f"must be one of {names} (or give edges = [[i, j], ...]), got {_show(name)}")
+            return None
+        if n is None:
+            return None
+        g = graphs.NAMED[name](n)
+    if not graphs.is_connected(g):
+        seen, stack = {0}, [0]
+        while stack:
+            for j in g[stack.pop()]:
+                if j not in seen:
+                    seen.add(j)
+                    stack.append(j)
+        lost = [i for i in range(n) if i not in seen]
+        errs.add(key, f"the graph is not connected: robot(s) {lost[:10]} cannot be reached from robot 0")
+        return None
+    return g
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry
+
+
+def _check_obstacles(ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors) -> bool:
+    ok = True
+    for k, o in enumerate(obs):
+        (x, y), rho = o.center, o.radius
+        if x - rho < ws.min[0] or x + rho > ws.max[0] or y - rho < ws.min[1] or y + rho > ws.max[1]:
+            errs.add(
+                f"obstacles[{k}]",
+                f"is not inside the workspace (center {list(o.center)}, radius {_fmt(rho)})",
+            )
+            ok = False
+        for j in range(k):
+            gap = math.dist(o.center, obs[j].center) - rho - obs[j].radius
+            if gap <= 0:
+                errs.add(
+                    f"obstacles[{k}]", f"overlaps obstacle {j} (gap {_fmt(gap)}); obstacles must be disjoint"
+                )
+                ok = False
+    return ok
+
+
+def _check_starts(
+    r: float, xs: tuple[Vec, ...], ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors
+) -> None:
+    lo = (ws.min[0] + r, ws.min[1] + r)
+    hi = (ws.max[0] - r, ws.max[1] - r)
+    for i, (x, y) in enumerate(xs):
+        key = f"robots.initial[{i}]"
+        if not (lo[0] < x < hi[0] and lo[1] < y < hi[1]):
+            errs.add(
+                key,
+                f"starts at {[x, y]}, outside the workspace shrunk by the radius "
+                f"(x in ({_fmt(lo[0])}, {_fmt(hi[0])}), y in ({_fmt(lo[1])}, {_fmt(hi[1])}))",
+            )
+        for k, o in enumerate(obs):
+            c = math.dist((x, y), o.center) - o.radius - r
+            if c < 0:
+                errs.add(key, f"starts inside obstacle {k} (clearance {_fmt(c)})")
+            elif c == 0:
+                errs.add(key, f"touches obstacle {k} (clearance 0)")
+    pts = np.asarray(xs, dtype=float)
+    if len(pts) > 1:
+        d = np.sqrt(((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1))
+        for i, j in zip(*np.nonzero(np.triu(d < 2 * r, k=1)), strict=True):
+            errs.add(
+                f"robots.initial[{j}]",
+                f"overlaps robot {i} (centres {_fmt(d[i, j])} apart, need >= 2 radius = {_fmt(2 * r)})",
+            )
+
+
+def _check_formation(r: float, ds: tuple[Vec, ...], errs: _Errors) -> None:
+    pts = np.asarray(ds, dtype=float)
+    if len(pts) < 2:
+        return
+    d = np.sqrt(((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1))
+    for i, j in zip(*np.nonzero(np.triu(d < 2 * r, k=1)), strict=True):
+        errs.add(
+            f"robots.formation[{j}]",
+            f"offset is {_fmt(d[i, j])} from offset {i}; robots at their spots would overlap "
+            f"(need >= 2 radius = {_fmt(2 * r)})",
+        )
+
+
+def _check_target_path(
+    traj: Trajectory,
+    duration: float,
+    ticks: int,
+    r: float,
+    offsets: tuple[Vec, ...],
+    ws: Workspace,
+    obs: tuple[Obstacle, ...],
+    errs: _Errors,
+) -> None:
+    """Every spot U(t) + d_i a robot is sent to must be collision-free for a robot of radius r."""
+    n = max(2, min(ticks + 1, MAX_PATH_SAMPLES))
+    try:
+        path = np.asarray(sample_path(traj, duration, n), dtype=float)
+    except (ValueError, OverflowError, ArithmeticError) as e:
+        errs.add("target", f"path cannot be evaluated over the {_fmt(duration)} s run: {e}")
+        return
+    ts = np.linspace(0.0, duration, n)
+    uniq = sorted(set(offsets))
+    lo = np.array([ws.min[0] + r, ws.min[1] + r])
+    hi = np.array([ws.max[0] - r, ws.max[1] - r])
+    with np.errstate(all="ignore"):
+        for d in uniq:
+            what = "path" if d == (0.0, 0.0) else f"path + formation[{offsets.index(d)}]"
+            q = path + np.asarray(d)
+            if not np.isfinite(q).all():
+                errs.add("target", f"{what} leaves the range of finite numbers during the run")
+                continue
+            slack = np.minimum(q - lo, hi - q).min(axis=1)
+            t_bad = int(np.argmin(slack))
+            if slack[t_bad] <= 0:
+                errs.add(
+                    "target",
+                    f"{what} leaves the workspace shrunk by the radius (at t = {_fmt(ts[t_bad])} s it is at "
+                    f"[{_fmt(q[t_bad, 0])}, {_fmt(q[t_bad, 1])}])",
+                )
+            for k, o in enumerate(obs):
+                gap = np.hypot(q[:, 0] - o.center[0], q[:, 1] - o.center[1]) - o.radius
+                i = int(np.argmin(gap))
+                if gap[i] <= r:
+                    errs.add(
+                        "target",
+                        f"{what} comes within {_fmt(gap[i])} of obstacle {k} (at t = {_fmt(ts[i])} s); "
+                        f"a robot of radius {_fmt(r)} needs more than {_fmt(r)}",
+                    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Building
+
+
+def _build(d: Any, source: str) -> Scenario:
+    errs = _Errors(_label(source))
+    if not isinstance(d, dict):
+        errs.add("(top level)", f"expected a table, got {_kind(d)}")
+        errs.raise_if_any()
+    raw = _plain(d)
+    _check_keys(raw, TOP_KEYS, "", errs)
+
+    if "name" in raw:
+        name = raw["name"]
+        if not isinstance(name, str) or not _NAME_RE.match(name):
+            errs.add(
+                "name",
+                "must be 1-64 letters, digits, '-', '_' or '.', starting with a letter or digit "
+                f"(it names the Zenoh key space fincoop/<name>/...), got {_show(name)}",
+            )
+    else:
+        raw = {"name": _default_name(source), **raw}  # raw must rebuild the same scenario
+    name = raw["name"]
+    description = raw.get("description", "")
+    if not isinstance(description, str):
+        errs.add("description", f"expected a string, got {_kind(description)} {_show(description)}")
+    duration = _positive(raw["duration"], "duration", errs) if "duration" in raw else DEFAULT_DURATION
+    rate = _positive(raw["rate"], "rate", errs) if "rate" in raw else DEFAULT_RATE
+    ticks = None
+    if duration is not None and rate is not None:
+        prod = duration * rate
+        if not prod >= 0.5:
+            errs.add("duration", f"duration * rate = {_fmt(prod)} gives no clock tick")
+        elif not prod <= MAX_TICKS:
+            errs.add("duration", f"duration * rate = {_fmt(prod)} ticks, more than the limit {MAX_TICKS:.0e}")
+        else:
+            ticks = round(prod)
+
+    robots = _table(raw, "robots", errs, required=True)
+    radius = initial = graph = None
+    formation: tuple[Vec, ...] | None = None
+    if robots is not None:
+        _check_keys(robots, ROBOT_KEYS, "robots", errs)
+        if "radius" in robots:
+            radius = _positive(robots["radius"], "robots.radius", errs)
+        else:
+            errs.add("robots.radius", "missing (the robots' disk radius)")
+        if "initial" in robots:
+            initial = _pairs(robots["initial"], "robots.initial", errs, nonempty=True)
+        else:
+            errs.add("robots.initial", "missing (one [x, y] start per robot)")
+        n = None if initial is None else len(initial)
+        graph = _parse_graph(robots, n, errs)
+        if "formation" in robots:
+            formation = _pairs(robots["formation"], "robots.formation", errs, nonempty=False)
+            if formation is not None and n is not None and len(formation) != n:
+                errs.add(
+                    "robots.formation", f"has {len(formation)} offsets for {n} robots (need one per robot)"
+                )
+                formation = None
+            elif formation is not None and radius is not None:
+                _check_formation(radius, formation, errs)
+        elif n is not None:
+            formation = tuple((0.0, 0.0) for _ in range(n))
+
+    params = _parse_params(_table(raw, "algorithm", errs, required=False), robots, errs)
+    target = _parse_target(_table(raw, "target", errs, required=True), errs)
+    workspace = _parse_workspace(_table(raw, "workspace", errs, required=True), errs)
+    obstacles = _parse_obstacles(raw, errs)
+
+    if workspace is not None and obstacles is not None:
+        obs_ok = _check_obstacles(workspace, obstacles, errs)
+        if radius is not None and initial is not None:
+            _check_starts(radius, initial, workspace, obstacles, errs)
+        if (
+            obs_ok
+            and radius is not None
+            and target is not None
+            and formation is not None
+            and ticks is not None
+        ):
+            _check_target_path(target, duration, ticks, radius, formation, workspace, obstacles, errs)
+
+    errs.raise_if_any()
+    return Scenario(
+        name=name,
+        description=description,
+        duration=duration,
+        rate=rate,
+        radius=radius,
+        initial=initial,
+        graph=graph,
+        formation=formation,
+        params=params,
+        target=target,
+        workspace=workspace,
+        obstacles=obstacles,
+        source=source,
+        raw=raw,
+    )
+
+
+def from_dict(d: dict, source: str = "<dict>") -> Scenario:
+    """Validate a scenario given as the dict TOML would load (CONTRACT.md "Scenario file")."""
+    return _build(d, source)
+
+
+def _builtin_dir() -> Any:
+    return resources.files("fincoop_net").joinpath("scenarios")
+
+
+def builtin_names() -> list[str]:
+    """Names of the scenarios shipped in fincoop_net/scenarios/*.toml, sorted."""
+    return sorted(p.name[: -len(".toml")] for p in _builtin_dir().iterdir() if p.name.endswith(".toml"))
+
+
+def describe_builtins() -> list[tuple[str, str]]:
+    """(name, one-line description) of every built-in, each fully validated."""
+    out = []
+    for n in builtin_names():
+        lines = load(n).description.splitlines()
+        out.append((n, lines[0] if lines else ""))
+    return out
+
+
+def _parse_text(text: str, source: str) -> Scenario:
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        m = re.search(r"at line (\d+)", str(e))
+        where = f"line {m.group(1)}" if m else "(syntax)"
+        raise ScenarioError(f"{_label(source)}: {where}: invalid TOML: {e}") from None
+    return _build(d, source)
+
+
+def load(name_or_path: str | Path | None = None) -> Scenario:
+    """A built-in by name (``paper-ring5``, or ``builtin:paper-ring5``) or a ``.toml`` file path.
+
+    None means the default, ``paper-ring5``. A bare name that is a built-in wins over a file
+    of that name in the working directory; write ``./name`` to force the file.
+    """
+    if name_or_path is None:
+        name_or_path = DEFAULT_SCENARIO
+    if isinstance(name_or_path, str):
+        tag = name_or_path.removeprefix("builtin:")
+        if tag in builtin_names() and (name_or_path.startswith("builtin:") or "/" not in tag):
+            text = _builtin_dir().joinpath(f"{tag}.toml").read_text(encoding="utf-8")
+            return _parse_text(text, f"builtin:{tag}")
+        if name_or_path.startswith("builtin:"):
+            raise ScenarioError(
+                f"{name_or_path}: no such built-in scenario (built-ins: {', '.join(builtin_names())})"
+            )
+    path = Path(name_or_path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(
+            f"{path}: no such file, and not a built-in scenario (built-ins: {', '.join(builtin_names())})"
+        ) from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read: {e.strerror or e}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path.name}: byte {e.start}: not UTF-8 text (TOML files are UTF-8)") from None
+    return _parse_text(text, str(path))
+
+
+# ---------------------------------------------------------------------------------------------
+# Overrides (--robots, --duration)
+
+_MAX_CANDIDATES = 200_000
+
+
+def _digits(step: float) -> int:
+    """Decimals that keep placed coordinates readable yet exact to a millionth of ``step``."""
+    return 6 - math.floor(math.log10(step))
+
+
+def _place_extra(s: Scenario, k: int) -> list[Vec] | None:
+    """k more starts, deterministically: a grid of spacing 3r centred on the starts' centroid,
+    visited ring by ring outwards, keeping spots >= 3r from every robot, clearance >= r from
+    every obstacle and >= 2r inside the walls (margins so the new robots are not born boxed in).
+    """
+    r = s.radius
+    step = 3.0 * r
+    cx = sum(p[0] for p in s.initial) / s.n
+    cy = sum(p[1] for p in s.initial) / s.n
+    lo = (s.workspace.min[0] + 2 * r, s.workspace.min[1] + 2 * r)
+    hi = (s.workspace.max[0] - 2 * r, s.workspace.max[1] - 2 * r)
+    reach = max(abs(cx - s.workspace.min[0]), abs(cx - s.workspace.max[0]))
+    reach = max(reach, abs(cy - s.workspace.min[1]), abs(cy - s.workspace.max[1]))
+    max_layer = math.ceil(reach / step) + 1
+    nd = _digits(step)
+    placed = list(s.initial)
+    new: list[Vec] = []
+    tried = 0
+    for layer in range(max_layer + 1):
+        if layer == 0:
+            ring = [(0, 0)]
+        else:
+            ring = [(i, j) for i in range(-layer, layer + 1) for j in (-layer, layer)]
+            ring += [(i, j) for i in (-layer, layer) for j in range(-layer + 1, layer)]
+            ring.sort(key=lambda ij: (ij[0] ** 2 + ij[1] ** 2, ij[1], ij[0]))
+        for i, j in ring:
+            tried += 1
+            if tried > _MAX_CANDIDATES:
+                return None
+            p = (round(cx + i * step, nd), round(cy + j * step, nd))
+            if not (lo[0] < p[0] < hi[0] and lo[1] < p[1] < hi[1]):
+                continue
+            if any(math.dist(p, o.center) - o.radius - r < r for o in s.obstacles):
+                continue
+            if any(math.dist(p, q) < 0.999 * step for q in placed):  # 0.999: grid neighbours pass
+                continue
+            placed.append(p)
+            new.append(p)
+            if len(new) == k:
+                return new
+    return None
+
+
+def _extend_formation(s: Scenario, k: int) -> list[Vec]:
+    """k more offsets evenly on a circle around the centre, outside the existing ones by 3r
+    and with neighbouring new spots >= 3r apart, so the formation stays collision-free."""
+    r = s.radius
+    big = max((math.hypot(*d) for d in s.formation), default=0.0)
+    rad = big + 3.0 * r
+    if k >= 2:
+        rad = max(rad, 3.0 * r / (2.0 * math.sin(math.pi / k)))
+    nd = _digits(3.0 * r)
+    ang = [2 * math.pi * j / k for j in range(k)]
+    return [(round(rad * math.cos(a), nd), round(rad * math.sin(a), nd)) for a in ang]
+
+
+def with_overrides(s: Scenario, *, robots: int | None = None, duration: float | None = None) -> Scenario:
+    """The scenario with N robots and/or another duration, re-validated; ``raw`` shows the change.
+
+    Fewer robots keep the first N starts, offsets and the edges among them. More robots get
+    starts from ``_place_extra`` and offsets from ``_extend_formation``; an explicit edge
+    list grows as a chain (new robot i links to i - 1) so the graph stays connected.
+    """
+    label = _label(s.source)
+    if robots is None and duration is None:
+        return s
+    raw = _plain(s.raw)
+    notes = []
+    if duration is not None:
+        if isinstance(duration, bool) or not isinstance(duration, int | float):
+            raise ScenarioError(f"{label}: --duration: expected a number of seconds, got {_show(duration)}")
+        raw["duration"] = float(duration)
+        notes.append(f"--duration {duration}")
+    if robots is not None:
+        if isinstance(robots, bool) or not isinstance(robots, int) or robots < 1:
+            raise ScenarioError(f"{label}: --robots: expected an integer >= 1, got {_show(robots)}")
+        notes.append(f"--robots {robots}")
+        rob = raw["robots"]
+        n0 = s.n
+        if robots < n0:
+            rob["initial"] = rob["initial"][:robots]
+            if "formation" in rob:
+                rob["formation"] = rob["formation"][:robots]
+            if "edges" in rob:
+                rob["edges"] = [e for e in rob["edges"] if e[0] < robots and e[1] < robots]
+        elif robots > n0:
+            extra = _place_extra(s, robots - n0)
+            if extra is None:
+                raise ScenarioError(
+                    f"{label}: --robots: no collision-free room for {robots - n0} more robot(s) of radius "
+                    f"{_fmt(s.radius)} in the workspace"
+                )
+            rob["initial"] = list(rob["initial"]) + [list(p) for p in extra]
+            if "formation" in rob:
+                rob["formation"] = list(rob["formation"]) + [
+                    list(d) for d in _extend_formation(s, robots - n0)
+                ]
+            if "edges" in rob:
+                rob["edges"] = list(rob["edges"]) + [[i - 1, i] for i in range(n0, robots)]
+    try:
+        return _build(raw, s.source)
+    except ScenarioError as e:
+        raise ScenarioError(
+            [*e.errors, f"{label}: overrides: the problems above appear after {', '.join(notes)}"]
+        ) from None

@@ -1,0 +1,155 @@
+"""The whole swarm in one process, deterministically: the loop anyone can read.
+
+    swarm = Swarm(load("paper-ring5"))
+    for _ in range(swarm.scenario.ticks):
+        swarm.step()
+
+``simulate(scn)`` runs it to the end and returns arrays; ``summarize`` turns recorded
+arrays (from here or from the monitor of a distributed run) into CONTRACT.md's summary.
+Robots step synchronously from the same snapshot of states of tick k, exactly what each
+robot process does in lockstep mode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from fincoop_net.core import metrics
+from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
+from fincoop_net.core.geometry import World
+
+
+@dataclass
+class SimResult:
+    times: np.ndarray  # (K+1,) t_k
+    positions: np.ndarray  # (K+1, N, 2) x_i(t_k)
+    velocities: np.ndarray  # (K+1, N, 2) velocity applied from t_k to t_{k+1} (last row 0)
+    targets: np.ndarray  # (K+1, 2) U(t_k)
+    target_vel: np.ndarray  # (K+1, 2) U'(t_k)
+    tracking_error: np.ndarray  # (K+1,)
+    consensus_error: np.ndarray  # (K+1,)
+
+
+class Swarm:
+    """N agents and a clock in one loop. ``step()`` advances every robot by one tick."""
+
+    def __init__(self, scn) -> None:
+        self.scenario = scn
+        self.agents = [Agent.from_scenario(scn, i) for i in range(scn.n)]
+        self.k = 0
+
+    def states(self) -> dict[int, Neighbour]:
+        t = self.k / self.scenario.rate
+        return {a.id: Neighbour(a.id, self.k, t, (float(a.z[0]), float(a.z[1]))) for a in self.agents}
+
+    def step(self) -> Tick:
+        tick = tick_of(self.scenario, self.k)
+        snapshot = self.states()  # every robot sees the states of tick k, none of k+1
+        for a in self.agents:
+            a.act(tick, snapshot)
+        self.k += 1
+        return tick
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.array([a.x for a in self.agents])
+
+
+def simulate(scn, on_tick: Callable[[int, Tick, np.ndarray, np.ndarray], None] | None = None) -> SimResult:
+    """Run ``scn.ticks`` ticks. ``on_tick(k, tick_k, positions_k, velocities_k)`` is called
+    for every recorded tick (k = 0..K; velocities are those applied from t_k)."""
+    swarm = Swarm(scn)
+    K, N = scn.ticks, scn.n
+    pos = np.zeros((K + 1, N, 2))
+    vel = np.zeros((K + 1, N, 2))
+    tgt = np.zeros((K + 1, 2))
+    tgv = np.zeros((K + 1, 2))
+    pos[0] = swarm.positions
+    for k in range(K):
+        tick = swarm.step()
+        vel[k] = [a.v for a in swarm.agents]
+        pos[k + 1] = swarm.positions
+        tgt[k], tgv[k] = tick.U, tick.dU
+        if on_tick:
+            on_tick(k, tick, pos[k], vel[k])
+    last = tick_of(scn, K)
+    tgt[K], tgv[K] = last.U, last.dU
+    if on_tick:
+        on_tick(K, last, pos[K], vel[K])
+    offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
+    times = np.arange(K + 1) / scn.rate
+    return SimResult(
+        times,
+        pos,
+        vel,
+        tgt,
+        tgv,
+        metrics.tracking_error(pos, offsets, tgt),
+        metrics.consensus_error(pos, offsets),
+    )
+
+
+def initial_gradient_sum(scn) -> np.ndarray:
+    """sum_i grad L_i at t = 0: the Lyapunov function's argument in Theorem 1."""
+    from fincoop_net.core.barrier import barrier_c
+    from fincoop_net.core.geometry import halfplanes
+
+    world = World.from_scenario(scn)
+    U, _ = scn.target.at(0.0)
+    c, _ = barrier_c(0.0, scn.params)
+    total = np.zeros(2)
+    for x0, d in zip(scn.initial, scn.formation, strict=True):
+        p = np.array(x0, dtype=float)
+        A, b = halfplanes(p, world)
+        s = b - A @ p
+        total += 2 * scn.params.q * (p - np.array(d) - np.array(U)) + (A / s[:, None]).sum(axis=0) / c
+    return total
+
+
+def summarize(scn, times: np.ndarray, positions: np.ndarray, targets: np.ndarray, mode: str) -> dict:
+    """CONTRACT.md summary keys common to every mode, from recorded arrays."""
+    N = positions.shape[1]
+    offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
+    e_t = metrics.tracking_error(positions, offsets, targets)
+    e_c = metrics.consensus_error(positions, offsets)
+    world = World.from_scenario(scn)
+    if world.m:
+        clear = metrics.clearances(positions, world.obs_c, world.obs_r, scn.radius)
+    else:
+        # No obstacles: the workspace walls are the only thing to hit (docs/model.md).
+        clear = (world.wall_h[None, None, :] - positions @ world.wall_n.T).min(axis=2)
+    sep = metrics.separation(positions, scn.radius)
+    i0 = metrics.settling_index(e_t, e_c)
+    after_t = e_t[i0:] if i0 is not None else None
+    after_c = e_c[i0:] if i0 is not None else None
+    return {
+        "scenario": scn.name,
+        "mode": mode,
+        "robots": int(N),
+        "duration_s": float(times[-1] - times[0]) if len(times) else 0.0,
+        "ticks": int(len(times) - 1),
+        "settling_time_s": float(times[i0]) if i0 is not None else None,
+        "lemma2_bound_s": metrics.lemma2_bound(initial_gradient_sum(scn), scn.params.xi2, scn.params.kappa),
+        "tracking_error": {
+            "final": float(e_t[-1]),
+            "max_after_settling": float(after_t.max()) if after_t is not None else None,
+            "rms_after_settling": float(np.sqrt(np.mean(after_t**2))) if after_t is not None else None,
+        },
+        "consensus_error": {
+            "final": float(e_c[-1]),
+            "max_after_settling": float(after_c.max()) if after_c is not None else None,
+        },
+        "min_clearance": float(clear.min()),
+        # One robot has no pair: report the workspace diagonal, a distance nothing can exceed.
+        "min_separation": float(sep.min()) if N > 1 else _diagonal(scn),
+        "collisions": int((clear < 0).sum()),
+        "final_positions": positions[-1].tolist(),
+    }
+
+
+def _diagonal(scn) -> float:
+    (x0, y0), (x1, y1) = scn.workspace.min, scn.workspace.max
+    return float(np.hypot(x1 - x0, y1 - y0))
