@@ -1,9 +1,9 @@
 """Run directories: where every run (simulated or distributed) leaves its results.
 
-    logs/<scenario>-<UTC timestamp>/
-        summary.json   CONTRACT.md keys
-        run.fclog      the crash-safe run log (docs/runlog.md)
-        *.png          figures drawn from the log (fincoop_net.replay)
+logs/<scenario>-<UTC timestamp>/
+    summary.json   CONTRACT.md keys
+    run.fclog      the crash-safe run log (docs/runlog.md)
+    *.png          figures drawn from the log (fincoop_net.replay)
 """
 
 from __future__ import annotations
@@ -120,8 +120,14 @@ def summary_table(summary: dict[str, Any]):
         ("ticks", str(summary.get("ticks"))),
         ("settling time", num(summary.get("settling_time_s"), "{:.2f} s")),
         ("Lemma 2 bound", num(summary.get("lemma2_bound_s"), "{:.2f} s")),
-        ("tracking error final / max after settling", f"{num(te.get('final'))} / {num(te.get('max_after_settling'))}"),
-        ("consensus error final / max after settling", f"{num(ce.get('final'))} / {num(ce.get('max_after_settling'))}"),
+        (
+            "tracking error final / max after settling",
+            f"{num(te.get('final'))} / {num(te.get('max_after_settling'))}",
+        ),
+        (
+            "consensus error final / max after settling",
+            f"{num(ce.get('final'))} / {num(ce.get('max_after_settling'))}",
+        ),
         ("min clearance (robot-obstacle)", num(summary.get("min_clearance"), "{:.4f}")),
         ("min separation (robot-robot)", num(summary.get("min_separation"), "{:.4f}")),
         ("collisions", str(summary.get("collisions"))),
@@ -132,7 +138,12 @@ def summary_table(summary: dict[str, Any]):
         rows.append(("missed ticks", str(summary.get("missed_ticks"))))
     if "messages" in summary:
         m = summary["messages"]
-        rows.append(("messages published / received / rejected", f"{m.get('published')} / {m.get('received')} / {m.get('rejected')}"))
+        rows.append(
+            (
+                "messages published / received / rejected",
+                f"{m.get('published')} / {m.get('received')} / {m.get('rejected')}",
+            )
+        )
     for r in rows:
         table.add_row(*r)
     return table

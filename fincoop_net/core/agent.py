@@ -98,7 +98,9 @@ class Agent:
 
     @classmethod
     def from_scenario(cls, scn, i: int) -> Agent:
-        return cls(i, scn.initial[i], scn.formation[i], scn.graph[i], scn.params, World.from_scenario(scn), scn.rate)
+        return cls(
+            i, scn.initial[i], scn.formation[i], scn.graph[i], scn.params, World.from_scenario(scn), scn.rate
+        )
 
     @property
     def x(self) -> np.ndarray:

@@ -41,8 +41,12 @@ class World:
         """Plain-float copies for the per-tick step: obstacles (ox, oy, rho^2), walls (nx, ny, h)."""
         cached = self.__dict__.get("_rows")
         if cached is None:
-            obs = tuple((float(c[0]), float(c[1]), float(r) ** 2) for c, r in zip(self.obs_c, self.obs_r, strict=True))
-            walls = tuple((float(n[0]), float(n[1]), float(h)) for n, h in zip(self.wall_n, self.wall_h, strict=True))
+            obs = tuple(
+                (float(c[0]), float(c[1]), float(r) ** 2) for c, r in zip(self.obs_c, self.obs_r, strict=True)
+            )
+            walls = tuple(
+                (float(n[0]), float(n[1]), float(h)) for n, h in zip(self.wall_n, self.wall_h, strict=True)
+            )
             cached = (obs, walls)
             object.__setattr__(self, "_rows", cached)
         return cached

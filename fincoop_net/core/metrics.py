@@ -43,7 +43,9 @@ def separation(positions: np.ndarray, radius: float) -> np.ndarray:
     return d.min(axis=1) - 2 * radius
 
 
-def settling_index(e_track: np.ndarray, e_cons: np.ndarray, eps_t=SETTLE_TRACK, eps_c=SETTLE_CONS) -> int | None:
+def settling_index(
+    e_track: np.ndarray, e_cons: np.ndarray, eps_t=SETTLE_TRACK, eps_c=SETTLE_CONS
+) -> int | None:
     """First index after which both errors stay below their thresholds to the end; None if never."""
     ok = (e_track < eps_t) & (e_cons < eps_c)
     if len(ok) == 0 or not ok[-1]:

@@ -23,7 +23,10 @@ class LawParams:
     c_growth: float = 1.0  # gamma in c(t) = c0 exp(gamma t), 1/s
     c_max: float = 1.0e4  # cap of c(t): sets the steady barrier bias
     tau: float = 0.95  # fraction-to-boundary factor, in [0.9, 0.995]
-    consensus: str = "sign"  # "sign" (paper) or "sat" (boundary layer of width phi)
+    # "sat": boundary layer sat(e / phi); with phi = 0 its width is the implicit (backward
+    # Euler) discretisation of the sign term, which does not chatter (docs/model.md).
+    # "sign": the paper's term taken literally by explicit Euler; chatters ~ xi1 deg dt.
+    consensus: str = "sat"
     phi: float = 0.0  # boundary-layer width for "sat"; 0 means "follow the measured delay"
     law: str = "robust"  # "paper": sign(z_i(t) - z_j(t - delay)); "robust": time-aligned
     max_speed: float | None = None  # saturates ||x_dot||; None: no limit

@@ -1,0 +1,179 @@
+"""The in-process swarm: safety on random worlds, the paper's scenario, determinism."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fincoop_net.core import metrics
+from fincoop_net.core.geometry import World
+from fincoop_net.rundir import simulate_to_dir
+from fincoop_net.runlog import read_log
+from fincoop_net.scenario import ScenarioError, from_dict, load, with_overrides
+from fincoop_net.sim import simulate, summarize
+
+
+def random_scenario(seed: int, dt_rate: float, n: int, m: int, kind: str) -> dict | None:
+    """A random valid-looking scenario dict; None when rejection sampling gives up."""
+    rng = np.random.default_rng(seed)
+    r = 0.1
+    obstacles: list[tuple[np.ndarray, float]] = []
+    for _ in range(200):
+        if len(obstacles) == m:
+            break
+        c, rho = rng.uniform(-2.3, 2.3, 2), float(rng.uniform(0.1, 0.45))
+        if all(np.linalg.norm(c - o) > rho + ro + 4 * r for o, ro in obstacles):
+            obstacles.append((c, rho))
+    starts: list[np.ndarray] = []
+    for _ in range(2000):
+        if len(starts) == n:
+            break
+        x = rng.uniform(-2.8, 2.8, 2)
+        if all(np.linalg.norm(x - o) > ro + 2 * r for o, ro in obstacles) and all(
+            np.linalg.norm(x - y) > 3 * r for y in starts
+        ):
+            starts.append(x)
+    if len(starts) < n:
+        return None
+    target = {
+        "static": {"kind": "static", "point": rng.uniform(-2.5, 2.5, 2).tolist()},
+        "line": {
+            "kind": "line",
+            "start": rng.uniform(-1, 1, 2).tolist(),
+            "velocity": rng.uniform(-0.1, 0.1, 2).tolist(),
+        },
+        "circle": {"kind": "circle", "center": [0.0, 0.0], "radius": 1.5, "omega": 0.3},
+    }[kind]
+    return {
+        "name": f"random-{seed}",
+        "duration": 3.0,
+        "rate": dt_rate,
+        "robots": {"radius": r, "initial": [s.tolist() for s in starts], "graph": "ring"},
+        "target": target,
+        "workspace": {"min": [-3.0, -3.0], "max": [3.0, 3.0]},
+        "obstacles": [{"center": c.tolist(), "radius": rho} for c, rho in obstacles],
+    }
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.integers(0, 2**31),
+    st.sampled_from([10.0, 20.0, 100.0]),
+    st.integers(2, 6),
+    st.integers(0, 8),
+    st.sampled_from(["static", "line", "circle"]),
+    st.sampled_from(["sat", "sign"]),
+)
+def test_no_step_ever_ends_in_collision(seed, rate, n, m, kind, consensus):
+    raw = random_scenario(seed, rate, n, m, kind)
+    if raw is None:
+        return
+    raw["algorithm"] = {"consensus": consensus}
+    try:
+        scn = from_dict(raw, "random")
+    except ScenarioError:
+        return  # e.g. the random target path grazes an obstacle: not a scenario to run
+    res = simulate(scn)
+    world = World.from_scenario(scn)
+    clear = metrics.clearances(res.positions, world.obs_c, world.obs_r, scn.radius)
+    assert clear.min() > 0, "a robot touched an obstacle"
+    lo, hi = np.array(scn.workspace.min) + scn.radius, np.array(scn.workspace.max) - scn.radius
+    assert np.all(res.positions >= lo) and np.all(res.positions <= hi), "a robot left the workspace"
+    assert np.all(np.isfinite(res.positions))
+
+
+def _with_algorithm(name: str, **alg) -> object:
+    raw = json.loads(json.dumps(load(name).raw))
+    raw.setdefault("algorithm", {}).update(alg)
+    return from_dict(raw, name)
+
+
+@pytest.mark.parametrize("consensus", ["sign", "sat"])
+def test_paper_ring5_settles_safely(consensus):
+    scn = _with_algorithm("paper-ring5", consensus=consensus)
+    res = simulate(scn)
+    s = summarize(scn, res.times, res.positions, res.targets, "simulate")
+    print(
+        f"\n{consensus}: settling {s['settling_time_s']} s (Lemma 2 bound {s['lemma2_bound_s']:.2f} s),"
+        f" tracking final {s['tracking_error']['final']:.2e}, consensus final {s['consensus_error']['final']:.2e}"
+    )
+    assert s["collisions"] == 0 and s["min_clearance"] > 0
+    assert s["settling_time_s"] is not None and s["settling_time_s"] < 15.0
+    steady = slice(int(30 * scn.rate), None)  # the last 10 s
+    assert res.tracking_error[steady].max() <= 5e-3
+    if consensus == "sign":
+        assert res.consensus_error[steady].max() <= 2e-2
+    else:
+        assert res.consensus_error[steady].max() <= 1e-3
+
+
+def test_settling_is_not_faster_than_the_robots_can_move():
+    """Sanity on the bound: the reported settling time is real time on the tick grid."""
+    scn = load("paper-ring5")
+    res = simulate(scn)
+    s = summarize(scn, res.times, res.positions, res.targets, "simulate")
+    k = round(s["settling_time_s"] * scn.rate)
+    assert np.all(res.tracking_error[k:] < metrics.SETTLE_TRACK)
+    assert (
+        res.tracking_error[k - 1] >= metrics.SETTLE_TRACK or res.consensus_error[k - 1] >= metrics.SETTLE_CONS
+    )
+
+
+def test_simulate_is_deterministic(tmp_path):
+    scn = with_overrides(load("lemniscate-ring8"), duration=3.0)
+    a, b = simulate(scn), simulate(scn)
+    assert np.array_equal(a.positions, b.positions)
+    s1 = simulate_to_dir(scn, tmp_path / "a")
+    s2 = simulate_to_dir(scn, tmp_path / "b")
+    for s in (s1, s2):
+        s.pop("wall_time_s")
+    assert s1 == s2
+    ra, rb = read_log(tmp_path / "a" / "run.fclog"), read_log(tmp_path / "b" / "run.fclog")
+    assert ra.records == rb.records and len(ra.records) == scn.ticks + 2  # ticks 0..K and the end record
+
+
+def test_run_dir_has_the_contract_keys(tmp_path):
+    scn = with_overrides(load(), duration=1.0)
+    summary = simulate_to_dir(scn, tmp_path)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    for key in (
+        "scenario",
+        "mode",
+        "robots",
+        "duration_s",
+        "ticks",
+        "settling_time_s",
+        "tracking_error",
+        "consensus_error",
+        "min_clearance",
+        "min_separation",
+        "collisions",
+        "final_positions",
+        "log",
+    ):
+        assert key in on_disk
+    assert on_disk["mode"] == "simulate" and on_disk["ticks"] == 100
+    assert on_disk["final_positions"] == summary["final_positions"]
+    log = read_log(tmp_path / on_disk["log"])
+    ticks = [r for r in log.records if r["kind"] == "tick"]
+    assert np.allclose(ticks[-1]["pos"], on_disk["final_positions"])
+    assert log.header["scenario"]["name"] == "paper-ring5"
+    assert from_dict(log.header["scenario"], "log") == scn
+
+
+def test_formation_offsets_are_held():
+    scn = load("formation-square4")
+    res = simulate(scn)
+    d = np.array(scn.formation)
+    final = res.positions[-1]
+    z = final - d
+    assert np.linalg.norm(z - z.mean(axis=0), axis=1).max() < 0.05
+    # the robots hold the square: pairwise distances equal the offsets'
+    for i in range(scn.n):
+        for j in range(i + 1, scn.n):
+            assert math.dist(final[i], final[j]) == pytest.approx(math.dist(d[i], d[j]), abs=0.05)
