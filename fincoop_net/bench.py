@@ -52,7 +52,8 @@ def bench_step(
 
 
 def machine() -> str:
-    return f"{platform.processor() or platform.machine()}, Python {sys.version.split()[0]}, numpy {np.__version__}"
+    cpu = platform.processor() or platform.machine()
+    return f"{cpu}, Python {sys.version.split()[0]}, numpy {np.__version__}"
 
 
 def main(argv: list[str]) -> int:

@@ -21,16 +21,27 @@ def fail(message: str, code: int = 2) -> None:
 # monitor, replay, export, bench). Keep each block thin: parse, call, print.
 
 
-def _load_scenario(scenario: str | None, robots: int | None = None, duration: float | None = None):
-    from fincoop_net.scenario import ScenarioError, load, with_overrides
+def _load_scenario(
+    scenario: str | None,
+    robots: int | None = None,
+    duration: float | None = None,
+    settings: list[str] | None = None,
+):
+    """Load, override, validate; a bad scenario is one error line (the first problems)."""
+    from fincoop_net.scenario import ScenarioError, load, with_overrides, with_settings
 
     try:
-        scn = load(scenario)
+        scn = with_settings(load(scenario), settings or [])
         if robots is not None or duration is not None:
             scn = with_overrides(scn, robots=robots, duration=duration)
     except ScenarioError as e:
-        fail(str(e))
+        shown = "; ".join(e.errors[:3])
+        more = f" (+{len(e.errors) - 3} more)" if len(e.errors) > 3 else ""
+        fail(shown + more)
     return scn
+
+
+SET_HELP = "Set a scenario key, e.g. --set algorithm.consensus=sign (repeatable)."
 
 
 @app.command()
@@ -40,6 +51,7 @@ def simulate(
     duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
     robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
     plot: bool = typer.Option(True, "--plot/--no-plot", help="Draw the replay figures into the run dir."),
+    settings: list[str] = typer.Option(None, "--set", help=SET_HELP),
 ) -> None:
     """Run the whole swarm in one process, deterministically, and write a run directory."""
     from pathlib import Path
@@ -48,7 +60,7 @@ def simulate(
 
     from fincoop_net.rundir import default_out_dir, simulate_to_dir, summary_table
 
-    scn = _load_scenario(scenario, robots, duration)
+    scn = _load_scenario(scenario, robots, duration, settings)
     out_dir = Path(out) if out else default_out_dir(scn.name)
     summary = simulate_to_dir(scn, out_dir)
     console = Console()
@@ -80,3 +92,172 @@ def scenarios() -> None:
     width = max(len(n) for n, _ in rows)
     for name, desc in rows:
         typer.echo(f"{name:<{width}}  {desc}")
+
+
+# --- distributed runtime: run, robot, clock, monitor (fincoop_net/net, docs/runtime.md) ---
+
+_MODE_HELP = "lockstep (deterministic, equals simulate) or realtime (clock at the scenario rate)."
+_CONNECT = typer.Option([], "--connect", "-e", help="Zenoh endpoint to connect to (repeatable).")
+_LISTEN = typer.Option([], "--listen", "-l", help="Zenoh endpoint to listen on (repeatable): be a router.")
+_CONFIG = typer.Option(None, "--config", "-c", help="Zenoh JSON5 config file (-e/-l still apply).")
+_RUN_LISTEN = typer.Option([], "--listen", "-l", help="Extra Zenoh endpoint where outside sessions join.")
+_FAULT = typer.Option([], "--fault", help="Fault to inject (not supported yet).")
+_PROCESS = typer.Option([], "--process", hidden=True, help="ROLE=PID for summary.json.")
+_PROGRESS = typer.Option(None, "--progress/--no-progress", help="Live display (default: if a terminal).")
+_SCENARIO = typer.Option(None, "--scenario", "-s", help="Built-in name or .toml path (default paper-ring5).")
+
+
+def _role_exit(result) -> None:
+    if result.code:
+        fail(result.reason, result.code)
+
+
+@app.command()
+def run(
+    scenario: str = typer.Argument(None, help="Built-in name or path to a .toml (default paper-ring5)."),
+    robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
+    mode: str = typer.Option("realtime", "--mode", "-m", help=_MODE_HELP),
+    out: str = typer.Option(None, "--out", "-o", help="Run directory (default logs/<scenario>-<UTC time>/)."),
+    duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
+    listen: list[str] = _RUN_LISTEN,
+    fault: list[str] = _FAULT,
+    swarm: str = typer.Option(None, "--swarm", help="Swarm name in the keys (default: scenario name)."),
+    progress: bool = _PROGRESS,
+    plot: bool = typer.Option(True, "--plot/--no-plot", help="Draw the replay figures into the run dir."),
+) -> None:
+    """Spawn the clock, the monitor and N robot processes on this machine over Zenoh, supervise them."""
+    import json
+
+    from rich.console import Console
+
+    from fincoop_net.net.launcher import plan_run, run_swarm
+    from fincoop_net.rundir import SUMMARY_NAME, summary_table
+
+    if fault:
+        fail(f"--fault {fault[0]!r}: fault injection is not supported yet")
+    try:
+        plan = plan_run(
+            scenario,
+            robots=robots,
+            duration=duration,
+            mode=mode,
+            out=out,
+            listen=listen,
+            swarm=swarm,
+            progress=progress,
+        )
+    except ValueError as e:
+        fail(str(e))
+    result = run_swarm(plan)
+    _role_exit(result)
+    console = Console()
+    console.print(summary_table(json.loads((plan.out_dir / SUMMARY_NAME).read_text())))
+    if plot:
+        _draw(plan.out_dir, console)
+    console.print(f"run directory: {plan.out_dir}")
+
+
+@app.command()
+def robot(
+    robot_id: int = typer.Option(..., "--id", "-i", help="Robot number, 0..N-1."),
+    scenario: str = _SCENARIO,
+    mode: str = typer.Option("lockstep", "--mode", "-m", help=_MODE_HELP),
+    swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
+    robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
+    duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
+    connect: list[str] = _CONNECT,
+    listen: list[str] = _LISTEN,
+    config: str = _CONFIG,
+    start_timeout: float = typer.Option(
+        None, "--start-timeout", help="Give up if no tick in S s (default: wait)."
+    ),
+) -> None:
+    """Run one robot process (for a LAN: one per machine)."""
+    from fincoop_net.net.robot import main
+
+    _role_exit(
+        main(
+            scenario,
+            robot_id,
+            mode=mode,
+            swarm=swarm,
+            robots=robots,
+            duration=duration,
+            connect=tuple(connect),
+            listen=tuple(listen),
+            config=config,
+            start_timeout_s=start_timeout,
+        )
+    )
+
+
+@app.command()
+def clock(
+    scenario: str = _SCENARIO,
+    mode: str = typer.Option("lockstep", "--mode", "-m", help=_MODE_HELP),
+    swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
+    robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
+    duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
+    connect: list[str] = _CONNECT,
+    listen: list[str] = _LISTEN,
+    config: str = _CONFIG,
+    wait_monitor: bool = typer.Option(
+        True, "--wait-monitor/--no-monitor", help="Start once a monitor is up."
+    ),
+    start_timeout: float = typer.Option(None, "--start-timeout", help="Give up if not ready in S s."),
+) -> None:
+    """Run the clock process: owns the target, paces the ticks."""
+    from fincoop_net.net.clock import main
+
+    _role_exit(
+        main(
+            scenario,
+            mode=mode,
+            swarm=swarm,
+            robots=robots,
+            duration=duration,
+            connect=tuple(connect),
+            listen=tuple(listen),
+            config=config,
+            wait_monitor=wait_monitor,
+            start_timeout_s=start_timeout,
+        )
+    )
+
+
+@app.command()
+def monitor(
+    scenario: str = _SCENARIO,
+    out: str = typer.Option(None, "--out", "-o", help="Run directory (default logs/<scenario>-<UTC time>/)."),
+    mode: str = typer.Option("lockstep", "--mode", "-m", help=_MODE_HELP),
+    swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
+    robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
+    duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
+    connect: list[str] = _CONNECT,
+    listen: list[str] = _LISTEN,
+    config: str = _CONFIG,
+    progress: bool = _PROGRESS,
+    table: bool = typer.Option(True, "--table/--no-table", help="Print the summary table at the end."),
+    process: list[str] = _PROCESS,
+    launched_at: float = typer.Option(None, "--launched-at", hidden=True, help="Wall time of the launch."),
+) -> None:
+    """Run the monitor process: records the swarm into a run directory (log + summary.json)."""
+    from fincoop_net.net.monitor import main
+
+    _role_exit(
+        main(
+            scenario,
+            out=out,
+            mode=mode,
+            swarm=swarm,
+            robots=robots,
+            duration=duration,
+            connect=tuple(connect),
+            listen=tuple(listen),
+            config=config,
+            progress=progress,
+            print_summary=table,
+            processes=tuple(process),
+            launched_at=launched_at,
+        )
+    )

@@ -745,22 +745,14 @@ def _digits(step: float) -> int:
     return 6 - math.floor(math.log10(step))
 
 
-def _place_extra(s: Scenario, k: int) -> list[Vec] | None:
-    """k more starts, deterministically: a grid of spacing 3r centred on the starts' centroid,
-    visited ring by ring outwards, keeping spots >= 3r from every robot, clearance >= r from
-    every obstacle and >= 2r inside the walls (margins so the new robots are not born boxed in).
-    """
-    r = s.radius
-    step = 3.0 * r
-    cx = sum(p[0] for p in s.initial) / s.n
-    cy = sum(p[1] for p in s.initial) / s.n
-    lo = (s.workspace.min[0] + 2 * r, s.workspace.min[1] + 2 * r)
-    hi = (s.workspace.max[0] - 2 * r, s.workspace.max[1] - 2 * r)
-    reach = max(abs(cx - s.workspace.min[0]), abs(cx - s.workspace.max[0]))
-    reach = max(reach, abs(cy - s.workspace.min[1]), abs(cy - s.workspace.max[1]))
-    max_layer = math.ceil(reach / step) + 1
+def _grid_fill(
+    centre: Vec, step: float, taken: list[Vec], k: int, fits: Any, max_layer: int
+) -> list[Vec] | None:
+    """k points of the grid centre + step * (i, j), visited ring by ring outwards (nearest
+    first, ties by j then i), each >= step from ``taken`` and from each other and passing
+    ``fits``; None when the grid runs out. Deterministic: same inputs, same points."""
     nd = _digits(step)
-    placed = list(s.initial)
+    placed = list(taken)
     new: list[Vec] = []
     tried = 0
     for layer in range(max_layer + 1):
@@ -774,12 +766,10 @@ def _place_extra(s: Scenario, k: int) -> list[Vec] | None:
             tried += 1
             if tried > _MAX_CANDIDATES:
                 return None
-            p = (round(cx + i * step, nd), round(cy + j * step, nd))
-            if not (lo[0] < p[0] < hi[0] and lo[1] < p[1] < hi[1]):
-                continue
-            if any(math.dist(p, o.center) - o.radius - r < r for o in s.obstacles):
-                continue
+            p = (round(centre[0] + i * step, nd), round(centre[1] + j * step, nd))
             if any(math.dist(p, q) < 0.999 * step for q in placed):  # 0.999: grid neighbours pass
+                continue
+            if not fits(p):
                 continue
             placed.append(p)
             new.append(p)
@@ -788,24 +778,59 @@ def _place_extra(s: Scenario, k: int) -> list[Vec] | None:
     return None
 
 
-def _extend_formation(s: Scenario, k: int) -> list[Vec]:
-    """k more offsets evenly on a circle around the centre, outside the existing ones by 3r
-    and with neighbouring new spots >= 3r apart, so the formation stays collision-free."""
+def _layers(s: Scenario, centre: Vec, step: float) -> int:
+    ws = s.workspace
+    reach = max(abs(centre[0] - ws.min[0]), abs(centre[0] - ws.max[0]))
+    reach = max(reach, abs(centre[1] - ws.min[1]), abs(centre[1] - ws.max[1]))
+    return min(math.ceil(reach / step) + 1, 10**6)
+
+
+def _place_extra(s: Scenario, k: int) -> list[Vec] | None:
+    """k more starts: a grid of spacing 3r centred on the starts' centroid, keeping spots
+    >= 3r from every robot, clearance >= r from every obstacle and >= 2r inside the walls
+    (margins so the new robots are not born boxed in)."""
     r = s.radius
-    big = max((math.hypot(*d) for d in s.formation), default=0.0)
-    rad = big + 3.0 * r
-    if k >= 2:
-        rad = max(rad, 3.0 * r / (2.0 * math.sin(math.pi / k)))
-    nd = _digits(3.0 * r)
-    ang = [2 * math.pi * j / k for j in range(k)]
-    return [(round(rad * math.cos(a), nd), round(rad * math.sin(a), nd)) for a in ang]
+    lo = (s.workspace.min[0] + 2 * r, s.workspace.min[1] + 2 * r)
+    hi = (s.workspace.max[0] - 2 * r, s.workspace.max[1] - 2 * r)
+
+    def fits(p: Vec) -> bool:
+        if not (lo[0] < p[0] < hi[0] and lo[1] < p[1] < hi[1]):
+            return False
+        return all(math.dist(p, o.center) - o.radius - r >= r for o in s.obstacles)
+
+    centre = (sum(p[0] for p in s.initial) / s.n, sum(p[1] for p in s.initial) / s.n)
+    return _grid_fill(centre, 3.0 * r, list(s.initial), k, fits, _layers(s, centre, 3.0 * r))
+
+
+def _extend_formation(s: Scenario, k: int) -> list[Vec] | None:
+    """k more offsets d: a grid of spacing 3r around the formation centre (0, 0), >= 3r from
+    the other offsets, and only where the spot U(t) + d stays >= 2r inside the walls and
+    more than 2r from every obstacle over the whole run (a margin r over what validation
+    demands). None when no such offsets exist."""
+    r = s.radius
+    n = max(2, min(s.ticks + 1, MAX_PATH_SAMPLES))
+    path = np.asarray(sample_path(s.target, s.duration, n), dtype=float)
+    lo = np.array([s.workspace.min[0] + 2 * r, s.workspace.min[1] + 2 * r])
+    hi = np.array([s.workspace.max[0] - 2 * r, s.workspace.max[1] - 2 * r])
+    oc = np.array([o.center for o in s.obstacles], dtype=float).reshape(-1, 2)
+    orad = np.array([o.radius for o in s.obstacles], dtype=float)
+
+    def fits(d: Vec) -> bool:
+        q = path + np.asarray(d)
+        if not ((q > lo).all() and (q < hi).all()):
+            return False
+        gaps = np.hypot(q[:, None, 0] - oc[None, :, 0], q[:, None, 1] - oc[None, :, 1]) - orad[None, :]
+        return bool((gaps > 2 * r).all())
+
+    return _grid_fill((0.0, 0.0), 3.0 * r, list(s.formation), k, fits, _layers(s, (0.0, 0.0), 3.0 * r))
 
 
 def with_overrides(s: Scenario, *, robots: int | None = None, duration: float | None = None) -> Scenario:
     """The scenario with N robots and/or another duration, re-validated; ``raw`` shows the change.
 
     Fewer robots keep the first N starts, offsets and the edges among them. More robots get
-    starts from ``_place_extra`` and offsets from ``_extend_formation``; an explicit edge
+    starts from ``_place_extra`` and offsets from ``_extend_formation`` (both: the nearest
+    free spots of a grid of spacing 3r, searched outwards); an explicit edge
     list grows as a chain (new robot i links to i - 1) so the graph stays connected.
     """
     label = _label(s.source)
@@ -839,9 +864,13 @@ def with_overrides(s: Scenario, *, robots: int | None = None, duration: float | 
                 )
             rob["initial"] = list(rob["initial"]) + [list(p) for p in extra]
             if "formation" in rob:
-                rob["formation"] = list(rob["formation"]) + [
-                    list(d) for d in _extend_formation(s, robots - n0)
-                ]
+                offsets = _extend_formation(s, robots - n0)
+                if offsets is None:
+                    raise ScenarioError(
+                        f"{label}: --robots: no room for {robots - n0} more formation offset(s): every "
+                        "free spot near the formation brings U(t) + d_i near an obstacle or a wall"
+                    )
+                rob["formation"] = list(rob["formation"]) + [list(d) for d in offsets]
             if "edges" in rob:
                 rob["edges"] = list(rob["edges"]) + [[i - 1, i] for i in range(n0, robots)]
     try:
@@ -850,3 +879,31 @@ def with_overrides(s: Scenario, *, robots: int | None = None, duration: float | 
         raise ScenarioError(
             [*e.errors, f"{label}: overrides: the problems above appear after {', '.join(notes)}"]
         ) from None
+
+
+def with_settings(s: Scenario, settings: list[str] | tuple[str, ...]) -> Scenario:
+    """The scenario with ``KEY=VALUE`` settings applied (``--set algorithm.consensus=sign``),
+    re-validated. KEY is a dotted path into the TOML tables; VALUE is read as a TOML value
+    (``2.5``, ``"sign"``, ``[1, 2]``), or taken as a bare string when it is not one."""
+    if not settings:
+        return s
+    label = _label(s.source)
+    raw = _plain(s.raw)
+    for item in settings:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq or not key or any(not part for part in key.split(".")):
+            raise ScenarioError(f"{label}: --set {item}: expected KEY=VALUE, e.g. algorithm.xi1=2.5")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        *tables, leaf = key.split(".")
+        node = raw
+        for t in tables:
+            child = node.setdefault(t, {})
+            if not isinstance(child, dict):
+                raise ScenarioError(f"{label}: --set {item}: {t} is not a table")
+            node = child
+        node[leaf] = value
+    return from_dict(raw, s.source)

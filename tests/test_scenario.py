@@ -1,0 +1,670 @@
+"""Scenario loading and validation (fincoop_net/scenario.py, CONTRACT.md "Scenario file")."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import tempfile
+from pathlib import Path
+
+import msgpack
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fincoop_net import scenario as S
+from fincoop_net.core import graphs
+from fincoop_net.core.params import LawParams
+from fincoop_net.core.trajectories import KIND_KEYS, Circle, Lemniscate, Static, sample_path
+
+PAPER_STARTS = ((-0.4, -2.4), (-1.1, -2.4), (-1.1, -2.1), (-0.4, -2.1), (0.3, -2.1))
+
+
+# --- independent geometry, written here so the tests do not trust the module's own checks ---
+
+
+def starts_ok(s: S.Scenario) -> list[str]:
+    """Every MODEL.md §6 start condition, recomputed from the Scenario's fields."""
+    bad = []
+    r, lo, hi = s.radius, s.workspace.min, s.workspace.max
+    for i, (x, y) in enumerate(s.initial):
+        if not (lo[0] + r < x < hi[0] - r and lo[1] + r < y < hi[1] - r):
+            bad.append(f"robot {i} outside W-r")
+        for k, o in enumerate(s.obstacles):
+            if math.dist((x, y), o.center) - o.radius - r <= 0:
+                bad.append(f"robot {i} hits obstacle {k}")
+        for j in range(i):
+            if math.dist((x, y), s.initial[j]) < 2 * r:
+                bad.append(f"robots {j},{i} overlap")
+    return bad
+
+
+def path_gap(s: S.Scenario, n: int = 2001) -> float:
+    """Smallest distance from any U(t) + d_i to any obstacle surface."""
+    pts = sample_path(s.target, s.duration, n)
+    return min(
+        (
+            math.dist((p[0] + d[0], p[1] + d[1]), o.center) - o.radius
+            for p in pts
+            for d in set(s.formation)
+            for o in s.obstacles
+        ),
+        default=math.inf,
+    )
+
+
+# --- built-ins ---
+
+
+@pytest.mark.parametrize("name", S.builtin_names())
+def test_builtin_loads_valid_and_roomy(name: str) -> None:
+    s = S.load(name)
+    assert s.name == name and s.source == f"builtin:{name}"
+    assert s.description and "\n" not in s.description
+    assert starts_ok(s) == []
+    assert graphs.is_connected(s.graph) and len(s.graph) == s.n == len(s.formation)
+    r, ws = s.radius, s.workspace
+    # robots must be able to pass between obstacles and between obstacles and walls
+    for k, o in enumerate(s.obstacles):
+        assert 0.2 <= o.radius <= 0.35
+        walls = (
+            o.center[0] - ws.min[0],
+            ws.max[0] - o.center[0],
+            o.center[1] - ws.min[1],
+            ws.max[1] - o.center[1],
+        )
+        assert min(walls) - o.radius >= 4 * r
+        for p in s.obstacles[:k]:
+            assert math.dist(o.center, p.center) - o.radius - p.radius >= 4 * r - 1e-12
+    assert path_gap(s) >= 2 * r
+
+
+def test_builtin_list_and_descriptions() -> None:
+    names = S.builtin_names()
+    assert {"paper-ring5", "lemniscate-ring8", "formation-square4", "static-complete6"} <= set(names)
+    desc = dict(S.describe_builtins())
+    assert list(desc) == names
+    assert all(d and "\n" not in d for d in desc.values())
+
+
+def test_paper_ring5_is_the_papers_setup() -> None:
+    s = S.load(None)
+    assert s.name == "paper-ring5"
+    assert s.initial == PAPER_STARTS
+    assert s.radius == 0.1 and s.graph == graphs.ring(5)
+    assert (s.params.xi1, s.params.xi2, s.params.kappa) == (2.0, 3.0, 0.8)
+    assert (s.duration, s.rate, s.ticks, s.dt) == (40.0, 100.0, 4000, 0.01)
+    assert s.workspace == S.Workspace((-3.0, -3.0), (3.0, 3.0))
+    assert s.formation == ((0.0, 0.0),) * 5
+    assert isinstance(s.target, Circle | Lemniscate) and s.target.omega != 0
+    assert len(s.obstacles) >= 3
+    lowest = min(p[1] for p in sample_path(s.target, s.duration, 2001))
+    for o in s.obstacles:  # in the band between the starts and the target's path
+        assert o.center[1] - o.radius > -2.0 and o.center[1] + o.radius < lowest
+    assert min(o.center[0] for o in s.obstacles) < -0.4 < max(o.center[0] for o in s.obstacles)
+
+
+def test_other_builtins_shape() -> None:
+    lem = S.load("lemniscate-ring8")
+    assert lem.n == 8 and isinstance(lem.target, Lemniscate) and 4 <= len(lem.obstacles) <= 5
+    sq = S.load("formation-square4")
+    assert sq.n == 4 and sq.raw["target"]["kind"] in ("line", "waypoints") and 2 <= len(sq.obstacles) <= 3
+    sides = sorted(math.dist(sq.formation[i], sq.formation[(i + 1) % 4]) for i in range(4))
+    assert sides == pytest.approx([0.5] * 4)
+    assert sum(d[0] for d in sq.formation) == 0 and sum(d[1] for d in sq.formation) == 0
+    st6 = S.load("static-complete6")
+    assert st6.n == 6 and st6.graph == graphs.complete(6) and isinstance(st6.target, Static)
+    # "behind obstacles": the segment from the swarm's centroid to the target crosses one
+    cx = sum(p[0] for p in st6.initial) / 6
+    cy = sum(p[1] for p in st6.initial) / 6
+    seg = [
+        (cx + (st6.target.point[0] - cx) * t / 200, cy + (st6.target.point[1] - cy) * t / 200)
+        for t in range(201)
+    ]
+    assert any(math.dist(p, o.center) < o.radius for p in seg for o in st6.obstacles)
+
+
+@pytest.mark.parametrize("name", S.builtin_names())
+def test_raw_round_trips_through_json_and_msgpack(name: str) -> None:
+    s = S.load(name)
+    assert S.from_dict(s.raw) == s
+    assert S.from_dict(json.loads(json.dumps(s.raw, allow_nan=False))) == s
+    assert S.from_dict(msgpack.unpackb(msgpack.packb(s.raw))) == s
+
+
+def test_load_by_path_and_builtin_prefix(tmp_path: Path) -> None:
+    text = (Path(S.__file__).parent / "scenarios" / "paper-ring5.toml").read_text()
+    p = tmp_path / "copy.toml"
+    p.write_text(text)
+    assert S.load(p) == S.load("paper-ring5") == S.load("builtin:paper-ring5") == S.load(str(p))
+    assert S.load(p).source == str(p)
+
+
+def test_name_defaults_to_file_stem(tmp_path: Path) -> None:
+    p = tmp_path / "my run.toml"
+    p.write_text(toml(top="duration = 10.0\nrate = 50.0\n"))
+    s = S.load(p)
+    assert s.name == "my-run"
+    assert S.from_dict(s.raw).name == "my-run"  # raw carries the defaulted name
+
+
+def test_missing_file_and_bad_bytes(tmp_path: Path) -> None:
+    with pytest.raises(S.ScenarioError, match="no such file.*paper-ring5"):
+        S.load(tmp_path / "nope.toml")
+    with pytest.raises(S.ScenarioError, match="no such built-in"):
+        S.load("builtin:nope")
+    bad = tmp_path / "latin.toml"
+    bad.write_bytes(b'name = "caf\xe9"\n')
+    with pytest.raises(S.ScenarioError, match=r"^latin\.toml: byte 11: not UTF-8"):
+        S.load(bad)
+    with pytest.raises(S.ScenarioError, match="cannot read"):
+        S.load(tmp_path)
+
+
+# --- validation: one small TOML file per problem ---
+
+BASE = {
+    "top": 'name = "t"\nduration = 10.0\nrate = 50.0\n',
+    "robots": '[robots]\nradius = 0.1\ninitial = [[0.0, -2.0], [0.5, -2.0], [1.0, -2.0]]\ngraph = "ring"\n',
+    "algorithm": "[algorithm]\nxi1 = 2.0\n",
+    "target": '[target]\nkind = "circle"\ncenter = [0.0, 0.0]\nradius = 1.0\nomega = 0.3\n',
+    "workspace": "[workspace]\nmin = [-3.0, -3.0]\nmax = [3.0, 3.0]\n",
+    "obstacles": "[[obstacles]]\ncenter = [2.0, -2.0]\nradius = 0.2\n",
+}
+ROB = "[robots]\nradius = 0.1\ninitial = [[0.0, -2.0], [0.5, -2.0], [1.0, -2.0]]\n"
+OBS2 = BASE["obstacles"] + "[[obstacles]]\ncenter = [{}, {}]\nradius = {}\n"
+
+
+def toml(**sections: str | None) -> str:
+    parts = {**BASE, **sections}
+    return "\n".join(v for v in parts.values() if v is not None)
+
+
+def target(kind: str, **kw: str) -> str:
+    return f'[target]\nkind = "{kind}"\n' + "".join(f"{k} = {v}\n" for k, v in kw.items())
+
+
+VALID_TARGETS = {
+    "static": {"point": "[0.0, 0.0]"},
+    "line": {"start": "[0.0, 0.0]", "velocity": "[0.01, 0.0]"},
+    "circle": {"center": "[0.0, 0.0]", "radius": "1.0", "omega": "0.3"},
+    "lemniscate": {"center": "[0.0, 0.0]", "radius": "1.0", "omega": "0.3"},
+    "waypoints": {"points": "[[0.0, 0.0], [1.0, 0.0]]", "times": "[0.0, 5.0]"},
+}
+
+CASES = [
+    # (id, sections, key the message must name, word it must contain)
+    ("syntax", {"top": 'name = "t"\nduration = = 3\n'}, "line 2", "invalid TOML"),
+    ("unknown-top", {"top": BASE["top"] + "colour = 1\n"}, "colour", "unknown key"),
+    ("unknown-alg", {"algorithm": "[algorithm]\nxi3 = 1.0\n"}, "algorithm.xi3", "unknown key algorithm.xi3"),
+    ("unknown-rob", {"robots": ROB + "size = 2\n"}, "robots.size", "unknown key"),
+    ("unknown-tgt", {"target": BASE["target"] + "speed = 2\n"}, "target.speed", "unknown key"),
+    ("unknown-ws", {"workspace": BASE["workspace"] + "z = 1\n"}, "workspace.z", "unknown key"),
+    (
+        "unknown-obs",
+        {"obstacles": BASE["obstacles"] + 'colour = "red"\n'},
+        "obstacles[0].colour",
+        "unknown key",
+    ),
+    ("duration-type", {"top": 'duration = "long"\n'}, "duration", "expected a number"),
+    ("duration-nan", {"top": "duration = nan\n"}, "duration", "finite"),
+    ("duration-zero", {"top": "duration = 0.0\n"}, "duration", "> 0"),
+    ("no-ticks", {"top": "duration = 0.001\nrate = 100.0\n"}, "duration", "no clock tick"),
+    ("rate-neg", {"top": "rate = -1\n"}, "rate", "> 0"),
+    ("name-bad", {"top": 'name = "a/b"\n'}, "name", "Zenoh"),
+    ("desc-type", {"top": "description = 3\n"}, "description", "string"),
+    ("robots-not-table", {"top": "robots = 3\n", "robots": None}, "robots", "table"),
+    ("obstacles-not-array", {"top": "obstacles = 3\n", "obstacles": None}, "obstacles", "array"),
+    ("radius-zero", {"robots": ROB.replace("0.1", "0.0")}, "robots.radius", "> 0"),
+    ("radius-bool", {"robots": ROB.replace("0.1", "true")}, "robots.radius", "expected a number"),
+    ("radius-missing", {"robots": "[robots]\ninitial = [[0.0, -2.0]]\n"}, "robots.radius", "missing"),
+    ("initial-missing", {"robots": "[robots]\nradius = 0.1\n"}, "robots.initial", "missing"),
+    ("initial-empty", {"robots": "[robots]\nradius = 0.1\ninitial = []\n"}, "robots.initial", "empty"),
+    (
+        "initial-triple",
+        {"robots": "[robots]\nradius = 0.1\ninitial = [[0.0, -2.0, 1.0]]\n"},
+        "robots.initial[0]",
+        "pair",
+    ),
+    (
+        "initial-inf",
+        {"robots": "[robots]\nradius = 0.1\ninitial = [[0.0, -2.0], [inf, 0.0]]\n"},
+        "robots.initial[1]",
+        "finite",
+    ),
+    ("initial-str", {"robots": '[robots]\nradius = 0.1\ninitial = "here"\n'}, "robots.initial", "array"),
+    (
+        "outside-ws",
+        {"robots": "[robots]\nradius = 0.1\ninitial = [[0.0, -2.0], [2.95, 0.0]]\n"},
+        "robots.initial[1]",
+        "outside the workspace",
+    ),
+    (
+        "in-obstacle",
+        {"robots": "[robots]\nradius = 0.1\ninitial = [[0.0, -2.0], [1.95, -2.0]]\n"},
+        "robots.initial[1]",
+        "starts inside obstacle 0 (clearance -0.25)",
+    ),
+    # binary-exact numbers: clearance 0.375 - 0.25 - 0.125 is exactly 0
+    (
+        "touch-obstacle",
+        {
+            "robots": "[robots]\nradius = 0.125\ninitial = [[0.0, -2.0], [1.0, -2.0]]\n",
+            "obstacles": "[[obstacles]]\ncenter = [1.375, -2.0]\nradius = 0.25\n",
+        },
+        "robots.initial[1]",
+        "touches obstacle 0",
+    ),
+    (
+        "robots-overlap",
+        {"robots": "[robots]\nradius = 0.1\ninitial = [[0.0, -2.0], [0.15, -2.0]]\n"},
+        "robots.initial[1]",
+        "overlaps robot 0",
+    ),
+    ("obstacles-overlap", {"obstacles": OBS2.format(2.1, -1.8, 0.2)}, "obstacles[1]", "overlaps obstacle 0"),
+    (
+        "obstacle-outside",
+        {"obstacles": OBS2.format(2.9, 2.0, 0.2)},
+        "obstacles[1]",
+        "not inside the workspace",
+    ),
+    (
+        "obstacle-radius",
+        {"obstacles": "[[obstacles]]\ncenter = [2.0, -2.0]\nradius = 0.0\n"},
+        "obstacles[0].radius",
+        "> 0",
+    ),
+    (
+        "obstacle-no-radius",
+        {"obstacles": "[[obstacles]]\ncenter = [2.0, -2.0]\n"},
+        "obstacles[0].radius",
+        "missing",
+    ),
+    (
+        "obstacle-center",
+        {"obstacles": "[[obstacles]]\ncenter = 2.0\nradius = 0.2\n"},
+        "obstacles[0].center",
+        "pair",
+    ),
+    ("graph-unknown", {"robots": ROB + 'graph = "star"\n'}, "robots.graph", "'star'"),
+    (
+        "graph-and-edges",
+        {"robots": ROB + 'graph = "ring"\nedges = [[0, 1], [1, 2]]\n'},
+        "robots.graph",
+        "not both",
+    ),
+    ("edges-range", {"robots": ROB + "edges = [[0, 1], [1, 3]]\n"}, "robots.edges", "outside 0..2"),
+    ("edges-float", {"robots": ROB + "edges = [[0, 1.0], [1, 2]]\n"}, "robots.edges[0]", "integers"),
+    ("edges-self", {"robots": ROB + "edges = [[0, 1], [1, 1], [1, 2]]\n"}, "robots.edges", "self-loop"),
+    ("disconnected", {"robots": ROB + "edges = [[0, 1]]\n"}, "robots.edges", "not connected"),
+    (
+        "formation-len",
+        {"robots": ROB + "formation = [[0.0, 0.3], [0.3, 0.0]]\n"},
+        "robots.formation",
+        "2 offsets for 3 robots",
+    ),
+    (
+        "formation-close",
+        {"robots": ROB + "formation = [[0.0, 0.3], [0.1, 0.3], [0.3, 0.0]]\n"},
+        "robots.formation[1]",
+        "overlap",
+    ),
+    (
+        "formation-path",
+        {
+            "robots": ROB + "formation = [[0.0, 0.75], [0.6, 0.0], [-0.6, 0.0]]\n",
+            "target": target("static", point="[0.0, 0.0]"),
+            "obstacles": "[[obstacles]]\ncenter = [0.0, 1.0]\nradius = 0.2\n",
+        },
+        "target",
+        "path + formation[0] comes within 0.05 of obstacle 0",
+    ),
+    ("kind-unknown", {"target": target("spiral")}, "target.kind", "'spiral'"),
+    ("kind-missing", {"target": "[target]\npoint = [0.0, 0.0]\n"}, "target.kind", "missing"),
+    ("target-missing", {"target": None}, "target", "missing table"),
+    (
+        "times-order",
+        {"target": target("waypoints", points="[[0.0, 0.0], [1.0, 0.0]]", times="[1.0, 1.0]")},
+        "target.times[1]",
+        "increase",
+    ),
+    (
+        "times-len",
+        {"target": target("waypoints", points="[[0.0, 0.0], [1.0, 0.0]]", times="[1.0]")},
+        "target.times",
+        "1 entries for 2 points",
+    ),
+    ("points-empty", {"target": target("waypoints", points="[]", times="[]")}, "target.points", "empty"),
+    (
+        "circle-radius",
+        {"target": target("circle", center="[0.0, 0.0]", radius="0.0", omega="1.0")},
+        "target.radius",
+        "> 0",
+    ),
+    (
+        "lemni-radius",
+        {"target": target("lemniscate", center="[0.0, 0.0]", radius="-1.0", omega="1.0")},
+        "target.radius",
+        "> 0",
+    ),
+    (
+        "omega-type",
+        {"target": target("circle", center="[0.0, 0.0]", radius="1.0", omega='"fast"')},
+        "target.omega",
+        "number",
+    ),
+    (
+        "path-obstacle",
+        {"obstacles": "[[obstacles]]\ncenter = [0.0, 1.25]\nradius = 0.2\n"},
+        "target",
+        "path comes within 0.05 of obstacle 0",
+    ),
+    (
+        "path-outside",
+        {"target": target("line", start="[0.0, 0.0]", velocity="[1.0, 0.0]")},
+        "target",
+        "path leaves the workspace",
+    ),
+    (
+        "path-outside-circle",
+        {"target": target("circle", center="[0.0, 0.0]", radius="2.95", omega="1.0"), "obstacles": None},
+        "target",
+        "leaves the workspace",
+    ),
+    (
+        "ws-order",
+        {"workspace": "[workspace]\nmin = [3.0, -3.0]\nmax = [-3.0, 3.0]\n"},
+        "workspace",
+        "min must be < max",
+    ),
+    ("ws-missing", {"workspace": None}, "workspace", "missing table"),
+    ("ws-no-max", {"workspace": "[workspace]\nmin = [-3.0, -3.0]\n"}, "workspace.max", "missing"),
+    ("kappa", {"algorithm": "[algorithm]\nkappa = 1.5\n"}, "algorithm.kappa", "(0, 1)"),
+    ("consensus", {"algorithm": '[algorithm]\nconsensus = "foo"\n'}, "algorithm.consensus", "'foo'"),
+    ("xi1-type", {"algorithm": '[algorithm]\nxi1 = "big"\n'}, "algorithm.xi1", "expected a number"),
+    ("c0-above-cmax", {"algorithm": "[algorithm]\nc0 = 10.0\nc_max = 5.0\n"}, "algorithm.c0", "c_max"),
+    ("law-type", {"algorithm": "[algorithm]\nlaw = 3\n"}, "algorithm.law", "string"),
+    ("max-speed-in-alg", {"algorithm": "[algorithm]\nmax_speed = 1.0\n"}, "algorithm.max_speed", "[robots]"),
+    ("max-speed-neg", {"robots": ROB + "max_speed = -1.0\n"}, "robots.max_speed", "> 0"),
+]
+
+
+def without(kind: str, key: str) -> str:
+    return target(kind, **{k: v for k, v in VALID_TARGETS[kind].items() if k != key})
+
+
+CASES += [
+    (f"{kind}-needs-{key}", {"target": without(kind, key)}, f"target.{key}", "missing")
+    for kind, (required, _) in KIND_KEYS.items()
+    for key in required
+]
+
+
+def test_base_snippet_and_every_target_kind_are_valid(tmp_path: Path) -> None:
+    """The cases below must fail for the reason they name, not because the base is broken."""
+    for kind in KIND_KEYS:
+        p = tmp_path / f"{kind}.toml"
+        p.write_text(toml(target=target(kind, **VALID_TARGETS[kind])))
+        assert S.load(p).raw["target"]["kind"] == kind
+    assert set(VALID_TARGETS) == set(KIND_KEYS)
+
+
+@pytest.mark.parametrize(("sections", "key", "word"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_validation_error_names_file_key_and_problem(
+    tmp_path: Path, sections: dict, key: str, word: str
+) -> None:
+    p = tmp_path / "case.toml"
+    p.write_text(toml(**sections))
+    with pytest.raises(S.ScenarioError) as ei:
+        S.load(p)
+    lines = str(ei.value).splitlines()
+    assert lines == ei.value.errors
+    assert all(line.startswith("case.toml: ") for line in lines)
+    hits = [line for line in lines if line.startswith(f"case.toml: {key}: ")]
+    assert hits, lines
+    assert any(word in line for line in hits), lines
+
+
+def test_all_errors_reported_at_once(tmp_path: Path) -> None:
+    p = tmp_path / "many.toml"
+    p.write_text(toml(top="duration = -1.0\nrate = 0.0\n", algorithm="[algorithm]\nxi3 = 1\nkappa = 2.0\n"))
+    msg = str(pytest.raises(S.ScenarioError, S.load, p).value)
+    for key in ("duration", "rate", "algorithm.xi3", "algorithm.kappa"):
+        assert f"many.toml: {key}: " in msg
+    assert "did you mean xi2" in msg
+
+
+def test_from_dict_errors_name_the_source() -> None:
+    with pytest.raises(S.ScenarioError, match=r"^<dict>: robots: missing table"):
+        S.from_dict({"target": {}, "workspace": {}})
+    with pytest.raises(S.ScenarioError, match=r"^x\.toml: \(top level\)"):
+        S.from_dict([1, 2], source="/a/x.toml")  # type: ignore[arg-type]
+
+
+def test_from_dict_does_not_alias_input() -> None:
+    d = S.load("paper-ring5").raw
+    s = S.from_dict(d)
+    d["robots"]["initial"][0][0] = 99.0
+    assert s.raw["robots"]["initial"][0][0] == -0.4
+
+
+def test_workspace_halfplanes() -> None:
+    ws = S.Workspace((-1.0, -2.0), (3.0, 4.0))
+    hp = ws.halfplanes()
+    assert len(hp) == 4 and all(math.hypot(*n) == 1.0 for n, _ in hp)
+    inside = lambda x, y: all(n[0] * x + n[1] * y <= h for n, h in hp)  # noqa: E731
+    assert inside(-1.0, -2.0) and inside(3.0, 4.0) and inside(0.0, 0.0)
+    assert (
+        not inside(-1.01, 0.0) and not inside(0.0, 4.01) and not inside(3.01, 0.0) and not inside(0.0, -2.01)
+    )
+
+
+def test_params_defaults_and_max_speed() -> None:
+    d = S.load("paper-ring5").raw
+    d["robots"]["max_speed"] = 1.5
+    d["algorithm"] = {"consensus": "sat", "phi": 0.1}
+    s = S.from_dict(d)
+    assert s.params == LawParams(consensus="sat", phi=0.1, max_speed=1.5)
+
+
+# --- overrides ---
+
+
+def test_fewer_robots_takes_the_first() -> None:
+    s = S.with_overrides(S.load("paper-ring5"), robots=3)
+    assert s.initial == PAPER_STARTS[:3] and s.graph == graphs.ring(3)
+    assert s.raw["robots"]["initial"] == [list(p) for p in PAPER_STARTS[:3]]
+    assert S.from_dict(s.raw) == s
+
+
+@pytest.mark.parametrize("name", S.builtin_names())
+@pytest.mark.parametrize("extra", [1, 7, 30])
+def test_more_robots_are_valid_and_deterministic(name: str, extra: int) -> None:
+    base = S.load(name)
+    n = base.n + extra
+    s = S.with_overrides(base, robots=n)
+    assert s.n == n and s.initial[: base.n] == base.initial
+    assert starts_ok(s) == []
+    assert graphs.is_connected(s.graph) and len(s.formation) == n
+    again = S.with_overrides(S.load(name), robots=n)
+    assert again == s and again.raw == s.raw
+    assert len(s.raw["robots"]["initial"]) == n
+    assert S.from_dict(s.raw, source=s.source) == s
+    # new robots start near the swarm: within a few grid steps of the old starts
+    cx = sum(p[0] for p in base.initial) / base.n
+    cy = sum(p[1] for p in base.initial) / base.n
+    far = max(math.dist((cx, cy), p) for p in s.initial[base.n :])
+    assert far <= math.dist((cx, cy), base.workspace.min) + math.dist(base.workspace.min, base.workspace.max)
+
+
+def test_more_robots_extend_formation() -> None:
+    base = S.load("formation-square4")
+    s = S.with_overrides(base, robots=9)
+    assert s.formation[:4] == base.formation and len(s.raw["robots"]["formation"]) == 9
+    for i in range(9):
+        for j in range(i):
+            assert math.dist(s.formation[i], s.formation[j]) >= 2 * s.radius
+    assert path_gap(s) > s.radius
+    assert S.with_overrides(s, robots=2).formation == base.formation[:2]
+
+
+def test_edges_follow_robot_overrides() -> None:
+    d = S.load("paper-ring5").raw
+    del d["robots"]["graph"]
+    d["robots"]["edges"] = [[0, 1], [1, 2], [2, 3], [3, 4], [0, 2]]
+    s = S.from_dict(d)
+    fewer = S.with_overrides(s, robots=3)
+    assert fewer.raw["robots"]["edges"] == [[0, 1], [1, 2], [0, 2]] and fewer.graph == graphs.complete(3)
+    more = S.with_overrides(s, robots=7)
+    assert graphs.is_connected(more.graph) and more.graph[6] == (5,)
+    d["robots"]["edges"] = [[0, 2], [1, 2], [2, 3], [3, 4]]
+    with pytest.raises(
+        S.ScenarioError, match=r"(?s)robots\.edges: the graph is not connected.*after --robots 2"
+    ):
+        S.with_overrides(S.from_dict(d), robots=2)
+
+
+def test_duration_override() -> None:
+    s = S.with_overrides(S.load("paper-ring5"), duration=5)
+    assert s.duration == 5.0 and s.ticks == 500 and s.raw["duration"] == 5.0
+    with pytest.raises(S.ScenarioError, match=r"duration: must be > 0.*\n.*--duration -1"):
+        S.with_overrides(S.load("paper-ring5"), duration=-1)
+    with pytest.raises(S.ScenarioError, match="--duration: expected a number"):
+        S.with_overrides(S.load("paper-ring5"), duration="5")  # type: ignore[arg-type]
+
+
+def test_bad_robot_counts() -> None:
+    s = S.load("paper-ring5")
+    for bad in (0, -3, True, 2.5):
+        with pytest.raises(S.ScenarioError, match=r"^builtin:paper-ring5: --robots: expected an integer"):
+            S.with_overrides(s, robots=bad)  # type: ignore[arg-type]
+    with pytest.raises(S.ScenarioError, match="no collision-free room for 9995 more"):
+        S.with_overrides(s, robots=10000)
+    assert S.with_overrides(s) is s and S.with_overrides(s, robots=5) == s
+
+
+# --- properties: nothing but ScenarioError escapes ---
+
+coord = st.floats(-5, 5, allow_nan=False)
+
+
+@st.composite
+def scenario_dicts(draw: st.DrawFn) -> dict:
+    """Random scenarios. Half are 'tidy' (small robots and obstacles, points well inside the
+    box) so that a good share loads and the invariants of a loaded scenario get exercised;
+    the rest roam freely, beyond the walls included, to hit every rejection."""
+    tidy = draw(st.booleans())
+    lo = (draw(st.floats(-6, 0)), draw(st.floats(-6, 0)))
+    size = st.floats(3, 10) if tidy else st.floats(0.5, 10)
+    hi = (lo[0] + draw(size), lo[1] + draw(size))
+    m = 0.8 if tidy else -1.0  # margin of drawn points from the walls
+    pt = st.tuples(st.floats(lo[0] + m, hi[0] - m), st.floats(lo[1] + m, hi[1] - m)).map(list)
+    n = draw(st.integers(1, 4 if tidy else 6))
+    robots: dict = {
+        "radius": draw(st.floats(0.01, 0.05 if tidy else 0.6)),
+        "initial": draw(st.lists(pt, min_size=n, max_size=n)),
+    }
+    g = draw(st.sampled_from(["ring", "path", "complete", "edges"]))
+    if g == "edges":
+        robots["edges"] = draw(st.lists(st.lists(st.integers(0, n), min_size=2, max_size=2), max_size=8))
+    else:
+        robots["graph"] = g
+    if draw(st.booleans()):
+        off = st.floats(-0.3, 0.3) if tidy else coord
+        robots["formation"] = draw(st.lists(st.tuples(off, off).map(list), min_size=n, max_size=n))
+    kind = draw(st.sampled_from(sorted(KIND_KEYS)))
+    tgt: dict = {"kind": kind}
+    if kind == "static":
+        tgt["point"] = draw(pt)
+    elif kind == "line":
+        v = st.floats(-0.02, 0.02) if tidy else st.floats(-1, 1)
+        tgt |= {"start": draw(pt), "velocity": [draw(v), draw(v)]}
+    elif kind == "waypoints":
+        k = draw(st.integers(1, 4))
+        tgt |= {"points": draw(st.lists(pt, min_size=k, max_size=k))}
+        tgt["times"] = sorted(draw(st.lists(st.floats(0, 20), min_size=k, max_size=k, unique=True)))
+    else:
+        rad = st.floats(0.01, 0.4) if tidy else st.floats(0.01, 4)
+        tgt |= {"center": draw(pt), "radius": draw(rad), "omega": draw(st.floats(-2, 2))}
+    orad = st.floats(0.01, 0.2 if tidy else 1.5)
+    obstacles = [
+        {"center": draw(pt), "radius": draw(orad)} for _ in range(draw(st.integers(0, 2 if tidy else 5)))
+    ]
+    return {
+        "duration": draw(st.floats(0.1, 20)),
+        "rate": draw(st.floats(1, 100)),
+        "robots": robots,
+        "target": tgt,
+        "workspace": {"min": list(lo), "max": list(hi)},
+        "obstacles": obstacles,
+    }
+
+
+def check_loaded(s: S.Scenario) -> None:
+    assert starts_ok(s) == []
+    assert graphs.is_connected(s.graph)
+    for k, o in enumerate(s.obstacles):
+        for p in s.obstacles[:k]:
+            assert math.dist(o.center, p.center) > o.radius + p.radius
+    assert S.from_dict(json.loads(json.dumps(s.raw, allow_nan=False))) == s
+
+
+@settings(max_examples=300, deadline=None)
+@given(scenario_dicts())
+def test_random_scenarios_load_or_raise_scenario_error(d: dict) -> None:
+    try:
+        s = S.from_dict(d)
+    except S.ScenarioError as e:
+        assert all(line.startswith("<dict>: ") for line in e.errors)
+        return
+    check_loaded(s)
+    assert path_gap(s, 401) > s.radius - 1e-9 or not s.obstacles
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
+    max_leaves=8,
+)
+PATHS = [
+    ("name",), ("duration",), ("rate",), ("robots",), ("robots", "radius"), ("robots", "initial"),
+    ("robots", "graph"), ("robots", "edges"), ("robots", "formation"), ("robots", "max_speed"),
+    ("algorithm",), ("algorithm", "kappa"), ("algorithm", "law"), ("target",), ("target", "kind"),
+    ("target", "center"), ("target", "radius"), ("target", "points"), ("workspace",), ("workspace", "min"),
+    ("obstacles",), ("description",),
+]  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(S.builtin_names()), st.sampled_from(PATHS), json_values)
+def test_garbage_values_raise_scenario_error_only(name: str, path: tuple, value: object) -> None:
+    d = S.load(name).raw
+    node = d
+    for k in path[:-1]:
+        node = node.setdefault(k, {})
+    node[path[-1]] = value
+    with contextlib.suppress(S.ScenarioError):
+        check_loaded(S.from_dict(d))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.binary(max_size=200))
+def test_garbage_files_raise_scenario_error_only(data: bytes) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / "g.toml"
+        p.write_bytes(data)
+        with pytest.raises(S.ScenarioError, match=r"^g\.toml: "):
+            S.load(p)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(S.builtin_names()), st.integers(1, 60))
+def test_random_robot_counts(name: str, n: int) -> None:
+    try:
+        s = S.with_overrides(S.load(name), robots=n)
+    except S.ScenarioError as e:
+        assert "--robots" in str(e)
+        return
+    assert s.n == n
+    check_loaded(s)
