@@ -1,0 +1,554 @@
+"""The link shaper on loopback (plain sockets and real Zenoh), the --fault grammar, the plan."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import statistics
+import struct
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fincoop_net.net.faults import (
+    CLEAR,
+    FaultError,
+    FaultInjector,
+    FaultPlan,
+    LinkFault,
+    LinkShaper,
+    ProcessFault,
+    Shape,
+    ShapeFault,
+    parse_fault,
+    shaped_network,
+)
+
+# ---------------------------------------------------------------- plain-socket helpers
+
+
+class _Server:
+    """A loopback TCP server in a thread: ``echo`` sends back what it reads; else it records
+    (arrival time, bytes) of every read."""
+
+    def __init__(self, echo: bool) -> None:
+        self.echo = echo
+        self.reads: list[tuple[float, bytes]] = []
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen()
+        self.port = self.sock.getsockname()[1]
+        self.conns: list[socket.socket] = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                c, _ = self.sock.accept()
+            except OSError:
+                return
+            c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.conns.append(c)
+            threading.Thread(target=self._serve, args=(c,), daemon=True).start()
+
+    def _serve(self, c: socket.socket) -> None:
+        with c:
+            while True:
+                try:
+                    d = c.recv(65536)
+                except OSError:
+                    return
+                if not d:
+                    return
+                if self.echo:
+                    c.sendall(d)
+                else:
+                    self.reads.append((time.monotonic(), d))
+
+    def close(self) -> None:
+        self.sock.close()
+        for c in self.conns:
+            with contextlib.suppress(OSError):
+                c.close()
+
+
+@pytest.fixture
+def echo():
+    s = _Server(echo=True)
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def sink():
+    s = _Server(echo=False)
+    yield s
+    s.close()
+
+
+def _client(sh: LinkShaper, timeout: float = 2.0) -> socket.socket:
+    c = socket.create_connection(sh.address, timeout=timeout)
+    c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return c
+
+
+def _recv_exact(c: socket.socket, n: int) -> bytes:
+    got = b""
+    while len(got) < n:
+        d = c.recv(n - len(got))
+        if not d:
+            raise EOFError("closed")
+        got += d
+    return got
+
+
+def _median_rtt(c: socket.socket, count: int = 15) -> float:
+    _recv_exact_roundtrip(c)  # warm up: the first chunk also waits for the upstream connect
+    rtts = []
+    for _ in range(count):
+        t = time.perf_counter()
+        _recv_exact_roundtrip(c)
+        rtts.append(time.perf_counter() - t)
+    return statistics.median(rtts)
+
+
+def _recv_exact_roundtrip(c: socket.socket) -> None:
+    c.sendall(b"p" * 64)
+    _recv_exact(c, 64)
+
+
+# ---------------------------------------------------------------- the shaper
+
+
+def test_no_shape_forwards_both_ways_and_counts(echo):
+    with LinkShaper(upstream=("127.0.0.1", echo.port), name="t") as sh, _client(sh) as c:
+        payload = bytes(range(256)) * 40
+        c.sendall(payload)
+        assert _recv_exact(c, len(payload)) == payload
+        st_ = sh.stats()
+    assert st_["up"]["bytes_in"] == st_["up"]["bytes_out"] == len(payload)
+    assert st_["down"]["bytes_in"] == len(payload)
+    assert st_["accepted"] == 1
+
+
+@pytest.mark.parametrize(
+    ("delay", "direction", "added"),
+    [(0.05, "up", 0.05), (0.1, "down", 0.1), (0.05, "both", 0.1)],
+)
+def test_delay_is_added_within_10ms(echo, delay, direction, added):
+    with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh) as c:
+        base = _median_rtt(c)
+        sh.set(delay=delay, direction=direction)
+        shaped = _median_rtt(c)
+    measured = shaped - base
+    assert abs(measured - added) <= 0.010, f"asked {added * 1e3:.0f} ms, measured {measured * 1e3:.1f} ms"
+
+
+def _one_way(sh: LinkShaper, sink: _Server, count: int, gap_s: float) -> list[tuple[int, float]]:
+    """Send ``count`` framed sequence numbers with their send time; return (seq, latency)."""
+    sent: dict[int, float] = {}
+    with _client(sh) as c:
+        for i in range(count):
+            sent[i] = time.monotonic()
+            c.sendall(struct.pack("!I", i))
+            time.sleep(gap_s)
+        deadline = time.monotonic() + 3
+        while sum(len(d) for _, d in sink.reads) < 4 * count and time.monotonic() < deadline:
+            time.sleep(0.01)
+    out, buf = [], b""
+    for t, d in sink.reads:
+        buf += d
+        while len(buf) >= 4:
+            (seq,) = struct.unpack("!I", buf[:4])
+            buf = buf[4:]
+            out.append((seq, t - sent[seq]))
+    return out
+
+
+def test_jitter_keeps_order_and_spreads_latency(sink):
+    with LinkShaper(upstream=("127.0.0.1", sink.port), up=Shape(0.03, 0.02), seed=7) as sh:
+        got = _one_way(sh, sink, 120, 0.004)
+    seqs = [s for s, _ in got]
+    lat = [x for _, x in got]
+    assert seqs == list(range(120)), "jitter reordered or lost bytes"
+    assert min(lat) >= 0.0095  # never earlier than delay - jitter
+    # never later than delay + jitter, up to scheduling noise (the 90th percentile: a loaded
+    # machine can stall a few deliveries, which is not what this test is about)
+    assert sorted(lat)[int(0.9 * len(lat))] <= 0.030 + 0.020 + 0.015
+    assert statistics.pstdev(lat) > 0.003, "no jitter was applied"
+    # order-preserving: later chunks wait for earlier ones, so the release times never decrease
+    assert all(
+        b >= a - 1e-9
+        for a, b in zip([t for t, _ in sink.reads], [t for t, _ in sink.reads][1:], strict=False)
+    )
+
+
+def test_bandwidth_cap_within_20_percent(sink):
+    rate = 200e3
+    total = 240_000
+    with LinkShaper(upstream=("127.0.0.1", sink.port), up=Shape(bandwidth_Bps=rate)) as sh, _client(sh) as c:
+        c.sendall(b"b" * total)
+        deadline = time.monotonic() + 5
+        while sum(len(d) for _, d in sink.reads) < total and time.monotonic() < deadline:
+            time.sleep(0.01)
+        t_first = sh_first = sink.reads[0][0]
+        t_last = sink.reads[-1][0]
+    received = sum(len(d) for _, d in sink.reads)
+    assert received == total
+    first_len = len(sink.reads[0][1])
+    measured = (received - first_len) / (t_last - t_first)
+    assert abs(measured - rate) / rate <= 0.20, f"cap {rate:.0f} B/s, measured {measured:.0f} B/s"
+    assert sh_first == t_first
+
+
+def test_cut_blocks_and_heal_resumes(echo):
+    with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh, timeout=0.4) as c:
+        _recv_exact_roundtrip(c)
+        sh.cut()
+        assert sh.is_cut
+        c.sendall(b"held")
+        with pytest.raises(TimeoutError):
+            c.recv(16)
+        sh.heal()
+        c.settimeout(1.0)
+        assert _recv_exact(c, 4) == b"held"  # hold mode: nothing lost, the connection stayed open
+        assert sh.stats()["open"] == 1
+
+
+def test_cut_in_drop_mode_discards(echo):
+    with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh, timeout=0.4) as c:
+        _recv_exact_roundtrip(c)
+        sh.cut("drop")
+        c.sendall(b"lost")
+        with pytest.raises(TimeoutError):
+            c.recv(16)
+        sh.heal()
+        c.sendall(b"kept")
+        c.settimeout(1.0)
+        assert _recv_exact(c, 4) == b"kept"
+        assert sh.stats()["up"]["dropped_bytes"] == 4
+
+
+def test_reset_closes_client_with_rst_and_accepts_again(echo):
+    with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh:
+        c = _client(sh)
+        _recv_exact_roundtrip(c)
+        assert sh.reset() == 1
+        with pytest.raises(ConnectionResetError):
+            for _ in range(50):  # the RST may land after a first read returns nothing yet
+                c.sendall(b"x")
+                if not c.recv(16):
+                    break
+                time.sleep(0.01)
+        c.close()
+        with _client(sh) as c2:
+            _recv_exact_roundtrip(c2)
+        assert sh.stats()["resets"] == 1 and sh.stats()["accepted"] == 2
+
+
+def test_upstream_down_resets_the_client_and_is_counted():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        dead = s.getsockname()[1]  # closed again: nothing listens there
+    with LinkShaper(upstream=("127.0.0.1", dead)) as sh, _client(sh) as c:
+        with pytest.raises((ConnectionResetError, EOFError)):
+            _recv_exact(c, 1)
+        assert sh.stats()["upstream_failures"] == 1 and sh.stats()["open"] == 0
+
+
+def test_close_joins_thread_and_bad_listen_is_clear(echo):
+    sh = LinkShaper(upstream=("127.0.0.1", echo.port))
+    thread = sh._thread
+    sh.close()
+    assert not thread.is_alive()
+    with pytest.raises(OSError, match="cannot listen"):
+        LinkShaper(listen=("127.0.0.1", echo.port), upstream=("127.0.0.1", echo.port))
+
+
+# ---------------------------------------------------------------- real Zenoh through the shaper
+
+_ECHO_ROUTER = textwrap.dedent(
+    """
+    import json, socket, sys, zenoh
+    for _ in range(10):
+        s = socket.socket(); s.bind(("127.0.0.1", 0)); port = s.getsockname()[1]; s.close()
+        c = zenoh.Config()
+        c.insert_json5("mode", '"router"')
+        c.insert_json5("scouting/multicast/enabled", "false")
+        c.insert_json5("scouting/gossip/enabled", "false")
+        c.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        try:
+            session = zenoh.open(c)
+            break
+        except Exception:
+            continue
+    with session:
+        pub = session.declare_publisher("faults/pong", express=True)
+        sub = session.declare_subscriber("faults/ping")  # FIFO: handled on this thread
+        print(port, flush=True)
+        for sample in sub:
+            if sample.payload.to_bytes() == b"quit":
+                break
+            pub.put(sample.payload.to_bytes())
+        sub.undeclare()
+        pub.undeclare()
+    """
+)
+
+
+@pytest.mark.net
+def test_zenoh_pubsub_round_trip_carries_the_delay():
+    import json
+    import queue
+
+    import zenoh
+
+    proc = subprocess.Popen([sys.executable, "-c", _ECHO_ROUTER], stdout=subprocess.PIPE, text=True)
+    try:
+        port = int(proc.stdout.readline())
+        with LinkShaper(upstream=("127.0.0.1", port), name="zenoh") as sh:
+            conf = zenoh.Config()
+            conf.insert_json5("mode", '"client"')
+            conf.insert_json5("scouting/multicast/enabled", "false")
+            conf.insert_json5("scouting/gossip/enabled", "false")
+            conf.insert_json5("connect/endpoints", json.dumps([sh.endpoint]))
+            with zenoh.open(conf) as session:
+                q: queue.SimpleQueue = queue.SimpleQueue()
+                sub = session.declare_subscriber("faults/pong", lambda s: q.put(time.perf_counter()))
+                pub = session.declare_publisher("faults/ping", express=True)
+
+                def rtt(count: int = 12) -> float:
+                    out = []
+                    for i in range(count + 1):
+                        t = time.perf_counter()
+                        pub.put(str(i).encode())
+                        out.append(q.get(timeout=5) - t)
+                        time.sleep(0.01)
+                    return statistics.median(out[1:])
+
+                # the subscription reaches the router once the client is connected: wait for it
+                deadline = time.monotonic() + 5
+                while time.monotonic() < deadline:
+                    pub.put(b"warm")
+                    with contextlib.suppress(queue.Empty):
+                        q.get(timeout=0.2)
+                        break
+                base = rtt()
+                sh.set(delay=0.05, direction="up")
+                up_only = rtt()
+                sh.set(delay=0.05, direction="both")
+                both = rtt()
+                pub.put(b"quit")
+                assert proc.wait(timeout=5) == 0  # before the shaper closes: "quit" is delayed too
+                sub.undeclare()
+                pub.undeclare()
+        ms = [round(x * 1e3, 2) for x in (base, up_only, both)]
+        print(f"zenoh rtt (ms): base {ms[0]}, +50 ms up {ms[1]}, +50 ms both ways {ms[2]}")
+        assert abs((up_only - base) - 0.05) <= 0.015, f"50 ms one way: +{(up_only - base) * 1e3:.1f} ms"
+        assert abs((both - base) - 0.10) <= 0.015, f"50 ms each way: +{(both - base) * 1e3:.1f} ms"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+# ---------------------------------------------------------------- the grammar
+
+EXAMPLES = {
+    "delay=100ms,jitter=20ms": ShapeFault("delay=100ms,jitter=20ms", Shape(0.1, 0.02)),
+    "delay=200ms,link=1-2": ShapeFault("delay=200ms,link=1-2", Shape(0.2), link=(1, 2)),
+    "bandwidth=10kB/s": ShapeFault("bandwidth=10kB/s", Shape(bandwidth_Bps=10e3)),
+    "delay=50ms,robot=4@2s+1.5s": ShapeFault("delay=50ms,robot=4@2s+1.5s", Shape(0.05), 4, None, 2.0, 1.5),
+    "cut=2-3@5s+3s": LinkFault("cut=2-3@5s+3s", "cut", None, (2, 3), 5.0, 3.0),
+    "cut=3-2@5s,mode=drop": LinkFault("cut=3-2@5s,mode=drop", "cut", None, (2, 3), 5.0, None, "drop"),
+    "cut=1@500ms+2s": LinkFault("cut=1@500ms+2s", "cut", 1, None, 0.5, 2.0),
+    "reset=2-3@5s": LinkFault("reset=2-3@5s", "reset", None, (2, 3), 5.0),
+    "kill=3@4s": ProcessFault("kill=3@4s", "kill", 3, 4.0),
+    "restart=3@7s": ProcessFault("restart=3@7s", "restart", 3, 7.0),
+    "pause=1@3s+2s": ProcessFault("pause=1@3s+2s", "pause", 1, 3.0, 2.0),
+    "clock-restart@6s": ProcessFault("clock-restart@6s", "clock-restart", None, 6.0),
+    "monitor-restart@6s": ProcessFault("monitor-restart@6s", "monitor-restart", None, 6.0),
+    " Delay = 1.5s , bandwidth=2MB/s ": ShapeFault(" Delay = 1.5s , bandwidth=2MB/s ", Shape(1.5, 0, 2e6)),
+}
+
+
+@pytest.mark.parametrize("spec", list(EXAMPLES))
+def test_every_example_parses(spec):
+    assert parse_fault(spec) == EXAMPLES[spec]
+
+
+@pytest.mark.parametrize(
+    ("spec", "says"),
+    [
+        ("", "empty"),
+        ("delay=100", "needs a unit"),
+        ("delay=fast", "not a duration"),
+        ("delay=-5ms", "not a duration"),
+        ("bandwidth=10kb/s", "units"),
+        ("bandwidth=0kB/s", "> 0"),
+        ("delay=100ms,link=1-1", "itself"),
+        ("delay=100ms,link=a-b", "graph edge"),
+        ("delay=100ms,robot=1,link=1-2", "not both"),
+        ("cut=2-3", "needs a time"),
+        ("kill=3", "needs a time"),
+        ("kill=3@4s+2s", "instantaneous"),
+        ("reset=1-2@4s+1s", "instantaneous"),
+        ("pause=1@3s", "needs a duration"),
+        ("pause=1@3s+0s", "> 0"),
+        ("kill=3@4s,restart=3@5s", "one fault per spec"),
+        ("delay=1ms,kill=3@4s", "cannot be combined"),
+        ("teleport=3", "unknown key 'teleport'"),
+        ("delay=1ms,delay=2ms", "twice"),
+        ("delay=1ms@1s,jitter=1ms@2s", "only one @time"),
+        ("cut=1-2@1s,link=1-2", "only goes with"),
+        ("delay=1ms,mode=drop", "only goes with cut"),
+        ("cut=1-2@1s,mode=soft", "mode=hold or mode=drop"),
+        ("clock-restart=2@1s", "takes no value"),
+        ("kill=@4s", "needs a value"),
+        ("delay=1ms,,jitter=1ms", "empty item"),
+        ("delay=5ms+1s", "must follow an '@time'"),
+        ("delay=61s", "at most"),
+        ("link=1-2", "no fault given"),
+    ],
+)
+def test_bad_specs_say_what_is_wrong(spec, says):
+    with pytest.raises(FaultError) as e:
+        parse_fault(spec)
+    msg = str(e.value)
+    assert msg.startswith(f"--fault {spec!r}: ") and says in msg, msg
+    assert "\n" not in msg
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st.text(alphabet=st.sampled_from(list("delay=jitr,@+-0123456789.mskB/cuopkMbwnh ")), max_size=40)
+    | st.text()
+)
+def test_random_specs_raise_only_value_errors(spec):
+    try:
+        f = parse_fault(spec)
+    except FaultError as e:
+        assert repr(spec) in str(e)
+    else:
+        assert isinstance(f, ShapeFault | LinkFault | ProcessFault)
+
+
+# ---------------------------------------------------------------- the plan
+
+RING5 = [(0, 1), (1, 2), (2, 3), (3, 4), (0, 4)]
+
+
+def test_plan_checks_ids_and_edges():
+    with pytest.raises(FaultError, match="outside 0..4"):
+        FaultPlan.from_specs(["kill=5@1s"], 5, RING5)
+    with pytest.raises(FaultError, match="not an edge of the graph"):
+        FaultPlan.from_specs(["cut=0-2@1s"], 5, RING5)
+    assert FaultPlan.from_specs(["cut=0-2@1s"], 5).links() == ["edge/0-2"]  # no graph given: not checked
+
+
+def test_plan_for_a_loaded_scenario_uses_its_graph():
+    from fincoop_net.scenario import load
+
+    scn = load("paper-ring5")
+    plan = FaultPlan.for_scenario(["delay=200ms,link=4-0", "kill=4@1s"], scn)
+    assert plan.n == 5 and plan.links() == ["edge/0-4"]
+    with pytest.raises(FaultError, match="not an edge"):
+        FaultPlan.for_scenario(["cut=0-2@1s"], scn)
+
+
+def test_plan_links_and_composed_shapes():
+    plan = FaultPlan.from_specs(
+        [
+            "delay=100ms,jitter=20ms",
+            "delay=50ms,robot=2@5s+3s",
+            "bandwidth=1MB/s,robot=2",
+            "delay=200ms,link=1-2",
+        ],
+        5,
+        RING5,
+    )
+    assert plan.links() == [f"access/{i}" for i in range(5)] + ["edge/1-2"]
+
+    def same(a: Shape, b: Shape) -> bool:
+        return (a.delay_s, a.jitter_s) == pytest.approx(
+            (b.delay_s, b.jitter_s)
+        ) and a.bandwidth_Bps == b.bandwidth_Bps
+
+    assert same(plan.shape_at("access/2", 0), Shape(0.1, 0.02, 1e6))
+    assert same(plan.shape_at("access/2", 6), Shape(0.15, 0.02, 1e6))
+    assert same(plan.shape_at("access/2", 8), Shape(0.1, 0.02, 1e6))  # the window is [5, 8)
+    assert same(plan.shape_at("access/3", 6), Shape(0.1, 0.02))
+    assert same(plan.shape_at("edge/1-2", 0), Shape(0.2))
+    sched = plan.schedule()
+    assert [(a.t, a.kind, a.target, a.spec) for a in sched] == [
+        (5.0, "shape", "access/2", "delay=50ms,robot=2@5s+3s"),
+        (8.0, "shape", "access/2", "delay=50ms,robot=2@5s+3s"),
+    ]
+    assert same(sched[0].shape, Shape(0.15, 0.02, 1e6)) and same(sched[1].shape, Shape(0.1, 0.02, 1e6))
+
+
+def test_schedule_is_time_ordered_with_cuts_merged():
+    specs = [
+        "restart=3@7s",
+        "kill=3@4s",
+        "cut=2-3@5s+3s",
+        "cut=2-3@6s+4s",  # overlaps: one outage from 5 to 10
+        "pause=1@3s+2s",
+        "reset=2-3@5s",
+        "clock-restart@6s",
+        "monitor-restart@6s",
+    ]
+    sched = FaultPlan.from_specs(specs, 5, RING5).schedule()
+    got = [(a.t, a.kind, a.target) for a in sched]
+    assert got == [
+        (3.0, "pause", "robot/1"),
+        (4.0, "kill", "robot/3"),
+        (5.0, "cut", "edge/2-3"),
+        (5.0, "resume", "robot/1"),
+        (5.0, "reset", "edge/2-3"),
+        (6.0, "restart", "clock"),
+        (6.0, "restart", "monitor"),
+        (7.0, "restart", "robot/3"),
+        (10.0, "heal", "edge/2-3"),
+    ]
+    assert sched[2].spec == "cut=2-3@5s+3s" and sched[-1].spec == "cut=2-3@6s+4s"
+    ev = sched[2].event()
+    assert ev == {"t": 5.0, "fault": "cut=2-3@5s+3s", "action": "cut", "target": "edge/2-3", "mode": "hold"}
+
+
+def test_injector_applies_link_actions_and_hands_process_actions_over(echo):
+    plan = FaultPlan.from_specs(["delay=20ms@1s+1s,link=0-1", "cut=0-1@1.5s+1s", "kill=1@1.2s"], 2, [(0, 1)])
+    with shaped_network(plan, echo.port) as net:
+        assert net.robot_endpoint == [f"tcp/127.0.0.1:{echo.port}"] * 2  # no access link touched
+        assert net.via[0][1] == net.via[1][0] == net.shapers["edge/0-1"].endpoint
+        sh = net.shapers["edge/0-1"]
+        assert sh.shape("down") == CLEAR
+        procs, events = [], []
+        inj = FaultInjector(plan, net, procs.append, events.append)
+        assert inj.poll(0.5) == []
+        inj.poll(1.3)
+        assert sh.shape("down") == Shape(0.02) and sh.shape("up") == CLEAR
+        assert [(a.kind, a.target) for a in procs] == [("kill", "robot/1")]
+        inj.poll(2.0)
+        assert sh.is_cut and sh.shape("down") == CLEAR
+        inj.poll(10)
+        assert not sh.is_cut
+    assert [e["action"] for e in events] == ["shape", "kill", "cut", "shape", "heal"]
+    assert all("error" not in e for e in events)
+
+
+def test_shaped_network_starts_with_static_shapes_and_cuts(echo):
+    plan = FaultPlan.from_specs(["delay=30ms", "cut=1@0s+1s"], 2)
+    with shaped_network(plan, echo.port) as net:
+        assert set(net.shapers) == {"access/0", "access/1"}
+        assert net.shapers["access/0"].shape("up") == Shape(0.03)
+        assert net.shapers["access/0"].shape("down") == CLEAR
+        assert net.shapers["access/1"].is_cut and not net.shapers["access/0"].is_cut
+        assert net.robot_endpoint[0] == net.shapers["access/0"].endpoint
+        assert [e["action"] for e in plan.describe()] == ["shape", "shape", "cut", "heal"]
