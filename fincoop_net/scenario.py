@@ -297,6 +297,11 @@ def _parse_params(alg: dict | None, robots: dict | None, errs: _Errors) -> LawPa
         fname, _, msg = p.partition(": ")
         key = "robots.max_speed" if fname == "max_speed" else f"algorithm.{fname}"
         errs.add(key, msg or p)
+    if kw.get("controller") == "centralised":
+        errs.add(
+            "algorithm.controller",
+            "'centralised' is a whole-swarm reference solver for `fincoop bench`, not a law robots can run",
+        )
     if len(errs.items) > n_before:
         return None
     try:

@@ -262,3 +262,14 @@ def test_barrier_schedule_grows_then_caps():
     assert (c0, d0) == (10.0, 10.0)
     c1, d1 = barrier.barrier_c(100.0, p)
     assert (c1, d1) == (1e3, 0.0)
+
+
+def test_sign_eta_is_stronger_than_tanh_near_the_optimum():
+    """Near g = 0 the printed term is O(||g||^(2 kappa)); the sign form O(||g||^(2 kappa - 1))."""
+    for scale in (1e-2, 1e-4):
+        g = (0.6 * scale, -0.8 * scale)
+        t = finite_time_term(*g, 3.0, 0.8, "tanh")
+        s = finite_time_term(*g, 3.0, 0.8, "sign")
+        for tc, sc, gc in zip(t, s, g, strict=True):  # tanh(g) ~ g: a factor |g_c| weaker
+            assert tc == pytest.approx(sc * abs(gc), rel=1e-3)
+    assert finite_time_term(0.0, 0.0, 3.0, 0.8, "sign") == (0.0, 0.0)

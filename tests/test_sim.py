@@ -177,3 +177,14 @@ def test_formation_offsets_are_held():
     for i in range(scn.n):
         for j in range(i + 1, scn.n):
             assert math.dist(final[i], final[j]) == pytest.approx(math.dist(d[i], d[j]), abs=0.05)
+
+
+def test_sign_eta_settles_faster_than_the_printed_law():
+    """docs/model.md: with sign(g) for tanh(g) the finite-time term keeps its strength near
+    the optimum; on paper-ring5 settling drops from ~7 s to ~3.3 s."""
+    tanh = simulate(load("paper-ring5"))
+    sign = simulate(_with_algorithm("paper-ring5", eta="sign"))
+    i_t = metrics.settling_index(tanh.tracking_error, tanh.consensus_error)
+    i_s = metrics.settling_index(sign.tracking_error, sign.consensus_error)
+    assert i_s is not None and i_t is not None and i_s < 0.7 * i_t
+    assert sign.tracking_error[-1000:].max() < tanh.tracking_error[-1000:].max()

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fincoop_net.core.baselines import PER_ROBOT, baseline_step
 from fincoop_net.core.geometry import World
 from fincoop_net.core.neurodynamics import StepResult, step
 from fincoop_net.core.params import LawParams
@@ -95,6 +96,12 @@ class Agent:
         self._hist.append((0, self.z_tuple))
         deg = max(1, len(self.neighbours))
         self._phi_floor = params.xi1 * deg / (rate * params.q)
+        if params.controller != "fincoop" and params.controller not in PER_ROBOT:
+            # Fail at start-up, not at the first tick: a reference solver needs every cell.
+            raise ValueError(
+                f"controller {params.controller!r} is a whole-swarm reference, not a per-robot law "
+                "(run it with fincoop bench / fincoop_net.batch.simulate_centralised)"
+            )
 
     @classmethod
     def from_scenario(cls, scn, i: int) -> Agent:
@@ -145,10 +152,16 @@ class Agent:
         if heard:
             age = max(tick.t - n.t for n in heard)
             self.delay_s += 0.1 * (max(age, 0.0) - self.delay_s)
-        res = step(
-            self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(), tick.t, tick.dt,
-            self.params, self.world, self.phi(),
-        )  # fmt: skip
+        if self.params.controller == "fincoop":
+            res = step(
+                self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(), tick.t, tick.dt,
+                self.params, self.world, self.phi(),
+            )  # fmt: skip
+        else:  # a comparison law of core/baselines.py, same inputs (docs/benchmarks.md)
+            res = baseline_step(
+                self.params.controller, self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(),
+                tick.t, tick.dt, self.params, self.world, self.phi(),
+            )  # fmt: skip
         self._x, self._v, self.k, self.last = res.x, res.v, tick.k + 1, res
         self._hist.append((self.k, self.z_tuple))
         return res

@@ -58,12 +58,18 @@ def consensus_term(ref: Sequence[Vec], nbr_z: Sequence[Vec], xi1: float, phi: fl
     return xi1 * ux, xi1 * uy
 
 
-def finite_time_term(gx: float, gy: float, xi2: float, kappa: float) -> Vec:
-    """eta_i of eq. (5): xi2 tanh(g) |g|^kappa / ||g||^(1-kappa), element-wise; 0 at g = 0."""
+def finite_time_term(gx: float, gy: float, xi2: float, kappa: float, eta: str = "tanh") -> Vec:
+    """eta_i of eq. (5): xi2 tanh(g) |g|^kappa / ||g||^(1-kappa), element-wise; 0 at g = 0.
+
+    ``eta = "sign"`` uses sign(g) for tanh(g). Near g = 0, tanh(g) ~ g makes the printed
+    term O(||g||^(2 kappa)), superlinear for kappa > 1/2, so convergence is only polynomial;
+    with sign it is O(||g||^(2 kappa - 1)) and Theorem 1's finite-time bound holds."""
     ng = math.hypot(gx, gy)
     if ng == 0.0:
         return 0.0, 0.0
     f = xi2 / ng ** (1.0 - kappa)
+    if eta == "sign":
+        return f * _sgn(gx) * abs(gx) ** kappa, f * _sgn(gy) * abs(gy) ** kappa
     return f * math.tanh(gx) * abs(gx) ** kappa, f * math.tanh(gy) * abs(gy) ** kappa
 
 
@@ -136,7 +142,7 @@ def step(
     gty = -2.0 * q * dU[1] - kc * sy - ry * inv_c
 
     cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
-    ex, ey = finite_time_term(gx, gy, params.xi2, params.kappa)
+    ex, ey = finite_time_term(gx, gy, params.xi2, params.kappa, params.eta)
     bx, by = cx + ex + gtx, cy + ey + gty
 
     # Solve H x_dot = -b in closed form (H = 2q I + H_b / c is symmetric positive definite).

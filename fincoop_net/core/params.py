@@ -11,6 +11,10 @@ from dataclasses import dataclass, fields
 
 CONSENSUS = ("sign", "sat")
 LAWS = ("robust", "paper")
+ETAS = ("tanh", "sign")
+# "fincoop" is eq. (5); the others are the comparison laws of core/baselines.py
+# ("centralised" is a whole-swarm reference solver, run by fincoop_net.batch, not per robot).
+CONTROLLERS = ("fincoop", "dgd", "rahili-ren", "projected-goal", "centralised")
 
 
 @dataclass(frozen=True)
@@ -30,6 +34,11 @@ class LawParams:
     phi: float = 0.0  # boundary-layer width for "sat"; 0 means "follow the measured delay"
     law: str = "robust"  # "paper": sign(z_i(t) - z_j(t - delay)); "robust": time-aligned
     max_speed: float | None = None  # saturates ||x_dot||; None: no limit
+    # Finite-time term: "tanh" is eq. (5) as printed; "sign" puts sign(g) where tanh(g) is,
+    # the form for which Theorem 1's V' <= -xi2 (2V)^kappa really holds (docs/model.md).
+    eta: str = "tanh"
+    controller: str = "fincoop"  # the law a robot runs: one of CONTROLLERS (docs/benchmarks.md)
+    K: float = 0.05  # gain of the projected-goal baseline x_dot = -K (x - Pi(U + d_i)), 1/s (paper's)
 
     def __post_init__(self) -> None:
         problems = validate_params(self)
@@ -59,6 +68,12 @@ def validate_params(p: LawParams) -> list[str]:
         out.append(f"law: must be one of {', '.join(LAWS)}, got {p.law!r}")
     if p.max_speed is not None and not p.max_speed > 0:
         out.append(f"max_speed: must be > 0, got {p.max_speed!r}")
+    if p.eta not in ETAS:
+        out.append(f"eta: must be one of {', '.join(ETAS)}, got {p.eta!r}")
+    if p.controller not in CONTROLLERS:
+        out.append(f"controller: must be one of {', '.join(CONTROLLERS)}, got {p.controller!r}")
+    if not p.K > 0:
+        out.append(f"K: must be > 0, got {p.K!r}")
     return out
 
 

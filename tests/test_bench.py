@@ -1,0 +1,103 @@
+"""The batch simulator against the per-robot one, and a smoke run of `fincoop bench --quick`.
+
+Benchmarks are not tests: nothing here checks a speed, only that the code runs and agrees.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fincoop_net import bench
+from fincoop_net.batch import BatchSwarm, batch_simulate, grid_scenario
+from fincoop_net.cli import app
+from fincoop_net.scenario import from_dict, load, with_overrides
+from fincoop_net.sim import simulate
+
+
+@pytest.mark.parametrize("name", ["paper-ring5", "formation-square4", "lemniscate-ring8"])
+def test_batch_matches_per_robot_simulator(name):
+    scn = with_overrides(load(name), duration=3.0)
+    ref = simulate(scn)
+    exact = batch_simulate(scn, exact=True)
+    assert np.array_equal(exact.positions, ref.positions)  # same floats in the same order
+    fast = batch_simulate(scn)
+    assert np.abs(fast.positions - ref.positions).max() < 1e-9
+    assert np.allclose(fast.tracking_error, ref.tracking_error, atol=1e-9)
+
+
+def test_batch_matches_with_sign_consensus_speed_limit_and_phi():
+    d = load("waypoints-path5").raw | {"duration": 2.0}
+    d = json.loads(json.dumps(d))
+    d["algorithm"] = {"consensus": "sign"}
+    d["robots"]["max_speed"] = 0.5
+    scn = from_dict(d)
+    assert np.array_equal(batch_simulate(scn, exact=True).positions, simulate(scn).positions)
+    d["algorithm"] = {"consensus": "sat", "phi": 0.2}
+    scn = from_dict(d)
+    assert np.array_equal(batch_simulate(scn, exact=True).positions, simulate(scn).positions)
+
+
+def test_grid_scenario_is_valid_and_runs():
+    scn = grid_scenario(30, obstacles=4)
+    assert scn.n == 30 and len(scn.obstacles) == 4
+    sw = BatchSwarm(scn)
+    for _ in range(5):
+        sw.step()
+    assert np.isfinite(sw.positions).all()
+    assert not np.array_equal(sw.positions, np.array(scn.initial))
+
+
+def test_batch_refuses_other_laws():
+    scn = load("paper-ring5")
+    with pytest.raises(ValueError, match="fincoop law only"):
+        BatchSwarm(bench.with_controller(scn, "dgd"))
+
+
+def test_scenario_toml_round_trips():
+    import tomllib
+
+    for name in ("paper-ring5", "waypoints-path5", "formation-square4"):
+        scn = load(name)
+        assert from_dict(tomllib.loads(bench.scenario_toml(scn.raw))) == scn
+
+
+def test_bench_quick_smoke(tmp_path):
+    """`fincoop bench --quick` on a tiny case writes JSON, markdown and the plot."""
+    js, md = tmp_path / "b.json", tmp_path / "b.md"
+    args = ["bench", "--quick", "-s", "paper-ring5", "--duration", "1", "--no-runtime"]
+    r = CliRunner().invoke(app, [*args, "--json", str(js), "--markdown", str(md)])
+    assert r.exit_code == 0, r.output
+    res = json.loads(js.read_text())
+    assert [row["obstacles"] for row in res["step"]] == [3, 10, 30]
+    assert all(v > 0 for row in res["step"] for v in row["laws"].values())
+    assert [b["robots"] for b in res["batch"]] == [10, 100, 1000]
+    assert all(c["exact_bit_identical"] for c in res["batch_check"])
+    (bl,) = res["baselines"]
+    laws = [m["controller"] for m in bl["laws"]]
+    want = ["fincoop", "fincoop", "dgd", "rahili-ren", "rahili-ren", "projected-goal", "projected-goal"]
+    want.append("centralised")
+    assert laws == want
+    assert all(m["collisions"] == 0 for m in bl["laws"])
+    assert res["runtime"] == {"skipped": "not asked for (--no-runtime)"}
+    text = md.read_text()
+    assert "`fincoop bench --quick --scenario paper-ring5 --duration 1 --no-runtime" in text
+    assert f"{res['machine']['cores']} cores" in text
+    assert "| fincoop (ours) |" in text
+    assert (tmp_path / "b-tracking.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    "args,msg", [(["--duration", "-1"], "--duration"), (["-s", "no-such-scenario"], "no-such-scenario")]
+)
+def test_bench_bad_input_is_one_line(args, msg):
+    r = CliRunner().invoke(app, ["bench", "--no-runtime", *args])
+    assert r.exit_code == 2
+    assert msg in r.output and "Traceback" not in r.output
+
+
+def test_bench_module_main_rejects_unknown():
+    assert bench.main(["nope"]) == 2
