@@ -261,3 +261,70 @@ def monitor(
             launched_at=launched_at,
         )
     )
+
+
+@app.command()
+def replay(
+    log: str = typer.Argument(..., metavar="LOG_OR_RUN_DIR", help="A run directory or its run.fclog."),
+    out: str = typer.Option(None, "--out", "-o", help="Write the files here (default: the run directory)."),
+    fmt: str = typer.Option("png", "--format", "-f", help="Figure format: png, svg or pdf."),
+    animate: bool = typer.Option(
+        False, "--animate", help="Also write replay.gif (replay.mp4 where ffmpeg exists)."
+    ),
+) -> None:
+    """Draw a recorded run from its log: paths, coordinates and errors over time (docs/replay.md)."""
+    from fincoop_net.replay import ReplayError, RunLogError, replay_files
+
+    try:
+        files, notes = replay_files(log, out, fmt, animate)
+    except (RunLogError, ReplayError) as e:
+        fail(str(e))
+    for f in files:
+        typer.echo(str(f))
+    for note in notes:
+        typer.echo(f"fincoop: warning: {note}", err=True)
+
+
+@app.command()
+def export(
+    run_path: str = typer.Argument(..., metavar="RUN", help="A run directory or its run.fclog."),
+    mcap: bool = typer.Option(
+        True, "--mcap", help="MCAP, JSON messages with JSON-Schema schemas (the default)."
+    ),
+    out: str = typer.Option(None, "--out", "-o", help="Output file (default: <run dir>/run.mcap)."),
+) -> None:
+    """Export a recorded run for other tools: MCAP, which Foxglove opens (docs/replay.md)."""
+    from fincoop_net.export import export_mcap
+    from fincoop_net.replay import ReplayError, RunLogError, run_notes
+
+    try:
+        result = export_mcap(run_path, out)
+    except (RunLogError, ReplayError) as e:
+        fail(str(e))
+    typer.echo(f"{result.path} ({result.messages} messages on {result.channels} channels)")
+    for note in run_notes(result.run):
+        typer.echo(f"fincoop: warning: {note}", err=True)
+
+
+@app.command()
+def bench(
+    quick: bool = typer.Option(False, "--quick", help="The small version: shorter runs, fewer sizes."),
+    json_out: str = typer.Option(None, "--json", help="Write every number as JSON to this file."),
+    markdown: str = typer.Option(
+        None, "--markdown", help="Write a report here (docs/benchmarks.md), its plot beside it."
+    ),
+    scenario: list[str] = typer.Option(
+        [], "--scenario", "-s", help="Scenario for the baselines (repeatable; default: every built-in)."
+    ),
+    duration: float = typer.Option(None, "--duration", help="Override the baseline scenarios' duration (s)."),
+    runtime: bool = typer.Option(True, "--runtime/--no-runtime", help="Also time fincoop run subprocesses."),
+) -> None:
+    """Benchmarks and baselines: step cost, batch throughput, baseline laws, runtime latency."""
+    from fincoop_net.bench import BenchError, bench_command
+
+    try:
+        files = bench_command(quick, json_out, markdown, scenario or None, duration, runtime)
+    except BenchError as e:
+        fail(str(e))
+    for f in files:
+        typer.echo(f"wrote {f}")

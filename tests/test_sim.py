@@ -100,7 +100,8 @@ def test_paper_ring5_settles_safely(consensus):
     s = summarize(scn, res.times, res.positions, res.targets, "simulate")
     print(
         f"\n{consensus}: settling {s['settling_time_s']} s (Lemma 2 bound {s['lemma2_bound_s']:.2f} s),"
-        f" tracking final {s['tracking_error']['final']:.2e}, consensus final {s['consensus_error']['final']:.2e}"
+        f" tracking final {s['tracking_error']['final']:.2e},"
+        f" consensus final {s['consensus_error']['final']:.2e}"
     )
     assert s["collisions"] == 0 and s["min_clearance"] > 0
     assert s["settling_time_s"] is not None and s["settling_time_s"] < 15.0

@@ -5,6 +5,7 @@ Keys (``<swarm>`` defaults to the scenario name):
     fincoop/<swarm>/clock              tick and stop messages from the clock
     fincoop/<swarm>/robot/<id>/state   state and stats messages from robot <id>
     fincoop/<swarm>/alive/<role>/<id>  liveliness tokens (no payload)
+    fincoop/<swarm>/probe/ping|pong    round-trip probe: monitor -> clock -> monitor
 
 Messages (every map has ``v`` = SCHEMA_VERSION, ``type`` and ``swarm``; unknown extra keys
 are ignored so that version 1 can grow):
@@ -16,6 +17,7 @@ are ignored so that version 1 can grow):
     stats  id:int pid:int published:int received:int rejected:int skipped:int
            per_sender:{"<id>"|"clock": int}  -- a robot's counters, sent once at exit
     tick   k:int t:float dt:float U:[x,y] dU:[vx,vy] sent:float (wall clock, s since epoch)
+           [U_next:[x,y]]  U(t_{k+1}), for the step's secant feed-forward (core/agent.py)
     stop   k:int t:float reason:str [pid:int published:int received:int rejected:int]
 
 Floats travel as msgpack float64, so a receiver gets the sender's numbers bit for bit.
@@ -78,6 +80,12 @@ def state_key(swarm: str, robot: int) -> str:
 
 def states_pattern(swarm: str) -> str:
     return f"{PREFIX}/{swarm}/robot/*/state"
+
+
+def probe_key(swarm: str, leg: str) -> str:
+    """``fincoop/<swarm>/probe/ping|pong``: the monitor's raw round-trip probe, echoed by the
+    clock (8-byte payloads), measured beside the swarm's own traffic."""
+    return f"{PREFIX}/{swarm}/probe/{leg}"
 
 
 def alive_key(swarm: str, role: str, ident: int | str) -> str:
@@ -149,6 +157,7 @@ class TickMsg:
     U: Vec
     dU: Vec
     sent: float
+    U_next: Vec | None = None
 
 
 @dataclass(frozen=True)
@@ -216,19 +225,20 @@ def encode_stats(m: StatsMsg) -> bytes:
 
 
 def encode_tick(m: TickMsg) -> bytes:
-    return _pack(
-        {
-            "v": SCHEMA_VERSION,
-            "type": "tick",
-            "swarm": m.swarm,
-            "k": int(m.k),
-            "t": float(m.t),
-            "dt": float(m.dt),
-            "U": _vec(m.U),
-            "dU": _vec(m.dU),
-            "sent": float(m.sent),
-        }
-    )
+    d = {
+        "v": SCHEMA_VERSION,
+        "type": "tick",
+        "swarm": m.swarm,
+        "k": int(m.k),
+        "t": float(m.t),
+        "dt": float(m.dt),
+        "U": _vec(m.U),
+        "dU": _vec(m.dU),
+        "sent": float(m.sent),
+    }
+    if m.U_next is not None:
+        d["U_next"] = _vec(m.U_next)
+    return _pack(d)
 
 
 def encode_stop(m: StopMsg) -> bytes:
@@ -381,7 +391,8 @@ def decode_clock(payload, swarm: str | None = None) -> TickMsg | StopMsg:
     dt = _float(d, "dt")
     if not dt > 0:
         raise BadMessage(f"dt: {dt} is not > 0")
-    return TickMsg(d["swarm"], k, t, dt, _vec2(d, "U"), _vec2(d, "dU"), _float(d, "sent"))
+    u_next = _vec2(d, "U_next") if "U_next" in d else None
+    return TickMsg(d["swarm"], k, t, dt, _vec2(d, "U"), _vec2(d, "dU"), _float(d, "sent"), u_next)
 
 
 def decode_tick(payload, swarm: str | None = None) -> TickMsg:

@@ -8,8 +8,9 @@ once it holds every neighbour's state 0 carries ``ready = True``. On tick k it c
 state k+1.
 
 - ``lockstep``: act on tick k only with every neighbour's state of tick k (deterministic).
-- ``realtime``: act at once on the newest tick with the newest state of each neighbour;
-  ticks that arrive while the robot is busy are skipped and counted.
+- ``realtime``: act at once on tick k with each neighbour's newest state of a tick <= k; a
+  backlog of up to MAX_CATCHUP ticks (the robot was descheduled) is stepped through in
+  order, a longer one is skipped to the newest tick and counted (``skipped``).
 
 Subscriptions: the clock key and the state key of each graph neighbour, nothing else of
 other robots. Every sample is counted per sender (``per_sender``, from the key the sample
@@ -18,31 +19,25 @@ came on) and reported in the stats message sent at exit, so a test can check it.
 
 from __future__ import annotations
 
+import copy
 import logging
 import os
 import queue
 import socket
 import time
-from dataclasses import dataclass
 
 import zenoh
 
-from fincoop_net.core.agent import Agent, Neighbour, Tick
+from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
+from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import StopSignals, open_session
 
 REPUBLISH_S = 0.05  # state-0 re-send period before the clock starts
-MODES = ("lockstep", "realtime")
+MAX_CATCHUP = 100  # realtime: a backlog up to this many ticks is stepped through (a step costs ~30 us)
+CLOCK_GONE_GRACE_S = 1.0  # wait this long for a stop message after the clock's token goes
 
 _CLOCK, _STATE, _ALIVE, _WAKE = "clock", "state", "alive", "wake"
-
-
-@dataclass(frozen=True)
-class RoleResult:
-    """How a role ended: process exit code and a one-line reason."""
-
-    code: int
-    reason: str
 
 
 class _Counters:
@@ -80,6 +75,9 @@ def run_robot(
     swarm = m.check_swarm(swarm or scn.name)
     log = logging.getLogger(f"fincoop.robot.{robot_id}")
     agent = Agent.from_scenario(scn, robot_id)
+    # One throw-away step first: the first call of every code path is slow, and it must
+    # not be paid on the clock's first realtime tick.
+    copy.deepcopy(agent).act(tick_of(scn, 0), {})
     q: queue.SimpleQueue = queue.SimpleQueue()
     with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
         loop = _RobotLoop(session, agent, swarm, mode, q, log, scn.dt)
@@ -89,36 +87,53 @@ def run_robot(
             loop.close()
 
 
+def main(
+    scenario: str | None,
+    robot_id: int,
+    *,
+    mode: str = "lockstep",
+    swarm: str | None = None,
+    robots: int | None = None,
+    duration: float | None = None,
+    connect: tuple[str, ...] = (),
+    listen: tuple[str, ...] = (),
+    config: str | None = None,
+    start_timeout_s: float | None = None,
+) -> RoleResult:
+    """``fincoop robot``: load the scenario, build the Zenoh config, run robot ``robot_id``."""
+
+    def body() -> RoleResult:
+        scn = load_role_scenario(scenario, robots, duration)
+        conf = role_config(connect, listen, config)
+        return run_robot(scn, robot_id, conf, mode=mode, swarm=swarm, start_timeout_s=start_timeout_s)
+
+    return role_entry(f"robot {robot_id}", body)
+
+
 class _RobotLoop:
     def __init__(
         self, session: zenoh.Session, agent: Agent, swarm: str, mode: str, q, log, dt: float
     ) -> None:
-        self.session, self.agent, self.swarm, self.mode, self.q, self.log = (
-            session,
-            agent,
-            swarm,
-            mode,
-            q,
-            log,
-        )
+        self.session, self.agent, self.swarm, self.mode = session, agent, swarm, mode
+        self.q, self.log = q, log
         self._dt = dt  # replaced by the tick's own dt (the same float) once ticks arrive
         self.last_clock = 0.0
         self.c = _Counters()
         self.rejects = m.Rejects(log)
         self.order = m.TickOrder()
         self.nbr_ids = agent.neighbours
-        # lockstep: states by tick per neighbour; realtime: only the newest one is used
+        # neighbour states by tick: lockstep needs exactly tick k, realtime the newest <= k
         self.buf: dict[int, dict[int, m.StateMsg]] = {j: {} for j in self.nbr_ids}
-        self.newest: dict[int, m.StateMsg] = {}
         self.ticks: dict[int, m.TickMsg] = {}
-        self.newest_tick: m.TickMsg | None = None
+        self.rt_ticks: list[m.TickMsg] = []  # realtime: ticks not acted on yet, in order
         self.stop: m.StopMsg | None = None
         self.clock_gone = False
         self.started = False  # tick 0 seen
         self.vel = (0.0, 0.0)
         self.pid = os.getpid()
         self.host = socket.gethostname()
-        cc = zenoh.CongestionControl.BLOCK if mode == "lockstep" else zenoh.CongestionControl.DROP
+        # BLOCK in both modes: a full queue delays a state rather than losing it for the log
+        cc = zenoh.CongestionControl.BLOCK
         self.pub = session.declare_publisher(
             m.state_key(swarm, agent.id), express=True, congestion_control=cc
         )
@@ -176,6 +191,7 @@ class _RobotLoop:
             self.pub.put(m.encode_stats(stats))
         except Exception as e:  # noqa: BLE001 -- the session may already be closing
             self.log.warning("could not publish final stats: %s", e)
+        time.sleep(0.05)  # let the stats leave before the token goes (the monitor waits for them)
 
     # ------------------------------------------------------------ receiving
 
@@ -206,7 +222,7 @@ class _RobotLoop:
                 if msg.k >= self.agent.k:
                     self.ticks[msg.k] = msg
             else:
-                self.newest_tick = msg
+                self.rt_ticks.append(msg)
             self.started = True
             return True
         # a neighbour's state key
@@ -231,12 +247,8 @@ class _RobotLoop:
             return False
         if not fresh:
             return False
-        if self.mode == "lockstep":
-            if msg.k >= self.agent.k:
-                self.buf[sender][msg.k] = msg
-        else:
-            self.buf[sender].setdefault(0, msg)  # readiness only needs state 0
-            self.newest[sender] = msg
+        if msg.k >= self.agent.k or self.mode == "realtime":
+            self.buf[sender][msg.k] = msg
         if msg.k == 0 and not self.started:
             # A neighbour just joined: make sure it hears our state 0 soon (ready if now complete).
             self._publish_state()
@@ -250,7 +262,7 @@ class _RobotLoop:
             self.c.skipped += tick.k - a.k
         self._dt = tick.dt
         heard = {j: Neighbour(j, s.k, s.t, s.z) for j, s in nbrs.items()}
-        a.act(Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU), heard)
+        a.act(Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next), heard)
         self.vel = (float(a.v[0]), float(a.v[1]))
         self._publish_state()
 
@@ -264,10 +276,27 @@ class _RobotLoop:
                 for j in self.nbr_ids:  # drop states no longer needed
                     self.buf[j] = {kk: s for kk, s in self.buf[j].items() if kk > k}
         else:
-            tick = self.newest_tick
-            if tick is not None and tick.k >= a.k:
-                self.newest_tick = None
-                self._act(tick, dict(self.newest))
+            pending = [t for t in self.rt_ticks if t.k >= a.k]
+            self.rt_ticks = []
+            if len(pending) > MAX_CATCHUP:  # too far behind: jump to the newest tick
+                pending = pending[-1:]
+            for tick in pending:  # a short backlog is caught up, so x stays x(t_{k+1})
+                self._act(tick, self._newest_at(tick.k))
+
+    def _newest_at(self, k: int) -> dict[int, m.StateMsg]:
+        """Realtime: each neighbour's newest state of a tick <= k. A state of a later tick
+        (the neighbour is ahead of this robot) would compare z_j(t_k+1) with z_i(t_k): a
+        bias that drags the swarm, so it waits in the buffer for its own tick."""
+        out = {}
+        for j in self.nbr_ids:
+            b = self.buf[j]
+            if not b:
+                continue
+            usable = [kk for kk in b if kk <= k]
+            kk = max(usable) if usable else min(b)
+            out[j] = b[kk]
+            self.buf[j] = {q: v for q, v in b.items() if q >= kk}
+        return out
 
     # ------------------------------------------------------------ main loop
 
@@ -307,15 +336,27 @@ class _RobotLoop:
             if sig.signum is not None:
                 return RoleResult(128 + sig.signum, f"robot {a.id}: stopped by signal {sig.signum}")
             if self.stop is not None:
-                self.log.info("stop at tick %d: %s", self.stop.k, self.stop.reason)
-                return RoleResult(0, f"robot {a.id}: stopped by the clock ({self.stop.reason})")
+                return self._stopped()
             if self.clock_gone:
+                # The token's DELETE can overtake the stop message: give it a moment.
+                deadline = time.monotonic() + CLOCK_GONE_GRACE_S
+                while self.stop is None and (left := deadline - time.monotonic()) > 0:
+                    try:
+                        self._drain(self.q.get(timeout=left))
+                    except queue.Empty:
+                        break
+                if self.stop is not None:
+                    return self._stopped()
                 return RoleResult(1, f"robot {a.id}: the clock left before the end of the run")
             now = time.monotonic()
             if not self.started and start_timeout_s is not None and now - t_start > start_timeout_s:
                 return RoleResult(1, f"robot {a.id}: no tick from the clock within {start_timeout_s:g} s")
             if self.started and now - self.last_clock > stall_s:
                 return RoleResult(1, f"robot {a.id}: no message from the clock for {stall_s:g} s")
+
+    def _stopped(self) -> RoleResult:
+        self.log.info("stop at tick %d: %s", self.stop.k, self.stop.reason)
+        return RoleResult(0, f"robot {self.agent.id}: stopped by the clock ({self.stop.reason})")
 
     def close(self) -> None:
         self._publish_stats()

@@ -24,7 +24,11 @@ import zenoh
 
 
 class SessionError(RuntimeError):
-    """Zenoh could not be configured or opened; the message is one line for the user."""
+    """Zenoh could not be opened (no router, port taken); the message is one line for the user."""
+
+
+class ConfigError(ValueError):
+    """A bad Zenoh setting or config file: the user's input, reported in one line."""
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -42,7 +46,7 @@ def _insert(conf: zenoh.Config, key: str, value) -> None:
     try:
         conf.insert_json5(key, json.dumps(value))
     except Exception as e:  # noqa: BLE001 -- zenoh raises ZError/ValueError for a bad value
-        raise SessionError(f"bad Zenoh setting {key} = {value!r}: {_one_line(e)}") from None
+        raise ConfigError(f"bad Zenoh setting {key} = {value!r}: {_one_line(e)}") from None
 
 
 def _one_line(e: BaseException) -> str:
@@ -65,11 +69,11 @@ def make_config(
     if config_file is not None:
         path = Path(config_file)
         if not path.is_file():
-            raise SessionError(f"Zenoh config file {str(path)!r} does not exist")
+            raise ConfigError(f"Zenoh config file {str(path)!r} does not exist")
         try:
             conf = zenoh.Config.from_file(str(path))
         except Exception as e:  # noqa: BLE001
-            raise SessionError(f"cannot read Zenoh config {str(path)!r}: {_one_line(e)}") from None
+            raise ConfigError(f"cannot read Zenoh config {str(path)!r}: {_one_line(e)}") from None
     else:
         conf = zenoh.Config()
         _insert(conf, "mode", mode)
