@@ -161,7 +161,7 @@ def run(
 def robot(
     robot_id: int = typer.Option(..., "--id", "-i", help="Robot number, 0..N-1."),
     scenario: str = _SCENARIO,
-    mode: str = typer.Option("lockstep", "--mode", "-m", help=_MODE_HELP),
+    mode: str = typer.Option("realtime", "--mode", "-m", help=_MODE_HELP),
     swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
     robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
     duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
@@ -194,7 +194,7 @@ def robot(
 @app.command()
 def clock(
     scenario: str = _SCENARIO,
-    mode: str = typer.Option("lockstep", "--mode", "-m", help=_MODE_HELP),
+    mode: str = typer.Option("realtime", "--mode", "-m", help=_MODE_HELP),
     swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
     robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
     duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
@@ -229,7 +229,7 @@ def clock(
 def monitor(
     scenario: str = _SCENARIO,
     out: str = typer.Option(None, "--out", "-o", help="Run directory (default logs/<scenario>-<UTC time>/)."),
-    mode: str = typer.Option("lockstep", "--mode", "-m", help=_MODE_HELP),
+    mode: str = typer.Option("realtime", "--mode", "-m", help=_MODE_HELP),
     swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
     robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
     duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),

@@ -15,7 +15,7 @@ are ignored so that version 1 can grow):
            (zeros at k = 0). ``ready`` (tick 0 only): the robot holds every neighbour's
            state 0, so the clock may start.
     stats  id:int pid:int published:int received:int rejected:int skipped:int
-           per_sender:{"<id>"|"clock": int}  -- a robot's counters, sent once at exit
+           per_sender:{"<id>"|"clock": int} [cpu_s:float]  -- a robot's counters, sent once at exit
     tick   k:int t:float dt:float U:[x,y] dU:[vx,vy] sent:float (wall clock, s since epoch)
            [U_next:[x,y]]  U(t_{k+1}), for the step's secant feed-forward (core/agent.py)
     stop   k:int t:float reason:str [pid:int published:int received:int rejected:int]
@@ -146,6 +146,7 @@ class StatsMsg:
     rejected: int
     skipped: int
     per_sender: dict[str, int] = field(default_factory=dict)
+    cpu_s: float | None = None  # CPU seconds from tick 0 to the stop (per-tick cost, for benchmarks)
 
 
 @dataclass(frozen=True)
@@ -208,20 +209,21 @@ def encode_state(m: StateMsg) -> bytes:
 
 
 def encode_stats(m: StatsMsg) -> bytes:
-    return _pack(
-        {
-            "v": SCHEMA_VERSION,
-            "type": "stats",
-            "swarm": m.swarm,
-            "id": int(m.id),
-            "pid": int(m.pid),
-            "published": int(m.published),
-            "received": int(m.received),
-            "rejected": int(m.rejected),
-            "skipped": int(m.skipped),
-            "per_sender": {str(k): int(v) for k, v in m.per_sender.items()},
-        }
-    )
+    d = {
+        "v": SCHEMA_VERSION,
+        "type": "stats",
+        "swarm": m.swarm,
+        "id": int(m.id),
+        "pid": int(m.pid),
+        "published": int(m.published),
+        "received": int(m.received),
+        "rejected": int(m.rejected),
+        "skipped": int(m.skipped),
+        "per_sender": {str(k): int(v) for k, v in m.per_sender.items()},
+    }
+    if m.cpu_s is not None:
+        d["cpu_s"] = float(m.cpu_s)
+    return _pack(d)
 
 
 def encode_tick(m: TickMsg) -> bytes:
@@ -349,6 +351,7 @@ def decode_state(payload, key_id: int, swarm: str | None = None) -> StateMsg | S
             _int(d, "rejected", 0, 2**62),
             _int(d, "skipped", 0, 2**62),
             dict(per),
+            _float(d, "cpu_s") if "cpu_s" in d else None,
         )
     k = _int(d, "k", 0, MAX_TICK)
     ready = d.get("ready", False)

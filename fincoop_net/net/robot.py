@@ -23,6 +23,7 @@ import copy
 import logging
 import os
 import queue
+import resource
 import socket
 import time
 
@@ -38,6 +39,11 @@ MAX_CATCHUP = 100  # realtime: a backlog up to this many ticks is stepped throug
 CLOCK_GONE_GRACE_S = 1.0  # wait this long for a stop message after the clock's token goes
 
 _CLOCK, _STATE, _ALIVE, _WAKE = "clock", "state", "alive", "wake"
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 class _Counters:
@@ -129,6 +135,7 @@ class _RobotLoop:
         self.stop: m.StopMsg | None = None
         self.clock_gone = False
         self.started = False  # tick 0 seen
+        self.cpu_at_start: float | None = None
         self.vel = (0.0, 0.0)
         self.pid = os.getpid()
         self.host = socket.gethostname()
@@ -186,6 +193,7 @@ class _RobotLoop:
             c.rejected,
             c.skipped,
             c.per_sender,
+            _cpu_s() - self.cpu_at_start if self.cpu_at_start is not None else None,
         )
         try:
             self.pub.put(m.encode_stats(stats))
@@ -223,6 +231,8 @@ class _RobotLoop:
                     self.ticks[msg.k] = msg
             else:
                 self.rt_ticks.append(msg)
+            if not self.started:
+                self.cpu_at_start = _cpu_s()
             self.started = True
             return True
         # a neighbour's state key

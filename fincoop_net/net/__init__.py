@@ -1,0 +1,62 @@
+"""The distributed runtime: robot, clock and monitor processes over Eclipse Zenoh (docs/runtime.md).
+
+This module holds what every role shares: how a role reports its end (``RoleResult``)
+and ``role_entry``, which turns user mistakes into one-line results instead of tracebacks.
+It imports nothing heavy, so ``fincoop_net.net.messages`` stays cheap to import.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+MODES = ("lockstep", "realtime")
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # zenoh's default port, as its own tools use
+
+
+@dataclass(frozen=True)
+class RoleResult:
+    """How a role (or a whole run) ended: process exit code and a one-line reason."""
+
+    code: int
+    reason: str
+
+
+def load_role_scenario(scenario: str | None, robots: int | None, duration: float | None):
+    """The scenario every process of a run must load identically (raises ScenarioError)."""
+    from fincoop_net.scenario import load, with_overrides
+
+    scn = load(scenario)
+    if robots is not None or duration is not None:
+        scn = with_overrides(scn, robots=robots, duration=duration)
+    return scn
+
+
+def role_config(connect: Sequence[str], listen: Sequence[str], config: str | None):
+    """Zenoh config of a standalone role: a client of ``connect`` (default the local
+    router on 7447); given ``--listen`` it becomes a router others can join."""
+    from fincoop_net.net.session import make_config
+
+    mode = "router" if listen and not config else "client"
+    if not connect and not listen and not config:
+        connect = [DEFAULT_ENDPOINT]
+    return make_config(mode, connect=connect, listen=listen, config_file=config)
+
+
+def role_entry(name: str, body: Callable[[], RoleResult]) -> RoleResult:
+    """Run one role's ``body``: tie it to the launcher's life, log to stderr, and map
+    bad input to exit 2 and network trouble to exit 1, each with a one-line reason."""
+    from fincoop_net.net.session import SessionError, die_with_parent
+
+    die_with_parent()
+    logging.basicConfig(
+        stream=sys.stderr, level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        return body()
+    except SessionError as e:
+        return RoleResult(1, f"{name}: {e}")
+    except ValueError as e:  # ScenarioError is a ValueError: bad scenario, id, mode, swarm
+        return RoleResult(2, f"{name}: {e}")

@@ -1,0 +1,549 @@
+"""The monitor process: hears the whole swarm, writes the run log and summary.json.
+
+It subscribes to ``fincoop/<swarm>/**`` and to the liveliness tokens, assembles per-tick
+records (record k holds every robot's x(t_k) and the velocity applied from t_k, which
+arrives with state k+1, as ``simulate`` records it) and writes them in tick order to
+``run.fclog`` (fincoop_net.runlog). Robots joining and leaving become ``event`` records.
+It declares its own liveliness token only once it holds every robot's state 0: the clock
+waits for that token, so the monitor never misses the start.
+
+Realtime measures (docs/runtime.md):
+- latency of robot i at tick k: wall time state k+1 of i reached the monitor minus the
+  wall time the clock published tick k (the tick's ``sent``; same host or synced clocks);
+- a *missed tick* is a robot-tick whose state k+1 did not reach the monitor within one
+  period dt of the tick's publication (late or never). Records are written once complete
+  or ``window`` ticks later, with the missing robots listed and their last position held.
+
+At the end (the clock's stop message, the clock leaving, or SIGTERM) it waits briefly
+for every robot's final stats message, writes the ``end`` record and summary.json with
+the CONTRACT.md keys for ``run``: processes, messages, latency_ms, missed_ticks.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import struct
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from fincoop_net.core import metrics
+from fincoop_net.core.agent import tick_of
+from fincoop_net.core.geometry import World
+from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
+from fincoop_net.net import messages as m
+from fincoop_net.net.session import StopSignals, open_session
+from fincoop_net.rundir import run_header, tick_record, write_summary
+from fincoop_net.runlog import LOG_NAME, RunLogWriter
+
+_DATA, _ALIVE, _WAKE = "data", "alive", "wake"
+PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
+WINDOW_S = 0.5  # realtime: a record is written at the latest this long after newer states arrive
+
+
+def run_monitor(
+    scn,
+    conf: zenoh.Config,
+    out_dir: str | Path,
+    *,
+    mode: str = "lockstep",
+    swarm: str | None = None,
+    progress: bool | None = None,
+    print_summary: bool = True,
+    processes: dict[str, int] | None = None,
+    launched_at: float | None = None,
+    connect_timeout_s: float = 10.0,
+    stop_grace_s: float = 2.0,
+) -> RoleResult:
+    """Record one run of ``scn`` into ``out_dir``; return how it ended.
+
+    ``progress``: live rich display (None: when stdout is a terminal). ``processes``:
+    extra {role: pid} for summary.json (the launcher's own). ``launched_at``: wall time
+    the run was launched, to report ``startup_s``."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    swarm = m.check_swarm(swarm or scn.name)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log = logging.getLogger("fincoop.monitor")
+    if progress is None:
+        progress = sys.stdout.isatty()
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    header = run_header(scn, mode, swarm)
+    with (
+        open_session(conf, connect_timeout_s) as session,
+        StopSignals(q, (_WAKE,)) as sig,
+        RunLogWriter(out / LOG_NAME, header) as writer,
+    ):
+        mon = _Monitor(session, scn, swarm, mode, q, log, writer)
+        mon.processes.update(processes or {})
+        mon.processes["monitor"] = os.getpid()
+        try:
+            reason = mon.run(sig, progress, stop_grace_s)
+        finally:
+            mon.close()
+        summary = mon.summary(reason, launched_at)
+        if summary is None:
+            return RoleResult(1, f"monitor: nothing recorded ({reason})")
+        summary["log"] = LOG_NAME
+        write_summary(out, summary)
+        mon.summary_dict = summary
+    if print_summary:
+        from rich.console import Console
+
+        from fincoop_net.rundir import summary_table
+
+        Console().print(summary_table(summary))
+    if reason != "done":
+        return RoleResult(1, f"monitor: run ended early: {reason}")
+    return RoleResult(0, "monitor: done")
+
+
+def main(
+    scenario: str | None,
+    *,
+    out: str | None = None,
+    mode: str = "lockstep",
+    swarm: str | None = None,
+    robots: int | None = None,
+    duration: float | None = None,
+    connect: tuple[str, ...] = (),
+    listen: tuple[str, ...] = (),
+    config: str | None = None,
+    progress: bool | None = None,
+    print_summary: bool = True,
+    processes: tuple[str, ...] = (),
+    launched_at: float | None = None,
+) -> RoleResult:
+    """``fincoop monitor``: load the scenario, build the Zenoh config, record the run.
+    ``processes``: extra ``role=pid`` entries for summary.json."""
+
+    def body() -> RoleResult:
+        from fincoop_net.rundir import default_out_dir
+
+        scn = load_role_scenario(scenario, robots, duration)
+        extra = {}
+        for item in processes:
+            role, _, pid = item.partition("=")
+            if not role or not pid.isdigit():
+                raise ValueError(f"--process {item!r}: want ROLE=PID")
+            extra[role] = int(pid)
+        conf = role_config(connect, listen, config)
+        out_dir = Path(out) if out else default_out_dir(scn.name)
+        return run_monitor(
+            scn,
+            conf,
+            out_dir,
+            mode=mode,
+            swarm=swarm,
+            progress=progress,
+            print_summary=print_summary,
+            processes=extra,
+            launched_at=launched_at,
+        )
+
+    return role_entry("monitor", body)
+
+
+class _Monitor:
+    def __init__(self, session, scn, swarm: str, mode: str, q, log, writer: RunLogWriter) -> None:
+        self.scn, self.swarm, self.mode, self.q, self.log, self.writer = scn, swarm, mode, q, log, writer
+        self.session = session
+        self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
+        self.world = World.from_scenario(scn)
+        self.offsets = np.array(scn.formation, dtype=float).reshape(self.n, 2)
+        self.window = max(3, int(round(WINDOW_S / self.dt)))
+        self.received = 0
+        self.rejected = 0
+        self.rejects = m.Rejects(log)
+        self.order = m.TickOrder()
+        self.states: dict[int, dict[int, m.StateMsg]] = {}  # k -> robot -> state
+        self.arrival: dict[tuple[int, int], float] = {}  # (robot, k) -> wall time at the monitor
+        self.sent: dict[int, float] = {}  # tick k -> clock's publish wall time
+        self.newest_k = -1
+        self.next_k = 0  # next record to write
+        self.last_pos = np.array(scn.initial, dtype=float).reshape(self.n, 2)
+        self.rows_pos: list[np.ndarray] = []
+        self.missing_total = 0
+        self.stats: dict[int, m.StatsMsg] = {}
+        self.pids: dict[int, int] = {}
+        self.alive: set[int] = set()
+        self.died: set[int] = set()
+        self.clock_alive = False
+        self.clock_seen = False
+        self.stop: m.StopMsg | None = None
+        self.processes: dict[str, int] = {}
+        self.have0: set[int] = set()
+        self.token = None
+        self.t_now = 0.0
+        self.summary_dict: dict | None = None
+
+        def data(s):
+            q.put((_DATA, str(s.key_expr), s.payload.to_bytes(), time.time()))
+
+        self.sub = session.declare_subscriber(m.swarm_pattern(swarm), data)
+        # Raw round trip beside the swarm's traffic: monitor -> router -> clock -> router -> monitor,
+        # the same two hops as tick -> robot -> state at the monitor, minus the robot's work.
+        self.rtts: list[float] = []
+        self.probe_prefix = m.probe_key(swarm, "")
+        self.ping = session.declare_publisher(
+            m.probe_key(swarm, "ping"), express=True, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        rtts = self.rtts
+
+        def pong(sample) -> None:
+            payload = sample.payload.to_bytes()
+            if len(payload) == 8:
+                rtt = time.perf_counter() - struct.unpack("<d", payload)[0]
+                if 0 <= rtt < 60:
+                    rtts.append(rtt * 1e3)
+
+        self.pong_sub = session.declare_subscriber(m.probe_key(swarm, "pong"), pong)
+        self.next_ping = 0.0
+        self.alive_sub = session.liveliness().declare_subscriber(
+            m.alive_pattern(swarm),
+            lambda s: q.put((_ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time())),
+            history=True,
+        )
+
+    # ------------------------------------------------------------ receiving
+
+    def _event(self, event: str, **detail) -> None:
+        self.writer.write({"kind": "event", "t": self.t_now, "event": event, "detail": detail})
+
+    def _handle(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == _WAKE:
+            return
+        if kind == _ALIVE:
+            try:
+                role, ident = m.parse_alive_key(item[1], self.swarm)
+            except m.BadMessage:
+                return
+            up = item[2]
+            if role == "robot" and ident.isdigit():
+                i = int(ident)
+                (self.alive.add if up else self.alive.discard)(i)
+                if not up and self.stop is None:
+                    self.died.add(i)  # left before the end: no final stats will come
+            if role == "clock":
+                self.clock_alive = up
+                self.clock_seen = self.clock_seen or up
+            if role != "monitor":
+                self._event("joined" if up else "left", role=role, id=ident)
+                self.log.info("%s %s %s", role, ident, "joined" if up else "left")
+            return
+        key, payload, at = item[1], item[2], item[3]
+        if key.startswith(self.probe_prefix):
+            return  # the round-trip probe, measured by its own subscriber
+        self.received += 1
+        try:
+            if key == m.clock_key(self.swarm):
+                self._clock(m.decode_clock(payload, self.swarm))
+                return
+            rid = m.parse_state_key(key, self.swarm)  # anything else under the swarm is junk
+            if rid >= self.n:
+                raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
+            msg = m.decode_state(payload, rid, self.swarm)
+            if isinstance(msg, m.StatsMsg):
+                self.stats[rid] = msg
+                self.pids[rid] = msg.pid
+                return
+            if not self.order.accept(rid, msg.k):
+                return
+            if msg.k > self.K:
+                raise m.BadMessage(f"tick {msg.k} beyond the run's last tick {self.K}")
+        except m.BadMessage as e:
+            self.rejected += 1
+            self.rejects.reject(key, e)
+            return
+        if msg.pid is not None:
+            self.pids[rid] = msg.pid
+        if msg.k == 0:
+            self.have0.add(rid)
+        if msg.k >= self.next_k:
+            self.states.setdefault(msg.k, {})[rid] = msg
+        self.arrival[(rid, msg.k)] = at
+        self.newest_k = max(self.newest_k, msg.k)
+
+    def _clock(self, msg: m.TickMsg | m.StopMsg) -> None:
+        if isinstance(msg, m.StopMsg):
+            self.stop = msg
+            return
+        if not self.order.accept("clock", msg.k):
+            return
+        self.sent[msg.k] = msg.sent
+        self.t_now = msg.t
+
+    # ------------------------------------------------------------ records
+
+    def _complete(self, k: int) -> bool:
+        if len(self.states.get(k, ())) < self.n:
+            return False
+        return k == self.K or len(self.states.get(k + 1, ())) == self.n
+
+    def _flush(self, final: bool = False) -> None:
+        """Write every record that is complete (or overdue in realtime, or all at the end)."""
+        last = self.K if final else self.newest_k
+        while self.next_k <= last:
+            k = self.next_k
+            overdue = self.mode == "realtime" and self.newest_k - k > self.window
+            if not (self._complete(k) or overdue or final):
+                return
+            self._write(k)
+            self.next_k += 1
+
+    def _write(self, k: int) -> None:
+        now_states = self.states.pop(k, {})
+        nxt = self.states.get(k + 1, {})
+        pos = self.last_pos.copy()
+        vel = np.zeros((self.n, 2))
+        for i, s in now_states.items():
+            pos[i] = s.pos
+        for i, s in nxt.items():
+            vel[i] = s.vel  # velocity applied over [t_k, t_k+1]
+        missing = sorted(set(range(self.n)) - set(now_states))
+        tk = tick_of(self.scn, k)
+        extra = {}
+        if self.mode == "realtime":
+            extra["missing"] = missing
+            sent = self.sent.get(k - 1)
+            extra["latency_ms"] = [
+                None if sent is None or (i, k) not in self.arrival else (self.arrival[(i, k)] - sent) * 1e3
+                for i in range(self.n)
+            ]
+        self.missing_total += len(missing)
+        self.writer.write(tick_record(k, tk.t, tk.U, tk.dU, pos, vel, **extra))
+        self.last_pos = pos
+        self.rows_pos.append(pos)
+        self.t_now = max(self.t_now, tk.t)
+
+    # ------------------------------------------------------------ main loop
+
+    def _pump(self, timeout: float) -> None:
+        try:
+            item = self.q.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return
+        while True:
+            self._handle(item)
+            try:
+                item = self.q.get_nowait()
+            except queue.Empty:
+                return
+
+    def run(self, sig: StopSignals, progress: bool, stop_grace_s: float) -> str:
+        view = _Progress(self) if progress else None
+        reason = ""
+        try:
+            while True:
+                self._pump(0.25)
+                if self.token is None and len(self.have0) == self.n:
+                    # every state 0 is here: now the clock may start
+                    self.token = self.session.liveliness().declare_token(
+                        m.alive_key(self.swarm, "monitor", 0)
+                    )
+                    self.log.info("all %d robots seen; monitor ready", self.n)
+                self._flush()
+                self._probe()
+                if view:
+                    view.update()
+                if sig.signum is not None:
+                    reason = f"monitor stopped by signal {sig.signum}"
+                    break
+                if self.stop is not None:
+                    reason = self.stop.reason
+                    break
+                if self.clock_seen and not self.clock_alive:
+                    self._pump(0.3)  # a stop message may still be queued behind the token
+                    reason = self.stop.reason if self.stop else "the clock left without a stop message"
+                    break
+            self._event("stop", reason=reason)
+            # Stragglers: late states and every live robot's final stats.
+            deadline = time.monotonic() + stop_grace_s
+            while time.monotonic() < deadline and sig.signum is None:
+                if self._all_in(reason):
+                    break
+                self._pump(0.05)
+            self._flush(final=reason == "done")
+            if reason != "done":  # write what we have up to the newest state
+                while self.next_k <= self.newest_k:
+                    self._write(self.next_k)
+                    self.next_k += 1
+            self.writer.write(
+                {"kind": "end", "t": self.t_now, "ticks": max(0, self.next_k - 1), "reason": reason}
+            )
+        finally:
+            if view:
+                view.close()
+        return reason
+
+    def _probe(self) -> None:
+        """While ticks flow, send a round-trip probe every PROBE_EVERY_S."""
+        now = time.perf_counter()
+        if self.sent and self.stop is None and now >= self.next_ping:
+            self.ping.put(struct.pack("<d", now))
+            self.next_ping = now + PROBE_EVERY_S
+
+    def _all_in(self, reason: str) -> bool:
+        """Every live robot's final stats are in and, after a clean stop, every state K."""
+        # The token's DELETE may overtake the stats message: wait for every robot that did
+        # not leave before the stop, gone or not.
+        if not all(i in self.stats for i in self.have0 - self.died):
+            return False
+        return reason != "done" or self.next_k > self.K or len(self.states.get(self.K, ())) == self.n
+
+    def close(self) -> None:
+        for ent in (self.sub, self.alive_sub, self.pong_sub, self.ping, self.token):
+            if ent is not None:
+                ent.undeclare()
+
+    # ------------------------------------------------------------ summary
+
+    def _latencies(self) -> tuple[list[float], int]:
+        """Tick-to-state latencies (ms) and the number of missed robot-ticks (realtime)."""
+        lat = []
+        missed = 0
+        last = min(self.K, self.next_k - 1)
+        for k in range(1, last + 1):
+            sent = self.sent.get(k - 1)
+            for i in range(self.n):
+                at = self.arrival.get((i, k))
+                if sent is None:
+                    continue
+                if at is None:
+                    missed += 1
+                    continue
+                d = at - sent
+                lat.append(d * 1e3)
+                if d > self.dt:
+                    missed += 1
+        return lat, missed
+
+    def summary(self, reason: str, launched_at: float | None) -> dict | None:
+        from fincoop_net.sim import summarize
+
+        if not self.rows_pos:
+            return None
+        positions = np.array(self.rows_pos)
+        kk = len(self.rows_pos)
+        times = np.arange(kk) / self.scn.rate  # as simulate computes them
+        targets = np.array([tick_of(self.scn, k).U for k in range(kk)])
+        s = summarize(self.scn, times, positions, targets, self.mode)
+        s["swarm"] = self.swarm
+        s["completed"] = reason == "done"
+        s["stop_reason"] = reason
+        procs = dict(self.processes)
+        if self.stop is not None and self.stop.pid is not None:
+            procs["clock"] = self.stop.pid
+        for i in sorted(self.pids):
+            procs[f"robot/{i}"] = self.pids[i]
+        s["processes"] = procs
+        pub = sum(st.published for st in self.stats.values())
+        rec = self.received + sum(st.received for st in self.stats.values())
+        rej = self.rejected + sum(st.rejected for st in self.stats.values())
+        if self.stop is not None:
+            pub += self.stop.published or 0
+            rec += self.stop.received or 0
+            rej += self.stop.rejected or 0
+        by = {"monitor": self.rejected}
+        if self.stop is not None and self.stop.rejected is not None:
+            by["clock"] = self.stop.rejected
+        by |= {f"robot/{i}": st.rejected for i, st in sorted(self.stats.items())}
+        s["messages"] = {
+            "published": pub,
+            "received": rec,
+            "rejected": rej,
+            "rejected_by": by,
+            "monitor_rejected_reasons": dict(self.rejects.by_reason),
+            "robots_reporting": len(self.stats),
+        }
+        s["robot_stats"] = {
+            str(i): {
+                "pid": st.pid,
+                "published": st.published,
+                "received": st.received,
+                "rejected": st.rejected,
+                "skipped_ticks": st.skipped,
+                "cpu_s": st.cpu_s,
+                "per_sender": st.per_sender,
+            }
+            for i, st in sorted(self.stats.items())
+        }
+        lat, missed = self._latencies()
+        stats = {"p50": None, "p99": None, "samples": 0}
+        if lat:
+            a = np.array(lat)
+            stats = {
+                "p50": float(np.percentile(a, 50)),
+                "p99": float(np.percentile(a, 99)),
+                "max": float(a.max()),
+                "mean": float(a.mean()),
+                "samples": int(len(a)),
+            }
+        # In lockstep the same number is the time one step round takes, not a deadline.
+        s["latency_ms" if self.mode == "realtime" else "step_latency_ms"] = stats
+        if self.mode == "realtime":
+            s["missed_ticks"] = int(missed)
+            s["missing_in_records"] = int(self.missing_total)
+        if self.rtts:
+            r = np.array(self.rtts)
+            s["zenoh_rtt_ms"] = {
+                "p50": float(np.percentile(r, 50)),
+                "p99": float(np.percentile(r, 99)),
+                "samples": int(len(r)),
+            }
+        if launched_at is not None and 0 in self.sent:
+            s["startup_s"] = self.sent[0] - launched_at
+        return s
+
+
+class _Progress:
+    """Live rich panel: tick, tracking and consensus error, clearance, message rate, robots."""
+
+    def __init__(self, mon: _Monitor) -> None:
+        from rich.live import Live
+
+        self.mon = mon
+        self.live = Live(self._render(), refresh_per_second=4, transient=True)
+        self.live.start()
+        self._last = time.monotonic()
+        self._count = mon.received
+        self._rate = 0.0
+
+    def _render(self):
+        from rich.table import Table
+
+        mon = self.mon
+        t = Table.grid(padding=(0, 2))
+        t.add_column(style="bold")
+        t.add_column(justify="right")
+        k = mon.next_k - 1
+        t.add_row("tick", f"{max(k, 0)} / {mon.K}")
+        if mon.rows_pos:
+            p = mon.rows_pos[-1][None]
+            tgt = np.array([tick_of(mon.scn, k).U])
+            t.add_row("tracking error", f"{metrics.tracking_error(p, mon.offsets, tgt)[0]:.4f}")
+            t.add_row("consensus error", f"{metrics.consensus_error(p, mon.offsets)[0]:.4f}")
+            if mon.world.m:
+                clr = metrics.clearances(p, mon.world.obs_c, mon.world.obs_r, mon.scn.radius).min()
+                t.add_row("min clearance", f"{clr:.4f}")
+        t.add_row("messages/s", f"{getattr(self, '_rate', 0.0):.0f}")
+        t.add_row("rejected", str(mon.rejected))
+        t.add_row("robots alive", f"{len(mon.alive)} / {mon.n}")
+        return t
+
+    def update(self) -> None:
+        now = time.monotonic()
+        if now - self._last >= 1.0:
+            self._rate = (self.mon.received - self._count) / (now - self._last)
+            self._last, self._count = now, self.mon.received
+        self.live.update(self._render())
+
+    def close(self) -> None:
+        self.live.stop()

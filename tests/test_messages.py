@@ -1,0 +1,261 @@
+"""Wire schema (fincoop_net/net/messages.py): round trips, validation, junk never crashes."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fincoop_net.net import messages as m
+
+SW = "paper-ring5"
+
+
+def _state(**kw) -> m.StateMsg:
+    base = dict(swarm=SW, id=3, k=7, t=0.07, pos=(0.1, -2.3), vel=(0.5, 1e-300), z=(0.1, -2.3))
+    base.update(kw)
+    return m.StateMsg(**base)
+
+
+def _tick(**kw) -> m.TickMsg:
+    base = dict(
+        swarm=SW, k=7, t=0.07, dt=0.01, U=(0.0, -1.0), dU=(0.3, 0.0), sent=1.7e9, U_next=(0.003, -1.0)
+    )
+    base.update(kw)
+    return m.TickMsg(**base)
+
+
+def _raw(obj) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def test_state_round_trip_is_bit_exact():
+    s = _state(pos=(math.pi, -1 / 3), z=(math.e, 5e-324), ready=False)
+    assert m.decode_state(m.encode_state(s), 3, SW) == s
+    s0 = _state(k=0, t=0.0, ready=True, pid=1234, host="robot-a")
+    assert m.decode_state(m.encode_state(s0), 3, SW) == s0
+
+
+def test_tick_stop_stats_round_trip():
+    t = _tick()
+    assert m.decode_clock(m.encode_tick(t), SW) == t
+    assert m.decode_tick(m.encode_tick(t)) == t
+    assert m.decode_clock(m.encode_tick(_tick(U_next=None))).U_next is None
+    stop = m.StopMsg(SW, 4000, 40.0, "done", 99, 4001, 20000, 3)
+    assert m.decode_clock(m.encode_stop(stop), SW) == stop
+    stats = m.StatsMsg(SW, 2, 77, 10, 30, 1, 0, {"1": 10, "3": 10, "clock": 10})
+    assert m.decode_state(m.encode_stats(stats), 2, SW) == stats
+    timed = m.StatsMsg(SW, 2, 77, 10, 30, 1, 0, {"1": 10}, cpu_s=1.25)
+    assert m.decode_state(m.encode_stats(timed), 2, SW) == timed
+
+
+def test_sender_id_must_match_key():
+    with pytest.raises(m.BadMessage, match="does not match key id"):
+        m.decode_state(m.encode_state(_state(id=3)), 4, SW)
+
+
+def test_wrong_swarm_rejected():
+    with pytest.raises(m.BadMessage, match="swarm"):
+        m.decode_state(m.encode_state(_state()), 3, "other")
+
+
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        ({"v": 2}, "schema version"),
+        ({"v": True}, "schema version"),
+        ({"type": "tick"}, "type"),
+        ({"k": -1}, "outside"),
+        ({"k": 1.0}, "want int"),
+        ({"k": True}, "want int"),
+        ({"id": "3"}, "want int"),
+        ({"t": "0.1"}, "want number"),
+        ({"t": float("nan")}, "not finite"),
+        ({"pos": [0.0, float("inf")]}, "not finite"),
+        ({"pos": [0.0]}, "want \\[x, y\\]"),
+        ({"pos": [0.0, 1.0, 2.0]}, "want \\[x, y\\]"),
+        ({"vel": ["a", 1.0]}, "want numbers"),
+        ({"z": None}, "want \\[x, y\\]"),
+        ({"ready": 1}, "want bool"),
+        ({"swarm": 5}, "swarm"),
+    ],
+)
+def test_state_field_validation(change, reason):
+    d = msgpack.unpackb(m.encode_state(_state()))
+    d.update(change)
+    with pytest.raises(m.BadMessage, match=reason):
+        m.decode_state(_raw(d), 3, SW)
+
+
+def test_missing_field_rejected():
+    for name in ("id", "k", "t", "pos", "vel", "z", "type", "swarm", "v"):
+        d = msgpack.unpackb(m.encode_state(_state()))
+        del d[name]
+        with pytest.raises(m.BadMessage):
+            m.decode_state(_raw(d), 3, SW)
+
+
+@pytest.mark.parametrize(
+    "change, reason",
+    [({"dt": 0.0}, "dt"), ({"dt": -0.01}, "dt"), ({"U": [1, 2, 3]}, "U"), ({"sent": None}, "sent")],
+)
+def test_tick_field_validation(change, reason):
+    d = msgpack.unpackb(m.encode_tick(_tick()))
+    d.update(change)
+    with pytest.raises(m.BadMessage, match=reason):
+        m.decode_clock(_raw(d), SW)
+
+
+def test_stop_is_not_a_tick():
+    stop = m.encode_stop(m.StopMsg(SW, 1, 0.01, "done"))
+    with pytest.raises(m.BadMessage, match="stop message"):
+        m.decode_tick(stop)
+
+
+def test_unknown_fields_are_ignored():
+    d = msgpack.unpackb(m.encode_state(_state()))
+    d["future_field"] = {"nested": [1, 2]}
+    assert m.decode_state(_raw(d), 3, SW) == _state()
+
+
+def test_bounded_sizes():
+    big = b"\x00" * (m.MAX_PAYLOAD + 1)
+    with pytest.raises(m.BadMessage, match="oversized"):
+        m.decode_state(big, 0)
+    d = msgpack.unpackb(m.encode_state(_state()))
+    d["host"] = "h" * 1000  # longer than the unpacker's string cap
+    with pytest.raises(m.BadMessage, match="not msgpack"):
+        m.decode_state(_raw(d), 3, SW)
+    d = msgpack.unpackb(m.encode_state(_state()))
+    d["junk"] = list(range(1000))  # longer than the array cap
+    with pytest.raises(m.BadMessage, match="not msgpack"):
+        m.decode_state(_raw(d), 3, SW)
+    with pytest.raises(m.BadMessage):
+        m.decode_state(_raw([[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]), 0)
+
+
+def test_truncated_and_garbage():
+    good = m.encode_state(_state())
+    for cut in range(len(good)):
+        with pytest.raises(m.BadMessage):
+            m.decode_state(good[:cut], 3, SW)
+    with pytest.raises(m.BadMessage, match="not msgpack"):
+        m.decode_state(good + b"\x00", 3, SW)  # trailing bytes
+    with pytest.raises(m.BadMessage, match="not a map"):
+        m.decode_clock(_raw([1, 2, 3]))
+    with pytest.raises(m.BadMessage):
+        m.decode_clock("a string, not bytes")
+
+
+def test_encoder_refuses_what_receivers_reject():
+    per = {f"{i:016d}": 2**40 for i in range(1000)}  # ~25 kB: more than MAX_PAYLOAD
+    with pytest.raises(ValueError, match="MAX_PAYLOAD"):
+        m.encode_stats(m.StatsMsg(SW, 0, 1, 0, 0, 0, 0, per))
+
+
+def test_keys():
+    assert m.state_key(SW, 12) == "fincoop/paper-ring5/robot/12/state"
+    assert m.clock_key(SW) == "fincoop/paper-ring5/clock"
+    assert m.alive_key(SW, "robot", 3) == "fincoop/paper-ring5/alive/robot/3"
+    assert m.parse_state_key("fincoop/paper-ring5/robot/12/state", SW) == 12
+    for bad in (
+        "fincoop/paper-ring5/robot/x/state",
+        "fincoop/paper-ring5/robot/012/state",
+        "fincoop/other/robot/1/state",
+        "fincoop/paper-ring5/robot/1/state/extra",
+        "fincoop/paper-ring5/clock",
+    ):
+        with pytest.raises(m.BadMessage):
+            m.parse_state_key(bad, SW)
+    assert m.parse_alive_key("fincoop/s/alive/robot/3", "s") == ("robot", "3")
+    for bad in ("a/b", "x*y", "", "a" * 65, "has space"):
+        with pytest.raises(ValueError):
+            m.check_swarm(bad)
+
+
+def test_tick_order():
+    order = m.TickOrder()
+    assert order.accept(1, 0)
+    assert not order.accept(1, 0)  # repeated state 0: ignored, not an error
+    assert order.accept(1, 5)
+    assert order.accept(2, 0)  # per sender
+    with pytest.raises(m.BadMessage, match="backwards"):
+        order.accept(1, 4)
+
+
+def test_rejects_are_counted_and_rate_limited(caplog):
+    import logging
+
+    r = m.Rejects(logging.getLogger("t"), every_s=3600)
+    for _ in range(50):
+        r.reject("k", m.BadMessage("not msgpack: FormatError"))
+    assert r.total == 50
+    assert r.by_reason == {"not msgpack": 50}
+    assert len([rec for rec in caplog.records if rec.name == "t"]) == 1
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.binary(max_size=300), st.integers(0, 10))
+def test_junk_bytes_only_ever_raise_bad_message(data, key_id):
+    for decode in (lambda: m.decode_state(data, key_id, SW), lambda: m.decode_clock(data, SW)):
+        with contextlib.suppress(m.BadMessage):
+            decode()
+
+
+_leaf = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=5)
+    | st.binary(max_size=5)
+)
+_junk_values = st.recursive(
+    _leaf, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=5), c, max_size=4)
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st.dictionaries(
+        st.sampled_from(
+            [
+                "v",
+                "type",
+                "swarm",
+                "id",
+                "k",
+                "t",
+                "pos",
+                "vel",
+                "z",
+                "ready",
+                "dt",
+                "U",
+                "dU",
+                "sent",
+                "reason",
+                "per_sender",
+                "pid",
+                "host",
+            ]
+        ),
+        _junk_values,
+    )
+)
+def test_wrong_typed_maps_only_ever_raise_bad_message(fields):
+    payload = _raw(fields)
+    for decode in (lambda: m.decode_state(payload, 3, SW), lambda: m.decode_clock(payload, SW)):
+        try:
+            msg = decode()
+        except m.BadMessage:
+            continue
+        # whatever got through is well-formed: finite floats, ints where ints belong
+        for name in ("t", "dt", "sent"):
+            if hasattr(msg, name):
+                assert math.isfinite(getattr(msg, name))
+        assert type(msg.k if hasattr(msg, "k") else 0) is int

@@ -1,0 +1,382 @@
+"""The distributed runtime end to end: `fincoop run` with real processes on loopback.
+
+Every run has its own router on a free port, so tests never meet. Each test kills what it
+started, even on failure.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from fincoop_net.net import messages as m
+from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
+from fincoop_net.runlog import read_log
+from fincoop_net.scenario import load, with_overrides
+from fincoop_net.sim import simulate
+
+pytestmark = pytest.mark.net
+
+CONTRACT_CHECK = Path("/work/shared/tools/contract-check")
+SW = "paper-ring5"
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def _cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "fincoop_net", *args]
+
+
+def _children(pid: int) -> list[int]:
+    """Pids whose parent is ``pid`` (a /proc scan: no psutil needed)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2 :].split()
+        if int(fields[1]) == pid:
+            out.append(int(d.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
+
+
+def _cmdline(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().rstrip("\0").split("\0")
+    except OSError:
+        return []
+
+
+def _kill_all(pids) -> None:
+    for p in pids:
+        if _alive(p):
+            os.kill(p, signal.SIGKILL)
+
+
+def _wait_started(run_dir: Path, proc: subprocess.Popen, timeout: float = 30.0) -> None:
+    log = run_dir / "processes" / "clock.log"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if log.is_file() and "starting" in log.read_text():
+            return
+        assert proc.poll() is None, f"fincoop run exited early: {proc.returncode}"
+        time.sleep(0.05)
+    raise AssertionError("the run did not start")
+
+
+def _wait_gone(pids, timeout: float = 10.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        left = [p for p in pids if _alive(p)]
+        if not left:
+            return []
+        time.sleep(0.05)
+    return [p for p in pids if _alive(p)]
+
+
+def _run(args: list[str], timeout: float = 90) -> subprocess.CompletedProcess:
+    return subprocess.run(_cmd("run", *args), capture_output=True, text=True, timeout=timeout)
+
+
+def _contract_ok(run_dir: Path) -> None:
+    if CONTRACT_CHECK.exists():
+        r = subprocess.run(
+            [sys.executable, str(CONTRACT_CHECK), str(run_dir)], capture_output=True, text=True
+        )
+        assert r.returncode == 0, r.stdout + r.stderr
+
+
+def _recorded(run_dir: Path) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    lg = read_log(run_dir / "run.fclog")
+    ticks = [r for r in lg.records if r["kind"] == "tick"]
+    assert [r["k"] for r in ticks] == list(range(len(ticks)))
+    return np.array([r["pos"] for r in ticks]), np.array([r["vel"] for r in ticks]), lg.records
+
+
+# ---------------------------------------------------------------- lockstep == simulate
+
+
+def test_lockstep_equals_simulate(tmp_path):
+    out = tmp_path / "run"
+    r = _run([SW, "--mode", "lockstep", "--duration", "2", "--out", str(out), "--no-plot", "--no-progress"])
+    assert r.returncode == 0, r.stderr
+    _contract_ok(out)
+    pos, vel, records = _recorded(out)
+    ref = simulate(with_overrides(load(SW), duration=2.0))
+    assert pos.shape == ref.positions.shape
+    assert np.abs(pos - ref.positions).max() <= 1e-9
+    assert np.abs(vel - ref.velocities).max() <= 1e-9
+    s = json.loads((out / "summary.json").read_text())
+    assert s["mode"] == "lockstep" and s["completed"]
+    assert np.abs(np.array(s["final_positions"]) - ref.positions[-1]).max() <= 1e-9
+    assert set(s["processes"]) >= {"launcher", "monitor", "clock", *(f"robot/{i}" for i in range(5))}
+    assert records[-1] == {"kind": "end", "t": 2.0, "ticks": 200, "reason": "done"}
+
+
+# ---------------------------------------------------------------- realtime paper-ring5
+
+
+@pytest.fixture(scope="module")
+def realtime_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rt") / "run"
+    t0 = time.monotonic()
+    # 12 s: simulate settles at ~7 s; the margin absorbs a descheduled robot on a busy machine
+    r = _run([SW, "--mode", "realtime", "--duration", "12", "--out", str(out), "--no-plot", "--no-progress"])
+    wall = time.monotonic() - t0
+    assert r.returncode == 0, r.stderr
+    return out, json.loads((out / "summary.json").read_text()), wall
+
+
+def test_realtime_completes_settles_without_collision(realtime_run):
+    out, s, wall = realtime_run
+    _contract_ok(out)
+    assert s["mode"] == "realtime" and s["completed"]
+    assert s["ticks"] == 1200
+    assert s["collisions"] == 0
+    assert s["settling_time_s"] is not None and s["settling_time_s"] < 11.0, s["settling_time_s"]
+    assert 12.0 <= wall < 40.0  # realtime: paced by the wall clock
+    lat = s["latency_ms"]
+    assert 0 < lat["p50"] <= lat["p99"]
+    assert 0 <= s["missed_ticks"] < 0.2 * 5 * 1200
+
+
+def test_realtime_robots_hear_only_neighbours(realtime_run):
+    _, s, _ = realtime_run
+    graph = load(SW).graph
+    assert len(s["robot_stats"]) == 5
+    for i, st in s["robot_stats"].items():
+        want = {str(j) for j in graph[int(i)]} | {"clock"}
+        assert set(st["per_sender"]) == want, (i, st["per_sender"])
+        assert all(v > 1100 for v in st["per_sender"].values())  # heard nearly every tick
+
+
+# ---------------------------------------------------------------- junk on every key
+
+
+def _junk_state(rid: int) -> list[bytes]:
+    good = m.encode_state(m.StateMsg(SW, rid, 0, 0.0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)))
+    d = msgpack.unpackb(good)
+    return [
+        b"\xc1\xc1 not msgpack",
+        good[: len(good) // 2],  # truncated
+        b"\x92" + b"\x00" * (m.MAX_PAYLOAD + 10),  # oversized
+        msgpack.packb(d | {"k": "seven"}),  # wrong-typed
+        msgpack.packb(d | {"pos": [math.nan, 0.0]}),  # not finite
+        msgpack.packb(d | {"v": 99}),  # wrong schema version
+        msgpack.packb(d | {"id": rid + 1}),  # sender id does not match the key
+        msgpack.packb([1, 2, 3]),  # not a map
+        good,  # valid, but tick 0 again after the start: backwards
+    ]
+
+
+def _junk_clock() -> list[bytes]:
+    good = m.encode_tick(m.TickMsg(SW, 0, 0.0, 0.01, (9.0, 9.0), (0.0, 0.0), 0.0))
+    d = msgpack.unpackb(good)
+    return [
+        b"",
+        b"\xff" * 40,
+        good[:-3],
+        b"\xc4" + b"\x01" * (m.MAX_PAYLOAD + 1),
+        msgpack.packb(d | {"U": "north"}),
+        msgpack.packb(d | {"dt": -1.0}),
+        msgpack.packb(d | {"type": "bogus"}),
+        good,  # valid, but tick 0 after tick >= 5: backwards
+    ]
+
+
+def test_junk_on_every_key_is_rejected_and_counted(tmp_path):
+    import zenoh
+
+    n, k_total = 5, 1000
+    port = free_port()
+    out = tmp_path / "run"
+    args = [SW, "--mode", "lockstep", "--duration", "10", "--out", str(out), "--no-plot", "--no-progress"]
+    proc = subprocess.Popen(
+        _cmd("run", *args, "--listen", loopback_endpoint(port)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    sent: dict[str, int] = {}
+    pids: list[int] = []
+    try:
+        conf = make_config("client", connect=[loopback_endpoint(port)])
+        with open_session(conf, timeout_s=20) as session:
+            newest = [-1]
+
+            def on_tick(sample):
+                with contextlib.suppress(m.BadMessage):
+                    newest[0] = max(newest[0], m.decode_tick(sample.payload.to_bytes(), SW).k)
+
+            sub = session.declare_subscriber(m.clock_key(SW), on_tick, allowed_origin=zenoh.Locality.REMOTE)
+            targets = {m.clock_key(SW): _junk_clock()}
+            for i in range(n):
+                targets[m.state_key(SW, i)] = _junk_state(i)
+            targets[m.state_key(SW, 99)] = _junk_state(99)  # no such robot
+            targets[m.alive_key(SW, "robot", 0)] = [b"put on a liveliness key"]
+            targets[f"fincoop/{SW}/nonsense"] = [b"\x00"]
+            deadline = time.monotonic() + 30
+            while newest[0] < 5:  # after the start, so a valid old tick is "backwards"
+                assert time.monotonic() < deadline and proc.poll() is None
+                time.sleep(0.005)
+            pids = _children(proc.pid)
+            while newest[0] < k_total - 200:
+                for key, payloads in targets.items():
+                    for p in payloads:
+                        session.put(key, p, congestion_control=zenoh.CongestionControl.BLOCK)
+                        sent[key] = sent.get(key, 0) + 1
+                time.sleep(0.01)
+            sub.undeclare()
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        _kill_all(pids)
+    assert proc.returncode == 0, stderr.decode()
+    _contract_ok(out)
+    s = json.loads((out / "summary.json").read_text())
+    by = s["messages"]["rejected_by"]
+    total = sum(sent.values())
+    assert total > 500
+    # Everything sent under the swarm reached the monitor and was rejected, one by one.
+    assert by["monitor"] == total
+    # The clock hears robot/*/state: every robot key, including the unknown robot 99.
+    assert by["clock"] == sum(v for key, v in sent.items() if key.endswith("/state"))
+    graph = load(SW).graph
+    for i in range(n):
+        want = sent[m.clock_key(SW)] + sum(sent[m.state_key(SW, j)] for j in graph[i])
+        assert by[f"robot/{i}"] == want
+        # junk flooded every robot key, yet robot i heard only its neighbours (and the clock)
+        assert set(s["robot_stats"][str(i)]["per_sender"]) == {str(j) for j in graph[i]} | {"clock"}
+    assert s["messages"]["rejected"] == sum(by.values())
+    # ... and the run is still exactly the simulation.
+    pos, _, _ = _recorded(out)
+    ref = simulate(with_overrides(load(SW), duration=10.0))
+    assert np.abs(pos - ref.positions).max() <= 1e-9
+
+
+# ---------------------------------------------------------------- supervision
+
+
+def _start_long_run(tmp_path, *extra: str) -> tuple[subprocess.Popen, Path, list[int]]:
+    out = tmp_path / "run"
+    args = [
+        SW,
+        "--mode",
+        "realtime",
+        "--duration",
+        "60",
+        "--out",
+        str(out),
+        "--no-plot",
+        "--no-progress",
+        *extra,
+    ]
+    proc = subprocess.Popen(_cmd("run", *args), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        _wait_started(out, proc)
+    except BaseException:
+        _kill_all(_children(proc.pid))
+        proc.kill()
+        proc.wait()
+        raise
+    kids = _children(proc.pid)
+    assert len(kids) == 7  # monitor, clock, 5 robots
+    return proc, out, kids
+
+
+def test_sigterm_stops_every_process(tmp_path):
+    proc, out, kids = _start_long_run(tmp_path)
+    try:
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=20)
+        assert proc.returncode == 128 + signal.SIGTERM
+        assert "SIGTERM" in stderr.decode()
+        assert _wait_gone(kids, 5) == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        _kill_all(kids)
+    # the monitor shut down cleanly: an end record and a partial summary
+    _, _, records = _recorded(out)
+    assert records[-1]["kind"] == "end" and records[-1]["reason"] != "done"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] is False
+
+
+def test_sigkill_of_a_robot_is_detected_and_reported(tmp_path):
+    proc, out, kids = _start_long_run(tmp_path)
+    try:
+        victim = next(p for p in kids if _cmdline(p)[-2:] == ["--id", "2"])
+        time.sleep(0.3)
+        os.kill(victim, signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=20)
+        err = stderr.decode()
+        assert proc.returncode == 1
+        assert f"robot 2 (pid {victim}) died: killed by SIGKILL" in err
+        assert len(err.strip().splitlines()) == 1  # one line, no traceback
+        assert _wait_gone(kids, 5) == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        _kill_all(kids)
+    _, _, records = _recorded(out)
+    left = [r for r in records if r["kind"] == "event" and r["event"] == "left"]
+    assert {"role": "robot", "id": "2"} in [r["detail"] for r in left]
+
+
+def test_sigkill_of_the_launcher_leaves_no_orphan(tmp_path):
+    proc, _, kids = _start_long_run(tmp_path)
+    try:
+        proc.kill()
+        proc.wait()
+        assert _wait_gone(kids, 10) == []  # PR_SET_PDEATHSIG took them with it
+    finally:
+        _kill_all(kids)
+
+
+# ---------------------------------------------------------------- bad input: one line, no network
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["run", "no-such-scenario"], "no-such-scenario"),
+        (["run", "--mode", "fast"], "--mode"),
+        (["run", "--fault", "drop:0.1"], "not supported yet"),
+        (["robot", "--id", "9"], "outside 0..4"),
+        (["clock", "--swarm", "a/b"], "swarm name"),
+        (["robot", "--id", "0", "-c", "/nonexistent.json5"], "does not exist"),
+    ],
+)
+def test_bad_input_is_one_line(tmp_path, args, words):
+    r = subprocess.run(_cmd(*args), capture_output=True, text=True, timeout=30, cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], r.stderr
