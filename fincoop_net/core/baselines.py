@@ -40,7 +40,14 @@ import numpy as np
 
 from fincoop_net.core.barrier import barrier_c
 from fincoop_net.core.geometry import World, halfplanes
-from fincoop_net.core.neurodynamics import StepResult, consensus_term
+from fincoop_net.core.neurodynamics import (
+    CellTerms,
+    StepResult,
+    cell_terms,
+    consensus_term,
+    finish,
+    newton_velocity,
+)
 from fincoop_net.core.params import LawParams
 
 Vec = tuple[float, float]
@@ -118,59 +125,8 @@ def cell_rows(p: Vec, world: World) -> list[Row]:
 # Per-robot laws
 
 
-def _local(p: Vec, v_prev: Vec, world: World):
-    """One pass over LF(p) at x = p, as in neurodynamics.step: rows (a_x, a_y, s) and
-    S = sum a/s, H_b = sum a a^T / s^2, R (moving half-planes, from the previous velocity)."""
-    r = world.radius
-    px, py = p
-    vx, vy = v_prev
-    obstacles, walls = world.rows
-    rows: list[tuple[float, float, float]] = []
-    sx = sy = hxx = hxy = hyy = rx = ry = 0.0
-    for ox, oy, rho2 in obstacles:
-        ax, ay = ox - px, oy - py
-        na = math.sqrt(ax * ax + ay * ay)
-        s = 0.5 * ((na - r) ** 2 - rho2)
-        w = 1.0 / s
-        wx, wy = ax * w, ay * w
-        sx += wx
-        sy += wy
-        hxx += wx * wx
-        hxy += wx * wy
-        hyy += wy * wy
-        pr = r * (ax * vx + ay * vy) * w * w / na
-        rx += vx * w + ax * pr
-        ry += vy * w + ay * pr
-        rows.append((ax, ay, s))
-    for nx, ny, h in walls:
-        s = h - (nx * px + ny * py)
-        wx, wy = nx / s, ny / s
-        sx += wx
-        sy += wy
-        hxx += wx * wx
-        hxy += wx * wy
-        hyy += wy * wy
-        rows.append((nx, ny, s))
-    return rows, (sx, sy), (hxx, hxy, hyy), (rx, ry)
-
-
-def _finish(p: Vec, xdx: float, xdy: float, rows, dt: float, params: LawParams, grad: Vec) -> StepResult:
-    """Speed limit, then the fraction-to-boundary rule of eq. (5)'s discretisation."""
-    if params.max_speed is not None:
-        sp = math.hypot(xdx, xdy)
-        if sp > params.max_speed:
-            xdx, xdy = xdx * params.max_speed / sp, xdy * params.max_speed / sp
-    alpha = 1.0
-    for ax, ay, s in rows:
-        ad = ax * xdx + ay * xdy
-        if ad > 0.0:
-            alpha = min(alpha, params.tau * s / (dt * ad))
-    vx, vy = alpha * xdx, alpha * xdy
-    return StepResult((p[0] + dt * vx, p[1] + dt * vy), (vx, vy), alpha, grad)
-
-
-def _grad(p: Vec, d: Vec, U: Vec, S: Vec, q: float, inv_c: float) -> Vec:
-    return 2.0 * q * (p[0] - d[0] - U[0]) + S[0] * inv_c, 2.0 * q * (p[1] - d[1] - U[1]) + S[1] * inv_c
+def _grad(p: Vec, d: Vec, U: Vec, cell: CellTerms, q: float, inv_c: float) -> Vec:
+    return 2.0 * q * (p[0] - d[0] - U[0]) + cell.sx * inv_c, 2.0 * q * (p[1] - d[1] - U[1]) + cell.sy * inv_c
 
 
 def dgd_step(
@@ -189,14 +145,14 @@ def dgd_step(
 ) -> StepResult:
     """x_dot = -alpha grad L_i - beta sum_j (z_i - z_j), alpha = xi2 / (2q), beta = xi1."""
     c, _ = barrier_c(t, params)
-    rows, S, _, _ = _local(p, v_prev, world)
-    gx, gy = _grad(p, d, U, S, params.q, 1.0 / c)
+    cell = cell_terms(p, v_prev, world)
+    gx, gy = _grad(p, d, U, cell, params.q, 1.0 / c)
     ex = ey = 0.0
     for (rx, ry), (zx, zy) in zip(ref, nbr_z, strict=True):
         ex += rx - zx
         ey += ry - zy
     alpha, beta = params.xi2 / (2.0 * params.q), params.xi1
-    return _finish(p, -alpha * gx - beta * ex, -alpha * gy - beta * ey, rows, dt, params, (gx, gy))
+    return finish(p, -alpha * gx - beta * ex, -alpha * gy - beta * ey, cell.rows, dt, params, (gx, gy))
 
 
 def rahili_ren_step(
@@ -217,18 +173,14 @@ def rahili_ren_step(
     q = params.q
     c, c_dot = barrier_c(t, params)
     inv_c = 1.0 / c
-    rows, S, (hxx, hxy, hyy), (rx, ry) = _local(p, v_prev, world)
-    gx, gy = _grad(p, d, U, S, q, inv_c)
+    cell = cell_terms(p, v_prev, world)
+    gx, gy = _grad(p, d, U, cell, q, inv_c)
     kc = c_dot * inv_c * inv_c
-    gtx = -2.0 * q * dU[0] - kc * S[0] - rx * inv_c
-    gty = -2.0 * q * dU[1] - kc * S[1] - ry * inv_c
+    gtx = -2.0 * q * dU[0] - kc * cell.sx - cell.rx * inv_c
+    gty = -2.0 * q * dU[1] - kc * cell.sy - cell.ry * inv_c
     cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
-    bx, by = cx + params.xi2 * gx + gtx, cy + params.xi2 * gy + gty
-    h00, h01, h11 = 2.0 * q + hxx * inv_c, hxy * inv_c, 2.0 * q + hyy * inv_c
-    det = h00 * h11 - h01 * h01
-    xdx = -(h11 * bx - h01 * by) / det
-    xdy = -(h00 * by - h01 * bx) / det
-    return _finish(p, xdx, xdy, rows, dt, params, (gx, gy))
+    xdx, xdy = newton_velocity(cell, q, inv_c, cx + params.xi2 * gx + gtx, cy + params.xi2 * gy + gty)
+    return finish(p, xdx, xdy, cell.rows, dt, params, (gx, gy))
 
 
 def projected_goal_step(
@@ -247,8 +199,9 @@ def projected_goal_step(
 ) -> StepResult:
     """x_dot = -K (x - Pi_LF(p)(U + d_i)); ignores the neighbours (independent robots)."""
     c, _ = barrier_c(t, params)
-    rows, S, _, _ = _local(p, v_prev, world)
-    grad = _grad(p, d, U, S, params.q, 1.0 / c)
+    cell = cell_terms(p, v_prev, world)
+    rows = cell.rows
+    grad = _grad(p, d, U, cell, params.q, 1.0 / c)
     goal = (U[0] + d[0], U[1] + d[1])
     # Project onto the cell shrunk by GOAL_MARGIN: pressed against an obstacle the gap would
     # otherwise shrink by (1 - K dt) every tick until the slack rounds to zero. The shrunk
@@ -256,7 +209,7 @@ def projected_goal_step(
     shrunk = [(ax, ay, ax * p[0] + ay * p[1] + s - GOAL_MARGIN * math.hypot(ax, ay)) for ax, ay, s in rows]
     pi = project(goal, shrunk) or p
     K = params.K
-    return _finish(p, -K * (p[0] - pi[0]), -K * (p[1] - pi[1]), rows, dt, params, grad)
+    return finish(p, -K * (p[0] - pi[0]), -K * (p[1] - pi[1]), rows, dt, params, grad)
 
 
 STEPS = {"dgd": dgd_step, "rahili-ren": rahili_ren_step, "projected-goal": projected_goal_step}
@@ -388,6 +341,6 @@ def move_towards(
     for i, (p, g) in enumerate(zip(positions, goals, strict=True)):
         A, b = halfplanes(p, world)
         rows = [(float(a[0]), float(a[1]), float(s)) for a, s in zip(A, b - A @ p, strict=True)]
-        res = _finish((float(p[0]), float(p[1])), *((g - p) / dt), rows, dt, params, (0.0, 0.0))
+        res = finish((float(p[0]), float(p[1])), *((g - p) / dt), rows, dt, params, (0.0, 0.0))
         new[i], vel[i] = res.x, res.v
     return new, vel

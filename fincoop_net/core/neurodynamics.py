@@ -73,40 +73,33 @@ def finite_time_term(gx: float, gy: float, xi2: float, kappa: float, eta: str = 
     return f * math.tanh(gx) * abs(gx) ** kappa, f * math.tanh(gy) * abs(gy) ** kappa
 
 
-def step(
-    p: Vec,
-    v_prev: Vec,
-    d: Vec,
-    ref: Sequence[Vec],
-    nbr_z: Sequence[Vec],
-    U: Vec,
-    dU: Vec,
-    t: float,
-    dt: float,
-    params: LawParams,
-    world: World,
-    phi: float = 0.0,
-) -> StepResult:
-    """Advance robot i by one tick of eq. (5).
+Row = tuple[float, float, float]  # (a_x, a_y, s_k): a cell row and its slack at x = p
 
-    p, v_prev, d: own position x(t_k), last applied velocity, formation offset d_i.
-    ref, nbr_z:   own reference z and neighbour z_j, one pair per neighbour heard (ref is
-                  z_i itself for the paper's law, or z_i at the neighbour's tick for the
-                  time-aligned law).
-    U, dU:        target at t_k and the target velocity of the prediction term.
-    phi:          consensus boundary-layer width (0 = the paper's sign).
-    """
-    q, r = params.q, world.radius
-    c, c_dot = barrier_c(t, params)
+
+@dataclass(frozen=True, slots=True)
+class CellTerms:
+    """LF(p)'s rows at x = p and the sums eq. (5) needs (MODEL.md §2-3):
+    S = sum_k a_k / s_k, H_b = sum_k a_k a_k^T / s_k^2, and
+    R = sum_obs [ p' / s_k + r a_k (a_k^T p') / (||a_k|| s_k^2) ] (moving half-planes, from
+    a'_k = -p' and b'_k - a'_k^T p = r a_k^T p' / ||a_k||; walls are static)."""
+
+    rows: list[Row]
+    sx: float
+    sy: float
+    hxx: float
+    hxy: float
+    hyy: float
+    rx: float
+    ry: float
+
+
+def cell_terms(p: Vec, v_prev: Vec, world: World) -> CellTerms:
+    """One pass over the cell rows at x = p: obstacles first, then walls."""
+    r = world.radius
     px, py = p
     vx, vy = v_prev
     obstacles, walls = world.rows
-
-    # One pass over the cell rows at x = p (MODEL.md §2-3), accumulating
-    #   S = sum_k a_k / s_k,  H_b = sum_k a_k a_k^T / s_k^2,
-    #   R = sum_obs [ p' / s_k + r a_k (a_k^T p') / (||a_k|| s_k^2) ]   (moving half-planes,
-    #       from a'_k = -p' and b'_k - a'_k^T p = r a_k^T p' / ||a_k||; walls are static).
-    rows: list[tuple[float, float, float]] = []  # (a_x, a_y, s) for fraction to boundary
+    rows: list[Row] = []
     sx = sy = hxx = hxy = hyy = rx = ry = 0.0
     for ox, oy, rho2 in obstacles:
         ax, ay = ox - px, oy - py
@@ -132,37 +125,71 @@ def step(
         hxy += wx * wy
         hyy += wy * wy
         rows.append((nx, ny, s))
+    return CellTerms(rows, sx, sy, hxx, hxy, hyy, rx, ry)
 
-    inv_c = 1.0 / c
-    gx = 2.0 * q * (px - d[0] - U[0]) + sx * inv_c
-    gy = 2.0 * q * (py - d[1] - U[1]) + sy * inv_c
-    # d/dt grad L at fixed x = p: target motion, growth of c, moving half-planes.
-    kc = c_dot * inv_c * inv_c
-    gtx = -2.0 * q * dU[0] - kc * sx - rx * inv_c
-    gty = -2.0 * q * dU[1] - kc * sy - ry * inv_c
 
-    cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
-    ex, ey = finite_time_term(gx, gy, params.xi2, params.kappa, params.eta)
-    bx, by = cx + ex + gtx, cy + ey + gty
-
-    # Solve H x_dot = -b in closed form (H = 2q I + H_b / c is symmetric positive definite).
-    h00 = 2.0 * q + hxx * inv_c
-    h01 = hxy * inv_c
-    h11 = 2.0 * q + hyy * inv_c
+def newton_velocity(cell: CellTerms, q: float, inv_c: float, bx: float, by: float) -> Vec:
+    """Solve H x_dot = -b in closed form, H = 2q I + H_b / c (symmetric positive definite)."""
+    h00 = 2.0 * q + cell.hxx * inv_c
+    h01 = cell.hxy * inv_c
+    h11 = 2.0 * q + cell.hyy * inv_c
     det = h00 * h11 - h01 * h01
-    xdx = -(h11 * bx - h01 * by) / det
-    xdy = -(h00 * by - h01 * bx) / det
+    return -(h11 * bx - h01 * by) / det, -(h00 * by - h01 * bx) / det
 
+
+def finish(
+    p: Vec, xdx: float, xdy: float, rows: list[Row], dt: float, params: LawParams, grad: Vec
+) -> StepResult:
+    """Speed limit, then the fraction-to-boundary rule: stop a factor tau short of every row
+    the step moves towards, so the step ends strictly inside LF(p)."""
     if params.max_speed is not None:
         sp = math.hypot(xdx, xdy)
         if sp > params.max_speed:
             xdx, xdy = xdx * params.max_speed / sp, xdy * params.max_speed / sp
-
-    # Fraction to boundary: stop a factor tau short of every row the step moves towards.
     alpha = 1.0
     for ax, ay, s in rows:
         ad = ax * xdx + ay * xdy
         if ad > 0.0:
             alpha = min(alpha, params.tau * s / (dt * ad))
-    vx_new, vy_new = alpha * xdx, alpha * xdy
-    return StepResult((px + dt * vx_new, py + dt * vy_new), (vx_new, vy_new), alpha, (gx, gy))
+    vx, vy = alpha * xdx, alpha * xdy
+    return StepResult((p[0] + dt * vx, p[1] + dt * vy), (vx, vy), alpha, grad)
+
+
+def step(
+    p: Vec,
+    v_prev: Vec,
+    d: Vec,
+    ref: Sequence[Vec],
+    nbr_z: Sequence[Vec],
+    U: Vec,
+    dU: Vec,
+    t: float,
+    dt: float,
+    params: LawParams,
+    world: World,
+    phi: float = 0.0,
+) -> StepResult:
+    """Advance robot i by one tick of eq. (5).
+
+    p, v_prev, d: own position x(t_k), last applied velocity, formation offset d_i.
+    ref, nbr_z:   own reference z and neighbour z_j, one pair per neighbour heard (ref is
+                  z_i itself for the paper's law, or z_i at the neighbour's tick for the
+                  time-aligned law).
+    U, dU:        target at t_k and the target velocity of the prediction term.
+    phi:          consensus boundary-layer width (0 = the paper's sign).
+    """
+    q = params.q
+    c, c_dot = barrier_c(t, params)
+    cell = cell_terms(p, v_prev, world)
+    inv_c = 1.0 / c
+    gx = 2.0 * q * (p[0] - d[0] - U[0]) + cell.sx * inv_c
+    gy = 2.0 * q * (p[1] - d[1] - U[1]) + cell.sy * inv_c
+    # d/dt grad L at fixed x = p: target motion, growth of c, moving half-planes.
+    kc = c_dot * inv_c * inv_c
+    gtx = -2.0 * q * dU[0] - kc * cell.sx - cell.rx * inv_c
+    gty = -2.0 * q * dU[1] - kc * cell.sy - cell.ry * inv_c
+
+    cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
+    ex, ey = finite_time_term(gx, gy, params.xi2, params.kappa, params.eta)
+    xdx, xdy = newton_velocity(cell, q, inv_c, cx + ex + gtx, cy + ey + gty)
+    return finish(p, xdx, xdy, cell.rows, dt, params, (gx, gy))
