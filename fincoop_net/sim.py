@@ -42,7 +42,7 @@ class Swarm:
         self.k = 0
 
     def states(self) -> dict[int, Neighbour]:
-        t = self.k / self.scenario.rate
+        t = self.k * (1.0 / self.scenario.rate)  # t_k exactly as tick_of and the robots compute it
         return {a.id: Neighbour(a.id, self.k, t, (float(a.z[0]), float(a.z[1]))) for a in self.agents}
 
     def step(self) -> Tick:
