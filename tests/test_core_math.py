@@ -262,6 +262,7 @@ def test_barrier_schedule_grows_then_caps():
     assert (c0, d0) == (10.0, 10.0)
     c1, d1 = barrier.barrier_c(100.0, p)
     assert (c1, d1) == (1e3, 0.0)
+    assert barrier.barrier_c(1e6, p) == (1e3, 0.0)  # hours of running: no overflow
 
 
 def test_sign_eta_is_stronger_than_tanh_near_the_optimum():

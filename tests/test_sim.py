@@ -189,3 +189,28 @@ def test_sign_eta_settles_faster_than_the_printed_law():
     i_s = metrics.settling_index(sign.tracking_error, sign.consensus_error)
     assert i_s is not None and i_t is not None and i_s < 0.7 * i_t
     assert sign.tracking_error[-1000:].max() < tanh.tracking_error[-1000:].max()
+
+
+def test_ctrl_c_stops_simulate_cleanly_and_keeps_the_log(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "fincoop_net", "simulate", "lemniscate-ring8", "--duration", "5000"]
+    proc = subprocess.Popen([*args, "--out", str(out), "--no-plot"], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not (out / "run.fclog").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    log = read_log(out / "run.fclog")
+    ticks = [r["k"] for r in log.records if r["kind"] == "tick"]
+    assert len(ticks) > 10 and ticks == list(range(len(ticks)))

@@ -26,6 +26,9 @@ def barrier_c(t: float, p: LawParams) -> tuple[float, float]:
     """c(t) = min(c0 exp(gamma t), c_max) and its derivative c'(t) (0 once capped)."""
     if p.c_growth == 0:
         return p.c0, 0.0
+    # Past the cap time exp() would overflow after ~709 / gamma seconds: a robot runs for hours.
+    if p.c_growth * t >= math.log(p.c_max / p.c0):
+        return p.c_max, 0.0
     c = p.c0 * math.exp(p.c_growth * t)
     if c >= p.c_max:
         return p.c_max, 0.0
