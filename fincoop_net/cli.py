@@ -62,7 +62,10 @@ def simulate(
 
     scn = _load_scenario(scenario, robots, duration, settings)
     out_dir = Path(out) if out else default_out_dir(scn.name)
-    summary = simulate_to_dir(scn, out_dir)
+    try:
+        summary = simulate_to_dir(scn, out_dir)
+    except KeyboardInterrupt:
+        fail(f"interrupted; the ticks run so far are in {out_dir}/run.fclog", 130)
     console = Console()
     console.print(summary_table(summary))
     if plot:
@@ -101,7 +104,9 @@ _CONNECT = typer.Option([], "--connect", "-e", help="Zenoh endpoint to connect t
 _LISTEN = typer.Option([], "--listen", "-l", help="Zenoh endpoint to listen on (repeatable): be a router.")
 _CONFIG = typer.Option(None, "--config", "-c", help="Zenoh JSON5 config file (-e/-l still apply).")
 _RUN_LISTEN = typer.Option([], "--listen", "-l", help="Extra Zenoh endpoint where outside sessions join.")
-_FAULT = typer.Option([], "--fault", help="Fault to inject (not supported yet).")
+_FAULT = typer.Option(
+    [], "--fault", help="Fault to inject (repeatable): delay=100ms,jitter=20ms, kill=3@4s (docs/faults.md)."
+)
 _PROCESS = typer.Option([], "--process", hidden=True, help="ROLE=PID for summary.json.")
 _PROGRESS = typer.Option(None, "--progress/--no-progress", help="Live display (default: if a terminal).")
 _SCENARIO = typer.Option(None, "--scenario", "-s", help="Built-in name or .toml path (default paper-ring5).")
@@ -133,8 +138,6 @@ def run(
     from fincoop_net.net.launcher import plan_run, run_swarm
     from fincoop_net.rundir import SUMMARY_NAME, summary_table
 
-    if fault:
-        fail(f"--fault {fault[0]!r}: fault injection is not supported yet")
     try:
         plan = plan_run(
             scenario,
@@ -145,6 +148,7 @@ def run(
             listen=listen,
             swarm=swarm,
             progress=progress,
+            faults=fault,
         )
     except ValueError as e:
         fail(str(e))
@@ -171,6 +175,15 @@ def robot(
     start_timeout: float = typer.Option(
         None, "--start-timeout", help="Give up if no tick in S s (default: wait)."
     ),
+    via: list[str] = typer.Option(
+        [], "--via", help="J=ENDPOINT: hear neighbour J's state on its own session there (repeatable)."
+    ),
+    start: str = typer.Option(None, "--start", help="X,Y: rejoin a running swarm from this position."),
+    start_tick: int = typer.Option(0, "--start-tick", help="The tick --start belongs to."),
+    clock_grace: float = typer.Option(
+        1.0, "--clock-grace", help="Wait S s for a clock that vanished without a stop message."
+    ),
+    start_vel: str = typer.Option(None, "--start-vel", help="VX,VY: the velocity of the --start state."),
 ) -> None:
     """Run one robot process (for a LAN: one per machine)."""
     from fincoop_net.net.robot import main
@@ -187,6 +200,11 @@ def robot(
             listen=tuple(listen),
             config=config,
             start_timeout_s=start_timeout,
+            via=tuple(via),
+            start=start,
+            start_tick=start_tick,
+            clock_grace_s=clock_grace,
+            start_vel=start_vel,
         )
     )
 
@@ -205,6 +223,13 @@ def clock(
         True, "--wait-monitor/--no-monitor", help="Start once a monitor is up."
     ),
     start_timeout: float = typer.Option(None, "--start-timeout", help="Give up if not ready in S s."),
+    resume_tick: int = typer.Option(
+        None, "--resume-tick", help="Take over a running swarm whose last tick was K (restarted clock)."
+    ),
+    t0_wall: float = typer.Option(None, "--t0-wall", help="With --resume-tick: wall time of tick 0."),
+    rejoin_wait: float = typer.Option(
+        0.0, "--rejoin-wait", help="Lockstep: wait S s for a robot that left to come back (0: stop)."
+    ),
 ) -> None:
     """Run the clock process: owns the target, paces the ticks."""
     from fincoop_net.net.clock import main
@@ -221,6 +246,9 @@ def clock(
             config=config,
             wait_monitor=wait_monitor,
             start_timeout_s=start_timeout,
+            resume_tick=resume_tick,
+            t0_wall=t0_wall,
+            rejoin_wait_s=rejoin_wait,
         )
     )
 
@@ -240,6 +268,13 @@ def monitor(
     table: bool = typer.Option(True, "--table/--no-table", help="Print the summary table at the end."),
     process: list[str] = _PROCESS,
     launched_at: float = typer.Option(None, "--launched-at", hidden=True, help="Wall time of the launch."),
+    resume: bool = typer.Option(
+        False, "--resume", help="Append to the run log in --out (a restarted monitor); records the gap."
+    ),
+    window: float = typer.Option(0.5, "--window", help="Realtime: a record waits S s for late states."),
+    clock_grace: float = typer.Option(
+        5.0, "--clock-grace", help="Wait S s for a clock that vanished without a stop message."
+    ),
 ) -> None:
     """Run the monitor process: records the swarm into a run directory (log + summary.json)."""
     from fincoop_net.net.monitor import main
@@ -259,6 +294,9 @@ def monitor(
             print_summary=table,
             processes=tuple(process),
             launched_at=launched_at,
+            resume=resume,
+            window_s=window,
+            clock_grace_s=clock_grace,
         )
     )
 

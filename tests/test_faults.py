@@ -552,3 +552,224 @@ def test_shaped_network_starts_with_static_shapes_and_cuts(echo):
         assert net.shapers["access/1"].is_cut and not net.shapers["access/0"].is_cut
         assert net.robot_endpoint[0] == net.shapers["access/0"].endpoint
         assert [e["action"] for e in plan.describe()] == ["shape", "shape", "cut", "heal"]
+
+
+# ---------------------------------------------------------------- fincoop run --fault, end to end
+
+SW = "paper-ring5"
+
+
+def _fincoop_run(out, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    """``fincoop run`` (its own router on a free port: runs never meet) into ``out``."""
+    argv = [sys.executable, "-m", "fincoop_net", "run", SW, "--out", str(out), "--no-plot", "--no-progress"]
+    return subprocess.run([*argv, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def _summary(out) -> dict:
+    import json
+
+    return json.loads((out / "summary.json").read_text())
+
+
+def _records(out) -> list[dict]:
+    from fincoop_net.runlog import read_log
+
+    lg = read_log(out / "run.fclog")
+    assert lg.header is not None and lg.skipped_records == 0
+    return lg.records
+
+
+def _fault_events(records: list[dict]) -> list[dict]:
+    return [r["detail"] for r in records if r["kind"] == "event" and r["event"] == "fault"]
+
+
+def _positions(records: list[dict]):
+    import numpy as np
+
+    ticks = [r for r in records if r["kind"] == "tick"]
+    return [r["k"] for r in ticks], np.array([r["pos"] for r in ticks])
+
+
+@pytest.mark.net
+def test_lockstep_under_delay_and_jitter_equals_simulate(tmp_path):
+    import numpy as np
+
+    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.sim import simulate
+
+    out = tmp_path / "run"
+    r = _fincoop_run(out, "--mode", "lockstep", "--duration", "1", "--fault", "delay=30ms,jitter=10ms")
+    assert r.returncode == 0, r.stderr
+    records = _records(out)
+    ks, pos = _positions(records)
+    ref = simulate(with_overrides(load(SW), duration=1.0))
+    assert ks == list(range(101))
+    assert np.abs(pos - ref.positions).max() <= 1e-9
+    s = _summary(out)
+    assert s["completed"] and s["collisions"] == 0
+    # the delay was really on the links: every step waited for states 30 +- 10 ms late
+    assert s["step_latency_ms"]["p50"] >= 20.0, s["step_latency_ms"]
+    for i in range(5):
+        assert s["faults"]["links"][f"access/{i}"]["up"]["bytes_out"] > 5000
+    evs = _fault_events(records)
+    assert sorted(e["target"] for e in evs) == [f"access/{i}" for i in range(5)]
+    assert all(e["fault"] == "delay=30ms,jitter=10ms" and e["delay_s"] == 0.03 for e in evs)
+
+
+@pytest.mark.net
+def test_lockstep_survives_cuts_pauses_and_restarts_exactly(tmp_path):
+    """Lockstep under a cut and a pause longer than the lease (the sessions are dropped), a
+    reset, a robot killed and restarted, a clock restart and a monitor restart: every
+    recorded tick is still simulate's, bit for bit, and nothing was rejected."""
+    import numpy as np
+
+    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.sim import simulate
+
+    out = tmp_path / "run"
+    faults = ["delay=10ms", "cut=2-3@0.3s+2.2s", "pause=1@0.5s+2.2s", "reset=4@1s"]
+    faults += ["kill=0@3s", "restart=0@3.6s", "clock-restart@4.2s", "monitor-restart@4.8s"]
+    args = ["--mode", "lockstep", "--duration", "2"]
+    r = _fincoop_run(out, *args, *(a for f in faults for a in ("--fault", f)), timeout=150)
+    assert r.returncode == 0, r.stderr
+    records = _records(out)
+    ks, pos = _positions(records)
+    ref = simulate(with_overrides(load(SW), duration=2.0))
+    assert np.abs(pos - ref.positions[ks]).max() <= 1e-9
+    s = _summary(out)
+    assert s["completed"] and s["collisions"] == 0 and s["ticks"] == 200
+    assert s["messages"]["rejected"] == 0  # catch-up re-sends are not junk
+    assert np.abs(np.array(s["final_positions"]) - ref.positions[-1]).max() <= 1e-9
+    gap = [r["detail"] for r in records if r["kind"] == "event" and r["event"] == "monitor_gap"]
+    assert len(gap) == 1 and len(ks) == 201 - gap[0]["lost_ticks"]
+    actions = {(e["action"], e["target"]) for e in _fault_events(records)}
+    want = {("cut", "edge/2-3"), ("heal", "edge/2-3"), ("pause", "robot/1"), ("resume", "robot/1")}
+    want |= {("reset", "access/4"), ("kill", "robot/0"), ("restart", "robot/0")}
+    want |= {("restart", "clock"), ("restart", "monitor")}
+    assert want <= actions, want - actions
+    assert all("error" not in e for e in _fault_events(records))
+
+
+@pytest.fixture(scope="module")
+def link_fault_run(tmp_path_factory):
+    """One realtime run with a fault of every link kind, and a pause."""
+    out = tmp_path_factory.mktemp("links") / "run"
+    faults = [
+        "delay=50ms,jitter=10ms,link=1-2",  # one edge only
+        "bandwidth=20kB/s,robot=3",
+        "cut=2-3@1.5s+2.5s",  # an edge, longer than the 2 s lease
+        "cut=0@2s+1s,mode=drop",  # a robot's whole link, shorter than the lease
+        "reset=4@2.5s",
+        "pause=1@3s+2.5s",
+    ]
+    r = _fincoop_run(out, "--duration", "9", *(a for f in faults for a in ("--fault", f)))
+    return out, r
+
+
+@pytest.mark.net
+def test_link_faults_realtime_run_completes_without_collision(link_fault_run):
+    import json
+
+    out, r = link_fault_run
+    assert r.returncode == 0, r.stderr
+    s = _summary(out)
+    assert s["completed"] and s["collisions"] == 0 and s["ticks"] == 900
+    procs = json.loads((out / "processes.json").read_text())
+    assert all(v["exit"] == 0 for k, v in procs.items() if k != "router"), procs  # no crash
+    records = _records(out)
+    done = {(e["action"], e["target"]) for e in _fault_events(records)}
+    assert done >= {
+        ("shape", "edge/1-2"),
+        ("shape", "access/3"),
+        ("cut", "edge/2-3"),
+        ("heal", "edge/2-3"),
+        ("cut", "access/0"),
+        ("heal", "access/0"),
+        ("reset", "access/4"),
+        ("pause", "robot/1"),
+        ("resume", "robot/1"),
+    }, done
+    assert not [e for e in _fault_events(records) if "error" in e]
+    links = s["faults"]["links"]
+    assert links["edge/2-3"]["accepted"] >= 3  # the cut outlasted the lease: the edge sessions came back
+    assert links["access/0"]["up"]["dropped_bytes"] > 0  # mode=drop threw bytes away
+    assert links["access/4"]["resets"] >= 1 and links["access/4"]["accepted"] >= 2  # reset, reconnected
+    assert links["edge/1-2"]["down"]["bytes_out"] > 10000  # robots 1 and 2 heard each other there
+    # robots 1 and 2 hear each other on the edge session only, and still every tick or so
+    per = s["robot_stats"]["2"]["per_sender"]
+    assert per["1"] > 400, per
+
+
+@pytest.mark.net
+def test_paused_robot_is_detected_after_the_lease_and_comes_back(link_fault_run):
+    out, r = link_fault_run
+    assert r.returncode == 0, r.stderr
+    rec = {(e["action"], e["target"]): e for e in _summary(out)["recovery"]}
+    pause, resume = rec[("pause", "robot/1")], rec[("resume", "robot/1")]
+    assert 1.0 <= pause["detected_s"] <= 3.0, pause  # liveliness lease: 2 s
+    assert resume["back_s"] is not None and resume["back_s"] < 1.5, resume
+    assert rec[("reset", "access/4")]["back_s"] < 1.0
+
+
+@pytest.mark.net
+def test_realtime_robust_law_under_100ms_delay_tracks_as_without(tmp_path):
+    """MODEL.md §7: 100 ms on every link; the robust law's tracking error stays within 1.5x of
+    the no-delay one (simulate's, over the same window), with 0 collisions."""
+    import numpy as np
+
+    from fincoop_net.core import metrics
+    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.sim import simulate
+
+    out = tmp_path / "run"
+    r = _fincoop_run(out, "--duration", "12", "--fault", "delay=100ms")
+    assert r.returncode == 0, r.stderr
+    s = _summary(out)
+    assert s["collisions"] == 0 and s["completed"]
+    assert s["latency_ms"]["p50"] >= 95.0  # the delay was there
+    ks, pos = _positions(_records(out))
+    ref = simulate(with_overrides(load(SW), duration=12.0))
+    off = np.zeros((5, 2))
+    ks = np.array(ks)
+    window = ks >= 800
+    e_run = metrics.tracking_error(pos[window], off, ref.targets[ks[window]]).mean()
+    e_ref = metrics.tracking_error(ref.positions[800:], off, ref.targets[800:]).mean()
+    print(f"tracking error over 8-12 s: {e_run:.4f} at 100 ms, {e_ref:.4f} without delay")
+    assert e_run <= 1.5 * e_ref
+
+
+def test_run_refuses_bad_faults_in_one_line(tmp_path):
+    for args, says in [
+        (["--fault", "delay=100"], "needs a unit"),
+        (["--fault", "cut=0-2@1s"], "not an edge of the graph"),
+        (["--mode", "lockstep", "--fault", "kill=1@1s"], "lockstep cannot finish without robot 1"),
+    ]:
+        r = _fincoop_run(tmp_path / "x", *args, timeout=60)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and says in lines[0], r.stderr
+        assert not (tmp_path / "x").exists()
+
+
+def test_fault_records_round_trip_and_junk_is_refused(tmp_path):
+    from fincoop_net.net.faults import decode_fault_event, encode_fault_event, read_fault_file
+
+    ev = {
+        "seq": 3,
+        "t": 1.0,
+        "at": 1.01,
+        "wall": 1e9,
+        "fault": "kill=1@1s",
+        "action": "kill",
+        "target": "robot/1",
+    }
+    assert decode_fault_event(encode_fault_event(ev)) == ev
+    for junk in [b"", b"\xff\xfe", b"[1,2]", b'{"seq": "3"}', b'{"seq": 1, "fault": 1}', b"{" * 5000]:
+        with pytest.raises(ValueError):
+            decode_fault_event(junk)
+    bad = dict(ev, t=float("nan"))
+    with pytest.raises(ValueError):
+        encode_fault_event(bad)
+    f = tmp_path / "faults.jsonl"
+    f.write_bytes(encode_fault_event(ev) + b"\n" + b'torn {"se' + b"\n" + encode_fault_event(dict(ev, seq=4)))
+    assert [e["seq"] for e in read_fault_file(f)] == [3, 4]
+    assert read_fault_file(tmp_path / "missing.jsonl") == []

@@ -369,7 +369,7 @@ def test_sigkill_of_the_launcher_leaves_no_orphan(tmp_path):
     [
         (["run", "no-such-scenario"], "no-such-scenario"),
         (["run", "--mode", "fast"], "--mode"),
-        (["run", "--fault", "drop:0.1"], "not supported yet"),
+        (["run", "--fault", "drop:0.1"], "unknown key"),
         (["robot", "--id", "9"], "outside 0..4"),
         (["clock", "--swarm", "a/b"], "swarm name"),
         (["robot", "--id", "0", "-c", "/nonexistent.json5"], "does not exist"),

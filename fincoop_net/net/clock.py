@@ -11,12 +11,25 @@ monitor declares it once it holds every state 0). Then:
 
 Ticks come from ``tick_of(scn, k)``, the same function the simulator uses. The stop
 message carries the clock's own message counters and the reason.
+
+Recovery (docs/faults.md):
+- A **restarted clock** (``resume_tick``: the last tick the old clock published) skips the
+  start-up handshake. In lockstep it publishes that tick again (an exact repeat is ignored
+  by whoever has it) and goes on waiting for the states of the next one, which blocked
+  robots re-send; in realtime it keeps the old clock's time origin (``t0_wall``, the wall
+  time of tick 0) and resumes at the tick that is due now, so ticks stay on their absolute
+  deadlines (the ticks of the outage are lost; robots jump over them).
+- Lockstep, blocked for ``RESEND_S``: the newest tick is published again, so a robot whose
+  link lost it (a cut longer than the lease, a reconnect) still gets it.
+- Lockstep, a robot's token goes: with ``rejoin_wait_s`` > 0 the clock waits that long for
+  it to come back (a paused robot, a cut link) instead of stopping the run at once.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import queue
 import time
@@ -31,6 +44,7 @@ from fincoop_net.net.session import StopSignals, open_session
 _STATE, _ALIVE, _WAKE = "state", "alive", "wake"
 PROBE_BYTES = 8  # the monitor's probe payload: its perf_counter() as a float64
 STOP_LINGER_S = 0.1  # keep the token up a little after the stop, so the stop usually arrives first
+RESEND_S = 0.25  # lockstep: re-publish the newest tick after this long without progress
 
 
 def run_clock(
@@ -43,17 +57,29 @@ def run_clock(
     connect_timeout_s: float = 10.0,
     start_timeout_s: float | None = None,
     stall_s: float = 10.0,
+    resume_tick: int | None = None,
+    t0_wall: float | None = None,
+    rejoin_wait_s: float = 0.0,
 ) -> RoleResult:
-    """Pace ``scn.ticks`` ticks for ``scn.n`` robots; return how it ended."""
+    """Pace ``scn.ticks`` ticks for ``scn.n`` robots; return how it ended.
+
+    ``resume_tick``/``t0_wall``: take over from a clock that died after publishing tick
+    ``resume_tick`` of a run whose tick 0 was published at wall time ``t0_wall``.
+    ``rejoin_wait_s``: lockstep waits that long for a robot that left to come back."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if resume_tick is not None and not 0 <= resume_tick < scn.ticks:
+        raise ValueError(f"--resume-tick {resume_tick} is outside 0..{scn.ticks - 1}")
+    if not (rejoin_wait_s >= 0 and math.isfinite(rejoin_wait_s)):
+        raise ValueError(f"--rejoin-wait must be a number of seconds >= 0, got {rejoin_wait_s!r}")
     swarm = m.check_swarm(swarm or scn.name)
     log = logging.getLogger("fincoop.clock")
     q: queue.SimpleQueue = queue.SimpleQueue()
     with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
         c = _Clock(session, scn, swarm, mode, q, log, wait_monitor)
+        c.rejoin_wait_s = rejoin_wait_s
         try:
-            return c.run(sig, start_timeout_s, stall_s)
+            return c.run(sig, start_timeout_s, max(stall_s, rejoin_wait_s), resume_tick, t0_wall)
         finally:
             c.close()
 
@@ -70,6 +96,9 @@ def main(
     config: str | None = None,
     wait_monitor: bool = True,
     start_timeout_s: float | None = None,
+    resume_tick: int | None = None,
+    t0_wall: float | None = None,
+    rejoin_wait_s: float = 0.0,
 ) -> RoleResult:
     """``fincoop clock``: load the scenario, build the Zenoh config, pace the run."""
 
@@ -77,7 +106,15 @@ def main(
         scn = load_role_scenario(scenario, robots, duration)
         conf = role_config(connect, listen, config)
         return run_clock(
-            scn, conf, mode=mode, swarm=swarm, wait_monitor=wait_monitor, start_timeout_s=start_timeout_s
+            scn,
+            conf,
+            mode=mode,
+            swarm=swarm,
+            wait_monitor=wait_monitor,
+            start_timeout_s=start_timeout_s,
+            resume_tick=resume_tick,
+            t0_wall=t0_wall,
+            rejoin_wait_s=rejoin_wait_s,
         )
 
     return role_entry("clock", body)
@@ -97,6 +134,10 @@ class _Clock:
         self.alive_robots: set[int] = set()
         self.monitor_up = False
         self.left: list[int] = []
+        self.gone: dict[int, float] = {}  # robot -> monotonic time its token went (after the start)
+        self.rejoin_wait_s = 0.0
+        self.last_tick: bytes | None = None  # the newest tick as sent, for lockstep re-sends
+        self.last_put = 0.0
         self.k_next = 0  # next tick to publish
         self.pub = session.declare_publisher(
             m.clock_key(swarm), express=True, congestion_control=zenoh.CongestionControl.BLOCK
@@ -140,11 +181,14 @@ class _Clock:
                 i = int(ident)
                 if item[2]:
                     self.alive_robots.add(i)
+                    if self.gone.pop(i, None) is not None:
+                        self.log.info("robot %d is back at tick %d", i, self.k_next)
                 else:
                     self.alive_robots.discard(i)
                     self.ready.discard(i)
                     if self.k_next > 0:
                         self.left.append(i)
+                        self.gone[i] = time.monotonic()
             return
         self.received += 1
         key, payload = item[1], item[2]
@@ -157,6 +201,8 @@ class _Clock:
                 return
             if msg.k == 0 and msg.ready and self.k_next == 0:
                 self.ready.add(rid)
+            if msg.k == self.order.newest.get(rid, -2) - 1:
+                return  # a lockstep catch-up re-send for a neighbour that lost it (robot.py)
             if not self.order.accept(rid, msg.k):
                 return
         except m.BadMessage as e:
@@ -184,7 +230,9 @@ class _Clock:
     def _tick(self, k: int) -> None:
         tk = tick_of(self.scn, k)
         msg = m.TickMsg(self.swarm, k, tk.t, tk.dt, tk.U, tk.dU, time.time(), tk.U_next)
-        self.pub.put(m.encode_tick(msg))
+        self.last_tick = m.encode_tick(msg)
+        self.pub.put(self.last_tick)
+        self.last_put = time.monotonic()
         self.published += 1
         self.k_next = k + 1
         self.have.pop(k, None)
@@ -205,9 +253,18 @@ class _Clock:
     def _can_start(self) -> bool:
         return len(self.ready) == self.n and (self.monitor_up or not self.wait_monitor)
 
-    def run(self, sig: StopSignals, start_timeout_s: float | None, stall_s: float) -> RoleResult:
+    def run(
+        self,
+        sig: StopSignals,
+        start_timeout_s: float | None,
+        stall_s: float,
+        resume_tick: int | None = None,
+        t0_wall: float | None = None,
+    ) -> RoleResult:
         t0 = time.monotonic()
         self.log.info("clock up: %d robots, %d ticks at %g Hz, %s", self.n, self.K, self.scn.rate, self.mode)
+        if resume_tick is not None:
+            return self._resume(sig, stall_s, resume_tick, t0_wall)
         while not self._can_start():
             self._wait(0.5)
             if sig.signum is not None:
@@ -224,8 +281,27 @@ class _Clock:
             return self._run_realtime(sig)
         return self._run_lockstep(sig, stall_s)
 
-    def _run_lockstep(self, sig: StopSignals, stall_s: float) -> RoleResult:
-        self._tick(0)
+    def _resume(
+        self, sig: StopSignals, stall_s: float, resume_tick: int, t0_wall: float | None
+    ) -> RoleResult:
+        """Take over a running swarm after tick ``resume_tick`` (see the module docstring)."""
+        dt = self.scn.dt
+        # Let the subscriptions' history (liveliness) arrive first: robots alive now count.
+        self._wait(0.2)
+        if self.mode == "lockstep":
+            self.log.info("resuming lockstep: tick %d again, then on", resume_tick)
+            return self._run_lockstep(sig, stall_s, first=resume_tick)
+        self.state_sub.undeclare()
+        if t0_wall is None:  # no origin given: carry on as if the next tick were due now
+            t0 = time.monotonic() - (resume_tick + 1) * dt
+        else:
+            t0 = time.monotonic() - (time.time() - t0_wall)
+        k_first = max(resume_tick + 1, math.ceil((time.monotonic() - t0) / dt))
+        self.log.info("resuming realtime at tick %d (old clock's last: %d)", k_first, resume_tick)
+        return self._run_realtime(sig, t0=t0, k_first=k_first)
+
+    def _run_lockstep(self, sig: StopSignals, stall_s: float, first: int = 0) -> RoleResult:
+        self._tick(first)
         last_progress = time.monotonic()
         while True:
             k = self.k_next  # states k are awaited, then tick k (or stop when k == K)
@@ -236,12 +312,27 @@ class _Clock:
                 self._tick(k)
                 last_progress = time.monotonic()
                 continue
-            self._wait(0.5)
+            self._wait(RESEND_S)
             if sig.signum is not None:
                 self._stop(f"clock stopped by signal {sig.signum}")
                 return RoleResult(128 + sig.signum, f"clock: stopped by signal {sig.signum}")
-            if self.left:
+            now = time.monotonic()
+            if self.last_tick is not None and now - self.last_put >= RESEND_S:
+                # blocked: someone may have lost the tick (a cut link, a reconnect); a repeat
+                # is ignored by whoever has it
+                self.pub.put(self.last_tick)
+                self.last_put = now
+            if self.left and self.rejoin_wait_s <= 0:
                 why = f"robot {self.left[0]} left at tick {k}"
+                self._stop(why)
+                return RoleResult(1, f"clock: {why}; lockstep cannot go on")
+            for i in self.left:
+                self.log.warning("robot %d left at tick %d; waiting %g s for it", i, k, self.rejoin_wait_s)
+            self.left.clear()
+            lost = [i for i, at in self.gone.items() if now - at > self.rejoin_wait_s]
+            if lost:
+                w = self.rejoin_wait_s
+                why = f"robot {lost[0]} left at tick {k} and did not come back within {w:g} s"
                 self._stop(why)
                 return RoleResult(1, f"clock: {why}; lockstep cannot go on")
             if time.monotonic() - last_progress > stall_s:
@@ -250,12 +341,12 @@ class _Clock:
                 self._stop(why)
                 return RoleResult(1, f"clock: {why}")
 
-    def _run_realtime(self, sig: StopSignals) -> RoleResult:
+    def _run_realtime(self, sig: StopSignals, t0: float | None = None, k_first: int = 0) -> RoleResult:
         dt = self.scn.dt
-        t0 = time.monotonic()
+        t0 = time.monotonic() if t0 is None else t0
         late = 0
         worst = 0.0
-        for k in range(self.K + 1):
+        for k in range(min(k_first, self.K), self.K + 1):
             deadline = t0 + k * dt  # absolute: lateness never accumulates
             while (now := time.monotonic()) < deadline:
                 self._wait(deadline - now)

@@ -17,6 +17,9 @@ Two halves:
 - The ``--fault SPEC`` grammar (``parse_fault``), the pure schedule of a run's faults
   (``FaultPlan``), the shaped topology of a local run (``shaped_network``) and the
   executor the launcher polls (``FaultInjector``).
+- The fault records on the wire (``fault_key``, ``encode_fault_event``,
+  ``decode_fault_event``: JSON objects numbered by ``seq``) and in ``faults.jsonl``, and
+  ``recovery_report``: detection, rejoin and re-convergence times measured from a run log.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
+import json
 import math
 import random
 import re
@@ -34,6 +38,9 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
 
 UP, DOWN = "up", "down"  # client -> upstream, upstream -> client
 DIRECTIONS = (UP, DOWN)
@@ -863,6 +870,49 @@ class FaultPlan:
                 out.append(Action(0.0, "cut", link, c.spec, mode=c.mode).event())
         return out + [a.event() for a in self.schedule()]
 
+    # ---- what the launcher must prepare for
+
+    def kinds(self) -> set[str]:
+        return {f.kind for f in self.faults}
+
+    def restarted_robots(self) -> set[int]:
+        """Robots that a ``restart`` fault starts again (the launcher keeps their last state)."""
+        return {f.robot for f in self.faults if f.kind == "restart" and f.robot is not None}
+
+    def max_added_delay_s(self) -> float:
+        """An upper bound of the delay any state can pick up: every shape's delay + jitter
+        added together (a path crosses at most an access link and an edge link)."""
+        return sum(f.shape.delay_s + f.shape.jitter_s for f in self.faults if isinstance(f, ShapeFault))
+
+    def _revival(self, kill: ProcessFault) -> float | None:
+        """When a killed robot is started again (the first restart of it after the kill)."""
+        later = [f.at_s for f in self.faults if f.kind == "restart" and f.robot == kill.robot]
+        later = [t for t in later if t >= kill.at_s]
+        return min(later) if later else None
+
+    def longest_outage_s(self) -> float:
+        """The longest time a process may be cut off, stopped or dead (``inf``: to the end of
+        the run); 0 without cuts, pauses and kills."""
+        out = 0.0
+        for f in self.faults:
+            if f.kind in ("cut", "pause"):
+                out = max(out, math.inf if f.for_s is None else f.for_s)
+            elif f.kind == "kill":
+                back = self._revival(f)
+                out = max(out, math.inf if back is None else back - f.at_s)
+        return out
+
+    def check_mode(self, mode: str) -> None:
+        """Lockstep cannot finish without every robot: a killed robot must be restarted."""
+        if mode != "lockstep":
+            return
+        for f in self.faults:
+            if f.kind == "kill" and self._revival(f) is None:
+                raise FaultError(
+                    f"--fault {f.spec!r}: lockstep cannot finish without robot {f.robot}: add "
+                    f"--fault restart={f.robot}@... or use --mode realtime"
+                )
+
 
 def _edges(edges) -> frozenset[Edge] | None:
     if edges is None:
@@ -988,8 +1038,9 @@ class FaultInjector:
             a = self.pending.popleft()
             ev = a.event()
             ev["at"] = t
+            ev["wall"] = time.time()  # when it was done (detection times are measured from here)
             try:
-                self._apply(a)
+                ev.update(self._apply(a) or {})
             except Exception as e:  # noqa: BLE001 -- a failed fault is recorded, never fatal
                 ev["error"] = str(e) or type(e).__name__
             self.on_event(ev)
@@ -997,7 +1048,8 @@ class FaultInjector:
             due.append(a)
         return due
 
-    def _apply(self, a: Action) -> None:
+    def _apply(self, a: Action) -> dict | None:
+        """Do ``a``; a process action may return details for its log record (pids, ...)."""
         if a.target.startswith(("access/", "edge/")):
             sh = self.net.shapers[a.target]
             direction = UP if a.target.startswith("access/") else DOWN
@@ -1011,14 +1063,157 @@ class FaultInjector:
                 sh.reset()
             else:
                 raise ValueError(f"unknown link action {a.kind!r}")
-        else:
-            self.on_process(a)
+            return None
+        extra = self.on_process(a)
+        return extra if isinstance(extra, dict) else None
+
+
+# ====================================================================== fault events on the wire
+
+# The launcher publishes each fault record on ``fincoop/<swarm>/fault`` (JSON, one object)
+# for the monitor to write into the run log, and appends it to ``<run>/faults.jsonl`` as the
+# durable copy that a restarted monitor reads back. ``seq`` numbers them from 0.
+FAULTS_FILE = "faults.jsonl"
+MAX_EVENT_BYTES = 4096
+_EVENT_STR = ("fault", "action", "target")
+_EVENT_NUM = ("t", "at", "wall", "delay_s", "jitter_s", "bandwidth_Bps")
+
+
+def fault_key(swarm: str) -> str:
+    return f"fincoop/{swarm}/fault"
+
+
+def encode_fault_event(ev: dict) -> bytes:
+    """One fault record as compact JSON (ValueError if it is not JSON-able or too long)."""
+    out = json.dumps(ev, sort_keys=True, allow_nan=False, separators=(",", ":")).encode()
+    if len(out) > MAX_EVENT_BYTES:
+        raise ValueError(f"fault record of {len(out)} bytes exceeds {MAX_EVENT_BYTES}")
+    return out
+
+
+def decode_fault_event(payload: bytes) -> dict:
+    """A fault record from the wire or from faults.jsonl; ValueError (one line) for anything
+    else: not UTF-8 JSON, not an object, no int ``seq``, a wrong-typed known field."""
+    if len(payload) > MAX_EVENT_BYTES:
+        raise ValueError(f"fault record of {len(payload)} bytes exceeds {MAX_EVENT_BYTES}")
+    try:
+        ev = json.loads(bytes(payload).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        raise ValueError("fault record is not UTF-8 JSON") from None
+    if not isinstance(ev, dict):
+        raise ValueError("fault record is not a JSON object")
+    seq = ev.get("seq")
+    if not isinstance(seq, int) or isinstance(seq, bool) or seq < 0:
+        raise ValueError("fault record has no sequence number")
+    for k in _EVENT_STR:
+        if not isinstance(ev.get(k), str):
+            raise ValueError(f"fault record field {k!r} is not text")
+    for k in _EVENT_NUM:
+        v = ev.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)):
+            raise ValueError(f"fault record field {k!r} is not a finite number")
+    return ev
+
+
+def read_fault_file(path) -> list[dict]:
+    """Every intact record of a faults.jsonl (a torn or junk line is skipped)."""
+    out = []
+    try:
+        lines = Path(path).read_bytes().splitlines()
+    except OSError:
+        return out
+    for line in lines:
+        with contextlib.suppress(ValueError):
+            out.append(decode_fault_event(line))
+    return out
+
+
+# ====================================================================== recovery, measured from the log
+
+
+def _subject(target: str) -> tuple[str, str] | None:
+    """The liveliness (role, id) a fault's target owns: robot/3 and access/3 -> ("robot", "3")."""
+    if target.startswith(("robot/", "access/")):
+        return ("robot", target.split("/", 1)[1])
+    if target in ("clock", "monitor"):
+        return (target, "0")
+    return None  # an edge: no process goes away
+
+
+REJOIN_TRACK = 0.01  # back on the no-fault run: tracking error within this of simulate's ...
+REJOIN_CONS = 0.05  # ... and consensus error below this, for the rest of the run
+
+
+def recovery_report(run_dir, scn) -> list[dict]:
+    """Recovery of a run with faults, from its run log (and ``simulate`` of the same
+    scenario as the no-fault reference; docs/faults.md). One entry per fault record, with
+    where it applies:
+
+    - ``detected_s``: wall time from the fault to the monitor hearing the process's
+      liveliness token go (kill, pause, reset or cut of a robot's link, restart);
+    - ``back_s``: from the fault to the token coming back (restart, resume, heal, reset);
+    - ``reconverged_s``: simulated time from the fault until the swarm is back on the
+      no-fault run for the rest of the run: tracking error within REJOIN_TRACK of
+      simulate's at the same tick and consensus error below REJOIN_CONS; None if never;
+    - ``lost_ticks``, ``down_s``: a monitor restart's gap (its ``monitor_gap`` event)."""
+    from fincoop_net.core import metrics
+    from fincoop_net.runlog import LOG_NAME, read_log
+    from fincoop_net.sim import simulate
+
+    lg = read_log(Path(run_dir) / LOG_NAME)
+    ticks = [r for r in lg.records if r.get("kind") == "tick"]
+    events = [r for r in lg.records if r.get("kind") == "event"]
+    ts = np.array([float(r["t"]) for r in ticks])
+    pos = np.array([r["pos"] for r in ticks], dtype=float).reshape(len(ticks), scn.n, 2)
+    offsets = np.array(scn.formation, dtype=float).reshape(scn.n, 2)
+    e_t = metrics.tracking_error(pos, offsets, np.array([r["target"] for r in ticks], dtype=float))
+    e_c = metrics.consensus_error(pos, offsets)
+    ref = simulate(scn)
+    ks = np.array([int(r["k"]) for r in ticks], dtype=int)
+    e_ref = metrics.tracking_error(ref.positions, offsets, ref.targets)[np.clip(ks, 0, len(ref.targets) - 1)]
+    on_track = (np.abs(e_t - e_ref) <= REJOIN_TRACK) & (e_c < REJOIN_CONS)
+    tokens = [
+        (float(e.get("wall", 0.0)), e["event"], (e["detail"].get("role"), str(e["detail"].get("id"))))
+        for e in events
+        if e["event"] in ("joined", "left") and isinstance(e.get("detail"), dict)
+    ]
+    gaps = [e["detail"] for e in events if e["event"] == "monitor_gap"]
+    out = []
+    for f in (e for e in events if e["event"] == "fault" and isinstance(e.get("detail"), dict)):
+        d = f["detail"]
+        action, target, wall = d.get("action"), d.get("target", ""), float(d.get("wall", f.get("wall", 0)))
+        entry = {"fault": d.get("fault"), "action": action, "target": target, "t": round(float(f["t"]), 3)}
+        who = _subject(target)
+
+        def after(kind: str, who=who, wall=wall) -> float | None:
+            later = [w - wall for w, ev, sub in tokens if ev == kind and sub == who and w >= wall - 0.05]
+            return round(min(later), 3) if later else None
+
+        if who is not None and action in ("kill", "pause", "cut", "restart", "reset"):
+            entry["detected_s"] = after("left")
+        if who is not None and action in ("restart", "resume", "heal", "reset"):
+            entry["back_s"] = after("joined")
+        if action in ("restart", "resume", "heal", "reset") and len(ts):
+            i0 = int(np.searchsorted(ts, float(f["t"])))
+            bad = np.flatnonzero(~on_track[i0:])
+            if i0 >= len(ts) or not on_track[-1]:
+                entry["reconverged_s"] = None
+            else:
+                i1 = i0 if len(bad) == 0 else i0 + int(bad[-1]) + 1
+                entry["reconverged_s"] = round(max(0.0, float(ts[i1] - f["t"])), 3)
+        if target == "monitor" and action == "restart" and gaps:
+            g = gaps.pop(0)
+            entry["lost_ticks"] = g.get("lost_ticks")
+            entry["down_s"] = None if g.get("down_s") is None else round(float(g["down_s"]), 3)
+        out.append(entry)
+    return out
 
 
 __all__ = [
     "Action",
     "CLEAR",
     "DOWN",
+    "FAULTS_FILE",
     "Fault",
     "FaultError",
     "FaultInjector",
@@ -1031,10 +1226,15 @@ __all__ = [
     "ShapedNetwork",
     "UP",
     "access_link",
+    "decode_fault_event",
     "edge_link",
+    "encode_fault_event",
+    "fault_key",
     "parse_fault",
     "parse_rate",
     "parse_time",
+    "read_fault_file",
+    "recovery_report",
     "shaped_endpoints",
     "shaped_network",
 ]

@@ -19,6 +19,18 @@ that connect to it as clients. Supervision rules (docs/runtime.md):
 
 Each child's stderr goes to ``<run dir>/processes/<role>.log``; ``processes.json`` records
 pid, exit status and peak RSS of every child.
+
+Faults (``--fault SPEC``, docs/faults.md): the router gets a 2 s lease, every child a client
+config with the same lease (``zenoh-client.json5`` in the run directory), and each robot
+connects through the link shapers of ``faults.shaped_network`` (``--via`` for shaped graph
+edges). A ``FaultInjector`` is polled from the supervision loop with the run time (s since
+the first tick); process actions land in ``_Supervisor.on_process``: a child the launcher
+kills is expected (it does not fail the run), a restarted robot gets its last published
+state (``--start X,Y --start-tick K``, the launcher listens to the state keys of robots
+that a plan restarts), a restarted clock the last tick and tick 0's wall time, a
+restarted monitor ``--resume``. Every action is published on ``fincoop/<swarm>/fault`` for
+the monitor's run log and appended to ``faults.jsonl``; ``summary.json`` gets ``faults``
+(the records and the shapers' counters) and ``recovery`` (times measured from the log).
 """
 
 from __future__ import annotations
@@ -30,16 +42,29 @@ import signal
 import subprocess
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fincoop_net.net import MODES, RoleResult
+import zenoh
+
+from fincoop_net.net import MODES, RoleResult, spawner
+from fincoop_net.net import faults as fl
 from fincoop_net.net import messages as m
-from fincoop_net.net.session import PARENT_ENV, SessionError, open_local_router
+from fincoop_net.net.session import (
+    PARENT_ENV,
+    SessionError,
+    free_port,
+    loopback_endpoint,
+    make_config,
+    open_local_router,
+)
 
 EXIT_FAILED = 1
 EXIT_USAGE = 2
 POLL_S = 0.05
+FAULT_LEASE_MS = 2000  # with faults: a silent peer is declared gone after 2 s (docs/faults.md)
+CLIENT_CONF = "zenoh-client.json5"
 
 
 @dataclass
@@ -51,6 +76,10 @@ class Child:
     rss_peak_kib: int = 0
     cpu_s: float = 0.0  # last sample while alive
     expected_exit: bool = False  # we asked it to stop
+    fault_killed: bool = False  # killed by a --fault: its death does not fail the run
+    died_at: float = 0.0  # monotonic time of that kill
+    paused: bool = False
+    life: int = 0  # 0 for the first process of this role, 1 after a restart, ...
 
     @property
     def name(self) -> str:
@@ -75,6 +104,7 @@ class LaunchPlan:
     listen: tuple[str, ...] = ()
     progress: bool | None = None
     extra_env: dict[str, str] = field(default_factory=dict)
+    faults: fl.FaultPlan | None = None
 
 
 def describe_exit(rc: int) -> str:
@@ -135,8 +165,9 @@ def plan_run(
     listen: tuple[str, ...] | list[str] = (),
     swarm: str | None = None,
     progress: bool | None = None,
+    faults: tuple[str, ...] | list[str] = (),
 ) -> LaunchPlan:
-    """Check the inputs (raises ValueError/ScenarioError with a one-line message)."""
+    """Check the inputs (raises ValueError/ScenarioError/FaultError with a one-line message)."""
     from fincoop_net.rundir import default_out_dir
     from fincoop_net.scenario import DEFAULT_SCENARIO, load, with_overrides
 
@@ -147,10 +178,15 @@ def plan_run(
     if robots is not None or duration is not None:
         scn = with_overrides(scn, robots=robots, duration=duration)
     swarm = m.check_swarm(swarm or scn.name)
+    plan = fl.FaultPlan.for_scenario(list(faults), scn) if faults else None
+    if plan is not None:
+        plan.check_mode(mode)
     out_dir = Path(out) if out else default_out_dir(scn.name)
     if out_dir.exists() and any(out_dir.iterdir()):
         raise ValueError(f"--out {out_dir}: directory exists and is not empty")
-    return LaunchPlan(scn, scenario_arg, robots, duration, mode, swarm, out_dir, tuple(listen), progress)
+    return LaunchPlan(
+        scn, scenario_arg, robots, duration, mode, swarm, out_dir, tuple(listen), progress, faults=plan
+    )
 
 
 def _role_argv(plan: LaunchPlan, role: str, endpoint: str) -> list[str]:
@@ -181,6 +217,40 @@ class _Signals:
             signal.signal(s, h)
 
 
+def _open_router(listen: tuple[str, ...], lease_ms: int | None) -> tuple[object, str]:
+    """The launcher's router on a free loopback port (plus ``listen``); with ``lease_ms`` its
+    own lease, which decides how soon a silent client is declared gone."""
+    if lease_ms is None:
+        return open_local_router(listen)
+    last = ""
+    for _ in range(8):  # the probed port can be taken before we bind it: try another
+        ep = loopback_endpoint(free_port())
+        conf = make_config("router", listen=[ep, *listen], lease_ms=lease_ms)
+        try:
+            return zenoh.open(conf), ep
+        except Exception as e:  # noqa: BLE001
+            last = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            if any(ep2 in last for ep2 in listen):
+                break
+    raise SessionError(f"cannot start the local Zenoh router: {last.split(' at /')[0]}")
+
+
+def _client_conf_text(lease_ms: int) -> str:
+    """The children's Zenoh config under faults: clients, no discovery, the short lease (and
+    no shared memory, as the configs built in session.py)."""
+    return (
+        json.dumps(
+            {
+                "mode": "client",
+                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+                "transport": {"link": {"tx": {"lease": lease_ms}}, "shared_memory": {"enabled": False}},
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+
+
 def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s: float = 3.0) -> RoleResult:
     """Start router, monitor, clock and robots for ``plan``; supervise until the end."""
     out = plan.out_dir
@@ -188,29 +258,47 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
     launched_at = time.time()
     if start_timeout_s is None:
         start_timeout_s = 20.0 + 0.25 * plan.scn.n
-    children: list[Child] = []
     with _Signals() as sig:
+        pre = _prefork(plan)  # before the router: no Zenoh thread may exist at a fork
         try:
-            router, endpoint = open_local_router(plan.listen)
+            router, endpoint = _open_router(plan.listen, FAULT_LEASE_MS if plan.faults else None)
         except SessionError as e:
+            if pre is not None:
+                pre.abort()
             return RoleResult(EXIT_FAILED, str(e))
+        if pre is not None:
+            pre.release(endpoint)
         with router:
-            started = []
-            clock_sub = router.declare_subscriber(
-                m.clock_key(plan.swarm), lambda s: started.append(time.monotonic()) if not started else None
-            )
+            sup = _Supervisor(plan, router, endpoint, launched_at, sig, start_timeout_s)
+            sup.prefork = pre
             try:
-                result = _launch_and_supervise(
-                    plan, endpoint, launched_at, children, sig, started, clock_sub, start_timeout_s
-                )
+                result = sup.run()
             finally:
-                _stop_all(children, grace_s)
-                _write_processes(out, children, endpoint)
+                sup.shutdown(grace_s)
     return result
 
 
-def _spawn(plan: LaunchPlan, role: str, ident: int | None, argv: list[str], inherit_stdout: bool) -> Child:
+def _prefork(plan: LaunchPlan) -> spawner.Prefork | None:
+    """The robots forked from this process, already imported (net/spawner.py: start-up in
+    ~2 s instead of ~0.25 s per robot), or None: then they are exec'd. Not with faults: their
+    endpoints are the shapers', known only later. Their argv is ``_robot_argv`` without faults."""
+    if plan.faults is not None:
+        return None
+    env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **plan.extra_env}
+    return spawner.prefork_robots(
+        plan.scn.n,
+        lambda i: _role_argv(plan, "robot", spawner.ENDPOINT_SLOT) + ["--id", str(i)],
+        lambda i: plan.out_dir / "processes" / f"robot-{i}.log",
+        env,
+    )
+
+
+def _spawn(
+    plan: LaunchPlan, role: str, ident: int | None, argv: list[str], inherit_stdout: bool, life: int = 0
+) -> Child:
     name = role if ident is None else f"{role}-{ident}"
+    if life:
+        name += f".{life}"  # a restarted process keeps its predecessor's log
     log_path = plan.out_dir / "processes" / f"{name}.log"
     env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **plan.extra_env}
     with open(log_path, "wb") as err:
@@ -223,59 +311,332 @@ def _spawn(plan: LaunchPlan, role: str, ident: int | None, argv: list[str], inhe
             process_group=0,  # our own Ctrl-C handling decides the shutdown order
             close_fds=True,
         )
-    return Child(role, ident, proc, log_path)
+    return Child(role, ident, proc, log_path, life=life)
 
 
-def _launch_and_supervise(
-    plan, endpoint, launched_at, children, sig, started, clock_sub, start_timeout_s
-) -> RoleResult:
-    scn = plan.scn
-    mon_argv = _role_argv(plan, "monitor", endpoint) + ["--out", str(plan.out_dir), "--no-table"]
-    mon_argv += ["--process", f"launcher={os.getpid()}", "--launched-at", repr(launched_at)]
-    if plan.progress is not None:
-        mon_argv.append("--progress" if plan.progress else "--no-progress")
-    children.append(_spawn(plan, "monitor", None, mon_argv, inherit_stdout=True))
-    children.append(_spawn(plan, "clock", None, _role_argv(plan, "clock", endpoint), False))
-    for i in range(scn.n):
-        argv = _role_argv(plan, "robot", endpoint) + ["--id", str(i)]
-        children.append(_spawn(plan, "robot", i, argv, False))
-    t_launch = time.monotonic()
-    monitor = children[0]
-    last_rss = 0.0
-    while True:
-        time.sleep(POLL_S)
-        now = time.monotonic()
-        if now - last_rss >= 1.0:
-            for c in children:
-                if c.proc.poll() is None:
-                    c.rss_peak_kib = max(c.rss_peak_kib, _rss_peak_kib(c.proc.pid))
-                    c.cpu_s = max(c.cpu_s, _cpu_s(c.proc.pid))
-            last_rss = now
-        if sig.signum is not None:
-            name = signal.Signals(sig.signum).name
-            return RoleResult(128 + sig.signum, f"interrupted by {name}; stopped every process")
-        for c in children:
+class _Supervisor:
+    """The children of one run, the fault wiring, and the loop that watches them."""
+
+    def __init__(self, plan: LaunchPlan, router, endpoint: str, launched_at: float, sig, start_timeout_s):
+        self.plan, self.router, self.endpoint = plan, router, endpoint
+        self.launched_at, self.sig, self.start_timeout_s = launched_at, sig, start_timeout_s
+        self.children: list[Child] = []
+        self.retired: list[Child] = []  # earlier lives of restarted children
+        self.events: list[dict] = []
+        self.first_tick: bytes | None = None
+        self.last_tick: bytes | None = None
+        self.t_first: float | None = None  # monotonic time the first tick was heard
+        # the last few states each restartable robot sent: a lockstep robot also re-sends its
+        # previous state (robot.py, catch-up), so the newest arrival is not always the newest tick
+        self.last_state: dict[int, deque[bytes]] = {}
+        self.net: fl.ShapedNetwork | None = None
+        self.injector: fl.FaultInjector | None = None
+        self.subs: list = []
+        self.prefork: spawner.Prefork | None = None  # robots forked before the router (run_swarm)
+        self.client_conf: Path | None = None
+        fp = plan.faults
+        keep_ticks = fp is not None and "clock-restart" in fp.kinds()
+        self._clock_sub = router.declare_subscriber(m.clock_key(plan.swarm), self._on_tick)
+        self._keep_ticks = keep_ticks
+        if fp is not None:
+            for i in sorted(fp.restarted_robots()):
+                self.subs.append(router.declare_subscriber(m.state_key(plan.swarm, i), self._state_cb(i)))
+            self.fault_pub = router.declare_publisher(fl.fault_key(plan.swarm))
+            self.client_conf = plan.out_dir / CLIENT_CONF
+            self.client_conf.write_text(_client_conf_text(FAULT_LEASE_MS))
+
+    # ---- zenoh callbacks: keep them short (store bytes, decode when needed)
+
+    def _on_tick(self, sample) -> None:
+        payload = sample.payload.to_bytes()
+        if self.t_first is None:
+            self.t_first = time.monotonic()
+            self.first_tick = payload
+        self.last_tick = payload
+
+    def _state_cb(self, i: int):
+        ring = self.last_state.setdefault(i, deque(maxlen=4))
+
+        def cb(sample) -> None:
+            ring.append(sample.payload.to_bytes())
+
+        return cb
+
+    # ---- argv of each role
+
+    def _argv(self, role: str, endpoint: str | None = None) -> list[str]:
+        argv = _role_argv(self.plan, role, endpoint or self.endpoint)
+        if self.client_conf is not None:
+            argv += ["--config", str(self.client_conf)]
+        return argv
+
+    def _monitor_argv(self, resume: bool = False) -> list[str]:
+        plan = self.plan
+        argv = self._argv("monitor") + ["--out", str(plan.out_dir), "--no-table"]
+        argv += ["--process", f"launcher={os.getpid()}", "--launched-at", repr(self.launched_at)]
+        if plan.progress is not None:
+            argv.append("--progress" if plan.progress else "--no-progress")
+        fp = plan.faults
+        if fp is not None:
+            # records wait for states as late as the planned delay; a restarted clock is waited for
+            argv += ["--window", repr(max(0.5, fp.max_added_delay_s() + 0.5)), "--clock-grace", "30"]
+        if resume:
+            argv.append("--resume")
+        return argv
+
+    def _clock_argv(self) -> list[str]:
+        argv = self._argv("clock")
+        fp = self.plan.faults
+        if fp is not None and self.plan.mode == "lockstep":
+            argv += ["--rejoin-wait", repr(min(1e5, max(10.0, fp.longest_outage_s() + 10.0)))]
+        return argv
+
+    def _robot_argv(self, i: int) -> list[str]:
+        net = self.net
+        argv = self._argv("robot", net.robot_endpoint[i] if net else None) + ["--id", str(i)]
+        if net is not None:
+            for j, ep in sorted(net.via.get(i, {}).items()):
+                argv.append(f"--via={j}={ep}")
+            # a robot cut off from the clock (or with the clock restarting) waits for it as long
+            # as the run lasts; the launcher, not a timeout, ends the run
+            wait = self.plan.scn.duration * (1 if self.plan.mode == "realtime" else 100) + 60
+            argv += ["--clock-grace", repr(min(wait, 1e5))]
+        return argv
+
+    # ---- the run
+
+    def run(self) -> RoleResult:
+        plan = self.plan
+        fp = plan.faults
+        if fp is not None:
+            try:
+                self.net = fl.shaped_network(fp, int(self.endpoint.rsplit(":", 1)[1]))
+            except OSError as e:
+                return RoleResult(EXIT_FAILED, f"cannot start the link shapers: {e}")
+            self.injector = fl.FaultInjector(fp, self.net, self.on_process, self._record)
+        self.children.append(_spawn(plan, "monitor", None, self._monitor_argv(), inherit_stdout=True))
+        self.children.append(_spawn(plan, "clock", None, self._clock_argv(), False))
+        for i in range(plan.scn.n):
+            if self.prefork is not None and i in self.prefork.children:
+                proc, log_path = self.prefork.children[i]
+                self.children.append(Child("robot", i, proc, log_path))
+            else:
+                self.children.append(_spawn(plan, "robot", i, self._robot_argv(i), False))
+        return self._supervise()
+
+    def _child(self, key: str) -> Child:
+        return next(c for c in self.children if c.key == key)
+
+    def _supervise(self) -> RoleResult:
+        t_launch = time.monotonic()
+        last_rss = 0.0
+        described = False
+        while True:
+            time.sleep(POLL_S)
+            now = time.monotonic()
+            if now - last_rss >= 1.0:
+                for c in self.children:
+                    if c.proc.poll() is None:
+                        c.rss_peak_kib = max(c.rss_peak_kib, _rss_peak_kib(c.proc.pid))
+                        c.cpu_s = max(c.cpu_s, _cpu_s(c.proc.pid))
+                last_rss = now
+            if self.sig.signum is not None:
+                name = signal.Signals(self.sig.signum).name
+                return RoleResult(128 + self.sig.signum, f"interrupted by {name}; stopped every process")
+            started = self.t_first is not None
+            if started and self.injector is not None:
+                if not described:  # the shapes and cuts that hold from t = 0, once
+                    described = True
+                    for ev in self.plan.faults.describe():
+                        if ev["t"] == 0 and ev["action"] in ("shape", "cut"):
+                            self._record({**ev, "at": 0.0})
+                self.injector.poll(time.monotonic() - self.t_first)
+            monitor = self._child("monitor")
+            for c in self.children:
+                rc = c.proc.poll()
+                if rc is None or c is monitor or c.fault_killed:
+                    continue
+                if rc != 0:
+                    why = last_line(c.log_path)
+                    reason = f"{c.name} (pid {c.proc.pid}) died: {describe_exit(rc)}"
+                    if rc > 0 and why:
+                        reason += f": {why}"
+                    _let_monitor_record(monitor)
+                    return RoleResult(EXIT_FAILED, reason)
+            rc = monitor.proc.poll()
+            if rc is not None and not monitor.fault_killed:
+                if rc != 0:
+                    why = last_line(monitor.log_path)
+                    return RoleResult(
+                        EXIT_FAILED, f"monitor (pid {monitor.proc.pid}) {describe_exit(rc)}: {why}"
+                    )
+                return self._finish()
+            if started and self._clock_sub is not None and not self._keep_ticks:
+                self._clock_sub.undeclare()  # only the start was wanted: no Python callback per tick
+                self._clock_sub = None
+            if not started and now - t_launch > self.start_timeout_s:
+                return RoleResult(EXIT_FAILED, f"the swarm did not start within {self.start_timeout_s:g} s")
+
+    def _finish(self, wait_s: float = 5.0) -> RoleResult:
+        """The monitor is done: the others have had the stop message and should exit 0."""
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.children):
+            time.sleep(POLL_S)
+        for c in self.children:
             rc = c.proc.poll()
-            if rc is None or c is monitor:
+            if rc is not None and rc != 0 and not c.fault_killed:
+                return RoleResult(
+                    EXIT_FAILED, f"{c.name} (pid {c.proc.pid}) {describe_exit(rc)}: {last_line(c.log_path)}"
+                )
+        if self.plan.faults is not None:
+            self._add_to_summary()
+        return RoleResult(0, f"run complete: {self.plan.out_dir}")
+
+    # ---- faults
+
+    def _record(self, ev: dict) -> None:
+        """One fault record: numbered, stamped, kept, written to faults.jsonl, published."""
+        ev = {"wall": time.time(), **ev, "seq": len(self.events)}
+        kind, _, rest = str(ev.get("target", "")).partition("/")
+        if kind in ("robot", "access") and rest.isdigit():
+            ev["robot"] = int(rest)  # replay labels the mark with it
+        self.events.append(ev)
+        try:
+            payload = fl.encode_fault_event(ev)
+        except ValueError as e:
+            keep = ("seq", "wall", "t", "at", "fault", "action", "target")
+            ev = {k: ev[k] for k in keep} | {"error": str(e)}
+            payload = fl.encode_fault_event(ev)
+        with contextlib.suppress(OSError), open(self.plan.out_dir / fl.FAULTS_FILE, "ab") as f:
+            f.write(payload + b"\n")
+        with contextlib.suppress(Exception):  # noqa: BLE001 -- a lost record is in faults.jsonl
+            self.fault_pub.put(payload)
+
+    def on_process(self, a: fl.Action) -> dict:
+        """A process fault (called by the injector): returns details for its record."""
+        c = self._child(a.target)
+        if a.kind == "pause":
+            _group_signal(c, signal.SIGSTOP)
+            c.paused = True
+            return {"pid": c.proc.pid}
+        if a.kind == "resume":
+            _group_signal(c, signal.SIGCONT)
+            c.paused = False
+            return {"pid": c.proc.pid}
+        if a.kind == "kill":
+            if c.proc.poll() is not None:
+                raise RuntimeError(f"{c.name} is not running")
+            self._kill(c)
+            return {"pid": c.proc.pid}
+        if a.kind != "restart":
+            raise ValueError(f"unknown process action {a.kind!r}")
+        old_pid = c.proc.pid
+        if c.proc.poll() is None:
+            self._kill(c)
+        detail: dict = {"old_pid": old_pid}
+        if c.role == "robot":
+            argv = self._robot_argv(c.ident)
+            # its last states may still be on their way through a shaper: let them arrive
+            time.sleep(max(0.0, c.died_at + self.plan.faults.max_added_delay_s() + 0.1 - time.monotonic()))
+            state = self._last_state(c.ident)
+            if state is not None:
+                argv += [f"--start={state.pos[0]!r},{state.pos[1]!r}", "--start-tick", str(state.k)]
+                if self.plan.mode == "lockstep":  # the step's v_prev: lockstep goes on bit for bit
+                    argv.append(f"--start-vel={state.vel[0]!r},{state.vel[1]!r}")
+                detail |= {"start": list(state.pos), "start_tick": state.k}
+            inherit = False
+        elif c.role == "clock":
+            argv = self._clock_argv()
+            tick = self._decode_tick(self.last_tick)
+            first = self._decode_tick(self.first_tick)
+            if tick is not None:
+                argv += ["--resume-tick", str(tick.k)]
+                detail["resume_after_tick"] = tick.k
+            if first is not None:
+                argv += ["--t0-wall", repr(first.sent)]
+            inherit = False
+        else:
+            argv = self._monitor_argv(resume=True)
+            inherit = True
+        new = _spawn(self.plan, c.role, c.ident, argv, inherit, life=c.life + 1)
+        self.retired.append(c)
+        self.children[self.children.index(c)] = new
+        detail["pid"] = new.proc.pid
+        return detail
+
+    def _kill(self, c: Child) -> None:
+        c.fault_killed = True
+        c.expected_exit = True
+        with contextlib.suppress(ProcessLookupError):
+            c.proc.send_signal(signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            c.proc.wait(timeout=5)
+        c.died_at = time.monotonic()
+
+    def _last_state(self, i: int) -> m.StateMsg | None:
+        """Robot i's state of the highest tick among the last ones it sent."""
+        best = None
+        for payload in list(self.last_state.get(i, ())):
+            try:
+                msg = m.decode_state(payload, i, self.plan.swarm)
+            except m.BadMessage:
                 continue
-            if rc != 0:
-                why = last_line(c.log_path)
-                reason = f"{c.name} (pid {c.proc.pid}) died: {describe_exit(rc)}"
-                if rc > 0 and why:
-                    reason += f": {why}"
-                _let_monitor_record(monitor)
-                return RoleResult(EXIT_FAILED, reason)
-        rc = monitor.proc.poll()
-        if rc is not None:
-            if rc != 0:
-                why = last_line(monitor.log_path)
-                return RoleResult(EXIT_FAILED, f"monitor (pid {monitor.proc.pid}) {describe_exit(rc)}: {why}")
-            return _finish(children, plan)
-        if started and clock_sub is not None:
-            clock_sub.undeclare()  # only the start was wanted: no Python callback per tick
-            clock_sub = None
-        if not started and now - t_launch > start_timeout_s:
-            return RoleResult(EXIT_FAILED, f"the swarm did not start within {start_timeout_s:g} s")
+            if isinstance(msg, m.StateMsg) and (best is None or msg.k > best.k):
+                best = msg
+        return best
+
+    def _decode_tick(self, payload: bytes | None) -> m.TickMsg | None:
+        if payload is None:
+            return None
+        try:
+            msg = m.decode_clock(payload, self.plan.swarm)
+        except m.BadMessage:
+            return None
+        return msg if isinstance(msg, m.TickMsg) else None
+
+    def _add_to_summary(self) -> None:
+        """summary.json += ``faults`` (records, link counters) and ``recovery`` (from the log)."""
+        from fincoop_net.rundir import SUMMARY_NAME
+
+        path = self.plan.out_dir / SUMMARY_NAME
+        try:
+            summary = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return
+        summary["faults"] = {
+            "specs": [f.spec for f in self.plan.faults.faults],
+            "events": self.events,
+            "links": self.net.stats() if self.net is not None else {},
+        }
+        with contextlib.suppress(Exception):  # noqa: BLE001 -- a measurement must not fail the run
+            summary["recovery"] = fl.recovery_report(self.plan.out_dir, self.plan.scn)
+        with contextlib.suppress(OSError):
+            path.write_text(json.dumps(summary, indent=2) + "\n")
+
+    # ---- the end
+
+    def shutdown(self, grace_s: float) -> None:
+        for sub in [*self.subs, self._clock_sub]:
+            if sub is not None:
+                with contextlib.suppress(Exception):
+                    sub.undeclare()
+        for c in self.children:  # a stopped process would not act on SIGTERM
+            if c.paused and c.proc.poll() is None:
+                _group_signal(c, signal.SIGCONT)
+        _stop_all(self.children, grace_s)
+        if self.net is not None:
+            self.net.close()
+        if self.plan.faults is not None:
+            with contextlib.suppress(Exception):
+                self.fault_pub.undeclare()
+        _write_processes(self.plan.out_dir, self.children, self.retired, self.endpoint)
+
+
+def _group_signal(c: Child, signum: int) -> None:
+    """Signal a child's process group (its pgid is its pid: ``process_group=0``)."""
+    if c.proc.poll() is not None:
+        raise RuntimeError(f"{c.name} is not running")
+    os.killpg(c.proc.pid, signum)
 
 
 def _let_monitor_record(monitor: Child, wait_s: float = 0.5) -> None:
@@ -283,20 +644,6 @@ def _let_monitor_record(monitor: Child, wait_s: float = 0.5) -> None:
     deadline = time.monotonic() + wait_s
     while time.monotonic() < deadline and monitor.proc.poll() is None:
         time.sleep(POLL_S)
-
-
-def _finish(children: list[Child], plan: LaunchPlan, wait_s: float = 5.0) -> RoleResult:
-    """The monitor is done: the others have had the stop message and should exit 0."""
-    deadline = time.monotonic() + wait_s
-    while time.monotonic() < deadline and any(c.proc.poll() is None for c in children):
-        time.sleep(POLL_S)
-    for c in children:
-        rc = c.proc.poll()
-        if rc is not None and rc != 0:
-            return RoleResult(
-                EXIT_FAILED, f"{c.name} (pid {c.proc.pid}) {describe_exit(rc)}: {last_line(c.log_path)}"
-            )
-    return RoleResult(0, f"run complete: {plan.out_dir}")
 
 
 def _stop_all(children: list[Child], grace_s: float) -> None:
@@ -334,18 +681,19 @@ def _wait(children: list[Child], timeout: float) -> None:
         time.sleep(POLL_S)
 
 
-def _write_processes(out: Path, children: list[Child], endpoint: str) -> None:
+def _write_processes(out: Path, children: list[Child], retired: list[Child], endpoint: str) -> None:
     info = {
         "router": {"pid": os.getpid(), "endpoint": endpoint},
         **{
-            c.key: {
+            (c.key if c in children else f"{c.key}#{c.life}"): {
                 "pid": c.proc.pid,
                 "exit": c.proc.returncode,
                 "stopped_by_launcher": c.expected_exit,
                 "rss_peak_mib": round(c.rss_peak_kib / 1024, 1),
                 "cpu_s_sampled": round(c.cpu_s, 2),
+                **({"killed_by_fault": True} if c.fault_killed else {}),
             }
-            for c in children
+            for c in [*retired, *children]
         },
     }
     with contextlib.suppress(OSError):

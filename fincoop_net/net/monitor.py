@@ -17,6 +17,17 @@ Realtime measures (docs/runtime.md):
 At the end (the clock's stop message, the clock leaving, or SIGTERM) it waits briefly
 for every robot's final stats message, writes the ``end`` record and summary.json with
 the CONTRACT.md keys for ``run``: processes, messages, latency_ms, missed_ticks.
+
+Faults and recovery (docs/faults.md):
+- fault records published by the launcher on ``fincoop/<swarm>/fault`` become ``event``
+  records (event ``fault``, detail = the record); event records carry ``wall``, the wall
+  time the monitor heard of them, so detection times can be measured from the log;
+- a clock that leaves without a stop message is waited for ``clock_grace_s`` (a restarted
+  clock takes over) before the run is declared over;
+- ``resume=True`` (a restarted monitor) appends to the run log of ``out_dir``: it reloads
+  the tick records already there (the summary covers the whole run), copies in the fault
+  records it missed (from ``faults.jsonl``), and writes a ``monitor_gap`` event for the
+  ticks that went unrecorded while no monitor ran; their records are absent, not invented.
 """
 
 from __future__ import annotations
@@ -36,14 +47,16 @@ from fincoop_net.core import metrics
 from fincoop_net.core.agent import tick_of
 from fincoop_net.core.geometry import World
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
+from fincoop_net.net import faults as fl
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.rundir import run_header, tick_record, write_summary
-from fincoop_net.runlog import LOG_NAME, RunLogWriter
+from fincoop_net.runlog import LOG_NAME, RunLogWriter, read_log
 
 _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
 PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
 WINDOW_S = 0.5  # realtime: a record is written at the latest this long after newer states arrive
+CLOCK_GRACE_S = 5.0  # a clock gone without a stop message is waited for this long (a restart)
 
 
 def run_monitor(
@@ -59,14 +72,23 @@ def run_monitor(
     launched_at: float | None = None,
     connect_timeout_s: float = 10.0,
     stop_grace_s: float = 2.0,
+    resume: bool = False,
+    window_s: float = WINDOW_S,
+    clock_grace_s: float = CLOCK_GRACE_S,
 ) -> RoleResult:
     """Record one run of ``scn`` into ``out_dir``; return how it ended.
 
     ``progress``: live rich display (None: when stdout is a terminal). ``processes``:
     extra {role: pid} for summary.json (the launcher's own). ``launched_at``: wall time
-    the run was launched, to report ``startup_s``."""
+    the run was launched, to report ``startup_s``. ``resume``: continue the run log of a
+    monitor that died (see the module docstring). ``window_s``: realtime, how long a record
+    waits for late states (make it longer than the network's delay). ``clock_grace_s``: how
+    long a clock that vanished without a stop message is waited for."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    for name, v in (("--window", window_s), ("--clock-grace", clock_grace_s)):
+        if not (isinstance(v, int | float) and 0 <= v < 1e6):
+            raise ValueError(f"{name} must be a number of seconds >= 0, got {v!r}")
     swarm = m.check_swarm(swarm or scn.name)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -74,13 +96,19 @@ def run_monitor(
     if progress is None:
         progress = sys.stdout.isatty()
     q: queue.SimpleQueue = queue.SimpleQueue()
-    header = run_header(scn, mode, swarm)
+    log_path = out / LOG_NAME
+    resumed = resume and log_path.is_file()
+    last_write = log_path.stat().st_mtime if resumed else None  # ~ when the old monitor died
     with (
         open_session(conf, connect_timeout_s) as session,
         StopSignals(q, (_WAKE,)) as sig,
-        RunLogWriter(out / LOG_NAME, header) as writer,
+        RunLogWriter(log_path, append=True)
+        if resumed
+        else RunLogWriter(log_path, run_header(scn, mode, swarm)) as writer,
     ):
-        mon = _Monitor(session, scn, swarm, mode, q, log, writer)
+        mon = _Monitor(session, scn, swarm, mode, q, log, writer, window_s, clock_grace_s)
+        if resumed:
+            mon.restore(read_log(log_path), last_write, out / fl.FAULTS_FILE)
         mon.processes.update(processes or {})
         mon.processes["monitor"] = os.getpid()
         try:
@@ -119,6 +147,9 @@ def main(
     print_summary: bool = True,
     processes: tuple[str, ...] = (),
     launched_at: float | None = None,
+    resume: bool = False,
+    window_s: float = WINDOW_S,
+    clock_grace_s: float = CLOCK_GRACE_S,
 ) -> RoleResult:
     """``fincoop monitor``: load the scenario, build the Zenoh config, record the run.
     ``processes``: extra ``role=pid`` entries for summary.json."""
@@ -145,19 +176,41 @@ def main(
             print_summary=print_summary,
             processes=extra,
             launched_at=launched_at,
+            resume=resume,
+            window_s=window_s,
+            clock_grace_s=clock_grace_s,
         )
 
     return role_entry("monitor", body)
 
 
 class _Monitor:
-    def __init__(self, session, scn, swarm: str, mode: str, q, log, writer: RunLogWriter) -> None:
+    def __init__(
+        self,
+        session,
+        scn,
+        swarm: str,
+        mode: str,
+        q,
+        log,
+        writer: RunLogWriter,
+        window_s: float = WINDOW_S,
+        clock_grace_s: float = CLOCK_GRACE_S,
+    ) -> None:
         self.scn, self.swarm, self.mode, self.q, self.log, self.writer = scn, swarm, mode, q, log, writer
         self.session = session
         self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
         self.world = World.from_scenario(scn)
         self.offsets = np.array(scn.formation, dtype=float).reshape(self.n, 2)
-        self.window = max(3, int(round(WINDOW_S / self.dt)))
+        self.window = max(3, int(round(window_s / self.dt)))
+        self.clock_grace_s = clock_grace_s
+        self.clock_gone_at: float | None = None
+        self.fault_key = fl.fault_key(swarm)
+        self.fault_seqs: set[int] = set()
+        self.faults_heard = 0
+        self.gap: dict | None = None  # resumed: the gap to record when the first state arrives
+        self.seen: set[int] = set()  # robots whose state arrived (a resumed monitor has no state 0)
+        self.rows_k: list[int] = []
         self.received = 0
         self.rejected = 0
         self.rejects = m.Rejects(log)
@@ -213,8 +266,77 @@ class _Monitor:
 
     # ------------------------------------------------------------ receiving
 
-    def _event(self, event: str, **detail) -> None:
-        self.writer.write({"kind": "event", "t": self.t_now, "event": event, "detail": detail})
+    def _event(self, event: str, wall: float | None = None, **detail) -> None:
+        rec = {"kind": "event", "t": self.t_now, "event": event, "detail": detail}
+        rec["wall"] = time.time() if wall is None else wall
+        self.writer.write(rec)
+
+    def _fault(self, ev: dict, t: float | None = None) -> None:
+        """One fault record into the log, once (the launcher's seq numbers dedupe)."""
+        if ev["seq"] in self.fault_seqs:
+            return
+        self.fault_seqs.add(ev["seq"])
+        self.faults_heard += 1
+        rec = {"kind": "event", "t": self.t_now if t is None else t, "event": "fault", "detail": ev}
+        rec["wall"] = ev.get("wall", time.time())
+        self.writer.write(rec)
+        self.log.info("fault: %s %s (%s)", ev["action"], ev["target"], ev["fault"])
+
+    def restore(self, old, last_write: float | None, faults_file: Path) -> None:
+        """A resumed monitor: take over the tick records and fault events already logged,
+        copy in the fault records missed while no monitor ran, and arm the gap record."""
+        for rec in old.records:
+            kind = rec.get("kind")
+            if kind == "tick" and isinstance(rec.get("k"), int) and rec["k"] >= self.next_k:
+                pos = np.array(rec["pos"], dtype=float).reshape(self.n, 2)
+                self.rows_pos.append(pos)
+                self.rows_k.append(rec["k"])
+                self.last_pos = pos
+                self.next_k = rec["k"] + 1
+                self.t_now = max(self.t_now, float(rec["t"]))
+            elif kind == "event" and rec.get("event") == "fault":
+                seq = (rec.get("detail") or {}).get("seq")
+                if isinstance(seq, int):
+                    self.fault_seqs.add(seq)
+        for ev in fl.read_fault_file(faults_file):
+            # realtime: run time since the first tick is the simulated time; lockstep: unknown
+            self._fault(ev, t=float(ev.get("at", self.t_now)) if self.mode == "realtime" else None)
+        self.gap = {"from_k": self.next_k, "from_t": self.t_now, "last_write_wall": last_write}
+        self.log.info("resumed the run log after tick %d (%d records)", self.next_k - 1, len(self.rows_k))
+
+    def _gap_closes(self, final: bool) -> bool:
+        """A resumed monitor starts recording at the first tick it holds complete (every
+        robot's state; the states of the ticks before may be gone for good), or, realtime,
+        at the oldest tick it heard once that is overdue, or at the end."""
+        ks = sorted(k for k in self.states if k >= self.gap["from_k"])
+        if not ks:
+            return False
+        first = next((k for k in ks if self._complete(k)), None)
+        if first is None and (final or (self.mode == "realtime" and self.newest_k - ks[0] > self.window)):
+            first = ks[0]
+        if first is None:
+            return False
+        self._close_gap(first)
+        return True
+
+    def _close_gap(self, k: int) -> None:
+        """Record the ticks a resumed monitor did not record as a monitor_gap event."""
+        g, self.gap = self.gap, None
+        to_k = max(k, g["from_k"])
+        now = time.time()
+        down = None if g["last_write_wall"] is None else now - g["last_write_wall"]
+        self.next_k = to_k
+        self.states = {kk: v for kk, v in self.states.items() if kk >= to_k}
+        self._event(
+            "monitor_gap",
+            from_k=g["from_k"],
+            to_k=to_k,
+            lost_ticks=to_k - g["from_k"],
+            from_t=g["from_t"],
+            to_t=tick_of(self.scn, to_k).t,
+            down_s=down,
+        )
+        self.log.warning("monitor gap: ticks %d..%d not recorded", g["from_k"], to_k - 1)
 
     def _handle(self, item: tuple) -> None:
         kind = item[0]
@@ -231,11 +353,14 @@ class _Monitor:
                 (self.alive.add if up else self.alive.discard)(i)
                 if not up and self.stop is None:
                     self.died.add(i)  # left before the end: no final stats will come
+                if up:
+                    self.died.discard(i)  # back (restarted, or its link healed)
             if role == "clock":
                 self.clock_alive = up
                 self.clock_seen = self.clock_seen or up
+                self.clock_gone_at = None if up else time.monotonic()
             if role != "monitor":
-                self._event("joined" if up else "left", role=role, id=ident)
+                self._event("joined" if up else "left", wall=item[3], role=role, id=ident)
                 self.log.info("%s %s %s", role, ident, "joined" if up else "left")
             return
         key, payload, at = item[1], item[2], item[3]
@@ -246,6 +371,12 @@ class _Monitor:
             if key == m.clock_key(self.swarm):
                 self._clock(m.decode_clock(payload, self.swarm))
                 return
+            if key == self.fault_key:
+                try:
+                    self._fault(fl.decode_fault_event(payload))
+                except ValueError as e:
+                    raise m.BadMessage(str(e)) from None
+                return
             rid = m.parse_state_key(key, self.swarm)  # anything else under the swarm is junk
             if rid >= self.n:
                 raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
@@ -253,6 +384,11 @@ class _Monitor:
             if isinstance(msg, m.StatsMsg):
                 self.stats[rid] = msg
                 self.pids[rid] = msg.pid
+                return
+            if msg.k == self.order.newest.get(rid, -2) - 1:
+                # a lockstep catch-up re-send for a neighbour (robot.py): not news, not junk
+                if msg.k >= self.next_k:
+                    self.states.setdefault(msg.k, {}).setdefault(rid, msg)
                 return
             if not self.order.accept(rid, msg.k):
                 return
@@ -266,6 +402,7 @@ class _Monitor:
             self.pids[rid] = msg.pid
         if msg.k == 0:
             self.have0.add(rid)
+        self.seen.add(rid)
         if msg.k >= self.next_k:
             self.states.setdefault(msg.k, {})[rid] = msg
         self.arrival[(rid, msg.k)] = at
@@ -289,6 +426,8 @@ class _Monitor:
 
     def _flush(self, final: bool = False) -> None:
         """Write every record that is complete (or overdue in realtime, or all at the end)."""
+        if self.gap is not None and not self._gap_closes(final):
+            return
         last = self.K if final else self.newest_k
         while self.next_k <= last:
             k = self.next_k
@@ -310,8 +449,9 @@ class _Monitor:
         missing = sorted(set(range(self.n)) - set(now_states))
         tk = tick_of(self.scn, k)
         extra = {}
-        if self.mode == "realtime":
+        if self.mode == "realtime" or missing:  # lockstep: only a resumed or stopped run
             extra["missing"] = missing
+        if self.mode == "realtime":
             sent = self.sent.get(k - 1)
             extra["latency_ms"] = [
                 None if sent is None or (i, k) not in self.arrival else (self.arrival[(i, k)] - sent) * 1e3
@@ -321,6 +461,7 @@ class _Monitor:
         self.writer.write(tick_record(k, tk.t, tk.U, tk.dU, pos, vel, **extra))
         self.last_pos = pos
         self.rows_pos.append(pos)
+        self.rows_k.append(k)
         self.t_now = max(self.t_now, tk.t)
 
     # ------------------------------------------------------------ main loop
@@ -359,8 +500,11 @@ class _Monitor:
                 if self.stop is not None:
                     reason = self.stop.reason
                     break
-                if self.clock_seen and not self.clock_alive:
-                    self._pump(0.3)  # a stop message may still be queued behind the token
+                # The clock's token went without a stop message: the stop may still be queued
+                # behind the token, or a restarted clock may take over. Wait for either.
+                gone = self.clock_gone_at
+                if gone is not None and time.monotonic() - gone > max(0.3, self.clock_grace_s):
+                    self._pump(0.05)
                     reason = self.stop.reason if self.stop else "the clock left without a stop message"
                     break
             self._event("stop", reason=reason)
@@ -394,7 +538,7 @@ class _Monitor:
         """Every live robot's final stats are in and, after a clean stop, every state K."""
         # The token's DELETE may overtake the stats message: wait for every robot that did
         # not leave before the stop, gone or not.
-        if not all(i in self.stats for i in self.have0 - self.died):
+        if not all(i in self.stats for i in (self.have0 | self.seen) - self.died):
             return False
         return reason != "done" or self.next_k > self.K or len(self.states.get(self.K, ())) == self.n
 
@@ -431,10 +575,12 @@ class _Monitor:
         if not self.rows_pos:
             return None
         positions = np.array(self.rows_pos)
-        kk = len(self.rows_pos)
-        times = np.arange(kk) / self.scn.rate  # as simulate computes them
-        targets = np.array([tick_of(self.scn, k).U for k in range(kk)])
+        ks = np.array(self.rows_k)  # 0, 1, 2, ... unless a monitor gap left ticks unrecorded
+        times = ks / self.scn.rate  # as simulate computes them
+        targets = np.array([tick_of(self.scn, int(k)).U for k in ks])
         s = summarize(self.scn, times, positions, targets, self.mode)
+        s["ticks"] = int(ks[-1])
+        s["recorded_ticks"] = int(len(ks))
         s["swarm"] = self.swarm
         s["completed"] = reason == "done"
         s["stop_reason"] = reason

@@ -19,24 +19,38 @@ came on) and reported in the stats message sent at exit, so a test can check it.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import logging
+import math
 import os
 import queue
 import resource
 import socket
 import time
+from collections import deque
 
 import zenoh
 
 from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
-from fincoop_net.net.session import StopSignals, open_session
+from fincoop_net.net.session import StopSignals, open_session, use_lean_runtime
 
 REPUBLISH_S = 0.05  # state-0 re-send period before the clock starts
 MAX_CATCHUP = 100  # realtime: a backlog up to this many ticks is stepped through (a step costs ~30 us)
 CLOCK_GONE_GRACE_S = 1.0  # wait this long for a stop message after the clock's token goes
+# realtime: a neighbour's states wait in a ring of this many until the loop drains it (every
+# tick); more than MAX_CATCHUP, so only a robot stalled for longer loses (the oldest) states
+NBR_RING = 256
+# Recovery (docs/faults.md): realtime ignores a neighbour whose newest state is older than
+# STALE_S (a dead or cut-off robot must not hold the others back; longer than any delay we
+# test, 0.5 s). Lockstep, blocked for RESEND_S: re-send the newest state, and the one before
+# it when a neighbour is still at that tick (a state lost with a dropped session -- a cut or
+# pause beyond the lease, a restart -- would otherwise block the swarm for good). Receivers
+# ignore an exact repeat, and a state one tick older than their newest unless they need it.
+STALE_S = 1.0
+RESEND_S = 0.25
 
 _CLOCK, _STATE, _ALIVE, _WAKE = "clock", "state", "alive", "wake"
 
@@ -69,26 +83,54 @@ def run_robot(
     connect_timeout_s: float = 10.0,
     start_timeout_s: float | None = None,
     stall_s: float = 10.0,
+    via: dict[int, zenoh.Config] | None = None,
+    start: tuple[float, float] | None = None,
+    start_tick: int = 0,
+    clock_grace_s: float = CLOCK_GONE_GRACE_S,
+    start_vel: tuple[float, float] | None = None,
 ) -> RoleResult:
     """Run robot ``robot_id`` of ``scn`` until the clock's stop message (or a signal).
 
     ``start_timeout_s``: give up if no tick arrives that long after start (None: wait).
-    ``stall_s``: give up when the clock goes silent that long after it started."""
+    ``stall_s``: give up when the clock goes silent that long after it started.
+    ``via``: neighbour j's state is heard on an extra session of config ``via[j]`` (one
+    shaped link per graph edge, docs/faults.md). ``start``/``start_tick``: rejoin a running
+    swarm at position ``start`` as of tick ``start_tick`` (a restarted robot; realtime).
+    ``start_vel``: the velocity of that state (lockstep continues bit for bit with it).
+    ``clock_grace_s``: how long a clock that vanished without a stop message is waited for."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if not 0 <= robot_id < scn.n:
         raise ValueError(f"robot id {robot_id} is outside 0..{scn.n - 1} for scenario {scn.name!r}")
+    via = via or {}
+    strangers = sorted(set(via) - set(scn.graph[robot_id]))
+    if strangers:
+        raise ValueError(f"--via {strangers[0]}: robot {strangers[0]} is not a neighbour of robot {robot_id}")
+    if not 0 <= start_tick < scn.ticks:
+        raise ValueError(f"--start-tick {start_tick} is outside 0..{scn.ticks - 1}")
     swarm = m.check_swarm(swarm or scn.name)
     log = logging.getLogger(f"fincoop.robot.{robot_id}")
     agent = Agent.from_scenario(scn, robot_id)
+    if start is not None:  # rejoin: the same robot, from where it was
+        i = robot_id
+        agent = Agent(i, start, scn.formation[i], scn.graph[i], scn.params, agent.world, scn.rate)
+        agent.k = start_tick
+        if start_vel is not None:
+            agent._v = start_vel  # the step's v_prev: the velocity applied up to the start tick
     # One throw-away step first: the first call of every code path is slow, and it must
     # not be paid on the clock's first realtime tick.
     copy.deepcopy(agent).act(tick_of(scn, 0), {})
     q: queue.SimpleQueue = queue.SimpleQueue()
-    with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
-        loop = _RobotLoop(session, agent, swarm, mode, q, log, scn.dt)
+    use_lean_runtime(conf)  # one Zenoh thread, not six: before the first session (session.py)
+    with (
+        open_session(conf, connect_timeout_s) as session,
+        StopSignals(q, (_WAKE,)) as sig,
+        contextlib.ExitStack() as extra,
+    ):
+        via_sessions = {j: extra.enter_context(open_session(c, connect_timeout_s)) for j, c in via.items()}
+        loop = _RobotLoop(session, agent, swarm, mode, q, log, scn.dt, via_sessions, clock_grace_s)
         try:
-            return loop.run(sig, start_timeout_s, stall_s)
+            return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
             loop.close()
 
@@ -105,22 +147,78 @@ def main(
     listen: tuple[str, ...] = (),
     config: str | None = None,
     start_timeout_s: float | None = None,
+    via: tuple[str, ...] = (),
+    start: str | None = None,
+    start_tick: int = 0,
+    clock_grace_s: float = CLOCK_GONE_GRACE_S,
+    start_vel: str | None = None,
 ) -> RoleResult:
-    """``fincoop robot``: load the scenario, build the Zenoh config, run robot ``robot_id``."""
+    """``fincoop robot``: load the scenario, build the Zenoh config, run robot ``robot_id``.
+    ``via``: ``J=ENDPOINT`` items; ``start``: ``"X,Y"``."""
 
     def body() -> RoleResult:
         scn = load_role_scenario(scenario, robots, duration)
         conf = role_config(connect, listen, config)
-        return run_robot(scn, robot_id, conf, mode=mode, swarm=swarm, start_timeout_s=start_timeout_s)
+        via_confs = {j: role_config((ep,), (), config) for j, ep in _parse_via(via).items()}
+        if not (clock_grace_s >= 0 and math.isfinite(clock_grace_s)):
+            raise ValueError(f"--clock-grace must be a number of seconds >= 0, got {clock_grace_s!r}")
+        return run_robot(
+            scn,
+            robot_id,
+            conf,
+            mode=mode,
+            swarm=swarm,
+            start_timeout_s=start_timeout_s,
+            via=via_confs,
+            start=None if start is None else _parse_point(start),
+            start_tick=start_tick,
+            clock_grace_s=clock_grace_s,
+            start_vel=None if start_vel is None else _parse_point(start_vel, "--start-vel"),
+        )
 
     return role_entry(f"robot {robot_id}", body)
 
 
+def _parse_via(items: tuple[str, ...]) -> dict[int, str]:
+    """``("1=tcp/127.0.0.1:7448", ...)`` -> {1: "tcp/127.0.0.1:7448"} (ValueError, one line)."""
+    out: dict[int, str] = {}
+    for item in items:
+        j, eq, ep = item.partition("=")
+        if not eq or not j.strip().isdigit() or not ep.strip():
+            raise ValueError(f"--via {item!r}: want NEIGHBOUR=ENDPOINT, e.g. 1=tcp/127.0.0.1:7448")
+        out[int(j)] = ep.strip()
+    return out
+
+
+def _parse_point(text: str, what: str = "--start") -> tuple[float, float]:
+    """``"-0.4,-2.4"`` -> (-0.4, -2.4): two finite numbers (ValueError, one line)."""
+    parts = text.split(",")
+    try:
+        x, y = (float(v) for v in parts)
+    except ValueError:
+        raise ValueError(f"{what} {text!r}: want X,Y (two numbers)") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError(f"{what} {text!r}: coordinates must be finite")
+    return (x, y)
+
+
 class _RobotLoop:
     def __init__(
-        self, session: zenoh.Session, agent: Agent, swarm: str, mode: str, q, log, dt: float
+        self,
+        session: zenoh.Session,
+        agent: Agent,
+        swarm: str,
+        mode: str,
+        q,
+        log,
+        dt: float,
+        via: dict[int, zenoh.Session] | None = None,
+        clock_grace_s: float = CLOCK_GONE_GRACE_S,
     ) -> None:
         self.session, self.agent, self.swarm, self.mode = session, agent, swarm, mode
+        self.clock_grace_s = clock_grace_s
+        self.sent: deque[tuple[int, bytes]] = deque(maxlen=2)  # last two states as sent (re-sends)
+        self.last_put = time.monotonic()
         self.q, self.log = q, log
         self._dt = dt  # replaced by the tick's own dt (the same float) once ticks arrive
         self.last_clock = 0.0
@@ -137,23 +235,46 @@ class _RobotLoop:
         self.started = False  # tick 0 seen
         self.cpu_at_start: float | None = None
         self.vel = (0.0, 0.0)
+        self.x = (float(agent.x[0]), float(agent.x[1]))  # x(t_k) as published (tuples: no arrays per tick)
         self.pid = os.getpid()
         self.host = socket.gethostname()
-        # BLOCK in both modes: a full queue delays a state rather than losing it for the log
+        # BLOCK in both modes: a full queue delays a state rather than losing it for the log.
+        # Not express: the router may then batch the states bound for one link (the monitor
+        # hears all N at once); Zenoh batches only under back-pressure, so an idle link sends
+        # at once (docs/runtime.md, "Performance": -30 % monitor and router CPU at N = 50).
         cc = zenoh.CongestionControl.BLOCK
-        self.pub = session.declare_publisher(
-            m.state_key(swarm, agent.id), express=True, congestion_control=cc
-        )
+        key = m.state_key(swarm, agent.id)
+        self.pub = session.declare_publisher(key, express=False, congestion_control=cc)
 
-        def put(kind: str):
-            return lambda s: q.put((kind, str(s.key_expr), s.payload.to_bytes()))
+        # How samples reach this loop (docs/runtime.md, "Performance"). A plain Python callable
+        # gets a Python thread of its own per subscriber: one more thread wake-up and GIL
+        # hand-off per sample. Instead the clock's ticks are queued as they are (the Sample) by
+        # the queue's own C ``put``, run on Zenoh's receiving thread (indirect=False): no Python
+        # code there; _drain decodes. In realtime the neighbours' states go into ring channels
+        # that the loop drains when it wakes anyway (a tick, a timeout): a robot acts only on
+        # ticks, so a state need not wake it. Lockstep waits for states: they are queued too.
+        self.clock_key = m.clock_key(swarm)
 
-        self.subs = [session.declare_subscriber(m.clock_key(swarm), put(_CLOCK))]
-        self.subs += [session.declare_subscriber(m.state_key(swarm, j), put(_STATE)) for j in self.nbr_ids]
+        def queued() -> zenoh.handlers.Callback:
+            return zenoh.handlers.Callback(q.put, indirect=False)
+
+        self.subs = [session.declare_subscriber(self.clock_key, queued())]
+        # a neighbour with its own (shaped) link is heard there only: no duplicates
+        via = via or {}
+        self.rings: list[tuple[str, zenoh.Subscriber]] = []  # (key, subscriber) drained by _drain
+        for j in self.nbr_ids:
+            key, s = m.state_key(swarm, j), via.get(j, session)
+            if mode == "realtime":
+                self.rings.append((key, s.declare_subscriber(key, zenoh.handlers.RingChannel(NBR_RING))))
+            else:
+                self.subs.append(s.declare_subscriber(key, queued()))
+        self.subs += [sub for _, sub in self.rings]
         self.subs.append(
             session.liveliness().declare_subscriber(
                 m.alive_key(swarm, "clock", "*"),
-                lambda s: q.put((_ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+                zenoh.handlers.Callback(
+                    lambda s: q.put((_ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)), indirect=False
+                ),
                 history=True,
             )
         )
@@ -172,14 +293,20 @@ class _RobotLoop:
             a.id,
             k,
             t,
-            (float(a.x[0]), float(a.x[1])),
+            self.x,
             self.vel,
-            (float(a.z[0]), float(a.z[1])),
+            a.z_tuple,
             ready=ready,
             pid=self.pid if k == 0 else None,
             host=self.host if k == 0 else None,
         )
-        self.pub.put(m.encode_state(msg))
+        payload = m.encode_state(msg)
+        if self.sent and self.sent[-1][0] == k:
+            self.sent[-1] = (k, payload)
+        else:
+            self.sent.append((k, payload))
+        self.pub.put(payload)
+        self.last_put = time.monotonic()
         self.c.published += 1
 
     def _publish_stats(self) -> None:
@@ -211,6 +338,8 @@ class _RobotLoop:
         if kind == _ALIVE:
             if not item[2] and self.started:
                 self.clock_gone = True
+            elif item[2]:
+                self.clock_gone = False  # back: restarted, or our link healed
             return True
         key, payload = item[1], item[2]
         if kind == _CLOCK:
@@ -250,6 +379,13 @@ class _RobotLoop:
                 return False
             if sender not in self.buf:
                 raise m.BadMessage(f"robot {sender} is not a neighbour")
+            if msg.k == self.order.newest.get(sender, -2) - 1:
+                # a lockstep catch-up re-send (see RESEND_S): use it if it is the tick we
+                # wait for, else it was meant for another robot
+                if self.mode == "lockstep" and msg.k == self.agent.k:
+                    self.buf[sender][msg.k] = msg
+                    return True
+                return False
             fresh = self.order.accept(sender, msg.k)
         except m.BadMessage as e:
             self.c.rejected += 1
@@ -272,8 +408,9 @@ class _RobotLoop:
             self.c.skipped += tick.k - a.k
         self._dt = tick.dt
         heard = {j: Neighbour(j, s.k, s.t, s.z) for j, s in nbrs.items()}
-        a.act(Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next), heard)
-        self.vel = (float(a.v[0]), float(a.v[1]))
+        res = a.act(Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next), heard)
+        self.x = (float(res.x[0]), float(res.x[1]))
+        self.vel = (float(res.v[0]), float(res.v[1]))
         self._publish_state()
 
     def _advance(self) -> None:
@@ -304,18 +441,23 @@ class _RobotLoop:
                 continue
             usable = [kk for kk in b if kk <= k]
             kk = max(usable) if usable else min(b)
-            out[j] = b[kk]
             self.buf[j] = {q: v for q, v in b.items() if q >= kk}
+            if (k - kk) * self._dt > STALE_S:
+                continue  # dead, paused or cut off: do not follow where it was (STALE_S)
+            out[j] = b[kk]
         return out
 
     # ------------------------------------------------------------ main loop
 
-    def _drain(self, first: tuple | None) -> bool:
+    def _drain(self, first: tuple | zenoh.Sample | None) -> bool:
         """Handle ``first`` and everything already queued behind it, so that a step uses the
         newest tick and the newest neighbour states. True if anything changed."""
         changed = False
         item = first
         while item is not None:
+            if not isinstance(item, tuple):  # a Sample, as a subscriber's callback queued it
+                key = str(item.key_expr)
+                item = (_CLOCK if key == self.clock_key else _STATE, key, item.payload.to_bytes())
             if item[0] == _CLOCK:
                 self.last_clock = time.monotonic()
             changed = self._handle(item) or changed
@@ -323,6 +465,9 @@ class _RobotLoop:
                 item = self.q.get_nowait()
             except queue.Empty:
                 item = None
+        for key, sub in self.rings:  # realtime: the neighbours' states that came meanwhile
+            while (s := sub.try_recv()) is not None:
+                changed = self._handle((_STATE, key, s.payload.to_bytes())) or changed
         return changed
 
     def run(self, sig: StopSignals, start_timeout_s: float | None, stall_s: float) -> RoleResult:
@@ -343,26 +488,44 @@ class _RobotLoop:
                 first = None
             if self._drain(first):
                 self._advance()
+            if self.mode == "lockstep" and self.started and time.monotonic() - self.last_put > RESEND_S:
+                self._resend()
             if sig.signum is not None:
                 return RoleResult(128 + sig.signum, f"robot {a.id}: stopped by signal {sig.signum}")
             if self.stop is not None:
                 return self._stopped()
             if self.clock_gone:
-                # The token's DELETE can overtake the stop message: give it a moment.
-                deadline = time.monotonic() + CLOCK_GONE_GRACE_S
-                while self.stop is None and (left := deadline - time.monotonic()) > 0:
+                # The token's DELETE can overtake the stop message, and a restarted clock
+                # (or a healed link) brings the token back: give either a moment.
+                deadline = time.monotonic() + self.clock_grace_s
+                while self.stop is None and self.clock_gone and (left := deadline - time.monotonic()) > 0:
                     try:
-                        self._drain(self.q.get(timeout=left))
+                        if self._drain(self.q.get(timeout=min(left, 0.5))):
+                            self._advance()
                     except queue.Empty:
+                        pass
+                    if sig.signum is not None:
                         break
                 if self.stop is not None:
                     return self._stopped()
-                return RoleResult(1, f"robot {a.id}: the clock left before the end of the run")
+                if self.clock_gone and sig.signum is None:
+                    return RoleResult(1, f"robot {a.id}: the clock left before the end of the run")
+                continue
             now = time.monotonic()
             if not self.started and start_timeout_s is not None and now - t_start > start_timeout_s:
                 return RoleResult(1, f"robot {a.id}: no tick from the clock within {start_timeout_s:g} s")
             if self.started and now - self.last_clock > stall_s:
                 return RoleResult(1, f"robot {a.id}: no message from the clock for {stall_s:g} s")
+
+    def _resend(self) -> None:
+        """Lockstep, blocked: the newest state again, after the one before it when a
+        neighbour's newest state is of that tick (it may have lost ours with its session)."""
+        k = self.agent.k
+        lag = any(self.order.newest.get(j) == k - 1 for j in self.nbr_ids)
+        for kk, payload in self.sent:
+            if kk == k or (lag and kk == k - 1):
+                self.pub.put(payload)
+        self.last_put = time.monotonic()
 
     def _stopped(self) -> RoleResult:
         self.log.info("stop at tick %d: %s", self.stop.k, self.stop.reason)

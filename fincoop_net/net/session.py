@@ -55,6 +55,44 @@ def _one_line(e: BaseException) -> str:
     return text.split(" at /")[0]
 
 
+# Set in every config built here (not in a ``-c`` file's): measured in docs/runtime.md,
+# "Performance". Zenoh's shared-memory support keeps a watchdog that wakes every 50 ms in
+# every process, even if no buffer is ever shared; our messages (< 1 KiB) never use it.
+# Its cost: ~1-4 ms CPU/s per idle process here, 20 % of a robot's Zenoh time at 20 Hz.
+TRANSPORT_DEFAULTS: dict[str, object] = {"transport/shared_memory/enabled": False}
+
+# A role with one message loop needs no pool of Zenoh threads. Default pools: app 1, acc 1,
+# rx 2, tx 1, net 1 worker(s); this hands every pool over to one worker thread. Only for a
+# *client*: a router forwards between links inside its receive task and blocks (congestion
+# control BLOCK) until a transmit task runs; with one worker that task never runs -- a
+# deadlock (seen: a run whose router had one worker stalled at once).
+LEAN_RUNTIME = (
+    "(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), "
+    "acc: (handover: app), net: (handover: app))"
+)
+RUNTIME_ENV = "ZENOH_RUNTIME"
+
+
+def use_lean_runtime(conf: zenoh.Config) -> bool:
+    """Ask Zenoh for LEAN_RUNTIME in this process if ``conf`` is a client's and the user did
+    not set ``ZENOH_RUNTIME`` (an empty value would make Zenoh panic: it is replaced). Zenoh
+    reads the variable once, when it starts its first thread pool: call this before the first
+    session of the process is opened. Returns whether the lean runtime was requested."""
+    if os.environ.get(RUNTIME_ENV, "").strip() or config_mode(conf) != "client":
+        return False
+    os.environ[RUNTIME_ENV] = LEAN_RUNTIME
+    return True
+
+
+def config_mode(conf: zenoh.Config) -> str:
+    """The ``mode`` of a config: "client", "peer" (also Zenoh's default when unset), "router"."""
+    try:
+        mode = json.loads(conf.get_json("mode"))
+    except Exception:  # noqa: BLE001 -- a config without the key
+        mode = None
+    return mode if isinstance(mode, str) else "peer"
+
+
 def make_config(
     mode: str = "client",
     connect: Sequence[str] = (),
@@ -79,6 +117,8 @@ def make_config(
         _insert(conf, "mode", mode)
         _insert(conf, "scouting/multicast/enabled", False)
         _insert(conf, "scouting/gossip/enabled", False)
+        for key, value in TRANSPORT_DEFAULTS.items():
+            _insert(conf, key, value)
     if connect:
         _insert(conf, "connect/endpoints", list(connect))
     if listen:

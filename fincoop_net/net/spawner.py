@@ -1,0 +1,264 @@
+"""Pre-forked robot processes: the interpreter and its imports, paid once (docs/runtime.md).
+
+A robot started as ``python -m fincoop_net robot ...`` spends ~0.4 s of CPU starting Python
+and importing numpy, Zenoh and the project before it does anything; 100 robots took 25 s to
+start on two cores. ``fincoop run`` has imported all of that already. So, before it opens
+its router, the launcher forks one child per robot (``prefork_robots``). Each child is an
+ordinary OS process of its own, with its own Zenoh session -- opened after the fork, as a
+fork copies only the calling thread and a Zenoh session runs threads. A child waits on a
+pipe for the router's endpoint, then runs the very command line an exec'd robot gets,
+parsed by the same CLI, and ends with ``os._exit``: it never returns into launcher code.
+
+For the launcher a child looks like a ``subprocess.Popen`` (``ForkedProcess``: pid, poll,
+wait, send_signal, returncode); it is the launcher's own child in its own process group,
+its stderr goes to its log file, and ``/proc/<pid>/cmdline`` shows its robot command line
+(the tail ``--id N`` included), as ``ps`` and the tests read it.
+
+Only where it is safe: Linux with ``os.fork``, and no Zenoh thread in the process yet
+(``zenoh_threads``). Otherwise, or with ``FINCOOP_PREFORK=0``, the launcher execs as before.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import gc
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+PREFORK_ENV = "FINCOOP_PREFORK"  # "0": exec every robot (the fallback, and for comparisons)
+ENDPOINT_SLOT = "\0endpoint\0"  # in a child's argv: replaced by the router's endpoint
+_ZENOH_POOLS = ("app-", "acc-", "rx-", "tx-", "net-")  # Zenoh's thread names (zenoh-runtime)
+_PR_SET_NAME = 15
+
+
+def zenoh_threads() -> list[str]:
+    """Names of this process's Zenoh runtime threads (none before the first session opens)."""
+    names = []
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                name = f.read().strip()
+            if name.startswith(_ZENOH_POOLS):
+                names.append(name)
+    except OSError:
+        return ["unknown"]  # cannot tell: assume the worst
+    return names
+
+
+def can_prefork() -> bool:
+    """Forking is possible and safe here (see the module docstring)."""
+    if os.environ.get(PREFORK_ENV, "1").strip() == "0":
+        return False
+    if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
+        return False
+    return not zenoh_threads()
+
+
+class ForkedProcess:
+    """The part of ``subprocess.Popen`` the launcher uses, for a child made by ``os.fork``."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped elsewhere: nothing more to learn
+                self.returncode = 255
+                return self.returncode
+            if pid == self.pid:
+                self.returncode = os.waitstatus_to_exitcode(status)  # -N when killed by signal N
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(f"robot pid {self.pid}", timeout)
+            time.sleep(0.01)
+        return self.returncode
+
+    def send_signal(self, signum: int) -> None:
+        if self.poll() is None:  # never signal a pid that was reaped (it may be a stranger's now)
+            os.kill(self.pid, signum)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+class Prefork:
+    """Robot children forked before the router exists, each waiting for ``release``."""
+
+    def __init__(self) -> None:
+        self.children: dict[int, tuple[ForkedProcess, Path]] = {}
+        self._pipes: dict[int, int] = {}  # robot -> write end of its pipe
+
+    def fork(self, ident: int, argv: Sequence[str], log_path: Path, env: dict[str, str]) -> ForkedProcess:
+        """Fork the child that will run ``argv`` (``[python, -m, fincoop_net, robot, ...]``,
+        with ENDPOINT_SLOT where the endpoint goes) with ``env``, stderr to ``log_path``."""
+        rfd, wfd = os.pipe()
+        log_fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        for stream in (sys.stdout, sys.stderr):  # else the child would repeat buffered output
+            stream.flush()
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            _child(rfd, wfd, log_fd, list(argv), env, ident)
+        os.close(rfd)
+        os.close(log_fd)
+        with contextlib.suppress(OSError):
+            os.setpgid(pid, pid)  # also done in the child: whichever runs first
+        proc = ForkedProcess(pid)
+        self.children[ident] = (proc, log_path)
+        self._pipes[ident] = wfd
+        return proc
+
+    def release(self, endpoint: str) -> None:
+        """Give every waiting child the router's endpoint: they start now."""
+        line = (endpoint + "\n").encode()
+        for wfd in self._pipes.values():
+            with contextlib.suppress(OSError):  # a child that is gone: the launcher sees its exit
+                os.write(wfd, line)
+            os.close(wfd)
+        self._pipes.clear()
+
+    def abort(self) -> None:
+        """No router after all: the waiting children read end-of-file and exit 1."""
+        for wfd in self._pipes.values():
+            os.close(wfd)
+        self._pipes.clear()
+        for proc, _ in self.children.values():
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def _child(rfd: int, wfd: int, log_fd: int, argv: list[str], env: dict[str, str], ident: int) -> None:
+    code = 1
+    try:
+        os.close(wfd)
+        with contextlib.suppress(OSError):
+            os.setpgid(0, 0)  # its own process group, as Popen(process_group=0) gives
+        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGPIPE):
+            signal.signal(s, signal.SIG_DFL)  # the launcher's handlers are not ours
+        null = os.open(os.devnull, os.O_RDWR)
+        os.dup2(null, 0)
+        os.dup2(null, 1)
+        os.dup2(log_fd, 2)
+        os.closerange(3, rfd)  # the launcher's other descriptors (pipes of other robots, ...)
+        os.closerange(rfd + 1, _max_fd())
+        os.environ.clear()
+        os.environ.update(env)
+        gc.freeze()  # the launcher's objects: never scanned here, so their pages stay shared
+        set_cmdline(["fincoop", *("?" if a == ENDPOINT_SLOT else a for a in argv[3:])])
+        _set_name(f"robot-{ident}")
+        endpoint = _read_line(rfd)
+        os.close(rfd)
+        if not endpoint:
+            code = 1  # the launcher gave up (no router): leave quietly
+        else:
+            args = [endpoint if a == ENDPOINT_SLOT else a for a in argv[3:]]
+            set_cmdline(["fincoop", *args])
+            code = _run_cli(args)
+    except BaseException as e:  # noqa: BLE001 -- report it like a dying process would, then exit
+        with contextlib.suppress(OSError):
+            os.write(2, f"fincoop: error: robot {ident}: {type(e).__name__}: {e}\n".encode())
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+def _run_cli(args: list[str]) -> int:
+    """``python -m fincoop_net ARGS`` in this process; returns its exit code."""
+    from fincoop_net.cli import app
+
+    try:
+        app(args=args, prog_name="fincoop")
+    except SystemExit as e:
+        if e.code is None:
+            return 0
+        if isinstance(e.code, int):
+            return e.code
+        print(e.code, file=sys.stderr)
+        return 1
+    return 0
+
+
+def _read_line(fd: int) -> str:
+    data = b""
+    while not data.endswith(b"\n"):
+        chunk = os.read(fd, 4096)
+        if not chunk:
+            return ""
+        data += chunk
+    return data.decode().strip()
+
+
+def _max_fd() -> int:
+    try:
+        return os.sysconf("SC_OPEN_MAX")
+    except (ValueError, OSError):
+        return 65536
+
+
+def set_cmdline(args: Sequence[str]) -> bool:
+    """Show ``args`` as this process's ``/proc/<pid>/cmdline`` (what ``ps`` prints), as
+    setproctitle does: the original argv area is overwritten, NUL-padded, never overrun. A
+    title longer than the area keeps its tail (``--id N``). False if it could not be done."""
+    try:
+        with open("/proc/self/stat") as f:
+            stat = f.read()
+        fields = stat[stat.rindex(")") + 2 :].split()
+        start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end (stat fields 48, 49)
+    except (OSError, ValueError, IndexError):
+        return False
+    size = end - start
+    if size <= 1:
+        return False
+    text = b"\0".join(a.encode() for a in args)
+    if len(text) > size - 1:
+        text = text[len(text) - (size - 1) :]
+        text = text[text.find(b"\0") + 1 :] if b"\0" in text else text  # start at a whole word
+    buf = text + b"\0" * (size - len(text))
+    ctypes.memmove(start, buf, size)
+    return True
+
+
+def _set_name(name: str) -> None:
+    """The thread name ``top`` shows (15 bytes at most)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_NAME, ctypes.c_char_p(name.encode()[:15]), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def prefork_robots(
+    n: int, argv_of: Callable[[int], list[str]], log_path_of: Callable[[int], Path], env: dict[str, str]
+) -> Prefork | None:
+    """Fork robots 0..n-1 (``argv_of(i)``, ``log_path_of(i)``) if ``can_prefork()``, else None."""
+    if not can_prefork():
+        return None
+    pre = Prefork()
+    try:
+        for i in range(n):
+            pre.fork(i, argv_of(i), log_path_of(i), env)
+    except OSError:
+        pre.abort()
+        return None
+    return pre

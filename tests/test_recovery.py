@@ -1,0 +1,149 @@
+"""Recovery from process faults in a real realtime run (docs/faults.md, "Recovery").
+
+One ``fincoop run`` with a clock restart, a monitor restart, and a robot killed and
+restarted later; every assertion reads that run's log, summary.json and processes.json.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fincoop_net.core import metrics
+from fincoop_net.runlog import read_log
+from fincoop_net.scenario import load, with_overrides
+
+pytestmark = pytest.mark.net
+
+SW = "paper-ring5"
+DURATION = 18.0
+# apart enough that each recovery is over before the next fault (a restart takes ~0.3-1.5 s)
+FAULTS = ["clock-restart@1s", "monitor-restart@2s", "kill=2@4s", "restart=2@8.5s"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("recovery") / "run"
+    argv = [sys.executable, "-m", "fincoop_net", "run", SW, "--duration", str(DURATION), "--out", str(out)]
+    argv += ["--no-plot", "--no-progress", *(a for f in FAULTS for a in ("--fault", f))]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr  # a launcher-initiated kill does not fail the run
+    lg = read_log(out / "run.fclog")
+    s = json.loads((out / "summary.json").read_text())
+    rec = {(e["action"], e["target"]): e for e in s["recovery"]}
+    print("recovery:", json.dumps(s["recovery"], indent=1))
+    return out, lg, s, rec
+
+
+def _ticks(lg):
+    return [r for r in lg.records if r["kind"] == "tick"]
+
+
+def _events(lg, name: str) -> list[dict]:
+    return [r for r in lg.records if r["kind"] == "event" and r["event"] == name]
+
+
+def test_run_completes_without_collision_and_logs_every_fault(run):
+    out, lg, s, rec = run
+    assert s["completed"] and s["collisions"] == 0 and s["ticks"] == int(DURATION * 100)
+    faults = [e["detail"] for e in _events(lg, "fault")]
+    assert sorted(e["fault"] for e in faults) == sorted(FAULTS)
+    assert sorted(e["seq"] for e in faults) == list(range(len(FAULTS)))  # each once, none lost
+    procs = json.loads((out / "processes.json").read_text())
+    killed = {k for k, v in procs.items() if v.get("killed_by_fault")}
+    assert killed == {"clock#0", "monitor#0", "robot/2#0"}, procs
+    assert all(v["exit"] == 0 for k, v in procs.items() if k not in killed | {"router"}), procs
+
+
+def test_killed_robot_is_detected_within_2s(run):
+    _, lg, _, rec = run
+    kill = rec[("kill", "robot/2")]
+    assert kill["detected_s"] is not None and 0 <= kill["detected_s"] < 2.0, kill
+    left = [e for e in _events(lg, "left") if e["detail"] == {"role": "robot", "id": "2"}]
+    assert left, "the monitor did not log robot 2 leaving"
+
+
+def test_neighbours_drop_the_dead_robots_stale_state(run):
+    """While robot 2 is dead its neighbours (1, 3) must not follow where it was: past the
+    stale timeout (1 s) the four live robots keep tracking the moving target. (Measured in
+    a simulation of this very outage: live tracking error 0.009 mean with the timeout,
+    0.027 when the dead robot's last state keeps counting, once the robust law's 2 s of own
+    history no longer covers its tick.)"""
+    _, lg, _, rec = run
+    t_kill, t_restart = rec[("kill", "robot/2")]["t"], rec[("restart", "robot/2")]["t"]
+    ticks = [r for r in _ticks(lg) if t_kill + 2.5 <= r["t"] <= t_restart - 0.1]
+    assert len(ticks) > 100
+    assert all(2 in r["missing"] for r in ticks)
+    live = np.array([[r["pos"][i] for i in (0, 1, 3, 4)] for r in ticks])
+    tgt = np.array([r["target"] for r in ticks])
+    e_live = metrics.tracking_error(live, np.zeros((4, 2)), tgt)
+    dead = np.array([r["pos"][2] for r in ticks])
+    print(
+        f"live robots' tracking error while robot 2 is dead: mean {e_live.mean():.4f}, max {e_live.max():.4f}"
+    )
+    assert e_live.mean() < 0.018, e_live.mean()
+    assert np.linalg.norm(dead[-1] - tgt[-1]) > 0.3  # ... while robot 2 itself stayed behind
+
+
+def test_restarted_robot_rejoins_from_its_last_position_and_swarm_reconverges(run):
+    _, lg, s, rec = run
+    restart = rec[("restart", "robot/2")]
+    fault = next(
+        e["detail"]
+        for e in _events(lg, "fault")
+        if e["detail"]["target"] == "robot/2" and "start" in e["detail"]
+    )
+    ticks = _ticks(lg)
+    before = [r for r in ticks if 2 not in r["missing"] and r["t"] < fault["at"]]
+    after = [r for r in ticks if 2 not in r["missing"] and r["t"] > fault["at"]]
+    assert after, "robot 2 never came back"
+    assert fault["start"] == before[-1]["pos"][2]  # the launcher handed over its last state, exactly
+    assert fault["start_tick"] == before[-1]["k"]
+    assert np.linalg.norm(np.array(after[0]["pos"][2]) - fault["start"]) < 0.05  # one step from there
+    assert restart["back_s"] is not None and restart["back_s"] < 5.0
+    # back on the no-fault run (tracking within 0.01 of simulate's, consensus < 0.05) and stays
+    assert restart["reconverged_s"] is not None and restart["reconverged_s"] < DURATION - restart["t"]
+    assert s["consensus_error"]["final"] < 0.05
+
+
+def test_restarted_clock_resumes_at_the_current_tick(run):
+    _, lg, _, rec = run
+    clk = rec[("restart", "clock")]
+    assert clk["back_s"] is not None and clk["back_s"] < 5.0, clk
+    fault = next(e["detail"] for e in _events(lg, "fault") if e["detail"]["target"] == "clock")
+    ticks = _ticks(lg)
+    # the old clock's last tick, then the ticks no one published while no clock ran
+    silent = [r for r in ticks if len(r["missing"]) == 5 and fault["at"] - 0.05 <= r["t"] <= fault["at"] + 5]
+    assert silent, "no tick was lost: the clock did not really go"
+    first_back = next(r for r in ticks if r["t"] > silent[-1]["t"] and len(r["missing"]) < 5)
+    # realtime keeps its time origin: the first tick after the restart is the one due then
+    assert abs(first_back["t"] - (fault["at"] + clk["back_s"])) < 0.5, (first_back["t"], clk)
+    assert first_back["t"] > silent[0]["t"]
+
+
+def test_restarted_monitor_appends_and_records_its_gap(run):
+    out, lg, s, rec = run
+    assert lg.header is not None and lg.skipped_records == 0
+    assert sum(1 for r in lg.records if r.get("kind") == "end") == 1
+    gaps = _events(lg, "monitor_gap")
+    assert len(gaps) == 1
+    g = gaps[0]["detail"]
+    mon = rec[("restart", "monitor")]
+    assert 0 <= g["lost_ticks"] == mon["lost_ticks"] and g["to_k"] - g["from_k"] == g["lost_ticks"]
+    assert g["down_s"] is not None and 0 < g["down_s"] < 5.0
+    ks = [r["k"] for r in _ticks(lg)]
+    lost = set(range(g["from_k"], g["to_k"]))
+    assert ks == [k for k in range(int(DURATION * 100) + 1) if k not in lost]  # the rest is all there
+    assert s["recorded_ticks"] == len(ks)
+    # the fault records before and during the monitor's absence are in the log, once each
+    assert {e["detail"]["fault"] for e in _events(lg, "fault")} >= {
+        "clock-restart@1s",
+        "monitor-restart@2s",
+    }
+    # summary.json covers the whole run, the first monitor's records included
+    scn = with_overrides(load(SW), duration=DURATION)
+    assert s["duration_s"] == pytest.approx(scn.duration)
