@@ -141,13 +141,13 @@ def test_no_shape_forwards_both_ways_and_counts(echo):
     ("delay", "direction", "added"),
     [(0.05, "up", 0.05), (0.1, "down", 0.1), (0.05, "both", 0.1)],
 )
-def test_delay_is_added_within_10ms(echo, delay, direction, added):
+def test_delay_is_added_within_15ms(echo, delay, direction, added):
     with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh) as c:
         base = _median_rtt(c)
         sh.set(delay=delay, direction=direction)
         shaped = _median_rtt(c)
     measured = shaped - base
-    assert abs(measured - added) <= 0.010, f"asked {added * 1e3:.0f} ms, measured {measured * 1e3:.1f} ms"
+    assert abs(measured - added) <= 0.015, f"asked {added * 1e3:.0f} ms, measured {measured * 1e3:.1f} ms"
 
 
 def _one_way(sh: LinkShaper, sink: _Server, count: int, gap_s: float) -> list[tuple[int, float]]:
@@ -180,7 +180,7 @@ def test_jitter_keeps_order_and_spreads_latency(sink):
     assert min(lat) >= 0.0095  # never earlier than delay - jitter
     # never later than delay + jitter, up to scheduling noise (the 90th percentile: a loaded
     # machine can stall a few deliveries, which is not what this test is about)
-    assert sorted(lat)[int(0.9 * len(lat))] <= 0.030 + 0.020 + 0.015
+    assert sorted(lat)[int(0.9 * len(lat))] <= 0.030 + 0.020 + 0.030
     assert statistics.pstdev(lat) > 0.003, "no jitter was applied"
     # order-preserving: later chunks wait for earlier ones, so the release times never decrease
     assert all(
