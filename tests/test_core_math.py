@@ -274,3 +274,20 @@ def test_sign_eta_is_stronger_than_tanh_near_the_optimum():
         for tc, sc, gc in zip(t, s, g, strict=True):  # tanh(g) ~ g: a factor |g_c| weaker
             assert tc == pytest.approx(sc * abs(gc), rel=1e-3)
     assert finite_time_term(0.0, 0.0, 3.0, 0.8, "sign") == (0.0, 0.0)
+
+
+def test_agent_resume_continues_like_the_original():
+    """A rejoining robot given its last state steps exactly as the robot that never stopped."""
+    from fincoop_net.core.agent import Agent, tick_of
+    from fincoop_net.scenario import load
+
+    scn = load("paper-ring5")
+    a = Agent.from_scenario(scn, 0)
+    for k in range(50):
+        a.act(tick_of(scn, k), {})
+    b = Agent.from_scenario(scn, 0)
+    b.resume(a.x, a.k, a.v)
+    for k in range(50, 60):
+        ra, rb = a.act(tick_of(scn, k), {}), b.act(tick_of(scn, k), {})
+        assert ra.x == rb.x
+    assert b.own_z_at(55) == a.own_z_at(55)

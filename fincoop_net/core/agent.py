@@ -109,6 +109,16 @@ class Agent:
             i, scn.initial[i], scn.formation[i], scn.graph[i], scn.params, World.from_scenario(scn), scn.rate
         )
 
+    def resume(self, x, k: int, v=(0.0, 0.0)) -> None:
+        """Restart from a known state (a robot rejoining after a crash): position x(t_k), the
+        velocity applied up to t_k (the next step's v_prev), and a history that starts at k."""
+        self._x = (float(x[0]), float(x[1]))
+        self._v = (float(v[0]), float(v[1]))
+        self.k = int(k)
+        self.last = None
+        self._hist.clear()
+        self._hist.append((self.k, self.z_tuple))
+
     @property
     def x(self) -> np.ndarray:
         return np.array(self._x)
