@@ -14,8 +14,8 @@ wait, send_signal, returncode); it is the launcher's own child in its own proces
 its stderr goes to its log file, and ``/proc/<pid>/cmdline`` shows its robot command line
 (the tail ``--id N`` included), as ``ps`` and the tests read it.
 
-Only where it is safe: Linux with ``os.fork``, and no Zenoh thread in the process yet
-(``zenoh_threads``). Otherwise, or with ``FINCOOP_PREFORK=0``, the launcher execs as before.
+Only where it is safe (``can_prefork``): Linux, no Zenoh thread in the process yet and no
+other Python thread. Otherwise, or with ``FINCOOP_PREFORK=0``, the launcher execs robots.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -52,12 +53,14 @@ def zenoh_threads() -> list[str]:
 
 
 def can_prefork() -> bool:
-    """Forking is possible and safe here (see the module docstring)."""
+    """Forking is possible and safe here: Linux, and this process runs no Zenoh thread and
+    no other Python thread (a fork copies one thread; a lock another thread held would stay
+    locked in the child). ``FINCOOP_PREFORK=0`` turns it off."""
     if os.environ.get(PREFORK_ENV, "1").strip() == "0":
         return False
     if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
         return False
-    return not zenoh_threads()
+    return threading.active_count() == 1 and not zenoh_threads()
 
 
 class ForkedProcess:

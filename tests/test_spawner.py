@@ -1,0 +1,176 @@
+"""Pre-forked robots (net/spawner.py) and the lean Zenoh runtime of a client (net/session.py).
+
+The fork tests run in a fresh interpreter (a subprocess): pytest may run threads of its own,
+and a fork is only safe from a process with one thread (spawner.can_prefork).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from fincoop_net.net.session import LEAN_RUNTIME, RUNTIME_ENV, make_config
+
+pytestmark = pytest.mark.net
+
+
+def _py(code: str, env: dict[str, str] | None = None, timeout: float = 60) -> dict:
+    """Run ``code`` in a fresh interpreter; it prints one JSON line, returned here."""
+    full_env = {**os.environ, **(env or {})}
+    r = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=full_env,
+    )
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_forked_child_waits_shows_its_command_line_and_reports_its_exit(tmp_path):
+    out = _py(
+        f"""
+        import json, os, signal, time
+        from pathlib import Path
+        from fincoop_net.net import spawner
+        tmp = Path({str(tmp_path)!r})
+        assert spawner.can_prefork()
+        pre = spawner.Prefork()
+        argv = ["python", "-m", "fincoop_net", "robot", "--connect", spawner.ENDPOINT_SLOT, "--id", "7"]
+        env = {{**os.environ, "FINCOOP_PARENT_PID": str(os.getpid())}}
+        ok = pre.fork(7, argv, tmp / "robot-7.log", env)
+        killed = pre.fork(8, argv[:-1] + ["8"], tmp / "robot-8.log", env)
+        time.sleep(0.3)
+        waiting = [ok.poll(), killed.poll()]
+        cmdline = Path(f"/proc/{{ok.pid}}/cmdline").read_bytes().decode().rstrip("\\0").split("\\0")
+        pgid = os.getpgid(ok.pid)
+        killed.send_signal(signal.SIGKILL)
+        # robot 7 gets a malformed endpoint: the CLI's own one-line error, exit 2, naming it
+        pre.release("bogus-endpoint")
+        rc = [ok.wait(timeout=40), killed.wait(timeout=10)]
+        print(json.dumps(dict(waiting=waiting, cmdline=cmdline, pgid=pgid, pid=ok.pid, rc=rc)))
+        """
+    )
+    assert out["waiting"] == [None, None]  # both wait for the endpoint
+    assert out["cmdline"][:2] == ["fincoop", "robot"] and out["cmdline"][-2:] == ["--id", "7"]
+    assert out["pgid"] == out["pid"]  # its own process group, like Popen(process_group=0)
+    assert out["rc"] == [2, -9]
+    log = (tmp_path / "robot-7.log").read_text().strip().splitlines()
+    assert log and log[-1].startswith("fincoop: error: robot 7: ") and "bogus-endpoint" in log[-1]
+
+
+def test_aborted_children_exit_without_running(tmp_path):
+    out = _py(
+        f"""
+        import json, os
+        from pathlib import Path
+        from fincoop_net.net import spawner
+        pre = spawner.Prefork()
+        argv = ["python", "-m", "fincoop_net", "scenarios"]
+        tmp = Path({str(tmp_path)!r})
+        procs = [pre.fork(i, argv, tmp / f"r{{i}}.log", dict(os.environ)) for i in range(3)]
+        pre.abort()
+        print(json.dumps([p.returncode for p in procs]))
+        """
+    )
+    assert out == [1, 1, 1]
+    assert all((tmp_path / f"r{i}.log").read_text() == "" for i in range(3))  # nothing ran
+
+
+def test_no_fork_once_zenoh_runs():
+    out = _py(
+        """
+        import json, zenoh
+        from fincoop_net.net import spawner
+        before = spawner.can_prefork()
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        with zenoh.open(conf):
+            during = spawner.can_prefork()
+        print(json.dumps([before, during]))
+        """
+    )
+    assert out == [True, False]
+
+
+def test_prefork_can_be_turned_off():
+    assert _py("import json; from fincoop_net.net import spawner; print(json.dumps(spawner.can_prefork()))",
+               env={"FINCOOP_PREFORK": "0"}) is False  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "preset, mode, want_env, want_threads",
+    [
+        (None, "client", LEAN_RUNTIME, {"app"}),  # one pool (a worker, maybe a blocking thread)
+        ("(rx: (worker_threads: 1))", "client", "(rx: (worker_threads: 1))", None),  # the user's wins
+        ("", "client", LEAN_RUNTIME, {"app"}),  # empty would make Zenoh panic: replaced
+        (None, "router", None, None),  # a router keeps its pools (forwarding needs them)
+    ],
+)
+def test_lean_runtime_only_for_clients(preset, mode, want_env, want_threads):
+    env = {k: v for k, v in os.environ.items() if k != RUNTIME_ENV}
+    if preset is not None:
+        env[RUNTIME_ENV] = preset
+    code = f"""
+        import json, os, time, zenoh
+        from fincoop_net.net.session import make_config, open_local_router, use_lean_runtime, free_port
+        ep = f"tcp/127.0.0.1:{{free_port()}}"
+        conf = make_config({mode!r}, connect=[] if {mode!r} == "router" else [ep])
+        asked = use_lean_runtime(conf)
+        if {mode!r} == "client":
+            router = zenoh.open(make_config("peer", listen=[ep]))  # something to connect to ...
+        threads = None
+        if {mode!r} == "client":
+            with zenoh.open(conf):
+                time.sleep(0.2)
+                tasks = os.listdir("/proc/self/task")
+                names = {{open(f"/proc/self/task/{{t}}/comm").read().strip() for t in tasks}}
+                threads = sorted(n for n in names if n.split("-")[0] in ("app", "acc", "rx", "tx", "net"))
+            router.close()
+        print(json.dumps(dict(asked=asked, env=os.environ.get("ZENOH_RUNTIME"), threads=threads)))
+        """
+    # ... which is a peer in another interpreter would be cleaner, but then the lean env would
+    # reach it too: a peer session in the same process shares (and so shows) the lean runtime.
+    r = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, env=env,
+                       timeout=60)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["env"] == want_env
+    assert out["asked"] == (want_env == LEAN_RUNTIME)
+    if want_threads is not None:
+        assert {n.split("-")[0] for n in out["threads"]} == want_threads  # no rx, tx, acc, net pools
+
+
+def test_configs_built_here_turn_shared_memory_off(tmp_path):
+    assert make_config("client").get_json("transport/shared_memory/enabled") == "false"
+    conf_file = tmp_path / "z.json5"
+    conf_file.write_text('{ mode: "client" }')
+    # a -c file decides for itself (Zenoh's default: on)
+    assert make_config(config_file=conf_file).get_json("transport/shared_memory/enabled") == "true"
+
+
+def test_exec_fallback_lockstep_still_equals_simulate(tmp_path):
+    """FINCOOP_PREFORK=0: every robot exec'd, as before; the run is still simulate's."""
+    import numpy as np
+
+    from fincoop_net.runlog import read_log
+    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.sim import simulate
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--mode", "lockstep", "--duration", "1"]
+    cmd += ["--out", str(out), "--no-plot", "--no-progress"]
+    r = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=90, env={**os.environ, "FINCOOP_PREFORK": "0"}
+    )
+    assert r.returncode == 0, r.stderr
+    ticks = [rec for rec in read_log(out / "run.fclog").records if rec["kind"] == "tick"]
+    ref = simulate(with_overrides(load("paper-ring5"), duration=1.0))
+    assert np.abs(np.array([t["pos"] for t in ticks]) - ref.positions).max() <= 1e-9
