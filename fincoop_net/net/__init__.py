@@ -60,3 +60,20 @@ def role_entry(name: str, body: Callable[[], RoleResult]) -> RoleResult:
         return RoleResult(1, f"{name}: {e}")
     except ValueError as e:  # ScenarioError is a ValueError: bad scenario, id, mode, swarm
         return RoleResult(2, f"{name}: {e}")
+
+
+def drain(q, handle: Callable[[object], None], timeout: float) -> None:
+    """Wait up to ``timeout`` s for the first queued item, then handle it and every item
+    already queued behind it (the roles' loops: zenoh callbacks only enqueue)."""
+    import queue
+
+    try:
+        item = q.get(timeout=max(0.0, timeout))
+    except queue.Empty:
+        return
+    while True:
+        handle(item)
+        try:
+            item = q.get_nowait()
+        except queue.Empty:
+            return

@@ -37,7 +37,7 @@ import time
 import zenoh
 
 from fincoop_net.core.agent import tick_of
-from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
+from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import StopSignals, open_session
 
@@ -214,16 +214,7 @@ class _Clock:
 
     def _wait(self, timeout: float) -> None:
         """Handle queue items for up to ``timeout`` s (returns after the first batch)."""
-        try:
-            item = self.q.get(timeout=max(0.0, timeout))
-        except queue.Empty:
-            return
-        while True:
-            self._handle(item)
-            try:
-                item = self.q.get_nowait()
-            except queue.Empty:
-                return
+        drain(self.q, self._handle, timeout)
 
     # ------------------------------------------------------------ publishing
 

@@ -46,7 +46,7 @@ import zenoh
 from fincoop_net.core import metrics
 from fincoop_net.core.agent import tick_of
 from fincoop_net.core.geometry import World
-from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
+from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
 from fincoop_net.net import faults as fl
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import StopSignals, open_session
@@ -467,16 +467,7 @@ class _Monitor:
     # ------------------------------------------------------------ main loop
 
     def _pump(self, timeout: float) -> None:
-        try:
-            item = self.q.get(timeout=max(0.0, timeout))
-        except queue.Empty:
-            return
-        while True:
-            self._handle(item)
-            try:
-                item = self.q.get_nowait()
-            except queue.Empty:
-                return
+        drain(self.q, self._handle, timeout)
 
     def run(self, sig: StopSignals, progress: bool, stop_grace_s: float) -> str:
         view = _Progress(self) if progress else None
