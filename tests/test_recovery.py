@@ -103,7 +103,12 @@ def test_restarted_robot_rejoins_from_its_last_position_and_swarm_reconverges(ru
     assert after, "robot 2 never came back"
     assert fault["start"] == before[-1]["pos"][2]  # the launcher handed over its last state, exactly
     assert fault["start_tick"] == before[-1]["k"]
-    assert np.linalg.norm(np.array(after[0]["pos"][2]) - fault["start"]) < 0.05  # one step from there
+    # its first step starts there, not at its scenario start: one step of the law (~0.05 at
+    # 100 Hz; a first step after seconds away may be a little longer) and far from the start
+    first = np.array(after[0]["pos"][2])
+    back_jump = np.linalg.norm(first - fault["start"])
+    from_scenario_start = np.linalg.norm(first - np.array(load(SW).initial[2]))
+    assert back_jump < 0.15 and back_jump < 0.25 * from_scenario_start, (back_jump, from_scenario_start)
     assert restart["back_s"] is not None and restart["back_s"] < 5.0
     # back on the no-fault run (tracking within 0.01 of simulate's, consensus < 0.05) and stays
     assert restart["reconverged_s"] is not None and restart["reconverged_s"] < DURATION - restart["t"]

@@ -114,9 +114,8 @@ def run_robot(
     if start is not None:  # rejoin: the same robot, from where it was
         i = robot_id
         agent = Agent(i, start, scn.formation[i], scn.graph[i], scn.params, agent.world, scn.rate)
-        agent.k = start_tick
-        if start_vel is not None:
-            agent._v = start_vel  # the step's v_prev: the velocity applied up to the start tick
+        # start_vel: the step's v_prev, the velocity applied up to the start tick
+        agent.resume(start, start_tick, start_vel or (0.0, 0.0))
     # One throw-away step first: the first call of every code path is slow, and it must
     # not be paid on the clock's first realtime tick.
     copy.deepcopy(agent).act(tick_of(scn, 0), {})

@@ -58,14 +58,14 @@ def _one_line(e: BaseException) -> str:
 # Set in every config built here (not in a ``-c`` file's): measured in docs/runtime.md,
 # "Performance". Zenoh's shared-memory support keeps a watchdog that wakes every 50 ms in
 # every process, even if no buffer is ever shared; our messages (< 1 KiB) never use it.
-# Its cost: ~1-4 ms CPU/s per idle process here, 20 % of a robot's Zenoh time at 20 Hz.
+# Its cost: 1-6 ms CPU/s per idle process here; 0.4 ms/s without it.
 TRANSPORT_DEFAULTS: dict[str, object] = {"transport/shared_memory/enabled": False}
 
 # A role with one message loop needs no pool of Zenoh threads. Default pools: app 1, acc 1,
 # rx 2, tx 1, net 1 worker(s); this hands every pool over to one worker thread. Only for a
 # *client*: a router forwards between links inside its receive task and blocks (congestion
 # control BLOCK) until a transmit task runs; with one worker that task never runs -- a
-# deadlock (seen: a run whose router had one worker stalled at once).
+# deadlock (seen: with a one-worker router no tick reached the robots; links closed 5 s later).
 LEAN_RUNTIME = (
     "(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), "
     "acc: (handover: app), net: (handover: app))"
