@@ -24,6 +24,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import timeit
 from collections.abc import Callable
@@ -500,9 +501,54 @@ def rate_variant(raw: dict, rate: float, workdir: Path) -> Path:
     return path
 
 
+class StallProbe:
+    """A thread that sleeps ``period_s`` at a time and records every wake-up later than
+    ``threshold_s``: the machine's own stalls during a run (a VM descheduled by its host)
+    plus the run queue's delay when the run saturates the cores. It runs in the bench's
+    process, beside the swarm, not in it, so it measures the floor, not the swarm's code."""
+
+    def __init__(self, period_s: float = 0.002, threshold_s: float = 0.015) -> None:
+        self.period_s, self.threshold_s = period_s, threshold_s
+        self.gaps_ms: list[float] = []
+        self.seconds = 0.0
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="stall-probe", daemon=True)
+
+    def _loop(self) -> None:
+        t0 = last = time.perf_counter()
+        while not self._halt.is_set():
+            time.sleep(self.period_s)
+            now = time.perf_counter()
+            late = now - last - self.period_s
+            if late > self.threshold_s:
+                self.gaps_ms.append(late * 1e3)
+            last = now
+        self.seconds = time.perf_counter() - t0
+
+    def __enter__(self) -> StallProbe:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._halt.set()
+        self._thread.join()
+
+    def summary(self) -> dict[str, Any]:
+        g = self.gaps_ms
+        return {
+            "stalls": len(g),
+            "stalls_over_50ms": sum(1 for x in g if x > 50),
+            "stall_max_ms": max(g, default=0.0),
+            "probe_s": self.seconds,
+            "threshold_ms": self.threshold_s * 1e3,
+        }
+
+
 def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, timeout: float) -> dict:
     """One ``fincoop run --mode realtime`` subprocess: the figures of its summary.json, the
-    peak RSS of its robot processes (sampled from /proc every 0.2 s) and its wall time."""
+    peak RSS of its robot processes (sampled from /proc once a second: reading the page
+    tables of 100 processes more often perturbs the run), the stalls of the machine meanwhile
+    (StallProbe) and its wall time."""
     cmd = [*_fincoop_cmd(), "run", scenario_arg, "--robots", str(robots), "--mode", "realtime"]
     cmd += ["--duration", f"{duration:g}", "--out", str(out_dir), "--no-progress", "--no-plot"]
     t0 = time.perf_counter()
@@ -510,27 +556,32 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
     peak: dict[int, tuple[int, int]] = {}  # pid -> peak (RSS, PSS) KiB
     cmdline: dict[int, str] = {}
     try:
-        while proc.poll() is None:
-            if time.perf_counter() - t0 > timeout:
-                proc.terminate()  # the launcher stops its own children on SIGTERM
-                try:
-                    proc.wait(15)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                break
-            for pid in _descendants(proc.pid):
-                rss, pss, c = _mem_kib(pid)
-                if rss is not None and pss is not None:
-                    old = peak.get(pid, (0, 0))
-                    peak[pid] = (max(old[0], rss), max(old[1], pss))
-                    cmdline.setdefault(pid, c)
-            time.sleep(0.2)
+        with StallProbe() as probe:
+            while proc.poll() is None:
+                if time.perf_counter() - t0 > timeout:
+                    proc.terminate()  # the launcher stops its own children on SIGTERM
+                    try:
+                        proc.wait(15)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()
+                    break
+                for pid in _descendants(proc.pid):
+                    rss, pss, c = _mem_kib(pid)
+                    if rss is not None and pss is not None:
+                        old = peak.get(pid, (0, 0))
+                        peak[pid] = (max(old[0], rss), max(old[1], pss))
+                        cmdline.setdefault(pid, c)
+                for _ in range(10):  # poll the exit every 0.1 s, sample memory every 1 s
+                    if proc.poll() is not None:
+                        break
+                    time.sleep(0.1)
         stdout, stderr = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     row: dict[str, Any] = {"robots": robots, "duration_s": duration, "wall_s": time.perf_counter() - t0}
+    row["host"] = probe.summary()
     summ = Path(out_dir) / "summary.json"
     if proc.returncode != 0 or not summ.exists():
         tail = (stderr or stdout or "").strip().splitlines()[-1:] or [""]
@@ -772,6 +823,8 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                     "swarm start-up s",
                     "RSS/robot MiB",
                     "PSS/robot MiB",
+                    "stalls >15 / >50 ms",
+                    "worst stall ms",
                 ],
                 [
                     [
@@ -788,13 +841,17 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                         _f(r.get("startup_s"), "{:.2f}"),
                         _f(r.get("robot_rss_mib"), "{:.0f}"),
                         _f(r.get("robot_pss_mib"), "{:.0f}"),
+                        f"{r['host']['stalls']} / {r['host']['stalls_over_50ms']}" if r.get("host") else "—",
+                        _f((r.get("host") or {}).get("stall_max_ms"), "{:.0f}"),
                     ]
                     for r in rt["rows"]
                 ],
                 "Latency: clock tick to the robot's state at the monitor; missed: robot-ticks whose state "
                 "missed its deadline; RTT: the monitor's raw Zenoh ping via the same router, same run; "
                 "start-up: launch to the first tick (every process up); RSS/PSS: median peak per robot "
-                "process (PSS shares the libraries out among the processes that map them)."
+                "process (PSS shares the libraries out among the processes that map them); stalls: "
+                "wake-ups of an idle probe thread beside the run (2 ms sleeps) that came more than 15 "
+                "(50) ms late: the machine's own stalls, plus the run queue once the run fills both cores."
                 + "".join(
                     f" Failed: {r['robots']} robots at {r['rate_hz']:g} Hz: {r['error']}."
                     for r in rt["rows"]
@@ -843,6 +900,17 @@ def findings(res: dict) -> list[str]:
     if rows:
         lo, hi = min(r["p50_over_rtt"] for r in rows), max(r["p50_over_rtt"] for r in rows)
         out.append(f"Runtime: tick-to-swarm latency p50 is {lo:.1f}-{hi:.1f}x the raw Zenoh round trip.")
+    rows = [r for r in (res.get("runtime") or {}).get("rows", []) if r.get("missed_ticks") is not None]
+    for rate in sorted({r["rate_hz"] for r in rows}):
+        clean = [r["robots"] for r in rows if r["rate_hz"] == rate and r["missed_ticks"] == 0]
+        worst = max((r for r in rows if r["rate_hz"] == rate), key=lambda r: r["robots"])
+        stalls = (worst.get("host") or {}).get("stalls")
+        pct = 100 * worst["missed_ticks"] / max(1, worst["robot_ticks"])
+        out.append(
+            f"At {rate:g} Hz: zero missed ticks with {', '.join(map(str, clean)) or 'no'} robot processes; "
+            f"{worst['robots']} robots missed {pct:.1f} % of their robot-ticks"
+            + (f" (an idle probe saw {stalls} stalls > 15 ms in that run)." if stalls is not None else ".")
+        )
     return out
 
 

@@ -101,3 +101,46 @@ def test_bench_bad_input_is_one_line(args, msg):
 
 def test_bench_module_main_rejects_unknown():
     assert bench.main(["nope"]) == 2
+
+
+def test_stall_probe_sees_a_stall_and_nothing_when_idle():
+    """The probe counts wake-ups later than its threshold: holding the GIL for 150 ms
+    (a switch interval longer than that) delays its thread by about that much."""
+    import sys
+    import time
+
+    old = sys.getswitchinterval()
+    with bench.StallProbe(period_s=0.002, threshold_s=0.05) as p:
+        time.sleep(0.05)
+        sys.setswitchinterval(1.0)
+        try:
+            t0 = time.perf_counter()
+            while time.perf_counter() - t0 < 0.15:  # pure Python: keeps the GIL
+                pass
+        finally:
+            sys.setswitchinterval(old)
+        time.sleep(0.05)
+    s = p.summary()
+    assert s["stalls"] >= 1 and s["stall_max_ms"] > 80, s
+    assert 0.2 < s["probe_s"] < 5
+
+
+@pytest.mark.net
+def test_runtime_row_of_a_real_run(tmp_path):
+    """One real `fincoop run` as the runtime table measures it: its numbers, and the table
+    and headline sentences drawn from them."""
+    row = bench.run_once("paper-ring5", 5, 1.0, tmp_path / "run", timeout=90)
+    assert "error" not in row, row
+    assert row["robot_ticks"] == 5 * 100 and 0 <= row["missed_ticks"] <= row["robot_ticks"]
+    assert row["latency_samples"] > 0 and 0 < row["latency_p50_ms"] <= row["latency_p99_ms"]
+    assert row["rtt_samples"] > 0 and row["startup_s"] > 0
+    assert row["robot_processes_sampled"] == 5 and row["robot_rss_mib"] > 10
+    assert row["host"]["probe_s"] > 1.0 and row["host"]["stalls"] >= row["host"]["stalls_over_50ms"] >= 0
+    row["rate_hz"] = 100.0
+    res = {"step": [], "batch": [], "batch_check": [], "baselines": []}
+    res["runtime"] = {"rows": [row], "scenario": "paper-ring5", "duration_s": 1.0}
+    (title, header, rows, note) = next(t for t in bench.tables(res) if t[0].startswith("Runtime"))
+    assert header[-2:] == ["stalls >15 / >50 ms", "worst stall ms"]
+    assert rows[0][4] == f"{row['missed_ticks']} / 500"
+    (line,) = [f for f in bench.findings(res) if f.startswith("At 100 Hz")]
+    assert ("zero missed ticks with 5 robot" in line) == (row["missed_ticks"] == 0), line

@@ -44,6 +44,12 @@ from fincoop_net.net.session import StopSignals, open_session
 _STATE, _ALIVE, _WAKE = "state", "alive", "wake"
 PROBE_BYTES = 8  # the monitor's probe payload: its perf_counter() as a float64
 STOP_LINGER_S = 0.1  # keep the token up a little after the stop, so the stop usually arrives first
+# ... and until every robot's token has gone (each heard the stop and left), up to STOP_WAIT_S,
+# with the stop published again every STOP_RESEND_S: on a saturated machine (100 robots at
+# 50 Hz on 2 cores) a single stop was seen to be lost with the clock's session, so that every
+# robot ended with "the clock left before the end of the run".
+STOP_WAIT_S = 3.0
+STOP_RESEND_S = 1.0
 RESEND_S = 0.25  # lockstep: re-publish the newest tick after this long without progress
 
 
@@ -228,16 +234,42 @@ class _Clock:
         self.k_next = k + 1
         self.have.pop(k, None)
 
-    def _stop(self, reason: str) -> None:
+    def _stop(self, reason: str, wait_s: float = STOP_WAIT_S) -> None:
+        """Publish the stop, then stay until every live robot has left (it heard the stop) or
+        ``wait_s`` has passed, publishing it again every STOP_RESEND_S (a repeat is harmless:
+        receivers keep the newest; its counters include every copy sent)."""
         t = tick_of(self.scn, min(self.k_next, self.K)).t
-        msg = m.StopMsg(
-            self.swarm, self.k_next, t, reason, os.getpid(), self.published + 1, self.received, self.rejected
-        )
-        try:
-            self.pub.put(m.encode_stop(msg))
-        except Exception as e:  # noqa: BLE001 -- must not mask the reason we are stopping
-            self.log.warning("could not publish stop: %s", e)
-        time.sleep(STOP_LINGER_S)
+        start = time.monotonic()
+        sent = 0
+        next_put = start
+        while True:
+            now = time.monotonic()
+            if now >= next_put:
+                sent += 1
+                msg = m.StopMsg(
+                    self.swarm,
+                    self.k_next,
+                    t,
+                    reason,
+                    os.getpid(),
+                    self.published + sent,
+                    self.received,
+                    self.rejected,
+                )
+                try:
+                    self.pub.put(m.encode_stop(msg))
+                except Exception as e:  # noqa: BLE001 -- must not mask the reason we are stopping
+                    self.log.warning("could not publish stop: %s", e)
+                    break
+                next_put = now + STOP_RESEND_S
+            if now - start >= STOP_LINGER_S and not self.alive_robots:
+                break
+            if now - start >= wait_s:
+                self.log.warning("stop: robots %s still up after %.1f s", sorted(self.alive_robots), wait_s)
+                break
+            self._wait(max(0.0, min(next_put, start + max(wait_s, STOP_LINGER_S)) - now))
+        if sent > 1:
+            self.log.info("stop published %d times", sent)
 
     # ------------------------------------------------------------ main loop
 
@@ -259,7 +291,7 @@ class _Clock:
         while not self._can_start():
             self._wait(0.5)
             if sig.signum is not None:
-                self._stop(f"clock stopped by signal {sig.signum} before the start")
+                self._stop(f"clock stopped by signal {sig.signum} before the start", wait_s=1.0)
                 return RoleResult(128 + sig.signum, f"clock: stopped by signal {sig.signum}")
             if start_timeout_s is not None and time.monotonic() - t0 > start_timeout_s:
                 missing = sorted(set(range(self.n)) - self.ready)
@@ -305,7 +337,7 @@ class _Clock:
                 continue
             self._wait(RESEND_S)
             if sig.signum is not None:
-                self._stop(f"clock stopped by signal {sig.signum}")
+                self._stop(f"clock stopped by signal {sig.signum}", wait_s=1.0)
                 return RoleResult(128 + sig.signum, f"clock: stopped by signal {sig.signum}")
             now = time.monotonic()
             if self.last_tick is not None and now - self.last_put >= RESEND_S:
@@ -342,7 +374,7 @@ class _Clock:
             while (now := time.monotonic()) < deadline:
                 self._wait(deadline - now)
                 if sig.signum is not None:
-                    self._stop(f"clock stopped by signal {sig.signum}")
+                    self._stop(f"clock stopped by signal {sig.signum}", wait_s=1.0)
                     return RoleResult(128 + sig.signum, f"clock: stopped by signal {sig.signum}")
             lag = now - deadline
             worst = max(worst, lag)

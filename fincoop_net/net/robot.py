@@ -127,7 +127,7 @@ def run_robot(
         contextlib.ExitStack() as extra,
     ):
         via_sessions = {j: extra.enter_context(open_session(c, connect_timeout_s)) for j, c in via.items()}
-        loop = _RobotLoop(session, agent, swarm, mode, q, log, scn.dt, via_sessions, clock_grace_s)
+        loop = _RobotLoop(session, agent, swarm, mode, q, log, scn.dt, via_sessions, clock_grace_s, scn.ticks)
         try:
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
@@ -213,8 +213,10 @@ class _RobotLoop:
         dt: float,
         via: dict[int, zenoh.Session] | None = None,
         clock_grace_s: float = CLOCK_GONE_GRACE_S,
+        ticks: int | None = None,
     ) -> None:
         self.session, self.agent, self.swarm, self.mode = session, agent, swarm, mode
+        self.ticks_total = ticks  # K: the run is over once the robot has acted on tick K-1
         self.clock_grace_s = clock_grace_s
         self.sent: deque[tuple[int, bytes]] = deque(maxlen=2)  # last two states as sent (re-sends)
         self.last_put = time.monotonic()
@@ -508,6 +510,10 @@ class _RobotLoop:
                 if self.stop is not None:
                     return self._stopped()
                 if self.clock_gone and sig.signum is None:
+                    if self.ticks_total is not None and a.k >= self.ticks_total:
+                        # every tick done: the run ended, only its stop message was lost
+                        self.log.warning("the clock left after the last tick without a stop message")
+                        return RoleResult(0, f"robot {a.id}: done (the clock left after the last tick)")
                     return RoleResult(1, f"robot {a.id}: the clock left before the end of the run")
                 continue
             now = time.monotonic()
