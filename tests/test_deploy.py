@@ -221,14 +221,14 @@ def _heard_by_monitor(site: _Site, robot: str, puts: list[tuple[str, bytes]], ro
         sub = mon.declare_subscriber(
             "fincoop/sec/**", lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
         )
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 20  # the loop ends as soon as the path is up (~ms)
         while not got and time.monotonic() < deadline:
             rob.put(own, b"hello")
             time.sleep(0.05)
         for key, payload in puts:
             rob.put(key, payload)
         rob.put(own, b"marker")  # same session, same order: anything allowed before it is here
-        deadline = time.monotonic() + 3
+        deadline = time.monotonic() + 10
         while (own, b"marker") not in got and time.monotonic() < deadline:
             time.sleep(0.02)
         sub.undeclare()
@@ -298,13 +298,13 @@ def test_two_sites_relay_each_others_robots_and_each_enforces_its_acl(tmp_path, 
                 sub = mon.declare_subscriber(
                     "fincoop/sec/**", lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
                 )
-                deadline = time.monotonic() + 8  # the routers link up first
+                deadline = time.monotonic() + 20  # the routers link up first
                 while not got and time.monotonic() < deadline:
                     rob.put("fincoop/sec/robot/1/state", b"hello")
                     time.sleep(0.05)
                 rob.put("fincoop/sec/robot/2/state", b"forged")
                 rob.put("fincoop/sec/robot/1/state", b"marker")
-                deadline = time.monotonic() + 3
+                deadline = time.monotonic() + 10
                 while ("fincoop/sec/robot/1/state", b"marker") not in got and time.monotonic() < deadline:
                     time.sleep(0.02)
                 sub.undeclare()

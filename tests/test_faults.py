@@ -178,9 +178,10 @@ def test_jitter_keeps_order_and_spreads_latency(sink):
     lat = [x for _, x in got]
     assert seqs == list(range(120)), "jitter reordered or lost bytes"
     assert min(lat) >= 0.0095  # never earlier than delay - jitter
-    # never later than delay + jitter, up to scheduling noise (the 90th percentile: a loaded
-    # machine can stall a few deliveries, which is not what this test is about)
-    assert sorted(lat)[int(0.9 * len(lat))] <= 0.030 + 0.020 + 0.030
+    # never later than delay + jitter, up to scheduling noise. The 75th percentile (measured
+    # ~42 ms, the 90th ~46 ms): a VM stall of up to 80 ms (every ~0.5 s) holds back every
+    # chunk in flight, ~9 of these 120 per stall, and the ~0.5 s of sending can see two.
+    assert sorted(lat)[int(0.75 * len(lat))] <= 0.030 + 0.020 + 0.030
     assert statistics.pstdev(lat) > 0.003, "no jitter was applied"
     # order-preserving: later chunks wait for earlier ones, so the release times never decrease
     assert all(
@@ -208,29 +209,31 @@ def test_bandwidth_cap_within_20_percent(sink):
 
 
 def test_cut_blocks_and_heal_resumes(echo):
-    with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh, timeout=0.4) as c:
-        _recv_exact_roundtrip(c)
+    with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh, timeout=10.0) as c:
+        _recv_exact_roundtrip(c)  # (the first one also waits for the upstream connect)
         sh.cut()
         assert sh.is_cut
         c.sendall(b"held")
+        c.settimeout(0.4)
         with pytest.raises(TimeoutError):
             c.recv(16)
         sh.heal()
-        c.settimeout(1.0)
+        c.settimeout(10.0)
         assert _recv_exact(c, 4) == b"held"  # hold mode: nothing lost, the connection stayed open
         assert sh.stats()["open"] == 1
 
 
 def test_cut_in_drop_mode_discards(echo):
-    with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh, timeout=0.4) as c:
+    with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh, timeout=10.0) as c:
         _recv_exact_roundtrip(c)
         sh.cut("drop")
         c.sendall(b"lost")
+        c.settimeout(0.4)
         with pytest.raises(TimeoutError):
             c.recv(16)
         sh.heal()
         c.sendall(b"kept")
-        c.settimeout(1.0)
+        c.settimeout(10.0)
         assert _recv_exact(c, 4) == b"kept"
         assert sh.stats()["up"]["dropped_bytes"] == 4
 

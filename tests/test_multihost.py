@@ -23,6 +23,7 @@ import secrets
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +97,17 @@ def _pids_in(ns: str) -> set[int]:
     return {int(p) for p in r.stdout.split()}
 
 
+def _all_in(pids: set[int], ns: str, timeout: float = 20.0) -> bool:
+    """Whether every pid shows up in ``ns`` within ``timeout``: a just-started ``ip netns
+    exec`` enters its namespace a moment after Popen returns (on a busy machine, later)."""
+    deadline = time.monotonic() + timeout
+    while not pids <= _pids_in(ns):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
 def test_lockstep_across_three_namespaces_equals_simulate(lan, tmp_path):
     duration = 1.0
     router_ep = f"tcp/{lan['h1'][1]}:{PORT}"
@@ -145,9 +157,9 @@ def test_lockstep_across_three_namespaces_equals_simulate(lan, tmp_path):
         ]
         monitor = start("h1", "monitor", mon_argv)
         # every role really runs in its host's namespace
-        assert {robots[i].pid for i in (0, 1, 2)} <= _pids_in(lan["h2"][0])
-        assert {robots[i].pid for i in (3, 4)} <= _pids_in(lan["h3"][0])
-        assert monitor.pid in _pids_in(lan["h1"][0])
+        assert _all_in({robots[i].pid for i in (0, 1, 2)}, lan["h2"][0])
+        assert _all_in({robots[i].pid for i in (3, 4)}, lan["h3"][0])
+        assert _all_in({monitor.pid}, lan["h1"][0])
         assert monitor.wait(timeout=90) == 0, (tmp_path / "monitor.log").read_text()[-2000:]
         for p, log in procs:
             if p is not router:

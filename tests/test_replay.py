@@ -39,7 +39,7 @@ from fincoop_net.replay import (
     plot_paths,
 )
 from fincoop_net.rundir import run_header, simulate_to_dir, tick_record
-from fincoop_net.runlog import FRAME_HEADER_BYTES, LOG_NAME, MAGIC, RunLogWriter, read_log
+from fincoop_net.runlog import FRAME_HEADER_BYTES, LOG_NAME, MAGIC, RunLogError, RunLogWriter, read_log
 from fincoop_net.scenario import load, with_overrides
 from fincoop_net.sim import simulate
 
@@ -561,7 +561,11 @@ def _cmdline(pid: int) -> list[str]:
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 def test_sigkill_of_the_monitor_loses_at_most_the_last_tick(tmp_path, scn) -> None:
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--mode", "lockstep", "--duration", "5"]
+    # lockstep runs ~1.5 ms a tick here and the kill comes at tick ~60: 20 s (2000 ticks, ~3 s)
+    # keep the run going long past the kill even if this process is descheduled for a while
+    duration = 20.0
+    cmd = [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--mode", "lockstep"]
+    cmd += ["--duration", str(duration)]
     cmd += ["--out", str(out), "--no-plot", "--no-progress"]
     launcher = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
@@ -576,7 +580,7 @@ def test_sigkill_of_the_monitor_loses_at_most_the_last_tick(tmp_path, scn) -> No
         log = out / LOG_NAME
         seen = 0
         while seen < 50 and time.monotonic() < deadline and launcher.poll() is None:
-            if log.exists():
+            with contextlib.suppress(RunLogError):  # not created, or created but no magic yet
                 seen = sum(1 for r in read_log(log).records if r["kind"] == "tick")
             time.sleep(0.01)
         assert seen >= 50, "the run did not get going"
@@ -595,6 +599,6 @@ def test_sigkill_of_the_monitor_loses_at_most_the_last_tick(tmp_path, scn) -> No
     assert ks == list(range(len(ks))) and len(ks) >= seen  # a contiguous prefix, nothing written lost
     assert info.end is None
     run = load_run(log)
-    sim = simulate(with_overrides(scn, duration=5.0))
+    sim = simulate(with_overrides(scn, duration=duration))
     np.testing.assert_array_equal(run.positions, sim.positions[: run.k_count])  # lockstep == simulate
     assert len(draw_run(run, tmp_path / "figs")) == 3

@@ -160,7 +160,18 @@ def test_realtime_completes_settles_without_collision(realtime_run):
     assert 12.0 <= wall < 40.0  # realtime: paced by the wall clock
     lat = s["latency_ms"]
     assert 0 < lat["p50"] <= lat["p99"]
-    assert 0 <= s["missed_ticks"] < 0.2 * 5 * 1200
+    # Misses come in machine-wide stall episodes (docs/runtime.md, "The VM's floor": 20-80 ms
+    # every ~0.5 s is up to ~18 % of robot-ticks at 100 Hz); measured 3.4-8.7 %. The total
+    # bound leaves room for that; a robot late as a rule is caught per robot just below.
+    assert 0 <= s["missed_ticks"] < 0.35 * 5 * 1200
+    # each robot's median tick-to-monitor latency is within one period (measured 1.4-2.6 ms of
+    # 10 ms): stall episodes cannot move a median, a robot that misses most ticks does
+    _, _, records = _recorded(out)
+    lat_by_robot = np.array(
+        [[np.inf if x is None else x for x in r["latency_ms"]] for r in records if r["kind"] == "tick"]
+    )
+    period_ms = 1e3 / load(SW).rate
+    assert (np.median(lat_by_robot, axis=0) < period_ms).all(), np.median(lat_by_robot, axis=0)
 
 
 def test_realtime_robots_hear_only_neighbours(realtime_run):
@@ -242,7 +253,11 @@ def test_junk_on_every_key_is_rejected_and_counted(tmp_path):
                 assert time.monotonic() < deadline and proc.poll() is None
                 time.sleep(0.005)
             pids = _children(proc.pid)
-            while newest[0] < k_total - 200:
+            # stop the flood 400 ticks (~0.6 s of lockstep here) before the end, so that every
+            # junk message is through the router long before the stop: the counts below are exact
+            deadline = time.monotonic() + 120
+            while newest[0] < k_total - 400:
+                assert time.monotonic() < deadline and proc.poll() is None, "the run stalled under junk"
                 for key, payloads in targets.items():
                     for p in payloads:
                         session.put(key, p, congestion_control=zenoh.CongestionControl.BLOCK)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from fincoop_net.core import metrics
 from fincoop_net.core.geometry import World
 from fincoop_net.rundir import simulate_to_dir
-from fincoop_net.runlog import read_log
+from fincoop_net.runlog import RunLogError, read_log
 from fincoop_net.scenario import ScenarioError, from_dict, load, with_overrides
 from fincoop_net.sim import simulate, summarize
 
@@ -192,6 +192,7 @@ def test_sign_eta_settles_faster_than_the_printed_law():
 
 
 def test_ctrl_c_stops_simulate_cleanly_and_keeps_the_log(tmp_path):
+    import contextlib
     import signal
     import subprocess
     import sys
@@ -202,9 +203,11 @@ def test_ctrl_c_stops_simulate_cleanly_and_keeps_the_log(tmp_path):
     proc = subprocess.Popen([*args, "--out", str(out), "--no-plot"], stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 30
-        while not (out / "run.fclog").exists() and time.monotonic() < deadline:
+        ticks_so_far = 0  # wait until it is well into the run (not a fixed sleep: a slow start)
+        while ticks_so_far <= 20 and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.1)
-        time.sleep(1.0)
+            with contextlib.suppress(FileNotFoundError, RunLogError):  # not there, or no magic yet
+                ticks_so_far = sum(1 for r in read_log(out / "run.fclog").records if r["kind"] == "tick")
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:

@@ -46,16 +46,23 @@ def test_forked_child_waits_shows_its_command_line_and_reports_its_exit(tmp_path
         env = {{**os.environ, "FINCOOP_PARENT_PID": str(os.getpid())}}
         ok = pre.fork(7, argv, tmp / "robot-7.log", env)
         killed = pre.fork(8, argv[:-1] + ["8"], tmp / "robot-8.log", env)
-        time.sleep(0.3)
+        def read_cmdline():
+            return Path(f"/proc/{{ok.pid}}/cmdline").read_bytes().decode().rstrip("\\0").split("\\0")
+
+        deadline = time.monotonic() + 20  # the child sets its command line a moment after the fork
+        while read_cmdline()[0] != "fincoop" and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.3)  # ... and then keeps waiting for the endpoint
         waiting = [ok.poll(), killed.poll()]
-        cmdline = Path(f"/proc/{{ok.pid}}/cmdline").read_bytes().decode().rstrip("\\0").split("\\0")
+        cmdline = read_cmdline()
         pgid = os.getpgid(ok.pid)
         killed.send_signal(signal.SIGKILL)
         # robot 7 gets a malformed endpoint: the CLI's own one-line error, exit 2, naming it
         pre.release("bogus-endpoint")
         rc = [ok.wait(timeout=40), killed.wait(timeout=10)]
         print(json.dumps(dict(waiting=waiting, cmdline=cmdline, pgid=pgid, pid=ok.pid, rc=rc)))
-        """
+        """,
+        timeout=120,
     )
     assert out["waiting"] == [None, None]  # both wait for the endpoint
     assert out["cmdline"][:2] == ["fincoop", "robot"] and out["cmdline"][-2:] == ["--id", "7"]
