@@ -660,7 +660,7 @@ def link_fault_run(tmp_path_factory):
     faults = [
         "delay=50ms,jitter=10ms,link=1-2",  # one edge only
         "bandwidth=20kB/s,robot=3",
-        "cut=2-3@1.5s+2.5s",  # an edge, longer than the 2 s lease
+        "cut=2-3@1.5s+3.5s",  # an edge, well past the 2 s lease (detected in 1.8-2.0 s)
         "cut=0@2s+1s,mode=drop",  # a robot's whole link, shorter than the lease
         "reset=4@2.5s",
         "pause=1@3s+2.5s",
