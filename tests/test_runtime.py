@@ -395,3 +395,69 @@ def test_bad_input_is_one_line(tmp_path, args, words):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], r.stderr
+
+
+@pytest.mark.parametrize("last_tick", [True, False], ids=["after-last-tick", "mid-run"])
+def test_robot_whose_clock_vanishes_without_a_stop(tmp_path, last_tick):
+    """A stand-in clock publishes ticks, then closes its session with no stop message (a
+    stop lost on an overloaded machine, or a crashed clock). A robot that has acted on every
+    tick ends 0 (the run is over); one that has not ends 1 with the reason, after its grace."""
+    import zenoh
+
+    from fincoop_net.core.agent import tick_of
+
+    scn = with_overrides(load(SW), duration=0.2)  # 20 ticks
+    port = free_port()
+    ep = loopback_endpoint(port)
+    with open_session(make_config("router", listen=[ep]), timeout_s=10) as router:
+        conf = make_config("client", connect=[ep])
+        with open_session(conf, timeout_s=10) as clock:
+            heard: list[int] = []
+
+            def on_state(sample):
+                with contextlib.suppress(m.BadMessage):
+                    heard.append(m.decode_state(sample.payload.to_bytes(), 0, SW).k)
+
+            sub = clock.declare_subscriber(m.state_key(SW, 0), on_state)
+            token = clock.liveliness().declare_token(m.alive_key(SW, "clock", 0))
+            robot = subprocess.Popen(
+                _cmd("robot", "-s", SW, "--duration", "0.2", "--mode", "realtime", "--id", "0", "-e", ep)
+                + ["--clock-grace", "1.0"],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            try:
+                deadline = time.monotonic() + 30
+                while 0 not in heard:  # the robot is up and has published its state 0
+                    assert time.monotonic() < deadline and robot.poll() is None, robot.stderr
+                    time.sleep(0.02)
+                pub = clock.declare_publisher(
+                    m.clock_key(SW), congestion_control=zenoh.CongestionControl.BLOCK
+                )
+                ticks = scn.ticks if last_tick else scn.ticks // 2
+                for k in range(ticks):
+                    tk = tick_of(scn, k)
+                    pub.put(m.encode_tick(m.TickMsg(SW, k, tk.t, tk.dt, tk.U, tk.dU, time.time(), tk.U_next)))
+                    time.sleep(scn.dt)
+                while max(heard) < ticks:  # it has acted on the last tick sent
+                    assert time.monotonic() < deadline and robot.poll() is None
+                    time.sleep(0.02)
+                pub.undeclare()
+                token.undeclare()
+                sub.undeclare()
+            except BaseException:
+                robot.kill()
+                raise
+        # the clock's session is closed here: its token is gone, and no stop was ever sent
+        try:
+            _, err = robot.communicate(timeout=30)
+        finally:
+            if robot.poll() is None:
+                robot.kill()
+        del router
+    if last_tick:
+        assert robot.returncode == 0, err
+    else:
+        assert robot.returncode == 1, err
+        assert "the clock left before the end of the run" in err

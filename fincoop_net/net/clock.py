@@ -45,10 +45,11 @@ _STATE, _ALIVE, _WAKE = "state", "alive", "wake"
 PROBE_BYTES = 8  # the monitor's probe payload: its perf_counter() as a float64
 STOP_LINGER_S = 0.1  # keep the token up a little after the stop, so the stop usually arrives first
 # ... and until every robot's token has gone (each heard the stop and left), up to STOP_WAIT_S,
-# with the stop published again every STOP_RESEND_S: on a saturated machine (100 robots at
-# 50 Hz on 2 cores) a single stop was seen to be lost with the clock's session, so that every
-# robot ended with "the clock left before the end of the run".
-STOP_WAIT_S = 3.0
+# with the stop published again every STOP_RESEND_S. On an overloaded machine (100 robots at
+# 50-100 Hz on 2 cores) the clock's messages reach the robots seconds late (measured: the stop
+# arrived 6.7 s after it was sent), and a stop sent just before the session closed was lost
+# with it: every robot ended with "the clock left before the end of the run".
+STOP_WAIT_S = 10.0
 STOP_RESEND_S = 1.0
 RESEND_S = 0.25  # lockstep: re-publish the newest tick after this long without progress
 

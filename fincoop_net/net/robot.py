@@ -498,6 +498,8 @@ class _RobotLoop:
             if self.clock_gone:
                 # The token's DELETE can overtake the stop message, and a restarted clock
                 # (or a healed link) brings the token back: give either a moment.
+                # Ticks still arriving are the clock's backlog (an overloaded machine delivers
+                # them seconds late): the grace runs from the newest message of the clock.
                 deadline = time.monotonic() + self.clock_grace_s
                 while self.stop is None and self.clock_gone and (left := deadline - time.monotonic()) > 0:
                     try:
@@ -505,6 +507,7 @@ class _RobotLoop:
                             self._advance()
                     except queue.Empty:
                         pass
+                    deadline = max(deadline, self.last_clock + self.clock_grace_s)
                     if sig.signum is not None:
                         break
                 if self.stop is not None:
