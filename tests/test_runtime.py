@@ -409,7 +409,7 @@ def test_robot_whose_clock_vanishes_without_a_stop(tmp_path, last_tick):
     scn = with_overrides(load(SW), duration=0.2)  # 20 ticks
     port = free_port()
     ep = loopback_endpoint(port)
-    with open_session(make_config("router", listen=[ep]), timeout_s=10) as router:
+    with open_session(make_config("router", listen=[ep]), timeout_s=10):  # the swarm's router
         conf = make_config("client", connect=[ep])
         with open_session(conf, timeout_s=10) as clock:
             heard: list[int] = []
@@ -455,7 +455,6 @@ def test_robot_whose_clock_vanishes_without_a_stop(tmp_path, last_tick):
         finally:
             if robot.poll() is None:
                 robot.kill()
-        del router
     if last_tick:
         assert robot.returncode == 0, err
     else:
