@@ -132,10 +132,12 @@ def run(
 ) -> None:
     """Spawn the clock, the monitor and N robot processes on this machine over Zenoh, supervise them."""
     import json
+    import os
+    import sys
 
     from rich.console import Console
 
-    from fincoop_net.net.launcher import plan_run, run_swarm
+    from fincoop_net.net.launcher import load_warning, plan_run, run_swarm
     from fincoop_net.rundir import SUMMARY_NAME, summary_table
 
     try:
@@ -152,6 +154,9 @@ def run(
         )
     except ValueError as e:
         fail(str(e))
+    warning = load_warning(plan.scn.n, plan.scn.rate, plan.mode, os.cpu_count())
+    if warning:
+        print(f"fincoop: warning: {warning}", file=sys.stderr)
     result = run_swarm(plan)
     _role_exit(result)
     console = Console()

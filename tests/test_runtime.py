@@ -460,3 +460,15 @@ def test_robot_whose_clock_vanishes_without_a_stop(tmp_path, last_tick):
     else:
         assert robot.returncode == 1, err
         assert "the clock left before the end of the run" in err
+
+
+def test_load_warning_names_the_cost_only_when_realtime_will_not_keep_up():
+    from fincoop_net.net.launcher import load_warning
+
+    assert load_warning(5, 100.0, "realtime", 2) is None  # the paper's swarm: ~0.4 of 2 cores
+    assert load_warning(50, 20.0, "realtime", 2) is None
+    w = load_warning(100, 20.0, "realtime", 2)  # measured 9-22 % missed here
+    assert w is not None and "100 robot processes at 20 Hz" in w and "2 cores" in w and "1.5 CPU" in w
+    assert load_warning(100, 100.0, "lockstep", 2) is None  # lockstep only takes longer
+    assert load_warning(100, 20.0, "realtime", 8) is None
+    assert load_warning(100, 20.0, "realtime", None) is None  # unknown core count: no guess

@@ -155,6 +155,29 @@ def _cpu_s(pid: int) -> float:
         return 0.0
 
 
+# CPU one robot process spends per realtime tick, and the fixed cost of the router, clock
+# and monitor per tick and robot, as measured on the 2-core VM of docs/runtime.md
+# ("The floor of Zenoh itself": 0.5-0.6 ms per robot-tick, router + monitor ~0.14 ms).
+CPU_PER_ROBOT_TICK_S = 0.6e-3
+CPU_SHARED_PER_ROBOT_TICK_S = 0.15e-3
+BUSY_FRACTION = 0.7  # beyond this share of the cores, stalls of the machine become misses
+
+
+def load_warning(n: int, rate: float, mode: str, cores: int | None) -> str | None:
+    """A one-line warning when a realtime run of ``n`` robot processes at ``rate`` Hz will
+    likely not keep up on ``cores`` cores (a lockstep run only takes longer: None)."""
+    if mode != "realtime" or not cores:
+        return None
+    need = n * rate * (CPU_PER_ROBOT_TICK_S + CPU_SHARED_PER_ROBOT_TICK_S)
+    if need <= BUSY_FRACTION * cores:
+        return None
+    return (
+        f"{n} robot processes at {rate:g} Hz need about {need:.1f} CPU-seconds per second "
+        f"(~{1e3 * CPU_PER_ROBOT_TICK_S:.1f} ms per robot-tick, measured on a 2-core VM); this machine "
+        f"has {cores} cores: expect missed ticks (a lower rate, fewer robots, or --mode lockstep)"
+    )
+
+
 def plan_run(
     scenario: str | None,
     *,
