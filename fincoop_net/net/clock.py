@@ -268,7 +268,10 @@ class _Clock:
             if now - start >= wait_s:
                 self.log.warning("stop: robots %s still up after %.1f s", sorted(self.alive_robots), wait_s)
                 break
-            self._wait(max(0.0, min(next_put, start + max(wait_s, STOP_LINGER_S)) - now))
+            wake = min(next_put, start + max(wait_s, STOP_LINGER_S))
+            if now - start < STOP_LINGER_S:
+                wake = min(wake, start + STOP_LINGER_S)  # robots may all be gone already
+            self._wait(max(0.0, wake - now))
         if sent > 1:
             self.log.info("stop published %d times", sent)
 
