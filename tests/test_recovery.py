@@ -21,8 +21,12 @@ pytestmark = pytest.mark.net
 
 SW = "paper-ring5"
 DURATION = 18.0
-# apart enough that each recovery is over before the next fault (a restart takes ~0.3-1.5 s)
-FAULTS = ["clock-restart@1s", "monitor-restart@2s", "kill=2@4s", "restart=2@8.5s"]
+# apart enough that each recovery is over before the next fault (a restart takes ~0.3-1.5 s).
+# The monitor's restart comes 2 s after the clock's: the old monitor writes the records of
+# the ticks after the clock's return only once the outage's empty records are out (its 0.5 s
+# window); with the restart 1 s after the clock's, a slow start (a fresh venv) let the gap
+# swallow those records and the clock's return was first seen 1.1 s late.
+FAULTS = ["clock-restart@1s", "monitor-restart@3s", "kill=2@5s", "restart=2@9.5s"]
 
 
 @pytest.fixture(scope="module")
@@ -147,7 +151,7 @@ def test_restarted_monitor_appends_and_records_its_gap(run):
     # the fault records before and during the monitor's absence are in the log, once each
     assert {e["detail"]["fault"] for e in _events(lg, "fault")} >= {
         "clock-restart@1s",
-        "monitor-restart@2s",
+        "monitor-restart@3s",
     }
     # summary.json covers the whole run, the first monitor's records included
     scn = with_overrides(load(SW), duration=DURATION)
