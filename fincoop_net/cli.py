@@ -38,7 +38,18 @@ def _load_scenario(
         shown = "; ".join(e.errors[:3])
         more = f" (+{len(e.errors) - 3} more)" if len(e.errors) > 3 else ""
         fail(shown + more)
+    warn_scenario(scn)
     return scn
+
+
+def warn_scenario(scn) -> None:
+    """One stderr line per loader warning (the first three), e.g. a target path through an obstacle."""
+    import sys
+
+    for w in scn.warnings[:3]:
+        print(f"fincoop: warning: {w}", file=sys.stderr)
+    if len(scn.warnings) > 3:
+        print(f"fincoop: warning: (+{len(scn.warnings) - 3} more in summary.json)", file=sys.stderr)
 
 
 SET_HELP = "Set a scenario key, e.g. --set algorithm.consensus=sign (repeatable)."
@@ -154,6 +165,7 @@ def run(
         )
     except ValueError as e:
         fail(str(e))
+    warn_scenario(plan.scn)
     warning = load_warning(plan.scn.n, plan.scn.rate, plan.mode, os.cpu_count())
     if warning:
         print(f"fincoop: warning: {warning}", file=sys.stderr)

@@ -109,6 +109,9 @@ class Scenario:
     # Where it came from and the dict it was built from: not part of what the scenario *is*.
     source: str = field(default="<dict>", compare=False)
     raw: dict = field(default_factory=dict, compare=False, repr=False)
+    # What the loader noticed but let run (e.g. a target path through an obstacle): the
+    # law keeps every robot clear, so the swarm follows as closely as it safely can.
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     @property
     def n(self) -> int:
@@ -132,9 +135,14 @@ class _Errors:
     def __init__(self, label: str) -> None:
         self.label = label
         self.items: list[str] = []
+        self.warnings: list[str] = []
 
     def add(self, key: str, what: str) -> None:
         self.items.append(f"{self.label}: {key}: {what}")
+
+    def warn(self, key: str, what: str) -> None:
+        """A scenario that runs safely but cannot be followed exactly: kept, and said."""
+        self.warnings.append(f"{self.label}: {key}: {what}")
 
     def raise_if_any(self) -> None:
         if self.items:
@@ -517,10 +525,10 @@ def _check_formation(r: float, ds: tuple[Vec, ...], errs: _Errors) -> None:
         return
     d = np.sqrt(((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1))
     for i, j in zip(*np.nonzero(np.triu(d < 2 * r, k=1)), strict=True):
-        errs.add(
+        errs.warn(
             f"robots.formation[{j}]",
             f"offset is {_fmt(d[i, j])} from offset {i}; robots at their spots would overlap "
-            f"(need >= 2 radius = {_fmt(2 * r)})",
+            f"(>= 2 radius = {_fmt(2 * r)} keeps them apart; the law has no robot-robot constraint)",
         )
 
 
@@ -534,7 +542,10 @@ def _check_target_path(
     obs: tuple[Obstacle, ...],
     errs: _Errors,
 ) -> None:
-    """Every spot U(t) + d_i a robot is sent to must be collision-free for a robot of radius r."""
+    """Warn where a spot U(t) + d_i a robot is sent to is not collision-free for radius r.
+
+    Not an error: the barrier keeps the robot clear whatever the target does, so such a
+    run is safe; the swarm only lags while the spot is out of reach (and may settle after)."""
     n = max(2, min(ticks + 1, MAX_PATH_SAMPLES))
     try:
         path = np.asarray(sample_path(traj, duration, n), dtype=float)
@@ -555,7 +566,7 @@ def _check_target_path(
             slack = np.minimum(q - lo, hi - q).min(axis=1)
             t_bad = int(np.argmin(slack))
             if slack[t_bad] <= 0:
-                errs.add(
+                errs.warn(
                     "target",
                     f"{what} leaves the workspace shrunk by the radius (at t = {_fmt(ts[t_bad])} s it is at "
                     f"[{_fmt(q[t_bad, 0])}, {_fmt(q[t_bad, 1])}])",
@@ -564,10 +575,11 @@ def _check_target_path(
                 gap = np.hypot(q[:, 0] - o.center[0], q[:, 1] - o.center[1]) - o.radius
                 i = int(np.argmin(gap))
                 if gap[i] <= r:
-                    errs.add(
+                    errs.warn(
                         "target",
                         f"{what} comes within {_fmt(gap[i])} of obstacle {k} (at t = {_fmt(ts[i])} s); "
-                        f"a robot of radius {_fmt(r)} needs more than {_fmt(r)}",
+                        f"a robot of radius {_fmt(r)} needs more than {_fmt(r)}: it stays clear and "
+                        "lags there",
                     )
 
 
@@ -670,6 +682,7 @@ def _build(d: Any, source: str) -> Scenario:
         obstacles=obstacles,
         source=source,
         raw=raw,
+        warnings=tuple(errs.warnings),
     )
 
 

@@ -128,6 +128,7 @@ def summarize(scn, times: np.ndarray, positions: np.ndarray, targets: np.ndarray
     return {
         "scenario": scn.name,
         "mode": mode,
+        "warnings": list(scn.warnings),  # what the loader let run (scenario.Scenario.warnings)
         "robots": int(N),
         "duration_s": float(times[-1] - times[0]) if len(times) else 0.0,
         "ticks": int(len(times) - 1),

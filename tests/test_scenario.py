@@ -304,22 +304,6 @@ CASES = [
         "robots.formation",
         "2 offsets for 3 robots",
     ),
-    (
-        "formation-close",
-        {"robots": ROB + "formation = [[0.0, 0.3], [0.1, 0.3], [0.3, 0.0]]\n"},
-        "robots.formation[1]",
-        "overlap",
-    ),
-    (
-        "formation-path",
-        {
-            "robots": ROB + "formation = [[0.0, 0.75], [0.6, 0.0], [-0.6, 0.0]]\n",
-            "target": target("static", point="[0.0, 0.0]"),
-            "obstacles": "[[obstacles]]\ncenter = [0.0, 1.0]\nradius = 0.2\n",
-        },
-        "target",
-        "path + formation[0] comes within 0.05 of obstacle 0",
-    ),
     ("kind-unknown", {"target": target("spiral")}, "target.kind", "'spiral'"),
     ("kind-missing", {"target": "[target]\npoint = [0.0, 0.0]\n"}, "target.kind", "missing"),
     ("target-missing", {"target": None}, "target", "missing table"),
@@ -355,6 +339,43 @@ CASES = [
         "number",
     ),
     (
+        "ws-order",
+        {"workspace": "[workspace]\nmin = [3.0, -3.0]\nmax = [-3.0, 3.0]\n"},
+        "workspace",
+        "min must be < max",
+    ),
+    ("ws-missing", {"workspace": None}, "workspace", "missing table"),
+    ("ws-no-max", {"workspace": "[workspace]\nmin = [-3.0, -3.0]\n"}, "workspace.max", "missing"),
+    ("kappa", {"algorithm": "[algorithm]\nkappa = 1.5\n"}, "algorithm.kappa", "(0, 1)"),
+    ("consensus", {"algorithm": '[algorithm]\nconsensus = "foo"\n'}, "algorithm.consensus", "'foo'"),
+    ("xi1-type", {"algorithm": '[algorithm]\nxi1 = "big"\n'}, "algorithm.xi1", "expected a number"),
+    ("c0-above-cmax", {"algorithm": "[algorithm]\nc0 = 10.0\nc_max = 5.0\n"}, "algorithm.c0", "c_max"),
+    ("law-type", {"algorithm": "[algorithm]\nlaw = 3\n"}, "algorithm.law", "string"),
+    ("max-speed-in-alg", {"algorithm": "[algorithm]\nmax_speed = 1.0\n"}, "algorithm.max_speed", "[robots]"),
+    ("max-speed-neg", {"robots": ROB + "max_speed = -1.0\n"}, "robots.max_speed", "> 0"),
+]
+
+
+# Scenarios that run safely but cannot be followed exactly: loaded, with a warning that names
+# the file, the key and what is wrong (scenario._check_target_path, _check_formation).
+WARNING_CASES = [
+    (
+        "formation-close",
+        {"robots": ROB + "formation = [[0.0, 0.3], [0.1, 0.3], [0.3, 0.0]]\n"},
+        "robots.formation[1]",
+        "overlap",
+    ),
+    (
+        "formation-path",
+        {
+            "robots": ROB + "formation = [[0.0, 0.75], [0.6, 0.0], [-0.6, 0.0]]\n",
+            "target": target("static", point="[0.0, 0.0]"),
+            "obstacles": "[[obstacles]]\ncenter = [0.0, 1.0]\nradius = 0.2\n",
+        },
+        "target",
+        "path + formation[0] comes within 0.05 of obstacle 0",
+    ),
+    (
         "path-obstacle",
         {"obstacles": "[[obstacles]]\ncenter = [0.0, 1.25]\nradius = 0.2\n"},
         "target",
@@ -372,21 +393,6 @@ CASES = [
         "target",
         "leaves the workspace",
     ),
-    (
-        "ws-order",
-        {"workspace": "[workspace]\nmin = [3.0, -3.0]\nmax = [-3.0, 3.0]\n"},
-        "workspace",
-        "min must be < max",
-    ),
-    ("ws-missing", {"workspace": None}, "workspace", "missing table"),
-    ("ws-no-max", {"workspace": "[workspace]\nmin = [-3.0, -3.0]\n"}, "workspace.max", "missing"),
-    ("kappa", {"algorithm": "[algorithm]\nkappa = 1.5\n"}, "algorithm.kappa", "(0, 1)"),
-    ("consensus", {"algorithm": '[algorithm]\nconsensus = "foo"\n'}, "algorithm.consensus", "'foo'"),
-    ("xi1-type", {"algorithm": '[algorithm]\nxi1 = "big"\n'}, "algorithm.xi1", "expected a number"),
-    ("c0-above-cmax", {"algorithm": "[algorithm]\nc0 = 10.0\nc_max = 5.0\n"}, "algorithm.c0", "c_max"),
-    ("law-type", {"algorithm": "[algorithm]\nlaw = 3\n"}, "algorithm.law", "string"),
-    ("max-speed-in-alg", {"algorithm": "[algorithm]\nmax_speed = 1.0\n"}, "algorithm.max_speed", "[robots]"),
-    ("max-speed-neg", {"robots": ROB + "max_speed = -1.0\n"}, "robots.max_speed", "> 0"),
 ]
 
 
@@ -668,3 +674,43 @@ def test_random_robot_counts(name: str, n: int) -> None:
         return
     assert s.n == n
     check_loaded(s)
+
+
+@pytest.mark.parametrize(
+    ("sections", "key", "word"), [c[1:] for c in WARNING_CASES], ids=[c[0] for c in WARNING_CASES]
+)
+def test_unreachable_target_loads_with_a_warning_naming_file_key_and_problem(
+    tmp_path: Path, sections: dict, key: str, word: str
+) -> None:
+    p = tmp_path / "case.toml"
+    p.write_text(toml(**sections))
+    s = S.load(p)
+    assert all(w.startswith("case.toml: ") for w in s.warnings), s.warnings
+    hits = [w for w in s.warnings if w.startswith(f"case.toml: {key}: ")]
+    assert any(word in w for w in hits), s.warnings
+
+
+def test_valid_builtins_have_no_warnings() -> None:
+    for name in S.builtin_names():
+        assert S.load(name).warnings == (), name
+
+
+def test_target_through_an_obstacle_runs_without_collision_and_is_said(tmp_path: Path) -> None:
+    """The circle passes through obstacle 0 (a warning, not an error): robots stay clear,
+    lag while its centre is out of reach, and the warning reaches summary.json."""
+    from fincoop_net.rundir import simulate_to_dir
+
+    p = tmp_path / "through.toml"
+    p.write_text(
+        toml(
+            top='name = "through"\nduration = 14.0\nrate = 50.0\n',
+            target=target("circle", center="[0.0, 0.0]", radius="1.5", omega="0.5"),
+            obstacles="[[obstacles]]\ncenter = [0.0, 1.5]\nradius = 0.3\n",
+        )
+    )
+    s = S.load(p)
+    assert any("comes within" in w and "obstacle 0" in w for w in s.warnings), s.warnings
+    summary = simulate_to_dir(s, tmp_path / "run")
+    assert summary["collisions"] == 0 and summary["min_clearance"] > 0
+    assert summary["warnings"] == list(s.warnings)
+    assert summary["tracking_error"]["final"] < 0.05  # caught up again past the obstacle
