@@ -66,7 +66,10 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
 
     Deny by default. Every authenticated role may subscribe to the swarm's keys and receive
     them (egress); ingress puts and liveliness tokens are allowed per role on its own keys
-    only. Subjects match the user name (usrpwd) and/or the certificate CN (mTLS)."""
+    only. A robot may query its own state key (rejoining after a restart) and only the
+    monitor may answer (declare the queryable, reply) on the state keys, so no robot can feed
+    another a forged last state. Subjects match the user name (usrpwd) and/or the
+    certificate CN (mTLS)."""
     ks = f"fincoop/{swarm}"
     rules = [
         {
@@ -104,6 +107,13 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
             "permission": "allow",
             "key_exprs": [f"{ks}/alive/monitor/*"],
         },
+        {
+            "id": "monitor-answer",
+            "messages": ["declare_queryable", "reply"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{ks}/robot/*/state"],
+        },
     ]
     subjects = [_subject("clock", auth), _subject("monitor", auth)]
     policies = [
@@ -112,7 +122,11 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
             "rules": ["subscribe", "deliver", "clock-publish", "clock-alive"],
             "subjects": ["clock"],
         },
-        {"id": "monitor", "rules": ["subscribe", "deliver", "monitor-alive"], "subjects": ["monitor"]},
+        {
+            "id": "monitor",
+            "rules": ["subscribe", "deliver", "monitor-alive", "monitor-answer"],
+            "subjects": ["monitor"],
+        },
     ]
     for i in range(n):
         rules.append(
@@ -124,9 +138,22 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
                 "key_exprs": [f"{ks}/robot/{i}/state", f"{ks}/alive/robot/{i}"],
             }
         )
+        rules.append(
+            {
+                "id": f"robot{i}-rejoin",
+                "messages": ["query"],
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": [f"{ks}/robot/{i}/state"],
+            }
+        )
         subjects.append(_subject(f"robot{i}", auth))
         policies.append(
-            {"id": f"robot{i}", "rules": ["subscribe", "deliver", f"robot{i}-own"], "subjects": [f"robot{i}"]}
+            {
+                "id": f"robot{i}",
+                "rules": ["subscribe", "deliver", f"robot{i}-own", f"robot{i}-rejoin"],
+                "subjects": [f"robot{i}"],
+            }
         )
     if peer_routers:
         # The routers of other sites relay their robots' keys: trust them on the swarm's keys

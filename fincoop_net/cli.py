@@ -201,6 +201,9 @@ def robot(
         1.0, "--clock-grace", help="Wait S s for a clock that vanished without a stop message."
     ),
     start_vel: str = typer.Option(None, "--start-vel", help="VX,VY: the velocity of the --start state."),
+    rejoin: bool = typer.Option(
+        True, "--rejoin/--no-rejoin", help="Without --start: resume from the newest state the swarm holds."
+    ),
 ) -> None:
     """Run one robot process (for a LAN: one per machine)."""
     from fincoop_net.net.robot import main
@@ -222,6 +225,7 @@ def robot(
             start_tick=start_tick,
             clock_grace_s=clock_grace,
             start_vel=start_vel,
+            rejoin=rejoin,
         )
     )
 

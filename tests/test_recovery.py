@@ -6,6 +6,7 @@ restarted later; every assertion reads that run's log, summary.json and processe
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -156,3 +157,76 @@ def test_restarted_monitor_appends_and_records_its_gap(run):
     # summary.json covers the whole run, the first monitor's records included
     scn = with_overrides(load(SW), duration=DURATION)
     assert s["duration_s"] == pytest.approx(scn.duration)
+
+
+def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path):
+    """A robot restarted outside the launcher (systemd, by hand: no --start) asks the swarm for
+    its newest state and goes on from there. An outside queryable answers the same query with
+    junk and with another robot's state: both are ignored, the monitor's answer wins."""
+    import time
+
+    import zenoh
+
+    from fincoop_net.net import messages as m
+    from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
+
+    port = free_port()
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "fincoop_net", "run", SW, "--duration", "12", "--out", str(out)]
+    argv += ["--no-plot", "--no-progress", "--listen", loopback_endpoint(port), "--fault", "kill=2@2s"]
+    launcher = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    robot = None
+    try:
+        with open_session(make_config("client", connect=[loopback_endpoint(port)]), timeout_s=20) as session:
+            fake = m.StateMsg(SW, 1, 5000, 50.0, (9.0, 9.0), (0.0, 0.0), (9.0, 9.0))
+            bad = [b"\x00junk", m.encode_state(fake)]  # not msgpack; robot 1's state at tick 5000
+
+            def lie(query) -> None:
+                with query:
+                    for payload in bad:
+                        query.reply(query.key_expr, payload)
+
+            newest = [-1]
+
+            def on_tick(sample):
+                with contextlib.suppress(m.BadMessage):
+                    newest[0] = max(newest[0], m.decode_tick(sample.payload.to_bytes(), SW).k)
+
+            liar = session.declare_queryable(m.state_key(SW, 2), lie)
+            sub = session.declare_subscriber(m.clock_key(SW), on_tick, allowed_origin=zenoh.Locality.REMOTE)
+            deadline = time.monotonic() + 60
+            while newest[0] < 350:  # the kill at 2 s is well past
+                assert time.monotonic() < deadline and launcher.poll() is None, "the run did not get going"
+                time.sleep(0.01)
+            cmd = [sys.executable, "-m", "fincoop_net", "robot", "--id", "2", "--mode", "realtime"]
+            cmd += ["-e", loopback_endpoint(port)]
+            robot = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            _, err = robot.communicate(timeout=60)
+            sub.undeclare()
+            liar.undeclare()
+        assert robot.returncode == 0, err
+        assert "ignored a bad reply" in err and "rejoined the running swarm" in err, err
+        assert launcher.wait(timeout=60) == 0, launcher.stderr.read()
+    finally:
+        for p in (launcher, robot):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    lg = read_log(out / "run.fclog")
+    ticks = _ticks(lg)
+    gone = [r["k"] for r in ticks if 2 in r["missing"]]
+    assert gone, "robot 2 was never missing: the kill did not happen"
+    before = [r for r in ticks if 2 not in r["missing"] and r["k"] < gone[0]]
+    after = [r for r in ticks if 2 not in r["missing"] and r["k"] > gone[-1]]
+    assert after, "robot 2 never came back"
+    first = np.array(after[0]["pos"][2])
+    back_jump = np.linalg.norm(first - np.array(before[-1]["pos"][2]))  # from its last state ...
+    from_start = np.linalg.norm(first - np.array(load(SW).initial[2]))  # ... not its scenario start
+    print(
+        f"rejoined after ticks {gone[0]}..{gone[-1]}: {back_jump:.4f} from its last state,",
+        f"{from_start:.3f} from start",
+    )
+    assert back_jump < 0.15 and back_jump < 0.25 * from_start, (back_jump, from_start)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["collisions"] == 0 and s["completed"]
+    assert s["consensus_error"]["final"] < 0.05

@@ -201,3 +201,45 @@ def test_forged_state_cannot_reach_a_secured_swarm(site, tmp_path):
     genuine = [p for k, p in heard if k == m.state_key(SW, 2) and p not in forged]
     assert len(genuine) >= 100  # the spy hears robot 2's real states ...
     assert [k for k, p in heard if p in forged] == []  # ... and none of the forged ones
+
+
+def test_rejoin_query_is_answered_only_by_the_monitor_and_only_for_ones_own_key(site):
+    """The ACL lets robot i query its own state key (rejoining after a restart) and only the
+    monitor answer it: a queryable of robot 1 offering robot 2 a forged last state is never
+    reached, and robot 1 cannot ask for robot 2's state."""
+    import logging
+
+    from fincoop_net.net.robot import last_state_in_swarm
+
+    cfg, ep, _ = site
+    genuine = m.encode_state(m.StateMsg(SW, 2, 42, 0.42, (0.5, -1.0), (0.1, 0.0), (0.5, -1.0)))
+    forged = m.encode_state(m.StateMsg(SW, 2, 999, 9.99, FORGED, (0.0, 0.0), FORGED))
+    asked: list[str] = []
+
+    def answer(payload: bytes, who: str):
+        def reply(query) -> None:
+            with query:
+                asked.append(who)
+                query.reply(query.key_expr, payload)
+
+        return reply
+
+    log = logging.getLogger("test.rejoin")
+    with (
+        zenoh.open(_conf(cfg, "monitor", ep)) as monitor,
+        zenoh.open(_conf(cfg, "robot1", ep)) as attacker,
+        zenoh.open(_conf(cfg, "robot2", ep)) as robot2,
+        zenoh.open(_conf(cfg, "robot1", ep)) as robot1,
+    ):
+        qs = [
+            monitor.declare_queryable(f"fincoop/{SW}/robot/*/state", answer(genuine, "monitor")),
+            attacker.declare_queryable(m.state_key(SW, 2), answer(forged, "robot1")),
+        ]
+        time.sleep(0.5)  # declarations reach the router
+        got = last_state_in_swarm(robot2, SW, 2, 2.0, log)
+        assert got is not None and (got.k, got.pos) == (42, (0.5, -1.0)), got
+        assert asked == ["monitor"]  # the attacker's queryable never saw the query
+        assert last_state_in_swarm(robot1, SW, 2, 1.0, log) is None  # not its own key: denied
+        assert asked == ["monitor"]
+        for q in qs:
+            q.undeclare()

@@ -258,6 +258,24 @@ class _Monitor:
 
         self.pong_sub = session.declare_subscriber(m.probe_key(swarm, "pong"), pong)
         self.next_ping = 0.0
+        # The newest accepted state of each robot, as it came (bytes), answered to a query on
+        # its state key: how a robot restarted on its own rejoins from where it was
+        # (robot.last_state_in_swarm). Written by the loop, read on Zenoh's thread: one dict
+        # lookup and one reply there.
+        self.latest: dict[int, tuple[int, bytes]] = {}
+        latest = self.latest
+
+        def answer(query) -> None:
+            with query:  # finalised on exit: the querier does not wait for its timeout
+                try:
+                    rid = m.parse_state_key(str(query.key_expr), swarm)
+                except m.BadMessage:
+                    return  # only an exact state key is answered, not a wildcard
+                hit = latest.get(rid)
+                if hit is not None:
+                    query.reply(m.state_key(swarm, rid), hit[1])
+
+        self.queryable = session.declare_queryable(f"{m.PREFIX}/{swarm}/robot/*/state", answer)
         self.alive_sub = session.liveliness().declare_subscriber(
             m.alive_pattern(swarm),
             lambda s: q.put((_ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time())),
@@ -403,6 +421,7 @@ class _Monitor:
         if msg.k == 0:
             self.have0.add(rid)
         self.seen.add(rid)
+        self.latest[rid] = (msg.k, payload)
         if msg.k >= self.next_k:
             self.states.setdefault(msg.k, {})[rid] = msg
         self.arrival[(rid, msg.k)] = at
@@ -534,7 +553,7 @@ class _Monitor:
         return reason != "done" or self.next_k > self.K or len(self.states.get(self.K, ())) == self.n
 
     def close(self) -> None:
-        for ent in (self.sub, self.alive_sub, self.pong_sub, self.ping, self.token):
+        for ent in (self.sub, self.queryable, self.alive_sub, self.pong_sub, self.ping, self.token):
             if ent is not None:
                 ent.undeclare()
 

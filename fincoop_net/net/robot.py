@@ -51,6 +51,10 @@ NBR_RING = 256
 # ignore an exact repeat, and a state one tick older than their newest unless they need it.
 STALE_S = 1.0
 RESEND_S = 0.25
+# A robot started without --start first asks the swarm for its own newest state (the monitor
+# answers queries on the state keys): a robot restarted by systemd or by hand rejoins from
+# where it was, not from its scenario start. No queryable: Zenoh ends the query at once.
+REJOIN_QUERY_S = 1.0
 
 _CLOCK, _STATE, _ALIVE, _WAKE = "clock", "state", "alive", "wake"
 
@@ -88,6 +92,7 @@ def run_robot(
     start_tick: int = 0,
     clock_grace_s: float = CLOCK_GONE_GRACE_S,
     start_vel: tuple[float, float] | None = None,
+    rejoin: bool = True,
 ) -> RoleResult:
     """Run robot ``robot_id`` of ``scn`` until the clock's stop message (or a signal).
 
@@ -97,7 +102,9 @@ def run_robot(
     shaped link per graph edge, docs/faults.md). ``start``/``start_tick``: rejoin a running
     swarm at position ``start`` as of tick ``start_tick`` (a restarted robot; realtime).
     ``start_vel``: the velocity of that state (lockstep continues bit for bit with it).
-    ``clock_grace_s``: how long a clock that vanished without a stop message is waited for."""
+    ``clock_grace_s``: how long a clock that vanished without a stop message is waited for.
+    ``rejoin``: with no ``start``, resume from the newest state of this robot that the swarm
+    holds (``last_state_in_swarm``), if the swarm is past tick 0."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if not 0 <= robot_id < scn.n:
@@ -127,11 +134,44 @@ def run_robot(
         contextlib.ExitStack() as extra,
     ):
         via_sessions = {j: extra.enter_context(open_session(c, connect_timeout_s)) for j, c in via.items()}
+        if start is None and rejoin:
+            last = last_state_in_swarm(session, swarm, robot_id, REJOIN_QUERY_S, log)
+            if last is not None and 0 < last.k < scn.ticks:
+                # lockstep: the step's v_prev too, so the run goes on bit for bit (as --start-vel)
+                agent.resume(last.pos, last.k, last.vel if mode == "lockstep" else (0.0, 0.0))
+                log.info("rejoined the running swarm at tick %d from %s (its newest state)", last.k, last.pos)
         loop = _RobotLoop(session, agent, swarm, mode, q, log, scn.dt, via_sessions, clock_grace_s, scn.ticks)
         try:
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
             loop.close()
+
+
+def last_state_in_swarm(
+    session: zenoh.Session, swarm: str, robot_id: int, timeout_s: float, log: logging.Logger
+) -> m.StateMsg | None:
+    """The newest state of robot ``robot_id`` that anyone in the swarm answers for (a query on
+    its state key; the monitor answers, docs/faults.md "Recovery"). Replies are validated like
+    every message: a bad one is logged and ignored. None when no one answers in ``timeout_s``."""
+    best: m.StateMsg | None = None
+    try:
+        replies = session.get(
+            m.state_key(swarm, robot_id), timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
+        )
+        for reply in replies:
+            sample = reply.ok
+            if sample is None:
+                continue
+            try:
+                msg = m.decode_state(sample.payload.to_bytes(), robot_id, swarm)
+            except m.BadMessage as e:
+                log.warning("ignored a bad reply to the rejoin query from %s: %s", reply.replier_id, e)
+                continue
+            if isinstance(msg, m.StateMsg) and (best is None or msg.k > best.k):
+                best = msg
+    except zenoh.ZError as e:  # e.g. an ACL that denies the query: start as configured
+        log.warning("rejoin query failed: %s", e)
+    return best
 
 
 def main(
@@ -151,6 +191,7 @@ def main(
     start_tick: int = 0,
     clock_grace_s: float = CLOCK_GONE_GRACE_S,
     start_vel: str | None = None,
+    rejoin: bool = True,
 ) -> RoleResult:
     """``fincoop robot``: load the scenario, build the Zenoh config, run robot ``robot_id``.
     ``via``: ``J=ENDPOINT`` items; ``start``: ``"X,Y"``."""
@@ -173,6 +214,7 @@ def main(
             start_tick=start_tick,
             clock_grace_s=clock_grace_s,
             start_vel=None if start_vel is None else _parse_point(start_vel, "--start-vel"),
+            rejoin=rejoin,
         )
 
     return role_entry(f"robot {robot_id}", body)
