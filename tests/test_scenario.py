@@ -625,7 +625,9 @@ def test_random_scenarios_load_or_raise_scenario_error(d: dict) -> None:
         assert all(line.startswith("<dict>: ") for line in e.errors)
         return
     check_loaded(s)
-    assert path_gap(s, 401) > s.radius - 1e-9 or not s.obstacles
+    # a path through an obstacle loads, but never silently
+    warned = any("comes within" in w for w in s.warnings)
+    assert path_gap(s, 401) > s.radius - 1e-9 or not s.obstacles or warned
 
 
 json_values = st.recursive(
