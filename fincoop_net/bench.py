@@ -906,10 +906,22 @@ def findings(res: dict) -> list[str]:
         worst = max((r for r in rows if r["rate_hz"] == rate), key=lambda r: r["robots"])
         stalls = (worst.get("host") or {}).get("stalls")
         pct = 100 * worst["missed_ticks"] / max(1, worst["robot_ticks"])
+        line = f"At {rate:g} Hz: " + (
+            f"zero missed ticks with {', '.join(map(str, clean))} robot processes"
+            if clean
+            else "every size measured missed some ticks"
+        )
+        if worst["missed_ticks"]:
+            line += f"; {worst['robots']} robots missed {pct:.1f} % of their robot-ticks" + (
+                f" (an idle probe saw {stalls} stalls > 15 ms in that run)" if stalls is not None else ""
+            )
+        out.append(line + ".")
+    small = [r for r in rows if r["robots"] == min(x["robots"] for x in rows) and r.get("rtt_p99_ms")]
+    for r in small:  # issue 3's target: p99 within 3x of the raw round trip
+        ratio = r["latency_p99_ms"] / r["rtt_p99_ms"]
         out.append(
-            f"At {rate:g} Hz: zero missed ticks with {', '.join(map(str, clean)) or 'no'} robot processes; "
-            f"{worst['robots']} robots missed {pct:.1f} % of their robot-ticks"
-            + (f" (an idle probe saw {stalls} stalls > 15 ms in that run)." if stalls is not None else ".")
+            f"{r['robots']} robots at {r['rate_hz']:g} Hz: latency p99 {r['latency_p99_ms']:.2f} ms, "
+            f"{ratio:.1f}x the raw round trip's p99 ({r['rtt_p99_ms']:.2f} ms)."
         )
     return out
 
