@@ -776,3 +776,61 @@ def test_fault_records_round_trip_and_junk_is_refused(tmp_path):
     f.write_bytes(encode_fault_event(ev) + b"\n" + b'torn {"se' + b"\n" + encode_fault_event(dict(ev, seq=4)))
     assert [e["seq"] for e in read_fault_file(f)] == [3, 4]
     assert read_fault_file(tmp_path / "missing.jsonl") == []
+
+
+@pytest.mark.net
+def test_slow_monitor_link_does_not_slow_the_swarm(tmp_path):
+    """A monitor behind a 20 kB/s link with a 64 kB queue (so TCP back-pressure reaches the
+    router: the swarm sends it more than that) falls seconds behind, while a second
+    monitor on a direct link sees the swarm as in a no-fault run: states are queued per
+    link, never held up for everyone by the slowest subscriber."""
+    import json
+
+    from fincoop_net.net.session import free_port, loopback_endpoint
+
+    port = free_port()
+    ep = loopback_endpoint(port)
+    fincoop = [sys.executable, "-m", "fincoop_net"]
+    common = ["--scenario", "paper-ring5", "--mode", "realtime", "--duration", "10"]
+    procs: list[subprocess.Popen] = []
+
+    def start(name: str, argv: list[str]) -> subprocess.Popen:
+        with open(tmp_path / f"{name}.log", "wb") as log:
+            p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        procs.append(p)
+        return p
+
+    try:
+        start("clock", [*fincoop, "clock", *common, "-l", ep])  # the clock is the router here
+        with LinkShaper(("127.0.0.1", 0), ("127.0.0.1", port), down=Shape(bandwidth_Bps=20e3),
+                        queue_limit=65536, name="monitor-link") as sh:  # fmt: skip
+            deadline = time.monotonic() + 20
+            while True:  # the clock's router listens
+                with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 0.2):
+                    break
+                assert time.monotonic() < deadline, (tmp_path / "clock.log").read_text()
+                time.sleep(0.1)
+            mon = ["monitor", *common, "--no-progress", "--no-table", "--out"]
+            start("slow", [*fincoop, *mon, str(tmp_path / "slow"), "-e", sh.endpoint])
+            direct = start("direct", [*fincoop, *mon, str(tmp_path / "direct"), "-e", ep])
+            robots = [
+                start(f"robot{i}", [*fincoop, "robot", "--id", str(i), *common, "-e", ep]) for i in range(5)
+            ]
+            assert direct.wait(timeout=90) == 0, (tmp_path / "direct.log").read_text()[-2000:]
+            for i, r in enumerate(robots):
+                assert r.wait(timeout=30) == 0, (tmp_path / f"robot{i}.log").read_text()[-2000:]
+            stats = sh.stats()["down"]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    fast = json.loads((tmp_path / "direct" / "summary.json").read_text())
+    print("direct monitor:", fast["latency_ms"], "missed", fast["missed_ticks"], "shaper down", stats)
+    assert stats["bytes_in"] > 150e3 and stats["bytes_out"] < 0.9 * stats["bytes_in"]  # it was slow
+    assert fast["collisions"] == 0 and fast["ticks"] == 1000
+    assert fast["missed_ticks"] < 0.05 * 5 * 1000, fast["missed_ticks"]
+    assert fast["settling_time_s"] is not None and fast["tracking_error"]["final"] < 0.01
+    slow = tmp_path / "slow" / "summary.json"
+    if slow.exists():  # it may give up: the run ends while its link is seconds behind
+        assert json.loads(slow.read_text())["latency_ms"]["p50"] > 1000
