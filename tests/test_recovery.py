@@ -162,7 +162,8 @@ def test_restarted_monitor_appends_and_records_its_gap(run):
 def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path):
     """A robot restarted outside the launcher (systemd, by hand: no --start) asks the swarm for
     its newest state and goes on from there. An outside queryable answers the same query with
-    junk and with another robot's state: both are ignored, the monitor's answer wins."""
+    junk, another robot's state, a tick past the end and a position inside an obstacle: all
+    ignored, the monitor's answer wins."""
     import time
 
     import zenoh
@@ -178,8 +179,14 @@ def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path
     robot = None
     try:
         with open_session(make_config("client", connect=[loopback_endpoint(port)]), timeout_s=20) as session:
-            fake = m.StateMsg(SW, 1, 5000, 50.0, (9.0, 9.0), (0.0, 0.0), (9.0, 9.0))
-            bad = [b"\x00junk", m.encode_state(fake)]  # not msgpack; robot 1's state at tick 5000
+            o, p = load(SW).obstacles[0].center, (0.0, -2.0)
+
+            def state(i: int, k: int, x: tuple[float, float]) -> bytes:
+                return m.encode_state(m.StateMsg(SW, i, k, k / 100, x, (0.0, 0.0), x))
+
+            # each newer than the real last state: the newest *valid* one must win
+            bad = [b"\x00junk", state(1, 390, p), state(2, 5000, p), state(2, 390, o)]
+            # (not msgpack; robot 1's state; a tick past the end; inside obstacle 0)
 
             def lie(query) -> None:
                 with query:
@@ -205,7 +212,7 @@ def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path
             sub.undeclare()
             liar.undeclare()
         assert robot.returncode == 0, err
-        assert "ignored a bad reply" in err and "rejoined the running swarm" in err, err
+        assert err.count("ignored a bad reply") == len(bad) and "rejoined the running swarm" in err, err
         assert launcher.wait(timeout=60) == 0, launcher.stderr.read()
     finally:
         for p in (launcher, robot):

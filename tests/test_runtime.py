@@ -472,3 +472,19 @@ def test_load_warning_names_the_cost_only_when_realtime_will_not_keep_up():
     assert load_warning(100, 100.0, "lockstep", 2) is None  # lockstep only takes longer
     assert load_warning(100, 20.0, "realtime", 8) is None
     assert load_warning(100, 20.0, "realtime", None) is None  # unknown core count: no guess
+
+
+@pytest.mark.parametrize(
+    ("start", "word"), [("-1.35,-1.5", "touches obstacle 0"), ("5.0,0.0", "outside the workspace")]
+)
+def test_robot_refuses_a_start_it_could_not_move_from(start, word):
+    """--start inside an obstacle or outside the workspace: exit 2, one line, before any network."""
+    r = subprocess.run(
+        _cmd("robot", "--id", "0", "--mode", "realtime", "--start", start, "-e", "tcp/127.0.0.1:9"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if "error" in ln]
+    assert len(lines) == 1 and word in lines[0] and "--start" in lines[0], r.stderr

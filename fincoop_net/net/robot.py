@@ -29,6 +29,7 @@ import resource
 import socket
 import time
 from collections import deque
+from collections.abc import Callable
 
 import zenoh
 
@@ -115,6 +116,8 @@ def run_robot(
         raise ValueError(f"--via {strangers[0]}: robot {strangers[0]} is not a neighbour of robot {robot_id}")
     if not 0 <= start_tick < scn.ticks:
         raise ValueError(f"--start-tick {start_tick} is outside 0..{scn.ticks - 1}")
+    if start is not None and (why := start_problem(scn, start)) is not None:
+        raise ValueError(f"--start: {why}")
     swarm = m.check_swarm(swarm or scn.name)
     log = logging.getLogger(f"fincoop.robot.{robot_id}")
     agent = Agent.from_scenario(scn, robot_id)
@@ -135,8 +138,14 @@ def run_robot(
     ):
         via_sessions = {j: extra.enter_context(open_session(c, connect_timeout_s)) for j, c in via.items()}
         if start is None and rejoin:
-            last = last_state_in_swarm(session, swarm, robot_id, REJOIN_QUERY_S, log)
-            if last is not None and 0 < last.k < scn.ticks:
+
+            def usable(s: m.StateMsg) -> str | None:
+                if not 0 <= s.k < scn.ticks:
+                    return f"tick {s.k} is outside 0..{scn.ticks - 1}"
+                return start_problem(scn, s.pos)
+
+            last = last_state_in_swarm(session, swarm, robot_id, REJOIN_QUERY_S, log, usable)
+            if last is not None and last.k > 0:
                 # lockstep: the step's v_prev too, so the run goes on bit for bit (as --start-vel)
                 agent.resume(last.pos, last.k, last.vel if mode == "lockstep" else (0.0, 0.0))
                 log.info("rejoined the running swarm at tick %d from %s (its newest state)", last.k, last.pos)
@@ -147,12 +156,31 @@ def run_robot(
             loop.close()
 
 
+def start_problem(scn, x: tuple[float, float]) -> str | None:
+    """Why a robot of ``scn`` cannot start at ``x`` (outside the workspace shrunk by its
+    radius, or touching an obstacle: the barrier needs a positive slack), or None."""
+    r, lo, hi = scn.radius, scn.workspace.min, scn.workspace.max
+    if not (lo[0] + r < x[0] < hi[0] - r and lo[1] + r < x[1] < hi[1] - r):
+        return f"{list(x)} is outside the workspace shrunk by the radius {r:g}"
+    for k, o in enumerate(scn.obstacles):
+        gap = math.dist(x, o.center) - o.radius - r
+        if gap <= 0:
+            return f"{list(x)} touches obstacle {k} (clearance {gap:.4g})"
+    return None
+
+
 def last_state_in_swarm(
-    session: zenoh.Session, swarm: str, robot_id: int, timeout_s: float, log: logging.Logger
+    session: zenoh.Session,
+    swarm: str,
+    robot_id: int,
+    timeout_s: float,
+    log: logging.Logger,
+    usable: Callable[[m.StateMsg], str | None] = lambda _: None,
 ) -> m.StateMsg | None:
     """The newest state of robot ``robot_id`` that anyone in the swarm answers for (a query on
     its state key; the monitor answers, docs/faults.md "Recovery"). Replies are validated like
-    every message: a bad one is logged and ignored. None when no one answers in ``timeout_s``."""
+    every message, and by ``usable`` (why a state cannot be resumed from, or None): a bad one
+    is logged and ignored. None when no one answers in ``timeout_s``."""
     best: m.StateMsg | None = None
     try:
         replies = session.get(
@@ -164,10 +192,15 @@ def last_state_in_swarm(
                 continue
             try:
                 msg = m.decode_state(sample.payload.to_bytes(), robot_id, swarm)
+                if not isinstance(msg, m.StateMsg):
+                    raise m.BadMessage("not a state")
+                why = usable(msg)
+                if why is not None:
+                    raise m.BadMessage(why)
             except m.BadMessage as e:
                 log.warning("ignored a bad reply to the rejoin query from %s: %s", reply.replier_id, e)
                 continue
-            if isinstance(msg, m.StateMsg) and (best is None or msg.k > best.k):
+            if best is None or msg.k > best.k:
                 best = msg
     except zenoh.ZError as e:  # e.g. an ACL that denies the query: start as configured
         log.warning("rejoin query failed: %s", e)
