@@ -32,6 +32,7 @@ Faults and recovery (docs/faults.md):
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import queue
@@ -273,7 +274,10 @@ class _Monitor:
                     return  # only an exact state key is answered, not a wildcard
                 hit = latest.get(rid)
                 if hit is not None:
-                    query.reply(m.state_key(swarm, rid), hit[1])
+                    # a reply the network refuses (an ACL without the monitor-answer rule)
+                    # must not raise on Zenoh's thread: the robot then starts from the scenario
+                    with contextlib.suppress(zenoh.ZError):
+                        query.reply(m.state_key(swarm, rid), hit[1])
 
         self.queryable = session.declare_queryable(f"{m.PREFIX}/{swarm}/robot/*/state", answer)
         self.alive_sub = session.liveliness().declare_subscriber(
