@@ -28,7 +28,7 @@ from fincoop_net.core.agent import tick_of
 from fincoop_net.core.barrier import barrier_c
 from fincoop_net.core.baselines import centralised_goals, move_towards
 from fincoop_net.core.geometry import World
-from fincoop_net.core.neurodynamics import finite_time_term
+from fincoop_net.core.neurodynamics import HEAD_ON, NUDGE, finite_time_term
 
 
 @dataclass
@@ -161,6 +161,19 @@ class BatchSwarm:
             with np.errstate(divide="ignore", invalid="ignore"):  # (x ms) / sp: the step's rounding
                 xdx = np.where(fast, xdx * p.max_speed / sp, xdx)
                 xdy = np.where(fast, xdy * p.max_speed / sp, xdy)
+
+        # Head-on tie-break (neurodynamics.tie_break): the first row each robot runs exactly into.
+        AX = np.concatenate([ax, np.broadcast_to(self.nx, sw.shape)])
+        AY = np.concatenate([ay, np.broadcast_to(self.ny, sw.shape)])
+        ad = AX * xdx + AY * xdy
+        head_on = (ad > 0.0) & (np.abs(AX * xdy - AY * xdx) <= HEAD_ON * ad)
+        if head_on.any():
+            first = head_on.argmax(axis=0)
+            hit = head_on.any(axis=0)
+            cols = np.arange(self.n)
+            fax, fay, fad = AX[first, cols], AY[first, cols], ad[first, cols]
+            f = np.where(hit, NUDGE * fad / (fax * fax + fay * fay), 0.0)
+            xdx, xdy = np.where(hit, xdx - f * fay, xdx), np.where(hit, xdy + f * fax, xdy)
 
         # Fraction to boundary over obstacle and wall rows.
         ad = np.concatenate([ax * xdx + ay * xdy, self.nx * xdx + self.ny * xdy])

@@ -51,6 +51,13 @@ def test_grid_scenario_is_valid_and_runs():
     assert not np.array_equal(sw.positions, np.array(scn.initial))
 
 
+def test_batch_matches_per_robot_where_the_head_on_tie_break_acts():
+    from test_core_math import _mirror_symmetric
+
+    scn = from_dict(_mirror_symmetric(duration=12.0))
+    assert np.array_equal(batch_simulate(scn, exact=True).positions, simulate(scn).positions)
+
+
 def test_batch_refuses_other_laws():
     scn = load("paper-ring5")
     with pytest.raises(ValueError, match="fincoop law only"):

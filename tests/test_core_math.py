@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from fincoop_net.core import barrier, graphs, metrics
 from fincoop_net.core import trajectories as tr
 from fincoop_net.core.geometry import World, clearance, halfplanes, halfplanes_paper, slack_at_robot
-from fincoop_net.core.neurodynamics import consensus_term, finite_time_term, step
+from fincoop_net.core.neurodynamics import HEAD_ON, NUDGE, consensus_term, finite_time_term, step, tie_break
 from fincoop_net.core.params import LawParams
 
 BOX = [((1.0, 0.0), 3.0), ((-1.0, 0.0), 3.0), ((0.0, 1.0), 3.0), ((0.0, -1.0), 3.0)]
@@ -291,3 +291,39 @@ def test_agent_resume_continues_like_the_original():
         ra, rb = a.act(tick_of(scn, k), {}), b.act(tick_of(scn, k), {})
         assert ra.x == rb.x
     assert b.own_z_at(55) == a.own_z_at(55)
+
+
+def test_tie_break_nudges_only_exactly_head_on_motion_counter_clockwise():
+    rows = [(0.0, 2.0, 0.5), (1.0, 0.0, 1.0)]  # an obstacle straight ahead (+y), a wall at +x
+    vx, vy = tie_break(0.0, 3.0, rows)  # exactly into row 0: nudged towards -x (ccw about +y)
+    assert vy == 3.0 and vx < 0.0 and math.isclose(-vx, NUDGE * 3.0, rel_tol=1e-12)
+    assert tie_break(1e-6, 3.0, rows) == (1e-6, 3.0)  # already sideways: untouched
+    assert tie_break(0.0, -3.0, rows) == (0.0, -3.0)  # moving away: untouched
+    assert tie_break(0.0, 0.0, rows) == (0.0, 0.0)  # at rest: untouched
+    assert HEAD_ON < NUDGE  # one nudge leaves the head-on cone: no nudge on the next step
+
+
+def _mirror_symmetric(duration: float = 20.0) -> dict:
+    """Robots at x = -1, 0, 1, a disk at x = 0 between them and a static target at x = 0."""
+    return {
+        "name": "mirror",
+        "duration": duration,
+        "rate": 50.0,
+        "robots": {"radius": 0.1, "initial": [[-1.0, -2.0], [0.0, -2.0], [1.0, -2.0]], "graph": "complete"},
+        "target": {"kind": "static", "point": [0.0, 1.0]},
+        "workspace": {"min": [-3.0, -3.0], "max": [3.0, 3.0]},
+        "obstacles": [{"center": [0.0, -0.5], "radius": 0.3}],
+    }
+
+
+def test_mirror_symmetric_swarm_does_not_park_behind_the_obstacle():
+    """Without the tie-break the middle robot parks on the saddle in front of the disk (exact
+    mirror symmetry survives floating point) and the swarm stays there: tracking error 1.9."""
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate, summarize
+
+    s = from_dict(_mirror_symmetric())
+    res = simulate(s)
+    sm = summarize(s, res.times, res.positions, res.targets, "simulate")
+    assert sm["collisions"] == 0
+    assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 15.0, sm["settling_time_s"]

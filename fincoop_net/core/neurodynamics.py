@@ -137,15 +137,36 @@ def newton_velocity(cell: CellTerms, q: float, inv_c: float, bx: float, by: floa
     return -(h11 * bx - h01 * by) / det, -(h00 * by - h01 * bx) / det
 
 
+# Head-on tie-break (docs/model.md, "Symmetric deadlock"): a robot moving exactly into a
+# row -- |sin| of the angle between x_dot and a_k below HEAD_ON -- gets NUDGE of its speed
+# sideways, counter-clockwise about a_k. Exact mirror symmetry (robot, obstacle and target
+# on one line) is kept by floating point for ever, and the robot parks on the saddle in
+# front of the obstacle; any asymmetry, even 1e-12 m, grows until it goes round. Elsewhere
+# the nudge is never applied, and where it is, it moves the robot by ~1e-9 of a step.
+HEAD_ON = 1e-12
+NUDGE = 1e-9
+
+
+def tie_break(xdx: float, xdy: float, rows: list[Row]) -> Vec:
+    """x_dot with the head-on nudge of the first row it runs exactly into (else unchanged)."""
+    for ax, ay, _ in rows:
+        ad = ax * xdx + ay * xdy
+        if ad > 0.0 and abs(ax * xdy - ay * xdx) <= HEAD_ON * ad:
+            f = NUDGE * ad / (ax * ax + ay * ay)
+            return xdx - f * ay, xdy + f * ax
+    return xdx, xdy
+
+
 def finish(
     p: Vec, xdx: float, xdy: float, rows: list[Row], dt: float, params: LawParams, grad: Vec
 ) -> StepResult:
-    """Speed limit, then the fraction-to-boundary rule: stop a factor tau short of every row
-    the step moves towards, so the step ends strictly inside LF(p)."""
+    """Speed limit, head-on tie-break, then the fraction-to-boundary rule: stop a factor tau
+    short of every row the step moves towards, so the step ends strictly inside LF(p)."""
     if params.max_speed is not None:
         sp = math.hypot(xdx, xdy)
         if sp > params.max_speed:
             xdx, xdy = xdx * params.max_speed / sp, xdy * params.max_speed / sp
+    xdx, xdy = tie_break(xdx, xdy, rows)
     alpha = 1.0
     for ax, ay, s in rows:
         ad = ax * xdx + ay * xdy
