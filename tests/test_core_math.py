@@ -303,27 +303,42 @@ def test_tie_break_nudges_only_exactly_head_on_motion_counter_clockwise():
     assert HEAD_ON < NUDGE  # one nudge leaves the head-on cone: no nudge on the next step
 
 
-def _mirror_symmetric(duration: float = 20.0) -> dict:
-    """Robots at x = -1, 0, 1, a disk at x = 0 between them and a static target at x = 0."""
+def _mirror_symmetric(duration: float = 20.0, case: str = "row") -> dict:
+    """Swarms laid out mirror-symmetrically about x = 0, with their target straight behind a
+    disk on that line (each parked for ever in front of the disk without the tie-break)."""
+    initial, target, obstacles, graph = {
+        "row": ([[-1.0, -2.0], [0.0, -2.0], [1.0, -2.0]], {"kind": "static", "point": [0.0, 1.0]},
+                [([0.0, -0.5], 0.3)], "complete"),
+        "column": ([[0.0, -2.6], [0.0, -2.2], [0.0, -1.8], [0.0, -1.4], [0.0, -1.0]],
+                   {"kind": "static", "point": [0.0, 1.5]}, [([0.0, 0.0], 0.4)], "path"),
+        "two-disks": ([[-1.0, -2.0], [0.0, -2.0], [1.0, -2.0]], {"kind": "static", "point": [0.0, 2.0]},
+                      [([0.0, -0.9], 0.3), ([0.0, 0.6], 0.3)], "complete"),
+        "moving": ([[-1.0, -2.0], [0.0, -2.0], [1.0, -2.0]],
+                   {"kind": "line", "start": [0.0, 0.5], "velocity": [0.0, 0.03]},
+                   [([0.0, -0.8], 0.4)], "ring"),
+    }[case]  # fmt: skip
     return {
-        "name": "mirror",
+        "name": f"mirror-{case}",
         "duration": duration,
         "rate": 50.0,
-        "robots": {"radius": 0.1, "initial": [[-1.0, -2.0], [0.0, -2.0], [1.0, -2.0]], "graph": "complete"},
-        "target": {"kind": "static", "point": [0.0, 1.0]},
+        "robots": {"radius": 0.1, "initial": initial, "graph": graph},
+        "target": target,
         "workspace": {"min": [-3.0, -3.0], "max": [3.0, 3.0]},
-        "obstacles": [{"center": [0.0, -0.5], "radius": 0.3}],
+        "obstacles": [{"center": c, "radius": r} for c, r in obstacles],
     }
 
 
-def test_mirror_symmetric_swarm_does_not_park_behind_the_obstacle():
-    """Without the tie-break the middle robot parks on the saddle in front of the disk (exact
-    mirror symmetry survives floating point) and the swarm stays there: tracking error 1.9."""
+@pytest.mark.parametrize("case", ["row", "column", "two-disks", "moving"])
+def test_mirror_symmetric_swarm_does_not_park_behind_the_obstacle(case):
+    """Without the tie-break a robot on the line parks on the saddle in front of the disk
+    (exact mirror symmetry survives floating point) and the swarm stays: tracking error
+    1.4-2.7 after 20-30 s (measured on the commit before it)."""
     from fincoop_net.scenario import from_dict
     from fincoop_net.sim import simulate, summarize
 
-    s = from_dict(_mirror_symmetric())
+    s = from_dict(_mirror_symmetric(duration=25.0, case=case))
     res = simulate(s)
     sm = summarize(s, res.times, res.positions, res.targets, "simulate")
     assert sm["collisions"] == 0
     assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 15.0, sm["settling_time_s"]
+    assert s.warnings == ()  # a scenario that can be followed: the deadlock was the law's
