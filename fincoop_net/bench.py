@@ -1058,10 +1058,11 @@ Why the laws rank as they do (facts about the laws, not measurements):
 - The barrier schedule c(t) = min(c0 e^t, c_max) limits everybody equally: the bias 1/c is above the
   settling threshold for the first few seconds, which is why the centralised reference does not
   settle at once; it reaches c_max at t = ln(c_max / c0) = 6.9 s (the kink in the plot).
-- projected-goal with a large K follows the target closely (lag |U'|/K) but with huge speeds, and
-  like the centralised reference it can park in front of an obstacle whose far side holds the
-  target (static-complete6: a saddle of the cell geometry); eq. (5) and the gradient laws leave
-  it because their dynamics amplify the smallest asymmetry.
+- projected-goal with a large K follows the target closely (lag |U'|/K) but with huge speeds.
+  A robot whose target lies exactly behind a disk sits on a saddle of the cell geometry
+  (static-complete6 has one); every law leaves it through the shared head-on tie-break of the
+  fraction-to-boundary step (docs/model.md, "Symmetric deadlock"), which since session 3 also
+  lets projected-goal and the centralised reference settle there instead of parking.
 - dgd has no prediction term: it lags a moving target by |U'| / (2 q alpha).
 
 """
