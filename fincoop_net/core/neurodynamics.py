@@ -157,6 +157,20 @@ def tie_break(xdx: float, xdy: float, rows: list[Row]) -> Vec:
     return xdx, xdy
 
 
+def _alpha(xdx: float, xdy: float, rows: list[Row], dt: float, tau: float) -> tuple[float, Row | None]:
+    """The fraction-to-boundary scale, and the first row x_dot runs exactly head-on into (one
+    pass: the head-on test costs one more product on the rows the step moves towards)."""
+    alpha, head_on = 1.0, None
+    for row in rows:
+        ax, ay, s = row
+        ad = ax * xdx + ay * xdy
+        if ad > 0.0:
+            if head_on is None and abs(ax * xdy - ay * xdx) <= HEAD_ON * ad:
+                head_on = row
+            alpha = min(alpha, tau * s / (dt * ad))
+    return alpha, head_on
+
+
 def finish(
     p: Vec, xdx: float, xdy: float, rows: list[Row], dt: float, params: LawParams, grad: Vec
 ) -> StepResult:
@@ -166,12 +180,10 @@ def finish(
         sp = math.hypot(xdx, xdy)
         if sp > params.max_speed:
             xdx, xdy = xdx * params.max_speed / sp, xdy * params.max_speed / sp
-    xdx, xdy = tie_break(xdx, xdy, rows)
-    alpha = 1.0
-    for ax, ay, s in rows:
-        ad = ax * xdx + ay * xdy
-        if ad > 0.0:
-            alpha = min(alpha, params.tau * s / (dt * ad))
+    alpha, hit = _alpha(xdx, xdy, rows, dt, params.tau)
+    if hit is not None:  # rare: exactly head-on into a row; nudge, then alpha again
+        xdx, xdy = tie_break(xdx, xdy, [hit])
+        alpha, _ = _alpha(xdx, xdy, rows, dt, params.tau)
     vx, vy = alpha * xdx, alpha * xdy
     return StepResult((p[0] + dt * vx, p[1] + dt * vy), (vx, vy), alpha, grad)
 
