@@ -490,25 +490,32 @@ def _check_obstacles(ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors) ->
     return ok
 
 
+def position_problems(r: float, p: Vec, ws: Workspace, obs: tuple[Obstacle, ...]) -> list[str]:
+    """Why a robot of radius ``r`` cannot be at ``p``: outside the workspace shrunk by r, or
+    inside / touching an obstacle (the barrier needs a positive slack). Empty if it can."""
+    (x, y), out = p, []
+    lo = (ws.min[0] + r, ws.min[1] + r)
+    hi = (ws.max[0] - r, ws.max[1] - r)
+    if not (lo[0] < x < hi[0] and lo[1] < y < hi[1]):
+        out.append(
+            f"starts at {[x, y]}, outside the workspace shrunk by the radius "
+            f"(x in ({_fmt(lo[0])}, {_fmt(hi[0])}), y in ({_fmt(lo[1])}, {_fmt(hi[1])}))"
+        )
+    for k, o in enumerate(obs):
+        c = math.dist((x, y), o.center) - o.radius - r
+        if c < 0:
+            out.append(f"starts inside obstacle {k} (clearance {_fmt(c)})")
+        elif c == 0:
+            out.append(f"touches obstacle {k} (clearance 0)")
+    return out
+
+
 def _check_starts(
     r: float, xs: tuple[Vec, ...], ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors
 ) -> None:
-    lo = (ws.min[0] + r, ws.min[1] + r)
-    hi = (ws.max[0] - r, ws.max[1] - r)
-    for i, (x, y) in enumerate(xs):
-        key = f"robots.initial[{i}]"
-        if not (lo[0] < x < hi[0] and lo[1] < y < hi[1]):
-            errs.add(
-                key,
-                f"starts at {[x, y]}, outside the workspace shrunk by the radius "
-                f"(x in ({_fmt(lo[0])}, {_fmt(hi[0])}), y in ({_fmt(lo[1])}, {_fmt(hi[1])}))",
-            )
-        for k, o in enumerate(obs):
-            c = math.dist((x, y), o.center) - o.radius - r
-            if c < 0:
-                errs.add(key, f"starts inside obstacle {k} (clearance {_fmt(c)})")
-            elif c == 0:
-                errs.add(key, f"touches obstacle {k} (clearance 0)")
+    for i, x in enumerate(xs):
+        for what in position_problems(r, x, ws, obs):
+            errs.add(f"robots.initial[{i}]", what)
     pts = np.asarray(xs, dtype=float)
     if len(pts) > 1:
         d = np.sqrt(((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1))

@@ -475,7 +475,7 @@ def test_load_warning_names_the_cost_only_when_realtime_will_not_keep_up():
 
 
 @pytest.mark.parametrize(
-    ("start", "word"), [("-1.35,-1.5", "touches obstacle 0"), ("5.0,0.0", "outside the workspace")]
+    ("start", "word"), [("-1.35,-1.5", "inside obstacle 0"), ("5.0,0.0", "outside the workspace")]
 )
 def test_robot_refuses_a_start_it_could_not_move_from(start, word):
     """--start inside an obstacle or outside the workspace: exit 2, one line, before any network."""

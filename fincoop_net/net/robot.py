@@ -37,6 +37,7 @@ from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import StopSignals, open_session, use_lean_runtime
+from fincoop_net.scenario import position_problems
 
 REPUBLISH_S = 0.05  # state-0 re-send period before the clock starts
 MAX_CATCHUP = 100  # realtime: a backlog up to this many ticks is stepped through (a step costs ~30 us)
@@ -157,16 +158,9 @@ def run_robot(
 
 
 def start_problem(scn, x: tuple[float, float]) -> str | None:
-    """Why a robot of ``scn`` cannot start at ``x`` (outside the workspace shrunk by its
-    radius, or touching an obstacle: the barrier needs a positive slack), or None."""
-    r, lo, hi = scn.radius, scn.workspace.min, scn.workspace.max
-    if not (lo[0] + r < x[0] < hi[0] - r and lo[1] + r < x[1] < hi[1] - r):
-        return f"{list(x)} is outside the workspace shrunk by the radius {r:g}"
-    for k, o in enumerate(scn.obstacles):
-        gap = math.dist(x, o.center) - o.radius - r
-        if gap <= 0:
-            return f"{list(x)} touches obstacle {k} (clearance {gap:.4g})"
-    return None
+    """Why a robot of ``scn`` cannot start at ``x`` (scenario.position_problems), or None."""
+    problems = position_problems(scn.radius, x, scn.workspace, scn.obstacles)
+    return problems[0] if problems else None
 
 
 def last_state_in_swarm(
