@@ -811,7 +811,7 @@ def test_slow_monitor_link_does_not_slow_the_swarm(tmp_path):
                 assert time.monotonic() < deadline, (tmp_path / "clock.log").read_text()
                 time.sleep(0.1)
             mon = ["monitor", *common, "--no-progress", "--no-table", "--out"]
-            start("slow", [*fincoop, *mon, str(tmp_path / "slow"), "-e", sh.endpoint])
+            lagging = start("slow", [*fincoop, *mon, str(tmp_path / "slow"), "-e", sh.endpoint])
             direct = start("direct", [*fincoop, *mon, str(tmp_path / "direct"), "-e", ep])
             robots = [
                 start(f"robot{i}", [*fincoop, "robot", "--id", str(i), *common, "-e", ep]) for i in range(5)
@@ -820,6 +820,7 @@ def test_slow_monitor_link_does_not_slow_the_swarm(tmp_path):
             for i, r in enumerate(robots):
                 assert r.wait(timeout=30) == 0, (tmp_path / f"robot{i}.log").read_text()[-2000:]
             stats = sh.stats()["down"]
+            lagging.wait(timeout=60)  # its link dies with the clock's router: it waits, then says why
     finally:
         for p in procs:
             if p.poll() is None:
@@ -834,3 +835,5 @@ def test_slow_monitor_link_does_not_slow_the_swarm(tmp_path):
     slow = tmp_path / "slow" / "summary.json"
     if slow.exists():  # it may give up: the run ends while its link is seconds behind
         assert json.loads(slow.read_text())["latency_ms"]["p50"] > 1000
+    log = (tmp_path / "slow.log").read_text()
+    assert lagging.returncode == 1 and "s behind the clock" in log, log[-2000:]

@@ -206,6 +206,7 @@ class _Monitor:
         self.window = max(3, int(round(window_s / self.dt)))
         self.clock_grace_s = clock_grace_s
         self.clock_gone_at: float | None = None
+        self.clock_gone_wall: float | None = None  # when its token went, as received (wall)
         self.fault_key = fl.fault_key(swarm)
         self.fault_seqs: set[int] = set()
         self.faults_heard = 0
@@ -381,6 +382,7 @@ class _Monitor:
                 self.clock_alive = up
                 self.clock_seen = self.clock_seen or up
                 self.clock_gone_at = None if up else time.monotonic()
+                self.clock_gone_wall = None if up else item[3]
             if role != "monitor":
                 self._event("joined" if up else "left", wall=item[3], role=role, id=ident)
                 self.log.info("%s %s %s", role, ident, "joined" if up else "left")
@@ -441,6 +443,17 @@ class _Monitor:
         self.t_now = msg.t
 
     # ------------------------------------------------------------ records
+
+    def _lag_note(self) -> str:
+        """Why a clock may seem to leave early: this monitor heard its newest tick long after
+        it was sent (a link too slow for the swarm's traffic; its backlog died with the run)."""
+        if self.stop is not None or not self.sent or self.clock_gone_wall is None:
+            return ""
+        k = max(self.sent)
+        lag = self.clock_gone_wall - self.sent[k]
+        if lag < 1.0:
+            return ""
+        return f" (this monitor was {lag:.1f} s behind the clock, at tick {k}: its link is too slow)"
 
     def _complete(self, k: int) -> bool:
         if len(self.states.get(k, ())) < self.n:
@@ -520,6 +533,7 @@ class _Monitor:
                 if gone is not None and time.monotonic() - gone > max(0.3, self.clock_grace_s):
                     self._pump(0.05)
                     reason = self.stop.reason if self.stop else "the clock left without a stop message"
+                    reason += self._lag_note()
                     break
             self._event("stop", reason=reason)
             # Stragglers: late states and every live robot's final stats.
