@@ -470,7 +470,9 @@ def _parse_graph(robots: dict, n: int | None, errs: _Errors) -> tuple[tuple[int,
 # Geometry
 
 
-def _check_obstacles(ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors) -> bool:
+def _check_obstacles(ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors, r: float | None = None) -> bool:
+    """Inside the workspace and disjoint (errors); a gap a robot of radius r cannot pass
+    (a warning: two such disks act as one wall, and a pocket between them can trap a robot)."""
     ok = True
     for k, o in enumerate(obs):
         (x, y), rho = o.center, o.radius
@@ -487,6 +489,12 @@ def _check_obstacles(ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors) ->
                     f"obstacles[{k}]", f"overlaps obstacle {j} (gap {_fmt(gap)}); obstacles must be disjoint"
                 )
                 ok = False
+            elif r is not None and gap <= 2 * r:
+                errs.warn(
+                    f"obstacles[{k}]",
+                    f"gap {_fmt(gap)} to obstacle {j} is no wider than a robot (2 radius = {_fmt(2 * r)}): "
+                    "robots cannot pass between them",
+                )
     return ok
 
 
@@ -661,7 +669,7 @@ def _build(d: Any, source: str) -> Scenario:
     obstacles = _parse_obstacles(raw, errs)
 
     if workspace is not None and obstacles is not None:
-        obs_ok = _check_obstacles(workspace, obstacles, errs)
+        obs_ok = _check_obstacles(workspace, obstacles, errs, radius)
         if radius is not None and initial is not None:
             _check_starts(radius, initial, workspace, obstacles, errs)
         if (

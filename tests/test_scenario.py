@@ -359,6 +359,7 @@ CASES = [
 # Scenarios that run safely but cannot be followed exactly: loaded, with a warning that names
 # the file, the key and what is wrong (scenario._check_target_path, _check_formation).
 WARNING_CASES = [
+    ("narrow-gap", {"obstacles": OBS2.format(2.0, -1.45, 0.2)}, "obstacles[1]", "cannot pass between"),
     (
         "formation-close",
         {"robots": ROB + "formation = [[0.0, 0.3], [0.1, 0.3], [0.3, 0.0]]\n"},
