@@ -162,7 +162,9 @@ class BatchSwarm:
                 xdx = np.where(fast, xdx * p.max_speed / sp, xdx)
                 xdy = np.where(fast, xdy * p.max_speed / sp, xdy)
 
-        # Head-on tie-break (neurodynamics.tie_break): the first row each robot runs exactly into.
+        # Obstacle and wall rows in one stack, (m + w, N), for the tie-break and the fraction
+        # to boundary. Head-on tie-break (neurodynamics._alpha/_nudge): the first row each
+        # robot runs exactly into; then the rows' a^T x_dot again for the nudged robots.
         AX = np.concatenate([ax, np.broadcast_to(self.nx, sw.shape)])
         AY = np.concatenate([ay, np.broadcast_to(self.ny, sw.shape)])
         ad = AX * xdx + AY * xdy
@@ -174,9 +176,9 @@ class BatchSwarm:
             fax, fay, fad = AX[first, cols], AY[first, cols], ad[first, cols]
             f = np.where(hit, NUDGE * fad / (fax * fax + fay * fay), 0.0)
             xdx, xdy = np.where(hit, xdx - f * fay, xdx), np.where(hit, xdy + f * fax, xdy)
+            ad = AX * xdx + AY * xdy
 
         # Fraction to boundary over obstacle and wall rows.
-        ad = np.concatenate([ax * xdx + ay * xdy, self.nx * xdx + self.ny * xdy])
         sl = np.concatenate([s, sw])
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(ad > 0.0, p.tau * sl / (dt * ad), np.inf)

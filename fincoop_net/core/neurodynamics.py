@@ -147,16 +147,6 @@ HEAD_ON = 1e-12
 NUDGE = 1e-9
 
 
-def tie_break(xdx: float, xdy: float, rows: list[Row]) -> Vec:
-    """x_dot with the head-on nudge of the first row it runs exactly into (else unchanged)."""
-    for ax, ay, _ in rows:
-        ad = ax * xdx + ay * xdy
-        if ad > 0.0 and abs(ax * xdy - ay * xdx) <= HEAD_ON * ad:
-            f = NUDGE * ad / (ax * ax + ay * ay)
-            return xdx - f * ay, xdy + f * ax
-    return xdx, xdy
-
-
 def _alpha(xdx: float, xdy: float, rows: list[Row], dt: float, tau: float) -> tuple[float, Row | None]:
     """The fraction-to-boundary scale, and the first row x_dot runs exactly head-on into (one
     pass: the head-on test costs one more product on the rows the step moves towards)."""
@@ -171,6 +161,19 @@ def _alpha(xdx: float, xdy: float, rows: list[Row], dt: float, tau: float) -> tu
     return alpha, head_on
 
 
+def _nudge(xdx: float, xdy: float, row: Row) -> Vec:
+    """NUDGE of the speed along a_k, turned counter-clockwise, added to x_dot."""
+    ax, ay, _ = row
+    f = NUDGE * (ax * xdx + ay * xdy) / (ax * ax + ay * ay)
+    return xdx - f * ay, xdy + f * ax
+
+
+def tie_break(xdx: float, xdy: float, rows: list[Row]) -> Vec:
+    """x_dot with the head-on nudge of the first row it runs exactly into (else unchanged)."""
+    _, hit = _alpha(xdx, xdy, rows, 1.0, 1.0)
+    return (xdx, xdy) if hit is None else _nudge(xdx, xdy, hit)
+
+
 def finish(
     p: Vec, xdx: float, xdy: float, rows: list[Row], dt: float, params: LawParams, grad: Vec
 ) -> StepResult:
@@ -182,7 +185,7 @@ def finish(
             xdx, xdy = xdx * params.max_speed / sp, xdy * params.max_speed / sp
     alpha, hit = _alpha(xdx, xdy, rows, dt, params.tau)
     if hit is not None:  # rare: exactly head-on into a row; nudge, then alpha again
-        xdx, xdy = tie_break(xdx, xdy, [hit])
+        xdx, xdy = _nudge(xdx, xdy, hit)
         alpha, _ = _alpha(xdx, xdy, rows, dt, params.tau)
     vx, vy = alpha * xdx, alpha * xdy
     return StepResult((p[0] + dt * vx, p[1] + dt * vy), (vx, vy), alpha, grad)

@@ -264,7 +264,7 @@ class _Monitor:
         # its state key: how a robot restarted on its own rejoins from where it was
         # (robot.last_state_in_swarm). Written by the loop, read on Zenoh's thread: one dict
         # lookup and one reply there.
-        self.latest: dict[int, tuple[int, bytes]] = {}
+        self.latest: dict[int, bytes] = {}
         latest = self.latest
 
         def answer(query) -> None:
@@ -278,7 +278,7 @@ class _Monitor:
                     # a reply the network refuses (an ACL without the monitor-answer rule)
                     # must not raise on Zenoh's thread: the robot then starts from the scenario
                     with contextlib.suppress(zenoh.ZError):
-                        query.reply(m.state_key(swarm, rid), hit[1])
+                        query.reply(m.state_key(swarm, rid), hit)
 
         self.queryable = session.declare_queryable(f"{m.PREFIX}/{swarm}/robot/*/state", answer)
         self.alive_sub = session.liveliness().declare_subscriber(
@@ -427,7 +427,7 @@ class _Monitor:
         if msg.k == 0:
             self.have0.add(rid)
         self.seen.add(rid)
-        self.latest[rid] = (msg.k, payload)
+        self.latest[rid] = payload
         if msg.k >= self.next_k:
             self.states.setdefault(msg.k, {})[rid] = msg
         self.arrival[(rid, msg.k)] = at
