@@ -259,9 +259,14 @@ def test_upstream_down_resets_the_client_and_is_counted():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         dead = s.getsockname()[1]  # closed again: nothing listens there
-    with LinkShaper(upstream=("127.0.0.1", dead)) as sh, _client(sh) as c:
-        with pytest.raises((ConnectionResetError, EOFError)):
+    with LinkShaper(upstream=("127.0.0.1", dead)) as sh:
+        # The reset may reach the client while its connect() is still returning (loopback is
+        # that fast: seen once in CI) or on its first read; either way it was reset.
+        with pytest.raises((ConnectionResetError, EOFError)), _client(sh) as c:
             _recv_exact(c, 1)
+        deadline = time.monotonic() + 5
+        while sh.stats()["upstream_failures"] < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert sh.stats()["upstream_failures"] == 1 and sh.stats()["open"] == 0
 
 
