@@ -7,7 +7,9 @@ one line each, as ``<file>: <key>: <what is wrong>``, and no partial Scenario es
 
 Defaults where the file is silent: ``name`` = file stem, ``description`` = "",
 ``duration`` = 40 s, ``rate`` = 100 Hz, ``robots.graph`` = "ring", no formation (d_i = 0),
-no obstacles, the paper's gains for ``[algorithm]``. ``radius``, ``initial``, ``[target]``
+no obstacles, the paper's gains for ``[algorithm]``; a disk body, single-integrator
+kinematics facing U(0), and the built-in world (the ``Key`` entries below hold every
+default of the robots' body/kinematics/sensing keys and of ``[world]``). ``radius``, ``initial``, ``[target]``
 and ``[workspace]`` are required: they have no sensible default.
 
 Geometric checks follow MODEL.md §2/§6: a start must lie strictly inside W ⊖ r and have
@@ -52,8 +54,22 @@ TOP_KEYS = (
     "target",
     "workspace",
     "obstacles",
+    "world",
 )
-ROBOT_KEYS = ("radius", "initial", "graph", "edges", "formation", "max_speed")
+ROBOT_KEYS = (
+    "radius",
+    "initial",
+    "graph",
+    "edges",
+    "formation",
+    "max_speed",
+    "body",
+    "kinematics",
+    "max_turn_rate",
+    "control_offset",
+    "headings",
+    "sensing_range",
+)
 WORKSPACE_KEYS = ("min", "max")
 OBSTACLE_KEYS = ("center", "radius")
 ALGORITHM_KEYS = tuple(n for n in PARAM_NAMES if n != "max_speed")  # max_speed lives in [robots]
@@ -106,6 +122,16 @@ class Scenario:
     target: Trajectory
     workspace: Workspace
     obstacles: tuple[Obstacle, ...]
+    body: str  # "disk" (radius r) or "point"
+    kinematics: str  # "single-integrator" or "unicycle"
+    max_turn_rate: float | None  # rad/s; None: unlimited
+    control_offset: float  # m, the unicycle's look-ahead point
+    headings: tuple[float, ...]  # rad, one per robot
+    sensing_range: float  # m
+    formation_auto: bool  # a disk swarm whose file gives no formation: offsets to be packed
+    world_engine: str  # "builtin" or "irsim"
+    sensing_delay_ticks: int
+    max_command_age_ticks: int
     # Where it came from and the dict it was built from: not part of what the scenario *is*.
     source: str = field(default="<dict>", compare=False)
     raw: dict = field(default_factory=dict, compare=False, repr=False)
@@ -244,6 +270,150 @@ def _check_keys(table: dict, allowed: tuple[str, ...], prefix: str, errs: _Error
         hint = difflib.get_close_matches(name, allowed, n=1)
         more = f"; did you mean {hint[0]}?" if hint else ""
         errs.add(full, f"unknown key {full} (expected one of: {', '.join(allowed)}{more})")
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scenario key, described once: the loader reads and checks it from this, and the
+    JSON Schema (``schema()``) is generated from it. ``default`` None with ``required`` False
+    means "absent is allowed and means none"."""
+
+    table: str  # "" for the top level, else the TOML table ("robots", "world", ...)
+    name: str
+    type: str  # "number" | "integer" | "string" | "numbers"
+    default: Any = None
+    unit: str = ""
+    doc: str = ""
+    required: bool = False
+    choices: tuple[str, ...] = ()
+    gt: float | None = None  # value > gt
+    ge: float | None = None  # value >= ge
+
+    @property
+    def path(self) -> str:
+        return f"{self.table}.{self.name}" if self.table else self.name
+
+
+def _bounds(k: Key, f: float, errs: _Errors) -> bool:
+    if k.gt is not None and not f > k.gt:
+        errs.add(k.path, f"must be > {_fmt(k.gt)}, got {_fmt(f)}")
+        return False
+    if k.ge is not None and not f >= k.ge:
+        errs.add(k.path, f"must be >= {_fmt(k.ge)}, got {_fmt(f)}")
+        return False
+    return True
+
+
+def _read(k: Key, table: dict | None, errs: _Errors) -> Any:
+    """The value of ``k`` in ``table`` (its default when absent), checked against its type,
+    choices and bounds; None after recording an error."""
+    if table is None or k.name not in table:
+        if k.required and table is not None:
+            errs.add(k.path, f"missing ({k.doc})")
+        return None if k.required else k.default
+    v = table[k.name]
+    if k.type == "number":
+        f = _num(v, k.path, errs)
+        return f if f is not None and _bounds(k, f, errs) else None
+    if k.type == "integer":
+        if isinstance(v, bool) or not isinstance(v, int):
+            errs.add(k.path, f"expected an integer, got {_kind(v)} {_show(v)}")
+            return None
+        return v if _bounds(k, v, errs) else None
+    if k.type == "string":
+        if not isinstance(v, str):
+            errs.add(k.path, f"expected a string, got {_kind(v)} {_show(v)}")
+            return None
+        if k.choices and v not in k.choices:
+            errs.add(k.path, f"must be one of {', '.join(k.choices)}, got {_show(v)}")
+            return None
+        return v
+    if k.type == "numbers":
+        if not isinstance(v, list | tuple):
+            errs.add(k.path, f"expected an array of numbers, got {_kind(v)} {_show(v)}")
+            return None
+        xs = [_num(x, f"{k.path}[{i}]", errs) for i, x in enumerate(v)]
+        return None if any(x is None for x in xs) else tuple(xs)
+    raise AssertionError(f"unknown key type {k.type!r}")  # pragma: no cover - a bug in the spec
+
+
+K_BODY = Key(
+    "robots",
+    "body",
+    "string",
+    "disk",
+    doc="the robots' shape: a disk of radius r, or a point",
+    choices=("disk", "point"),
+)
+K_KINEMATICS = Key(
+    "robots",
+    "kinematics",
+    "string",
+    "single-integrator",
+    doc="x' = u (single-integrator), or a unicycle steered through a point control_offset ahead",
+    choices=("single-integrator", "unicycle"),
+)
+K_MAX_TURN_RATE = Key(
+    "robots",
+    "max_turn_rate",
+    "number",
+    None,
+    "rad/s",
+    "a unicycle's turn-rate limit (absent: unlimited)",
+    gt=0.0,
+)
+K_CONTROL_OFFSET = Key(
+    "robots",
+    "control_offset",
+    "number",
+    0.05,
+    "m",
+    "distance ahead of a unicycle's axle of the point the law steers",
+    gt=0.0,
+)
+K_HEADINGS = Key(
+    "robots",
+    "headings",
+    "numbers",
+    None,
+    "rad",
+    "one start heading per robot (default: each faces the target at t = 0)",
+)
+K_SENSING_RANGE = Key(
+    "robots", "sensing_range", "number", 1.0, "m", "how far a robot senses obstacles and other robots", gt=0.0
+)
+K_WORLD_ENGINE = Key(
+    "world",
+    "engine",
+    "string",
+    "builtin",
+    doc="the plant that moves the robots",
+    choices=("builtin", "irsim"),
+)
+K_SENSING_DELAY = Key(
+    "world", "sensing_delay_ticks", "integer", 0, "ticks", "how many ticks old the world's sensing is", ge=0
+)
+K_COMMAND_AGE = Key(
+    "world",
+    "max_command_age_ticks",
+    "integer",
+    1,
+    "ticks",
+    "the oldest command the world still applies",
+    ge=0,
+)
+WORLD_KEYS = ("engine", "sensing_delay_ticks", "max_command_age_ticks")
+
+
+def _face_target(target: Trajectory | None, initial: tuple[Vec, ...]) -> tuple[float, ...] | None:
+    """Each robot's heading towards U(0); 0.0 for a robot already there."""
+    if target is None:
+        return None
+    try:
+        (ux, uy), _ = target.at(0.0)
+    except (ValueError, OverflowError, ArithmeticError):
+        return None
+    return tuple(0.0 if (ux, uy) == (x, y) else math.atan2(uy - y, ux - x) for x, y in initial)
 
 
 def _plain(v: Any) -> Any:
@@ -662,6 +832,23 @@ def _build(d: Any, source: str) -> Scenario:
                 _check_formation(radius, formation, errs)
         elif n is not None:
             formation = tuple((0.0, 0.0) for _ in range(n))
+    body = _read(K_BODY, robots, errs)
+    kinematics = _read(K_KINEMATICS, robots, errs)
+    max_turn_rate = _read(K_MAX_TURN_RATE, robots, errs)
+    control_offset = _read(K_CONTROL_OFFSET, robots, errs)
+    headings = _read(K_HEADINGS, robots, errs)
+    sensing_range = _read(K_SENSING_RANGE, robots, errs)
+    if headings is not None and initial is not None and len(headings) != len(initial):
+        errs.add(
+            "robots.headings", f"has {len(headings)} headings for {len(initial)} robots (need one per robot)"
+        )
+    formation_auto = body == "disk" and robots is not None and "formation" not in robots
+    world = _table(raw, "world", errs, required=False)
+    if world is not None:
+        _check_keys(world, WORLD_KEYS, "world", errs)
+    world_engine = _read(K_WORLD_ENGINE, world, errs)
+    sensing_delay_ticks = _read(K_SENSING_DELAY, world, errs)
+    max_command_age_ticks = _read(K_COMMAND_AGE, world, errs)
 
     params = _parse_params(_table(raw, "algorithm", errs, required=False), robots, errs)
     target = _parse_target(_table(raw, "target", errs, required=True), errs)
@@ -681,6 +868,8 @@ def _build(d: Any, source: str) -> Scenario:
         ):
             _check_target_path(target, duration, ticks, radius, formation, workspace, obstacles, errs)
 
+    if headings is None and initial is not None:
+        headings = _face_target(target, initial)
     errs.raise_if_any()
     return Scenario(
         name=name,
@@ -695,6 +884,16 @@ def _build(d: Any, source: str) -> Scenario:
         target=target,
         workspace=workspace,
         obstacles=obstacles,
+        body=body,
+        kinematics=kinematics,
+        max_turn_rate=max_turn_rate,
+        control_offset=control_offset,
+        headings=headings,
+        sensing_range=sensing_range,
+        formation_auto=formation_auto,
+        world_engine=world_engine,
+        sensing_delay_ticks=sensing_delay_ticks,
+        max_command_age_ticks=max_command_age_ticks,
         source=source,
         raw=raw,
         warnings=tuple(errs.warnings),
@@ -888,6 +1087,8 @@ def with_overrides(s: Scenario, *, robots: int | None = None, duration: float | 
                 rob["formation"] = rob["formation"][:robots]
             if "edges" in rob:
                 rob["edges"] = [e for e in rob["edges"] if e[0] < robots and e[1] < robots]
+            if "headings" in rob:
+                rob["headings"] = rob["headings"][:robots]
         elif robots > n0:
             extra = _place_extra(s, robots - n0)
             if extra is None:
@@ -906,6 +1107,8 @@ def with_overrides(s: Scenario, *, robots: int | None = None, duration: float | 
                 rob["formation"] = list(rob["formation"]) + [list(d) for d in offsets]
             if "edges" in rob:
                 rob["edges"] = list(rob["edges"]) + [[i - 1, i] for i in range(n0, robots)]
+            if "headings" in rob:  # the new robots face the target, as by default
+                rob["headings"] = list(rob["headings"]) + list(_face_target(s.target, tuple(extra)) or ())
     try:
         return _build(raw, s.source)
     except ScenarioError as e:

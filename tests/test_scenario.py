@@ -641,7 +641,10 @@ PATHS = [
     ("robots", "graph"), ("robots", "edges"), ("robots", "formation"), ("robots", "max_speed"),
     ("algorithm",), ("algorithm", "kappa"), ("algorithm", "law"), ("target",), ("target", "kind"),
     ("target", "center"), ("target", "radius"), ("target", "points"), ("workspace",), ("workspace", "min"),
-    ("obstacles",), ("description",),
+    ("obstacles",), ("description",), ("robots", "body"), ("robots", "kinematics"),
+    ("robots", "max_turn_rate"), ("robots", "control_offset"), ("robots", "headings"),
+    ("robots", "sensing_range"), ("world",), ("world", "engine"), ("world", "sensing_delay_ticks"),
+    ("world", "max_command_age_ticks"),
 ]  # fmt: skip
 
 
@@ -717,3 +720,135 @@ def test_target_through_an_obstacle_runs_without_collision_and_is_said(tmp_path:
     assert summary["collisions"] == 0 and summary["min_clearance"] > 0
     assert summary["warnings"] == list(s.warnings)
     assert summary["tracking_error"]["final"] < 0.05  # caught up again past the obstacle
+
+
+# --- bodies, kinematics, sensing and the [world] table -------------------------------------------
+
+
+def test_new_keys_default_so_old_files_load() -> None:
+    s = S.load("paper-ring5")
+    assert (s.body, s.kinematics, s.max_turn_rate) == ("disk", "single-integrator", None)
+    assert (s.control_offset, s.sensing_range) == (0.05, 1.0)
+    assert (s.world_engine, s.sensing_delay_ticks, s.max_command_age_ticks) == ("builtin", 0, 1)
+    assert s.formation_auto is True  # a disk swarm with no formation in the file
+    assert s.formation == tuple((0.0, 0.0) for _ in range(s.n))  # offsets are not packed here
+    u, _ = s.target.at(0.0)
+    assert s.headings == tuple(math.atan2(u[1] - y, u[0] - x) for x, y in s.initial)
+    assert S.load("formation-square4").formation_auto is False
+
+
+def test_new_keys_good_values(tmp_path: Path) -> None:
+    p = tmp_path / "k.toml"
+    p.write_text(
+        toml(
+            robots=ROB + 'body = "point"\nkinematics = "unicycle"\nmax_turn_rate = 2.0\n'
+            "control_offset = 0.1\nheadings = [0.0, 1.5, -3]\nsensing_range = 2\n",
+            world='[world]\nengine = "irsim"\nsensing_delay_ticks = 2\nmax_command_age_ticks = 0\n',
+        )
+    )
+    s = S.load(p)
+    assert (s.body, s.kinematics, s.max_turn_rate, s.control_offset) == ("point", "unicycle", 2.0, 0.1)
+    assert s.headings == (0.0, 1.5, -3.0) and all(isinstance(h, float) for h in s.headings)
+    assert s.sensing_range == 2.0 and isinstance(s.sensing_range, float)
+    assert (s.world_engine, s.sensing_delay_ticks, s.max_command_age_ticks) == ("irsim", 2, 0)
+    assert s.formation_auto is False  # a point body is never packed
+
+
+def test_heading_of_a_robot_on_the_target_is_zero() -> None:
+    d = S.load("paper-ring5").raw
+    d["target"] = {"kind": "static", "point": [-0.4, -2.4]}  # robot 0 stands on it
+    s = S.from_dict(d)
+    assert s.headings[0] == 0.0
+    assert s.headings[1] == 0.0  # robot 1 is straight to its left: faces +x
+    assert s.headings[4] == math.atan2(-2.4 - -2.1, -0.4 - 0.3)  # (0.3, -2.1) looks back down-left
+
+
+NEW_KEY_ERRORS = [
+    ('body = "box"', "robots.body: must be one of disk, point, got 'box'"),
+    ("body = 1", "robots.body: expected a string, got an integer 1"),
+    ('kinematics = "car"', "robots.kinematics: must be one of single-integrator, unicycle, got 'car'"),
+    ("max_turn_rate = 0.0", "robots.max_turn_rate: must be > 0, got 0"),
+    ('max_turn_rate = "fast"', "robots.max_turn_rate: expected a number, got a string 'fast'"),
+    ("control_offset = -0.1", "robots.control_offset: must be > 0, got -0.1"),
+    ("sensing_range = 0", "robots.sensing_range: must be > 0, got 0"),
+    ("sensing_range = inf", "robots.sensing_range: must be a finite number, got inf"),
+    ("headings = [0.0, 1.0]", "robots.headings: has 2 headings for 3 robots (need one per robot)"),
+    ('headings = [0.0, "n", 1.0]', "robots.headings[1]: expected a number, got a string 'n'"),
+    ("headings = 0.5", "robots.headings: expected an array of numbers, got a float 0.5"),
+]
+WORLD_ERRORS = [
+    ('engine = "gazebo"', "world.engine: must be one of builtin, irsim, got 'gazebo'"),
+    ("sensing_delay_ticks = -1", "world.sensing_delay_ticks: must be >= 0, got -1"),
+    ("sensing_delay_ticks = 1.5", "world.sensing_delay_ticks: expected an integer, got a float 1.5"),
+    ("max_command_age_ticks = true", "world.max_command_age_ticks: expected an integer, got a boolean True"),
+    ("max_command_age_ticks = -2", "world.max_command_age_ticks: must be >= 0, got -2"),
+    ("engin = 1", "world.engin: unknown key world.engin (expected one of: engine, sensing_delay_ticks, "
+     "max_command_age_ticks; did you mean engine?)"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("line", "message"), NEW_KEY_ERRORS + [(f"[world] {a}", b) for a, b in WORLD_ERRORS])
+def test_new_keys_bad_values_exact_message(tmp_path: Path, line: str, message: str) -> None:
+    p = tmp_path / "bad.toml"
+    if line.startswith("[world] "):
+        p.write_text(toml(world="[world]\n" + line.removeprefix("[world] ") + "\n"))
+    else:
+        p.write_text(toml(robots=ROB + line + "\n"))
+    with pytest.raises(S.ScenarioError) as ei:
+        S.load(p)
+    assert ei.value.errors == [f"bad.toml: {message}"]
+
+
+def test_world_must_be_a_table(tmp_path: Path) -> None:
+    p = tmp_path / "w.toml"
+    p.write_text(toml(top='world = "irsim"\n'))
+    with pytest.raises(S.ScenarioError) as ei:
+        S.load(p)
+    assert ei.value.errors == ["w.toml: world: expected a table [world], got a string 'irsim'"]
+
+
+def test_new_keys_by_set() -> None:
+    s = S.with_settings(
+        S.load("paper-ring5"),
+        [
+            "robots.kinematics=unicycle",
+            "robots.body=point",
+            "robots.max_turn_rate=3",
+            "robots.headings=[0, 0, 0, 0, 1]",
+            "world.engine=irsim",
+            "world.sensing_delay_ticks=2",
+        ],
+    )
+    assert (s.kinematics, s.body, s.max_turn_rate, s.world_engine, s.sensing_delay_ticks) == (
+        "unicycle", "point", 3.0, "irsim", 2,
+    )  # fmt: skip
+    assert s.headings == (0.0, 0.0, 0.0, 0.0, 1.0)
+    assert s.raw["world"] == {"engine": "irsim", "sensing_delay_ticks": 2}
+    with pytest.raises(S.ScenarioError, match=r"world\.engine: must be one of builtin, irsim, got 'x'"):
+        S.with_settings(S.load("paper-ring5"), ["world.engine=x"])
+
+
+def test_headings_follow_robot_overrides() -> None:
+    base = S.with_settings(S.load("paper-ring5"), ["robots.headings=[0.1, 0.2, 0.3, 0.4, 0.5]"])
+    assert S.with_overrides(base, robots=3).headings == (0.1, 0.2, 0.3)
+    more = S.with_overrides(base, robots=7)
+    assert more.headings[:5] == (0.1, 0.2, 0.3, 0.4, 0.5)
+    u, _ = more.target.at(0.0)
+    assert more.headings[5:] == tuple(math.atan2(u[1] - y, u[0] - x) for x, y in more.initial[5:])
+    plain = S.with_overrides(S.load("paper-ring5"), robots=7)  # default headings: all face U(0)
+    assert plain.headings == tuple(math.atan2(u[1] - y, u[0] - x) for x, y in plain.initial)
+
+
+def test_every_complete_example_in_docs_scenarios_loads_clean() -> None:
+    """docs/scenarios.md's examples (```toml blocks that start with ``name =``) are real
+    scenarios: each loads without error or warning, and every target kind has one."""
+    import re
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text(encoding="utf-8")
+    blocks = [b for b in re.findall(r"```toml\n(.*?)```", text, re.S) if b.startswith("name =")]
+    kinds = set()
+    for b in blocks:
+        s = S._parse_text(b, "docs/scenarios.md")
+        assert s.warnings == (), s.warnings
+        kinds.add(type(s.target).__name__.lower())
+    assert kinds == set(KIND_KEYS)
