@@ -1,0 +1,112 @@
+"""Automatic formation offsets for robots with bodies (docs/model.md §8).
+
+With disk bodies, d_i = 0 for every robot has no feasible steady state: all robots cannot
+sit on the target. When a scenario gives no formation we pick one:
+
+    slots  = the n points of the triangular lattice of spacing s nearest to a lattice point,
+             shifted so that sum_i slot_i = 0          (the centroid still tracks U)
+    d      = slots permuted by  min_pi sum_i || x_i(0) - (U(0) + slot_pi(i)) ||^2
+             (linear assignment, Hungarian method)
+
+with s = 2 r + margin, so that two robots sitting on their slots never touch.
+Everything here is deterministic: the same inputs give the same floats in every process,
+which the robot processes rely on to agree on the offsets without exchanging them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+_SQRT3_2 = math.sqrt(3.0) / 2.0
+
+
+def _lattice_key(i: int, j: int) -> tuple[int, float]:
+    """Sort key of the lattice point i e1 + j e2, e1 = (1, 0), e2 = (1/2, sqrt(3)/2).
+
+    First its squared norm in lattice units, i^2 + i j + j^2, an exact integer (no float
+    ties to break by accident); then its angle in [0, 2 pi). Equal-norm points lie on one
+    circle, so their angles differ by far more than the rounding of atan2: the order is
+    stable. Counter-clockwise from the +x axis makes n = 3 a triangle, not a line."""
+    a = math.atan2(j * _SQRT3_2, i + 0.5 * j)
+    return i * i + i * j + j * j, a + math.tau if a < 0.0 else a
+
+
+def packing(n: int, spacing: float) -> np.ndarray:
+    """(n, 2) disk centres on the triangular (hexagonal) lattice of the given spacing: the n
+    lattice points nearest to the origin lattice point (ties counter-clockwise from +x),
+    shifted so their mean is 0. Pairwise distances are >= spacing; n = 2 is a pair, n = 3 a
+    triangle, n = 7 the hexagon with its centre, n = 19 and n = 37 the next full hexagons
+    (radii 2 and 3 spacings)."""
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    if not spacing >= 0.0:
+        raise ValueError(f"spacing must be >= 0, got {spacing}")
+    if n == 0:
+        return np.zeros((0, 2))
+    # The box |i|, |j| <= k holds every point of norm^2 < 3 (k + 1)^2 / 4, since
+    # i^2 + i j + j^2 >= 3 max(i, j)^2 / 4; grow it until the n-th norm (and all its ties)
+    # lies strictly inside that disk.
+    k = math.isqrt(n) + 1
+    while True:
+        keys = sorted((_lattice_key(i, j), i, j) for i in range(-k, k + 1) for j in range(-k, k + 1))
+        if 4 * keys[n - 1][0][0] < 3 * (k + 1) ** 2:
+            break
+        k *= 2
+    ij = np.array([(i, j) for _, i, j in keys[:n]], dtype=float)
+    pts = np.empty((n, 2))
+    pts[:, 0] = spacing * (ij[:, 0] + 0.5 * ij[:, 1])
+    pts[:, 1] = spacing * (_SQRT3_2 * ij[:, 1])
+    # Two passes: the second removes the rounding of the first, leaving a mean of O(eps^2).
+    pts -= pts.mean(axis=0)
+    pts -= pts.mean(axis=0)
+    return pts
+
+
+def assign(slots: np.ndarray, starts: np.ndarray, target0: Sequence[float]) -> np.ndarray:
+    """Row i of the result is the slot of robot i: the permutation pi minimising
+    sum_i || starts_i - (target0 + slots_pi(i)) ||^2 (linear assignment; scipy's solver is
+    deterministic, so every process gets the same permutation from the same floats)."""
+    slots = np.asarray(slots, dtype=float).reshape(-1, 2)
+    starts = np.asarray(starts, dtype=float).reshape(-1, 2)
+    if len(slots) != len(starts):
+        raise ValueError(f"{len(slots)} slots for {len(starts)} robots")
+    goals = slots + np.asarray(target0, dtype=float).reshape(2)
+    diff = starts[:, None, :] - goals[None, :, :]
+    cost = np.einsum("ijk,ijk->ij", diff, diff)
+    rows, cols = linear_sum_assignment(cost)
+    # rows is 0..n-1 in order for a square matrix; index by it anyway to be explicit.
+    out = np.empty_like(slots)
+    out[rows] = slots[cols]
+    return out
+
+
+def auto_formation(
+    n: int,
+    radius: float,
+    starts: Sequence[Sequence[float]] | np.ndarray,
+    target0: Sequence[float],
+    margin: float | None = None,
+) -> tuple[tuple[float, float], ...]:
+    """Formation offsets d_i for n disk robots of the given radius (docs/model.md §8):
+    packing(n, 2 radius + margin) assigned to the robots' starts, as plain float tuples."""
+    if n == 1:
+        return ((0.0, 0.0),)
+    if margin is None:
+        # Between two robots on their slots the gap is `margin`, and the buffered Voronoi
+        # row (bisector pushed back by r) lies margin / 2 from each slot: slack
+        # (2r + m) m / 2 = 0.625 r^2 at m = r / 2. The barrier's pull off the slot, of
+        # order 1 / (c q m), then stays far below m at the cap c_max, and r / 4 is left
+        # for the stale-position buffer 2 v_max dt. A smaller margin lets the bias (and
+        # the stale buffer) push robots off their slots; a larger one spreads the swarm.
+        margin = 0.5 * radius
+    if not radius >= 0.0 or not margin >= 0.0:
+        raise ValueError(f"radius and margin must be >= 0, got {radius}, {margin}")
+    starts = np.asarray(starts, dtype=float).reshape(-1, 2)
+    if len(starts) != n:
+        raise ValueError(f"{len(starts)} starts for {n} robots")
+    slots = assign(packing(n, 2.0 * radius + margin), starts, target0)
+    return tuple((float(x), float(y)) for x, y in slots)

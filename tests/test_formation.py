@@ -1,0 +1,174 @@
+"""core/formation.py: automatic formation offsets for disk bodies (docs/model.md §8)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fincoop_net.core.formation import assign, auto_formation, packing
+
+spacings = st.floats(1e-3, 1e3)
+
+
+def min_pairwise(p: np.ndarray) -> float:
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
+    d[np.diag_indices(len(p))] = np.inf
+    return float(d.min())
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(2, 80), spacings)
+def test_packing_keeps_spacing(n, s):
+    p = packing(n, s)
+    assert p.shape == (n, 2)
+    assert min_pairwise(p) >= s * (1.0 - 1e-12)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 120), spacings)
+def test_packing_mean_is_zero(n, s):
+    p = packing(n, s)
+    assert np.all(np.abs(p.mean(axis=0)) <= 1e-12 * max(1.0, s))
+
+
+@pytest.mark.parametrize("n", range(1, 100))
+def test_packing_mean_is_zero_unit_spacing(n):
+    assert np.all(np.abs(packing(n, 1.0).mean(axis=0)) <= 1e-12)
+
+
+def test_small_packings_are_compact():
+    assert np.array_equal(packing(1, 0.7), np.zeros((1, 2)))
+    two = packing(2, 0.7)
+    assert math.dist(*two) == pytest.approx(0.7, rel=1e-14)
+    # n = 3: an equilateral triangle of side s (not three points on a line)
+    three = packing(3, 0.7)
+    for a, b in itertools.combinations(three, 2):
+        assert math.dist(a, b) == pytest.approx(0.7, rel=1e-14)
+
+
+@pytest.mark.parametrize(("n", "shells"), [(7, 1), (19, 2), (37, 3)])
+def test_full_hexagons(n, shells):
+    """n = 7, 19, 37 are the centred hexagons: one point at 0, max radius `shells` spacings."""
+    s = 0.3
+    p = packing(n, s)
+    r = np.linalg.norm(p, axis=1)
+    assert r.max() == pytest.approx(shells * s, rel=1e-12)
+    assert np.sum(r < 1e-12) == 1
+    if n == 7:
+        np.testing.assert_allclose(np.sort(r)[1:], s, rtol=1e-12)
+        ang = np.sort(np.mod(np.arctan2(p[1:, 1], p[1:, 0]), 2 * np.pi))
+        np.testing.assert_allclose(np.diff(ang), np.pi / 3, atol=1e-12)
+
+
+@pytest.mark.parametrize("n", range(1, 40))
+def test_packing_is_the_nearest_lattice_points(n):
+    """Compactness for every n: no lattice point left out is nearer to the lattice centre
+    than a chosen one (the chosen set is a prefix of the lattice sorted by norm)."""
+    s = 1.0
+    p = packing(n, s)
+    # undo the shift: the lattice centre is the chosen point that becomes 0 for n = 1, i.e.
+    # the first point in the output order
+    q = p - p[0]
+    norms = np.linalg.norm(q, axis=1)
+    big = packing(200, s)
+    lattice = np.linalg.norm(big - big[0], axis=1)
+    assert norms.max() <= np.sort(lattice)[n - 1] + 1e-9
+
+
+def test_packing_is_deterministic_in_process_and_across_processes():
+    a = packing(23, 0.37)
+    assert np.array_equal(a, packing(23, 0.37))
+    code = (
+        "from fincoop_net.core.formation import packing;"
+        "print(','.join(float(x).hex() for x in packing(23, 0.37).ravel()))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ",".join(float(x).hex() for x in a.ravel())
+
+
+def test_packing_rejects_bad_input():
+    with pytest.raises(ValueError):
+        packing(-1, 1.0)
+    with pytest.raises(ValueError):
+        packing(3, -1.0)
+    with pytest.raises(ValueError):
+        packing(3, math.nan)
+    assert packing(0, 1.0).shape == (0, 2)
+
+
+def total_cost(assigned: np.ndarray, starts: np.ndarray, target0) -> float:
+    return float(np.sum((starts - (np.asarray(target0) + assigned)) ** 2))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 6), st.integers(0, 2**32 - 1))
+def test_assign_is_optimal_against_brute_force(n, seed):
+    rng = np.random.default_rng(seed)
+    slots = packing(n, float(rng.uniform(0.1, 1.0)))
+    starts = rng.uniform(-3.0, 3.0, (n, 2))
+    target0 = rng.uniform(-2.0, 2.0, 2)
+    got = assign(slots, starts, target0)
+    # a permutation of the slots' rows
+    assert sorted(map(tuple, got)) == sorted(map(tuple, slots))
+    best = min(total_cost(slots[list(perm)], starts, target0) for perm in itertools.permutations(range(n)))
+    assert total_cost(got, starts, target0) <= best * (1.0 + 1e-12) + 1e-12
+
+
+def test_assign_puts_each_robot_on_its_own_slot():
+    """Robots already sitting on the shifted slots (in shuffled order) keep them."""
+    slots = packing(7, 0.5)
+    target0 = np.array([1.0, -2.0])
+    perm = np.array([3, 0, 6, 1, 5, 2, 4])
+    starts = target0 + slots[perm]
+    np.testing.assert_array_equal(assign(slots, starts, target0), slots[perm])
+
+
+def test_assign_is_deterministic_with_ties():
+    """A symmetric start (all robots on the target) has many optimal assignments: the
+    same one is returned every time."""
+    slots = packing(7, 0.5)
+    starts = np.zeros((7, 2))
+    a = assign(slots, starts, (0.0, 0.0))
+    for _ in range(5):
+        assert np.array_equal(assign(slots, starts, (0.0, 0.0)), a)
+
+
+def test_assign_rejects_mismatched_sizes():
+    with pytest.raises(ValueError):
+        assign(packing(3, 1.0), np.zeros((4, 2)), (0.0, 0.0))
+
+
+def test_auto_formation_single_robot():
+    assert auto_formation(1, 0.1, [(5.0, 5.0)], (0.0, 0.0)) == ((0.0, 0.0),)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 12), st.floats(0.01, 1.0), st.integers(0, 2**32 - 1))
+def test_auto_formation_spacing_mean_and_types(n, r, seed):
+    rng = np.random.default_rng(seed)
+    starts = rng.uniform(-5.0, 5.0, (n, 2))
+    target0 = (float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1)))
+    d = auto_formation(n, r, starts, target0)
+    assert isinstance(d, tuple) and len(d) == n
+    assert all(type(x) is float for off in d for x in off)
+    p = np.array(d)
+    assert min_pairwise(p) >= 2.5 * r * (1.0 - 1e-12)  # default margin r / 2
+    assert np.all(np.abs(p.mean(axis=0)) <= 1e-12)
+    assert sorted(d) == sorted(map(tuple, packing(n, 2.5 * r).tolist()))
+    assert auto_formation(n, r, starts.tolist(), target0) == d
+
+
+def test_auto_formation_margin():
+    d = np.array(auto_formation(3, 0.1, np.zeros((3, 2)), (0.0, 0.0), margin=0.3))
+    assert min_pairwise(d) == pytest.approx(0.5, rel=1e-12)
+    with pytest.raises(ValueError):
+        auto_formation(3, 0.1, np.zeros((3, 2)), (0.0, 0.0), margin=-0.1)
+    with pytest.raises(ValueError):
+        auto_formation(3, 0.1, np.zeros((2, 2)), (0.0, 0.0))
