@@ -1,0 +1,204 @@
+"""The bodies run by IR-SIM (``[world] engine = "irsim"``): an independent judge of the plant.
+
+Same interface as the builtin plant (``fincoop_net.plant``): ``poses()``, ``apply(cmds, dt)``,
+``collisions()``, ``close()``. The swarm's bodies live in an IR-SIM 2.x environment built from
+the scenario: world = the workspace box, one static circle per disk obstacle, the four walls of
+the box as one closed line string, and one robot per body with a circle of radius r at its
+initial pose (x, y, heading). IR-SIM integrates the bodies with its own kinematics and flags
+collisions with its own geometry (shapely intersection of the shapes, robot-obstacle,
+robot-robot and robot-wall alike); nothing of ours decides a pose or a contact here.
+
+Kinematics
+    ``"unicycle"``: an IR-SIM ``diff`` robot, command (v, omega) as given.
+    ``"single-integrator"``: an IR-SIM ``omni`` robot. Its command is body-frame
+    (forward, lateral) and its heading never changes, so a world-frame (vx, vy) is rotated
+    into the robot's (constant) frame: forward = cos th vx + sin th vy,
+    lateral = -sin th vx + cos th vy. That is exact: the body moves by (vx, vy) dt.
+
+Integration (what the tests hold it to)
+    IR-SIM steps with explicit Euler at the scenario's dt (its ``step_time`` is set to
+    1 / rate; ``apply`` refuses another dt). For the single integrator that is the exact
+    solution (constant velocity over the tick). For the unicycle Euler moves along the heading
+    at the start of the tick, where the exact arc moves along the chord at th + omega dt / 2:
+    the heading is exact, and the position stays within v dt (at most |v| dt / 2 per tick
+    lateral, not accumulating beyond a bounded offset of the circle; see
+    tests/test_plant_irsim.py for the bound it is checked against) of the exact unicycle.
+
+Limits
+    IR-SIM clips commands to each robot's ``vel_min``/``vel_max``. They are set just above the
+    scenario's limits (``max_speed``, ``max_turn_rate``; infinite where the scenario has none),
+    and ``apply`` raises ``ValueError`` for a command IR-SIM would clip, so it never alters a
+    command silently. Commands arrive already within the scenario's limits.
+
+Collisions
+    ``collision_mode = "unobstructed"`` by default: IR-SIM flags a colliding robot but keeps
+    driving it, so the judge reports and does not intervene (``"stop"`` halts colliding robots,
+    as IR-SIM does by default). IR-SIM's circle is a 64-gon inscribed in the disk (shapely's
+    buffer), so an overlap shallower than r (1 - cos(pi / 64)) ~ 0.0012 r between two shapes
+    can go unflagged. ``collisions()`` gives the flags of the last ``apply`` (all False before
+    the first); ``partners()`` names what each robot touches.
+
+Headless
+    No figure, window, keyboard or log file: IR-SIM runs with ``headless=True`` and logs only
+    errors to stdout. IR-SIM tries interactive matplotlib backends when it is first imported;
+    that import is done quietly and the process's backend is put back as it was. The world
+    YAML lives in a temporary directory that is removed before the constructor returns.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import os
+import tempfile
+
+import numpy as np
+
+_irsim = None
+
+
+def _import_irsim():
+    """Import IR-SIM once, without its backend probing printing or changing the backend."""
+    global _irsim
+    if _irsim is None:
+        import matplotlib
+
+        before = matplotlib.get_backend()
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            import irsim
+        if matplotlib.get_backend().lower() != before.lower():
+            matplotlib.use(before)
+        _irsim = irsim
+    return _irsim
+
+
+# IR-SIM's limits sit this far above ours, so float rounding at a limit is not a clip.
+_LIMIT_SLACK = 1e-9
+
+
+def _limit(x: float | None) -> float:
+    return math.inf if x is None else float(x) * (1.0 + _LIMIT_SLACK) + 1e-12
+
+
+class IrsimPlant:
+    """The swarm's bodies in an IR-SIM environment. See the module docstring for its limits."""
+
+    def __init__(self, scn, *, walls: bool = True, collision_mode: str = "unobstructed") -> None:
+        irsim = _import_irsim()
+        import yaml
+
+        self.n = int(scn.n)
+        self.kinematics = getattr(scn, "kinematics", "single-integrator")
+        if self.kinematics not in ("single-integrator", "unicycle"):
+            raise ValueError(f"IrsimPlant: unknown kinematics {self.kinematics!r}")
+        self.dt = 1.0 / float(scn.rate)
+        initial = np.asarray(scn.initial, dtype=float).reshape(self.n, 2)
+        headings = getattr(scn, "headings", None)
+        if headings is None:
+            (ux, uy), _ = scn.target.at(0.0)
+            headings = [math.atan2(uy - y, ux - x) if (x, y) != (ux, uy) else 0.0 for x, y in initial]
+        headings = np.asarray(headings, dtype=float).reshape(self.n)
+        radius = float(scn.radius)
+        if getattr(scn, "body", "disk") == "point" or radius <= 0.0:
+            radius = 1e-6  # IR-SIM needs an area; a point body is a speck
+        self.radius = radius
+
+        max_speed = getattr(scn.params, "max_speed", None)
+        if self.kinematics == "unicycle":
+            model = "diff"
+            hi = np.array([_limit(max_speed), _limit(getattr(scn, "max_turn_rate", None))])
+        else:
+            model = "omni"
+            hi = np.array([_limit(max_speed), _limit(max_speed)])
+        self._vel_max = hi
+
+        (x0, y0), (x1, y1) = scn.workspace.min, scn.workspace.max
+        robot = {
+            "kinematics": {"name": model, "noise": False},
+            "shape": {"name": "circle", "radius": radius},
+            "vel_max": hi.tolist(),
+            "vel_min": (-hi).tolist(),
+        }
+        obstacles = [
+            {"shape": {"name": "circle", "radius": float(o.radius)}, "state": [*map(float, o.center), 0.0]}
+            for o in scn.obstacles
+        ]
+        self.n_obstacles = len(obstacles)
+        if walls:
+            box = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
+            obstacles.append({"shape": {"name": "linestring", "vertices": box}, "state": [0.0, 0.0, 0.0]})
+        config = {
+            "world": {
+                "width": float(x1 - x0),
+                "height": float(y1 - y0),
+                "offset": [float(x0), float(y0)],
+                "step_time": self.dt,
+                "collision_mode": collision_mode,
+                "control_mode": "auto",
+            },
+            "robot": [
+                {**robot, "state": [float(x), float(y), float(th)]}
+                for (x, y), th in zip(initial, headings, strict=True)
+            ],
+            "obstacle": obstacles or None,
+        }
+        with tempfile.TemporaryDirectory(prefix="fincoop-irsim-") as tmp:
+            path = os.path.join(tmp, "world.yaml")
+            with open(path, "w") as f:
+                yaml.safe_dump(config, f)
+            self.env = irsim.make(path, headless=True, display=False, log_level="ERROR", log_file=None)
+        self._robots = list(self.env.robot_list)
+        if len(self._robots) != self.n:
+            raise RuntimeError(f"IR-SIM built {len(self._robots)} robots for {self.n}")
+        if abs(self.env.step_time - self.dt) > 1e-12:
+            raise RuntimeError(f"IR-SIM step_time {self.env.step_time} != scenario dt {self.dt}")
+        self._ids = [r.id for r in self._robots]
+        obstacle_objs = list(self.env.obstacle_list)
+        self._kind = {r.id: f"robot {i}" for i, r in enumerate(self._robots)}
+        for k, o in enumerate(obstacle_objs):
+            self._kind[o.id] = f"obstacle {k}" if k < self.n_obstacles else "wall"
+        self._closed = False
+
+    def poses(self) -> np.ndarray:
+        return np.array([r.state[:3, 0] for r in self._robots], dtype=np.float64)
+
+    def apply(self, cmds: np.ndarray, dt: float) -> None:
+        cmds = np.asarray(cmds, dtype=np.float64).reshape(self.n, 2)
+        if abs(dt - self.dt) > 1e-9 * self.dt:
+            raise ValueError(f"IrsimPlant steps by the scenario's dt {self.dt}, not {dt}")
+        if self.kinematics == "single-integrator":
+            th = np.array([r.state[2, 0] for r in self._robots])
+            c, s = np.cos(th), np.sin(th)
+            body = np.stack([c * cmds[:, 0] + s * cmds[:, 1], -s * cmds[:, 0] + c * cmds[:, 1]], axis=1)
+        else:
+            body = cmds
+        over = np.flatnonzero((np.abs(body) > self._vel_max).any(axis=1))
+        if over.size:
+            i = int(over[0])
+            raise ValueError(
+                f"IrsimPlant: robot {i} command {cmds[i].tolist()} is beyond the scenario's limits "
+                f"({self._vel_max.tolist()} in IR-SIM's frame); IR-SIM would clip it"
+            )
+        self.env.step([b.reshape(2, 1) for b in body], action_id=self._ids)
+        for r in self._robots:
+            r.trajectory.clear()  # IR-SIM keeps every state for plotting; nothing here plots
+
+    def collisions(self) -> np.ndarray:
+        return np.array([bool(r.collision_flag) for r in self._robots], dtype=bool)
+
+    def partners(self) -> list[list[str]]:
+        """What each robot overlaps after the last apply, as IR-SIM found it: "robot j",
+        "obstacle k" (the scenario's order) or "wall"."""
+        return [sorted(self._kind.get(o.id, str(o.name)) for o in r.collision_obj) for r in self._robots]
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.env.end(ending_time=0.0)
+
+    def __enter__(self) -> IrsimPlant:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
