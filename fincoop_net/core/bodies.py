@@ -1,0 +1,133 @@
+"""Robot bodies: single integrators and unicycles through the near-identity map
+(docs/model.md §9).
+
+A unicycle (differential drive) has pose (c, theta) and inputs v (forward speed, m/s) and
+omega (turn rate, rad/s):
+
+    c' = v (cos theta, sin theta),    theta' = omega
+
+The law runs on the control point p = c + l (cos theta, sin theta), a distance l ahead of
+the axle, for which
+
+    p' = R(theta) diag(1, l) (v, omega)                                          (9.1)
+
+is invertible (l > 0), so a single-integrator velocity u for p maps exactly to
+
+    v = cos theta u_x + sin theta u_y,    omega = (-sin theta u_x + cos theta u_y) / l.  (9.2)
+
+The body disk of radius r around c lies in the disk of radius r + l around p; over one
+tick the exact arc of p departs from the Euler step p + dt u by at most arc_margin, so a
+law run on p with radius r + l + arc_margin keeps the body clear.
+
+Plain floats in and out: for 2-vectors numpy's per-call overhead costs more than the
+arithmetic (docs/benchmarks.md), and these run once per robot per tick.
+"""
+
+from __future__ import annotations
+
+import math
+
+Vec = tuple[float, float]
+
+# Below this |h|, sin(h) / h is replaced by its series (the next term, h^4 / 120, is below
+# 1e-18): removes the 0 / 0 at h = 0 without a jump at the switch.
+_SINC_SERIES = 1e-4
+# Below this speed a velocity has no meaningful direction (for heading_of).
+_STILL = 1e-9
+
+
+def _sinc(h: float) -> float:
+    """sin(h) / h, 1 at h = 0."""
+    if abs(h) < _SINC_SERIES:
+        return 1.0 - h * h / 6.0
+    return math.sin(h) / h
+
+
+def control_point(c: Vec, theta: float, l: float) -> Vec:
+    """p = c + l (cos theta, sin theta), the point the law steers (§9)."""
+    return c[0] + l * math.cos(theta), c[1] + l * math.sin(theta)
+
+
+def control_point_velocity(v: float, omega: float, theta: float, l: float) -> Vec:
+    """p' = R(theta) diag(1, l) (v, omega), eq. (9.1): the velocity of the control point
+    that the inputs (v, omega) produce at heading theta."""
+    co, si = math.cos(theta), math.sin(theta)
+    lw = l * omega
+    return co * v - si * lw, si * v + co * lw
+
+
+def si_to_unicycle(u: Vec, theta: float, l: float) -> tuple[float, float]:
+    """(v, omega) with p' = u exactly, eq. (9.2): the inverse of (9.1), R(theta)^T u scaled
+    by diag(1, 1 / l). Needs l > 0 (at l = 0 the axle point cannot move sideways)."""
+    if not l > 0.0:
+        raise ValueError(f"l must be > 0, got {l}")
+    co, si = math.cos(theta), math.sin(theta)
+    ux, uy = u
+    return co * ux + si * uy, (co * uy - si * ux) / l
+
+
+def limit(
+    v: float, omega: float, max_speed: float | None, max_turn_rate: float | None
+) -> tuple[float, float]:
+    """(s v, s omega) with s = min(1, v_max / |v|, omega_max / |omega|) (None: no limit).
+
+    One common factor, not a clip per input: p' is linear in (v, omega) by (9.1), so
+    scaling both scales p' without turning it, and a step along p' that the
+    fraction-to-boundary rule accepted stays inside the cell (§9)."""
+    s = 1.0
+    if max_speed is not None and abs(v) > max_speed:
+        s = max_speed / abs(v)
+    if max_turn_rate is not None and abs(omega) * s > max_turn_rate:
+        s = max_turn_rate / abs(omega)
+    if s == 1.0:
+        return v, omega
+    return v * s, omega * s
+
+
+def integrate_unicycle(c: Vec, theta: float, v: float, omega: float, dt: float) -> tuple[Vec, float]:
+    """The exact pose after dt of constant (v, omega): an arc of angle phi = omega dt.
+
+        c(dt) = c + v dt sinc(phi / 2) (cos(theta + phi / 2), sin(theta + phi / 2))
+
+    which is the chord form of (sin(theta + phi) - sin theta) / omega, ... with the
+    difference of sines folded into a product, so it needs no division by omega and tends
+    to the straight line c + v dt (cos theta, sin theta) as omega -> 0. The returned
+    heading is wrapped to [-pi, pi] (an unbounded angle would lose precision)."""
+    phi = omega * dt
+    half = 0.5 * phi
+    a = theta + half
+    d = v * dt * _sinc(half)
+    return (c[0] + d * math.cos(a), c[1] + d * math.sin(a)), math.remainder(theta + phi, math.tau)
+
+
+def integrate_single(c: Vec, u: Vec, dt: float) -> Vec:
+    """c + dt u: the exact step of a single-integrator body (constant u over the tick)."""
+    return c[0] + dt * u[0], c[1] + dt * u[1]
+
+
+def arc_margin(max_speed: float | None, max_turn_rate: float | None, l: float, dt: float) -> float:
+    """An upper bound of || p(dt) - (p(0) + dt u) || for a unicycle with |v| <= v_max,
+    |omega| <= omega_max held constant over dt, u = p'(0) the applied control-point velocity.
+
+    By (9.1), p'(t) = R(omega t) u: p' keeps its length |u| = sqrt(v^2 + l^2 omega^2) and
+    turns at rate omega, so || p'(t) - u || = 2 |u| |sin(omega t / 2)| <= |u| |omega| t and
+
+        || p(dt) - p(0) - dt u || <= integral_0^dt || p'(t) - u || dt
+                                   <= sqrt(v_max^2 + l^2 omega_max^2) omega_max dt^2 / 2,
+
+    (at most (v_max + l omega_max) omega_max dt^2 / 2), tight to first order in omega dt
+    when both limits are reached. The deviation is also at most 2 |u| dt (the integrand is
+    at most 2 |u|); the smaller bound is returned. Without a limit on either input there is
+    no bound: inf."""
+    if max_speed is None or max_turn_rate is None:
+        return math.inf
+    speed = math.hypot(max_speed, l * max_turn_rate)  # the largest |u| the limits allow
+    return speed * dt * min(0.5 * max_turn_rate * dt, 2.0)
+
+
+def heading_of(vx: float, vy: float, previous: float) -> float:
+    """atan2 of the velocity; the previous heading when the body is (nearly) still, where
+    the direction is noise (headings of single-integrator bodies, for display)."""
+    if math.hypot(vx, vy) < _STILL:
+        return previous
+    return math.atan2(vy, vx)
