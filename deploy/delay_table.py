@@ -10,7 +10,7 @@ For each law and delay D it runs ``fincoop run SCENARIO --mode realtime --fault 
 (every robot's link: what a robot sends reaches everyone D later; ticks are not delayed),
 then reads the run log and reports, over the window t >= --from (the swarm has settled by
 then without delay), the mean and max tracking error ||mean_i z_i - U|| and consensus error
-max_i ||z_i - mean z|| (MODEL.md §6), and the run's collisions and missed ticks. ``law=paper``
+max_i ||z_i - mean z|| (docs/model.md §6), and the run's collisions and missed ticks. ``law=paper``
 is the scenario with ``[algorithm] law = "paper"``. Runs are sequential: a realtime
 measurement must not share the CPU with another run.
 """

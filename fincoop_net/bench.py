@@ -317,7 +317,7 @@ def run_law(scn, controller: str, K: float | None = None, label: str | None = No
 
 
 def law_metrics(scn, run: LawRun) -> dict[str, Any]:
-    """Settling time (CONTRACT.md thresholds), steady errors (mean over the last quarter),
+    """Settling time (docs/model.md §6 thresholds), steady errors (mean over the last quarter),
     mean tracking error over the whole run, collisions and clearance, peak speed."""
     from fincoop_net.sim import summarize
 
@@ -1038,7 +1038,7 @@ partial time derivative of grad L_i, the prediction term.)
 ## Metrics
 
 Settling time: first time after which tracking error < 0.01 and consensus error < 0.05 for
-the rest of the run (CONTRACT.md). Steady tracking / consensus: mean over the last
+the rest of the run (docs/model.md §6). Steady tracking / consensus: mean over the last
 {steady}% of the run. Mean tracking: mean over the whole run (the integral of the error over
 the duration). Collisions: robot-ticks with obstacle clearance < 0. Peak speed: the largest
 speed any robot applied. "ours/this" is our law's value divided by that law's (< 1: ours is
@@ -1061,8 +1061,8 @@ Why the laws rank as they do (facts about the laws, not measurements):
 - projected-goal with a large K follows the target closely (lag |U'|/K) but with huge speeds.
   A robot whose target lies exactly behind a disk sits on a saddle of the cell geometry
   (static-complete6 has one); every law leaves it through the shared head-on tie-break of the
-  fraction-to-boundary step (docs/model.md, "Symmetric deadlock"), which since session 3 also
-  lets projected-goal and the centralised reference settle there instead of parking.
+  fraction-to-boundary step (docs/model.md, "Symmetric deadlock"), which also lets
+  projected-goal and the centralised reference settle there instead of parking.
 - dgd has no prediction term: it lags a moving target by |U'| / (2 q alpha).
 
 """

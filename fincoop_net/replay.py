@@ -4,7 +4,7 @@
                        start markers, robot disks at their final positions (the paper's Fig. 2)
     coordinates.<fmt>  x(t) and y(t) of every robot with the target's U(t) (the paper's Fig. 3)
     errors.<fmt>       e_track and e_cons (log scale) and the minimum clearance (zero line =
-                       contact) of MODEL.md §6, settling thresholds, recorded events
+                       contact) of docs/model.md §6, settling thresholds, recorded events
     replay.gif         with ``animate=True`` (replay.mp4 when ffmpeg is installed)
 
 Everything comes from ``run.fclog`` (docs/runlog.md): the header's scenario dict rebuilds the
@@ -302,7 +302,7 @@ def load_run(path: str | Path) -> RunData:
 
 @dataclass
 class ErrorSeries:
-    """MODEL.md §6 per tick, over the robots that reported in that tick (NaN where none did).
+    """docs/model.md §6 per tick, over the robots that reported in that tick (NaN where none did).
 
     ``clearance`` is the minimum robot-obstacle clearance, or the robot-wall clearance when the
     scenario has no obstacles (``clearance_of`` says which; None when the scenario is unknown).
@@ -653,7 +653,7 @@ def _positive(a: np.ndarray) -> np.ndarray:
 
 
 def plot_errors(run: RunData, series: ErrorSeries | None = None) -> Figure:
-    """MODEL.md §6 over time: e_track (gid ``tracking``) and e_cons (gid ``consensus``) on a log
+    """docs/model.md §6 over time: e_track (gid ``tracking``) and e_cons (gid ``consensus``) on a log
     axis with the settling thresholds, min clearance (gid ``clearance``) and robot-robot
     separation (gid ``separation``) with the zero line; events as vertical lines (gid ``event``)."""
     s = series if series is not None else error_series(run)

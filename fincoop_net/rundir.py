@@ -1,7 +1,7 @@
 """Run directories: where every run (simulated or distributed) leaves its results.
 
 logs/<scenario>-<UTC timestamp>/
-    summary.json   CONTRACT.md keys
+    summary.json   the run's results (docs/summary.md)
     run.fclog      the crash-safe run log (docs/runlog.md)
     *.png          figures drawn from the log (fincoop_net.replay)
 """

@@ -1,7 +1,7 @@
-"""The TOML scenario: load, validate, built-ins (CONTRACT.md, "Scenario file").
+"""The TOML scenario: load, validate, built-ins (the format: docs/scenarios.md).
 
 A scenario fixes everything a run needs: robots (radius, starts, graph, formation offsets
-d_i of MODEL.md §1), the law's gains (``LawParams``), the target U(t), the box workspace W
+d_i of docs/model.md §1), the law's gains (``LawParams``), the target U(t), the box workspace W
 and the disk obstacles. Loading is all or nothing: every problem found is reported at once,
 one line each, as ``<file>: <key>: <what is wrong>``, and no partial Scenario escapes.
 
@@ -12,7 +12,7 @@ kinematics facing U(0), and the built-in world (the ``Key`` entries below hold e
 default of the robots' body/kinematics/sensing keys and of ``[world]``). ``radius``, ``initial``, ``[target]``
 and ``[workspace]`` are required: they have no sensible default.
 
-Geometric checks follow MODEL.md §2/§6: a start must lie strictly inside W ⊖ r and have
+Geometric checks follow docs/model.md §2/§6: a start must lie strictly inside W ⊖ r and have
 clearance ||x - o_k|| - ρ_k - r > 0 (the log barrier is infinite on the boundary); robots
 must not overlap (||x_i - x_j|| >= 2r); obstacles are disjoint disks inside W; and the
 point each robot is asked to reach, U(t) + d_i sampled over the run, must itself be a
@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from fincoop_net.core import graphs
-from fincoop_net.core.params import PARAM_NAMES, LawParams, validate_params
+from fincoop_net.core.params import CONSENSUS, CONTROLLERS, ETAS, LAWS, LawParams, validate_params
 from fincoop_net.core.trajectories import KIND_KEYS, KINDS, Trajectory, sample_path
 
 DEFAULT_SCENARIO = "paper-ring5"
@@ -44,36 +44,6 @@ DEFAULT_RATE = 100.0
 MAX_TICKS = 10**8  # a run longer than this is a typo, not a plan
 MAX_PATH_SAMPLES = 20001  # target-path check resolution cap (one sample per tick below it)
 
-TOP_KEYS = (
-    "name",
-    "description",
-    "duration",
-    "rate",
-    "robots",
-    "algorithm",
-    "target",
-    "workspace",
-    "obstacles",
-    "world",
-)
-ROBOT_KEYS = (
-    "radius",
-    "initial",
-    "graph",
-    "edges",
-    "formation",
-    "max_speed",
-    "body",
-    "kinematics",
-    "max_turn_rate",
-    "control_offset",
-    "headings",
-    "sensing_range",
-)
-WORKSPACE_KEYS = ("min", "max")
-OBSTACLE_KEYS = ("center", "radius")
-ALGORITHM_KEYS = tuple(n for n in PARAM_NAMES if n != "max_speed")  # max_speed lives in [robots]
-_STR_PARAMS = {f.name for f in fields(LawParams) if isinstance(f.default, str)}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 Vec = tuple[float, float]
@@ -99,7 +69,7 @@ class Workspace:
     max: Vec
 
     def halfplanes(self) -> list[tuple[Vec, float]]:
-        """The four walls as (n, h) with n^T x <= h and unit n (MODEL.md §2)."""
+        """The four walls as (n, h) with n^T x <= h and unit n (docs/model.md §2)."""
         return [
             ((1.0, 0.0), self.max[0]),
             ((-1.0, 0.0), -self.min[0]),
@@ -272,150 +242,6 @@ def _check_keys(table: dict, allowed: tuple[str, ...], prefix: str, errs: _Error
         errs.add(full, f"unknown key {full} (expected one of: {', '.join(allowed)}{more})")
 
 
-@dataclass(frozen=True)
-class Key:
-    """One scenario key, described once: the loader reads and checks it from this, and the
-    JSON Schema (``schema()``) is generated from it. ``default`` None with ``required`` False
-    means "absent is allowed and means none"."""
-
-    table: str  # "" for the top level, else the TOML table ("robots", "world", ...)
-    name: str
-    type: str  # "number" | "integer" | "string" | "numbers"
-    default: Any = None
-    unit: str = ""
-    doc: str = ""
-    required: bool = False
-    choices: tuple[str, ...] = ()
-    gt: float | None = None  # value > gt
-    ge: float | None = None  # value >= ge
-
-    @property
-    def path(self) -> str:
-        return f"{self.table}.{self.name}" if self.table else self.name
-
-
-def _bounds(k: Key, f: float, errs: _Errors) -> bool:
-    if k.gt is not None and not f > k.gt:
-        errs.add(k.path, f"must be > {_fmt(k.gt)}, got {_fmt(f)}")
-        return False
-    if k.ge is not None and not f >= k.ge:
-        errs.add(k.path, f"must be >= {_fmt(k.ge)}, got {_fmt(f)}")
-        return False
-    return True
-
-
-def _read(k: Key, table: dict | None, errs: _Errors) -> Any:
-    """The value of ``k`` in ``table`` (its default when absent), checked against its type,
-    choices and bounds; None after recording an error."""
-    if table is None or k.name not in table:
-        if k.required and table is not None:
-            errs.add(k.path, f"missing ({k.doc})")
-        return None if k.required else k.default
-    v = table[k.name]
-    if k.type == "number":
-        f = _num(v, k.path, errs)
-        return f if f is not None and _bounds(k, f, errs) else None
-    if k.type == "integer":
-        if isinstance(v, bool) or not isinstance(v, int):
-            errs.add(k.path, f"expected an integer, got {_kind(v)} {_show(v)}")
-            return None
-        return v if _bounds(k, v, errs) else None
-    if k.type == "string":
-        if not isinstance(v, str):
-            errs.add(k.path, f"expected a string, got {_kind(v)} {_show(v)}")
-            return None
-        if k.choices and v not in k.choices:
-            errs.add(k.path, f"must be one of {', '.join(k.choices)}, got {_show(v)}")
-            return None
-        return v
-    if k.type == "numbers":
-        if not isinstance(v, list | tuple):
-            errs.add(k.path, f"expected an array of numbers, got {_kind(v)} {_show(v)}")
-            return None
-        xs = [_num(x, f"{k.path}[{i}]", errs) for i, x in enumerate(v)]
-        return None if any(x is None for x in xs) else tuple(xs)
-    raise AssertionError(f"unknown key type {k.type!r}")  # pragma: no cover - a bug in the spec
-
-
-K_BODY = Key(
-    "robots",
-    "body",
-    "string",
-    "disk",
-    doc="the robots' shape: a disk of radius r, or a point",
-    choices=("disk", "point"),
-)
-K_KINEMATICS = Key(
-    "robots",
-    "kinematics",
-    "string",
-    "single-integrator",
-    doc="x' = u (single-integrator), or a unicycle steered through a point control_offset ahead",
-    choices=("single-integrator", "unicycle"),
-)
-K_MAX_TURN_RATE = Key(
-    "robots",
-    "max_turn_rate",
-    "number",
-    None,
-    "rad/s",
-    "a unicycle's turn-rate limit (absent: unlimited)",
-    gt=0.0,
-)
-K_CONTROL_OFFSET = Key(
-    "robots",
-    "control_offset",
-    "number",
-    0.05,
-    "m",
-    "distance ahead of a unicycle's axle of the point the law steers",
-    gt=0.0,
-)
-K_HEADINGS = Key(
-    "robots",
-    "headings",
-    "numbers",
-    None,
-    "rad",
-    "one start heading per robot (default: each faces the target at t = 0)",
-)
-K_SENSING_RANGE = Key(
-    "robots", "sensing_range", "number", 1.0, "m", "how far a robot senses obstacles and other robots", gt=0.0
-)
-K_WORLD_ENGINE = Key(
-    "world",
-    "engine",
-    "string",
-    "builtin",
-    doc="the plant that moves the robots",
-    choices=("builtin", "irsim"),
-)
-K_SENSING_DELAY = Key(
-    "world", "sensing_delay_ticks", "integer", 0, "ticks", "how many ticks old the world's sensing is", ge=0
-)
-K_COMMAND_AGE = Key(
-    "world",
-    "max_command_age_ticks",
-    "integer",
-    1,
-    "ticks",
-    "the oldest command the world still applies",
-    ge=0,
-)
-WORLD_KEYS = ("engine", "sensing_delay_ticks", "max_command_age_ticks")
-
-
-def _face_target(target: Trajectory | None, initial: tuple[Vec, ...]) -> tuple[float, ...] | None:
-    """Each robot's heading towards U(0); 0.0 for a robot already there."""
-    if target is None:
-        return None
-    try:
-        (ux, uy), _ = target.at(0.0)
-    except (ValueError, OverflowError, ArithmeticError):
-        return None
-    return tuple(0.0 if (ux, uy) == (x, y) else math.atan2(uy - y, ux - x) for x, y in initial)
-
-
 def _plain(v: Any) -> Any:
     """Deep copy into plain dict/list/scalars, so ``raw`` serialises to JSON and msgpack."""
     if isinstance(v, dict):
@@ -442,44 +268,386 @@ def _default_name(source: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# Sections
+# The format, described once. Every key a scenario file may hold is one ``Key`` below; the
+# loader reads and checks each value from its entry (type, bounds, choices, default) and
+# ``schema()`` turns the same entries into a JSON Schema. What a key-by-key description
+# cannot say (robots vs formation counts, a connected graph, geometry) is checked after.
 
 
-def _parse_params(alg: dict | None, robots: dict | None, errs: _Errors) -> LawParams | None:
+@dataclass(frozen=True)
+class Table:
+    name: str
+    doc: str
+    required: bool = False
+    array: bool = False  # an array of tables, [[name]]
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scenario key. ``default`` None with ``required`` False: absent is allowed and
+    means "none" (or what ``doc`` says is derived). ``constraint`` is the human form of a
+    ``pattern``, used in error messages."""
+
+    table: str  # "" for the top level, else a Table name
+    name: str
+    type: str  # number | integer | string | numbers | pair | pairs | edges
+    default: Any = None
+    unit: str = ""
+    doc: str = ""
+    required: bool = False
+    choices: tuple[str, ...] = ()
+    gt: float | None = None  # value > gt
+    ge: float | None = None  # value >= ge
+    lt: float | None = None  # value < lt
+    nonempty: bool = False  # arrays
+    pattern: str = ""  # strings
+    constraint: str = ""
+    missing: str = ""  # the hint after "missing" when a required key is absent
+
+    @property
+    def path(self) -> str:
+        return f"{self.table}.{self.name}" if self.table else self.name
+
+
+_CONTROLLER_CHOICES = tuple(c for c in CONTROLLERS if c != "centralised")
+
+TABLES = (
+    Table("robots", "the robots: shape, starts, communication graph, formation, kinematics", required=True),
+    Table("algorithm", "the law's gains and variants (core/params.py, docs/model.md §3)"),
+    Table("target", "the target path U(t); which keys a kind takes: docs/scenarios.md", required=True),
+    Table("workspace", "the box W every robot stays inside", required=True),
+    Table("obstacles", "disk obstacles, disjoint and inside the workspace", array=True),
+    Table("world", "the plant that moves the robots and what it reports"),
+)
+
+_P = "an [x, y] pair"
+SPEC: tuple[Key, ...] = (
+    # top level
+    Key("", "name", "string", None, doc="the swarm's name (default: the file's stem)",
+        pattern=_NAME_RE.pattern,
+        constraint="1-64 letters, digits, '-', '_' or '.', starting with a letter or digit "
+        "(it names the Zenoh key space fincoop/<name>/...)"),
+    Key("", "description", "string", "", doc="what the scenario shows; its first line is listed"),
+    Key("", "duration", "number", DEFAULT_DURATION, "s", "how long the run lasts", gt=0.0),
+    Key("", "rate", "number", DEFAULT_RATE, "Hz", "control ticks per second", gt=0.0),
+    # [robots]
+    Key("robots", "radius", "number", None, "m", "the robots' disk radius r", required=True, gt=0.0,
+        missing="the robots' disk radius"),
+    Key("robots", "initial", "pairs", None, "m", "one [x, y] start per robot; their count is N",
+        required=True, nonempty=True, missing="one [x, y] start per robot"),
+    Key("robots", "graph", "string", "ring", doc="a named communication graph (or give edges)",
+        choices=tuple(graphs.NAMED)),
+    Key("robots", "edges", "edges", None, doc="the communication graph as [i, j] robot pairs "
+        "(instead of graph)"),
+    Key("robots", "formation", "pairs", None, "m", "one offset d_i per robot: robot i tracks U(t) + d_i "
+        "(default: none)"),
+    Key("robots", "max_speed", "number", None, "m/s", "saturates ||x'|| (absent: no limit)", gt=0.0),
+    Key("robots", "body", "string", "disk", doc="the robots' shape: a disk of radius r, or a point",
+        choices=("disk", "point")),
+    Key("robots", "kinematics", "string", "single-integrator",
+        doc="x' = u (single-integrator), or a unicycle steered through a point control_offset ahead",
+        choices=("single-integrator", "unicycle")),
+    Key("robots", "max_turn_rate", "number", None, "rad/s",
+        "a unicycle's turn-rate limit (absent: unlimited)", gt=0.0),
+    Key("robots", "control_offset", "number", 0.05, "m",
+        "distance ahead of a unicycle's axle of the point the law steers", gt=0.0),
+    Key("robots", "headings", "numbers", None, "rad",
+        "one start heading per robot (default: each faces the target at t = 0)"),
+    Key("robots", "sensing_range", "number", 1.0, "m", "how far a robot senses obstacles and other robots",
+        gt=0.0),
+    # [algorithm]: LawParams' fields (robots.max_speed aside); cross-field rules in validate_params
+    Key("algorithm", "xi1", "number", LawParams.xi1, doc="consensus (sliding-mode) gain", gt=0.0),
+    Key("algorithm", "xi2", "number", LawParams.xi2, doc="finite-time gradient gain", gt=0.0),
+    Key("algorithm", "kappa", "number", LawParams.kappa, doc="finite-time exponent", gt=0.0, lt=1.0),
+    Key("algorithm", "q", "number", LawParams.q, doc="tracking weight in f_i = q ||x - d_i - U||^2", gt=0.0),
+    Key("algorithm", "c0", "number", LawParams.c0, doc="barrier parameter c(0) (at most c_max)", gt=0.0),
+    Key("algorithm", "c_growth", "number", LawParams.c_growth, "1/s", "gamma in c(t) = c0 exp(gamma t)",
+        ge=0.0),
+    Key("algorithm", "c_max", "number", LawParams.c_max, doc="cap of c(t)", gt=0.0),
+    Key("algorithm", "tau", "number", LawParams.tau, doc="fraction-to-boundary factor", ge=0.5, lt=1.0),
+    Key("algorithm", "consensus", "string", LawParams.consensus, doc="the consensus term", choices=CONSENSUS),
+    Key("algorithm", "phi", "number", LawParams.phi, doc="boundary-layer width for sat (0: follow the delay)",
+        ge=0.0),
+    Key("algorithm", "law", "string", LawParams.law, doc="paper: z_j(t - delay) as received; robust: "
+        "time-aligned", choices=LAWS),
+    Key("algorithm", "eta", "string", LawParams.eta, doc="the finite-time term", choices=ETAS),
+    Key("algorithm", "controller", "string", LawParams.controller, doc="the law a robot runs",
+        choices=_CONTROLLER_CHOICES),
+    Key("algorithm", "K", "number", LawParams.K, "1/s", "gain of the projected-goal baseline", gt=0.0),
+    # [target]: which of these a kind requires or allows is KIND_KEYS (core/trajectories.py)
+    Key("target", "kind", "string", None, doc="the kind of path", required=True, choices=tuple(KINDS),
+        missing=f"one of: {', '.join(KINDS)}"),
+    Key("target", "point", "pair", None, "m", "static: where the target stays"),
+    Key("target", "start", "pair", None, "m", "line: U(0)"),
+    Key("target", "velocity", "pair", None, "m/s", "line: U'"),
+    Key("target", "center", "pair", None, "m", "circle, lemniscate: the centre"),
+    Key("target", "radius", "number", None, "m", "circle, lemniscate: the size", gt=0.0),
+    Key("target", "omega", "number", None, "rad/s", "circle, lemniscate: angular rate"),
+    Key("target", "phase", "number", None, "rad", "circle, lemniscate: angle at t = 0"),
+    Key("target", "points", "pairs", None, "m", "waypoints: the points, visited in order", nonempty=True),
+    Key("target", "times", "numbers", None, "s", "waypoints: when each point is reached, increasing",
+        nonempty=True),
+    # [workspace]
+    Key("workspace", "min", "pair", None, "m", "lower-left corner", required=True,
+        missing="need min = [x, y] and max = [x, y]"),
+    Key("workspace", "max", "pair", None, "m", "upper-right corner", required=True,
+        missing="need min = [x, y] and max = [x, y]"),
+    # [[obstacles]]
+    Key("obstacles", "center", "pair", None, "m", "the disk's centre", required=True,
+        missing="an obstacle needs center = [x, y] and radius"),
+    Key("obstacles", "radius", "number", None, "m", "the disk's radius", required=True, gt=0.0,
+        missing="an obstacle needs center = [x, y] and radius"),
+    # [world]
+    Key("world", "engine", "string", "builtin", doc="the plant that moves the robots",
+        choices=("builtin", "irsim")),
+    Key("world", "sensing_delay_ticks", "integer", 0, "ticks", "how many ticks old the world's sensing is",
+        ge=0),
+    Key("world", "max_command_age_ticks", "integer", 1, "ticks", "the oldest command the world still applies",
+        ge=0),
+)  # fmt: skip
+
+KEYS: dict[str, Key] = {k.path: k for k in SPEC}
+
+
+def table_keys(table: str) -> tuple[str, ...]:
+    """The key names a table takes ("" for the top level: its keys and the tables)."""
+    own = tuple(k.name for k in SPEC if k.table == table)
+    return own + tuple(t.name for t in TABLES) if table == "" else own
+
+
+def _interval(k: Key) -> str:
+    lo = "" if k.gt is None and k.ge is None else ("(" if k.gt is not None else "[")
+    lo_v = k.gt if k.gt is not None else k.ge
+    if k.lt is not None and lo:
+        return f"in {lo}{_fmt(lo_v)}, {_fmt(k.lt)})"
+    if k.lt is not None:
+        return f"< {_fmt(k.lt)}"
+    return f"> {_fmt(k.gt)}" if k.gt is not None else f">= {_fmt(k.ge)}"
+
+
+def _in_bounds(k: Key, f: float, path: str, errs: _Errors) -> bool:
+    ok = (
+        (k.gt is None or f > k.gt)
+        and (k.ge is None or f >= k.ge)
+        and (k.lt is None or f < k.lt)
+    )
+    if not ok:
+        errs.add(path, f"must be {_interval(k)}, got {_fmt(f)}")
+    return ok
+
+
+def _value(k: Key, v: Any, path: str, errs: _Errors) -> Any:
+    """``v`` checked against ``k``'s type, choices and bounds; None after recording an error."""
+    if k.type == "number":
+        f = _num(v, path, errs)
+        return f if f is not None and _in_bounds(k, f, path, errs) else None
+    if k.type == "integer":
+        if isinstance(v, bool) or not isinstance(v, int):
+            errs.add(path, f"expected an integer, got {_kind(v)} {_show(v)}")
+            return None
+        return v if _in_bounds(k, v, path, errs) else None
+    if k.type == "string":
+        if not isinstance(v, str):
+            errs.add(path, f"expected a string, got {_kind(v)} {_show(v)}")
+            return None
+        if k.choices and v not in k.choices:
+            errs.add(path, f"must be one of {', '.join(k.choices)}, got {_show(v)}")
+            return None
+        if k.pattern and not re.match(k.pattern, v):
+            errs.add(path, f"must be {k.constraint}, got {_show(v)}")
+            return None
+        return v
+    if k.type == "pair":
+        return _pair(v, path, errs)
+    if k.type in ("pairs", "numbers", "edges"):
+        what = {"pairs": "[x, y] pairs", "numbers": "numbers", "edges": "[i, j] robot pairs"}[k.type]
+        if not isinstance(v, list | tuple):
+            errs.add(path, f"expected an array of {what}, got {_kind(v)} {_show(v)}")
+            return None
+        if k.nonempty and not v:
+            errs.add(path, "must not be empty")
+            return None
+        if k.type == "pairs":
+            out = [_pair(p, f"{path}[{i}]", errs) for i, p in enumerate(v)]
+        elif k.type == "numbers":
+            out = [_num(x, f"{path}[{i}]", errs) for i, x in enumerate(v)]
+        else:
+            out = [_edge(e, f"{path}[{i}]", errs) for i, e in enumerate(v)]
+        return None if any(x is None for x in out) else tuple(out)
+    raise AssertionError(f"unknown key type {k.type!r}")  # pragma: no cover - a bug in SPEC
+
+
+def _edge(e: Any, path: str, errs: _Errors) -> tuple[int, int] | None:
+    if (
+        not isinstance(e, list | tuple)
+        or len(e) != 2
+        or any(isinstance(x, bool) or not isinstance(x, int) for x in e)
+    ):
+        errs.add(path, f"expected an [i, j] pair of robot indices (integers), got {_show(e)}")
+        return None
+    return (e[0], e[1])
+
+
+def _read_table(
+    table: dict | None,
+    name: str,
+    errs: _Errors,
+    *,
+    prefix: str | None = None,
+    only: tuple[str, ...] = (),
+    check: bool = True,
+) -> dict[str, Any]:
+    """Every SPEC key of table ``name`` read from ``table``: {key: value}, the default when
+    absent, None after an error (the error recorded) or when absent without a default.
+    Unknown keys are errors unless ``check`` is off. ``only`` narrows the keys (a target
+    kind's), ``prefix`` names the table in messages (``obstacles[2]``)."""
+    prefix = name if prefix is None else prefix
+    keys = [k for k in SPEC if k.table == name and (not only or k.name in only)]
+    if table is None:
+        return {k.name: (None if k.required else k.default) for k in keys}
+    if check:
+        allowed = tuple(k.name for k in keys) if only else table_keys(name)
+        _check_keys(table, allowed, prefix, errs)
+    out: dict[str, Any] = {}
+    for k in keys:
+        path = f"{prefix}.{k.name}" if prefix else k.name
+        if k.name in table:
+            out[k.name] = _value(k, table[k.name], path, errs)
+        else:
+            if k.required:
+                errs.add(path, f"missing ({k.missing or k.doc})")
+            out[k.name] = None if k.required else k.default
+    return out
+
+
+def _face_target(target: Trajectory | None, initial: tuple[Vec, ...]) -> tuple[float, ...] | None:
+    """Each robot's heading towards U(0); 0.0 for a robot already there."""
+    if target is None:
+        return None
+    try:
+        (ux, uy), _ = target.at(0.0)
+    except (ValueError, OverflowError, ArithmeticError):
+        return None
+    return tuple(0.0 if (ux, uy) == (x, y) else math.atan2(uy - y, ux - x) for x, y in initial)
+
+
+# ---------------------------------------------------------------------------------------------
+# The JSON Schema (draft 2020-12), generated from SPEC and TABLES
+
+
+def _key_schema(k: Key) -> dict[str, Any]:
+    num: dict[str, Any] = {"type": "number"}
+    pair = {"type": "array", "items": num, "minItems": 2, "maxItems": 2}
+    if k.type in ("number", "integer"):
+        s: dict[str, Any] = {"type": k.type}
+        if k.gt is not None:
+            s["exclusiveMinimum"] = k.gt
+        if k.ge is not None:
+            s["minimum"] = k.ge
+        if k.lt is not None:
+            s["exclusiveMaximum"] = k.lt
+    elif k.type == "string":
+        s = {"type": "string"}
+        if k.choices:
+            s["enum"] = list(k.choices)
+        if k.pattern:
+            s["pattern"] = k.pattern
+    elif k.type == "pair":
+        s = pair
+    elif k.type in ("pairs", "numbers", "edges"):
+        item = {
+            "pairs": pair,
+            "numbers": num,
+            "edges": {**pair, "items": {"type": "integer", "minimum": 0}},
+        }[k.type]
+        s = {"type": "array", "items": item}
+        if k.nonempty:
+            s["minItems"] = 1
+    else:  # pragma: no cover - a bug in SPEC
+        raise AssertionError(k.type)
+    doc = k.doc + (f" [{k.unit}]" if k.unit else "")
+    s["description"] = doc
+    if k.default is not None:
+        s["default"] = k.default
+    return s
+
+
+def _object_schema(table: str) -> dict[str, Any]:
+    keys = [k for k in SPEC if k.table == table]
+    return {
+        "type": "object",
+        "properties": {k.name: _key_schema(k) for k in keys},
+        "required": [k.name for k in keys if k.required],
+        "additionalProperties": False,
+    }
+
+
+def schema() -> dict[str, Any]:
+    """The scenario format as a JSON Schema (draft 2020-12). Type, range and key-name checks
+    only: what it cannot say (counts that must match N, a connected graph, geometry), the
+    loader checks; a file the loader accepts always passes the schema."""
+    top = _object_schema("")
+    for t in TABLES:
+        obj = _object_schema(t.name)
+        obj["description"] = t.doc
+        if t.name == "robots":
+            obj["not"] = {"required": ["graph", "edges"]}
+        if t.name == "target":
+            obj["allOf"] = [
+                {
+                    "if": {"properties": {"kind": {"const": kind}}, "required": ["kind"]},
+                    "then": {
+                        "required": ["kind", *req],
+                        "propertyNames": {"enum": ["kind", *req, *opt]},
+                    },
+                }
+                for kind, (req, opt) in KIND_KEYS.items()
+            ]
+        top["properties"][t.name] = {"type": "array", "items": obj, "description": t.doc} if t.array else obj
+        if t.required:
+            top["required"].append(t.name)
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "$id": "https://fincoop-net/scenario.schema.json",
+        "title": "fincoop-net scenario",
+        "description": "A scenario file (TOML) of fincoop-net; docs/scenarios.md explains every key.",
+        **top,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Sections: SPEC has read and checked each value; these build the objects and check what
+# one key alone cannot say.
+
+
+def _parse_params(alg: dict | None, max_speed: float | None, errs: _Errors) -> LawParams | None:
     """[algorithm] onto LawParams fields, plus robots.max_speed; validate_params on the result."""
-    kw: dict[str, Any] = {}
     n_before = len(errs.items)
+    kw: dict[str, Any] = {}
     if alg is not None:
+        alg = dict(alg)
         if "max_speed" in alg:
             errs.add("algorithm.max_speed", "belongs in [robots] (robots.max_speed), not [algorithm]")
-        _check_keys({k: v for k, v in alg.items() if k != "max_speed"}, ALGORITHM_KEYS, "algorithm", errs)
-        for k in ALGORITHM_KEYS:
-            if k not in alg:
-                continue
-            v = alg[k]
-            if k in _STR_PARAMS:
-                if isinstance(v, str):
-                    kw[k] = v
-                else:
-                    errs.add(f"algorithm.{k}", f"expected a string, got {_kind(v)} {_show(v)}")
-            elif (f := _num(v, f"algorithm.{k}", errs)) is not None:
-                kw[k] = f
-    if robots is not None and "max_speed" in robots:
-        f = _num(robots["max_speed"], "robots.max_speed", errs)
-        if f is not None:
-            kw["max_speed"] = f
+            del alg["max_speed"]
+        if alg.get("controller") == "centralised":
+            errs.add(
+                "algorithm.controller",
+                "'centralised' is a whole-swarm reference solver for `fincoop bench`, "
+                "not a law robots can run",
+            )
+            del alg["controller"]
+        values = _read_table(alg, "algorithm", errs)
+        kw = {k: v for k, v in values.items() if k in alg and v is not None}
+    if max_speed is not None:
+        kw["max_speed"] = max_speed
     # validate_params only reads attributes: check a stand-in holding the well-typed values
-    # (defaults for the rest), so its "field: msg" lines map onto our keys one by one.
+    # (defaults for the rest), so its "field: msg" lines map onto our keys one by one (its
+    # cross-field rules, and any rule SPEC would have missed).
     trial = SimpleNamespace(**{f.name: f.default for f in fields(LawParams)} | kw)
     for p in validate_params(trial):  # type: ignore[arg-type]
         fname, _, msg = p.partition(": ")
         key = "robots.max_speed" if fname == "max_speed" else f"algorithm.{fname}"
         errs.add(key, msg or p)
-    if kw.get("controller") == "centralised":
-        errs.add(
-            "algorithm.controller",
-            "'centralised' is a whole-swarm reference solver for `fincoop bench`, not a law robots can run",
-        )
     if len(errs.items) > n_before:
         return None
     try:
@@ -492,38 +660,20 @@ def _parse_params(alg: dict | None, robots: dict | None, errs: _Errors) -> LawPa
 def _parse_target(tgt: dict | None, errs: _Errors) -> Trajectory | None:
     if tgt is None:
         return None
-    if "kind" not in tgt:
+    kind = _read_table(tgt, "target", errs, only=("kind",), check=False) if "kind" in tgt else None
+    if kind is None:
         errs.add("target.kind", f"missing (one of: {', '.join(KINDS)})")
         return None
-    kind = tgt["kind"]
-    if not isinstance(kind, str) or kind not in KINDS:
-        errs.add("target.kind", f"unknown target kind {_show(kind)} (one of: {', '.join(KINDS)})")
+    kind = kind["kind"]
+    if kind is None:
         return None
     required, optional = KIND_KEYS[kind]
-    _check_keys(tgt, ("kind", *required, *optional), "target", errs)
     n_before = len(errs.items)
-    kw: dict[str, Any] = {}
+    kw = _read_table(tgt, "target", errs, only=("kind", *required, *optional))
+    del kw["kind"]
     for k in required:
         if k not in tgt:
             errs.add(f"target.{k}", f"missing (a {kind} target needs: {', '.join(required)})")
-    for k in (*required, *optional):
-        if k not in tgt:
-            continue
-        v, key = tgt[k], f"target.{k}"
-        if k in ("points",):
-            kw[k] = _pairs(v, key, errs, nonempty=True)
-        elif k in ("times",):
-            if not isinstance(v, list | tuple) or not v:
-                errs.add(key, f"expected a non-empty array of numbers, got {_kind(v)} {_show(v)}")
-            else:
-                ts = [_num(x, f"{key}[{i}]", errs) for i, x in enumerate(v)]
-                kw[k] = None if any(t is None for t in ts) else tuple(ts)
-        elif k in ("point", "start", "velocity", "center"):
-            kw[k] = _pair(v, key, errs)
-        elif k == "radius":
-            kw[k] = _positive(v, key, errs)
-        else:  # omega, phase
-            kw[k] = _num(v, key, errs)
     if kind == "waypoints" and kw.get("points") is not None and kw.get("times") is not None:
         pts, ts = kw["points"], kw["times"]
         if len(pts) != len(ts):
@@ -538,19 +688,16 @@ def _parse_target(tgt: dict | None, errs: _Errors) -> Trajectory | None:
     if len(errs.items) > n_before:
         return None
     for k, default in optional.items():
-        kw.setdefault(k, default)
+        if kw.get(k) is None:
+            kw[k] = default
     return KINDS[kind](**kw)
 
 
 def _parse_workspace(ws: dict | None, errs: _Errors) -> Workspace | None:
     if ws is None:
         return None
-    _check_keys(ws, WORKSPACE_KEYS, "workspace", errs)
-    lo = _pair(ws["min"], "workspace.min", errs) if "min" in ws else None
-    hi = _pair(ws["max"], "workspace.max", errs) if "max" in ws else None
-    for k in WORKSPACE_KEYS:
-        if k not in ws:
-            errs.add(f"workspace.{k}", "missing (need min = [x, y] and max = [x, y])")
+    v = _read_table(ws, "workspace", errs)
+    lo, hi = v["min"], v["max"]
     if lo is None or hi is None:
         return None
     if not (lo[0] < hi[0] and lo[1] < hi[1]):
@@ -573,56 +720,36 @@ def _parse_obstacles(d: dict, errs: _Errors) -> tuple[Obstacle, ...] | None:
             errs.add(key, f"expected a table with center and radius, got {_kind(o)} {_show(o)}")
             out.append(None)
             continue
-        _check_keys(o, OBSTACLE_KEYS, key, errs)
-        for q in OBSTACLE_KEYS:
-            if q not in o:
-                errs.add(f"{key}.{q}", "missing (an obstacle needs center = [x, y] and radius)")
-        c = _pair(o["center"], f"{key}.center", errs) if "center" in o else None
-        r = _positive(o["radius"], f"{key}.radius", errs) if "radius" in o else None
+        v = _read_table(o, "obstacles", errs, prefix=key)
+        c, r = v["center"], v["radius"]
         out.append(Obstacle(c, r) if c is not None and r is not None else None)
     if any(o is None for o in out):
         return None
     return tuple(out)  # type: ignore[arg-type]
 
 
-def _parse_graph(robots: dict, n: int | None, errs: _Errors) -> tuple[tuple[int, ...], ...] | None:
+def _parse_graph(
+    robots: dict, v: dict[str, Any], n: int | None, errs: _Errors
+) -> tuple[tuple[int, ...], ...] | None:
     if "graph" in robots and "edges" in robots:
         errs.add(
             "robots.graph", 'give either graph = "ring|path|complete" or edges = [[i, j], ...], not both'
         )
         return None
     if "edges" in robots:
-        key, v = "robots.edges", robots["edges"]
-        if not isinstance(v, list | tuple):
-            errs.add(key, f"expected an array of [i, j] robot pairs, got {_kind(v)} {_show(v)}")
-            return None
-        bad = False
-        for i, e in enumerate(v):
-            if (
-                not isinstance(e, list | tuple)
-                or len(e) != 2
-                or any(isinstance(x, bool) or not isinstance(x, int) for x in e)
-            ):
-                errs.add(
-                    f"{key}[{i}]", f"expected an [i, j] pair of robot indices (integers), got {_show(e)}"
-                )
-                bad = True
-        if bad or n is None:
+        key = "robots.edges"
+        if v["edges"] is None or n is None:
             return None
         try:
-            g = graphs.from_edges(n, v)
+            g = graphs.from_edges(n, [list(e) for e in v["edges"]])
         except ValueError as e:
             errs.add(key, str(e))
             return None
     else:
-        key, name = "robots.graph", robots.get("graph", "ring")
-        if not isinstance(name, str) or name not in graphs.NAMED:
-            names = ", ".join(graphs.NAMED)
-            errs.add(key, f"must be one of {names} (or give edges = [[i, j], ...]), got {_show(name)}")
+        key = "robots.graph"
+        if v["graph"] is None or n is None:
             return None
-        if n is None:
-            return None
-        g = graphs.NAMED[name](n)
+        g = graphs.NAMED[v["graph"]](n)
     if not graphs.is_connected(g):
         seen, stack = {0}, [0]
         while stack:
@@ -778,24 +905,10 @@ def _build(d: Any, source: str) -> Scenario:
         errs.add("(top level)", f"expected a table, got {_kind(d)}")
         errs.raise_if_any()
     raw = _plain(d)
-    _check_keys(raw, TOP_KEYS, "", errs)
-
-    if "name" in raw:
-        name = raw["name"]
-        if not isinstance(name, str) or not _NAME_RE.match(name):
-            errs.add(
-                "name",
-                "must be 1-64 letters, digits, '-', '_' or '.', starting with a letter or digit "
-                f"(it names the Zenoh key space fincoop/<name>/...), got {_show(name)}",
-            )
-    else:
+    if "name" not in raw:
         raw = {"name": _default_name(source), **raw}  # raw must rebuild the same scenario
-    name = raw["name"]
-    description = raw.get("description", "")
-    if not isinstance(description, str):
-        errs.add("description", f"expected a string, got {_kind(description)} {_show(description)}")
-    duration = _positive(raw["duration"], "duration", errs) if "duration" in raw else DEFAULT_DURATION
-    rate = _positive(raw["rate"], "rate", errs) if "rate" in raw else DEFAULT_RATE
+    top = _read_table(raw, "", errs)
+    name, description, duration, rate = (top[k] for k in ("name", "description", "duration", "rate"))
     ticks = None
     if duration is not None and rate is not None:
         prod = duration * rate
@@ -807,50 +920,27 @@ def _build(d: Any, source: str) -> Scenario:
             ticks = round(prod)
 
     robots = _table(raw, "robots", errs, required=True)
-    radius = initial = graph = None
-    formation: tuple[Vec, ...] | None = None
+    rv = _read_table(robots, "robots", errs) if robots is not None else _read_table(None, "robots", errs)
+    radius, initial = rv["radius"], rv["initial"]
+    graph = formation = None
+    n = None if initial is None else len(initial)
     if robots is not None:
-        _check_keys(robots, ROBOT_KEYS, "robots", errs)
-        if "radius" in robots:
-            radius = _positive(robots["radius"], "robots.radius", errs)
-        else:
-            errs.add("robots.radius", "missing (the robots' disk radius)")
-        if "initial" in robots:
-            initial = _pairs(robots["initial"], "robots.initial", errs, nonempty=True)
-        else:
-            errs.add("robots.initial", "missing (one [x, y] start per robot)")
-        n = None if initial is None else len(initial)
-        graph = _parse_graph(robots, n, errs)
-        if "formation" in robots:
-            formation = _pairs(robots["formation"], "robots.formation", errs, nonempty=False)
-            if formation is not None and n is not None and len(formation) != n:
-                errs.add(
-                    "robots.formation", f"has {len(formation)} offsets for {n} robots (need one per robot)"
-                )
-                formation = None
-            elif formation is not None and radius is not None:
-                _check_formation(radius, formation, errs)
-        elif n is not None:
+        graph = _parse_graph(robots, rv, n, errs)
+        formation = rv["formation"]
+        if formation is not None and n is not None and len(formation) != n:
+            errs.add("robots.formation", f"has {len(formation)} offsets for {n} robots (need one per robot)")
+            formation = None
+        elif formation is not None and radius is not None:
+            _check_formation(radius, formation, errs)
+        elif "formation" not in robots and n is not None:
             formation = tuple((0.0, 0.0) for _ in range(n))
-    body = _read(K_BODY, robots, errs)
-    kinematics = _read(K_KINEMATICS, robots, errs)
-    max_turn_rate = _read(K_MAX_TURN_RATE, robots, errs)
-    control_offset = _read(K_CONTROL_OFFSET, robots, errs)
-    headings = _read(K_HEADINGS, robots, errs)
-    sensing_range = _read(K_SENSING_RANGE, robots, errs)
-    if headings is not None and initial is not None and len(headings) != len(initial):
-        errs.add(
-            "robots.headings", f"has {len(headings)} headings for {len(initial)} robots (need one per robot)"
-        )
-    formation_auto = body == "disk" and robots is not None and "formation" not in robots
-    world = _table(raw, "world", errs, required=False)
-    if world is not None:
-        _check_keys(world, WORLD_KEYS, "world", errs)
-    world_engine = _read(K_WORLD_ENGINE, world, errs)
-    sensing_delay_ticks = _read(K_SENSING_DELAY, world, errs)
-    max_command_age_ticks = _read(K_COMMAND_AGE, world, errs)
+    headings = rv["headings"]
+    if headings is not None and n is not None and len(headings) != n:
+        errs.add("robots.headings", f"has {len(headings)} headings for {n} robots (need one per robot)")
+    formation_auto = rv["body"] == "disk" and robots is not None and "formation" not in robots
+    world = _read_table(_table(raw, "world", errs, required=False), "world", errs)
 
-    params = _parse_params(_table(raw, "algorithm", errs, required=False), robots, errs)
+    params = _parse_params(_table(raw, "algorithm", errs, required=False), rv["max_speed"], errs)
     target = _parse_target(_table(raw, "target", errs, required=True), errs)
     workspace = _parse_workspace(_table(raw, "workspace", errs, required=True), errs)
     obstacles = _parse_obstacles(raw, errs)
@@ -884,16 +974,16 @@ def _build(d: Any, source: str) -> Scenario:
         target=target,
         workspace=workspace,
         obstacles=obstacles,
-        body=body,
-        kinematics=kinematics,
-        max_turn_rate=max_turn_rate,
-        control_offset=control_offset,
+        body=rv["body"],
+        kinematics=rv["kinematics"],
+        max_turn_rate=rv["max_turn_rate"],
+        control_offset=rv["control_offset"],
         headings=headings,
-        sensing_range=sensing_range,
+        sensing_range=rv["sensing_range"],
         formation_auto=formation_auto,
-        world_engine=world_engine,
-        sensing_delay_ticks=sensing_delay_ticks,
-        max_command_age_ticks=max_command_age_ticks,
+        world_engine=world["engine"],
+        sensing_delay_ticks=world["sensing_delay_ticks"],
+        max_command_age_ticks=world["max_command_age_ticks"],
         source=source,
         raw=raw,
         warnings=tuple(errs.warnings),
@@ -901,7 +991,7 @@ def _build(d: Any, source: str) -> Scenario:
 
 
 def from_dict(d: dict, source: str = "<dict>") -> Scenario:
-    """Validate a scenario given as the dict TOML would load (CONTRACT.md "Scenario file")."""
+    """Validate a scenario given as the dict TOML would load (docs/scenarios.md)."""
     return _build(d, source)
 
 

@@ -5,7 +5,7 @@
         swarm.step()
 
 ``simulate(scn)`` runs it to the end and returns arrays; ``summarize`` turns recorded
-arrays (from here or from the monitor of a distributed run) into CONTRACT.md's summary.
+arrays (from here or from the monitor of a distributed run) into summary.json's keys (docs/summary.md).
 Robots step synchronously from the same snapshot of states of tick k, exactly what each
 robot process does in lockstep mode.
 """
@@ -18,8 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from fincoop_net.core import metrics
-from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
+from fincoop_net.core.agent import Neighbour, Tick, tick_of
+from fincoop_net.core.controller import Controller, Sensed
 from fincoop_net.core.geometry import World
+from fincoop_net.plant import make_plant, sensed_by
 
 
 @dataclass
@@ -31,47 +33,90 @@ class SimResult:
     target_vel: np.ndarray  # (K+1, 2) U'(t_k)
     tracking_error: np.ndarray  # (K+1,)
     consensus_error: np.ndarray  # (K+1,)
+    headings: np.ndarray | None = None  # (K+1, N) body headings (rad)
+    plant_collisions: int = 0  # robot-ticks the plant's own engine flagged (IR-SIM)
 
 
 class Swarm:
-    """N agents and a clock in one loop. ``step()`` advances every robot by one tick."""
+    """N controllers, their plant and a clock in one loop. ``step()`` advances every robot
+    by one tick: each controller gets its pose and the robots it senses, answers with a
+    command, and the plant moves the bodies -- what the world role does in lockstep."""
 
     def __init__(self, scn) -> None:
         self.scenario = scn
-        self.agents = [Agent.from_scenario(scn, i) for i in range(scn.n)]
+        self.controllers = [Controller.from_scenario(scn, i) for i in range(scn.n)]
+        self.agents = [c.agent for c in self.controllers]
+        self.body = self.controllers[0].body
+        self.plant = make_plant(scn)
         self.k = 0
+        self.delay = int(getattr(scn, "sensing_delay_ticks", 0))
+        self._past: list[np.ndarray] = []  # poses of the last ``delay`` ticks (stale sensing)
+        self.cmds = np.zeros((scn.n, 2))
+        self.plant_collisions = 0  # robot-ticks the plant's own engine flagged (IR-SIM)
 
     def states(self) -> dict[int, Neighbour]:
         t = self.k * (1.0 / self.scenario.rate)  # t_k exactly as tick_of and the robots compute it
-        return {a.id: Neighbour(a.id, self.k, t, (float(a.z[0]), float(a.z[1]))) for a in self.agents}
+        return {a.id: Neighbour(a.id, self.k, t, a.z_tuple) for a in self.agents}
+
+    def sensing(self, poses: np.ndarray) -> tuple[int, np.ndarray]:
+        """The tick and the poses the plant's sensors report now (``sensing_delay_ticks`` old)."""
+        self._past.append(poses)
+        if len(self._past) > self.delay + 1:
+            self._past.pop(0)
+        return self.k - (len(self._past) - 1), self._past[0]
 
     def step(self) -> Tick:
-        tick = tick_of(self.scenario, self.k)
+        scn = self.scenario
+        tick = tick_of(scn, self.k)
+        poses = self.plant.poses()
         snapshot = self.states()  # every robot sees the states of tick k, none of k+1
-        for a in self.agents:
-            a.act(tick, snapshot)
+        ks, seen = self.sensing(poses)
+        near = sensed_by(seen, scn.sensing_range) if self.body.disk else [[] for _ in self.agents]
+        for i, c in enumerate(self.controllers):
+            others = [Sensed(j, ks, (seen[j, 0], seen[j, 1], seen[j, 2])) for j in near[i]]
+            cmd, _ = c.command(tick, snapshot, (poses[i, 0], poses[i, 1], poses[i, 2]), self.k, others)
+            self.cmds[i] = (cmd.a, cmd.b)
+        self.plant.apply(self.cmds, tick.dt)
+        flags = self.plant.collisions()
+        if flags is not None:
+            self.plant_collisions += int(np.count_nonzero(flags))
         self.k += 1
         return tick
 
     @property
+    def poses(self) -> np.ndarray:
+        """(N, 3): the plant's body poses (x, y, heading)."""
+        return self.plant.poses()
+
+    @property
     def positions(self) -> np.ndarray:
-        return np.array([a.x for a in self.agents])
+        """(N, 2): the control points the law steers (the body centres of single integrators)."""
+        return control_points(self.plant.poses(), self.body)
+
+
+def control_points(poses: np.ndarray, body) -> np.ndarray:
+    if body.l == 0.0:
+        return poses[:, :2].copy()
+    return poses[:, :2] + body.l * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=-1)
 
 
 def simulate(scn, on_tick: Callable[[int, Tick, np.ndarray, np.ndarray], None] | None = None) -> SimResult:
     """Run ``scn.ticks`` ticks. ``on_tick(k, tick_k, positions_k, velocities_k)`` is called
-    for every recorded tick (k = 0..K; velocities are those applied from t_k)."""
+    for every recorded tick (k = 0..K; velocities are the commands applied from t_k)."""
     swarm = Swarm(scn)
     K, N = scn.ticks, scn.n
     pos = np.zeros((K + 1, N, 2))
     vel = np.zeros((K + 1, N, 2))
+    head = np.zeros((K + 1, N))
     tgt = np.zeros((K + 1, 2))
     tgv = np.zeros((K + 1, 2))
-    pos[0] = swarm.positions
+    poses = swarm.poses
+    pos[0], head[0] = control_points(poses, swarm.body), poses[:, 2]
     for k in range(K):
         tick = swarm.step()
-        vel[k] = [a.v for a in swarm.agents]
-        pos[k + 1] = swarm.positions
+        vel[k] = swarm.cmds
+        poses = swarm.poses
+        pos[k + 1], head[k + 1] = control_points(poses, swarm.body), poses[:, 2]
         tgt[k], tgv[k] = tick.U, tick.dU
         if on_tick:
             on_tick(k, tick, pos[k], vel[k])
@@ -79,6 +124,7 @@ def simulate(scn, on_tick: Callable[[int, Tick, np.ndarray, np.ndarray], None] |
     tgt[K], tgv[K] = last.U, last.dU
     if on_tick:
         on_tick(K, last, pos[K], vel[K])
+    swarm.plant.close()
     offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
     times = np.arange(K + 1) / scn.rate
     return SimResult(
@@ -89,6 +135,8 @@ def simulate(scn, on_tick: Callable[[int, Tick, np.ndarray, np.ndarray], None] |
         tgv,
         metrics.tracking_error(pos, offsets, tgt),
         metrics.consensus_error(pos, offsets),
+        head,
+        swarm.plant_collisions,
     )
 
 
@@ -110,7 +158,7 @@ def initial_gradient_sum(scn) -> np.ndarray:
 
 
 def summarize(scn, times: np.ndarray, positions: np.ndarray, targets: np.ndarray, mode: str) -> dict:
-    """CONTRACT.md summary keys common to every mode, from recorded arrays."""
+    """The summary.json keys common to every mode (docs/summary.md), from recorded arrays."""
     N = positions.shape[1]
     offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
     e_t = metrics.tracking_error(positions, offsets, targets)

@@ -1,4 +1,4 @@
-"""The math of MODEL.md §2-4 against its own identities and finite differences (no network)."""
+"""The math of docs/model.md §2-4 against its own identities and finite differences (no network)."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def test_cell_rows_match_the_paper_theta_form(seed, m):
 @settings(max_examples=60, deadline=None)
 @given(seeds, st.integers(1, 8))
 def test_slack_identity_at_the_robot(seed, m):
-    """b_k - a_k^T p = ((||o_k - p|| - r)^2 - rho_k^2) / 2, > 0 exactly when clear (MODEL.md §2)."""
+    """b_k - a_k^T p = ((||o_k - p|| - r)^2 - rho_k^2) / 2, > 0 exactly when clear (docs/model.md §2)."""
     rng = np.random.default_rng(seed)
     world = random_world(rng, m)
     p = rng.uniform(-2.8, 2.8, 2)

@@ -721,7 +721,7 @@ def test_paused_robot_is_detected_after_the_lease_and_comes_back(link_fault_run)
 
 @pytest.mark.net
 def test_realtime_robust_law_under_100ms_delay_tracks_as_without(tmp_path):
-    """MODEL.md §7: 100 ms on every link; the robust law's tracking error stays within 1.5x of
+    """docs/model.md §7: 100 ms on every link; the robust law's tracking error stays within 1.5x of
     the no-delay one (simulate's, over the same window), with 0 collisions."""
     import numpy as np
 

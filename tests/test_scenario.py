@@ -1,4 +1,4 @@
-"""Scenario loading and validation (fincoop_net/scenario.py, CONTRACT.md "Scenario file")."""
+"""Scenario loading and validation (fincoop_net/scenario.py, docs/scenarios.md)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ PAPER_STARTS = ((-0.4, -2.4), (-1.1, -2.4), (-1.1, -2.1), (-0.4, -2.1), (0.3, -2
 
 
 def starts_ok(s: S.Scenario) -> list[str]:
-    """Every MODEL.md §6 start condition, recomputed from the Scenario's fields."""
+    """Every docs/model.md §6 start condition, recomputed from the Scenario's fields."""
     bad = []
     r, lo, hi = s.radius, s.workspace.min, s.workspace.max
     for i, (x, y) in enumerate(s.initial):

@@ -3,7 +3,7 @@
 The simulator and the robot process both drive an ``Agent`` with the same ``Tick`` and
 the same neighbour states, so they compute the same floats. Nothing here does I/O.
 
-Consensus laws (scenario ``[algorithm] law``, MODEL.md §7):
+Consensus laws (scenario ``[algorithm] law``, docs/model.md §7):
 - ``paper``:  e_ij = z_i(t_k) - z_j(t_j), whatever old the neighbour's state is.
 - ``robust``: e_ij = z_i(t_j) - z_j(t_j), the own state taken from the history at the
   neighbour's tick. With fresh states (t_j = t_k, as in simulate and lockstep) both are
@@ -16,6 +16,7 @@ discrete-time layer itself chatters.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,6 +92,7 @@ class Agent:
         self.world = world
         self.k = 0  # tick of self.x
         self.last: StepResult | None = None
+        self.last_dt = 1.0 / rate
         self.delay_s = 0.0  # smoothed age of neighbour states at use (realtime runs)
         self._hist: deque[tuple[int, Vec]] = deque(maxlen=max(2, int(HISTORY_S * rate)))
         self._hist.append((0, self.z_tuple))
@@ -118,6 +120,29 @@ class Agent:
         self.last = None
         self._hist.clear()
         self._hist.append((self.k, self.z_tuple))
+
+    def observe(self, x, k: int) -> None:
+        """The plant's position of this robot's control point at tick k (docs/model.md §10):
+        the step starts from where the body is, not from where the last step predicted."""
+        x = (float(x[0]), float(x[1]))
+        if k == self.k and x == self._x:
+            return  # what the step predicted (a single integrator, in lockstep): nothing to do
+        self._x, self.k = x, int(k)
+        while self._hist and self._hist[-1][0] >= self.k:
+            self._hist.pop()
+        self._hist.append((self.k, self.z_tuple))
+
+    def scale_last(self, s: float) -> None:
+        """The body moves the control point with s times the step's velocity (a unicycle's
+        limits): the prediction and the velocity of the next step's motion terms follow."""
+        res = self.last
+        if res is None:
+            return
+        vx, vy = s * res.v[0], s * res.v[1]
+        px, py = self._x[0] - self.last_dt * res.v[0], self._x[1] - self.last_dt * res.v[1]
+        self._v = (vx, vy)
+        self._x = (px + self.last_dt * vx, py + self.last_dt * vy)
+        self._hist[-1] = (self.k, self.z_tuple)
 
     @property
     def x(self) -> np.ndarray:
@@ -150,8 +175,16 @@ class Agent:
             return p.phi
         return max(self._phi_floor, 2.5 * p.xi1 * self.delay_s)
 
-    def act(self, tick: Tick, nbrs: dict[int, Neighbour]) -> StepResult:
-        """One eq. (5) step from x(t_k) with the neighbour states heard (missing ones skipped)."""
+    def act(
+        self,
+        tick: Tick,
+        nbrs: dict[int, Neighbour],
+        sensed: Sequence[tuple[float, float, float]] = (),
+        horizon: float = 1.0,
+    ) -> StepResult:
+        """One eq. (5) step from x(t_k) with the neighbour states heard (missing ones skipped).
+        ``sensed``: (q_x, q_y, buffer) of nearby robots (their buffered Voronoi rows);
+        ``horizon``: ticks the velocity must keep the robot in its cell (neurodynamics.finish)."""
         heard = [nbrs[j] for j in self.neighbours if j in nbrs]
         z_now = self.z_tuple
         nbr_z = [n.z for n in heard]
@@ -165,13 +198,13 @@ class Agent:
         if self.params.controller == "fincoop":
             res = step(
                 self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(), tick.t, tick.dt,
-                self.params, self.world, self.phi(),
+                self.params, self.world, self.phi(), sensed, horizon,
             )  # fmt: skip
         else:  # a comparison law of core/baselines.py, same inputs (docs/benchmarks.md)
             res = baseline_step(
                 self.params.controller, self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(),
                 tick.t, tick.dt, self.params, self.world, self.phi(),
             )  # fmt: skip
-        self._x, self._v, self.k, self.last = res.x, res.v, tick.k + 1, res
+        self._x, self._v, self.k, self.last, self.last_dt = res.x, res.v, tick.k + 1, res, tick.dt
         self._hist.append((self.k, self.z_tuple))
         return res

@@ -1,4 +1,4 @@
-"""The barrier-penalised local cost of paper eq. (4) and its derivatives (MODEL.md §3).
+"""The barrier-penalised local cost of paper eq. (4) and its derivatives (docs/model.md §3).
 
     f_i(x, t) = q ||x - d_i - U(t)||^2
     s_k(x)    = b_k - a_k^T x                      (> 0 inside the cell)
@@ -57,7 +57,7 @@ def hessian(x, A, b, c, q) -> np.ndarray:
 
 def halfplane_rates(p: np.ndarray, pdot: np.ndarray, world: World) -> tuple[np.ndarray, np.ndarray]:
     """(a'_k, b'_k) of the cell rows when the robot moves with velocity pdot (static
-    obstacles and walls): a'_k = -p', b'_k = -p^T p' + r a_k^T p' / ||a_k|| (MODEL.md §2)."""
+    obstacles and walls): a'_k = -p', b'_k = -p^T p' + r a_k^T p' / ||a_k|| (docs/model.md §2)."""
     a = world.obs_c - p
     na = np.linalg.norm(a, axis=1)
     adot = np.vstack([np.tile(-pdot, (world.m, 1)), np.zeros_like(world.wall_n)])

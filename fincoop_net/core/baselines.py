@@ -108,7 +108,7 @@ def project(y: Vec, rows: Sequence[Row], tol: float = 1e-12) -> Vec | None:
 
 
 def cell_rows(p: Vec, world: World) -> list[Row]:
-    """LF(p) as rows (a_x, a_y, b): obstacles (MODEL.md §2, b = a^T p + s_k) then walls."""
+    """LF(p) as rows (a_x, a_y, b): obstacles (docs/model.md §2, b = a^T p + s_k) then walls."""
     px, py = p
     r = world.radius
     obstacles, walls = world.rows

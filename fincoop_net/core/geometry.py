@@ -1,4 +1,4 @@
-"""The local free workspace of a disk robot (paper section 3; MODEL.md §2).
+"""The local free workspace of a disk robot (paper section 3; docs/model.md §2).
 
 The cell of a robot of radius r at p is the power-diagram cell of Arslan and Koditschek
 intersected with the workspace shrunk by r:
@@ -13,6 +13,7 @@ current cell cannot collide.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,7 +85,7 @@ class World:
 
 
 def halfplanes(p: np.ndarray, world: World) -> tuple[np.ndarray, np.ndarray]:
-    """(A, b) of LF(p): rows a_k(p)^T x <= b_k(p) for obstacles, then the walls (MODEL.md §2)."""
+    """(A, b) of LF(p): rows a_k(p)^T x <= b_k(p) for obstacles, then the walls (docs/model.md §2)."""
     a = world.obs_c - p
     na = np.sqrt((a * a).sum(axis=1))
     rho2_r2 = world.obs_r**2 - world.radius**2
@@ -118,3 +119,24 @@ def clearance(p: np.ndarray, world: World) -> float:
     if world.m == 0:
         return float("inf")
     return float((np.linalg.norm(world.obs_c - p, axis=1) - world.obs_r - world.radius).min())
+
+
+def sensed_rows(p: tuple[float, float], sensed) -> list[tuple[float, float, float]]:
+    """Buffered Voronoi half-planes of the robots robot i senses (docs/model.md §8).
+
+    Robot j sensed at q_j, with buffer beta_j (r, grown by the staleness of q_j), enters
+    LF(p) as the bisector of p and q_j pushed back by beta_j towards p:
+
+        a_j = q_j - p,   a_j^T x <= a_j^T (p + q_j) / 2 - beta_j ||a_j||
+
+    returned as (a_x, a_y, s_j) with the slack at x = p, s_j = ||a_j||^2 / 2 - beta_j ||a_j||:
+    positive exactly when ||p - q_j|| > 2 beta_j. Two robots that each stay in their own row
+    (computed from the same two positions) keep ||x_i - x_j|| >= 2 beta.
+    ``sensed``: (q_x, q_y, beta) per robot."""
+    px, py = p
+    out = []
+    for qx, qy, beta in sensed:
+        ax, ay = qx - px, qy - py
+        na = math.sqrt(ax * ax + ay * ay)
+        out.append((ax, ay, 0.5 * na * na - beta * na))
+    return out

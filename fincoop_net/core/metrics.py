@@ -1,4 +1,4 @@
-"""What we measure (MODEL.md §6), as pure functions of recorded arrays.
+"""What we measure (docs/model.md §6), as pure functions of recorded arrays.
 
 Shapes: positions (K, N, 2), offsets (N, 2), targets (K, 2), times (K,).
 """
@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-SETTLE_TRACK = 0.01  # CONTRACT.md: settling means tracking error < 0.01 ...
+SETTLE_TRACK = 0.01  # docs/model.md §6: settling means tracking error < 0.01 ...
 SETTLE_CONS = 0.05  # ... and consensus error < 0.05 for the rest of the run
 
 

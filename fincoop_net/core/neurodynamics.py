@@ -1,4 +1,4 @@
-"""One robot's step of the finite-time neurodynamic law, paper eq. (5) (MODEL.md §4).
+"""One robot's step of the finite-time neurodynamic law, paper eq. (5) (docs/model.md §4).
 
     x_dot = -H^{-1} [ xi1 sum_j a_ij sign(z_i - z_j) + eta_i + d/dt grad L_i ]
     eta_i = xi2 tanh(g) * |g|^kappa / ||g||^(1 - kappa),   g = grad L_i   (0 where g = 0)
@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from fincoop_net.core.barrier import barrier_c
-from fincoop_net.core.geometry import World
+from fincoop_net.core.geometry import World, sensed_rows
 from fincoop_net.core.params import LawParams
 
 Vec = tuple[float, float]
@@ -78,7 +78,7 @@ Row = tuple[float, float, float]  # (a_x, a_y, s_k): a cell row and its slack at
 
 @dataclass(frozen=True, slots=True)
 class CellTerms:
-    """LF(p)'s rows at x = p and the sums eq. (5) needs (MODEL.md §2-3):
+    """LF(p)'s rows at x = p and the sums eq. (5) needs (docs/model.md §2-3):
     S = sum_k a_k / s_k, H_b = sum_k a_k a_k^T / s_k^2, and
     R = sum_obs [ p' / s_k + r a_k (a_k^T p') / (||a_k|| s_k^2) ] (moving half-planes, from
     a'_k = -p' and b'_k - a'_k^T p = r a_k^T p' / ||a_k||; walls are static)."""
@@ -128,6 +128,35 @@ def cell_terms(p: Vec, v_prev: Vec, world: World) -> CellTerms:
     return CellTerms(rows, sx, sy, hxx, hxy, hyy, rx, ry)
 
 
+def with_robot_rows(cell: CellTerms, rows: list[Row], barrier: bool, turn: float) -> CellTerms:
+    """``cell`` plus the buffered Voronoi rows of the sensed robots (docs/model.md §8).
+
+    The exact rows always join the fraction-to-boundary rule: that is the safety argument.
+    With ``barrier`` they also enter L_i's log barrier (its gradient and Hessian), so a robot
+    that meets another slides along the bisector instead of stopping at it; their motion
+    terms are left out (a sensed robot's velocity is not known). ``turn`` (rad) turns each
+    row's normal counter-clockwise in the barrier only: two robots meeting head on both lean
+    to their right and pass, where the exact mirror image of each other would stall."""
+    if not rows:
+        return cell
+    if not barrier:
+        return CellTerms(cell.rows + rows, cell.sx, cell.sy, cell.hxx, cell.hxy, cell.hyy, cell.rx, cell.ry)
+    sx, sy, hxx, hxy, hyy = cell.sx, cell.sy, cell.hxx, cell.hxy, cell.hyy
+    ct, st = math.cos(turn), math.sin(turn)
+    for ax, ay, s in rows:
+        if s <= 0.0:
+            continue  # already inside the buffer (a stale sensing): the step rule stops the approach
+        bx, by = ct * ax - st * ay, st * ax + ct * ay
+        w = 1.0 / s
+        wx, wy = bx * w, by * w
+        sx += wx
+        sy += wy
+        hxx += wx * wx
+        hxy += wx * wy
+        hyy += wy * wy
+    return CellTerms(cell.rows + rows, sx, sy, hxx, hxy, hyy, cell.rx, cell.ry)
+
+
 def newton_velocity(cell: CellTerms, q: float, inv_c: float, bx: float, by: float) -> Vec:
     """Solve H x_dot = -b in closed form, H = 2q I + H_b / c (symmetric positive definite)."""
     h00 = 2.0 * q + cell.hxx * inv_c
@@ -175,18 +204,27 @@ def tie_break(xdx: float, xdy: float, rows: list[Row]) -> Vec:
 
 
 def finish(
-    p: Vec, xdx: float, xdy: float, rows: list[Row], dt: float, params: LawParams, grad: Vec
+    p: Vec,
+    xdx: float,
+    xdy: float,
+    rows: list[Row],
+    dt: float,
+    params: LawParams,
+    grad: Vec,
+    horizon: float = 1.0,
 ) -> StepResult:
     """Speed limit, head-on tie-break, then the fraction-to-boundary rule: stop a factor tau
-    short of every row the step moves towards, so the step ends strictly inside LF(p)."""
+    short of every row the step moves towards, so the step ends strictly inside LF(p).
+    ``horizon`` > 1 keeps the cell for that many ticks of the same velocity: a plant that
+    holds a late command for a tick more must still not leave the cell."""
     if params.max_speed is not None:
         sp = math.hypot(xdx, xdy)
         if sp > params.max_speed:
             xdx, xdy = xdx * params.max_speed / sp, xdy * params.max_speed / sp
-    alpha, hit = _alpha(xdx, xdy, rows, dt, params.tau)
+    alpha, hit = _alpha(xdx, xdy, rows, dt * horizon, params.tau)
     if hit is not None:  # rare: exactly head-on into a row; nudge, then alpha again
         xdx, xdy = _nudge(xdx, xdy, hit)
-        alpha, _ = _alpha(xdx, xdy, rows, dt, params.tau)
+        alpha, _ = _alpha(xdx, xdy, rows, dt * horizon, params.tau)
     vx, vy = alpha * xdx, alpha * xdy
     return StepResult((p[0] + dt * vx, p[1] + dt * vy), (vx, vy), alpha, grad)
 
@@ -204,6 +242,8 @@ def step(
     params: LawParams,
     world: World,
     phi: float = 0.0,
+    sensed: Sequence[tuple[float, float, float]] = (),
+    horizon: float = 1.0,
 ) -> StepResult:
     """Advance robot i by one tick of eq. (5).
 
@@ -213,10 +253,16 @@ def step(
                   time-aligned law).
     U, dU:        target at t_k and the target velocity of the prediction term.
     phi:          consensus boundary-layer width (0 = the paper's sign).
+    sensed:       (q_x, q_y, buffer) of each robot sensed nearby: one buffered Voronoi row
+                  each (geometry.sensed_rows, docs/model.md §8).
+    horizon:      ticks the velocity must stay inside the cell (``finish``).
     """
     q = params.q
     c, c_dot = barrier_c(t, params)
     cell = cell_terms(p, v_prev, world)
+    if sensed:
+        rows = sensed_rows(p, sensed)
+        cell = with_robot_rows(cell, rows, params.robot_rows == "barrier", params.right_hand)
     inv_c = 1.0 / c
     gx = 2.0 * q * (p[0] - d[0] - U[0]) + cell.sx * inv_c
     gy = 2.0 * q * (p[1] - d[1] - U[1]) + cell.sy * inv_c
@@ -228,4 +274,4 @@ def step(
     cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
     ex, ey = finite_time_term(gx, gy, params.xi2, params.kappa, params.eta)
     xdx, xdy = newton_velocity(cell, q, inv_c, cx + ex + gtx, cy + ey + gty)
-    return finish(p, xdx, xdy, cell.rows, dt, params, (gx, gy))
+    return finish(p, xdx, xdy, cell.rows, dt, params, (gx, gy), horizon)

@@ -1,6 +1,6 @@
 """Parameters of the tracking law (paper eq. (5)) and of its discrete-time realisation.
 
-Defaults are the paper's gains (xi1 = 2, xi2 = 3, kappa = 0.8) and q = 1 (MODEL.md §3).
+Defaults are the paper's gains (xi1 = 2, xi2 = 3, kappa = 0.8) and q = 1 (docs/model.md §3).
 The barrier schedule c(t) = min(c0 exp(growth t), c_max) is our choice (the paper gives
 none); see docs/model.md for why these numbers.
 """
@@ -14,6 +14,7 @@ LAWS = ("robust", "paper")
 ETAS = ("tanh", "sign")
 # "fincoop" is eq. (5); the others are the comparison laws of core/baselines.py
 # ("centralised" is a whole-swarm reference solver, run by fincoop_net.batch, not per robot).
+ROBOT_ROWS = ("barrier", "step")
 CONTROLLERS = ("fincoop", "dgd", "rahili-ren", "projected-goal", "centralised")
 
 
@@ -38,6 +39,10 @@ class LawParams:
     # the form for which Theorem 1's V' <= -xi2 (2V)^kappa really holds (docs/model.md).
     eta: str = "tanh"
     controller: str = "fincoop"  # the law a robot runs: one of CONTROLLERS (docs/benchmarks.md)
+    # Sensed robots' buffered Voronoi rows (docs/model.md §8): always in the step rule (safety);
+    # "barrier": also in L_i's barrier, so robots slide past each other; "step": the step only.
+    robot_rows: str = "barrier"
+    right_hand: float = 0.3  # rad: the rows' barrier normals turn this much ccw (pass on the right)
     K: float = 0.05  # gain of the projected-goal baseline x_dot = -K (x - Pi(U + d_i)), 1/s (paper's)
 
     def __post_init__(self) -> None:
@@ -72,6 +77,10 @@ def validate_params(p: LawParams) -> list[str]:
         out.append(f"eta: must be one of {', '.join(ETAS)}, got {p.eta!r}")
     if p.controller not in CONTROLLERS:
         out.append(f"controller: must be one of {', '.join(CONTROLLERS)}, got {p.controller!r}")
+    if p.robot_rows not in ROBOT_ROWS:
+        out.append(f"robot_rows: must be one of {', '.join(ROBOT_ROWS)}, got {p.robot_rows!r}")
+    if not (abs(p.right_hand) < 1.5):
+        out.append(f"right_hand: must be an angle in (-1.5, 1.5) rad, got {p.right_hand!r}")
     if not p.K > 0:
         out.append(f"K: must be > 0, got {p.K!r}")
     return out

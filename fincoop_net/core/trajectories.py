@@ -1,4 +1,4 @@
-"""Target trajectories U(t) with exact velocities U'(t) (CONTRACT.md, [target] table).
+"""Target trajectories U(t) with exact velocities U'(t) (docs/scenarios.md, [target] table).
 
 Each kind is a small frozen dataclass with ``at(t) -> (U, U')`` returning two float
 tuples. They are pure functions of t, so the clock process and the in-process simulator

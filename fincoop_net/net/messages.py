@@ -1,4 +1,4 @@
-"""The wire schema (version 1): msgpack maps on the keys of CONTRACT.md, validated on receipt.
+"""The wire schema (version 1): msgpack maps on the keys of docs/runtime.md, validated on receipt.
 
 Keys (``<swarm>`` defaults to the scenario name):
 
@@ -410,21 +410,64 @@ def decode_tick(payload, swarm: str | None = None) -> TickMsg:
 
 
 class TickOrder:
-    """The 'tick never goes backwards' rule, per sender. ``accept`` returns False for an exact
-    repeat of the newest tick (robots re-send state 0 until the clock starts) and raises
-    BadMessage for an older one."""
+    """The 'tick never goes backwards, and never jumps out of the run' rule, per sender.
 
-    def __init__(self) -> None:
+    ``accept`` returns False for an exact repeat of a sender's newest tick (robots re-send
+    state 0 until the clock starts) and raises BadMessage, recording nothing, for a tick
+    that is older, beyond the run's last tick ``last`` (K), or implausibly far ahead of
+    ``front``: the newest tick this receiver knows of (its own, or any accepted message's).
+    One forged tick from the far future would otherwise become a sender's "newest" and
+    every genuine tick after it would be refused as going backwards.
+
+    Plausible means at most ``slack`` ticks past ``front``, plus, with ``dt`` given
+    (realtime: ticks follow the wall clock), twice the ticks that wall time since the front
+    last moved allows. A longer jump is taken only when the same sender's next message
+    continues from it (``slack`` ticks on): a receiver that was away (a restarted monitor, a
+    robot rejoining from scratch) catches up with one message's delay, while a lone forged
+    message is refused (two in a row from one sender are taken like genuine ones)."""
+
+    def __init__(
+        self, last: int | None = None, *, front: int = 0, slack: int = 2, dt: float | None = None
+    ) -> None:
         self.newest: dict[object, int] = {}
+        self.last = last
+        self.front = front
+        self.slack = slack
+        self.dt = dt
+        self._front_at = time.monotonic()
+        self._held: dict[object, int] = {}  # sender -> a far tick awaiting its sender's next one
+
+    def advance(self, k: int) -> None:
+        """The receiver itself reached tick ``k`` (a robot acted, the clock ticked)."""
+        if k > self.front:
+            self.front = k
+            self._front_at = time.monotonic()
+
+    def limit(self) -> int:
+        """The furthest tick accepted right now without corroboration."""
+        lim = self.front + self.slack
+        if self.dt:
+            lim += int(2 * (time.monotonic() - self._front_at) / self.dt)
+        return lim
 
     def accept(self, sender: object, k: int) -> bool:
+        if self.last is not None and k > self.last:
+            raise BadMessage(f"tick {k} outside the run 0..{self.last}")
         last = self.newest.get(sender)
         if last is not None:
             if k < last:
                 raise BadMessage(f"tick went backwards for {sender}: {k} after {last}")
             if k == last:
                 return False
+        if k > self.limit():
+            held = self._held.get(sender)
+            if held is None or not held <= k <= held + self.slack:
+                if len(self._held) < 4096:  # bounded: senders are few, ids in keys are not
+                    self._held[sender] = k
+                raise BadMessage(f"tick {k} implausibly far ahead of tick {self.front}")
+        self._held.pop(sender, None)
         self.newest[sender] = k
+        self.advance(k)
         return True
 
 

@@ -16,7 +16,7 @@ Realtime measures (docs/runtime.md):
 
 At the end (the clock's stop message, the clock leaving, or SIGTERM) it waits briefly
 for every robot's final stats message, writes the ``end`` record and summary.json with
-the CONTRACT.md keys for ``run``: processes, messages, latency_ms, missed_ticks.
+the keys of a ``run`` (docs/summary.md): processes, messages, latency_ms, missed_ticks.
 
 Faults and recovery (docs/faults.md):
 - fault records published by the launcher on ``fincoop/<swarm>/fault`` become ``event``
@@ -216,7 +216,10 @@ class _Monitor:
         self.received = 0
         self.rejected = 0
         self.rejects = m.Rejects(log)
-        self.order = m.TickOrder()
+        # a forged far-future tick or state is refused before it counts (TickOrder)
+        self.order = m.TickOrder(
+            self.K, slack=2 if mode == "lockstep" else 10, dt=self.dt if mode == "realtime" else None
+        )
         self.states: dict[int, dict[int, m.StateMsg]] = {}  # k -> robot -> state
         self.arrival: dict[tuple[int, int], float] = {}  # (robot, k) -> wall time at the monitor
         self.sent: dict[int, float] = {}  # tick k -> clock's publish wall time
@@ -325,6 +328,7 @@ class _Monitor:
             # realtime: run time since the first tick is the simulated time; lockstep: unknown
             self._fault(ev, t=float(ev.get("at", self.t_now)) if self.mode == "realtime" else None)
         self.gap = {"from_k": self.next_k, "from_t": self.t_now, "last_write_wall": last_write}
+        self.order.advance(self.next_k)
         self.log.info("resumed the run log after tick %d (%d records)", self.next_k - 1, len(self.rows_k))
 
     def _gap_closes(self, final: bool) -> bool:
@@ -416,8 +420,6 @@ class _Monitor:
                 return
             if not self.order.accept(rid, msg.k):
                 return
-            if msg.k > self.K:
-                raise m.BadMessage(f"tick {msg.k} beyond the run's last tick {self.K}")
         except m.BadMessage as e:
             self.rejected += 1
             self.rejects.reject(key, e)
@@ -435,6 +437,8 @@ class _Monitor:
 
     def _clock(self, msg: m.TickMsg | m.StopMsg) -> None:
         if isinstance(msg, m.StopMsg):
+            if msg.k > self.K:
+                raise m.BadMessage(f"stop at tick {msg.k} outside the run 0..{self.K}")
             self.stop = msg
             return
         if not self.order.accept("clock", msg.k):

@@ -2,7 +2,7 @@
 
 Topology (docs/runtime.md): ``fincoop run`` holds one Python Zenoh session in **router**
 mode on a free loopback TCP port; every role connects to it as a **client**. Peers do not
-relay for each other (FIELD-NOTES.md), so a star through one router is the simplest layout
+relay for each other (docs/runtime.md, "Zenoh behaviour"), so a star through one router is the simplest layout
 in which everyone hears exactly the keys they subscribe to. Multicast scouting is off
 unless a ``-c`` config file turns it on.
 """
