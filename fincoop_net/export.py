@@ -9,6 +9,14 @@ Every message is JSON (message encoding "json") with a JSON-Schema schema (schem
     /fincoop/metrics            {k, t, tracking_error, consensus_error, min_clearance, min_separation}
     /fincoop/events             {t, event, detail}                       one per recorded event
 
+Beside them, Foxglove's own message types (protobuf, the schemas foxglove-sdk ships; built in
+fincoop_net/foxglove.py), so that Foxglove's 3D panel shows the run as it opens:
+
+    /fincoop/scene/world        foxglove.SceneUpdate      workspace, obstacles, target path (once)
+    /fincoop/scene              foxglove.SceneUpdate      robot disks and the target, one per tick
+    /fincoop/robots/poses       foxglove.PosesInFrame     one per tick
+    /tf                         foxglove.FrameTransforms  world -> robot_<i>, one per tick
+
 log_time = publish_time = (header started_unix + t) in integer nanoseconds (t alone when the
 header has no start time); a tick's sequence number is its k. The log header (scenario,
 parameters, mode) is stored as MCAP metadata "fincoop.header", each value a JSON string.
@@ -26,9 +34,12 @@ from typing import Any
 
 import numpy as np
 
-from fincoop_net.replay import ReplayError, RunData, error_series, load_run
+try:  # the log-as-arrays API is moving to its own module
+    from fincoop_net.rundata import ReplayError, RunData, error_series, load_run
+except ImportError:
+    from fincoop_net.replay import ReplayError, RunData, error_series, load_run
 
-__all__ = ["CHANNELS", "SCHEMAS", "ExportResult", "export_mcap", "log_time_ns"]
+__all__ = ["CHANNELS", "SCHEMAS", "ExportResult", "export_mcap", "log_time_ns", "run_headings"]
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}
@@ -163,6 +174,7 @@ def export_mcap(path: str | Path | RunData, out: str | Path | None = None) -> Ex
                 w.register_channel(f"/fincoop/robot/{i}/state", "json", sid["fincoop.RobotState"])
                 for i in range(run.n)
             ]
+            fox = _FoxgloveChannels(w, run)
             w.add_metadata(
                 "fincoop.header",
                 {str(k): json.dumps(_json_value(v)) for k, v in run.header.items() if k != "kind"},
@@ -178,6 +190,7 @@ def export_mcap(path: str | Path | RunData, out: str | Path | None = None) -> Ex
             ev = iter(run.events)
             pending = next(ev, None)
             reported = np.isfinite(run.positions).all(axis=2)
+            count += fox.world(log_time_ns(start, float(run.times[0])))
             for row in range(run.k_count):
                 k, t = int(run.ks[row]), float(run.times[row])
                 while pending is not None and pending["t"] <= t:
@@ -196,6 +209,7 @@ def export_mcap(path: str | Path | RunData, out: str | Path | None = None) -> Ex
                     msg = {"robot": int(i), "k": k, "t": t, "x": float(p[0]), "y": float(p[1])}
                     msg |= {"vx": _f(v[0]), "vy": _f(v[1])}
                     put(ch_robot[i], t, msg, k)
+                count += fox.tick(row, log_time_ns(start, t), reported[row])
                 put(
                     ch_metrics,
                     t,
@@ -220,4 +234,65 @@ def export_mcap(path: str | Path | RunData, out: str | Path | None = None) -> Ex
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return ExportResult(path=dest, messages=count, channels=4 + run.n, run=run)
+    return ExportResult(path=dest, messages=count, channels=4 + run.n + len(fox.channels), run=run)
+
+
+def run_headings(run: RunData) -> np.ndarray | None:
+    """Headings (K, N) in rad when the log carries them (NaN where unknown), else None."""
+    h = getattr(run, "headings", None)
+    if h is None:
+        return None
+    h = np.asarray(h, dtype=float)
+    return h if h.shape == run.positions.shape[:2] and np.isfinite(h).any() else None
+
+
+class _FoxgloveChannels:
+    """The Foxglove-native channels of an export (fincoop_net/foxglove.py), on the same writer."""
+
+    def __init__(self, w, run: RunData) -> None:
+        from fincoop_net import foxglove as fx
+
+        self.fx, self.w, self.run = fx, w, run
+        schema_ids: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        for topic, cls in fx.TOPICS.items():
+            sch = cls.get_schema()
+            if sch.name not in schema_ids:
+                schema_ids[sch.name] = w.register_schema(sch.name, sch.encoding, sch.data)
+            self.channels[topic] = w.register_channel(topic, "protobuf", schema_ids[sch.name])
+        self.radius = fx.disk_radius(run.scenario)
+        self.colors = fx.robot_colors(max(1, run.n))
+        self.headings = run_headings(run)
+
+    def _put(self, topic: str, ns: int, msg, seq: int = 0) -> int:
+        self.w.add_message(
+            self.channels[topic], log_time=ns, data=msg.encode(), publish_time=ns, sequence=seq
+        )
+        return 1
+
+    def world(self, ns: int) -> int:
+        return self._put(
+            self.fx.TOPIC_WORLD, ns, self.fx.world_update(self.run.scenario, self.run.targets, ns)
+        )
+
+    def tick(self, row: int, ns: int, reported: np.ndarray) -> int:
+        fx, run = self.fx, self.run
+        k, t = int(run.ks[row]), float(run.times[row])
+        ids = np.flatnonzero(reported)
+        pos = run.positions[row, ids]
+        head = None if self.headings is None else self.headings[row, ids]
+        scene = fx.swarm_update(
+            ns,
+            ids.tolist(),
+            pos,
+            radius=self.radius,
+            colors=self.colors,
+            ks=[k] * len(ids),
+            ts=[t] * len(ids),
+            headings=head,
+            target=run.targets[row],
+        )
+        self._put(fx.TOPIC_SCENE, ns, scene, k)
+        self._put(fx.TOPIC_POSES, ns, fx.poses_msg(ns, pos, head), k)
+        self._put(fx.TOPIC_TF, ns, fx.transforms_msg(ns, ids.tolist(), pos, head), k)
+        return 3

@@ -486,8 +486,10 @@ def read_mcap(path: Path) -> tuple[dict, list]:
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        msgs = [
-            (sch, ch, msg, json.loads(msg.data)) for sch, ch, msg in reader.iter_messages(log_time_order=True)
+        msgs = [  # the JSON channels; the Foxglove-native (protobuf) ones: tests/test_foxglove.py
+            (sch, ch, msg, json.loads(msg.data))
+            for sch, ch, msg in reader.iter_messages(log_time_order=True)
+            if ch.message_encoding == "json"
         ]
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     return {"summary": summary, "meta": meta}, msgs
@@ -497,7 +499,8 @@ def test_mcap_round_trip(run_dir, tmp_path) -> None:
     run = load_run(run_dir)
     res = export_mcap(run_dir, tmp_path / "run.mcap")
     info, msgs = read_mcap(res.path)
-    assert res.messages == len(msgs) == run.k_count * (3 + run.n)
+    assert len(msgs) == run.k_count * (3 + run.n)
+    assert res.messages == len(msgs) + 1 + 3 * run.k_count  # + world scene, per tick scene/poses/tf
     start = run.header["started_unix"]
     by_topic: dict[str, list] = {}
     for sch, ch, msg, body in msgs:

@@ -1,0 +1,289 @@
+"""Foxglove-native messages of a run: what Foxglove's 3D panel draws (docs/replay.md).
+
+Built with foxglove-sdk's well-known message classes (``foxglove.messages``), encoded as
+protobuf with the schemas the SDK ships. The same builders serve the MCAP export
+(fincoop_net/export.py, one message per tick) and the live view (fincoop_net/view.py,
+over the Foxglove WebSocket protocol). Topics, all in frame ``world`` (x, y of the
+scenario, z up, metres):
+
+    /fincoop/scene/world   foxglove.SceneUpdate     workspace box, obstacles to scale (cylinders
+                                                    of their radius), the target's whole path
+    /fincoop/scene         foxglove.SceneUpdate     one entity ``robot/<i>`` per robot that reported
+                                                    (a disk of radius r; an arrow along its heading
+                                                    when the run has headings), entity ``target``;
+                                                    each robot entity's metadata holds its ``k``, ``t``
+    /fincoop/robots/poses  foxglove.PosesInFrame    the reported robots' poses, in robot-id order
+    /tf                    foxglove.FrameTransforms world -> robot_<i>, one transform per reported robot
+
+A robot without a heading gets the identity orientation and no arrow (an unoriented disk).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from foxglove import messages as fm
+
+__all__ = [
+    "FRAME",
+    "TOPIC_POSES",
+    "TOPIC_SCENE",
+    "TOPIC_TF",
+    "TOPIC_WORLD",
+    "TOPICS",
+    "disk_radius",
+    "poses_msg",
+    "robot_colors",
+    "stamp",
+    "swarm_update",
+    "transforms_msg",
+    "world_update",
+]
+
+FRAME = "world"
+TOPIC_WORLD = "/fincoop/scene/world"
+TOPIC_SCENE = "/fincoop/scene"
+TOPIC_POSES = "/fincoop/robots/poses"
+TOPIC_TF = "/tf"
+# topic -> message class: the MCAP export registers these schemas, the live view these channels
+TOPICS: dict[str, type] = {
+    TOPIC_WORLD: fm.SceneUpdate,
+    TOPIC_SCENE: fm.SceneUpdate,
+    TOPIC_POSES: fm.PosesInFrame,
+    TOPIC_TF: fm.FrameTransforms,
+}
+
+_IDENTITY = (0.0, 0.0, 0.0, 1.0)
+_WALL = fm.Color(r=0.1, g=0.1, b=0.1, a=1.0)
+_OBSTACLE = fm.Color(r=0.45, g=0.45, b=0.45, a=0.9)
+_TARGET = fm.Color(r=0.85, g=0.1, b=0.1, a=1.0)
+_TARGET_PATH = fm.Color(r=0.85, g=0.1, b=0.1, a=0.5)
+
+
+def stamp(ns: int) -> fm.Timestamp:
+    """A foxglove Timestamp from integer nanoseconds."""
+    ns = max(0, int(ns))
+    return fm.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def _quat(heading: float | None) -> fm.Quaternion:
+    if heading is None or not math.isfinite(heading):
+        x, y, z, w = _IDENTITY
+    else:
+        x, y, z, w = 0.0, 0.0, math.sin(heading / 2.0), math.cos(heading / 2.0)
+    return fm.Quaternion(x=x, y=y, z=z, w=w)
+
+
+def _pose(x: float, y: float, z: float = 0.0, heading: float | None = None) -> fm.Pose:
+    return fm.Pose(position=fm.Vector3(x=float(x), y=float(y), z=float(z)), orientation=_quat(heading))
+
+
+def robot_colors(n: int) -> list[fm.Color]:
+    """One colour per robot, as the replay figures pick them (tab10 up to 10, viridis beyond)."""
+    from matplotlib import colormaps
+
+    rgba = colormaps["tab10"](np.arange(n) % 10) if n <= 10 else colormaps["viridis"](np.linspace(0, 1, n))
+    return [fm.Color(r=float(c[0]), g=float(c[1]), b=float(c[2]), a=0.9) for c in rgba]
+
+
+def disk_radius(scn) -> float:
+    """Drawn robot radius: the scenario's r; a point robot (r = 0) or an unknown scenario gets a
+    visible dot (1 % of the workspace diagonal, or 0.05 m)."""
+    if scn is None:
+        return 0.05
+    r = float(scn.radius)
+    if r > 0:
+        return r
+    ws = scn.workspace
+    return 0.01 * math.hypot(ws.max[0] - ws.min[0], ws.max[1] - ws.min[1])
+
+
+def world_update(scn, target_path: np.ndarray | None, ns: int) -> fm.SceneUpdate:
+    """The static scene: workspace box, obstacles (cylinders of their radius), the target's path.
+    ``scn`` may be None (unknown scenario): only the path is drawn."""
+    ts = stamp(ns)
+    entities = []
+    if scn is not None:
+        (x0, y0), (x1, y1) = scn.workspace.min, scn.workspace.max
+        box = [fm.Point3(x=float(x), y=float(y), z=0.0) for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))]
+        entities.append(
+            fm.SceneEntity(
+                timestamp=ts,
+                frame_id=FRAME,
+                id="workspace",
+                frame_locked=True,
+                lines=[
+                    fm.LinePrimitive(
+                        type=fm.LinePrimitiveLineType.LineLoop,
+                        pose=_pose(0.0, 0.0),
+                        thickness=2.0,
+                        scale_invariant=True,
+                        points=box,
+                        color=_WALL,
+                    )
+                ],
+            )
+        )
+        h = _height(scn)
+        entities.append(
+            fm.SceneEntity(
+                timestamp=ts,
+                frame_id=FRAME,
+                id="obstacles",
+                frame_locked=True,
+                cylinders=[
+                    fm.CylinderPrimitive(
+                        pose=_pose(o.center[0], o.center[1], h),
+                        size=fm.Vector3(x=2 * o.radius, y=2 * o.radius, z=2 * h),
+                        bottom_scale=1.0,
+                        top_scale=1.0,
+                        color=_OBSTACLE,
+                    )
+                    for o in scn.obstacles
+                ],
+            )
+        )
+    if target_path is not None:
+        pts = np.asarray(target_path, dtype=float).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if len(pts) > 2000:  # a path is a line: 2000 vertices draw it as well as 100 000
+            pts = pts[np.linspace(0, len(pts) - 1, 2000).round().astype(int)]
+        entities.append(
+            fm.SceneEntity(
+                timestamp=ts,
+                frame_id=FRAME,
+                id="target_path",
+                frame_locked=True,
+                lines=[
+                    fm.LinePrimitive(
+                        type=fm.LinePrimitiveLineType.LineStrip,
+                        pose=_pose(0.0, 0.0),
+                        thickness=1.5,
+                        scale_invariant=True,
+                        points=[fm.Point3(x=float(x), y=float(y), z=0.0) for x, y in pts],
+                        color=_TARGET_PATH,
+                    )
+                ],
+            )
+        )
+    return fm.SceneUpdate(entities=entities)
+
+
+def _height(scn) -> float:
+    """Half height of the drawn disks: thin against the robot (0.1 r), never zero."""
+    return 0.1 * disk_radius(scn)
+
+
+def swarm_update(
+    ns: int,
+    ids: Sequence[int],
+    positions: np.ndarray,
+    *,
+    radius: float,
+    colors: Sequence[fm.Color],
+    ks: Sequence[int],
+    ts: Sequence[float],
+    headings: np.ndarray | None = None,
+    target: Sequence[float] | None = None,
+    robot_ns: Sequence[int] | None = None,
+) -> fm.SceneUpdate:
+    """One frame: robot ``ids[j]`` at ``positions[j]`` (a disk of ``radius``; oriented by
+    ``headings[j]`` when given and finite), its tick ``ks[j]`` and time ``ts[j]`` in the entity's
+    metadata, and the target at ``target`` (skipped when None or NaN)."""
+    h = 0.1 * radius
+    size = fm.Vector3(x=2 * radius, y=2 * radius, z=2 * h)
+    frame_ts = stamp(ns)
+    entities = []
+    for j, i in enumerate(ids):
+        x, y = float(positions[j][0]), float(positions[j][1])
+        heading = None if headings is None else float(headings[j])
+        oriented = heading is not None and math.isfinite(heading)
+        pose = _pose(x, y, h, heading)
+        arrows = (
+            [
+                fm.ArrowPrimitive(
+                    pose=_pose(x, y, 2 * h + 0.01 * radius, heading),
+                    shaft_length=0.9 * radius,
+                    shaft_diameter=0.15 * radius,
+                    head_length=0.5 * radius,
+                    head_diameter=0.4 * radius,
+                    color=_WALL,
+                )
+            ]
+            if oriented
+            else None
+        )
+        entities.append(
+            fm.SceneEntity(
+                timestamp=frame_ts if robot_ns is None else stamp(robot_ns[j]),
+                frame_id=FRAME,
+                id=f"robot/{int(i)}",
+                frame_locked=True,
+                metadata=[
+                    fm.KeyValuePair(key="robot", value=str(int(i))),
+                    fm.KeyValuePair(key="k", value=str(int(ks[j]))),
+                    fm.KeyValuePair(key="t", value=repr(float(ts[j]))),
+                ],
+                cylinders=[
+                    fm.CylinderPrimitive(
+                        pose=pose,
+                        size=size,
+                        bottom_scale=1.0,
+                        top_scale=1.0,
+                        color=colors[int(i) % len(colors)],
+                    )
+                ],
+                arrows=arrows,
+            )
+        )
+    if target is not None and all(math.isfinite(float(v)) for v in target):
+        r = 0.6 * radius
+        entities.append(
+            fm.SceneEntity(
+                timestamp=frame_ts,
+                frame_id=FRAME,
+                id="target",
+                frame_locked=True,
+                spheres=[
+                    fm.SpherePrimitive(
+                        pose=_pose(target[0], target[1], r),
+                        size=fm.Vector3(x=2 * r, y=2 * r, z=2 * r),
+                        color=_TARGET,
+                    )
+                ],
+            )
+        )
+    return fm.SceneUpdate(entities=entities)
+
+
+def poses_msg(ns: int, positions: np.ndarray, headings: np.ndarray | None = None) -> fm.PosesInFrame:
+    """The given robots' poses (rows of ``positions``), in that order."""
+    return fm.PosesInFrame(
+        timestamp=stamp(ns),
+        frame_id=FRAME,
+        poses=[
+            _pose(p[0], p[1], 0.0, None if headings is None else float(headings[j]))
+            for j, p in enumerate(positions)
+        ],
+    )
+
+
+def transforms_msg(
+    ns: int, ids: Sequence[int], positions: np.ndarray, headings: np.ndarray | None = None
+) -> fm.FrameTransforms:
+    """world -> robot_<i> for each given robot: a frame that follows it (a camera can follow it)."""
+    ts = stamp(ns)
+    return fm.FrameTransforms(
+        transforms=[
+            fm.FrameTransform(
+                timestamp=ts,
+                parent_frame_id=FRAME,
+                child_frame_id=f"robot_{int(i)}",
+                translation=fm.Vector3(x=float(positions[j][0]), y=float(positions[j][1]), z=0.0),
+                rotation=_quat(None if headings is None else float(headings[j])),
+            )
+            for j, i in enumerate(ids)
+        ]
+    )

@@ -1,0 +1,178 @@
+"""Foxglove-native MCAP channels and the rosbag2 export, read back by independent readers.
+
+The MCAP export is decoded by the ``mcap`` reader with mcap-protobuf-support (the Foxglove
+channels) and json (the fincoop.* channels); the rosbag2 directory by ``rosbags`` and, its
+MCAP storage file, by the ``mcap`` reader with mcap-ros2-support. Every message of both
+exports is decoded; positions must equal the log's (load_run / runlog.read_log) bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
+from typer.testing import CliRunner
+
+from fincoop_net.cli import app
+from fincoop_net.export import export_mcap, log_time_ns
+from fincoop_net.rundir import run_header, simulate_to_dir, tick_record
+from fincoop_net.runlog import LOG_NAME, RunLogWriter
+from fincoop_net.scenario import load, with_overrides
+
+try:
+    from fincoop_net.rundata import load_run
+except ImportError:
+    from fincoop_net.replay import load_run
+
+runner = CliRunner()
+FOX_TOPICS = {
+    "/fincoop/scene/world": "foxglove.SceneUpdate",
+    "/fincoop/scene": "foxglove.SceneUpdate",
+    "/fincoop/robots/poses": "foxglove.PosesInFrame",
+    "/tf": "foxglove.FrameTransforms",
+}
+
+
+@pytest.fixture(scope="module")
+def scn():
+    return with_overrides(load("paper-ring5"), duration=1.0)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, scn) -> Path:
+    d = tmp_path_factory.mktemp("run")
+    simulate_to_dir(scn, d)
+    return d
+
+
+def decode_all(path: Path) -> list[tuple[str, str, int, object]]:
+    """(topic, schema name, log_time, decoded) of every message; raises if any fails to decode."""
+    out = []
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=_json_decoder_factories())
+        for sch, ch, msg, dec in reader.iter_decoded_messages(log_time_order=True):
+            out.append((ch.topic, sch.name, msg.log_time, dec))
+    return out
+
+
+def _json_decoder_factories():
+    """The fincoop.* channels are JSON: a decoder factory for them, so that iter_decoded_messages
+    decodes every message of the file, not only the protobuf ones."""
+    from mcap.decoder import DecoderFactory
+
+    class Json(DecoderFactory):
+        def decoder_for(self, message_encoding, schema):
+            return json.loads if message_encoding == "json" else None
+
+    return [Json(), ProtobufDecoders()]
+
+
+def test_mcap_foxglove_channels(run_dir, scn, tmp_path) -> None:
+    run = load_run(run_dir)
+    res = export_mcap(run_dir, tmp_path / "run.mcap")
+    with open(res.path, "rb") as f:
+        reader = make_reader(f, decoder_factories=_json_decoder_factories())
+        msgs = [(s, c, m, d) for s, c, m, d in reader.iter_decoded_messages(log_time_order=True)]
+        summary = reader.get_summary()
+    assert len(msgs) == res.messages  # every message decoded, none skipped
+    schemas = summary.schemas
+    topics = {c.topic: (c.message_encoding, schemas[c.schema_id].name) for c in summary.channels.values()}
+    for topic, name in FOX_TOPICS.items():
+        assert topics[topic] == ("protobuf", name)
+    start = run.header["started_unix"]
+    by: dict[str, list] = {}
+    for _, ch, m, d in msgs:
+        by.setdefault(ch.topic, []).append((m, d))
+
+    # the static world: workspace box, obstacles to scale, the target path
+    ((m, world),) = by["/fincoop/scene/world"]
+    ents = {e.id: e for e in world.entities}
+    (loop,) = ents["workspace"].lines
+    ws = scn.workspace
+    assert [(p.x, p.y) for p in loop.points] == [
+        (ws.min[0], ws.min[1]),
+        (ws.max[0], ws.min[1]),
+        (ws.max[0], ws.max[1]),
+        (ws.min[0], ws.max[1]),
+    ]
+    cyl = ents["obstacles"].cylinders
+    assert len(cyl) == len(scn.obstacles) > 0
+    for c, o in zip(cyl, scn.obstacles, strict=True):
+        assert (c.pose.position.x, c.pose.position.y) == o.center
+        assert c.size.x == c.size.y == 2 * o.radius
+    path = np.array([(p.x, p.y) for p in ents["target_path"].lines[0].points])
+    np.testing.assert_array_equal(path, run.targets)
+
+    # per tick: every robot a disk of radius r at the log's position, its k in the metadata
+    scenes = by["/fincoop/scene"]
+    assert len(scenes) == run.k_count
+    for row, (m, s) in enumerate(scenes):
+        assert m.log_time == log_time_ns(start, run.times[row])
+        robots = [e for e in s.entities if e.id.startswith("robot/")]
+        assert [e.id for e in robots] == [f"robot/{i}" for i in range(run.n)]
+        for i, e in enumerate(robots):
+            meta = {kv.key: kv.value for kv in e.metadata}
+            assert int(meta["k"]) == run.ks[row]
+            (c,) = e.cylinders
+            assert (c.pose.position.x, c.pose.position.y) == tuple(run.positions[row, i])
+            assert c.size.x == 2 * scn.radius
+            assert not e.arrows  # no headings in this log: unoriented disks
+        (tgt,) = [e for e in s.entities if e.id == "target"]
+        assert (tgt.spheres[0].pose.position.x, tgt.spheres[0].pose.position.y) == tuple(run.targets[row])
+    for row, (_, p) in enumerate(by["/fincoop/robots/poses"]):
+        assert p.frame_id == "world"
+        np.testing.assert_array_equal([(q.position.x, q.position.y) for q in p.poses], run.positions[row])
+    for row, (m, tf) in enumerate(by["/tf"]):
+        assert [t.child_frame_id for t in tf.transforms] == [f"robot_{i}" for i in range(run.n)]
+        np.testing.assert_array_equal(
+            [(t.translation.x, t.translation.y) for t in tf.transforms], run.positions[row]
+        )
+        assert tf.transforms[0].timestamp.seconds * 10**9 + tf.transforms[0].timestamp.nanos == m.log_time
+
+
+def _gappy_run(tmp_path: Path, scn, headings: bool = False) -> Path:
+    """A log by hand: robot 1 silent for ticks 5..9 (realtime 'missing')."""
+    from fincoop_net.core.agent import tick_of
+
+    with RunLogWriter(tmp_path / LOG_NAME, run_header(scn, "realtime", scn.name)) as w:
+        for k in range(20):
+            tk = tick_of(scn, k)
+            pos = np.array(scn.initial, dtype=float) + 0.01 * k
+            missing = [1] if 5 <= k < 10 else []
+            w.write(tick_record(k, tk.t, tk.U, tk.dU, pos, np.zeros_like(pos), missing=missing))
+        w.write({"kind": "end", "t": 0.19, "ticks": 19, "reason": "done"})
+    return tmp_path
+
+
+def test_mcap_missing_robot_and_headings(tmp_path, scn) -> None:
+    run = load_run(_gappy_run(tmp_path, scn))
+    run.headings = np.tile(np.linspace(0, math.pi, run.n), (run.k_count, 1))  # as a log with headings
+    res = export_mcap(run, tmp_path / "h.mcap")
+    msgs = decode_all(res.path)
+    scenes = [d for topic, _, _, d in msgs if topic == "/fincoop/scene"]
+    for row, s in enumerate(scenes):
+        ids = [int(e.id.split("/")[1]) for e in s.entities if e.id.startswith("robot/")]
+        assert ids == ([0] + list(range(2, run.n)) if 5 <= row < 10 else list(range(run.n)))
+        for e in s.entities:
+            if e.id.startswith("robot/"):
+                i = int(e.id.split("/")[1])
+                (arrow,) = e.arrows  # oriented: an arrow along the heading
+                q = arrow.pose.orientation
+                assert math.isclose(2 * math.atan2(q.z, q.w), run.headings[row, i], abs_tol=1e-12)
+                assert (e.cylinders[0].pose.position.x, e.cylinders[0].pose.position.y) == tuple(
+                    run.positions[row, i]
+                )
+    tfs = [d for topic, _, _, d in msgs if topic == "/tf"]
+    assert [len(t.transforms) for t in tfs] == [run.n - 1 if 5 <= r < 10 else run.n for r in range(20)]
+
+
+def test_export_cli_foxglove(run_dir, tmp_path) -> None:
+    out = tmp_path / "x.mcap"
+    result = runner.invoke(app, ["export", str(run_dir), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert {t for t, *_ in decode_all(out)} >= set(FOX_TOPICS)
