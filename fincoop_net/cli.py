@@ -351,12 +351,23 @@ def export(
         True, "--mcap", help="MCAP, JSON messages with JSON-Schema schemas (the default)."
     ),
     out: str = typer.Option(None, "--out", "-o", help="Output file (default: <run dir>/run.mcap)."),
+    rosbag2: bool = typer.Option(
+        False, "--rosbag2", help="Write a rosbag2 directory instead (ROS 2 types; default <run dir>/rosbag2)."
+    ),
 ) -> None:
-    """Export a recorded run for other tools: MCAP, which Foxglove opens (docs/replay.md)."""
+    """Export a recorded run for other tools: MCAP, which Foxglove opens, or rosbag2 (docs/replay.md)."""
     from fincoop_net.export import export_mcap
     from fincoop_net.replay import ReplayError, RunLogError, run_notes
 
     try:
+        if rosbag2:  # issue 13: ROS 2 readers (fincoop_net/rosbag.py)
+            from fincoop_net.rosbag import export_rosbag2
+
+            bag = export_rosbag2(run_path, out)
+            typer.echo(f"{bag.path} ({bag.messages} messages, rosbag2 with MCAP storage)")
+            for note in run_notes(bag.run):
+                typer.echo(f"fincoop: warning: {note}", err=True)
+            return
         result = export_mcap(run_path, out)
     except (RunLogError, ReplayError) as e:
         fail(str(e))

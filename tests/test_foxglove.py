@@ -176,3 +176,68 @@ def test_export_cli_foxglove(run_dir, tmp_path) -> None:
     result = runner.invoke(app, ["export", str(run_dir), "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert {t for t, *_ in decode_all(out)} >= set(FOX_TOPICS)
+
+
+# --------------------------------------------------------------------------- rosbag2
+
+
+def test_rosbag2_read_back(run_dir, scn, tmp_path) -> None:
+    from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    run = load_run(run_dir)
+    result = runner.invoke(app, ["export", str(run_dir), "--rosbag2", "--out", str(tmp_path / "bag")])
+    assert result.exit_code == 0, result.output
+    bag = tmp_path / "bag"
+    assert (bag / "metadata.yaml").is_file() and (bag / "bag.mcap").is_file()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
+    start = run.header["started_unix"]
+
+    # rosbags: the bag's own reader, its own type store
+    store = get_typestore(Stores.ROS2_JAZZY)
+    by: dict[str, list] = {}
+    with Reader(bag) as reader:
+        for conn, ts, raw in reader.messages():
+            by.setdefault(conn.topic, []).append((ts, store.deserialize_cdr(raw, conn.msgtype), conn.msgtype))
+    assert {t: v[0][2] for t, v in by.items()} == {
+        "/fincoop/robots": "geometry_msgs/msg/PoseArray",
+        "/fincoop/target": "geometry_msgs/msg/PointStamped",
+        "/fincoop/obstacles": "visualization_msgs/msg/MarkerArray",
+        "/fincoop/robot_markers": "visualization_msgs/msg/MarkerArray",
+    }
+    robots = by["/fincoop/robots"]
+    assert len(robots) == run.k_count
+    for row, (ts, msg, _) in enumerate(robots):
+        ns = log_time_ns(start, run.times[row])
+        assert ts == ns == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        assert msg.header.frame_id == "world"
+        np.testing.assert_array_equal([(p.position.x, p.position.y) for p in msg.poses], run.positions[row])
+    np.testing.assert_array_equal([(m.point.x, m.point.y) for _, m, _ in by["/fincoop/target"]], run.targets)
+    ((_, world, _),) = by["/fincoop/obstacles"]
+    obstacles = [mk for mk in world.markers if mk.ns == "obstacles"]
+    assert [(mk.pose.position.x, mk.pose.position.y, mk.scale.x / 2) for mk in obstacles] == [
+        (*o.center, o.radius) for o in scn.obstacles
+    ]
+    for row, (_, arr, _) in enumerate(by["/fincoop/robot_markers"]):
+        assert [mk.id for mk in arr.markers] == list(range(run.n))
+        assert arr.markers[0].scale.x == 2 * scn.radius
+        np.testing.assert_array_equal(
+            [(m.pose.position.x, m.pose.position.y) for m in arr.markers], run.positions[row]
+        )
+
+    # the MCAP storage file, decoded by mcap + mcap-ros2-support: every message
+    with open(bag / "bag.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[Ros2Decoders()])
+        decoded = list(reader.iter_decoded_messages(log_time_order=True))
+    assert len(decoded) == sum(len(v) for v in by.values()) == 1 + 3 * run.k_count
+    poses = [d for _, ch, _, d in decoded if ch.topic == "/fincoop/robots"]
+    np.testing.assert_array_equal(
+        [[(p.position.x, p.position.y) for p in d.poses] for d in poses], run.positions
+    )
+
+
+def test_rosbag2_refuses_existing_dir(run_dir, tmp_path) -> None:
+    (tmp_path / "bag").mkdir()
+    result = runner.invoke(app, ["export", str(run_dir), "--rosbag2", "--out", str(tmp_path / "bag")])
+    assert result.exit_code == 2 and "already exists" in result.stderr
