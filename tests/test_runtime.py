@@ -19,6 +19,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from contract import assert_contract
 
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
@@ -28,7 +29,6 @@ from fincoop_net.sim import simulate
 
 pytestmark = pytest.mark.net
 
-CONTRACT_CHECK = Path("/work/shared/tools/contract-check")
 SW = "paper-ring5"
 
 
@@ -102,11 +102,8 @@ def _run(args: list[str], timeout: float = 90) -> subprocess.CompletedProcess:
 
 
 def _contract_ok(run_dir: Path) -> None:
-    if CONTRACT_CHECK.exists():
-        r = subprocess.run(
-            [sys.executable, str(CONTRACT_CHECK), str(run_dir)], capture_output=True, text=True
-        )
-        assert r.returncode == 0, r.stdout + r.stderr
+    """summary.json has every key of its mode, with the right types (tests/contract.py)."""
+    assert_contract(run_dir)
 
 
 def _recorded(run_dir: Path) -> tuple[np.ndarray, np.ndarray, list[dict]]:
