@@ -135,7 +135,9 @@ class _Clock:
         self.n, self.K = scn.n, scn.ticks
         self.published = self.received = self.rejected = 0
         self.rejects = m.Rejects(log)
-        self.order = m.TickOrder()
+        # a forged far-future state is refused before it counts (TickOrder): states run one tick
+        # behind the clock's own
+        self.order = m.TickOrder(self.K)
         self.ready: set[int] = set()
         self.have: dict[int, set[int]] = {}  # tick -> robots whose state of that tick arrived
         self.alive_robots: set[int] = set()
@@ -233,6 +235,7 @@ class _Clock:
         self.last_put = time.monotonic()
         self.published += 1
         self.k_next = k + 1
+        self.order.advance(self.k_next)
         self.have.pop(k, None)
 
     def _stop(self, reason: str, wait_s: float = STOP_WAIT_S) -> None:
@@ -313,6 +316,7 @@ class _Clock:
     ) -> RoleResult:
         """Take over a running swarm after tick ``resume_tick`` (see the module docstring)."""
         dt = self.scn.dt
+        self.order.advance(resume_tick)  # the robots' states are of about this tick
         # Let the subscriptions' history (liveliness) arrive first: robots alive now count.
         self._wait(0.2)
         if self.mode == "lockstep":

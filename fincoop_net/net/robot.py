@@ -61,6 +61,13 @@ REJOIN_QUERY_S = 1.0
 _CLOCK, _STATE, _ALIVE, _WAKE = "clock", "state", "alive", "wake"
 
 
+def _slack(mode: str) -> int:
+    """How many ticks past the newest one it knows a receiver takes a message of at once
+    (TickOrder). Lockstep: nobody is ever more than one tick ahead of anyone. Realtime: the
+    same ticks, heard over links of different delays; wall time since adds its own allowance."""
+    return 2 if mode == "lockstep" else 10
+
+
 def _cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
@@ -174,8 +181,13 @@ def last_state_in_swarm(
     """The newest state of robot ``robot_id`` that anyone in the swarm answers for (a query on
     its state key; the monitor answers, docs/faults.md "Recovery"). Replies are validated like
     every message, and by ``usable`` (why a state cannot be resumed from, or None): a bad one
-    is logged and ignored. None when no one answers in ``timeout_s``."""
+    is logged and ignored. None when no one answers in ``timeout_s``.
+
+    A reply of a tick past the clock's newest (heard for up to ``timeout_s`` when any reply
+    is past tick 0) is refused too: resuming from a forged far-future state would leave the
+    robot waiting for ticks that never come."""
     best: m.StateMsg | None = None
+    found: list[tuple[m.StateMsg, object]] = []
     try:
         replies = session.get(
             m.state_key(swarm, robot_id), timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
@@ -194,11 +206,44 @@ def last_state_in_swarm(
             except m.BadMessage as e:
                 log.warning("ignored a bad reply to the rejoin query from %s: %s", reply.replier_id, e)
                 continue
-            if best is None or msg.k > best.k:
-                best = msg
+            found.append((msg, reply.replier_id))
     except zenoh.ZError as e:  # e.g. an ACL that denies the query: start as configured
         log.warning("rejoin query failed: %s", e)
+    if any(msg.k > 0 for msg, _ in found):
+        now = clock_tick_now(session, swarm, timeout_s)
+        for msg, who in found:
+            if now is not None and msg.k > now + 1:
+                log.warning(
+                    "ignored a reply to the rejoin query from %s: tick %d is past the clock's %d",
+                    who,
+                    msg.k,
+                    now,
+                )
+                continue
+            if best is None or msg.k > best.k:
+                best = msg
+    elif found:
+        best = found[0][0]
     return best
+
+
+def clock_tick_now(session: zenoh.Session, swarm: str, timeout_s: float) -> int | None:
+    """The tick of the first valid tick message heard on the clock key within ``timeout_s``
+    (a running clock ticks every dt, a blocked lockstep clock re-sends every RESEND_S)."""
+    got: queue.SimpleQueue = queue.SimpleQueue()
+    sub = session.declare_subscriber(m.clock_key(swarm), zenoh.handlers.Callback(got.put, indirect=False))
+    try:
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                sample = got.get(timeout=left)
+            except queue.Empty:
+                break
+            with contextlib.suppress(m.BadMessage):
+                return m.decode_tick(sample.payload.to_bytes(), swarm).k
+    finally:
+        sub.undeclare()
+    return None
 
 
 def main(
@@ -294,7 +339,10 @@ class _RobotLoop:
         self.last_clock = 0.0
         self.c = _Counters()
         self.rejects = m.Rejects(log)
-        self.order = m.TickOrder()
+        # a forged far-future tick or state is refused before it counts (TickOrder)
+        self.order = m.TickOrder(
+            ticks, front=agent.k, slack=_slack(mode), dt=dt if mode == "realtime" else None
+        )
         self.nbr_ids = agent.neighbours
         # neighbour states by tick: lockstep needs exactly tick k, realtime the newest <= k
         self.buf: dict[int, dict[int, m.StateMsg]] = {j: {} for j in self.nbr_ids}
@@ -417,6 +465,8 @@ class _RobotLoop:
             try:
                 msg = m.decode_clock(payload, self.swarm)
                 if isinstance(msg, m.StopMsg):
+                    if self.order.last is not None and msg.k > self.order.last:
+                        raise m.BadMessage(f"stop at tick {msg.k} outside the run 0..{self.order.last}")
                     self.stop = msg
                     return True
                 if not self.order.accept("clock", msg.k):
@@ -481,6 +531,7 @@ class _RobotLoop:
         res = a.act(Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next), heard)
         self.x = (float(res.x[0]), float(res.x[1]))
         self.vel = (float(res.v[0]), float(res.v[1]))
+        self.order.advance(a.k)
         self._publish_state()
 
     def _advance(self) -> None:
