@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import time
 
 import msgpack
 import pytest
@@ -185,6 +186,27 @@ def test_tick_order():
     assert order.accept(2, 0)  # per sender
     with pytest.raises(m.BadMessage, match="backwards"):
         order.accept(1, 4)
+
+
+def test_tick_order_refuses_ticks_outside_the_run_or_far_ahead_and_records_nothing():
+    order = m.TickOrder(100, slack=2)
+    assert order.accept("clock", 0) and order.accept("clock", 1)
+    for k in (101, 10**9 - 5, 50):  # outside 0..K; inside, but far from tick 1
+        with pytest.raises(m.BadMessage, match="outside|implausibly"):
+            order.accept("clock", k)
+        assert order.newest["clock"] == 1 and order.front == 1
+    assert order.accept("clock", 2)  # the genuine stream goes on
+    order.advance(10)  # the receiver's own progress moves the window
+    assert order.accept(3, 12)
+    # a receiver that was away: a far tick is taken once its sender's next one follows it
+    with pytest.raises(m.BadMessage):
+        order.accept(4, 80)
+    assert order.accept(4, 81) and order.front == 81
+    # realtime: wall time since the front last moved widens the window
+    rt = m.TickOrder(10_000, slack=2, dt=0.001)
+    rt.accept(0, 0)
+    time.sleep(0.05)
+    assert rt.accept(0, 60)
 
 
 def test_rejects_are_counted_and_rate_limited(caplog):

@@ -137,7 +137,7 @@ class _Clock:
         self.rejects = m.Rejects(log)
         # a forged far-future state is refused before it counts (TickOrder): states run one tick
         # behind the clock's own
-        self.order = m.TickOrder(self.K)
+        self.order = m.TickOrder(self.K, slack=2)
         self.ready: set[int] = set()
         self.have: dict[int, set[int]] = {}  # tick -> robots whose state of that tick arrived
         self.alive_robots: set[int] = set()

@@ -419,7 +419,7 @@ class TickOrder:
     One forged tick from the far future would otherwise become a sender's "newest" and
     every genuine tick after it would be refused as going backwards.
 
-    Plausible means at most ``slack`` ticks past ``front``, plus, with ``dt`` given
+    Plausible means (``slack`` None: any tick) at most ``slack`` ticks past ``front``, plus, with ``dt`` given
     (realtime: ticks follow the wall clock), twice the ticks that wall time since the front
     last moved allows. A longer jump is taken only when the same sender's next message
     continues from it (``slack`` ticks on): a receiver that was away (a restarted monitor, a
@@ -427,7 +427,7 @@ class TickOrder:
     message is refused (two in a row from one sender are taken like genuine ones)."""
 
     def __init__(
-        self, last: int | None = None, *, front: int = 0, slack: int = 2, dt: float | None = None
+        self, last: int | None = None, *, front: int = 0, slack: int | None = None, dt: float | None = None
     ) -> None:
         self.newest: dict[object, int] = {}
         self.last = last
@@ -445,6 +445,8 @@ class TickOrder:
 
     def limit(self) -> int:
         """The furthest tick accepted right now without corroboration."""
+        if self.slack is None:
+            return 2**62
         lim = self.front + self.slack
         if self.dt:
             lim += int(2 * (time.monotonic() - self._front_at) / self.dt)
