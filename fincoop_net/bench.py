@@ -212,7 +212,7 @@ def bench_batch(sizes=(10, 100, 1000), ticks: int = 300, obstacles: int = 10, re
             for _ in range(ticks):
                 sw.step()
             best = min(best, time.perf_counter() - t0)
-        # The per-robot loop costs ~N x 15 us a tick: time a few ticks only.
+        # The per-robot loop is the slow reference (N Python steps a tick): time a few ticks only.
         k_ref = max(3, min(ticks, 30_000 // n))
         ref = Swarm(scn)
         t0 = time.perf_counter()
@@ -917,7 +917,7 @@ def findings(res: dict) -> list[str]:
             )
         out.append(line + ".")
     small = [r for r in rows if r["robots"] == min(x["robots"] for x in rows) and r.get("rtt_p99_ms")]
-    for r in small:  # issue 3's target: p99 within 3x of the raw round trip
+    for r in small:  # the runtime's latency target: p99 within 3x of the raw round trip
         ratio = r["latency_p99_ms"] / r["rtt_p99_ms"]
         out.append(
             f"{r['robots']} robots at {r['rate_hz']:g} Hz: latency p99 {r['latency_p99_ms']:.2f} ms, "

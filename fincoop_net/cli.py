@@ -35,11 +35,16 @@ def _load_scenario(
         if robots is not None or duration is not None:
             scn = with_overrides(scn, robots=robots, duration=duration)
     except ScenarioError as e:
-        shown = "; ".join(e.errors[:3])
-        more = f" (+{len(e.errors) - 3} more)" if len(e.errors) > 3 else ""
-        fail(shown + more)
+        fail(scenario_error_line(e))
     warn_scenario(scn)
     return scn
+
+
+def scenario_error_line(e) -> str:
+    """A ScenarioError as the one line every command prints: its first three problems."""
+    shown = "; ".join(e.errors[:3])
+    more = f" (+{len(e.errors) - 3} more)" if len(e.errors) > 3 else ""
+    return shown + more
 
 
 def warn_scenario(scn) -> None:
@@ -106,6 +111,36 @@ def scenarios() -> None:
     width = max(len(n) for n, _ in rows)
     for name, desc in rows:
         typer.echo(f"{name:<{width}}  {desc}")
+
+
+@app.command()
+def validate(
+    files: list[str] = typer.Argument(None, metavar="FILE...", help="Scenario files (or built-in names)."),
+    schema: bool = typer.Option(False, "--schema", help="Print the scenario format's JSON Schema and exit."),
+) -> None:
+    """Check scenario files without running them: one "ok" line each, or the errors (exit 2)."""
+    import json
+
+    from fincoop_net.scenario import ScenarioError, load
+    from fincoop_net.scenario import schema as scenario_schema
+
+    if schema:
+        typer.echo(json.dumps(scenario_schema(), indent=2))
+        return
+    if not files:
+        fail("give one or more scenario files (or --schema)")
+    bad = 0
+    for f in files:
+        try:
+            scn = load(f)
+        except ScenarioError as e:
+            typer.echo(f"fincoop: error: {scenario_error_line(e)}", err=True)
+            bad += 1
+            continue
+        warn_scenario(scn)
+        typer.echo(f"{f}: ok")
+    if bad:
+        raise typer.Exit(2)
 
 
 # --- distributed runtime: run, robot, clock, monitor (fincoop_net/net, docs/runtime.md) ---

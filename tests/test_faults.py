@@ -178,9 +178,9 @@ def test_jitter_keeps_order_and_spreads_latency(sink):
     lat = [x for _, x in got]
     assert seqs == list(range(120)), "jitter reordered or lost bytes"
     assert min(lat) >= 0.0095  # never earlier than delay - jitter
-    # never later than delay + jitter, up to scheduling noise. The 75th percentile (measured
-    # ~42 ms, the 90th ~46 ms): a VM stall of up to 80 ms (every ~0.5 s) holds back every
-    # chunk in flight, ~9 of these 120 per stall, and the ~0.5 s of sending can see two.
+    # never later than delay + jitter, up to scheduling noise. The 75th percentile, not the
+    # maximum: a stall of the host (tens of ms, docs/runtime.md "The VM's floor") holds back
+    # every chunk in flight, and the half second of sending can see two of them.
     assert sorted(lat)[int(0.75 * len(lat))] <= 0.030 + 0.020 + 0.030
     assert statistics.pstdev(lat) > 0.003, "no jitter was applied"
     # order-preserving: later chunks wait for earlier ones, so the release times never decrease

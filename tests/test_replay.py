@@ -564,8 +564,8 @@ def _cmdline(pid: int) -> list[str]:
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 def test_sigkill_of_the_monitor_loses_at_most_the_last_tick(tmp_path, scn) -> None:
     out = tmp_path / "run"
-    # lockstep runs ~1.5 ms a tick here and the kill comes at tick ~60: 20 s (2000 ticks, ~3 s)
-    # keep the run going long past the kill even if this process is descheduled for a while
+    # lockstep runs much faster than real time and the kill comes early (tick ~60): 20 s
+    # (2000 ticks) keep the run going long past the kill even if this process is descheduled
     duration = 20.0
     cmd = [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--mode", "lockstep"]
     cmd += ["--duration", str(duration)]

@@ -157,12 +157,13 @@ def test_realtime_completes_settles_without_collision(realtime_run):
     assert 12.0 <= wall < 40.0  # realtime: paced by the wall clock
     lat = s["latency_ms"]
     assert 0 < lat["p50"] <= lat["p99"]
-    # Misses come in machine-wide stall episodes (docs/runtime.md, "The VM's floor": 20-80 ms
-    # every ~0.5 s is up to ~18 % of robot-ticks at 100 Hz); measured 3.4-8.7 %. The total
-    # bound leaves room for that; a robot late as a rule is caught per robot just below.
+    # Misses come in machine-wide stall episodes (docs/runtime.md, "The VM's floor": a host
+    # that stalls for tens of ms a few times a second makes every robot miss those ticks at
+    # 100 Hz). The total bound leaves room for that; a robot late as a rule is caught per
+    # robot just below.
     assert 0 <= s["missed_ticks"] < 0.35 * 5 * 1200
-    # each robot's median tick-to-monitor latency is within one period (measured 1.4-2.6 ms of
-    # 10 ms): stall episodes cannot move a median, a robot that misses most ticks does
+    # each robot's median tick-to-monitor latency is within one period: stall episodes cannot
+    # move a median, a robot that misses most ticks does
     _, _, records = _recorded(out)
     lat_by_robot = np.array(
         [[np.inf if x is None else x for x in r["latency_ms"]] for r in records if r["kind"] == "tick"]
@@ -464,7 +465,7 @@ def test_load_warning_names_the_cost_only_when_realtime_will_not_keep_up():
 
     assert load_warning(5, 100.0, "realtime", 2) is None  # the paper's swarm: ~0.4 of 2 cores
     assert load_warning(50, 20.0, "realtime", 2) is None
-    w = load_warning(100, 20.0, "realtime", 2)  # measured 9-22 % missed here
+    w = load_warning(100, 20.0, "realtime", 2)  # misses ticks on 2 cores (docs/runtime.md, Performance)
     assert w is not None and "100 robot processes at 20 Hz" in w and "2 cores" in w and "1.5 CPU" in w
     assert load_warning(100, 100.0, "lockstep", 2) is None  # lockstep only takes longer
     assert load_warning(100, 20.0, "realtime", 8) is None

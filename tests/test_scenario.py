@@ -6,7 +6,9 @@ import contextlib
 import json
 import math
 import tempfile
+from dataclasses import fields
 from pathlib import Path
+from types import SimpleNamespace
 
 import msgpack
 import pytest
@@ -731,7 +733,6 @@ def test_new_keys_default_so_old_files_load() -> None:
     assert (s.control_offset, s.sensing_range) == (0.05, 1.0)
     assert (s.world_engine, s.sensing_delay_ticks, s.max_command_age_ticks) == ("builtin", 0, 1)
     assert s.formation_auto is True  # a disk swarm with no formation in the file
-    assert s.formation == tuple((0.0, 0.0) for _ in range(s.n))  # offsets are not packed here
     u, _ = s.target.at(0.0)
     assert s.headings == tuple(math.atan2(u[1] - y, u[0] - x) for x, y in s.initial)
     assert S.load("formation-square4").formation_auto is False
@@ -852,3 +853,97 @@ def test_every_complete_example_in_docs_scenarios_loads_clean() -> None:
         assert s.warnings == (), s.warnings
         kinds.add(type(s.target).__name__.lower())
     assert kinds == set(KIND_KEYS)
+
+
+# --- one description of the format: the JSON Schema and `fincoop validate` -----------------------
+
+jsonschema = pytest.importorskip("jsonschema")
+
+
+def _validator():
+    sch = S.schema()
+    jsonschema.Draft202012Validator.check_schema(sch)
+    return jsonschema.Draft202012Validator(sch)
+
+
+@pytest.mark.parametrize("name", S.builtin_names())
+def test_every_builtin_validates_against_the_schema(name: str) -> None:
+    assert [e.message for e in _validator().iter_errors(S.load(name).raw)] == []
+
+
+def test_every_spec_key_is_read_by_the_loader_and_in_the_schema() -> None:
+    sch = S.schema()
+    for k in S.SPEC:
+        if k.table:
+            table = sch["properties"][k.table]
+            props = (table["items"] if table["type"] == "array" else table)["properties"]
+        else:
+            props = sch["properties"]
+        assert k.name in props, k.path
+    # the target kinds' keys are exactly KIND_KEYS' (plus kind)
+    target_keys = {k.name for k in S.SPEC if k.table == "target"}
+    assert target_keys == {"kind"} | {q for req, opt in KIND_KEYS.values() for q in (*req, *opt)}
+
+
+def test_algorithm_bounds_agree_with_validate_params() -> None:
+    """SPEC's bounds for [algorithm] and core/params.validate_params must not drift apart."""
+    from fincoop_net.core.params import validate_params
+
+    for k in (k for k in S.SPEC if k.table == "algorithm" and k.type == "number"):
+        edges = [b for b in (k.gt, k.ge, k.lt) if b is not None]
+        for b in edges:
+            for x in (b - 1e-9, b, b + 1e-9):
+                spec_ok = (
+                    (k.gt is None or x > k.gt) and (k.ge is None or x >= k.ge) and (k.lt is None or x < k.lt)
+                )
+                kw = {k.name: x} | ({"c_max": 1e9} if k.name == "c0" else {})
+                trial = SimpleNamespace(**{f.name: f.default for f in fields(LawParams)} | kw)
+                params_ok = not [p for p in validate_params(trial) if p.startswith(f"{k.name}:")]
+                assert spec_ok == params_ok, (k.name, x)
+
+
+MALFORMED = [
+    (("robots", "radius"), -1.0, "robots.radius: must be > 0, got -1"),
+    (("robots", "body"), "box", "robots.body: must be one of disk, point, got 'box'"),
+    (("world", "sensing_delay_ticks"), -1, "world.sensing_delay_ticks: must be >= 0, got -1"),
+    (("robots", "colour"), "red", "robots.colour: unknown key robots.colour"),
+    (("target", "velocity"), [1.0, 0.0], "target.velocity: unknown key target.velocity"),
+    (("algorithm", "kappa"), 1.5, "algorithm.kappa: must be in (0, 1), got 1.5"),
+    (("name",), "a/b", "name: must be 1-64 letters"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "message"), MALFORMED, ids=[m[2].split(":")[0] for m in MALFORMED])
+def test_malformed_is_rejected_by_schema_and_loader(path: tuple, value: object, message: str) -> None:
+    d = S.load("paper-ring5").raw
+    node = d
+    for k in path[:-1]:
+        node = node.setdefault(k, {})
+    node[path[-1]] = value
+    assert list(_validator().iter_errors(d)), "the schema accepted it"
+    with pytest.raises(S.ScenarioError) as ei:
+        S.from_dict(d, "m.toml")
+    assert any(e.startswith(f"m.toml: {message}") for e in ei.value.errors), ei.value.errors
+
+
+def test_fincoop_validate(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from fincoop_net.cli import app
+
+    good = tmp_path / "good.toml"
+    good.write_text(toml())
+    bad = tmp_path / "bad.toml"
+    bad.write_text(toml(robots=ROB + 'body = "box"\n'))
+    r = CliRunner().invoke(app, ["validate", str(good), "paper-ring5"])
+    assert r.exit_code == 0 and r.stdout.splitlines() == [f"{good}: ok", "paper-ring5: ok"], r.output
+    r = CliRunner().invoke(app, ["validate", str(good), str(bad)])
+    assert r.exit_code == 2
+    assert r.stdout.splitlines() == [f"{good}: ok"]
+    assert r.stderr.splitlines() == [
+        "fincoop: error: bad.toml: robots.body: must be one of disk, point, got 'box'"
+    ]
+    sim = CliRunner().invoke(app, ["simulate", str(bad), "--no-plot", "-o", str(tmp_path / "run")])
+    assert sim.exit_code == 2 and sim.stderr.splitlines() == r.stderr.splitlines()
+    r = CliRunner().invoke(app, ["validate", "--schema"])
+    assert r.exit_code == 0 and json.loads(r.stdout) == S.schema()

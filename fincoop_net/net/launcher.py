@@ -156,8 +156,8 @@ def _cpu_s(pid: int) -> float:
 
 
 # CPU one robot process spends per realtime tick, and the fixed cost of the router, clock
-# and monitor per tick and robot, as measured on the 2-core VM of docs/runtime.md
-# ("The floor of Zenoh itself": 0.5-0.6 ms per robot-tick, router + monitor ~0.14 ms).
+# and monitor per tick and robot: estimates rounded up from the measurements in
+# docs/runtime.md ("The floor of Zenoh itself"); Zenoh's messaging, not the law, dominates them.
 CPU_PER_ROBOT_TICK_S = 0.6e-3
 CPU_SHARED_PER_ROBOT_TICK_S = 0.15e-3
 BUSY_FRACTION = 0.7  # beyond this share of the cores, stalls of the machine become misses
@@ -173,7 +173,7 @@ def load_warning(n: int, rate: float, mode: str, cores: int | None) -> str | Non
         return None
     return (
         f"{n} robot processes at {rate:g} Hz need about {need:.1f} CPU-seconds per second "
-        f"(~{1e3 * CPU_PER_ROBOT_TICK_S:.1f} ms per robot-tick, measured on a 2-core VM); this machine "
+        f"(~{1e3 * CPU_PER_ROBOT_TICK_S:.1f} ms per robot-tick, the project's estimate); this machine "
         f"has {cores} cores: expect missed ticks (a lower rate, fewer robots, or --mode lockstep)"
     )
 

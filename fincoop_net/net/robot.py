@@ -40,7 +40,7 @@ from fincoop_net.net.session import StopSignals, open_session, use_lean_runtime
 from fincoop_net.scenario import position_problems
 
 REPUBLISH_S = 0.05  # state-0 re-send period before the clock starts
-MAX_CATCHUP = 100  # realtime: a backlog up to this many ticks is stepped through (a step costs ~30 us)
+MAX_CATCHUP = 100  # realtime: a backlog up to this many ticks is stepped through (steps are cheap)
 CLOCK_GONE_GRACE_S = 1.0  # wait this long for a stop message after the clock's token goes
 # realtime: a neighbour's states wait in a ring of this many until the loop drains it (every
 # tick); more than MAX_CATCHUP, so only a robot stalled for longer loses (the oldest) states

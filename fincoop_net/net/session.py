@@ -55,10 +55,10 @@ def _one_line(e: BaseException) -> str:
     return text.split(" at /")[0]
 
 
-# Set in every config built here (not in a ``-c`` file's): measured in docs/runtime.md,
-# "Performance". Zenoh's shared-memory support keeps a watchdog that wakes every 50 ms in
-# every process, even if no buffer is ever shared; our messages (< 1 KiB) never use it.
-# Its cost: 1-6 ms CPU/s per idle process here; 0.4 ms/s without it.
+# Set in every config built here (not in a ``-c`` file's). Zenoh's shared-memory support
+# keeps a watchdog that wakes periodically in every process, even if no buffer is ever
+# shared, and our messages (< 1 KiB) never use it: turning it off cuts an idle process's CPU
+# several times (measured in docs/runtime.md, "Performance").
 TRANSPORT_DEFAULTS: dict[str, object] = {"transport/shared_memory/enabled": False}
 
 # A role with one message loop needs no pool of Zenoh threads. Default pools: app 1, acc 1,
