@@ -947,3 +947,31 @@ def test_fincoop_validate(tmp_path: Path) -> None:
     assert sim.exit_code == 2 and sim.stderr.splitlines() == r.stderr.splitlines()
     r = CliRunner().invoke(app, ["validate", "--schema"])
     assert r.exit_code == 0 and json.loads(r.stdout) == S.schema()
+
+
+def test_docs_scenarios_lists_every_key_of_the_spec_with_its_default() -> None:
+    """docs/scenarios.md is hand-written prose around the loader's one definition (S.SPEC):
+    every key has a row in its table's section, and a key with a default shows that value."""
+    import re
+    import tomllib
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text(encoding="utf-8")
+    sections: dict[str, str] = {}
+    for part in re.split(r"^## ", text, flags=re.M)[1:]:
+        head, _, body = part.partition("\n")
+        m = re.match(r"`\[\[?(\w+)\]\]?`", head)
+        sections["" if head.startswith("Top level") else (m.group(1) if m else head)] = body
+    for k in S.SPEC:
+        body = sections.get(k.table)
+        assert body is not None, f"docs/scenarios.md has no section for [{k.table}]"
+        if k.table == "target":  # documented per kind, in one table
+            assert f"`{k.name}`" in body, k.path
+            continue
+        row = next((line for line in body.splitlines() if line.startswith(f"| `{k.name}` |")), None)
+        assert row is not None, f"docs/scenarios.md: no row for {k.path}"
+        default = row.split("|")[3]
+        if k.required:
+            assert "required" in default, k.path
+        elif k.default is not None:
+            shown = re.findall(r"`([^`]+)`", default)
+            assert shown and tomllib.loads(f"v = {shown[0]}")["v"] == k.default, (k.path, default)
