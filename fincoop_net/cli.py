@@ -158,6 +158,9 @@ _PROGRESS = typer.Option(None, "--progress/--no-progress", help="Live display (d
 _SCENARIO = typer.Option(None, "--scenario", "-s", help="Built-in name or .toml path (default paper-ring5).")
 
 
+_VIEW_HELP = "Serve the run live to Foxglove (WebSocket, default 127.0.0.1:8765): fincoop view beside it."
+
+
 def _role_exit(result) -> None:
     if result.code:
         fail(result.reason, result.code)
@@ -175,6 +178,9 @@ def run(
     swarm: str = typer.Option(None, "--swarm", help="Swarm name in the keys (default: scenario name)."),
     progress: bool = _PROGRESS,
     plot: bool = typer.Option(True, "--plot/--no-plot", help="Draw the replay figures into the run dir."),
+    view: str = typer.Option(
+        None, "--view", is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]", help=_VIEW_HELP
+    ),
 ) -> None:
     """Spawn the clock, the monitor and N robot processes on this machine over Zenoh, supervise them."""
     import json
@@ -186,6 +192,17 @@ def run(
     from fincoop_net.net.launcher import load_warning, plan_run, run_swarm
     from fincoop_net.rundir import SUMMARY_NAME, summary_table
 
+    view_ep = None
+    if view is not None:  # live view beside the run, joined on an extra endpoint (fincoop_net/view.py)
+        from fincoop_net.net.session import free_port, loopback_endpoint
+        from fincoop_net.view import parse_ws
+
+        try:
+            parse_ws(view)
+        except ValueError as e:
+            fail(str(e))
+        view_ep = loopback_endpoint(free_port())
+        listen = [*listen, view_ep]
     try:
         plan = plan_run(
             scenario,
@@ -204,7 +221,14 @@ def run(
     warning = load_warning(plan.scn.n, plan.scn.rate, plan.mode, os.cpu_count())
     if warning:
         print(f"fincoop: warning: {warning}", file=sys.stderr)
-    result = run_swarm(plan)
+    if view_ep is None:
+        result = run_swarm(plan)
+    else:
+        from fincoop_net.view import view_beside, ws_url
+
+        with view_beside(plan, view_ep, view):
+            print(f"fincoop: live view at {ws_url(view)} (open https://app.foxglove.dev/)", file=sys.stderr)
+            result = run_swarm(plan)
     _role_exit(result)
     console = Console()
     console.print(summary_table(json.loads((plan.out_dir / SUMMARY_NAME).read_text())))
@@ -358,6 +382,40 @@ def monitor(
 
 
 @app.command()
+def view(
+    scenario: str = _SCENARIO,
+    swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
+    robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
+    duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
+    connect: list[str] = _CONNECT,
+    listen: list[str] = _LISTEN,
+    config: str = _CONFIG,
+    ws: str = typer.Option("127.0.0.1:8765", "--ws", help="HOST:PORT of the Foxglove WebSocket server."),
+    fps: float = typer.Option(30.0, "--fps", help="At most this many frames a second."),
+    backlog: int = typer.Option(64, "--backlog", help="Messages queued per client before the oldest drops."),
+    ready_file: str = typer.Option(None, "--ready-file", hidden=True, help="Write the URL here when up."),
+) -> None:
+    """Join a running swarm read-only and serve it live to Foxglove (docs/replay.md, "Live view")."""
+    from fincoop_net.view import main
+
+    _role_exit(
+        main(
+            scenario,
+            swarm=swarm,
+            robots=robots,
+            duration=duration,
+            connect=tuple(connect),
+            listen=tuple(listen),
+            config=config,
+            ws=ws,
+            fps=fps,
+            backlog=backlog,
+            ready_file=ready_file,
+        )
+    )
+
+
+@app.command()
 def replay(
     log: str = typer.Argument(..., metavar="LOG_OR_RUN_DIR", help="A run directory or its run.fclog."),
     out: str = typer.Option(None, "--out", "-o", help="Write the files here (default: the run directory)."),
@@ -395,7 +453,7 @@ def export(
     from fincoop_net.replay import ReplayError, RunLogError, run_notes
 
     try:
-        if rosbag2:  # issue 13: ROS 2 readers (fincoop_net/rosbag.py)
+        if rosbag2:  # for ROS 2 readers (fincoop_net/rosbag.py)
             from fincoop_net.rosbag import export_rosbag2
 
             bag = export_rosbag2(run_path, out)
