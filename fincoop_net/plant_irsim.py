@@ -2,27 +2,32 @@
 
 Same interface as the builtin plant (``fincoop_net.plant``): ``poses()``, ``apply(cmds, dt)``,
 ``collisions()``, ``close()``. The swarm's bodies live in an IR-SIM 2.x environment built from
-the scenario: world = the workspace box, one static circle per disk obstacle, the four walls of
-the box as one closed line string, and one robot per body with a circle of radius r at its
-initial pose (x, y, heading). IR-SIM integrates the bodies with its own kinematics and flags
-collisions with its own geometry (shapely intersection of the shapes, robot-obstacle,
-robot-robot and robot-wall alike); nothing of ours decides a pose or a contact here.
+the scenario: world = the workspace box, one static circle per disk obstacle, four static slabs
+just outside the box as its walls, and one robot per body with a circle of radius r at its
+initial pose (x, y, heading: ``initial`` and ``headings``, the builtin plant's start).
+IR-SIM integrates the bodies with its own kinematics and flags collisions with its own
+geometry (shapely intersection of the shapes, robot-obstacle, robot-robot and robot-wall
+alike); nothing of ours decides a pose or a contact here.
 
 Kinematics
     ``"unicycle"``: an IR-SIM ``diff`` robot, command (v, omega) as given.
     ``"single-integrator"``: an IR-SIM ``omni`` robot. Its command is body-frame
     (forward, lateral) and its heading never changes, so a world-frame (vx, vy) is rotated
     into the robot's (constant) frame: forward = cos th vx + sin th vy,
-    lateral = -sin th vx + cos th vy. That is exact: the body moves by (vx, vy) dt.
+    lateral = -sin th vx + cos th vy. That is exact: the body moves by (vx, vy) dt. The
+    heading stays the initial one (the builtin plant shows the direction of travel instead;
+    a single integrator's heading is for display only).
 
 Integration (what the tests hold it to)
     IR-SIM steps with explicit Euler at the scenario's dt (its ``step_time`` is set to
     1 / rate; ``apply`` refuses another dt). For the single integrator that is the exact
     solution (constant velocity over the tick). For the unicycle Euler moves along the heading
     at the start of the tick, where the exact arc moves along the chord at th + omega dt / 2:
-    the heading is exact, and the position stays within v dt (at most |v| dt / 2 per tick
-    lateral, not accumulating beyond a bounded offset of the circle; see
-    tests/test_plant_irsim.py for the bound it is checked against) of the exact unicycle.
+    the heading is exact, and for constant (v, omega) the position stays within |v| dt of the
+    exact arc however many ticks pass (Euler's polygon is the arc's chord polygon turned by
+    omega dt / 2 and stretched by (omega dt / 2) / sin(omega dt / 2); the error does not
+    accumulate). With varying commands the two drift apart by O(dt) per unit of time, as any
+    first-order integrator does: the builtin plant integrates the arc exactly.
 
 Limits
     IR-SIM clips commands to each robot's ``vel_min``/``vel_max``. They are set just above the
@@ -36,7 +41,9 @@ Collisions
     as IR-SIM does by default). IR-SIM's circle is a 64-gon inscribed in the disk (shapely's
     buffer), so an overlap shallower than r (1 - cos(pi / 64)) ~ 0.0012 r between two shapes
     can go unflagged. ``collisions()`` gives the flags of the last ``apply`` (all False before
-    the first); ``partners()`` names what each robot touches.
+    the first); ``partners()`` names what each robot touches. For ``body = "point"`` the
+    circles still have radius r (obstacles and walls are judged as the builtin judge does),
+    and robot-robot overlaps are left out of both.
 
 Headless
     No figure, window, keyboard or log file: IR-SIM runs with ``headless=True`` and logs only
@@ -99,10 +106,10 @@ class IrsimPlant:
             (ux, uy), _ = scn.target.at(0.0)
             headings = [math.atan2(uy - y, ux - x) if (x, y) != (ux, uy) else 0.0 for x, y in initial]
         headings = np.asarray(headings, dtype=float).reshape(self.n)
-        radius = float(scn.radius)
-        if getattr(scn, "body", "disk") == "point" or radius <= 0.0:
-            radius = 1e-6  # IR-SIM needs an area; a point body is a speck
-        self.radius = radius
+        # A point body is judged against obstacles and walls with radius r, as the builtin
+        # judge does; its overlaps with other robots are not contacts (partners() drops them).
+        self.point = getattr(scn, "body", "disk") == "point"
+        self.radius = radius = float(scn.radius)
 
         max_speed = getattr(scn.params, "max_speed", None)
         if self.kinematics == "unicycle":
@@ -126,8 +133,17 @@ class IrsimPlant:
         ]
         self.n_obstacles = len(obstacles)
         if walls:
-            box = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
-            obstacles.append({"shape": {"name": "linestring", "vertices": box}, "state": [0.0, 0.0, 0.0]})
+            # four slabs outside the box, each as thick as the box is wide: a body that
+            # crosses the boundary overlaps one, however far it has gone
+            t = float(max(x1 - x0, y1 - y0))
+            for ax, ay, bx, by in (
+                (x0 - t, y0 - t, x0, y1 + t),
+                (x1, y0 - t, x1 + t, y1 + t),
+                (x0 - t, y0 - t, x1 + t, y0),
+                (x0 - t, y1, x1 + t, y1 + t),
+            ):
+                slab = [[ax, ay], [bx, ay], [bx, by], [ax, by]]
+                obstacles.append({"shape": {"name": "polygon", "vertices": slab}, "state": [0.0, 0.0, 0.0]})
         config = {
             "world": {
                 "width": float(x1 - x0),
@@ -185,12 +201,20 @@ class IrsimPlant:
             r.trajectory.clear()  # IR-SIM keeps every state for plotting; nothing here plots
 
     def collisions(self) -> np.ndarray:
+        if self.point:
+            return np.array([bool(p) for p in self.partners()], dtype=bool)
         return np.array([bool(r.collision_flag) for r in self._robots], dtype=bool)
 
     def partners(self) -> list[list[str]]:
         """What each robot overlaps after the last apply, as IR-SIM found it: "robot j",
-        "obstacle k" (the scenario's order) or "wall"."""
-        return [sorted(self._kind.get(o.id, str(o.name)) for o in r.collision_obj) for r in self._robots]
+        "obstacle k" (the scenario's order) or "wall" (robots only for disk bodies)."""
+        out = []
+        for r in self._robots:
+            kinds = {self._kind.get(o.id, str(o.name)) for o in r.collision_obj}
+            if self.point:
+                kinds = {k for k in kinds if not k.startswith("robot ")}
+            out.append(sorted(kinds))
+        return out
 
     def close(self) -> None:
         if not self._closed:

@@ -22,6 +22,7 @@ import matplotlib
 import numpy as np
 import pytest
 
+from fincoop_net.core import bodies
 from fincoop_net.plant_irsim import IrsimPlant
 from fincoop_net.scenario import load
 
@@ -89,6 +90,11 @@ def test_unicycle_matches_exact_solution_within_euler_bound():
         assert abs(_wrap(got[i, 2] - th)) < 1e-9
         assert np.linalg.norm(got[i, :2] - euler) < 1e-9
         assert np.linalg.norm(got[i, :2] - exact) <= abs(v) * dt * 1.01 + 1e-12
+        # the builtin plant's integrator (the exact arc, tick by tick) lands on the same pose
+        c, h = (x0, y0), th0
+        for _ in range(steps):
+            c, h = bodies.integrate_unicycle(c, h, v, w, dt)
+        assert np.linalg.norm(np.array(c) - exact) < 1e-9 and abs(_wrap(h - th)) < 1e-9
 
 
 def test_single_integrator_is_exact():
@@ -145,6 +151,38 @@ def test_two_robots_driven_into_each_other_are_flagged():
         assert plant.partners() == [["robot 1"], ["robot 0"]]
         gap = np.linalg.norm(plant.poses()[0, :2] - plant.poses()[1, :2])
         assert 2 * scn.radius - 2 * 0.5 * scn.dt - 1e-3 <= gap <= 2 * scn.radius + 1e-3
+
+
+def test_a_body_past_the_wall_stays_flagged():
+    scn = _scn([(0.0, 2.5)], kinematics="single-integrator", rate=50.0, max_speed=0.5)
+    with IrsimPlant(scn) as plant:
+        flags = []
+        for _ in range(150):  # 3 s at 0.5 m/s: touches at y = 2.9 (0.8 s), fully out past y = 3.1 (1.2 s)
+            plant.apply(np.array([[0.0, 0.5]]), scn.dt)
+            flags.append(bool(plant.collisions()[0]))
+        assert plant.poses()[0, 1] == pytest.approx(4.0)
+        first = flags.index(True)
+        assert 39 <= first <= 41 and all(flags[first:])  # from t = 0.8 s on
+        assert plant.partners() == [["wall"]]
+
+
+def test_point_bodies_judge_obstacles_with_r_and_ignore_each_other():
+    scn = _scn(
+        [(-0.5, 0.0), (0.5, 0.0)],
+        kinematics="single-integrator",
+        obstacles=[((0.0, 1.0), 0.3)],
+        rate=50.0,
+        max_speed=0.5,
+    )
+    scn.body = "point"
+    with IrsimPlant(scn) as plant:
+        for _ in range(50):  # t = 1 s: the two meet at the origin
+            plant.apply(np.array([[0.5, 0.0], [-0.5, 0.0]]), scn.dt)
+        assert not plant.collisions().any() and plant.partners() == [[], []]
+        for _ in range(70):  # both go up to y = 0.7: within r + rho = 0.4 of the obstacle
+            plant.apply(np.array([[0.0, 0.5], [0.0, 0.5]]), scn.dt)
+        assert plant.collisions().all()
+        assert plant.partners() == [["obstacle 0"], ["obstacle 0"]]
 
 
 def test_single_integrator_robots_collide_and_hit_the_wall():
