@@ -91,12 +91,15 @@ def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     with RunLogWriter(out_dir / LOG_NAME, run_header(scn, "simulate")) as log:
 
-        def record(k, tick, pos, vel):
-            log.write(tick_record(k, tick.t, tick.U, tick.dU, pos, vel))
+        def record(k, tick, pos, vel, head):
+            log.write(tick_record(k, tick.t, tick.U, tick.dU, pos, vel, heading=head.tolist()))
 
         result = simulate(scn, on_tick=record)
         log.write({"kind": "end", "t": float(result.times[-1]), "ticks": scn.ticks, "reason": "completed"})
-    summary = summarize(scn, result.times, result.positions, result.targets, "simulate")
+    summary = summarize(
+        scn, result.times, result.positions, result.targets, "simulate",
+        result.headings, result.velocities[:-1],
+    )
     summary["wall_time_s"] = time.perf_counter() - t0
     summary["log"] = LOG_NAME
     write_summary(out_dir, summary)

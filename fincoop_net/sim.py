@@ -21,7 +21,7 @@ from fincoop_net.core import metrics
 from fincoop_net.core.agent import Neighbour, Tick, tick_of
 from fincoop_net.core.controller import Controller, Sensed
 from fincoop_net.core.geometry import World
-from fincoop_net.plant import make_plant, sensed_by
+from fincoop_net.plant import count_contacts, make_plant, sensed_by
 
 
 @dataclass
@@ -100,9 +100,9 @@ def control_points(poses: np.ndarray, body) -> np.ndarray:
     return poses[:, :2] + body.l * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=-1)
 
 
-def simulate(scn, on_tick: Callable[[int, Tick, np.ndarray, np.ndarray], None] | None = None) -> SimResult:
-    """Run ``scn.ticks`` ticks. ``on_tick(k, tick_k, positions_k, velocities_k)`` is called
-    for every recorded tick (k = 0..K; velocities are the commands applied from t_k)."""
+def simulate(scn, on_tick: Callable[..., None] | None = None) -> SimResult:
+    """Run ``scn.ticks`` ticks. ``on_tick(k, tick_k, positions_k, commands_k, headings_k)`` is
+    called for every recorded tick (k = 0..K; commands are those applied from t_k)."""
     swarm = Swarm(scn)
     K, N = scn.ticks, scn.n
     pos = np.zeros((K + 1, N, 2))
@@ -119,11 +119,11 @@ def simulate(scn, on_tick: Callable[[int, Tick, np.ndarray, np.ndarray], None] |
         pos[k + 1], head[k + 1] = control_points(poses, swarm.body), poses[:, 2]
         tgt[k], tgv[k] = tick.U, tick.dU
         if on_tick:
-            on_tick(k, tick, pos[k], vel[k])
+            on_tick(k, tick, pos[k], vel[k], head[k])
     last = tick_of(scn, K)
     tgt[K], tgv[K] = last.U, last.dU
     if on_tick:
-        on_tick(K, last, pos[K], vel[K])
+        on_tick(K, last, pos[K], vel[K], head[K])
     swarm.plant.close()
     offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
     times = np.arange(K + 1) / scn.rate
@@ -157,19 +157,39 @@ def initial_gradient_sum(scn) -> np.ndarray:
     return total
 
 
-def summarize(scn, times: np.ndarray, positions: np.ndarray, targets: np.ndarray, mode: str) -> dict:
-    """The summary.json keys common to every mode (docs/summary.md), from recorded arrays."""
+def body_centres(scn, positions: np.ndarray, headings: np.ndarray | None) -> np.ndarray:
+    """The body centres of recorded control points (a unicycle's point is l ahead)."""
+    if getattr(scn, "kinematics", "single-integrator") != "unicycle" or headings is None:
+        return positions
+    l = scn.control_offset
+    return positions - l * np.stack([np.cos(headings), np.sin(headings)], axis=-1)
+
+
+def summarize(
+    scn,
+    times: np.ndarray,
+    positions: np.ndarray,
+    targets: np.ndarray,
+    mode: str,
+    headings: np.ndarray | None = None,
+    commands: np.ndarray | None = None,
+) -> dict:
+    """The summary.json keys common to every mode (docs/summary.md), from recorded arrays:
+    ``positions`` the control points the law steers, ``headings`` the bodies' headings,
+    ``commands`` the body commands applied from each tick. Clearance, separation and
+    contacts are judged on the bodies (radius r around each centre)."""
     N = positions.shape[1]
     offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
     e_t = metrics.tracking_error(positions, offsets, targets)
     e_c = metrics.consensus_error(positions, offsets)
+    centres = body_centres(scn, positions, headings)
     world = World.from_scenario(scn)
     if world.m:
-        clear = metrics.clearances(positions, world.obs_c, world.obs_r, scn.radius)
+        clear = metrics.clearances(centres, world.obs_c, world.obs_r, scn.radius)
     else:
         # No obstacles: the workspace walls are the only thing to hit (docs/model.md).
-        clear = (world.wall_h[None, None, :] - positions @ world.wall_n.T).min(axis=2)
-    sep = metrics.separation(positions, scn.radius)
+        clear = (world.wall_h[None, None, :] - centres @ world.wall_n.T).min(axis=2)
+    sep = metrics.separation(centres, scn.radius)
     i0 = metrics.settling_index(e_t, e_c)
     after_t = e_t[i0:] if i0 is not None else None
     after_c = e_c[i0:] if i0 is not None else None
@@ -196,7 +216,26 @@ def summarize(scn, times: np.ndarray, positions: np.ndarray, targets: np.ndarray
         "min_separation": float(sep.min()) if N > 1 else _diagonal(scn),
         "collisions": int((clear < 0).sum()),
         "final_positions": positions[-1].tolist(),
+        "body": getattr(scn, "body", "point"),
+        "kinematics": getattr(scn, "kinematics", "single-integrator"),
+        "contacts": count_contacts(centres, scn),
+        "formation": [[float(d[0]), float(d[1])] for d in scn.formation],
+        "formation_auto": bool(getattr(scn, "formation_auto", False)),
+        **_peaks(scn, commands),
     }
+
+
+def _peaks(scn, commands: np.ndarray | None) -> dict:
+    """The fastest body command of the run (and turn rate, for unicycles)."""
+    if commands is None or not len(commands):
+        return {}
+    c = np.asarray(commands, dtype=float).reshape(-1, 2)
+    c = c[np.isfinite(c).all(axis=1)]
+    if not len(c):
+        return {}
+    if getattr(scn, "kinematics", "single-integrator") == "unicycle":
+        return {"peak_speed": float(np.abs(c[:, 0]).max()), "peak_turn_rate": float(np.abs(c[:, 1]).max())}
+    return {"peak_speed": float(np.hypot(c[:, 0], c[:, 1]).max())}
 
 
 def _diagonal(scn) -> float:

@@ -163,6 +163,9 @@ def newton_velocity(cell: CellTerms, q: float, inv_c: float, bx: float, by: floa
     h01 = cell.hxy * inv_c
     h11 = 2.0 * q + cell.hyy * inv_c
     det = h00 * h11 - h01 * h01
+    # One row far stiffer than the rest (a slack near 0) cancels h00 h11 - h01^2 to nothing;
+    # exactly, det >= 4q^2 + 2q tr(H_b) / c (the Gram term H_b's determinant is >= 0).
+    det = max(det, 2.0 * q * (2.0 * q + (cell.hxx + cell.hyy) * inv_c))
     return -(h11 * bx - h01 * by) / det, -(h00 * by - h01 * bx) / det
 
 

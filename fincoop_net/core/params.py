@@ -41,7 +41,7 @@ class LawParams:
     controller: str = "fincoop"  # the law a robot runs: one of CONTROLLERS (docs/benchmarks.md)
     # Sensed robots' buffered Voronoi rows (docs/model.md §8): always in the step rule (safety);
     # "barrier": also in L_i's barrier, so robots slide past each other; "step": the step only.
-    robot_rows: str = "barrier"
+    robot_rows: str = "step"
     right_hand: float = 0.3  # rad: the rows' barrier normals turn this much ccw (pass on the right)
     K: float = 0.05  # gain of the projected-goal baseline x_dot = -K (x - Pi(U + d_i)), 1/s (paper's)
 
