@@ -600,7 +600,10 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
             "latency_p50_ms": lat.get("p50"),
             "latency_p99_ms": lat.get("p99"),
             "latency_samples": lat.get("samples"),
-            "missed_ticks": s.get("missed_ticks"),
+            # the deadline figure: states late or never at the monitor (not the ticks not acted on)
+            "missed_ticks": (s["late_states"] + s["lost_states"])
+            if "late_states" in s
+            else s.get("missed_ticks"),
             "robot_ticks": robots * s.get("ticks", 0),
             "rtt_p50_ms": rtt.get("p50"),
             "rtt_p99_ms": rtt.get("p99"),

@@ -45,6 +45,8 @@ import numpy as np
 UP, DOWN = "up", "down"  # client -> upstream, upstream -> client
 DIRECTIONS = (UP, DOWN)
 CHUNK = 65536
+RESET = object()  # queued in place of data: the sender reset after what is queued before it
+CLOSE_DRAIN_S = 5.0  # close() first delivers what is queued, for at most this long
 MAX_PIECE = 16384  # bandwidth-capped chunks are cut into pieces of at most this many bytes
 
 
@@ -113,7 +115,13 @@ class _Pipe:
         ctr = sh._ctr[self.direction]
         while True:
             await self.room.wait()
-            data = await self.reader.read(CHUNK)
+            try:
+                data = await self.reader.read(CHUNK)
+            except OSError:
+                # the sender reset (a process that exits with unread input does): what it
+                # sent before is still delivered, on time, then the reset is passed on
+                self._push(time.monotonic(), RESET, sh._shape[self.direction])
+                return
             now = time.monotonic()
             if not data:
                 self._push(now, None, sh._shape[self.direction])
@@ -139,7 +147,7 @@ class _Pipe:
             release += len(data) / shape.bandwidth_Bps
         self.last_release = release
         self.queue.append((release, data))
-        if data is not None:
+        if isinstance(data, bytes):
             self.queued += len(data)
             if self.queued >= self.shaper.queue_limit:
                 self.room.clear()
@@ -164,6 +172,8 @@ class _Pipe:
                     await asyncio.wait_for(sh._cut_event.wait(), wait)
                 continue
             self.queue.popleft()
+            if data is RESET:
+                raise ConnectionResetError(f"{sh.name}: the {self.direction} sender reset")
             if data is None:
                 with contextlib.suppress(OSError, RuntimeError):
                     if self.writer.can_write_eof():
@@ -180,7 +190,7 @@ class _Pipe:
     def drop_queued(self) -> None:
         """A cut in drop mode: throw away what is queued (keep an EOF, so a close still passes)."""
         ctr = self.shaper._ctr[self.direction]
-        kept = [(r, d) for r, d in self.queue if d is None]
+        kept = [(r, d) for r, d in self.queue if not isinstance(d, bytes)]
         ctr.dropped_bytes += self.queued
         self.queue = deque(kept)
         self.queued = 0
@@ -283,6 +293,11 @@ class LinkShaper:
         self._started.set_result((host, port))
         try:
             await self._closing.wait()
+            # What is in the delay queues was sent before the close: deliver it (a run's last
+            # states and stats are in there), unless the link is cut.
+            end = time.monotonic() + CLOSE_DRAIN_S
+            while self._cut is None and time.monotonic() < end and self._queued_data():
+                await asyncio.sleep(0.01)
         finally:
             server.close()
             conns = list(self._conns)
@@ -294,6 +309,9 @@ class LinkShaper:
             await asyncio.gather(*pending, return_exceptions=True)
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(server.wait_closed(), 2.0)
+
+    def _queued_data(self) -> bool:
+        return any(isinstance(d, bytes) for c in self._conns for p in c.pipes for _, d in p.queue)
 
     async def _on_client(self, reader, writer) -> None:
         me = asyncio.current_task()
@@ -322,13 +340,30 @@ class LinkShaper:
         try:
             done, _ = await asyncio.wait(conn.tasks, return_when=asyncio.FIRST_EXCEPTION)
             failed = any(t.exception() is not None for t in done if not t.cancelled())
-            if not failed:
+            if failed:
+                await self._deliver_queued(conn)
+            else:
                 await asyncio.gather(*conn.tasks, return_exceptions=True)
                 failed = any(not t.cancelled() and t.exception() is not None for t in conn.tasks)
             # one side reset (or failed): pass the reset on; else both directions ended with FIN
             self._drop_conn(conn, rst=failed)
         except asyncio.CancelledError:
             self._drop_conn(conn, rst=False)
+
+    async def _deliver_queued(self, conn: _Conn) -> None:
+        """One direction failed (its receiver is gone): the other still delivers what it
+        holds, on time, before the reset. The queue is all the sender can no longer resend."""
+        waits = []
+        for pipe, reader, writer in zip(conn.pipes, conn.tasks[:2], conn.tasks[2:], strict=True):
+            if writer.done() or not any(isinstance(d, bytes) for _, d in pipe.queue):
+                continue
+            if not reader.done():
+                reader.cancel()
+                pipe.queue.append((pipe.last_release, RESET))
+                pipe.ready.set()
+            waits.append(writer)
+        if waits:
+            await asyncio.wait(waits, timeout=CLOSE_DRAIN_S)
 
     def _drop_conn(self, conn: _Conn, rst: bool) -> None:
         self._conns.discard(conn)

@@ -51,8 +51,9 @@ from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_c
 from fincoop_net.net import faults as fl
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import StopSignals, open_session
-from fincoop_net.rundir import run_header, tick_record, write_summary
+from fincoop_net.rundir import run_header, tick_record
 from fincoop_net.runlog import LOG_NAME, RunLogWriter, read_log
+from fincoop_net.summary import arrival_figures, complete_rows, missed_ticks, write_summary
 
 _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
 PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
@@ -227,6 +228,7 @@ class _Monitor:
         self.next_k = 0  # next record to write
         self.last_pos = np.array(scn.initial, dtype=float).reshape(self.n, 2)
         self.rows_pos: list[np.ndarray] = []
+        self.rows_missing: list[list[int]] = []  # per record: robots whose position is held
         self.missing_total = 0
         self.stats: dict[int, m.StatsMsg] = {}
         self.pids: dict[int, int] = {}
@@ -316,6 +318,7 @@ class _Monitor:
             if kind == "tick" and isinstance(rec.get("k"), int) and rec["k"] >= self.next_k:
                 pos = np.array(rec["pos"], dtype=float).reshape(self.n, 2)
                 self.rows_pos.append(pos)
+                self.rows_missing.append(list(rec.get("missing") or ()))
                 self.rows_k.append(rec["k"])
                 self.last_pos = pos
                 self.next_k = rec["k"] + 1
@@ -501,6 +504,7 @@ class _Monitor:
         self.writer.write(tick_record(k, tk.t, tk.U, tk.dU, pos, vel, **extra))
         self.last_pos = pos
         self.rows_pos.append(pos)
+        self.rows_missing.append(missing)
         self.rows_k.append(k)
         self.t_now = max(self.t_now, tk.t)
 
@@ -541,7 +545,8 @@ class _Monitor:
                     break
             self._event("stop", reason=reason)
             # Stragglers: late states and every live robot's final stats.
-            deadline = time.monotonic() + stop_grace_s
+            # States still in flight take the run's own latency to arrive: wait that long too
+            deadline = time.monotonic() + stop_grace_s + self._in_flight_s()
             while time.monotonic() < deadline and sig.signum is None:
                 if self._all_in(reason):
                     break
@@ -581,33 +586,27 @@ class _Monitor:
 
     # ------------------------------------------------------------ summary
 
-    def _latencies(self) -> tuple[list[float], int]:
-        """Tick-to-state latencies (ms) and the number of missed robot-ticks (realtime)."""
-        lat = []
-        missed = 0
-        last = min(self.K, self.next_k - 1)
-        for k in range(1, last + 1):
+    def _in_flight_s(self, cap_s: float = 10.0) -> float:
+        """How long the newest states take to get here: the worst tick-to-state latency
+        of the last ticks heard (twice it, at most ``cap_s``)."""
+        worst = 0.0
+        for (_i, k), at in list(self.arrival.items())[-4 * self.n :]:
             sent = self.sent.get(k - 1)
-            for i in range(self.n):
-                at = self.arrival.get((i, k))
-                if sent is None:
-                    continue
-                if at is None:
-                    missed += 1
-                    continue
-                d = at - sent
-                lat.append(d * 1e3)
-                if d > self.dt:
-                    missed += 1
-        return lat, missed
+            if sent is not None:
+                worst = max(worst, at - sent)
+        return min(cap_s, 2 * worst)
 
     def summary(self, reason: str, launched_at: float | None) -> dict | None:
         from fincoop_net.sim import summarize
 
         if not self.rows_pos:
             return None
-        positions = np.array(self.rows_pos)
-        ks = np.array(self.rows_k)  # 0, 1, 2, ... unless a monitor gap left ticks unrecorded
+        # No figure from a held position: only the records that hold every robot's state
+        keep = complete_rows(self.rows_missing)
+        if not len(keep):
+            return None
+        positions = np.array(self.rows_pos)[keep]
+        ks = np.array(self.rows_k)[keep]  # 0, 1, 2, ... unless ticks went unrecorded or incomplete
         times = ks / self.scn.rate  # as simulate computes them
         targets = np.array([tick_of(self.scn, int(k)).U for k in ks])
         s = summarize(self.scn, times, positions, targets, self.mode)
@@ -653,21 +652,16 @@ class _Monitor:
             }
             for i, st in sorted(self.stats.items())
         }
-        lat, missed = self._latencies()
-        stats = {"p50": None, "p99": None, "samples": 0}
-        if lat:
-            a = np.array(lat)
-            stats = {
-                "p50": float(np.percentile(a, 50)),
-                "p99": float(np.percentile(a, 99)),
-                "max": float(a.max()),
-                "mean": float(a.mean()),
-                "samples": int(len(a)),
-            }
+        arr = arrival_figures(self.arrival, self.sent, self.n, min(self.K, self.next_k - 1), self.dt)
         # In lockstep the same number is the time one step round takes, not a deadline.
-        s["latency_ms" if self.mode == "realtime" else "step_latency_ms"] = stats
+        s["latency_ms" if self.mode == "realtime" else "step_latency_ms"] = arr["latency_ms"]
+        s["recorded_ticks_complete"] = int(len(keep))
         if self.mode == "realtime":
-            s["missed_ticks"] = int(missed)
+            # a tick a robot did not act on (its own count) is not a state that came late
+            skipped = {i: st.skipped for i, st in self.stats.items()}
+            s["missed_ticks"] = missed_ticks(skipped, arr["lost_by_robot"], self.n)
+            s["late_states"] = arr["late_states"]
+            s["lost_states"] = arr["lost_states"]
             s["missing_in_records"] = int(self.missing_total)
         if self.rtts:
             r = np.array(self.rtts)

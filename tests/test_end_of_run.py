@@ -1,0 +1,106 @@
+"""The end of a run judges only on data that arrived: what a shaper holds is delivered, the
+monitor waits for states in flight, no figure comes from a missing robot-tick, and a tick a
+robot did not act on is counted apart from a state that came late."""
+
+from __future__ import annotations
+
+import json
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from fincoop_net.net.faults import LinkShaper, Shape
+from fincoop_net.summary import arrival_figures, complete_rows, missed_ticks
+
+SW = "paper-ring5"
+
+
+class _Sink:
+    """A loopback TCP server that records every byte it reads."""
+
+    def __init__(self) -> None:
+        self.got = bytearray()
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen()
+        self.port = self.sock.getsockname()[1]
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self) -> None:
+        c, _ = self.sock.accept()
+        with c:
+            while True:
+                try:
+                    d = c.recv(65536)
+                except OSError:
+                    return
+                if not d:
+                    return
+                self.got += d
+
+
+def _reset_close(c: socket.socket) -> None:
+    c.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    c.close()  # an RST, as a process that exits with unread input sends
+
+
+@pytest.mark.parametrize("how", ["reset", "close"])
+def test_shaper_delivers_its_delay_queue_when_the_sender_resets_or_the_shaper_closes(how):
+    sink = _Sink()
+    sh = LinkShaper(upstream=("127.0.0.1", sink.port), up=Shape(delay_s=0.2), name="t")
+    try:
+        c = socket.create_connection(sh.address, timeout=2)
+        data = bytes(range(256)) * 40
+        c.sendall(data)
+        time.sleep(0.05)  # in the shaper's queue, not yet due
+        if how == "reset":
+            _reset_close(c)
+            deadline = time.monotonic() + 2
+            while len(sink.got) < len(data) and time.monotonic() < deadline:
+                time.sleep(0.01)
+        else:
+            sh.close()
+            c.close()
+    finally:
+        sh.close()
+    assert bytes(sink.got) == data
+
+
+def test_summary_figures_separate_late_lost_and_not_acted():
+    # robot 0's state 2 never came, robot 1's state 2 came 30 ms after its tick (dt 10 ms)
+    sent = {0: 0.0, 1: 1.0}
+    arrival = {(0, 1): 0.005, (1, 1): 0.006, (1, 2): 1.03}
+    f = arrival_figures(arrival, sent, 2, 2, 0.01)
+    assert f["late_states"] == 1 and f["lost_states"] == 1 and f["lost_by_robot"] == {0: 1}
+    # robot 0 reported that it acted on every tick: it missed none; robot 1 died unreported
+    assert missed_ticks({0: 0}, {0: 1, 1: 4}, 2) == 4
+    assert list(complete_rows([[], [1], [], [0, 1]])) == [0, 2]
+
+
+@pytest.mark.net
+def test_delay_200ms_run_summary_is_what_simulate_says(tmp_path):
+    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.sim import simulate
+
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "fincoop_net", "run", SW, "--mode", "realtime", "--duration", "8"]
+    argv += ["--fault", "delay=200ms", "--out", str(out), "--no-plot", "--no-progress"]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    ref = simulate(with_overrides(load(SW), duration=8.0))
+    print("run:", s["tracking_error"], s["settling_time_s"], "simulate:", ref.tracking_error[-1])
+    assert s["messages"]["robots_reporting"] == 5 and len(s["robot_stats"]) == 5
+    assert s["missing_in_records"] == 0  # the states in flight at the stop were waited for
+    assert s["settling_time_s"] is not None
+    assert abs(s["tracking_error"]["final"] - ref.tracking_error[-1]) < 0.005
+    # every state was late (200 ms > dt), yet every robot acted on every tick
+    assert s["late_states"] > 0.9 * 5 * 800
+    assert s["missed_ticks"] == sum(st["skipped_ticks"] for st in s["robot_stats"].values())
+    assert s["missed_ticks"] < 0.05 * 5 * 800
+    assert s["messages"]["published"] > 5 * 800  # the robots' states count, not the clock's alone
