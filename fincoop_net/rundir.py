@@ -9,8 +9,6 @@ logs/<scenario>-<UTC timestamp>/
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -19,7 +17,8 @@ from typing import Any
 from fincoop_net import __version__
 from fincoop_net.runlog import LOG_NAME, RunLogWriter, to_plain
 
-SUMMARY_NAME = "summary.json"
+# summary.json has one owner, fincoop_net.summary; these names stay importable from here
+from fincoop_net.summary import SUMMARY_NAME, write_summary  # noqa: F401
 
 
 def default_out_dir(name: str, root: str | Path = "logs") -> Path:
@@ -61,25 +60,6 @@ def tick_record(k: int, t: float, U, dU, pos, vel, **extra: Any) -> dict[str, An
     }
     rec.update(extra)
     return rec
-
-
-def _json_safe(obj: Any) -> Any:
-    """JSON has no inf or nan: write them as null rather than as invalid JSON."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
-def write_summary(out_dir: Path, summary: dict[str, Any]) -> Path:
-    path = Path(out_dir) / SUMMARY_NAME
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_json_safe(summary), indent=2) + "\n")
-    tmp.replace(path)  # never leave a half-written summary behind
-    return path
 
 
 def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:

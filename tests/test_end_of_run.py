@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from fincoop_net.net.faults import LinkShaper, Shape
@@ -104,3 +105,24 @@ def test_delay_200ms_run_summary_is_what_simulate_says(tmp_path):
     assert s["missed_ticks"] == sum(st["skipped_ticks"] for st in s["robot_stats"].values())
     assert s["missed_ticks"] < 0.05 * 5 * 800
     assert s["messages"]["published"] > 5 * 800  # the robots' states count, not the clock's alone
+
+
+def test_summary_writer_is_atomic_and_nan_safe(tmp_path, monkeypatch):
+    import os
+
+    from fincoop_net.summary import read_summary, update_summary, write_summary
+
+    write_summary(tmp_path, {"a": float("nan"), "b": [np.float64(np.inf), np.int64(3)]})
+    assert json.loads((tmp_path / "summary.json").read_text()) == {"a": None, "b": [None, 3]}
+    real_fsync = os.fsync
+
+    def full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(OSError):
+        update_summary(tmp_path, c=1)
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    # the old file is whole, and no temporary file is left behind
+    assert read_summary(tmp_path) == {"a": None, "b": [None, 3]}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]

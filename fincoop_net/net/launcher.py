@@ -619,22 +619,19 @@ class _Supervisor:
 
     def _add_to_summary(self) -> None:
         """summary.json += ``faults`` (records, link counters) and ``recovery`` (from the log)."""
-        from fincoop_net.rundir import SUMMARY_NAME
+        from fincoop_net.summary import update_summary
 
-        path = self.plan.out_dir / SUMMARY_NAME
-        try:
-            summary = json.loads(path.read_text())
-        except (OSError, ValueError):
-            return
-        summary["faults"] = {
-            "specs": [f.spec for f in self.plan.faults.faults],
-            "events": self.events,
-            "links": self.net.stats() if self.net is not None else {},
+        extra = {
+            "faults": {
+                "specs": [f.spec for f in self.plan.faults.faults],
+                "events": self.events,
+                "links": self.net.stats() if self.net is not None else {},
+            }
         }
         with contextlib.suppress(Exception):  # noqa: BLE001 -- a measurement must not fail the run
-            summary["recovery"] = fl.recovery_report(self.plan.out_dir, self.plan.scn)
-        with contextlib.suppress(OSError):
-            path.write_text(json.dumps(summary, indent=2) + "\n")
+            extra["recovery"] = fl.recovery_report(self.plan.out_dir, self.plan.scn)
+        with contextlib.suppress(OSError):  # atomic: the monitor's summary stays whole if this fails
+            update_summary(self.plan.out_dir, **extra)
 
     # ---- the end
 
