@@ -21,7 +21,7 @@ from fincoop_net.core import metrics
 from fincoop_net.core.agent import Neighbour, Tick, tick_of
 from fincoop_net.core.controller import Controller, Sensed
 from fincoop_net.core.geometry import World
-from fincoop_net.plant import count_contacts, make_plant, sensed_by
+from fincoop_net.plant import make_plant, sensed_by
 
 
 @dataclass
@@ -157,87 +157,5 @@ def initial_gradient_sum(scn) -> np.ndarray:
     return total
 
 
-def body_centres(scn, positions: np.ndarray, headings: np.ndarray | None) -> np.ndarray:
-    """The body centres of recorded control points (a unicycle's point is l ahead)."""
-    if getattr(scn, "kinematics", "single-integrator") != "unicycle" or headings is None:
-        return positions
-    l = scn.control_offset
-    return positions - l * np.stack([np.cos(headings), np.sin(headings)], axis=-1)
-
-
-def summarize(
-    scn,
-    times: np.ndarray,
-    positions: np.ndarray,
-    targets: np.ndarray,
-    mode: str,
-    headings: np.ndarray | None = None,
-    commands: np.ndarray | None = None,
-) -> dict:
-    """The summary.json keys common to every mode (docs/summary.md), from recorded arrays:
-    ``positions`` the control points the law steers, ``headings`` the bodies' headings,
-    ``commands`` the body commands applied from each tick. Clearance, separation and
-    contacts are judged on the bodies (radius r around each centre)."""
-    N = positions.shape[1]
-    offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
-    e_t = metrics.tracking_error(positions, offsets, targets)
-    e_c = metrics.consensus_error(positions, offsets)
-    centres = body_centres(scn, positions, headings)
-    world = World.from_scenario(scn)
-    if world.m:
-        clear = metrics.clearances(centres, world.obs_c, world.obs_r, scn.radius)
-    else:
-        # No obstacles: the workspace walls are the only thing to hit (docs/model.md).
-        clear = (world.wall_h[None, None, :] - centres @ world.wall_n.T).min(axis=2)
-    sep = metrics.separation(centres, scn.radius)
-    i0 = metrics.settling_index(e_t, e_c)
-    after_t = e_t[i0:] if i0 is not None else None
-    after_c = e_c[i0:] if i0 is not None else None
-    return {
-        "scenario": scn.name,
-        "mode": mode,
-        "warnings": list(scn.warnings),  # what the loader let run (scenario.Scenario.warnings)
-        "robots": int(N),
-        "duration_s": float(times[-1] - times[0]) if len(times) else 0.0,
-        "ticks": int(len(times) - 1),
-        "settling_time_s": float(times[i0]) if i0 is not None else None,
-        "lemma2_bound_s": metrics.lemma2_bound(initial_gradient_sum(scn), scn.params.xi2, scn.params.kappa),
-        "tracking_error": {
-            "final": float(e_t[-1]),
-            "max_after_settling": float(after_t.max()) if after_t is not None else None,
-            "rms_after_settling": float(np.sqrt(np.mean(after_t**2))) if after_t is not None else None,
-        },
-        "consensus_error": {
-            "final": float(e_c[-1]),
-            "max_after_settling": float(after_c.max()) if after_c is not None else None,
-        },
-        "min_clearance": float(clear.min()),
-        # One robot has no pair: report the workspace diagonal, a distance nothing can exceed.
-        "min_separation": float(sep.min()) if N > 1 else _diagonal(scn),
-        "collisions": int((clear < 0).sum()),
-        "final_positions": positions[-1].tolist(),
-        "body": getattr(scn, "body", "point"),
-        "kinematics": getattr(scn, "kinematics", "single-integrator"),
-        "contacts": count_contacts(centres, scn),
-        "formation": [[float(d[0]), float(d[1])] for d in scn.formation],
-        "formation_auto": bool(getattr(scn, "formation_auto", False)),
-        **_peaks(scn, commands),
-    }
-
-
-def _peaks(scn, commands: np.ndarray | None) -> dict:
-    """The fastest body command of the run (and turn rate, for unicycles)."""
-    if commands is None or not len(commands):
-        return {}
-    c = np.asarray(commands, dtype=float).reshape(-1, 2)
-    c = c[np.isfinite(c).all(axis=1)]
-    if not len(c):
-        return {}
-    if getattr(scn, "kinematics", "single-integrator") == "unicycle":
-        return {"peak_speed": float(np.abs(c[:, 0]).max()), "peak_turn_rate": float(np.abs(c[:, 1]).max())}
-    return {"peak_speed": float(np.hypot(c[:, 0], c[:, 1]).max())}
-
-
-def _diagonal(scn) -> float:
-    (x0, y0), (x1, y1) = scn.workspace.min, scn.workspace.max
-    return float(np.hypot(x1 - x0, y1 - y0))
+# summary.json's figures live in fincoop_net.summary; these names stay importable from here
+from fincoop_net.summary import body_centres, summarize  # noqa: E402, F401
