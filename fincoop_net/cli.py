@@ -5,10 +5,49 @@ from __future__ import annotations
 import typer
 
 app = typer.Typer(
-    add_completion=False,
+    add_completion=True,
     no_args_is_help=True,
     help="fincoop-net: cooperative target tracking by robot swarms over Eclipse Zenoh.",
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            typer.echo(f"fincoop {version('fincoop-net')}")
+        except PackageNotFoundError:
+            from fincoop_net import __version__
+
+            typer.echo(f"fincoop {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    """fincoop-net: cooperative target tracking by robot swarms over Eclipse Zenoh."""
+
+
+def run_args(args: list[str]) -> int:
+    """``fincoop ARGS`` in this process; its exit code (the launcher's pre-forked robots run
+    their command line through this: net/spawner.py gets it as a callable)."""
+    import sys
+
+    try:
+        app(args=args, prog_name="fincoop")
+    except SystemExit as e:
+        if e.code is None:
+            return 0
+        if isinstance(e.code, int):
+            return e.code
+        print(e.code, file=sys.stderr)
+        return 1
+    return 0
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -178,6 +217,13 @@ def run(
     swarm: str = typer.Option(None, "--swarm", help="Swarm name in the keys (default: scenario name)."),
     progress: bool = _PROGRESS,
     plot: bool = typer.Option(True, "--plot/--no-plot", help="Draw the replay figures into the run dir."),
+    settings: list[str] = typer.Option(None, "--set", help=SET_HELP),
+    connect: list[str] = typer.Option(
+        [], "--connect", "-e", help="Join this Zenoh router instead of starting one (repeatable)."
+    ),
+    config: str = typer.Option(
+        None, "--config", "-c", help="Zenoh JSON5 config (e.g. TLS) for every process of the run."
+    ),
     view: str = typer.Option(
         None, "--view", is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]", help=_VIEW_HELP
     ),
@@ -191,6 +237,7 @@ def run(
 
     from fincoop_net.net.launcher import load_warning, plan_run, run_swarm
     from fincoop_net.rundir import SUMMARY_NAME, summary_table
+    from fincoop_net.scenario import ScenarioError
 
     view_ep = None
     if view is not None:  # live view beside the run, joined on an extra endpoint (fincoop_net/view.py)
@@ -214,7 +261,13 @@ def run(
             swarm=swarm,
             progress=progress,
             faults=fault,
+            settings=settings or (),
+            run_args=run_args,
+            connect=connect,
+            config=config,
         )
+    except ScenarioError as e:
+        fail(scenario_error_line(e))
     except ValueError as e:
         fail(str(e))
     warn_scenario(plan.scn)
@@ -237,148 +290,69 @@ def run(
     console.print(f"run directory: {plan.out_dir}")
 
 
-@app.command()
-def robot(
-    robot_id: int = typer.Option(..., "--id", "-i", help="Robot number, 0..N-1."),
-    scenario: str = _SCENARIO,
-    mode: str = typer.Option("realtime", "--mode", "-m", help=_MODE_HELP),
-    swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
-    robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
-    duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
-    connect: list[str] = _CONNECT,
-    listen: list[str] = _LISTEN,
-    config: str = _CONFIG,
-    start_timeout: float = typer.Option(
-        None, "--start-timeout", help="Give up if no tick in S s (default: wait)."
-    ),
-    via: list[str] = typer.Option(
-        [], "--via", help="J=ENDPOINT: hear neighbour J's state on its own session there (repeatable)."
-    ),
-    start: str = typer.Option(None, "--start", help="X,Y: rejoin a running swarm from this position."),
-    start_tick: int = typer.Option(0, "--start-tick", help="The tick --start belongs to."),
-    clock_grace: float = typer.Option(
-        1.0, "--clock-grace", help="Wait S s for a clock that vanished without a stop message."
-    ),
-    start_vel: str = typer.Option(None, "--start-vel", help="VX,VY: the velocity of the --start state."),
-    rejoin: bool = typer.Option(
-        True, "--rejoin/--no-rejoin", help="Without --start: resume from the newest state the swarm holds."
-    ),
-) -> None:
-    """Run one robot process (for a LAN: one per machine)."""
-    from fincoop_net.net.robot import main
+def _role_command(role: str, cls, entry: str) -> None:
+    """``fincoop <role>``, built from its options class (net/options.py): every field is an
+    option (or the SCENARIO argument) with the flag and help written there; the command
+    builds the options object and hands it to the role's entry ("module:function")."""
+    import dataclasses
+    import inspect
+    import typing
 
-    _role_exit(
-        main(
-            scenario,
-            robot_id,
-            mode=mode,
-            swarm=swarm,
-            robots=robots,
-            duration=duration,
-            connect=tuple(connect),
-            listen=tuple(listen),
-            config=config,
-            start_timeout_s=start_timeout,
-            via=tuple(via),
-            start=start,
-            start_tick=start_tick,
-            clock_grace_s=clock_grace,
-            start_vel=start_vel,
-            rejoin=rejoin,
-        )
-    )
+    hints = typing.get_type_hints(cls)
+    _KW = inspect.Parameter.KEYWORD_ONLY  # noqa: N806
+    params = []
+    for f in dataclasses.fields(cls):
+        md = f.metadata
+        hint = hints[f.name]
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        base = hint if not args else args[0]
+        if typing.get_origin(hint) is tuple:
+            ann, default = list[str], []
+        else:
+            ann = base
+            default = f.default if f.default is not dataclasses.MISSING else ...
+        if md["positional"]:
+            param = typer.Argument(None, metavar="SCENARIO", help=md["help"])
+            ann = str
+        else:
+            names = [md["flag"] + (f"/{md['neg']}" if md["neg"] else "")]
+            names += [md["short"]] if md["short"] else []
+            param = typer.Option(default, *names, help=md["help"], hidden=md["hidden"])
+        params.append(inspect.Parameter(f.name, _KW, default=param, annotation=ann))
+    # the old spelling, kept working: -s/--scenario NAME
+    legacy = typer.Option(None, "--scenario", "-s", hidden=True, help="Deprecated: give SCENARIO instead.")
+    params.append(inspect.Parameter("scenario_opt", _KW, default=legacy, annotation=str))
 
+    def command(**kw) -> None:
+        import importlib
 
-@app.command()
-def clock(
-    scenario: str = _SCENARIO,
-    mode: str = typer.Option("realtime", "--mode", "-m", help=_MODE_HELP),
-    swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
-    robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
-    duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
-    connect: list[str] = _CONNECT,
-    listen: list[str] = _LISTEN,
-    config: str = _CONFIG,
-    wait_monitor: bool = typer.Option(
-        True, "--wait-monitor/--no-monitor", help="Start once a monitor is up."
-    ),
-    start_timeout: float = typer.Option(None, "--start-timeout", help="Give up if not ready in S s."),
-    resume_tick: int = typer.Option(
-        None, "--resume-tick", help="Take over a running swarm whose last tick was K (restarted clock)."
-    ),
-    t0_wall: float = typer.Option(None, "--t0-wall", help="With --resume-tick: wall time of tick 0."),
-    rejoin_wait: float = typer.Option(
-        0.0, "--rejoin-wait", help="Lockstep: wait S s for a robot that left to come back (0: stop)."
-    ),
-) -> None:
-    """Run the clock process: owns the target, paces the ticks."""
-    from fincoop_net.net.clock import main
+        old = kw.pop("scenario_opt")
+        if old is not None:
+            if kw["scenario"] is not None:
+                fail(f"give the scenario once: {kw['scenario']!r} or --scenario {old!r}")
+            kw["scenario"] = old
+        opts = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()})
+        module, _, func = entry.partition(":")
+        _role_exit(getattr(importlib.import_module(module), func)(opts))
 
-    _role_exit(
-        main(
-            scenario,
-            mode=mode,
-            swarm=swarm,
-            robots=robots,
-            duration=duration,
-            connect=tuple(connect),
-            listen=tuple(listen),
-            config=config,
-            wait_monitor=wait_monitor,
-            start_timeout_s=start_timeout,
-            resume_tick=resume_tick,
-            t0_wall=t0_wall,
-            rejoin_wait_s=rejoin_wait,
-        )
-    )
+    command.__signature__ = inspect.Signature(params)
+    command.__annotations__ = {p.name: p.annotation for p in params}
+    command.__doc__ = cls.HELP
+    command.__name__ = role
+    app.command(role)(command)
 
 
-@app.command()
-def monitor(
-    scenario: str = _SCENARIO,
-    out: str = typer.Option(None, "--out", "-o", help="Run directory (default logs/<scenario>-<UTC time>/)."),
-    mode: str = typer.Option("realtime", "--mode", "-m", help=_MODE_HELP),
-    swarm: str = typer.Option(None, "--swarm", help="Swarm name (default: scenario name)."),
-    robots: int = typer.Option(None, "--robots", "-n", help="Override the number of robots."),
-    duration: float = typer.Option(None, "--duration", help="Override the scenario's duration (s)."),
-    connect: list[str] = _CONNECT,
-    listen: list[str] = _LISTEN,
-    config: str = _CONFIG,
-    progress: bool = _PROGRESS,
-    table: bool = typer.Option(True, "--table/--no-table", help="Print the summary table at the end."),
-    process: list[str] = _PROCESS,
-    launched_at: float = typer.Option(None, "--launched-at", hidden=True, help="Wall time of the launch."),
-    resume: bool = typer.Option(
-        False, "--resume", help="Append to the run log in --out (a restarted monitor); records the gap."
-    ),
-    window: float = typer.Option(0.5, "--window", help="Realtime: a record waits S s for late states."),
-    clock_grace: float = typer.Option(
-        5.0, "--clock-grace", help="Wait S s for a clock that vanished without a stop message."
-    ),
-) -> None:
-    """Run the monitor process: records the swarm into a run directory (log + summary.json)."""
-    from fincoop_net.net.monitor import main
+def _add_role_commands() -> None:
+    import importlib.util
 
-    _role_exit(
-        main(
-            scenario,
-            out=out,
-            mode=mode,
-            swarm=swarm,
-            robots=robots,
-            duration=duration,
-            connect=tuple(connect),
-            listen=tuple(listen),
-            config=config,
-            progress=progress,
-            print_summary=table,
-            processes=tuple(process),
-            launched_at=launched_at,
-            resume=resume,
-            window_s=window,
-            clock_grace_s=clock_grace,
-        )
-    )
+    from fincoop_net.net.options import ROLES
+
+    for role, (cls, entry) in ROLES.items():
+        if importlib.util.find_spec(entry.partition(":")[0]) is not None:  # a role not written yet: none
+            _role_command(role, cls, entry)
+
+
+_add_role_commands()
 
 
 @app.command()
@@ -440,9 +414,6 @@ def replay(
 @app.command()
 def export(
     run_path: str = typer.Argument(..., metavar="RUN", help="A run directory or its run.fclog."),
-    mcap: bool = typer.Option(
-        True, "--mcap", help="MCAP, JSON messages with JSON-Schema schemas (the default)."
-    ),
     out: str = typer.Option(None, "--out", "-o", help="Output file (default: <run dir>/run.mcap)."),
     rosbag2: bool = typer.Option(
         False, "--rosbag2", help="Write a rosbag2 directory instead (ROS 2 types; default <run dir>/rosbag2)."

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import json
 import math
 import re
 import tomllib
@@ -1233,3 +1234,50 @@ def with_settings(s: Scenario, settings: list[str] | tuple[str, ...]) -> Scenari
             node = child
         node[leaf] = value
     return from_dict(raw, s.source)
+
+
+# ---------------------------------------------------------------------------------------------
+# One resolved scenario per run, and the TOML that carries it to every process
+
+
+def resolve(
+    scenario: str | Path | None,
+    *,
+    robots: int | None = None,
+    duration: float | None = None,
+    settings: list[str] | tuple[str, ...] = (),
+) -> Scenario:
+    """The one way a command turns what the user gave into a Scenario: the file or built-in,
+    then ``--set`` settings, then ``--robots``/``--duration`` (raises ScenarioError)."""
+    scn = with_settings(load(scenario), list(settings))
+    if robots is not None or duration is not None:
+        scn = with_overrides(scn, robots=robots, duration=duration)
+    return scn
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)  # shortest repr: reads back to the same double (nan, inf are TOML too)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def to_toml(raw: dict) -> str:
+    """A scenario dict (``Scenario.raw``) as TOML: top-level keys, tables, [[obstacles]].
+    ``load`` of the text gives back the same scenario, bit for bit."""
+    out = [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, dict) and k != "obstacles"]
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            out.append(f"\n[{k}]")
+            out.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())
+    for o in raw.get("obstacles", []):
+        out.append("\n[[obstacles]]")
+        out.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in o.items())
+    return "\n".join(out) + "\n"

@@ -975,3 +975,22 @@ def test_docs_scenarios_lists_every_key_of_the_spec_with_its_default() -> None:
         elif k.default is not None:
             shown = re.findall(r"`([^`]+)`", default)
             assert shown and tomllib.loads(f"v = {shown[0]}")["v"] == k.default, (k.path, default)
+
+
+def test_run_and_simulate_print_the_same_error_line(tmp_path: Path) -> None:
+    """A bad scenario is one line, the same in every command (run resolves it before any process)."""
+    from typer.testing import CliRunner
+
+    from fincoop_net.cli import app
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(toml(robots=ROB + "max_turn_rate = 0\n", world="[world]\nengine = 1\n"))
+    lines = []
+    for cmd in ("simulate", "run", "validate"):
+        extra = [] if cmd == "validate" else ["--no-plot", "-o", str(tmp_path / cmd)]
+        r = CliRunner().invoke(app, [cmd, str(bad), *extra])
+        assert r.exit_code == 2, r.output
+        lines.append(r.stderr.splitlines())
+    assert lines[0] == lines[1] == lines[2]
+    assert len(lines[0]) == 1 and lines[0][0].startswith("fincoop: error: bad.toml: robots.max_turn_rate: ")
+    assert not (tmp_path / "run").exists()  # nothing was started or written

@@ -40,8 +40,9 @@ def test_forked_child_waits_shows_its_command_line_and_reports_its_exit(tmp_path
         from pathlib import Path
         from fincoop_net.net import spawner
         tmp = Path({str(tmp_path)!r})
+        from fincoop_net.cli import run_args
         assert spawner.can_prefork()
-        pre = spawner.Prefork()
+        pre = spawner.Prefork(run_args)
         argv = ["python", "-m", "fincoop_net", "robot", "--connect", spawner.ENDPOINT_SLOT, "--id", "7"]
         env = {{**os.environ, "FINCOOP_PARENT_PID": str(os.getpid())}}
         ok = pre.fork(7, argv, tmp / "robot-7.log", env)
@@ -78,7 +79,8 @@ def test_aborted_children_exit_without_running(tmp_path):
         import json, os
         from pathlib import Path
         from fincoop_net.net import spawner
-        pre = spawner.Prefork()
+        from fincoop_net.cli import run_args
+        pre = spawner.Prefork(run_args)
         argv = ["python", "-m", "fincoop_net", "scenarios"]
         tmp = Path({str(tmp_path)!r})
         procs = [pre.fork(i, argv, tmp / f"r{{i}}.log", dict(os.environ)) for i in range(3)]

@@ -24,14 +24,13 @@ class RoleResult:
     reason: str
 
 
-def load_role_scenario(scenario: str | None, robots: int | None, duration: float | None):
-    """The scenario every process of a run must load identically (raises ScenarioError)."""
-    from fincoop_net.scenario import load, with_overrides
+def load_role_scenario(opts):
+    """A role's scenario (``opts``: its RoleOptions). Started by ``fincoop run`` it is the
+    run directory's scenario.toml, resolved once by the launcher, with no overrides left;
+    started by hand, the same ``scenario.resolve`` as every command (raises ScenarioError)."""
+    from fincoop_net.scenario import resolve
 
-    scn = load(scenario)
-    if robots is not None or duration is not None:
-        scn = with_overrides(scn, robots=robots, duration=duration)
-    return scn
+    return resolve(opts.scenario, robots=opts.robots, duration=opts.duration, settings=opts.settings)
 
 
 def role_config(connect: Sequence[str], listen: Sequence[str], config: str | None):

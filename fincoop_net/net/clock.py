@@ -39,6 +39,7 @@ import zenoh
 from fincoop_net.core.agent import tick_of
 from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
+from fincoop_net.net.options import ClockOptions
 from fincoop_net.net.session import StopSignals, open_session
 
 _STATE, _ALIVE, _WAKE = "state", "alive", "wake"
@@ -91,37 +92,22 @@ def run_clock(
             c.close()
 
 
-def main(
-    scenario: str | None,
-    *,
-    mode: str = "lockstep",
-    swarm: str | None = None,
-    robots: int | None = None,
-    duration: float | None = None,
-    connect: tuple[str, ...] = (),
-    listen: tuple[str, ...] = (),
-    config: str | None = None,
-    wait_monitor: bool = True,
-    start_timeout_s: float | None = None,
-    resume_tick: int | None = None,
-    t0_wall: float | None = None,
-    rejoin_wait_s: float = 0.0,
-) -> RoleResult:
+def main(opts: ClockOptions) -> RoleResult:
     """``fincoop clock``: load the scenario, build the Zenoh config, pace the run."""
 
     def body() -> RoleResult:
-        scn = load_role_scenario(scenario, robots, duration)
-        conf = role_config(connect, listen, config)
+        scn = load_role_scenario(opts)
+        conf = role_config(opts.connect, opts.listen, opts.config)
         return run_clock(
             scn,
             conf,
-            mode=mode,
-            swarm=swarm,
-            wait_monitor=wait_monitor,
-            start_timeout_s=start_timeout_s,
-            resume_tick=resume_tick,
-            t0_wall=t0_wall,
-            rejoin_wait_s=rejoin_wait_s,
+            mode=opts.mode,
+            swarm=opts.swarm,
+            wait_monitor=opts.wait_monitor,
+            start_timeout_s=opts.start_timeout,
+            resume_tick=opts.resume_tick,
+            t0_wall=opts.t0_wall,
+            rejoin_wait_s=opts.rejoin_wait,
         )
 
     return role_entry("clock", body)

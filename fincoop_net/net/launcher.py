@@ -43,6 +43,7 @@ import subprocess
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,6 +52,7 @@ import zenoh
 from fincoop_net.net import MODES, RoleResult, spawner
 from fincoop_net.net import faults as fl
 from fincoop_net.net import messages as m
+from fincoop_net.net.options import ClockOptions, MonitorOptions, RobotOptions, RoleOptions, WorldOptions
 from fincoop_net.net.session import (
     PARENT_ENV,
     SessionError,
@@ -58,6 +60,7 @@ from fincoop_net.net.session import (
     loopback_endpoint,
     make_config,
     open_local_router,
+    open_session,
 )
 
 EXIT_FAILED = 1
@@ -95,8 +98,8 @@ class LaunchPlan:
     """Everything needed to start the children (built before any process exists)."""
 
     scn: object
-    scenario_arg: str
-    robots: int | None
+    scenario_arg: str  # the run directory's scenario.toml: ``scn`` resolved, what every process loads
+    robots: int | None  # None: the resolved file already holds the --robots/--duration overrides
     duration: float | None
     mode: str
     swarm: str
@@ -105,6 +108,20 @@ class LaunchPlan:
     progress: bool | None = None
     extra_env: dict[str, str] = field(default_factory=dict)
     faults: fl.FaultPlan | None = None
+    # ``fincoop ARGS`` run in this process (the CLI's entry): lets robots be pre-forked
+    # (net/spawner.py); None: every robot is exec'd
+    run_args: Callable[[list[str]], int] | None = None
+    # join an existing Zenoh network instead of opening a router here (run -e / -c)
+    connect: tuple[str, ...] = ()
+    config: str | None = None
+
+    def options(self, cls: type[RoleOptions], endpoint: str, **kw) -> RoleOptions:
+        """The options of a role process of this run (``cls``: RobotOptions, ...), joined to
+        ``endpoint`` (the launcher's router), or to ``connect`` / ``config`` when given."""
+        connect = self.connect or ((endpoint,) if endpoint else ())
+        if self.config is not None:
+            kw["config"] = self.config
+        return cls(scenario=self.scenario_arg, mode=self.mode, swarm=self.swarm, connect=connect, **kw)
 
 
 def describe_exit(rc: int) -> str:
@@ -189,37 +206,46 @@ def plan_run(
     swarm: str | None = None,
     progress: bool | None = None,
     faults: tuple[str, ...] | list[str] = (),
+    settings: tuple[str, ...] | list[str] = (),
+    run_args: Callable[[list[str]], int] | None = None,
+    connect: tuple[str, ...] | list[str] = (),
+    config: str | None = None,
 ) -> LaunchPlan:
-    """Check the inputs (raises ValueError/ScenarioError/FaultError with a one-line message)."""
+    """Check the inputs (raises ValueError/ScenarioError/FaultError with a one-line message),
+    resolve the scenario once (file, --set, --robots, --duration) and write it into the run
+    directory as ``scenario.toml``, the file every process of the run loads."""
     from fincoop_net.rundir import default_out_dir
-    from fincoop_net.scenario import DEFAULT_SCENARIO, load, with_overrides
+    from fincoop_net.scenario import resolve, to_toml
 
     if mode not in MODES:
         raise ValueError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
-    scenario_arg = scenario or DEFAULT_SCENARIO
-    scn = load(scenario_arg)
-    if robots is not None or duration is not None:
-        scn = with_overrides(scn, robots=robots, duration=duration)
+    scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
     swarm = m.check_swarm(swarm or scn.name)
     plan = fl.FaultPlan.for_scenario(list(faults), scn) if faults else None
     if plan is not None:
         plan.check_mode(mode)
+        if connect or config:
+            raise ValueError("--fault needs the launcher's own router: not with --connect or --config")
+    if config is not None and not Path(config).is_file():
+        raise ValueError(f"--config {config}: no such file")
     out_dir = Path(out) if out else default_out_dir(scn.name)
     if out_dir.exists() and any(out_dir.iterdir()):
         raise ValueError(f"--out {out_dir}: directory exists and is not empty")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    resolved = out_dir / SCENARIO_NAME
+    resolved.write_text(to_toml(scn.raw), encoding="utf-8")
     return LaunchPlan(
-        scn, scenario_arg, robots, duration, mode, swarm, out_dir, tuple(listen), progress, faults=plan
-    )
+        scn, str(resolved), None, None, mode, swarm, out_dir, tuple(listen), progress, faults=plan,
+        run_args=run_args, connect=tuple(connect), config=config,
+    )  # fmt: skip
 
 
-def _role_argv(plan: LaunchPlan, role: str, endpoint: str) -> list[str]:
-    argv = [sys.executable, "-m", "fincoop_net", role, "--scenario", plan.scenario_arg, "--mode", plan.mode]
-    argv += ["--swarm", plan.swarm, "--connect", endpoint]
-    if plan.robots is not None:
-        argv += ["--robots", str(plan.robots)]
-    if plan.duration is not None:
-        argv += ["--duration", repr(float(plan.duration))]
-    return argv
+SCENARIO_NAME = "scenario.toml"
+
+
+def exec_argv(opts: RoleOptions) -> list[str]:
+    """The command line that starts a role process with ``opts``."""
+    return [sys.executable, "-m", "fincoop_net", *opts.to_argv()]
 
 
 class _Signals:
@@ -284,13 +310,17 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
     with _Signals() as sig:
         pre = _prefork(plan)  # before the router: no Zenoh thread may exist at a fork
         try:
-            router, endpoint = _open_router(plan.listen, FAULT_LEASE_MS if plan.faults else None)
-        except SessionError as e:
+            if plan.connect or plan.config:  # join the given network: no router of our own
+                conf = make_config("client", plan.connect, plan.listen, config_file=plan.config)
+                router, endpoint = open_session(conf, timeout_s=start_timeout_s), ""
+            else:
+                router, endpoint = _open_router(plan.listen, FAULT_LEASE_MS if plan.faults else None)
+        except (SessionError, ValueError) as e:  # ValueError: a bad -c config (session.ConfigError)
             if pre is not None:
                 pre.abort()
             return RoleResult(EXIT_FAILED, str(e))
         if pre is not None:
-            pre.release(endpoint)
+            pre.release(endpoint or "-")  # "-": no slot to fill, but the children must start
         with router:
             sup = _Supervisor(plan, router, endpoint, launched_at, sig, start_timeout_s)
             sup.prefork = pre
@@ -305,14 +335,15 @@ def _prefork(plan: LaunchPlan) -> spawner.Prefork | None:
     """The robots forked from this process, already imported (net/spawner.py: start-up in
     ~2 s instead of ~0.25 s per robot), or None: then they are exec'd. Not with faults: their
     endpoints are the shapers', known only later. Their argv is ``_robot_argv`` without faults."""
-    if plan.faults is not None:
+    if plan.faults is not None or plan.run_args is None:
         return None
     env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **plan.extra_env}
     return spawner.prefork_robots(
         plan.scn.n,
-        lambda i: _role_argv(plan, "robot", spawner.ENDPOINT_SLOT) + ["--id", str(i)],
+        lambda i: exec_argv(plan.options(RobotOptions, spawner.ENDPOINT_SLOT, robot_id=i)),
         lambda i: plan.out_dir / "processes" / f"robot-{i}.log",
         env,
+        plan.run_args,
     )
 
 
@@ -387,44 +418,37 @@ class _Supervisor:
 
     # ---- argv of each role
 
-    def _argv(self, role: str, endpoint: str | None = None) -> list[str]:
-        argv = _role_argv(self.plan, role, endpoint or self.endpoint)
-        if self.client_conf is not None:
-            argv += ["--config", str(self.client_conf)]
-        return argv
+    def _options(self, cls: type[RoleOptions], endpoint: str | None = None, **kw) -> RoleOptions:
+        conf = None if self.client_conf is None else str(self.client_conf)
+        return self.plan.options(cls, endpoint or self.endpoint, config=conf, **kw)
 
     def _monitor_argv(self, resume: bool = False) -> list[str]:
-        plan = self.plan
-        argv = self._argv("monitor") + ["--out", str(plan.out_dir), "--no-table"]
-        argv += ["--process", f"launcher={os.getpid()}", "--launched-at", repr(self.launched_at)]
-        if plan.progress is not None:
-            argv.append("--progress" if plan.progress else "--no-progress")
-        fp = plan.faults
-        if fp is not None:
+        plan, kw = self.plan, {}
+        if plan.faults is not None:
             # records wait for states as late as the planned delay; a restarted clock is waited for
-            argv += ["--window", repr(max(0.5, fp.max_added_delay_s() + 0.5)), "--clock-grace", "30"]
-        if resume:
-            argv.append("--resume")
-        return argv
+            kw = {"window": max(0.5, plan.faults.max_added_delay_s() + 0.5), "clock_grace": 30.0}
+        opts = self._options(
+            MonitorOptions, out=str(plan.out_dir), table=False, processes=(f"launcher={os.getpid()}",),
+            launched_at=self.launched_at, progress=plan.progress, resume=resume, **kw,
+        )  # fmt: skip
+        return exec_argv(opts)
 
-    def _clock_argv(self) -> list[str]:
-        argv = self._argv("clock")
+    def _clock_argv(self, **kw) -> list[str]:
         fp = self.plan.faults
         if fp is not None and self.plan.mode == "lockstep":
-            argv += ["--rejoin-wait", repr(min(1e5, max(10.0, fp.longest_outage_s() + 10.0)))]
-        return argv
+            kw["rejoin_wait"] = min(1e5, max(10.0, fp.longest_outage_s() + 10.0))
+        return exec_argv(self._options(ClockOptions, **kw))
 
-    def _robot_argv(self, i: int) -> list[str]:
+    def _robot_argv(self, i: int, **kw) -> list[str]:
         net = self.net
-        argv = self._argv("robot", net.robot_endpoint[i] if net else None) + ["--id", str(i)]
         if net is not None:
-            for j, ep in sorted(net.via.get(i, {}).items()):
-                argv.append(f"--via={j}={ep}")
+            kw["via"] = tuple(f"{j}={ep}" for j, ep in sorted(net.via.get(i, {}).items()))
             # a robot cut off from the clock (or with the clock restarting) waits for it as long
             # as the run lasts; the launcher, not a timeout, ends the run
             wait = self.plan.scn.duration * (1 if self.plan.mode == "realtime" else 100) + 60
-            argv += ["--clock-grace", repr(min(wait, 1e5))]
-        return argv
+            kw["clock_grace"] = min(wait, 1e5)
+        endpoint = net.robot_endpoint[i] if net else None
+        return exec_argv(self._options(RobotOptions, endpoint, robot_id=i, **kw))
 
     # ---- the run
 
@@ -439,6 +463,7 @@ class _Supervisor:
             self.injector = fl.FaultInjector(fp, self.net, self.on_process, self._record)
         self.children.append(_spawn(plan, "monitor", None, self._monitor_argv(), inherit_stdout=True))
         self.children.append(_spawn(plan, "clock", None, self._clock_argv(), False))
+        self.children.append(_spawn(plan, "world", None, exec_argv(self._options(WorldOptions)), False))
         for i in range(plan.scn.n):
             if self.prefork is not None and i in self.prefork.children:
                 proc, log_path = self.prefork.children[i]
@@ -558,25 +583,27 @@ class _Supervisor:
             self._kill(c)
         detail: dict = {"old_pid": old_pid}
         if c.role == "robot":
-            argv = self._robot_argv(c.ident)
             # its last states may still be on their way through a shaper: let them arrive
             time.sleep(max(0.0, c.died_at + self.plan.faults.max_added_delay_s() + 0.1 - time.monotonic()))
             state = self._last_state(c.ident)
+            kw = {}
             if state is not None:
-                argv += [f"--start={state.pos[0]!r},{state.pos[1]!r}", "--start-tick", str(state.k)]
+                kw = {"start": f"{state.pos[0]!r},{state.pos[1]!r}", "start_tick": state.k}
                 if self.plan.mode == "lockstep":  # the step's v_prev: lockstep goes on bit for bit
-                    argv.append(f"--start-vel={state.vel[0]!r},{state.vel[1]!r}")
+                    kw["start_vel"] = f"{state.vel[0]!r},{state.vel[1]!r}"
                 detail |= {"start": list(state.pos), "start_tick": state.k}
+            argv = self._robot_argv(c.ident, **kw)
             inherit = False
         elif c.role == "clock":
-            argv = self._clock_argv()
             tick = self._decode_tick(self.last_tick)
             first = self._decode_tick(self.first_tick)
+            kw = {}
             if tick is not None:
-                argv += ["--resume-tick", str(tick.k)]
+                kw["resume_tick"] = tick.k
                 detail["resume_after_tick"] = tick.k
             if first is not None:
-                argv += ["--t0-wall", repr(first.sent)]
+                kw["t0_wall"] = first.sent
+            argv = self._clock_argv(**kw)
             inherit = False
         else:
             argv = self._monitor_argv(resume=True)
@@ -672,7 +699,7 @@ def _stop_all(children: list[Child], grace_s: float) -> None:
     live = [c for c in children if c.proc.poll() is None]
     if not live:
         return
-    order = sorted(live, key=lambda c: {"clock": 0, "robot": 1, "monitor": 2}[c.role])
+    order = sorted(live, key=lambda c: {"clock": 0, "world": 1, "robot": 1, "monitor": 2}[c.role])
     for c in order:
         if c.role == "clock":
             _signal(c, signal.SIGTERM)

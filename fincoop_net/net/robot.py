@@ -34,8 +34,10 @@ from collections.abc import Callable
 import zenoh
 
 from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
+from fincoop_net.core.controller import Controller, Sensed
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
+from fincoop_net.net.options import RobotOptions
 from fincoop_net.net.session import StopSignals, open_session, use_lean_runtime
 from fincoop_net.scenario import position_problems
 
@@ -58,7 +60,8 @@ RESEND_S = 0.25
 # where it was, not from its scenario start. No queryable: Zenoh ends the query at once.
 REJOIN_QUERY_S = 1.0
 
-_CLOCK, _STATE, _ALIVE, _WAKE = "clock", "state", "alive", "wake"
+_CLOCK, _STATE, _ALIVE, _WAKE, _POSE = "clock", "state", "alive", "wake", "pose"
+PLANTS = ("world", "self")
 
 
 def _slack(mode: str) -> int:
@@ -102,8 +105,13 @@ def run_robot(
     clock_grace_s: float = CLOCK_GONE_GRACE_S,
     start_vel: tuple[float, float] | None = None,
     rejoin: bool = True,
+    plant: str = "world",
 ) -> RoleResult:
     """Run robot ``robot_id`` of ``scn`` until the clock's stop message (or a signal).
+
+    ``plant``: "world" -- the robot is a controller (docs/plant.md): it acts on the pose the
+    plant publishes and answers with a body command; "self" -- it moves itself as a point
+    (no body, no sensing of other robots; the plant-less runtime).
 
     ``start_timeout_s``: give up if no tick arrives that long after start (None: wait).
     ``stall_s``: give up when the clock goes silent that long after it started.
@@ -128,10 +136,16 @@ def run_robot(
         raise ValueError(f"--start: {why}")
     swarm = m.check_swarm(swarm or scn.name)
     log = logging.getLogger(f"fincoop.robot.{robot_id}")
-    agent = Agent.from_scenario(scn, robot_id)
+    if plant not in PLANTS:
+        raise ValueError(f"--plant must be one of {', '.join(PLANTS)}, got {plant!r}")
+    ctrl = None
+    if plant == "world":
+        hold = int(getattr(scn, "max_command_age_ticks", 1)) if mode == "realtime" else 0
+        ctrl = Controller.from_scenario(scn, robot_id, hold_ticks=hold)
+        agent = ctrl.agent
+    else:
+        agent = Agent.from_scenario(scn, robot_id)
     if start is not None:  # rejoin: the same robot, from where it was
-        i = robot_id
-        agent = Agent(i, start, scn.formation[i], scn.graph[i], scn.params, agent.world, scn.rate)
         # start_vel: the step's v_prev, the velocity applied up to the start tick
         agent.resume(start, start_tick, start_vel or (0.0, 0.0))
     # One throw-away step first: the first call of every code path is slow, and it must
@@ -157,7 +171,9 @@ def run_robot(
                 # lockstep: the step's v_prev too, so the run goes on bit for bit (as --start-vel)
                 agent.resume(last.pos, last.k, last.vel if mode == "lockstep" else (0.0, 0.0))
                 log.info("rejoined the running swarm at tick %d from %s (its newest state)", last.k, last.pos)
-        loop = _RobotLoop(session, agent, swarm, mode, q, log, scn.dt, via_sessions, clock_grace_s, scn.ticks)
+        loop = _RobotLoop(
+            session, agent, swarm, mode, q, log, scn.dt, via_sessions, clock_grace_s, scn.ticks, ctrl, scn.n
+        )
         try:
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
@@ -246,50 +262,34 @@ def clock_tick_now(session: zenoh.Session, swarm: str, timeout_s: float) -> int 
     return None
 
 
-def main(
-    scenario: str | None,
-    robot_id: int,
-    *,
-    mode: str = "lockstep",
-    swarm: str | None = None,
-    robots: int | None = None,
-    duration: float | None = None,
-    connect: tuple[str, ...] = (),
-    listen: tuple[str, ...] = (),
-    config: str | None = None,
-    start_timeout_s: float | None = None,
-    via: tuple[str, ...] = (),
-    start: str | None = None,
-    start_tick: int = 0,
-    clock_grace_s: float = CLOCK_GONE_GRACE_S,
-    start_vel: str | None = None,
-    rejoin: bool = True,
-) -> RoleResult:
-    """``fincoop robot``: load the scenario, build the Zenoh config, run robot ``robot_id``.
+def main(opts: RobotOptions) -> RoleResult:
+    """``fincoop robot``: load the scenario, build the Zenoh config, run robot ``opts.robot_id``.
     ``via``: ``J=ENDPOINT`` items; ``start``: ``"X,Y"``."""
 
     def body() -> RoleResult:
-        scn = load_role_scenario(scenario, robots, duration)
-        conf = role_config(connect, listen, config)
-        via_confs = {j: role_config((ep,), (), config) for j, ep in _parse_via(via).items()}
-        if not (clock_grace_s >= 0 and math.isfinite(clock_grace_s)):
-            raise ValueError(f"--clock-grace must be a number of seconds >= 0, got {clock_grace_s!r}")
+        scn = load_role_scenario(opts)
+        conf = role_config(opts.connect, opts.listen, opts.config)
+        via_confs = {j: role_config((ep,), (), opts.config) for j, ep in _parse_via(opts.via).items()}
+        grace = opts.clock_grace
+        if not (grace >= 0 and math.isfinite(grace)):
+            raise ValueError(f"--clock-grace must be a number of seconds >= 0, got {grace!r}")
         return run_robot(
             scn,
-            robot_id,
+            opts.robot_id,
             conf,
-            mode=mode,
-            swarm=swarm,
-            start_timeout_s=start_timeout_s,
+            mode=opts.mode,
+            swarm=opts.swarm,
+            start_timeout_s=opts.start_timeout,
             via=via_confs,
-            start=None if start is None else _parse_point(start),
-            start_tick=start_tick,
-            clock_grace_s=clock_grace_s,
-            start_vel=None if start_vel is None else _parse_point(start_vel, "--start-vel"),
-            rejoin=rejoin,
+            start=None if opts.start is None else _parse_point(opts.start),
+            start_tick=opts.start_tick,
+            clock_grace_s=grace,
+            start_vel=None if opts.start_vel is None else _parse_point(opts.start_vel, "--start-vel"),
+            rejoin=opts.rejoin,
+            plant=opts.plant,
         )
 
-    return role_entry(f"robot {robot_id}", body)
+    return role_entry(f"robot {opts.robot_id}", body)
 
 
 def _parse_via(items: tuple[str, ...]) -> dict[int, str]:
@@ -328,8 +328,13 @@ class _RobotLoop:
         via: dict[int, zenoh.Session] | None = None,
         clock_grace_s: float = CLOCK_GONE_GRACE_S,
         ticks: int | None = None,
+        ctrl: Controller | None = None,
+        n: int | None = None,
     ) -> None:
         self.session, self.agent, self.swarm, self.mode = session, agent, swarm, mode
+        self.ctrl, self.n = ctrl, n
+        self.poses: dict[int, m.PoseMsg] = {}  # the plant's poses of this robot, by tick
+        self.pose_key = m.pose_key(swarm, agent.id)
         self.ticks_total = ticks  # K: the run is over once the robot has acted on tick K-1
         self.clock_grace_s = clock_grace_s
         self.sent: deque[tuple[int, bytes]] = deque(maxlen=2)  # last two states as sent (re-sends)
@@ -377,6 +382,10 @@ class _RobotLoop:
             return zenoh.handlers.Callback(q.put, indirect=False)
 
         self.subs = [session.declare_subscriber(self.clock_key, queued())]
+        if ctrl is not None:  # the plant's pose of this robot, and where its command goes
+            self.subs.append(session.declare_subscriber(self.pose_key, queued()))
+            ck = m.cmd_key(swarm, agent.id)
+            self.cmd_pub = session.declare_publisher(ck, express=True, congestion_control=cc)
         # a neighbour with its own (shaped) link is heard there only: no duplicates
         via = via or {}
         self.rings: list[tuple[str, zenoh.Subscriber]] = []  # (key, subscriber) drained by _drain
@@ -405,7 +414,8 @@ class _RobotLoop:
         a = self.agent
         k = a.k
         t = 0.0 if k == 0 else k * self._dt
-        ready = k == 0 and all(0 in self.buf[j] for j in self.nbr_ids)
+        posed = self.ctrl is None or 0 in self.poses  # a controller needs its pose 0 too
+        ready = k == 0 and all(0 in self.buf[j] for j in self.nbr_ids) and posed
         msg = m.StateMsg(
             self.swarm,
             a.id,
@@ -484,6 +494,21 @@ class _RobotLoop:
                 self.cpu_at_start = _cpu_s()
             self.started = True
             return True
+        if kind == _POSE:
+            self.c.heard("world")
+            try:
+                pose = m.decode_pose(payload, self.agent.id, self.swarm, self.n)
+                if not self.order.accept("world", pose.k):
+                    return False
+            except m.BadMessage as e:
+                self.c.rejected += 1
+                self.rejects.reject(key, e)
+                return False
+            if pose.k >= self.agent.k or self.mode == "realtime":
+                self.poses[pose.k] = pose
+            if pose.k == 0 and not self.started:
+                self._publish_state()  # now ready, if every neighbour's state 0 is here too
+            return True
         # a neighbour's state key
         try:
             sender = m.parse_state_key(key, self.swarm)
@@ -522,27 +547,41 @@ class _RobotLoop:
 
     # ------------------------------------------------------------ acting
 
-    def _act(self, tick: m.TickMsg, nbrs: dict[int, m.StateMsg]) -> None:
+    def _act(self, tick: m.TickMsg, nbrs: dict[int, m.StateMsg], pose: m.PoseMsg | None = None) -> None:
         a = self.agent
         if tick.k > a.k:
             self.c.skipped += tick.k - a.k
         self._dt = tick.dt
         heard = {j: Neighbour(j, s.k, s.t, s.z) for j, s in nbrs.items()}
-        res = a.act(Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next), heard)
-        self.x = (float(res.x[0]), float(res.x[1]))
-        self.vel = (float(res.v[0]), float(res.v[1]))
+        tk = Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next)
+        if pose is None:
+            a.act(tk, heard)
+        else:  # a controller: from the plant's pose, a command for the body
+            sensed = [Sensed(j, pose.ks, (x, y, th)) for j, x, y, th in pose.sensed]
+            cmd, _ = self.ctrl.command(tk, heard, pose.pose, pose.k, sensed)
+            self.cmd_pub.put(m.encode_cmd(m.CmdMsg(self.swarm, a.id, pose.k, cmd.a, cmd.b)))
+            self.c.published += 1
+        self.x = (float(a.x[0]), float(a.x[1]))
+        self.vel = (float(a.v[0]), float(a.v[1]))
         self.order.advance(a.k)
         self._publish_state()
 
     def _advance(self) -> None:
         a = self.agent
         if self.mode == "lockstep":
-            while a.k in self.ticks and all(a.k in self.buf[j] for j in self.nbr_ids):
+            while (
+                a.k in self.ticks
+                and all(a.k in self.buf[j] for j in self.nbr_ids)
+                and (self.ctrl is None or a.k in self.poses)
+            ):
                 k = a.k
                 tick = self.ticks.pop(k)
-                self._act(tick, {j: self.buf[j][k] for j in self.nbr_ids})
+                self._act(tick, {j: self.buf[j][k] for j in self.nbr_ids}, self.poses.pop(k, None))
+                self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
                 for j in self.nbr_ids:  # drop states no longer needed
                     self.buf[j] = {kk: s for kk, s in self.buf[j].items() if kk > k}
+        elif self.ctrl is not None:
+            self._advance_controller()
         else:
             pending = [t for t in self.rt_ticks if t.k >= a.k]
             self.rt_ticks = []
@@ -550,6 +589,20 @@ class _RobotLoop:
                 pending = pending[-1:]
             for tick in pending:  # a short backlog is caught up, so x stays x(t_{k+1})
                 self._act(tick, self._newest_at(tick.k))
+
+    def _advance_controller(self) -> None:
+        """Realtime controller: act on the newest pose that has its tick (the plant publishes
+        pose k on tick k); a robot whose poses stop coming stops commanding."""
+        a = self.agent
+        ticks = {t.k: t for t in self.rt_ticks if t.k >= a.k}
+        ready = [k for k in self.poses if k >= a.k and k in ticks]
+        if not ready:
+            self.rt_ticks = list(ticks.values())
+            return
+        k = max(ready)
+        self._act(ticks[k], self._newest_at(k), self.poses[k])
+        self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
+        self.rt_ticks = [t for t in ticks.values() if t.k > k]
 
     def _newest_at(self, k: int) -> dict[int, m.StateMsg]:
         """Realtime: each neighbour's newest state of a tick <= k. A state of a later tick
@@ -578,7 +631,8 @@ class _RobotLoop:
         while item is not None:
             if not isinstance(item, tuple):  # a Sample, as a subscriber's callback queued it
                 key = str(item.key_expr)
-                item = (_CLOCK if key == self.clock_key else _STATE, key, item.payload.to_bytes())
+                kind = _CLOCK if key == self.clock_key else (_POSE if key == self.pose_key else _STATE)
+                item = (kind, key, item.payload.to_bytes())
             if item[0] == _CLOCK:
                 self.last_clock = time.monotonic()
             changed = self._handle(item) or changed
@@ -665,3 +719,5 @@ class _RobotLoop:
             s.undeclare()
         self.token.undeclare()
         self.pub.undeclare()
+        if self.ctrl is not None:
+            self.cmd_pub.undeclare()

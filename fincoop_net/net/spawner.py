@@ -6,8 +6,10 @@ start on two cores. ``fincoop run`` has imported all of that already. So, before
 its router, the launcher forks one child per robot (``prefork_robots``). Each child is an
 ordinary OS process of its own, with its own Zenoh session -- opened after the fork, as a
 fork copies only the calling thread and a Zenoh session runs threads. A child waits on a
-pipe for the router's endpoint, then runs the very command line an exec'd robot gets,
-parsed by the same CLI, and ends with ``os._exit``: it never returns into launcher code.
+pipe for the router's endpoint, then runs the very command line an exec'd robot gets
+through ``run`` -- a callable the caller hands over (the CLI's own entry, so the same
+parser reads it; this module imports no CLI) -- and ends with ``os._exit``: it never
+returns into launcher code.
 
 For the launcher a child looks like a ``subprocess.Popen`` (``ForkedProcess``: pid, poll,
 wait, send_signal, returncode); it is the launcher's own child in its own process group,
@@ -103,7 +105,9 @@ class ForkedProcess:
 class Prefork:
     """Robot children forked before the router exists, each waiting for ``release``."""
 
-    def __init__(self) -> None:
+    def __init__(self, run: Callable[[list[str]], int]) -> None:
+        """``run(args)``: run ``fincoop ARGS`` in this process, return its exit code."""
+        self.run = run
         self.children: dict[int, tuple[ForkedProcess, Path]] = {}
         self._pipes: dict[int, int] = {}  # robot -> write end of its pipe
 
@@ -116,7 +120,7 @@ class Prefork:
             stream.flush()
         pid = os.fork()
         if pid == 0:  # the child: never returns
-            _child(rfd, wfd, log_fd, list(argv), env, ident)
+            _child(rfd, wfd, log_fd, list(argv), env, ident, self.run)
         os.close(rfd)
         os.close(log_fd)
         with contextlib.suppress(OSError):
@@ -148,7 +152,9 @@ class Prefork:
                 proc.wait()
 
 
-def _child(rfd: int, wfd: int, log_fd: int, argv: list[str], env: dict[str, str], ident: int) -> None:
+def _child(
+    rfd: int, wfd: int, log_fd: int, argv: list[str], env: dict[str, str], ident: int, run: Callable
+) -> None:
     code = 1
     try:
         os.close(wfd)
@@ -174,7 +180,7 @@ def _child(rfd: int, wfd: int, log_fd: int, argv: list[str], env: dict[str, str]
         else:
             args = [endpoint if a == ENDPOINT_SLOT else a for a in argv[3:]]
             set_cmdline(["fincoop", *args])
-            code = _run_cli(args)
+            code = run(args)
     except BaseException as e:  # noqa: BLE001 -- report it like a dying process would, then exit
         with contextlib.suppress(OSError):
             os.write(2, f"fincoop: error: robot {ident}: {type(e).__name__}: {e}\n".encode())
@@ -184,22 +190,6 @@ def _child(rfd: int, wfd: int, log_fd: int, argv: list[str], env: dict[str, str]
             sys.stderr.flush()
         finally:
             os._exit(code)
-
-
-def _run_cli(args: list[str]) -> int:
-    """``python -m fincoop_net ARGS`` in this process; returns its exit code."""
-    from fincoop_net.cli import app
-
-    try:
-        app(args=args, prog_name="fincoop")
-    except SystemExit as e:
-        if e.code is None:
-            return 0
-        if isinstance(e.code, int):
-            return e.code
-        print(e.code, file=sys.stderr)
-        return 1
-    return 0
 
 
 def _read_line(fd: int) -> str:
@@ -252,12 +242,17 @@ def _set_name(name: str) -> None:
 
 
 def prefork_robots(
-    n: int, argv_of: Callable[[int], list[str]], log_path_of: Callable[[int], Path], env: dict[str, str]
+    n: int,
+    argv_of: Callable[[int], list[str]],
+    log_path_of: Callable[[int], Path],
+    env: dict[str, str],
+    run: Callable[[list[str]], int],
 ) -> Prefork | None:
-    """Fork robots 0..n-1 (``argv_of(i)``, ``log_path_of(i)``) if ``can_prefork()``, else None."""
+    """Fork robots 0..n-1 (``argv_of(i)``, ``log_path_of(i)``, each run by ``run``) if
+    ``can_prefork()``, else None."""
     if not can_prefork():
         return None
-    pre = Prefork()
+    pre = Prefork(run)
     try:
         for i in range(n):
             pre.fork(i, argv_of(i), log_path_of(i), env)
