@@ -155,3 +155,15 @@ def test_forged_rejoin_reply_past_the_clock_is_ignored(tmp_path):
         assert got.k < live.newest + 2, (got.k, live.newest)
         live.proc.terminate()
         live.proc.communicate(timeout=30)
+
+
+def test_forged_probe_pongs_are_rejected_and_do_not_make_the_rtt(tmp_path):
+    import struct
+
+    with _Live(tmp_path, "realtime", 4.0) as live:
+        live.wait_tick(50)
+        for _ in range(20):  # a timestamp from a minute ago: a 60 000 ms "round trip"
+            live.put(m.probe_key(SW, "pong"), struct.pack("<d", time.perf_counter() - 59.0))
+        s = live.finish()
+    assert s["zenoh_rtt_ms"]["p99"] < 1000, s["zenoh_rtt_ms"]
+    assert s["messages"]["monitor_rejected_reasons"].get("forged or stale pong") == 20
