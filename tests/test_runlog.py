@@ -398,8 +398,11 @@ def test_sigkilled_writer_loses_at_most_the_record_being_written(tmp_path: Path)
             assert line, f"child ended early: {child.stderr.read() if child.stderr else ''}"
             announced = int(line)
         child.send_signal(signal.SIGKILL)
-        rest, _ = child.communicate(timeout=10)
-        announced = max([announced, *(int(x) for x in rest.split())])
+        # the rest through the same reader: lines readline() already buffered are not skipped
+        # (communicate() would read the pipe's file descriptor behind that buffer's back)
+        for line in child.stdout:
+            announced = max(announced, int(line))
+        child.wait(timeout=10)
     finally:
         if child.poll() is None:
             child.kill()
