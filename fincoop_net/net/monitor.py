@@ -41,15 +41,18 @@ import sys
 import time
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import zenoh
 
 from fincoop_net.core import metrics
 from fincoop_net.core.agent import tick_of
+from fincoop_net.core.controller import Body, initial_pose
 from fincoop_net.core.geometry import World
 from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
 from fincoop_net.net import faults as fl
 from fincoop_net.net import messages as m
+from fincoop_net.net.options import MonitorOptions
 from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.rundir import run_header, tick_record
 from fincoop_net.runlog import LOG_NAME, RunLogWriter, read_log
@@ -134,53 +137,35 @@ def run_monitor(
     return RoleResult(0, "monitor: done")
 
 
-def main(
-    scenario: str | None,
-    *,
-    out: str | None = None,
-    mode: str = "lockstep",
-    swarm: str | None = None,
-    robots: int | None = None,
-    duration: float | None = None,
-    connect: tuple[str, ...] = (),
-    listen: tuple[str, ...] = (),
-    config: str | None = None,
-    progress: bool | None = None,
-    print_summary: bool = True,
-    processes: tuple[str, ...] = (),
-    launched_at: float | None = None,
-    resume: bool = False,
-    window_s: float = WINDOW_S,
-    clock_grace_s: float = CLOCK_GRACE_S,
-) -> RoleResult:
+def main(opts: MonitorOptions) -> RoleResult:
     """``fincoop monitor``: load the scenario, build the Zenoh config, record the run.
     ``processes``: extra ``role=pid`` entries for summary.json."""
 
     def body() -> RoleResult:
         from fincoop_net.rundir import default_out_dir
 
-        scn = load_role_scenario(scenario, robots, duration)
+        scn = load_role_scenario(opts)
         extra = {}
-        for item in processes:
+        for item in opts.processes:
             role, _, pid = item.partition("=")
             if not role or not pid.isdigit():
                 raise ValueError(f"--process {item!r}: want ROLE=PID")
             extra[role] = int(pid)
-        conf = role_config(connect, listen, config)
-        out_dir = Path(out) if out else default_out_dir(scn.name)
+        conf = role_config(opts.connect, opts.listen, opts.config)
+        out_dir = Path(opts.out) if opts.out else default_out_dir(scn.name)
         return run_monitor(
             scn,
             conf,
             out_dir,
-            mode=mode,
-            swarm=swarm,
-            progress=progress,
-            print_summary=print_summary,
+            mode=opts.mode,
+            swarm=opts.swarm,
+            progress=opts.progress,
+            print_summary=opts.table,
             processes=extra,
-            launched_at=launched_at,
-            resume=resume,
-            window_s=window_s,
-            clock_grace_s=clock_grace_s,
+            launched_at=opts.launched_at,
+            resume=opts.resume,
+            window_s=opts.window,
+            clock_grace_s=opts.clock_grace,
         )
 
     return role_entry("monitor", body)
@@ -226,7 +211,18 @@ class _Monitor:
         self.sent: dict[int, float] = {}  # tick k -> clock's publish wall time
         self.newest_k = -1
         self.next_k = 0  # next record to write
-        self.last_pos = np.array(scn.initial, dtype=float).reshape(self.n, 2)
+        # the plant's side (docs/plant.md): poses and commands by tick, once a world is heard
+        self.body = Body.from_scenario(scn)
+        self.with_world = False
+        self.world_key = f"{m.PREFIX}/{swarm}/world/stats"
+        self.world_stats: dict | None = None
+        self.poses: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self.cmds: dict[int, dict[int, tuple[float, float]]] = {}
+        starts = [initial_pose(scn, i) for i in range(self.n)]
+        self.last_head = np.array([p[2] for p in starts], dtype=float)
+        self.rows_head: list[np.ndarray] = []
+        self.rows_cmd: list[np.ndarray] = []
+        self.last_pos = np.array([self.body.point(p) for p in starts], dtype=float).reshape(self.n, 2)
         self.rows_pos: list[np.ndarray] = []
         self.rows_missing: list[list[int]] = []  # per record: robots whose position is held
         self.missing_total = 0
@@ -413,6 +409,9 @@ class _Monitor:
                 except ValueError as e:
                     raise m.BadMessage(str(e)) from None
                 return
+            if key.endswith("/pose") or key.endswith("/cmd") or key == self.world_key:
+                self._plant(key, payload)
+                return
             rid = m.parse_state_key(key, self.swarm)  # anything else under the swarm is junk
             if rid >= self.n:
                 raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
@@ -443,6 +442,39 @@ class _Monitor:
         self.arrival[(rid, msg.k)] = at
         self.newest_k = max(self.newest_k, msg.k)
 
+    def _plant(self, key: str, payload: bytes) -> None:
+        """The world's poses (the truth the record keeps), the robots' commands, the world's
+        final counters (docs/plant.md). Raises BadMessage for anything malformed."""
+        if key == self.world_key:
+            try:
+                d = msgpack.unpackb(payload, raw=False)
+            except Exception:  # noqa: BLE001 -- any msgpack failure is junk
+                raise m.BadMessage("world stats: not msgpack") from None
+            if not isinstance(d, dict) or d.get("type") != "world":
+                raise m.BadMessage("world stats: not a world map")
+            self.world_stats = {k: d[k] for k in ("held", "stopped", "rejected", "published", "received",
+                                                  "engine", "engine_collisions") if k in d}  # fmt: skip
+            return
+        if key.endswith("/pose"):
+            rid = m.parse_robot_key(key, self.swarm, "pose")
+            if rid >= self.n:
+                raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
+            pose = m.decode_pose(payload, rid, self.swarm, self.n)
+            if pose.k > self.K:
+                raise m.BadMessage(f"pose of tick {pose.k} outside the run 0..{self.K}")
+            self.with_world = True
+            if pose.k >= self.next_k:
+                self.poses.setdefault(pose.k, {})[rid] = pose.pose
+            return
+        rid = m.parse_robot_key(key, self.swarm, "cmd")
+        if rid >= self.n:
+            raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
+        cmd = m.decode_cmd(payload, rid, self.swarm)
+        if cmd.k > self.K:
+            raise m.BadMessage(f"command of tick {cmd.k} outside the run 0..{self.K}")
+        if cmd.k >= self.next_k:
+            self.cmds.setdefault(cmd.k, {})[rid] = (cmd.a, cmd.b)
+
     def _clock(self, msg: m.TickMsg | m.StopMsg) -> None:
         if isinstance(msg, m.StopMsg):
             if msg.k > self.K:
@@ -470,6 +502,8 @@ class _Monitor:
     def _complete(self, k: int) -> bool:
         if len(self.states.get(k, ())) < self.n:
             return False
+        if self.with_world and len(self.poses.get(k, ())) < self.n:
+            return False
         return k == self.K or len(self.states.get(k + 1, ())) == self.n
 
     def _flush(self, final: bool = False) -> None:
@@ -494,9 +528,21 @@ class _Monitor:
             pos[i] = s.pos
         for i, s in nxt.items():
             vel[i] = s.vel  # velocity applied over [t_k, t_k+1]
+        extra = {}
+        poses = self.poses.pop(k, {})
+        if self.with_world:  # the plant's truth, not the controllers' beliefs
+            head = self.last_head.copy()
+            for i, pz in poses.items():
+                pos[i] = self.body.point(pz)
+                head[i] = pz[2]
+            for i, c in self.cmds.pop(k, {}).items():
+                vel[i] = c  # the body command applied over [t_k, t_k+1]
+            self.last_head = head
+            extra["heading"] = head.tolist()
+            self.rows_head.append(head)
+            self.rows_cmd.append(vel.copy())
         missing = sorted(set(range(self.n)) - set(now_states))
         tk = tick_of(self.scn, k)
-        extra = {}
         if self.mode == "realtime" or missing:  # lockstep: only a resumed or stopped run
             extra["missing"] = missing
         if self.mode == "realtime":
@@ -623,7 +669,13 @@ class _Monitor:
         ks = np.array(self.rows_k)[keep]  # 0, 1, 2, ... unless ticks went unrecorded or incomplete
         times = ks / self.scn.rate  # as simulate computes them
         targets = np.array([tick_of(self.scn, int(k)).U for k in ks])
-        s = summarize(self.scn, times, positions, targets, self.mode)
+        heads = cmds = None
+        if self.with_world and len(self.rows_head) == len(self.rows_pos):
+            heads = np.array(self.rows_head)[keep]
+            cmds = np.array(self.rows_cmd)[keep][:-1]
+        s = summarize(self.scn, times, positions, targets, self.mode, heads, cmds)
+        if self.world_stats is not None:
+            s["world"] = self.world_stats
         s["ticks"] = int(ks[-1])
         s["recorded_ticks"] = int(len(ks))
         s["swarm"] = self.swarm
