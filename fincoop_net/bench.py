@@ -411,29 +411,11 @@ def bench_baselines(
 # Runtime (fincoop run subprocesses)
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(float(v)) if isinstance(v, float) else str(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} as TOML")
-
-
 def scenario_toml(raw: dict) -> str:
-    """A scenario dict (Scenario.raw) as TOML: top-level keys, tables, [[obstacles]]."""
-    out = [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, dict) and k != "obstacles"]
-    for k, v in raw.items():
-        if isinstance(v, dict):
-            out.append(f"\n[{k}]")
-            out.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())
-    for o in raw.get("obstacles", []):
-        out.append("\n[[obstacles]]")
-        out.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in o.items())
-    return "\n".join(out) + "\n"
+    """A scenario dict (Scenario.raw) as TOML: the scenario module's writer, the launcher's too."""
+    from fincoop_net.scenario import to_toml
+
+    return to_toml(raw)
 
 
 def _fincoop_cmd() -> list[str]:

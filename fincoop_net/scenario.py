@@ -751,14 +751,8 @@ def _parse_graph(
         if v["graph"] is None or n is None:
             return None
         g = graphs.NAMED[v["graph"]](n)
-    if not graphs.is_connected(g):
-        seen, stack = {0}, [0]
-        while stack:
-            for j in g[stack.pop()]:
-                if j not in seen:
-                    seen.add(j)
-                    stack.append(j)
-        lost = [i for i in range(n) if i not in seen]
+    lost = graphs.unreachable(g)
+    if lost:
         errs.add(key, f"the graph is not connected: robot(s) {lost[:10]} cannot be reached from robot 0")
         return None
     return g

@@ -45,16 +45,19 @@ def complete(n: int) -> Graph:
 NAMED = {"ring": ring, "path": path, "complete": complete}
 
 
-def is_connected(g: Graph) -> bool:
-    if not g:
-        return False
+def unreachable(g: Graph) -> list[int]:
+    """The robots no path links to robot 0 (empty: connected)."""
     seen, stack = {0}, [0]
     while stack:
         for j in g[stack.pop()]:
             if j not in seen:
                 seen.add(j)
                 stack.append(j)
-    return len(seen) == len(g)
+    return [i for i in range(len(g)) if i not in seen]
+
+
+def is_connected(g: Graph) -> bool:
+    return bool(g) and not unreachable(g)
 
 
 def edges(g: Graph) -> list[tuple[int, int]]:
