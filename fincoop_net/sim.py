@@ -72,9 +72,12 @@ class Swarm:
         snapshot = self.states()  # every robot sees the states of tick k, none of k+1
         ks, seen = self.sensing(poses)
         near = sensed_by(seen, scn.sensing_range) if self.body.disk else [[] for _ in self.agents]
+        # plain floats, as a robot process decodes them from the wire: numpy scalars can round
+        # a power or a product differently, and one flipped branch is a different run
+        pz, sz = poses.tolist(), seen.tolist()
         for i, c in enumerate(self.controllers):
-            others = [Sensed(j, ks, (seen[j, 0], seen[j, 1], seen[j, 2])) for j in near[i]]
-            cmd, _ = c.command(tick, snapshot, (poses[i, 0], poses[i, 1], poses[i, 2]), self.k, others)
+            others = [Sensed(j, ks, tuple(sz[j])) for j in near[i]]
+            cmd, _ = c.command(tick, snapshot, tuple(pz[i]), self.k, others)
             self.cmds[i] = (cmd.a, cmd.b)
         self.plant.apply(self.cmds, tick.dt)
         flags = self.plant.collisions()

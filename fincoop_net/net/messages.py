@@ -501,3 +501,140 @@ class Rejects:
             )
             self._unlogged = 0
             self._last_log = now
+
+
+# ---------------------------------------------------------------- the plant boundary (docs/plant.md)
+#
+#   fincoop/<swarm>/robot/<id>/pose   the plant's pose of robot <id>, with the robots it senses
+#   fincoop/<swarm>/robot/<id>/cmd    robot <id>'s body command
+#
+#   pose  id:int k:int t:float pose:[x, y, heading] ks:int sensed:[id, x, y, heading, id, ...]
+#         pose = the body centre and heading at t_k; sensed = the robots within sensing range,
+#         flat (4 numbers each), as sensed at tick ks (ks < k when the sensing is stale)
+#   cmd   id:int k:int a:float b:float
+#         computed from the pose of tick k; (a, b) = (vx, vy) m/s for a single integrator,
+#         (v m/s, omega rad/s) for a unicycle
+
+MAX_SENSED = 128  # nearest robots reported per pose: a bound on the message, not on the swarm
+_POSE_LIMITS = dict(_LIMITS, max_array_len=4 * MAX_SENSED)
+
+
+def pose_key(swarm: str, robot: int) -> str:
+    return f"{PREFIX}/{swarm}/robot/{robot}/pose"
+
+
+def cmd_key(swarm: str, robot: int) -> str:
+    return f"{PREFIX}/{swarm}/robot/{robot}/cmd"
+
+
+def cmds_pattern(swarm: str) -> str:
+    return f"{PREFIX}/{swarm}/robot/*/cmd"
+
+
+def parse_robot_key(key: str, swarm: str, leaf: str) -> int:
+    """The robot id of ``fincoop/<swarm>/robot/<id>/<leaf>`` (BadMessage otherwise)."""
+    prefix = f"{PREFIX}/{swarm}/robot/"
+    if not key.startswith(prefix) or not key.endswith("/" + leaf):
+        raise BadMessage(f"not a {leaf} key: {key[:80]!r}")
+    ident = key[len(prefix) : -len(leaf) - 1]
+    if not ident.isdigit() or len(ident) > 7:
+        raise BadMessage(f"bad robot id in key: {ident[:20]!r}")
+    return int(ident)
+
+
+@dataclass(frozen=True)
+class PoseMsg:
+    swarm: str
+    id: int
+    k: int
+    t: float
+    pose: tuple[float, float, float]
+    ks: int
+    sensed: tuple[tuple[int, float, float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class CmdMsg:
+    swarm: str
+    id: int
+    k: int
+    a: float
+    b: float
+
+
+def encode_pose(m: PoseMsg) -> bytes:
+    flat: list = []
+    for j, x, y, th in m.sensed[:MAX_SENSED]:
+        flat += [int(j), float(x), float(y), float(th)]
+    d = {
+        "v": SCHEMA_VERSION,
+        "type": "pose",
+        "swarm": m.swarm,
+        "id": int(m.id),
+        "k": int(m.k),
+        "t": float(m.t),
+        "pose": [float(m.pose[0]), float(m.pose[1]), float(m.pose[2])],
+        "ks": int(m.ks),
+        "sensed": flat,
+    }
+    return _pack(d)
+
+
+def encode_cmd(m: CmdMsg) -> bytes:
+    d = {"v": SCHEMA_VERSION, "type": "cmd", "swarm": m.swarm, "id": int(m.id), "k": int(m.k)}
+    d["a"], d["b"] = float(m.a), float(m.b)
+    return _pack(d)
+
+
+def _num(x, name: str) -> float:
+    if type(x) not in (float, int):
+        raise BadMessage(f"{name}: want number, got {type(x).__name__}")
+    x = float(x)
+    if not math.isfinite(x):
+        raise BadMessage(f"{name}: not finite")
+    return x
+
+
+def decode_pose(payload, key_id: int, swarm: str | None = None, n: int | None = None) -> PoseMsg:
+    """A message from a robot's pose key; its ``id`` must equal the key's, sensed ids < n."""
+    if isinstance(payload, bytes | bytearray | memoryview) and 0 < len(payload) <= MAX_PAYLOAD:
+        try:
+            d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, **_POSE_LIMITS)
+        except Exception:  # noqa: BLE001 -- every msgpack failure means "not our message"
+            raise BadMessage("not msgpack") from None
+        if not isinstance(d, dict) or d.get("v") != SCHEMA_VERSION or type(d.get("v")) is not int:
+            raise BadMessage("not a version-1 map")
+    else:
+        d = _unpack(payload)
+    _head(d, ("pose",), swarm)
+    ident = _int(d, "id", 0, MAX_ID)
+    if ident != key_id:
+        raise BadMessage(f"sender id {ident} does not match key id {key_id}")
+    k = _int(d, "k", 0, MAX_TICK)
+    ks = _int(d, "ks", 0, k)
+    p = d.get("pose")
+    if not isinstance(p, list) or len(p) != 3:
+        raise BadMessage("pose: want [x, y, heading]")
+    pose = (_num(p[0], "pose"), _num(p[1], "pose"), _num(p[2], "pose"))
+    flat = d.get("sensed")
+    if not isinstance(flat, list) or len(flat) % 4:
+        raise BadMessage("sensed: want a flat list of [id, x, y, heading] groups")
+    sensed = []
+    hi = MAX_ID if n is None else n - 1
+    for g in range(0, len(flat), 4):
+        j = flat[g]
+        if type(j) is not int or not 0 <= j <= hi or j == ident:
+            raise BadMessage(f"sensed: bad robot id {j!r:.20}")
+        x, y, th = (_num(v, "sensed") for v in flat[g + 1 : g + 4])
+        sensed.append((j, x, y, th))
+    return PoseMsg(d["swarm"], ident, k, _float(d, "t"), pose, ks, tuple(sensed))
+
+
+def decode_cmd(payload, key_id: int, swarm: str | None = None) -> CmdMsg:
+    """A message from a robot's cmd key; its ``id`` must equal the key's."""
+    d = _unpack(payload)
+    _head(d, ("cmd",), swarm)
+    ident = _int(d, "id", 0, MAX_ID)
+    if ident != key_id:
+        raise BadMessage(f"sender id {ident} does not match key id {key_id}")
+    return CmdMsg(d["swarm"], ident, _int(d, "k", 0, MAX_TICK), _float(d, "a"), _float(d, "b"))

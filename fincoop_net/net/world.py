@@ -1,0 +1,289 @@
+"""The world process: the plant that owns the robots' bodies (docs/plant.md).
+
+Every tick it publishes to each robot its pose and the robots it senses (``pose`` key),
+takes each robot's command (``cmd`` key, carrying the tick of the pose it was computed
+from), and moves the bodies over the tick with their kinematics (fincoop_net/plant.py, the
+code ``fincoop simulate`` runs in-process). Whatever publishes the poses and obeys the
+commands is the plant: this process, an independent simulator, or a bridge to real robots.
+
+- ``lockstep``: pose k is published once every command of tick k-1 is in (pose 0 at once);
+  the poses of the current tick are published again every RESEND_S to any robot whose
+  command has not come (a robot that joined late, a lost message).
+- ``realtime``: on the clock's tick k the world applies, for each robot, its command of
+  tick k-1; a command that has not arrived is a zero-order hold of the previous one (as a
+  real robot's driver does), counted as ``held``, as long as that command's pose is at
+  most ``max_command_age_ticks`` old -- older, the robot is stopped (zero command) and it is
+  counted as ``stopped``: a command computed from a pose that far back could leave the cell
+  it was safe in. Then pose k is published.
+
+The world stops with the clock's stop message, or when the clock has been gone for
+``clock_grace_s``; its counters go out once on its stats key at the end.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import time
+
+import msgpack
+import numpy as np
+import zenoh
+
+from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
+from fincoop_net.net import messages as m
+from fincoop_net.net.options import WorldOptions
+from fincoop_net.net.session import StopSignals, open_session
+from fincoop_net.plant import make_plant, sensed_by
+
+_CMD, _CLOCK, _ALIVE, _WAKE = "cmd", "clock", "alive", "wake"
+RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command
+CLOCK_GONE_GRACE_S = 2.0
+
+
+def world_stats_key(swarm: str) -> str:
+    return f"{m.PREFIX}/{swarm}/world/stats"
+
+
+def run_world(
+    scn,
+    conf: zenoh.Config,
+    *,
+    mode: str = "lockstep",
+    swarm: str | None = None,
+    connect_timeout_s: float = 10.0,
+    clock_grace_s: float = CLOCK_GONE_GRACE_S,
+) -> RoleResult:
+    """Run the plant of ``scn`` until the clock's stop (or a signal)."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    swarm = m.check_swarm(swarm or scn.name)
+    log = logging.getLogger("fincoop.world")
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
+        w = _World(session, scn, swarm, mode, q, log)
+        try:
+            return w.run(sig, clock_grace_s)
+        finally:
+            w.close()
+
+
+def main(opts: WorldOptions) -> RoleResult:
+    """``fincoop world``: load the scenario, build the Zenoh config, run the plant."""
+
+    def body() -> RoleResult:
+        scn = load_role_scenario(opts)
+        conf = role_config(opts.connect, opts.listen, opts.config)
+        return run_world(scn, conf, mode=opts.mode, swarm=opts.swarm)
+
+    return role_entry("world", body)
+
+
+class _World:
+    def __init__(self, session, scn, swarm: str, mode: str, q, log) -> None:
+        self.session, self.scn, self.swarm, self.mode, self.q, self.log = session, scn, swarm, mode, q, log
+        self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
+        self.plant = make_plant(scn)
+        self.disk = getattr(scn, "body", "point") == "disk"
+        self.delay = int(getattr(scn, "sensing_delay_ticks", 0))
+        self.max_age = int(getattr(scn, "max_command_age_ticks", 1))
+        self.k = 0  # tick of the current poses
+        self.past: list[np.ndarray] = []  # poses of the last ``delay`` ticks (stale sensing)
+        self.cmds: dict[int, m.CmdMsg] = {}  # robot -> newest command received
+        self.applied: dict[int, m.CmdMsg] = {}  # robot -> command applied last
+        self.published = self.received = self.rejected = 0
+        self.held = self.stopped = 0
+        self.rejects = m.Rejects(log)
+        self.order = m.TickOrder(self.K, slack=2 if mode == "lockstep" else 10, dt=None)
+        self.stop: m.StopMsg | None = None
+        self.clock_gone_at: float | None = None
+        self.last_put = 0.0
+        self.engine_collisions = 0
+        cc = zenoh.CongestionControl.BLOCK
+        self.pubs = [
+            session.declare_publisher(m.pose_key(swarm, i), express=True, congestion_control=cc)
+            for i in range(self.n)
+        ]
+        self.subs = [
+            session.declare_subscriber(
+                m.cmds_pattern(swarm), lambda s: q.put((_CMD, str(s.key_expr), s.payload.to_bytes()))
+            ),
+            session.declare_subscriber(
+                m.clock_key(swarm), lambda s: q.put((_CLOCK, str(s.key_expr), s.payload.to_bytes()))
+            ),
+            session.liveliness().declare_subscriber(
+                m.alive_key(swarm, "clock", "*"),
+                lambda s: q.put((_ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+                history=True,
+            ),
+        ]
+        self.token = session.liveliness().declare_token(m.alive_key(swarm, "world", 0))
+
+    # ------------------------------------------------------------ publishing
+
+    def _publish(self, only: set[int] | None = None) -> None:
+        """Pose of tick k of every robot (or of ``only``), with the robots it senses."""
+        poses = self.plant.poses()
+        seen = self.past[0] if self.past else poses
+        ks = self.k - (len(self.past) - 1) if self.past else self.k
+        near = sensed_by(seen, self.scn.sensing_range) if self.disk else [[] for _ in range(self.n)]
+        t = self.k * self.dt
+        for i in range(self.n):
+            if only is not None and i not in only:
+                continue
+            js = near[i]
+            if len(js) > m.MAX_SENSED:  # the nearest ones
+                d = np.hypot(*(seen[js, :2] - poses[i, :2]).T)
+                js = [js[j] for j in np.argsort(d, kind="stable")[: m.MAX_SENSED]]
+            sensed = tuple((j, seen[j, 0], seen[j, 1], seen[j, 2]) for j in js)
+            msg = m.PoseMsg(self.swarm, i, self.k, t, (poses[i, 0], poses[i, 1], poses[i, 2]), ks, sensed)
+            self.pubs[i].put(m.encode_pose(msg))
+            self.published += 1
+        self.last_put = time.monotonic()
+
+    def _remember(self) -> None:
+        """The poses of the current tick enter the sensing history."""
+        self.past.append(self.plant.poses())
+        if len(self.past) > self.delay + 1:
+            self.past.pop(0)
+
+    def _apply(self, cmds: np.ndarray) -> None:
+        self.plant.apply(cmds, self.dt)
+        flags = self.plant.collisions()
+        if flags is not None:
+            self.engine_collisions += int(np.count_nonzero(flags))
+        self.k += 1
+        self._remember()
+
+    def _realtime_cmds(self, kk: int) -> np.ndarray:
+        """The commands applied over [t_kk, t_kk+1]: each robot's of tick kk, else a hold of
+        the previous one while its pose is at most ``max_age`` ticks old, else zero."""
+        out = np.zeros((self.n, 2))
+        for i in range(self.n):
+            c = self.cmds.get(i)
+            if c is not None and c.k == kk:
+                self.applied[i] = c
+            else:
+                c = self.applied.get(i)
+                if c is None:
+                    continue  # never commanded: the body stays where it is
+                if kk - c.k > self.max_age:
+                    self.stopped += 1
+                    continue
+                self.held += 1
+            out[i] = (c.a, c.b)
+        return out
+
+    # ------------------------------------------------------------ receiving
+
+    def _handle(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == _WAKE:
+            return
+        if kind == _ALIVE:
+            self.clock_gone_at = None if item[2] else time.monotonic()
+            return
+        self.received += 1
+        key, payload = item[1], item[2]
+        try:
+            if kind == _CLOCK:
+                msg = m.decode_clock(payload, self.swarm)
+                if isinstance(msg, m.StopMsg):
+                    if msg.k > self.K:
+                        raise m.BadMessage(f"stop at tick {msg.k} outside the run 0..{self.K}")
+                    self.stop = msg
+                    return
+                if not self.order.accept("clock", msg.k):
+                    return
+                if self.mode == "realtime":
+                    self._on_tick(msg.k)
+                return
+            rid = m.parse_robot_key(key, self.swarm, "cmd")
+            if rid >= self.n:
+                raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
+            cmd = m.decode_cmd(payload, rid, self.swarm)
+            if cmd.k > self.k or cmd.k > self.K:
+                raise m.BadMessage(f"command for tick {cmd.k}, but the poses are of tick {self.k}")
+            old = self.cmds.get(rid)
+            if old is not None and cmd.k <= old.k:
+                return  # a repeat or an overtaken command
+            self.cmds[rid] = cmd
+        except m.BadMessage as e:
+            self.rejected += 1
+            self.rejects.reject(key, e)
+
+    def _on_tick(self, k: int) -> None:
+        """Realtime: the clock's tick k -- move the bodies up to t_k, publish pose k."""
+        if k <= self.k and self.published:
+            return
+        while self.k < k:
+            self._apply(self._realtime_cmds(self.k))
+        self._publish()
+
+    # ------------------------------------------------------------ main loop
+
+    def run(self, sig: StopSignals, clock_grace_s: float) -> RoleResult:
+        self._remember()
+        if self.mode == "lockstep":
+            self._publish()
+        reason = ""
+        while True:
+            drain(self.q, self._handle, RESEND_S / 2)
+            if sig.signum is not None:
+                reason = f"world stopped by signal {sig.signum}"
+                break
+            if self.stop is not None:
+                reason = self.stop.reason
+                break
+            if self.clock_gone_at is not None and time.monotonic() - self.clock_gone_at > clock_grace_s:
+                reason = "the clock left without a stop message"
+                break
+            if self.mode == "lockstep":
+                self._lockstep()
+        self.log.info(
+            "world: %s at tick %d; %d held, %d stopped commands, %d rejected",
+            reason, self.k, self.held, self.stopped, self.rejected,
+        )  # fmt: skip
+        self._publish_stats(reason)
+        code = 0 if reason in ("done", "") or self.stop is not None else 1
+        return RoleResult(code, reason)
+
+    def _lockstep(self) -> None:
+        if self.k >= self.K:
+            return
+        waiting = {i for i in range(self.n) if (c := self.cmds.get(i)) is None or c.k != self.k}
+        if not waiting:
+            cmds = np.array([(self.cmds[i].a, self.cmds[i].b) for i in range(self.n)], dtype=float)
+            self._apply(cmds)
+            self._publish()
+        elif time.monotonic() - self.last_put > RESEND_S:
+            self._publish(waiting)
+
+    def _publish_stats(self, reason: str) -> None:
+        stats = {
+            "v": m.SCHEMA_VERSION,
+            "type": "world",
+            "swarm": self.swarm,
+            "k": self.k,
+            "published": self.published,
+            "received": self.received,
+            "rejected": self.rejected,
+            "held": self.held,
+            "stopped": self.stopped,
+            "engine": getattr(self.scn, "world_engine", "builtin"),
+            "engine_collisions": self.engine_collisions,
+            "reason": reason[:200],
+        }
+        try:
+            self.session.put(world_stats_key(self.swarm), msgpack.packb(stats, use_bin_type=True))
+            time.sleep(0.05)
+        except zenoh.ZError as e:
+            self.log.warning("could not publish the world's stats: %s", e)
+
+    def close(self) -> None:
+        self.plant.close()
+        for s in self.subs:
+            s.undeclare()
+        for p in self.pubs:
+            p.undeclare()
+        self.token.undeclare()
