@@ -241,9 +241,33 @@ def run_headings(run: RunData) -> np.ndarray | None:
     """Headings (K, N) in rad when the log carries them (NaN where unknown), else None."""
     h = getattr(run, "headings", None)
     if h is None:
+        h = _headings_from_log(run)
+    if h is None:
         return None
     h = np.asarray(h, dtype=float)
     return h if h.shape == run.positions.shape[:2] and np.isfinite(h).any() else None
+
+
+def _headings_from_log(run: RunData) -> np.ndarray | None:
+    """The tick records' ``heading`` lists (simulate writes them), for a RunData that has none."""
+    from fincoop_net.runlog import iter_log
+
+    row_of = {int(k): r for r, k in enumerate(run.ks)}
+    out = None
+    try:
+        for rec in iter_log(run.log_path):
+            head = rec.get("heading") if rec.get("kind") == "tick" else None
+            row = row_of.get(rec.get("k")) if isinstance(rec.get("k"), int) else None
+            if row is None or not isinstance(head, list) or len(head) != run.n:
+                continue
+            if out is None:
+                out = np.full(run.positions.shape[:2], np.nan)
+            out[row] = [
+                float(v) if isinstance(v, int | float) and not isinstance(v, bool) else np.nan for v in head
+            ]
+    except Exception:  # noqa: BLE001 - headings are an extra: a log that cannot give them has none
+        return None
+    return out
 
 
 class _FoxgloveChannels:

@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 from fincoop_net.cli import app
 from fincoop_net.export import export_mcap, log_time_ns
 from fincoop_net.rundir import run_header, simulate_to_dir, tick_record
-from fincoop_net.runlog import LOG_NAME, RunLogWriter
+from fincoop_net.runlog import LOG_NAME, RunLogWriter, read_log
 from fincoop_net.scenario import load, with_overrides
 
 try:
@@ -109,6 +109,8 @@ def test_mcap_foxglove_channels(run_dir, scn, tmp_path) -> None:
     np.testing.assert_array_equal(path, run.targets)
 
     # per tick: every robot a disk of radius r at the log's position, its k in the metadata
+    headings = [r["heading"] for r in read_log(run.log_path).records if r.get("kind") == "tick"]
+    assert len(headings) == run.k_count
     scenes = by["/fincoop/scene"]
     assert len(scenes) == run.k_count
     for row, (m, s) in enumerate(scenes):
@@ -121,7 +123,11 @@ def test_mcap_foxglove_channels(run_dir, scn, tmp_path) -> None:
             (c,) = e.cylinders
             assert (c.pose.position.x, c.pose.position.y) == tuple(run.positions[row, i])
             assert c.size.x == 2 * scn.radius
-            assert not e.arrows  # no headings in this log: unoriented disks
+            (arrow,) = e.arrows  # simulate logs headings: an arrow along each robot's heading
+            q = arrow.pose.orientation
+            assert math.isclose(
+                2 * math.atan2(q.z, q.w), math.remainder(headings[row][i], 2 * math.pi), abs_tol=1e-9
+            )
         (tgt,) = [e for e in s.entities if e.id == "target"]
         assert (tgt.spheres[0].pose.position.x, tgt.spheres[0].pose.position.y) == tuple(run.targets[row])
     for row, (_, p) in enumerate(by["/fincoop/robots/poses"]):
