@@ -99,6 +99,7 @@ class _World:
         self.clock_gone_at: float | None = None
         self.last_put = 0.0
         self.engine_collisions = 0
+        self.ticked = False  # realtime: the clock's first tick has come
         cc = zenoh.CongestionControl.BLOCK
         self.pubs = [
             session.declare_publisher(m.pose_key(swarm, i), express=True, congestion_control=cc)
@@ -214,7 +215,8 @@ class _World:
 
     def _on_tick(self, k: int) -> None:
         """Realtime: the clock's tick k -- move the bodies up to t_k, publish pose k."""
-        if k <= self.k and self.published:
+        self.ticked = True
+        if k < self.k:
             return
         while self.k < k:
             self._apply(self._realtime_cmds(self.k))
@@ -224,8 +226,7 @@ class _World:
 
     def run(self, sig: StopSignals, clock_grace_s: float) -> RoleResult:
         self._remember()
-        if self.mode == "lockstep":
-            self._publish()
+        self._publish()  # pose 0: a robot is ready (and the clock starts) once it has it
         reason = ""
         while True:
             drain(self.q, self._handle, RESEND_S / 2)
@@ -240,6 +241,8 @@ class _World:
                 break
             if self.mode == "lockstep":
                 self._lockstep()
+            elif not self.ticked and time.monotonic() - self.last_put > RESEND_S:
+                self._publish()  # until the first tick: robots that joined late need pose 0
         self.log.info(
             "world: %s at tick %d; %d held, %d stopped commands, %d rejected",
             reason, self.k, self.held, self.stopped, self.rejected,
