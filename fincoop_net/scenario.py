@@ -36,7 +36,15 @@ from typing import Any
 import numpy as np
 
 from fincoop_net.core import graphs
-from fincoop_net.core.params import CONSENSUS, CONTROLLERS, ETAS, LAWS, LawParams, validate_params
+from fincoop_net.core.params import (
+    CONSENSUS,
+    CONTROLLERS,
+    ETAS,
+    LAWS,
+    STALL_REMEDIES,
+    LawParams,
+    validate_params,
+)
 from fincoop_net.core.trajectories import KIND_KEYS, KINDS, Trajectory, sample_path
 
 DEFAULT_SCENARIO = "paper-ring5"
@@ -375,6 +383,9 @@ SPEC: tuple[Key, ...] = (
     Key("algorithm", "controller", "string", LawParams.controller, doc="the law a robot runs",
         choices=_CONTROLLER_CHOICES),
     Key("algorithm", "K", "number", LawParams.K, "1/s", "gain of the projected-goal baseline", gt=0.0),
+    Key("algorithm", "stall_remedy", "string", LawParams.stall_remedy, doc="a robot stopped by another's "
+        "row slides past it to the right (right-hand) or stays (none), docs/model.md §8",
+        choices=STALL_REMEDIES),
     # [target]: which of these a kind requires or allows is KIND_KEYS (core/trajectories.py)
     Key("target", "kind", "string", None, doc="the kind of path", required=True, choices=tuple(KINDS),
         missing=f"one of: {', '.join(KINDS)}"),

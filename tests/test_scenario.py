@@ -67,6 +67,8 @@ def test_builtin_loads_valid_and_roomy(name: str) -> None:
     assert starts_ok(s) == []
     assert graphs.is_connected(s.graph) and len(s.graph) == s.n == len(s.formation)
     r, ws = s.radius, s.workspace
+    if name.startswith("stress-"):
+        return  # deadlock stress layouts are tight on purpose (tests/test_deadlock.py)
     # robots must be able to pass between obstacles and between obstacles and walls
     for k, o in enumerate(s.obstacles):
         assert 0.2 <= o.radius <= 0.35

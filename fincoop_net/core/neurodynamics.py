@@ -206,6 +206,42 @@ def tie_break(xdx: float, xdy: float, rows: list[Row]) -> Vec:
     return (xdx, xdy) if hit is None else _nudge(xdx, xdy, hit)
 
 
+# Stall remedy (docs/model.md §8, "Deadlock"; off unless ``stall_remedy = "right-hand"``).
+# In the step rule alone a robot pressing against another one's buffer approaches that
+# row geometrically and stops there; robots that are mirror images of each other (a swap,
+# a formation turning through itself) stop for good. A stall is a robot row cutting the
+# step below STALL_ALPHA of its length. Then the step slides: its part into that row is
+# dropped and sin(right_hand) of the speed is added along the row, to the right of a_j,
+# so that all robots go round each other the same way. The exact rows cut the slide as
+# before (safety is the fraction-to-boundary rule's, unchanged). The slide is only taken
+# away from static geometry (no obstacle or wall row cuts the step or the slide), so it
+# never presses a robot into an obstacle, and only if it still moves (a row whose slack
+# rounded to <= 0 would turn it backwards). Anywhere else the step is the plain one.
+STALL_ALPHA = 0.05
+
+
+def _stall_row(xdx: float, xdy: float, robot_rows: list[Row], dt: float, tau: float) -> Row | None:
+    """The robot row that cuts the step most, if it cuts it below STALL_ALPHA (else None)."""
+    worst, hit = STALL_ALPHA, None
+    for row in robot_rows:
+        ax, ay, s = row
+        ad = ax * xdx + ay * xdy
+        if ad > 0.0 and tau * s < worst * dt * ad:
+            worst, hit = tau * s / (dt * ad), row
+    return hit
+
+
+def slide(xdx: float, xdy: float, row: Row, turn: float) -> Vec:
+    """x_dot without its part into ``row``, plus sin(turn) of its speed along the row to the
+    right of a_j (clockwise from a_j)."""
+    ax, ay, _ = row
+    na = math.hypot(ax, ay)
+    ux, uy = ax / na, ay / na
+    into = ux * xdx + uy * xdy
+    bias = math.sin(turn) * math.hypot(xdx, xdy)
+    return xdx - into * ux + bias * uy, xdy - into * uy - bias * ux
+
+
 def finish(
     p: Vec,
     xdx: float,
@@ -215,11 +251,14 @@ def finish(
     params: LawParams,
     grad: Vec,
     horizon: float = 1.0,
+    n_robot_rows: int = 0,
 ) -> StepResult:
     """Speed limit, head-on tie-break, then the fraction-to-boundary rule: stop a factor tau
     short of every row the step moves towards, so the step ends strictly inside LF(p).
     ``horizon`` > 1 keeps the cell for that many ticks of the same velocity: a plant that
-    holds a late command for a tick more must still not leave the cell."""
+    holds a late command for a tick more must still not leave the cell. The last
+    ``n_robot_rows`` rows are sensed robots': a stall against one of them turns the step
+    into a slide (``stall_remedy = "right-hand"``)."""
     if params.max_speed is not None:
         sp = math.hypot(xdx, xdy)
         if sp > params.max_speed:
@@ -228,6 +267,17 @@ def finish(
     if hit is not None:  # rare: exactly head-on into a row; nudge, then alpha again
         xdx, xdy = _nudge(xdx, xdy, hit)
         alpha, _ = _alpha(xdx, xdy, rows, dt * horizon, params.tau)
+    if n_robot_rows and alpha < STALL_ALPHA and params.stall_remedy == "right-hand":
+        stall = _stall_row(xdx, xdy, rows[-n_robot_rows:], dt * horizon, params.tau)
+        if stall is not None:
+            sx, sy = slide(xdx, xdy, stall, params.right_hand)
+            a2, _ = _alpha(sx, sy, rows, dt * horizon, params.tau)
+            # a2 <= 0: the slide runs along a row whose slack rounded to <= 0 (it would step back)
+            static = rows[:-n_robot_rows]
+            if a2 > 0.0 and _alpha(xdx, xdy, static, dt * horizon, params.tau)[0] == 1.0 and (
+                _alpha(sx, sy, static, dt * horizon, params.tau)[0] == 1.0
+            ):
+                xdx, xdy, alpha = sx, sy, a2
     vx, vy = alpha * xdx, alpha * xdy
     return StepResult((p[0] + dt * vx, p[1] + dt * vy), (vx, vy), alpha, grad)
 
@@ -263,6 +313,7 @@ def step(
     q = params.q
     c, c_dot = barrier_c(t, params)
     cell = cell_terms(p, v_prev, world)
+    rows: list[Row] = []
     if sensed:
         rows = sensed_rows(p, sensed)
         cell = with_robot_rows(cell, rows, params.robot_rows == "barrier", params.right_hand)
@@ -277,4 +328,4 @@ def step(
     cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
     ex, ey = finite_time_term(gx, gy, params.xi2, params.kappa, params.eta)
     xdx, xdy = newton_velocity(cell, q, inv_c, cx + ex + gtx, cy + ey + gty)
-    return finish(p, xdx, xdy, cell.rows, dt, params, (gx, gy), horizon)
+    return finish(p, xdx, xdy, cell.rows, dt, params, (gx, gy), horizon, len(rows))

@@ -15,6 +15,11 @@ ETAS = ("tanh", "sign")
 # "fincoop" is eq. (5); the others are the comparison laws of core/baselines.py
 # ("centralised" is a whole-swarm reference solver, run by fincoop_net.batch, not per robot).
 ROBOT_ROWS = ("barrier", "step")
+# What a robot pressed against another one's buffer does (docs/model.md §8, "Deadlock"):
+# "right-hand" slides along the row, to the right; "none" keeps the plain step rule. Off
+# by default: on static-complete6 (a crowd waiting its turn behind obstacles) the slide
+# keeps robots circling and the run no longer settles.
+STALL_REMEDIES = ("none", "right-hand")
 CONTROLLERS = ("fincoop", "dgd", "rahili-ren", "projected-goal", "centralised")
 
 
@@ -42,7 +47,10 @@ class LawParams:
     # Sensed robots' buffered Voronoi rows (docs/model.md §8): always in the step rule (safety);
     # "barrier": also in L_i's barrier, so robots slide past each other; "step": the step only.
     robot_rows: str = "step"
-    right_hand: float = 0.3  # rad: the rows' barrier normals turn this much ccw (pass on the right)
+    # rad: the rows' barrier normals turn this much ccw (pass on the right); the stall
+    # remedy's slide adds sin(right_hand) of the speed along the row, to its right.
+    right_hand: float = 0.3
+    stall_remedy: str = "none"  # one of STALL_REMEDIES (neurodynamics.finish)
     K: float = 0.05  # gain of the projected-goal baseline x_dot = -K (x - Pi(U + d_i)), 1/s (paper's)
 
     def __post_init__(self) -> None:
@@ -79,6 +87,8 @@ def validate_params(p: LawParams) -> list[str]:
         out.append(f"controller: must be one of {', '.join(CONTROLLERS)}, got {p.controller!r}")
     if p.robot_rows not in ROBOT_ROWS:
         out.append(f"robot_rows: must be one of {', '.join(ROBOT_ROWS)}, got {p.robot_rows!r}")
+    if p.stall_remedy not in STALL_REMEDIES:
+        out.append(f"stall_remedy: must be one of {', '.join(STALL_REMEDIES)}, got {p.stall_remedy!r}")
     if not (abs(p.right_hand) < 1.5):
         out.append(f"right_hand: must be an angle in (-1.5, 1.5) rad, got {p.right_hand!r}")
     if not p.K > 0:

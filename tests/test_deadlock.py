@@ -1,0 +1,82 @@
+"""Deadlock stress built-ins (docs/model.md §8, "Deadlock"): each settles with no contact
+with the stall remedy, and the layouts that stall without it still fail to settle."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from fincoop_net.core import neurodynamics as nd
+from fincoop_net.core.params import LawParams
+from fincoop_net.scenario import load
+from fincoop_net.sim import simulate, summarize
+
+STRESS = ["stress-swap8", "stress-rotate6", "stress-ring12", "stress-gap3", "stress-dense30"]
+# Robots that are mirror images of each other: without the slide they stop at each
+# other's buffer for good (measured: the others settle either way).
+STALLS = {"stress-swap8", "stress-rotate6"}
+
+
+def _run(scn) -> dict:
+    r = simulate(scn)
+    return summarize(scn, r.times, r.positions, r.targets, "simulate", r.headings, r.velocities)
+
+
+def _without_remedy(scn):
+    return dataclasses.replace(scn, params=dataclasses.replace(scn.params, stall_remedy="none"))
+
+
+@pytest.mark.parametrize("name", STRESS)
+def test_stress_settles_without_contact(name: str) -> None:
+    scn = load(name)
+    assert scn.params.stall_remedy == "right-hand" and scn.body == "disk"
+    sm = _run(scn)
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+    assert sm["min_separation"] >= 0.0 and sm["min_clearance"] >= 0.0
+    assert sm["settling_time_s"] is not None, name
+
+
+@pytest.mark.parametrize("name", sorted(STALLS))
+def test_stalling_layouts_fail_without_the_remedy(name: str) -> None:
+    sm = _run(_without_remedy(load(name)))
+    assert sm["contacts"]["robot_robot"] == 0  # stalled, not crashed
+    assert sm["settling_time_s"] is None, name
+
+
+def test_remedy_off_by_default_and_validated() -> None:
+    assert LawParams().stall_remedy == "none"
+    with pytest.raises(ValueError, match="stall_remedy"):
+        LawParams(stall_remedy="left-hand")
+
+
+def test_slide_drops_the_part_into_the_row_and_turns_right() -> None:
+    row = (1.0, 0.0, 1e-9)  # a robot straight ahead (+x), at its buffer
+    sx, sy = nd.slide(2.0, 0.0, row, 0.3)
+    # right of +x is -y
+    assert sx == pytest.approx(0.0, abs=1e-15) and sy == pytest.approx(-2.0 * math.sin(0.3))
+
+
+def _cut_step(remedy: str):
+    p = (0.0, 0.0)
+    world_rows = [(0.0, 1.0, 5.0), (0.0, -1.0, 5.0), (1.0, 0.0, 5.0), (-1.0, 0.0, 5.0)]  # far walls
+    robot = [(0.3, 0.0, 1e-6)]  # a robot ahead, its buffer nearly reached
+    params = LawParams(stall_remedy=remedy)
+    return nd.finish(p, 1.0, 0.0, world_rows + robot, 0.02, params, (0.0, 0.0), 1.0, 1)
+
+
+def test_finish_slides_only_when_on() -> None:
+    off, on = _cut_step("none"), _cut_step("right-hand")
+    assert off.alpha < nd.STALL_ALPHA and abs(off.v[1]) <= 2e-9 * abs(off.v[0])  # the head-on nudge only
+    assert on.v[1] < 0.0 and on.alpha > off.alpha
+    ax, ay, s = 0.3, 0.0, 1e-6
+    assert ax * (on.x[0]) + ay * on.x[1] < s  # still inside the robot's row
+
+
+def test_finish_unchanged_when_not_stalled() -> None:
+    """A robot row that cuts the step by less than STALL_ALPHA leaves it bit for bit."""
+    rows = [(0.0, 1.0, 5.0), (1.0, 0.0, 0.01)]
+    a = nd.finish((0.0, 0.0), 1.0, 0.2, rows, 0.02, LawParams(stall_remedy="right-hand"), (0.0, 0.0), 1.0, 1)
+    b = nd.finish((0.0, 0.0), 1.0, 0.2, rows, 0.02, LawParams(), (0.0, 0.0), 1.0, 1)
+    assert a == b and a.alpha > nd.STALL_ALPHA
