@@ -541,7 +541,10 @@ class _Monitor:
             extra["heading"] = head.tolist()
             self.rows_head.append(head)
             self.rows_cmd.append(vel.copy())
-        missing = sorted(set(range(self.n)) - set(now_states))
+        have = set(now_states)
+        if self.with_world:  # a robot-tick is there when the plant's pose of it is
+            have &= set(poses)
+        missing = sorted(set(range(self.n)) - have)
         tk = tick_of(self.scn, k)
         if self.mode == "realtime" or missing:  # lockstep: only a resumed or stopped run
             extra["missing"] = missing
@@ -634,6 +637,8 @@ class _Monitor:
         # not leave before the stop, gone or not.
         if not all(i in self.stats for i in (self.have0 | self.seen) - self.died):
             return False
+        if self.with_world and self.world_stats is None and reason == "done":
+            return False  # the world's last poses and its counters come once it has stopped
         return reason != "done" or self.next_k > self.K or len(self.states.get(self.K, ())) == self.n
 
     def close(self) -> None:

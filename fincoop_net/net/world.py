@@ -39,6 +39,7 @@ from fincoop_net.plant import make_plant, sensed_by
 _CMD, _CLOCK, _ALIVE, _WAKE = "cmd", "clock", "alive", "wake"
 RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command
 CLOCK_GONE_GRACE_S = 2.0
+FINAL_CMDS_S = 0.5  # realtime: how long the last commands are waited for after the stop
 
 
 def world_stats_key(swarm: str) -> str:
@@ -235,6 +236,8 @@ class _World:
                 break
             if self.stop is not None:
                 reason = self.stop.reason
+                if self.mode == "realtime":
+                    self._finish_realtime()
                 break
             if self.clock_gone_at is not None and time.monotonic() - self.clock_gone_at > clock_grace_s:
                 reason = "the clock left without a stop message"
@@ -250,6 +253,22 @@ class _World:
         self._publish_stats(reason)
         code = 0 if reason in ("done", "") or self.stop is not None else 1
         return RoleResult(code, reason)
+
+    def _finish_realtime(self) -> None:
+        """The clock stopped at tick K: the last commands (of tick K-1) are in flight -- wait for
+        them a little, then move the bodies to t_K and publish pose K, the run's last record."""
+        last = min(self.stop.k, self.K)
+        if self.k >= last:
+            return
+        deadline = time.monotonic() + FINAL_CMDS_S
+        while time.monotonic() < deadline:
+            if all((c := self.cmds.get(i)) is not None and c.k >= last - 1 for i in range(self.n)):
+                break
+            drain(self.q, self._handle, 0.01)
+        self.ticked = True
+        while self.k < last:
+            self._apply(self._realtime_cmds(self.k))
+        self._publish()
 
     def _lockstep(self) -> None:
         if self.k >= self.K:
