@@ -80,6 +80,8 @@ def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
         scn, result.times, result.positions, result.targets, "simulate",
         result.headings, result.velocities[:-1],
     )
+    engine = getattr(scn, "world_engine", "builtin")
+    summary["world"] = {"engine": engine, "engine_collisions": result.plant_collisions}
     summary["wall_time_s"] = time.perf_counter() - t0
     summary["log"] = LOG_NAME
     write_summary(out_dir, summary)

@@ -452,8 +452,9 @@ class _Monitor:
                 raise m.BadMessage("world stats: not msgpack") from None
             if not isinstance(d, dict) or d.get("type") != "world":
                 raise m.BadMessage("world stats: not a world map")
-            self.world_stats = {k: d[k] for k in ("held", "stopped", "rejected", "published", "received",
-                                                  "engine", "engine_collisions") if k in d}  # fmt: skip
+            names = ("held", "stopped", "rejected", "published", "received", "engine", "engine_collisions",
+                     "all_commands_ms")  # fmt: skip
+            self.world_stats = {k: d[k] for k in names if k in d}
             return
         if key.endswith("/pose"):
             rid = m.parse_robot_key(key, self.swarm, "pose")

@@ -80,6 +80,13 @@ def main(opts: WorldOptions) -> RoleResult:
     return role_entry("world", body)
 
 
+def _percentiles(xs: list[float]) -> dict:
+    if not xs:
+        return {}
+    a = np.array(xs)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "samples": int(len(a))}
+
+
 class _World:
     def __init__(self, session, scn, swarm: str, mode: str, q, log) -> None:
         self.session, self.scn, self.swarm, self.mode, self.q, self.log = session, scn, swarm, mode, q, log
@@ -101,6 +108,9 @@ class _World:
         self.last_put = 0.0
         self.engine_collisions = 0
         self.ticked = False  # realtime: the clock's first tick has come
+        # realtime: tick k heard -> every command of tick k in (the extra hop's cost)
+        self.tick_at: dict[int, float] = {}
+        self.all_in_ms: list[float] = []
         cc = zenoh.CongestionControl.BLOCK
         self.pubs = [
             session.declare_publisher(m.pose_key(swarm, i), express=True, congestion_control=cc)
@@ -210,6 +220,12 @@ class _World:
             if old is not None and cmd.k <= old.k:
                 return  # a repeat or an overtaken command
             self.cmds[rid] = cmd
+            at = self.tick_at.get(cmd.k)
+            if at is not None and all(
+                (c := self.cmds.get(i)) is not None and c.k >= cmd.k for i in range(self.n)
+            ):
+                self.all_in_ms.append((time.monotonic() - at) * 1e3)
+                del self.tick_at[cmd.k]
         except m.BadMessage as e:
             self.rejected += 1
             self.rejects.reject(key, e)
@@ -222,6 +238,8 @@ class _World:
         while self.k < k:
             self._apply(self._realtime_cmds(self.k))
         self._publish()
+        self.tick_at = {kk: t for kk, t in self.tick_at.items() if kk > k - 100}  # bounded
+        self.tick_at[k] = time.monotonic()
 
     # ------------------------------------------------------------ main loop
 
@@ -294,6 +312,7 @@ class _World:
             "stopped": self.stopped,
             "engine": getattr(self.scn, "world_engine", "builtin"),
             "engine_collisions": self.engine_collisions,
+            "all_commands_ms": _percentiles(self.all_in_ms),
             "reason": reason[:200],
         }
         try:
