@@ -97,7 +97,8 @@ class _Swarm:
 
 
 def _decode_pose(payload: bytes, rid: int) -> _Robot:
-    """A world role's pose message: a msgpack map with x, y and optional heading, k, t."""
+    """A world role's pose message (msgpack map): ``pose: [x, y, heading]`` (the body centre,
+    net/messages.py), or ``x``, ``y`` and optional ``heading``; optional ``k``, ``t``."""
     try:
         d = msgpack.unpackb(payload, raw=False, max_buffer_size=m.MAX_PAYLOAD)
     except Exception as e:  # noqa: BLE001 - any junk is a reject
@@ -111,6 +112,11 @@ def _decode_pose(payload: bytes, rid: int) -> _Robot:
             raise m.BadMessage(f"pose: {key} is not a number")
         return float(v)
 
+    pose = d.get("pose")
+    if isinstance(pose, list | tuple) and len(pose) == 3:  # the world role's pose: [x, y, heading]
+        d.setdefault("x", pose[0])
+        d.setdefault("y", pose[1])
+        d.setdefault("heading", pose[2])
     if isinstance(d.get("pos"), list | tuple) and len(d["pos"]) == 2:  # pos: [x, y] like a state
         d.setdefault("x", d["pos"][0])
         d.setdefault("y", d["pos"][1])
