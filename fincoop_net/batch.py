@@ -12,6 +12,10 @@ except where the swarm sits on a symmetric saddle (static-complete6: the robots 
 in front of an obstacle and rounding decides which way round they go), which amplifies
 the last bit.
 
+Point bodies moving as single integrators only: the batch has no sensing, so it refuses
+disk bodies (their rows of sensed robots) and unicycles; ``point_variant`` gives the
+scenario it can run.
+
 ``simulate_centralised`` runs the whole-swarm reference of core/baselines.py tick by tick.
 ``grid_scenario`` builds a large valid scenario (robots on a grid) for throughput runs.
 """
@@ -48,6 +52,14 @@ class BatchSwarm:
         p = scn.params
         if p.controller != "fincoop":
             raise ValueError(f"BatchSwarm runs the fincoop law only, not {p.controller!r}")
+        body = getattr(scn, "body", "point")
+        kin = getattr(scn, "kinematics", "single-integrator")
+        if body != "point" or kin != "single-integrator":
+            # No sensing here: disk bodies need the sensed robots' rows, a unicycle its body.
+            raise ValueError(
+                f"BatchSwarm runs point bodies moving as single integrators only, not body={body!r}, "
+                f"kinematics={kin!r} (use sim.simulate, or batch.point_variant(scn))"
+            )
         self.scenario = scn
         self.params = p
         x0 = np.asarray(scn.initial, dtype=float).reshape(-1, 2)
@@ -201,6 +213,18 @@ def _result(scn, pos: np.ndarray, tgt: np.ndarray, speeds: np.ndarray) -> BatchR
     )
 
 
+def point_variant(scn):
+    """``scn`` with point bodies moving as single integrators (no automatic formation): the
+    scenario BatchSwarm can run, for comparisons of a disk or unicycle built-in."""
+    from fincoop_net.scenario import with_settings
+
+    if getattr(scn, "body", "point") == "point" and getattr(scn, "kinematics", "single-integrator") == (
+        "single-integrator"
+    ):
+        return scn
+    return with_settings(scn, ["robots.body=point", "robots.kinematics=single-integrator"])
+
+
 def batch_simulate(scn, ticks: int | None = None, exact: bool = False) -> BatchResult:
     """Run ``ticks`` (default the scenario's) ticks of the vectorised swarm, recording all.
     ``exact``: round tanh, pow and hypot as the per-robot step does (slower; bit-identical)."""
@@ -253,7 +277,7 @@ def grid_scenario(
     duration: float = 10.0,
     seed: int = 0,
 ):
-    """A valid scenario of n robots (radius 0.1, ring graph, d_i = 0) on a square grid of
+    """A valid scenario of n point robots (radius 0.1, ring graph, d_i = 0) on a square grid of
     ``spacing`` at the bottom of a workspace sized to hold them; above the grid a band of
     ``obstacles`` random disks of radius 0.3, above that a target on a circle."""
     from fincoop_net.scenario import from_dict
@@ -280,7 +304,7 @@ def grid_scenario(
             "description": f"{n} robots on a grid (fincoop_net.batch.grid_scenario)",
             "duration": duration,
             "rate": rate,
-            "robots": {"radius": 0.1, "initial": starts, "graph": "ring"},
+            "robots": {"radius": 0.1, "initial": starts, "graph": "ring", "body": "point"},
             "target": {"kind": "circle", "center": [0.0, centre_y], "radius": radius, "omega": 0.2},
             "workspace": {"min": [lo, lo], "max": [-lo, top]},
             "obstacles": [{"center": c, "radius": 0.3} for c in obs],

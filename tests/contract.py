@@ -130,7 +130,8 @@ def check_summary(s: Any, run_dir: Path | None = None) -> list[str]:
             out.append(f"contacts must hold integer {', '.join(CONTACT_KINDS)}")
     if "formation" in s:
         f = s["formation"]
-        if not isinstance(f, list) or len(f) != n or not all(_finite_pair(p) for p in f):
+        # Length checked against an integer robot count only (a bad count is its own problem).
+        if not isinstance(f, list) or (_is_int(n) and len(f) != n) or not all(_finite_pair(p) for p in f):
             out.append("formation is not one finite [x, y] offset per robot")
         if not isinstance(s.get("formation_auto"), bool):
             out.append("formation_auto (true | false) missing beside formation")

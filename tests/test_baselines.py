@@ -161,8 +161,13 @@ def test_centralised_reference_is_collision_free(seed):
 
 def test_dispatch_keeps_fincoop_bit_identical():
     """simulate() of paper-ring5 for 200 ticks against a loop that calls neurodynamics.step
-    directly with the inputs eq. (5) takes: the same floats, to the last bit."""
+    directly with the inputs eq. (5) takes: the same floats, to the last bit. Disk bodies:
+    the robots within sensing_range enter as (x_j, buffer r + ROW_GAP_OF_R r), fresh."""
+    from fincoop_net.core.controller import ROW_GAP_OF_R
+
     scn = with_overrides(load("paper-ring5"), duration=2.0)
+    assert scn.body == "disk" and scn.kinematics == "single-integrator"
+    buffer = scn.radius + ROW_GAP_OF_R * scn.radius
     got = simulate(scn).positions
     p = scn.params
     x = [tuple(map(float, x0)) for x0 in scn.initial]
@@ -177,9 +182,14 @@ def test_dispatch_keeps_fincoop_bit_identical():
         for i in range(scn.n):
             nb = scn.graph[i]
             phi = p.xi1 * len(nb) / (scn.rate * p.q)
+            sensed = [
+                (x[j][0], x[j][1], buffer)
+                for j in range(scn.n)
+                if j != i and (x[j][0] - x[i][0]) ** 2 + (x[j][1] - x[i][1]) ** 2 <= scn.sensing_range**2
+            ]
             res = step(
                 x[i], v[i], d[i], [z[i]] * len(nb), [z[j] for j in nb], tick.U, tick.feedforward(),
-                tick.t, tick.dt, p, world, phi,
+                tick.t, tick.dt, p, world, phi, sensed,
             )  # fmt: skip
             new.append(res)
         x = [r.x for r in new]

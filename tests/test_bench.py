@@ -1,6 +1,7 @@
 """The batch simulator against the per-robot one, and a smoke run of `fincoop bench --quick`.
 
 Benchmarks are not tests: nothing here checks a speed, only that the code runs and agrees.
+The batch has no sensing, so the comparisons run point bodies (batch.point_variant).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from fincoop_net import bench
-from fincoop_net.batch import BatchSwarm, batch_simulate, grid_scenario
+from fincoop_net.batch import BatchSwarm, batch_simulate, grid_scenario, point_variant
 from fincoop_net.cli import app
 from fincoop_net.scenario import from_dict, load, with_overrides
 from fincoop_net.sim import simulate
@@ -20,7 +21,7 @@ from fincoop_net.sim import simulate
 
 @pytest.mark.parametrize("name", ["paper-ring5", "formation-square4", "lemniscate-ring8"])
 def test_batch_matches_per_robot_simulator(name):
-    scn = with_overrides(load(name), duration=3.0)
+    scn = with_overrides(point_variant(load(name)), duration=3.0)
     ref = simulate(scn)
     exact = batch_simulate(scn, exact=True)
     assert np.array_equal(exact.positions, ref.positions)  # same floats in the same order
@@ -34,6 +35,7 @@ def test_batch_matches_with_sign_consensus_speed_limit_and_phi():
     d = json.loads(json.dumps(d))
     d["algorithm"] = {"consensus": "sign"}
     d["robots"]["max_speed"] = 0.5
+    d["robots"]["body"] = "point"
     scn = from_dict(d)
     assert np.array_equal(batch_simulate(scn, exact=True).positions, simulate(scn).positions)
     d["algorithm"] = {"consensus": "sat", "phi": 0.2}
@@ -59,9 +61,25 @@ def test_batch_matches_per_robot_where_the_head_on_tie_break_acts():
 
 
 def test_batch_refuses_other_laws():
-    scn = load("paper-ring5")
+    scn = point_variant(load("paper-ring5"))
     with pytest.raises(ValueError, match="fincoop law only"):
         BatchSwarm(bench.with_controller(scn, "dgd"))
+
+
+@pytest.mark.parametrize("settings", [[], ["robots.kinematics=unicycle"]])
+def test_batch_refuses_bodies_it_cannot_sense(settings):
+    """Disk bodies need the rows of the robots they sense, unicycles their body: the batch
+    refuses both by name; point_variant is the scenario it runs (d_i = 0, no formation)."""
+    from fincoop_net.scenario import with_settings
+
+    scn = with_settings(load("paper-ring5"), settings)
+    assert scn.body == "disk"
+    with pytest.raises(ValueError, match="point bodies moving as single integrators only"):
+        BatchSwarm(scn)
+    pt = point_variant(scn)
+    assert (pt.body, pt.kinematics, pt.formation_auto) == ("point", "single-integrator", False)
+    assert pt.formation == ((0.0, 0.0),) * scn.n
+    assert point_variant(pt) is pt
 
 
 def test_scenario_toml_round_trips():

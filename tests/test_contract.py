@@ -63,7 +63,7 @@ def test_run_modes_need_their_keys(sim_dir: Path, mode: str) -> None:
         (lambda s: s["final_positions"][0].__setitem__(0, float("inf")), "final_positions is not 5"),
         (lambda s: s.update(log="nowhere.fclog"), "log 'nowhere.fclog' does not exist"),
         (lambda s: s.update(contacts={"robot_obstacle": 0, "wall": 0}), "contacts must hold integer"),
-        (lambda s: s.update(formation=[[0.0, 0.0]] * 5), "formation_auto (true | false) missing"),
+        (lambda s: s.pop("formation_auto"), "formation_auto (true | false) missing"),
         (lambda s: s.update(formation=[[0.0, 0.0]] * 4, formation_auto=True), "formation is not one"),
     ],
 )

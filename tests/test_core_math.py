@@ -305,7 +305,9 @@ def test_tie_break_nudges_only_exactly_head_on_motion_counter_clockwise():
 
 def _mirror_symmetric(duration: float = 20.0, case: str = "row") -> dict:
     """Swarms laid out mirror-symmetrically about x = 0, with their target straight behind a
-    disk on that line (each parked for ever in front of the disk without the tie-break)."""
+    disk on that line (each parked for ever in front of the disk without the tie-break).
+    Point bodies: the tie-break is a property of the obstacle rows; disk bodies would add
+    robot rows and automatic offsets that break the mirror symmetry by themselves."""
     initial, target, obstacles, graph = {
         "row": ([[-1.0, -2.0], [0.0, -2.0], [1.0, -2.0]], {"kind": "static", "point": [0.0, 1.0]},
                 [([0.0, -0.5], 0.3)], "complete"),
@@ -321,7 +323,7 @@ def _mirror_symmetric(duration: float = 20.0, case: str = "row") -> dict:
         "name": f"mirror-{case}",
         "duration": duration,
         "rate": 50.0,
-        "robots": {"radius": 0.1, "initial": initial, "graph": graph},
+        "robots": {"radius": 0.1, "initial": initial, "graph": graph, "body": "point"},
         "target": target,
         "workspace": {"min": [-3.0, -3.0], "max": [3.0, 3.0]},
         "obstacles": [{"center": c, "radius": r} for c, r in obstacles],

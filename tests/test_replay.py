@@ -150,7 +150,7 @@ def test_missing_robots_are_nan_and_metrics_use_the_rest(tmp_path, scn) -> None:
     assert [e["event"] for e in run.events] == ["joined", "left", "joined"]
 
     s = error_series(run)
-    offsets = np.zeros((scn.n, 2))
+    offsets = np.array(scn.formation, dtype=float)  # the disk bodies' automatic offsets
     keep = [0, 1, 3, 4]
     want = metrics.tracking_error(sim.positions[gap][:, keep], offsets[keep], sim.targets[gap])
     np.testing.assert_allclose(s.tracking[gap], want, rtol=1e-12)
@@ -223,8 +223,9 @@ def test_errors_figure_plots_the_metrics(run_dir) -> None:
     pos = run.positions
     fig = plot_errors(run)
     ax1, ax2 = fig.axes[:2]
-    e_t = metrics.tracking_error(pos, np.zeros((run.n, 2)), run.targets)
-    e_c = metrics.consensus_error(pos, np.zeros((run.n, 2)))
+    offsets = np.array(sc.formation, dtype=float)  # the disk bodies' automatic offsets
+    e_t = metrics.tracking_error(pos, offsets, run.targets)
+    e_c = metrics.consensus_error(pos, offsets)
     clear = metrics.clearances(
         pos, np.array([o.center for o in sc.obstacles]), np.array([o.radius for o in sc.obstacles]), sc.radius
     ).min(axis=1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import tempfile
@@ -11,6 +12,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import msgpack
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -81,7 +83,14 @@ def test_builtin_loads_valid_and_roomy(name: str) -> None:
         assert min(walls) - o.radius >= 4 * r
         for p in s.obstacles[:k]:
             assert math.dist(o.center, p.center) - o.radius - p.radius >= 4 * r - 1e-12
-    assert path_gap(s) >= 2 * r
+    if s.formation_auto:
+        # The automatic offsets pack the disks around U (docs/model.md §8), not a layout of
+        # the built-in: U itself keeps the 2r, and every U + d_i stays reachable (more than r
+        # from every obstacle: the loader's warning threshold, test_valid_builtins_have_no_warnings).
+        assert path_gap(dataclasses.replace(s, formation=((0.0, 0.0),))) >= 2 * r
+        assert path_gap(s) > r
+    else:
+        assert path_gap(s) >= 2 * r
 
 
 def test_builtin_list_and_descriptions() -> None:
@@ -93,8 +102,20 @@ def test_builtin_list_and_descriptions() -> None:
 
 
 def test_paper_ring5_is_the_papers_setup() -> None:
+    """paper-points5 is the paper's setup (point robots, d_i = 0, no speed limit); the
+    default paper-ring5 is the same with disk bodies, a speed limit and automatic offsets."""
     s = S.load(None)
     assert s.name == "paper-ring5"
+    assert (s.body, s.kinematics, s.params.max_speed) == ("disk", "single-integrator", 0.5)
+    assert s.formation_auto
+    assert np.allclose(np.mean(s.formation, axis=0), 0.0, atol=1e-12)
+    pts = S.load("paper-points5")
+    assert (pts.body, pts.params.max_speed, pts.formation_auto) == ("point", None, False)
+    assert pts.formation == ((0.0, 0.0),) * 5
+    assert dataclasses.replace(pts.params, max_speed=0.5) == s.params
+    assert (pts.initial, pts.target, pts.obstacles) == (s.initial, s.target, s.obstacles)
+    assert pts.workspace == s.workspace
+    s = pts
     assert s.initial == PAPER_STARTS
     assert s.radius == 0.1 and s.graph == graphs.ring(5)
     assert (s.params.xi1, s.params.xi2, s.params.kappa) == (2.0, 3.0, 0.8)
@@ -380,15 +401,23 @@ WARNING_CASES = [
         "target",
         "path + formation[0] comes within 0.05 of obstacle 0",
     ),
+    # The two "path" cases give d_i = 0 (point bodies): a disk swarm gets offsets, and its
+    # warnings name "path + formation[i]" (the formation-path case above).
     (
         "path-obstacle",
-        {"obstacles": "[[obstacles]]\ncenter = [0.0, 1.25]\nradius = 0.2\n"},
+        {
+            "robots": ROB + 'body = "point"\n',
+            "obstacles": "[[obstacles]]\ncenter = [0.0, 1.25]\nradius = 0.2\n",
+        },
         "target",
         "path comes within 0.05 of obstacle 0",
     ),
     (
         "path-outside",
-        {"target": target("line", start="[0.0, 0.0]", velocity="[1.0, 0.0]")},
+        {
+            "robots": ROB + 'body = "point"\n',
+            "target": target("line", start="[0.0, 0.0]", velocity="[1.0, 0.0]"),
+        },
         "target",
         "path leaves the workspace",
     ),

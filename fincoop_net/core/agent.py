@@ -203,7 +203,7 @@ class Agent:
         else:  # a comparison law of core/baselines.py, same inputs (docs/benchmarks.md)
             res = baseline_step(
                 self.params.controller, self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(),
-                tick.t, tick.dt, self.params, self.world, self.phi(),
+                tick.t, tick.dt, self.params, self.world, self.phi(), sensed, horizon,
             )  # fmt: skip
         self._x, self._v, self.k, self.last, self.last_dt = res.x, res.v, tick.k + 1, res, tick.dt
         self._hist.append((self.k, self.z_tuple))

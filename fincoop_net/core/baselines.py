@@ -20,7 +20,9 @@ Per-robot laws (selected by ``LawParams.controller``; ``Agent.act`` dispatches h
   rounding can never bring the slack to zero. No communication.
 
 Every law here ends with the same speed limit and fraction-to-boundary rule as eq. (5), so
-every step stays strictly inside the current cell and the laws are compared on equal terms.
+every step stays strictly inside the current cell and the laws are compared on equal terms;
+the buffered Voronoi rows of sensed robots join that rule as in eq. (5) with
+``robot_rows = "step"`` (disk bodies, docs/model.md §8).
 
 Whole-swarm reference (``centralised``, not a per-robot law; run by fincoop_net.batch): at
 each tick the barrier problem of the whole swarm is solved for the common centre,
@@ -39,7 +41,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from fincoop_net.core.barrier import barrier_c
-from fincoop_net.core.geometry import World, halfplanes
+from fincoop_net.core.geometry import World, halfplanes, sensed_rows
 from fincoop_net.core.neurodynamics import (
     CellTerms,
     StepResult,
@@ -125,6 +127,13 @@ def cell_rows(p: Vec, world: World) -> list[Row]:
 # Per-robot laws
 
 
+def _with_sensed(p: Vec, rows: list, sensed: Sequence[tuple[float, float, float]]) -> list:
+    """The cell rows plus the buffered Voronoi rows of the robots sensed (docs/model.md §8):
+    in the step rule only, so a comparison law keeps disk bodies apart the way eq. (5) does
+    with ``robot_rows = "step"``; with nothing sensed, the very rows of before."""
+    return list(rows) + sensed_rows(p, sensed) if sensed else rows
+
+
 def _grad(p: Vec, d: Vec, U: Vec, cell: CellTerms, q: float, inv_c: float) -> Vec:
     return 2.0 * q * (p[0] - d[0] - U[0]) + cell.sx * inv_c, 2.0 * q * (p[1] - d[1] - U[1]) + cell.sy * inv_c
 
@@ -142,6 +151,8 @@ def dgd_step(
     params: LawParams,
     world: World,
     phi: float = 0.0,
+    sensed: Sequence[tuple[float, float, float]] = (),
+    horizon: float = 1.0,
 ) -> StepResult:
     """x_dot = -alpha grad L_i - beta sum_j (z_i - z_j), alpha = xi2 / (2q), beta = xi1."""
     c, _ = barrier_c(t, params)
@@ -152,7 +163,8 @@ def dgd_step(
         ex += rx - zx
         ey += ry - zy
     alpha, beta = params.xi2 / (2.0 * params.q), params.xi1
-    return finish(p, -alpha * gx - beta * ex, -alpha * gy - beta * ey, cell.rows, dt, params, (gx, gy))
+    rows = _with_sensed(p, cell.rows, sensed)
+    return finish(p, -alpha * gx - beta * ex, -alpha * gy - beta * ey, rows, dt, params, (gx, gy), horizon)
 
 
 def rahili_ren_step(
@@ -168,6 +180,8 @@ def rahili_ren_step(
     params: LawParams,
     world: World,
     phi: float = 0.0,
+    sensed: Sequence[tuple[float, float, float]] = (),
+    horizon: float = 1.0,
 ) -> StepResult:
     """x_dot = -H^-1 [ xi1 sum_j sign(z_i - z_j) + xi2 grad L_i + d/dt grad L_i ]."""
     q = params.q
@@ -180,7 +194,7 @@ def rahili_ren_step(
     gty = -2.0 * q * dU[1] - kc * cell.sy - cell.ry * inv_c
     cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
     xdx, xdy = newton_velocity(cell, q, inv_c, cx + params.xi2 * gx + gtx, cy + params.xi2 * gy + gty)
-    return finish(p, xdx, xdy, cell.rows, dt, params, (gx, gy))
+    return finish(p, xdx, xdy, _with_sensed(p, cell.rows, sensed), dt, params, (gx, gy), horizon)
 
 
 def projected_goal_step(
@@ -196,6 +210,8 @@ def projected_goal_step(
     params: LawParams,
     world: World,
     phi: float = 0.0,
+    sensed: Sequence[tuple[float, float, float]] = (),
+    horizon: float = 1.0,
 ) -> StepResult:
     """x_dot = -K (x - Pi_LF(p)(U + d_i)); ignores the neighbours (independent robots)."""
     c, _ = barrier_c(t, params)
@@ -209,7 +225,8 @@ def projected_goal_step(
     shrunk = [(ax, ay, ax * p[0] + ay * p[1] + s - GOAL_MARGIN * math.hypot(ax, ay)) for ax, ay, s in rows]
     pi = project(goal, shrunk) or p
     K = params.K
-    return finish(p, -K * (p[0] - pi[0]), -K * (p[1] - pi[1]), rows, dt, params, grad)
+    rows = _with_sensed(p, rows, sensed)
+    return finish(p, -K * (p[0] - pi[0]), -K * (p[1] - pi[1]), rows, dt, params, grad, horizon)
 
 
 STEPS = {"dgd": dgd_step, "rahili-ren": rahili_ren_step, "projected-goal": projected_goal_step}
