@@ -70,6 +70,19 @@ class BenchConfig:
     runtime_robots: tuple[int, ...] = (5, 20, 50, 100)
     runtime_rates: tuple[float, ...] = (20.0, 50.0, 100.0)
     runtime_duration: float = 5.0
+    # inter-robot safety: ours vs ORCA vs barrier-certificate QP (fincoop_net/safety_baselines.py)
+    safety_scenarios: tuple[str, ...] = (
+        "stress-swap8",
+        "stress-rotate6",
+        "stress-ring12",
+        "stress-gap3",
+        "stress-dense30",
+        "paper-ring5",
+        "formation-square4",
+        "static-complete6",
+        "waypoints-path5",
+        "lemniscate-ring8",
+    )
     quick: bool = False
     command: str = "fincoop bench"
     extra: dict = field(default_factory=dict)
@@ -91,6 +104,7 @@ class BenchConfig:
             runtime_robots=(5,),
             runtime_rates=(50.0,),
             runtime_duration=3.0,
+            safety_scenarios=("stress-swap8",),
             quick=True,
         )
         return cls(**(base | kw))
@@ -238,15 +252,14 @@ def bench_batch(sizes=(10, 100, 1000), ticks: int = 300, obstacles: int = 10, re
 
 def check_batch(names: list[str], ticks: int) -> list[dict]:
     """Batch vs per-robot sim.simulate on built-ins for ``ticks`` ticks: the largest position
-    difference with numpy's rounding, and whether exact mode is bit-identical. Both run the
-    point-body variant of each built-in (batch.point_variant: the batch senses no robots)."""
-    from fincoop_net.batch import batch_simulate, point_variant
+    difference with numpy's rounding, and whether exact mode is bit-identical."""
+    from fincoop_net.batch import batch_simulate
     from fincoop_net.scenario import load, with_overrides
     from fincoop_net.sim import simulate
 
     out = []
     for name in names:
-        scn = point_variant(load(name))
+        scn = load(name)
         ticks_n = min(ticks, scn.ticks)
         ref = simulate(with_overrides(scn, duration=ticks_n / scn.rate))
         fast = batch_simulate(scn, ticks=ticks_n)
@@ -657,6 +670,9 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = lambda s: None) -> 
     res["batch_check"] = check_batch(builtin_names(), cfg.check_ticks)
     res["baselines"] = bench_baselines(cfg.scenarios, cfg.duration, cfg.k_grid, log)
     res["runtime"] = bench_runtime(cfg, log) if cfg.runtime else {"skipped": "not asked for (--no-runtime)"}
+    from fincoop_net.safety_baselines import bench_safety
+
+    res["safety"] = bench_safety(cfg.safety_scenarios, cfg.duration, log=log)
     res["wall_s"] = time.perf_counter() - t0
     return res
 
@@ -845,7 +861,9 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                 ),
             )
         )
-    return out
+    from fincoop_net import safety_baselines
+
+    return out + safety_baselines.tables(res)
 
 
 def findings(res: dict) -> list[str]:

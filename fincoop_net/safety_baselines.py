@@ -1,0 +1,354 @@
+"""Baselines for inter-robot safety in ``fincoop bench`` (docs/benchmarks.md).
+
+Two well-known ways to keep disk robots apart, run on the same scenarios as our law and
+judged with the same summary (sim.summarize: contacts, settling time, steady tracking error):
+
+- ``orca``: optimal reciprocal collision avoidance (the RVO2 library through ``pyrvo``).
+  Each robot's preferred velocity goes to its formation slot U(t) + d_i (proportional gain
+  plus the target's velocity, limited to v_max); obstacles are polygons circumscribing the
+  disks, the workspace walls four slabs outside the box.
+- ``bc-qp``: Robotarium-style barrier certificates, a QP safety filter on the same
+  goal-seeking commands: min sum_i ||u_i - u_i^nom||^2 subject to
+  -2 (x_i - x_j)^T (u_i - u_j) <= gamma h_ij, h_ij = ||x_i - x_j||^2 - (2 r)^2 for robots
+  within sensing range, the same with (r + rho) for obstacles and a linear barrier per wall
+  (solved by cvxopt for the whole swarm, as the Robotarium does), then limited to v_max.
+
+Both integrate single-integrator bodies exactly as the built-in plant does (x += dt u).
+``step_cost`` times one robot's decision with 10 sensed robots and 10 obstacles for all
+three (ours: neurodynamics.step; ORCA: one do_step of 11 agents, divided by 11; BC-QP: the
+robot's own QP with its 10 + 10 + 4 constraints).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from fincoop_net.plant import count_contacts
+
+METHODS = ("fincoop", "orca", "bc-qp")
+GOAL_GAIN = 2.0  # 1/s: preferred velocity K (U + d_i - x_i) + U'
+DEFAULT_VMAX = 1.0  # m/s when the scenario gives no max_speed
+BC_GAIN = 10.0  # gamma of the barrier certificates, 1/s
+POLY_SIDES = 16
+
+
+def _vmax(scn) -> float:
+    return float(scn.params.max_speed) if scn.params.max_speed is not None else DEFAULT_VMAX
+
+
+def _goal_velocities(x: np.ndarray, scn, U: np.ndarray, dU: np.ndarray) -> np.ndarray:
+    off = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
+    u = GOAL_GAIN * (U + off - x) + dU
+    return _limit(u, _vmax(scn))
+
+
+def _limit(u: np.ndarray, vmax: float) -> np.ndarray:
+    sp = np.linalg.norm(u, axis=1, keepdims=True)
+    return np.where(sp > vmax, u * (vmax / np.maximum(sp, 1e-300)), u)
+
+
+def _disk_polygon(c, rho: float, sides: int = POLY_SIDES) -> list[tuple[float, float]]:
+    """Counter-clockwise polygon circumscribing the disk (the disk lies inside it)."""
+    R = rho / math.cos(math.pi / sides)
+    return [
+        (c[0] + R * math.cos(2 * math.pi * k / sides), c[1] + R * math.sin(2 * math.pi * k / sides))
+        for k in range(sides)
+    ]
+
+
+def _wall_polygons(ws, t: float = 1.0) -> list[list[tuple[float, float]]]:
+    (x0, y0), (x1, y1) = ws.min, ws.max
+    boxes = [
+        (x0 - t, y0 - t, x0, y1 + t),
+        (x1, y0 - t, x1 + t, y1 + t),
+        (x0 - t, y0 - t, x1 + t, y0),
+        (x0 - t, y1, x1 + t, y1 + t),
+    ]
+    return [[(a, b), (c, b), (c, d), (a, d)] for a, b, c, d in boxes]
+
+
+class Orca:
+    """The swarm in one RVO2 simulator."""
+
+    def __init__(self, scn, x0: np.ndarray) -> None:
+        import pyrvo
+
+        self.pyrvo = pyrvo
+        r = float(scn.radius)
+        # RVO2's agents stay apart by their radii only up to its linear-program slack: a
+        # small margin, as ROW_GAP_OF_R is for ours.
+        self.sim = pyrvo.RVOSimulator(scn.dt, float(scn.sensing_range), 10, 1.0, 0.5, 1.05 * r, _vmax(scn))
+        for p in x0:
+            self.sim.add_agent((float(p[0]), float(p[1])))
+        for o in scn.obstacles:
+            self.sim.add_obstacle(_disk_polygon(o.center, o.radius))
+        for poly in _wall_polygons(scn.workspace):
+            self.sim.add_obstacle(poly)
+        self.sim.process_obstacles()
+        self.n = len(x0)
+
+    def step(self, pref: np.ndarray) -> np.ndarray:
+        for i in range(self.n):
+            self.sim.set_agent_pref_velocity(i, (float(pref[i, 0]), float(pref[i, 1])))
+        self.sim.do_step()
+        out = np.empty((self.n, 2))
+        for i in range(self.n):
+            p = self.sim.get_agent_position(i)
+            out[i] = (p.x, p.y) if hasattr(p, "x") else (p[0], p[1])
+        return out
+
+
+def bc_filter(x: np.ndarray, u_nom: np.ndarray, scn, gamma: float = BC_GAIN) -> np.ndarray:
+    """The barrier-certificate QP for the whole swarm (cvxopt), then the speed limit."""
+    from cvxopt import matrix, solvers
+
+    n = len(x)
+    r = float(scn.radius)
+    rows, rhs = [], []
+    R = float(scn.sensing_range)
+    for i in range(n):
+        for j in range(i + 1, n):
+            e = x[i] - x[j]
+            d2 = float(e @ e)
+            if d2 > R * R:
+                continue
+            g = np.zeros(2 * n)
+            g[2 * i : 2 * i + 2] = -2.0 * e
+            g[2 * j : 2 * j + 2] = 2.0 * e
+            rows.append(g)
+            rhs.append(gamma * (d2 - (2.0 * r) ** 2))
+        for o in scn.obstacles:
+            e = x[i] - np.asarray(o.center)
+            g = np.zeros(2 * n)
+            g[2 * i : 2 * i + 2] = -2.0 * e
+            rows.append(g)
+            rhs.append(gamma * (float(e @ e) - (r + o.radius) ** 2))
+        (x0, y0), (x1, y1) = scn.workspace.min, scn.workspace.max
+        for nv, h in (
+            ((1.0, 0.0), x1 - r),
+            ((-1.0, 0.0), -(x0 + r)),
+            ((0.0, 1.0), y1 - r),
+            ((0.0, -1.0), -(y0 + r)),
+        ):
+            g = np.zeros(2 * n)
+            g[2 * i : 2 * i + 2] = nv
+            rows.append(g)
+            rhs.append(gamma * (h - float(np.dot(nv, x[i]))))
+    P = matrix(2.0 * np.eye(2 * n))
+    q = matrix(-2.0 * u_nom.reshape(-1))
+    solvers.options["show_progress"] = False
+    sol = solvers.qp(P, q, matrix(np.array(rows)), matrix(np.array(rhs)))
+    u = np.array(sol["x"]).reshape(n, 2) if sol["status"] == "optimal" else np.zeros((n, 2))
+    return _limit(u, _vmax(scn))
+
+
+def simulate_baseline(scn, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(times, positions, targets, decision seconds per robot-step) of ``method`` on ``scn``."""
+    K, N, dt = scn.ticks, scn.n, scn.dt
+    x = np.asarray(scn.initial, dtype=float).copy()
+    pos = np.zeros((K + 1, N, 2))
+    tgt = np.zeros((K + 1, 2))
+    pos[0] = x
+    orca = Orca(scn, x) if method == "orca" else None
+    spent = 0.0
+    for k in range(K + 1):
+        U, dU = scn.target.at(k * dt)
+        tgt[k] = U
+        if k == K:
+            break
+        pref = _goal_velocities(x, scn, np.asarray(U, float), np.asarray(dU, float))
+        t0 = time.perf_counter()
+        if orca is not None:
+            x = orca.step(pref)
+        else:
+            u = bc_filter(x, pref, scn)
+        spent += time.perf_counter() - t0
+        if orca is None:
+            x = x + dt * u
+        pos[k + 1] = x
+    return np.arange(K + 1) / scn.rate, pos, tgt, spent / max(1, K * N)
+
+
+def run_one(scn, method: str) -> dict[str, Any]:
+    """One scenario under one method: the summary's safety and tracking numbers."""
+    from fincoop_net.sim import simulate, summarize
+
+    if method == "fincoop":
+        t0 = time.perf_counter()
+        r = simulate(scn)
+        wall = time.perf_counter() - t0
+        sm = summarize(scn, r.times, r.positions, r.targets, "simulate", r.headings, r.velocities)
+        per = wall / max(1, scn.ticks * scn.n)
+        c = sm["contacts"]  # judged on the bodies (a unicycle's centre is behind its point)
+    else:
+        times, pos, tgt, per = simulate_baseline(scn, method)
+        sm = summarize(scn, times, pos, tgt, "simulate")
+        c = count_contacts(pos, scn)
+    return {
+        "scenario": scn.name,
+        "method": method,
+        "robot_robot": c["robot_robot"],
+        "robot_obstacle": c["robot_obstacle"] + c.get("wall", 0),
+        "min_separation": sm["min_separation"],
+        "settling_time_s": sm["settling_time_s"],
+        "steady_error": sm["tracking_error"]["rms_after_settling"],
+        "final_error": sm["tracking_error"]["final"],
+        "sim_us_per_robot_step": per * 1e6,
+    }
+
+
+def step_cost(number: int = 300, repeat: int = 3) -> dict[str, float]:
+    """Microseconds of one robot's decision with 10 sensed robots and 10 obstacles."""
+    import timeit
+
+    from cvxopt import matrix, solvers
+
+    from fincoop_net.bench import BOX, obstacle_field
+    from fincoop_net.core.geometry import World
+    from fincoop_net.core.neurodynamics import step
+    from fincoop_net.core.params import LawParams
+
+    obs = obstacle_field(10)
+    p = (0.05, -0.02)
+    ang = [2 * math.pi * k / 10 for k in range(10)]
+    others = [(p[0] + 0.35 * math.cos(a), p[1] + 0.35 * math.sin(a)) for a in ang]
+    world = World.build(0.1, obs, BOX)
+    sensed = [(qx, qy, 0.105) for qx, qy in others]
+    params = LawParams()
+    ref, nbr = [p, p], [(0.1, 0.05), (0.09, 0.04)]
+
+    def ours() -> None:
+        step(
+            p,
+            (0.1, 0.05),
+            (0.0, 0.0),
+            ref,
+            nbr,
+            (1.0, 0.5),
+            (0.1, -0.2),
+            20.0,
+            0.01,
+            params,
+            world,
+            0.04,
+            sensed,
+        )
+
+    out = {"fincoop": min(timeit.repeat(ours, repeat=repeat, number=number * 10)) / (number * 10) * 1e6}
+
+    import pyrvo
+
+    sim = pyrvo.RVOSimulator(0.01, 1.0, 10, 1.0, 0.5, 0.1, 1.0)
+    for q in [p, *others]:
+        sim.add_agent((float(q[0]), float(q[1])))
+    for c, rho in obs:
+        sim.add_obstacle(_disk_polygon(c, rho))
+    sim.process_obstacles()
+    for i in range(11):
+        sim.set_agent_pref_velocity(i, (0.0, 0.0))
+
+    def orca() -> None:
+        sim.do_step()
+
+    out["orca"] = min(timeit.repeat(orca, repeat=repeat, number=number)) / number / 11 * 1e6
+
+    solvers.options["show_progress"] = False
+    xi = np.array(p)
+    G, h = [], []
+    for q in others:
+        e = xi - np.array(q)
+        G.append(-2.0 * e)  # the neighbour's half of the constraint (Robotarium's decentralised form)
+        h.append(0.5 * BC_GAIN * (float(e @ e) - 0.04))
+    for c, rho in obs:
+        e = xi - np.array(c)
+        G.append(-2.0 * e)
+        h.append(BC_GAIN * (float(e @ e) - (0.1 + rho) ** 2))
+    for nv in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):
+        G.append(np.array(nv))
+        h.append(BC_GAIN * 2.0)
+    P, q, Gm, hm = matrix(2.0 * np.eye(2)), matrix([-0.2, 0.1]), matrix(np.array(G)), matrix(np.array(h))
+
+    def bcqp() -> None:
+        solvers.qp(P, q, Gm, hm)
+
+    out["bc-qp"] = (
+        min(timeit.repeat(bcqp, repeat=repeat, number=max(1, number // 3))) / max(1, number // 3) * 1e6
+    )
+    return out
+
+
+STRESS = ("stress-swap8", "stress-rotate6", "stress-ring12", "stress-gap3", "stress-dense30")
+
+
+def bench_safety(
+    scenarios: Sequence[str],
+    duration: float | None = None,
+    methods: Sequence[str] = METHODS,
+    log: Callable[[str], None] = lambda s: None,
+) -> dict[str, Any]:
+    """Every scenario under every method, and the per-robot-step cost of each."""
+    from fincoop_net.scenario import load, with_overrides
+
+    rows = []
+    for name in scenarios:
+        scn = load(name)
+        if duration is not None:
+            scn = with_overrides(scn, duration=min(duration, scn.duration))
+        for m in methods:
+            log(f"safety: {name} / {m}")
+            rows.append(run_one(scn, m))
+    return {"runs": rows, "step_us": step_cost(), "goal_gain": GOAL_GAIN, "bc_gain": BC_GAIN}
+
+
+def _f(v: Any, fmt: str = "{:.3g}") -> str:
+    return "–" if v is None else fmt.format(v)
+
+
+def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
+    """The bench tables of ``bench_safety``'s result (bench.tables' format)."""
+    s = res.get("safety")
+    if not s:
+        return []
+    head = [
+        "scenario",
+        "method",
+        "robot-robot",
+        "robot-obstacle/wall",
+        "min sep (m)",
+        "settles (s)",
+        "steady err (m)",
+        "µs/robot-step (sim)",
+    ]
+    body = [
+        [
+            r["scenario"],
+            r["method"],
+            str(r["robot_robot"]),
+            str(r["robot_obstacle"]),
+            _f(r["min_separation"]),
+            _f(r["settling_time_s"]),
+            _f(r["steady_error"]),
+            _f(r["sim_us_per_robot_step"]),
+        ]
+        for r in s["runs"]
+    ]
+    st = s["step_us"]
+    cost = [[m, _f(st[m])] for m in METHODS if m in st]
+    note = (
+        f"ORCA and BC-QP steer to the formation slots (gain {s['goal_gain']} 1/s plus the target's "
+        f"velocity); contacts are robot-ticks in contact, judged as for ours."
+    )
+    return [
+        ("Inter-robot safety: ours vs ORCA vs barrier-certificate QP", head, body, note),
+        (
+            "Decision cost per robot-step, 10 sensed robots and 10 obstacles",
+            ["method", "µs"],
+            cost,
+            "ours: neurodynamics.step; ORCA: RVO2 do_step of 11 agents / 11; BC-QP: one robot's cvxopt QP.",
+        ),
+    ]
