@@ -252,14 +252,15 @@ def bench_batch(sizes=(10, 100, 1000), ticks: int = 300, obstacles: int = 10, re
 
 def check_batch(names: list[str], ticks: int) -> list[dict]:
     """Batch vs per-robot sim.simulate on built-ins for ``ticks`` ticks: the largest position
-    difference with numpy's rounding, and whether exact mode is bit-identical."""
-    from fincoop_net.batch import batch_simulate
+    difference with numpy's rounding, and whether exact mode is bit-identical. Both run the
+    point-body variant of each built-in (batch.point_variant: the batch senses no robots)."""
+    from fincoop_net.batch import batch_simulate, point_variant
     from fincoop_net.scenario import load, with_overrides
     from fincoop_net.sim import simulate
 
     out = []
     for name in names:
-        scn = load(name)
+        scn = point_variant(load(name))
         ticks_n = min(ticks, scn.ticks)
         ref = simulate(with_overrides(scn, duration=ticks_n / scn.rate))
         fast = batch_simulate(scn, ticks=ticks_n)
