@@ -10,7 +10,7 @@ import functools
 import numpy as np
 import pytest
 
-from fincoop_net.scenario import load, with_settings
+from fincoop_net.scenario import from_dict, load, with_settings
 from fincoop_net.sim import simulate, summarize
 
 # The shipped built-ins with a target to follow (the stress-* deadlock cases have their own).
@@ -32,7 +32,8 @@ OBSTACLE_BUILTINS = (
 )
 UNICYCLE = ("robots.kinematics=unicycle", "robots.max_turn_rate=3.0")
 # Disk swarms that stall for good in the step rule (tracking error > 1 m at the end, also at
-# 90 s): docs/model.md §8, "Deadlock". strict: a remedy that makes them settle must say so here.
+# 90 s): docs/model.md §8, "Deadlock". Reported as xfail; a remedy that makes them settle
+# takes them out of this set.
 DEADLOCKED = {
     ("static-complete6", ()),
     ("unicycle-ring5", ()),
@@ -101,8 +102,6 @@ def test_point_replication_equals_point_bodies_of_the_default():
     """--set robots.body=point on paper-ring5 without its speed limit is paper-points5."""
     raw = load("paper-ring5").raw
     robots = {k: v for k, v in raw["robots"].items() if k != "max_speed"}
-    from fincoop_net.scenario import from_dict
-
     a = from_dict({**raw, "robots": {**robots, "body": "point"}}, "x")
     b = load("paper-points5")
     assert (a.formation, a.params, a.initial, a.target, a.obstacles) == (
