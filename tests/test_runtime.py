@@ -177,7 +177,7 @@ def test_realtime_robots_hear_only_neighbours(realtime_run):
     graph = load(SW).graph
     assert len(s["robot_stats"]) == 5
     for i, st in s["robot_stats"].items():
-        want = {str(j) for j in graph[int(i)]} | {"clock"}
+        want = {str(j) for j in graph[int(i)]} | {"clock", "world"}  # the world: its pose
         assert set(st["per_sender"]) == want, (i, st["per_sender"])
         assert all(v > 1100 for v in st["per_sender"].values())  # heard nearly every tick
 
@@ -283,7 +283,7 @@ def test_junk_on_every_key_is_rejected_and_counted(tmp_path):
         want = sent[m.clock_key(SW)] + sum(sent[m.state_key(SW, j)] for j in graph[i])
         assert by[f"robot/{i}"] == want
         # junk flooded every robot key, yet robot i heard only its neighbours (and the clock)
-        assert set(s["robot_stats"][str(i)]["per_sender"]) == {str(j) for j in graph[i]} | {"clock"}
+        assert set(s["robot_stats"][str(i)]["per_sender"]) == {str(j) for j in graph[i]} | {"clock", "world"}
     assert s["messages"]["rejected"] == sum(by.values())
     # ... and the run is still exactly the simulation.
     pos, _, _ = _recorded(out)
@@ -317,7 +317,7 @@ def _start_long_run(tmp_path, *extra: str) -> tuple[subprocess.Popen, Path, list
         proc.wait()
         raise
     kids = _children(proc.pid)
-    assert len(kids) == 7  # monitor, clock, 5 robots
+    assert len(kids) == 8  # monitor, clock, world, 5 robots
     return proc, out, kids
 
 
@@ -414,13 +414,16 @@ def test_robot_whose_clock_vanishes_without_a_stop(tmp_path, last_tick):
 
             def on_state(sample):
                 with contextlib.suppress(m.BadMessage):
-                    heard.append(m.decode_state(sample.payload.to_bytes(), 0, SW).k)
+                    msg = m.decode_state(sample.payload.to_bytes(), 0, SW)
+                    if isinstance(msg, m.StateMsg):  # not the robot's stats at its end
+                        heard.append(msg.k)
 
             sub = clock.declare_subscriber(m.state_key(SW, 0), on_state)
             token = clock.liveliness().declare_token(m.alive_key(SW, "clock", 0))
+            # --plant self: the test is about the clock's exit; no world publishes poses here
             robot = subprocess.Popen(
                 _cmd("robot", "-s", SW, "--duration", "0.2", "--mode", "realtime", "--id", "0", "-e", ep)
-                + ["--clock-grace", "1.0"],
+                + ["--clock-grace", "1.0", "--plant", "self"],
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
