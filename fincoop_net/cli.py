@@ -227,8 +227,12 @@ def run(
     view: str = typer.Option(
         None, "--view", is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]", help=_VIEW_HELP
     ),
+    world: bool = typer.Option(
+        True, "--world/--no-world", help="Spawn the world (the built-in plant); --no-world: an outside plant "
+        "(a bridge to real robots, another simulator) joins on --listen (docs/plant.md).",
+    ),  # fmt: skip
 ) -> None:
-    """Spawn the clock, the monitor and N robot processes on this machine over Zenoh, supervise them."""
+    """Spawn the clock, monitor, world and N robot processes on this machine over Zenoh; supervise them."""
     import json
     import os
     import sys
@@ -265,6 +269,7 @@ def run(
             run_args=run_args,
             connect=connect,
             config=config,
+            world=world,
         )
     except ScenarioError as e:
         fail(scenario_error_line(e))

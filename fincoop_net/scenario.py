@@ -41,6 +41,7 @@ from fincoop_net.core.params import (
     CONTROLLERS,
     ETAS,
     LAWS,
+    ROBOT_ROWS,
     STALL_REMEDIES,
     LawParams,
     validate_params,
@@ -383,6 +384,10 @@ SPEC: tuple[Key, ...] = (
     Key("algorithm", "controller", "string", LawParams.controller, doc="the law a robot runs",
         choices=_CONTROLLER_CHOICES),
     Key("algorithm", "K", "number", LawParams.K, "1/s", "gain of the projected-goal baseline", gt=0.0),
+    Key("algorithm", "robot_rows", "string", LawParams.robot_rows, doc="sensed robots' rows: in the barrier "
+        "and the step (barrier) or the step only (step), docs/model.md §8", choices=ROBOT_ROWS),
+    Key("algorithm", "right_hand", "number", LawParams.right_hand, "rad", "turn of the robot rows' barrier "
+        "normals: robots meeting head on pass on their right (docs/model.md §8)", gt=-1.5, lt=1.5),
     Key("algorithm", "stall_remedy", "string", LawParams.stall_remedy, doc="a robot stopped by another's "
         "row slides past it to the right (right-hand) or stays (none), docs/model.md §8",
         choices=STALL_REMEDIES),
@@ -414,7 +419,7 @@ SPEC: tuple[Key, ...] = (
         choices=("builtin", "irsim")),
     Key("world", "sensing_delay_ticks", "integer", 0, "ticks", "how many ticks old the world's sensing is",
         ge=0),
-    Key("world", "max_command_age_ticks", "integer", 1, "ticks", "the oldest command the world still applies",
+    Key("world", "max_command_age_ticks", "integer", 0, "ticks", "the oldest command the world still applies",
         ge=0),
 )  # fmt: skip
 
@@ -950,6 +955,11 @@ def _build(d: Any, source: str) -> Scenario:
     target = _parse_target(_table(raw, "target", errs, required=True), errs)
     workspace = _parse_workspace(_table(raw, "workspace", errs, required=True), errs)
     obstacles = _parse_obstacles(raw, errs)
+    if headings is None and initial is not None and target is not None:
+        headings = _face_target(target, initial)
+    if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
+        hold = world["max_command_age_ticks"]
+        formation = _auto_formation(rv, radius, initial, headings, target, params, rate, hold)
 
     if workspace is not None and obstacles is not None:
         obs_ok = _check_obstacles(workspace, obstacles, errs, radius)
@@ -994,6 +1004,31 @@ def _build(d: Any, source: str) -> Scenario:
         raw=raw,
         warnings=tuple(errs.warnings),
     )
+
+
+def _auto_formation(rv: dict, radius: float, initial, headings, target, params, rate, hold_ticks) -> tuple:
+    """Offsets packed around the target for a disk swarm given none (docs/model.md §8): the
+    radius the law protects (a unicycle's r + l + margin), room for the rows' realtime
+    buffers (controller.formation_margin), the control points at t = 0."""
+    from types import SimpleNamespace
+
+    from fincoop_net.core import bodies
+    from fincoop_net.core.controller import Body, formation_margin
+    from fincoop_net.core.formation import auto_formation
+
+    vmax = params.max_speed if params is not None else None
+    shape = SimpleNamespace(
+        kinematics=rv["kinematics"], params=SimpleNamespace(max_speed=vmax),
+        max_turn_rate=rv["max_turn_rate"], body="disk", control_offset=rv["control_offset"],
+        radius=radius, dt=1.0 / rate,
+    )  # fmt: skip
+    body = Body.from_scenario(shape)
+    starts = list(initial)
+    if rv["kinematics"] == "unicycle":
+        starts = [bodies.control_point(c, th, body.l) for c, th in zip(initial, headings, strict=True)]
+    U0, _ = target.at(0.0)
+    margin = formation_margin(body, (hold_ticks or 0) / rate)
+    return auto_formation(len(initial), body.r_eff, starts, (float(U0[0]), float(U0[1])), margin)
 
 
 def from_dict(d: dict, source: str = "<dict>") -> Scenario:

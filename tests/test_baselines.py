@@ -173,7 +173,9 @@ def test_dispatch_keeps_fincoop_bit_identical():
     x = [tuple(map(float, x0)) for x0 in scn.initial]
     v = [(0.0, 0.0)] * scn.n
     d = [tuple(map(float, di)) for di in scn.formation]
-    world = World.from_scenario(scn)
+    from fincoop_net.core.controller import Body, agent_world
+
+    world = agent_world(scn, Body.from_scenario(scn))  # obstacles and walls for r plus the gap
     want = [list(x)]
     for k in range(scn.ticks):
         tick = tick_of(scn, k)

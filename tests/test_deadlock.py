@@ -31,7 +31,7 @@ def _without_remedy(scn):
 @pytest.mark.parametrize("name", STRESS)
 def test_stress_settles_without_contact(name: str) -> None:
     scn = load(name)
-    assert scn.params.stall_remedy == "right-hand" and scn.body == "disk"
+    assert scn.params.stall_remedy == "slide" and scn.body == "disk"  # the default
     sm = _run(scn)
     assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
     assert sm["min_separation"] >= 0.0 and sm["min_clearance"] >= 0.0
@@ -45,8 +45,8 @@ def test_stalling_layouts_fail_without_the_remedy(name: str) -> None:
     assert sm["settling_time_s"] is None, name
 
 
-def test_remedy_off_by_default_and_validated() -> None:
-    assert LawParams().stall_remedy == "none"
+def test_slide_is_the_default_and_validated() -> None:
+    assert LawParams().stall_remedy == "slide"
     with pytest.raises(ValueError, match="stall_remedy"):
         LawParams(stall_remedy="left-hand")
 
@@ -78,5 +78,5 @@ def test_finish_unchanged_when_not_stalled() -> None:
     """A robot row that cuts the step by less than STALL_ALPHA leaves it bit for bit."""
     rows = [(0.0, 1.0, 5.0), (1.0, 0.0, 0.01)]
     a = nd.finish((0.0, 0.0), 1.0, 0.2, rows, 0.02, LawParams(stall_remedy="right-hand"), (0.0, 0.0), 1.0, 1)
-    b = nd.finish((0.0, 0.0), 1.0, 0.2, rows, 0.02, LawParams(), (0.0, 0.0), 1.0, 1)
+    b = nd.finish((0.0, 0.0), 1.0, 0.2, rows, 0.02, LawParams(stall_remedy="none"), (0.0, 0.0), 1.0, 1)
     assert a == b and a.alpha > nd.STALL_ALPHA

@@ -762,7 +762,7 @@ def test_new_keys_default_so_old_files_load() -> None:
     s = S.load("paper-ring5")
     assert (s.body, s.kinematics, s.max_turn_rate) == ("disk", "single-integrator", None)
     assert (s.control_offset, s.sensing_range) == (0.05, 1.0)
-    assert (s.world_engine, s.sensing_delay_ticks, s.max_command_age_ticks) == ("builtin", 0, 1)
+    assert (s.world_engine, s.sensing_delay_ticks, s.max_command_age_ticks) == ("builtin", 0, 0)
     assert s.formation_auto is True  # a disk swarm with no formation in the file
     u, _ = s.target.at(0.0)
     assert s.headings == tuple(math.atan2(u[1] - y, u[0] - x) for x, y in s.initial)
@@ -775,14 +775,14 @@ def test_new_keys_good_values(tmp_path: Path) -> None:
         toml(
             robots=ROB + 'body = "point"\nkinematics = "unicycle"\nmax_turn_rate = 2.0\n'
             "control_offset = 0.1\nheadings = [0.0, 1.5, -3]\nsensing_range = 2\n",
-            world='[world]\nengine = "irsim"\nsensing_delay_ticks = 2\nmax_command_age_ticks = 0\n',
+            world='[world]\nengine = "irsim"\nsensing_delay_ticks = 2\nmax_command_age_ticks = 1\n',
         )
     )
     s = S.load(p)
     assert (s.body, s.kinematics, s.max_turn_rate, s.control_offset) == ("point", "unicycle", 2.0, 0.1)
     assert s.headings == (0.0, 1.5, -3.0) and all(isinstance(h, float) for h in s.headings)
     assert s.sensing_range == 2.0 and isinstance(s.sensing_range, float)
-    assert (s.world_engine, s.sensing_delay_ticks, s.max_command_age_ticks) == ("irsim", 2, 0)
+    assert (s.world_engine, s.sensing_delay_ticks, s.max_command_age_ticks) == ("irsim", 2, 1)
     assert s.formation_auto is False  # a point body is never packed
 
 

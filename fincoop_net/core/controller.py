@@ -107,9 +107,13 @@ class Command:
 
 
 def agent_world(scn, body: Body) -> World:
-    """The static geometry the law sees: obstacles and walls for the radius r_eff."""
+    """The static geometry the law sees: obstacles and walls for the radius r_eff, plus, for
+    disk bodies, the same gap the robot rows keep (ROW_GAP_OF_R r): a robot pressed against
+    a row approaches it geometrically, and must end a gap from touching, not a rounding
+    error. Point bodies (the paper's replication) keep the exact radius."""
+    gap = ROW_GAP_OF_R * body.radius if body.disk else 0.0
     return World.build(
-        body.r_eff, [(o.center, o.radius) for o in scn.obstacles], scn.workspace.halfplanes()
+        body.r_eff + gap, [(o.center, o.radius) for o in scn.obstacles], scn.workspace.halfplanes()
     )
 
 
@@ -144,7 +148,7 @@ class Controller:
         for s in sensed:
             age = max(0, tick.k - s.k) * self.dt
             q = b.point(s.pose)
-            out.append((q[0], q[1], b.r_eff + ROW_GAP_OF_R * b.radius + 2.0 * vmax * (age + hold)))
+            out.append((q[0], q[1], row_buffer(b, vmax, age, hold)))
         return out
 
     def command(
@@ -156,14 +160,24 @@ class Controller:
         res = a.act(tick, nbrs, self.sensed_rows(tick, sensed), 1.0 + self.hold_ticks)
         u = res.v
         if self.body.kinematics == "unicycle":
-            v, w = bodies.si_to_unicycle(u, pose[2], self.body.l)
-            lv, lw = bodies.limit(v, w, self.body.max_speed, self.body.max_turn_rate)
+            b = self.body
+            v, w = bodies.si_to_unicycle(u, pose[2], b.l)
+            lv, lw = bodies.limit(v, w, b.max_speed, b.max_turn_rate)
             s = lv / v if v != 0.0 else (lw / w if w != 0.0 else 1.0)
             s = min(s, self._arc_scale(lv, lw))
+            # the arc that ends exactly where the law's step does, within the limits; else
+            # the near-identity command, whose arc ends within the margin of it
+            cv, cw = s * v, s * w
+            for f in (1.0, 0.95, 0.9):
+                step = (self.dt * f * s * u[0], self.dt * f * s * u[1])
+                ev, ew = arc_through(pose, b.l, step, self.dt, cv * f, cw * f)
+                if _within(ev, b.max_speed) and _within(ew, b.max_turn_rate):
+                    cv, cw, s = ev, ew, f * s
+                    break
             if s < 1.0:
                 a.scale_last(s)
             self.scale = s
-            self.cmd = Command(tick.k, s * v, s * w)
+            self.cmd = Command(tick.k, cv, cw)
         else:
             self.scale = 1.0
             self.cmd = Command(tick.k, u[0], u[1])
@@ -176,6 +190,65 @@ class Controller:
         if dev <= self.body.margin or dev == 0.0:
             return 1.0
         return math.sqrt(self.body.margin / dev)
+
+
+def _within(x: float, limit: float | None) -> bool:
+    return limit is None or abs(x) <= limit * (1.0 + 1e-12)
+
+
+def arc_through(pose: Pose, l: float, step: Vec, dt: float, v0: float, w0: float) -> tuple[float, float]:
+    """The constant (v, omega) over dt that moves a unicycle's control point by exactly
+    ``step`` (docs/model.md §9): Newton on D = v dt, phi = omega dt from the near-identity
+    guess (v0, w0), for
+
+        D sinc(phi/2) e(th + phi/2) + l (e(th + phi) - e(th)) = step,   e(a) = (cos a, sin a),
+
+    the exact arc of core/bodies.integrate_unicycle. Then the plant puts the point where
+    the law planned it, not within a margin of it: the cell the step stayed in holds at the
+    next tick too. Returns the guess when Newton does not converge (the arc margin covers it)."""
+    th = pose[2]
+    D, phi = v0 * dt, w0 * dt
+    ex0, ey0 = math.cos(th), math.sin(th)
+    for _ in range(8):
+        h = 0.5 * phi
+        sc = bodies._sinc(h)
+        dsc = -h / 3.0 if abs(h) < 1e-4 else (h * math.cos(h) - math.sin(h)) / (h * h)
+        ca, sa = math.cos(th + h), math.sin(th + h)
+        cb, sb = math.cos(th + phi), math.sin(th + phi)
+        fx = D * sc * ca + l * (cb - ex0) - step[0]
+        fy = D * sc * sa + l * (sb - ey0) - step[1]
+        if abs(fx) + abs(fy) < 1e-14 * (abs(step[0]) + abs(step[1]) + l):
+            break
+        j11, j21 = sc * ca, sc * sa  # d/dD
+        j12 = D * (0.5 * dsc * ca - 0.5 * sc * sa) - l * sb  # d/dphi
+        j22 = D * (0.5 * dsc * sa + 0.5 * sc * ca) + l * cb
+        det = j11 * j22 - j12 * j21
+        if det == 0.0 or not math.isfinite(det):
+            return v0, w0
+        D -= (j22 * fx - j12 * fy) / det
+        phi -= (j11 * fy - j21 * fx) / det
+    else:
+        return v0, w0
+    if not (math.isfinite(D) and math.isfinite(phi)):
+        return v0, w0
+    return D / dt, phi / dt
+
+
+def row_buffer(body: Body, vmax: float, age: float, hold: float) -> float:
+    """A sensed robot's buffer (docs/model.md §8): r_eff plus the gap, plus 2 v_max age (both
+    robots may have moved since the pose was sensed), plus v_max hold: a command the plant
+    holds one tick more moves the other robot that far past the bisector of the poses this
+    step sees (its own step stays in its cell for the hold: ``finish``'s horizon)."""
+    return body.r_eff + ROW_GAP_OF_R * body.radius + vmax * (2.0 * age + hold)
+
+
+def formation_margin(body: Body, hold: float) -> float:
+    """The gap between two automatic formation slots (core/formation.py): half r_eff, and
+    at least what the two rows' buffers need plus a quarter r_eff of slack, so robots on
+    their slots are never pressed against each other's rows, in realtime as in lockstep."""
+    vmax = body.max_speed or 0.0
+    need = 2.0 * (row_buffer(body, vmax, 0.0, hold) - body.r_eff)
+    return max(0.5 * body.r_eff, need + 0.25 * body.r_eff)
 
 
 def initial_pose(scn, i: int) -> Pose:

@@ -93,6 +93,12 @@ class CellTerms:
     ry: float
 
 
+# A unicycle's control point may end a tick a rounding or an arc's margin past a row of
+# the radius it plans with (its body is still clear: docs/model.md §9); the slack is then
+# floored so the barrier pushes it back instead of dividing by zero or changing sign.
+SLACK_FLOOR = 1e-12
+
+
 def cell_terms(p: Vec, v_prev: Vec, world: World) -> CellTerms:
     """One pass over the cell rows at x = p: obstacles first, then walls."""
     r = world.radius
@@ -104,7 +110,7 @@ def cell_terms(p: Vec, v_prev: Vec, world: World) -> CellTerms:
     for ox, oy, rho2 in obstacles:
         ax, ay = ox - px, oy - py
         na = math.sqrt(ax * ax + ay * ay)
-        s = 0.5 * ((na - r) ** 2 - rho2)
+        s = max(0.5 * ((na - r) ** 2 - rho2), SLACK_FLOOR)
         w = 1.0 / s
         wx, wy = ax * w, ay * w
         sx += wx
@@ -117,7 +123,7 @@ def cell_terms(p: Vec, v_prev: Vec, world: World) -> CellTerms:
         ry += vy * w + ay * pr
         rows.append((ax, ay, s))
     for nx, ny, h in walls:
-        s = h - (nx * px + ny * py)
+        s = max(h - (nx * px + ny * py), SLACK_FLOOR)
         wx, wy = nx / s, ny / s
         sx += wx
         sy += wy
@@ -242,6 +248,59 @@ def slide(xdx: float, xdy: float, row: Row, turn: float) -> Vec:
     return xdx - into * ux + bias * uy, xdy - into * uy - bias * ux
 
 
+def project_on_rows(xdx: float, xdy: float, rows: list[Row], step: float, tau: float) -> Vec:
+    """The velocity closest to x_dot whose step of length ``step`` (dt times the horizon)
+    uses at most a fraction tau of every row's slack: a_j^T v <= tau s_j / step for each
+    row (a 2-D quadratic program: x_dot itself, its projection on one row, or the corner of
+    two). Stopping is always feasible when the slacks are >= 0."""
+    cons = [(ax, ay, tau * s / step) for ax, ay, s in rows]
+
+    def ok(vx: float, vy: float) -> bool:
+        return all(ax * vx + ay * vy <= c + 1e-12 * (abs(c) + 1.0) for ax, ay, c in cons)
+
+    if ok(xdx, xdy):
+        return xdx, xdy
+    best, cost = (0.0, 0.0), math.inf
+    for ax, ay, c in cons:
+        n2 = ax * ax + ay * ay
+        f = (ax * xdx + ay * xdy - c) / n2
+        if f > 0.0:
+            vx, vy = xdx - f * ax, xdy - f * ay
+            d = (vx - xdx) ** 2 + (vy - xdy) ** 2
+            if d < cost and ok(vx, vy):
+                best, cost = (vx, vy), d
+    for i in range(len(cons)):
+        a1, b1, c1 = cons[i]
+        for j in range(i + 1, len(cons)):
+            a2, b2, c2 = cons[j]
+            det = a1 * b2 - a2 * b1
+            if abs(det) < 1e-12 * (a1 * a1 + b1 * b1 + a2 * a2 + b2 * b2):
+                continue
+            vx, vy = (c1 * b2 - c2 * b1) / det, (a1 * c2 - a2 * c1) / det
+            d = (vx - xdx) ** 2 + (vy - xdy) ** 2
+            if d < cost and ok(vx, vy):
+                best, cost = (vx, vy), d
+    return best
+
+
+def slide_past(xdx: float, xdy: float, robot_rows: list[Row], step: float, tau: float, turn: float) -> Vec:
+    """``stall_remedy = "slide"``: a step that runs into sensed robots' rows slides along
+    them (``project_on_rows``) instead of stopping; when that leaves less than half its
+    speed (a robot nearly head on), sin(turn) of the speed is added to the right of the
+    row that cuts it most, so robots meeting head on pass each other on their right."""
+    sx, sy = project_on_rows(xdx, xdy, robot_rows, step, tau)
+    if (sx, sy) == (xdx, xdy):
+        return sx, sy
+    sp = math.hypot(xdx, xdy)
+    if math.hypot(sx, sy) < 0.5 * sp and turn != 0.0:
+        worst = max(robot_rows, key=lambda r: (r[0] * xdx + r[1] * xdy) / max(r[2], 1e-300))
+        na = math.hypot(worst[0], worst[1])
+        ux, uy = worst[0] / na, worst[1] / na
+        b = math.sin(turn) * sp
+        sx, sy = project_on_rows(sx + b * uy, sy - b * ux, robot_rows, step, tau)
+    return sx, sy
+
+
 def finish(
     p: Vec,
     xdx: float,
@@ -267,6 +326,11 @@ def finish(
     if hit is not None:  # rare: exactly head-on into a row; nudge, then alpha again
         xdx, xdy = _nudge(xdx, xdy, hit)
         alpha, _ = _alpha(xdx, xdy, rows, dt * horizon, params.tau)
+    if n_robot_rows and alpha < 1.0 and params.stall_remedy == "slide":
+        robot_rows = rows[-n_robot_rows:]
+        if _alpha(xdx, xdy, robot_rows, dt * horizon, params.tau)[0] < 1.0:
+            xdx, xdy = slide_past(xdx, xdy, robot_rows, dt * horizon, params.tau, params.right_hand)
+            alpha, _ = _alpha(xdx, xdy, rows, dt * horizon, params.tau)
     if n_robot_rows and alpha < STALL_ALPHA and params.stall_remedy == "right-hand":
         stall = _stall_row(xdx, xdy, rows[-n_robot_rows:], dt * horizon, params.tau)
         if stall is not None:

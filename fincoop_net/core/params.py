@@ -19,7 +19,7 @@ ROBOT_ROWS = ("barrier", "step")
 # "right-hand" slides along the row, to the right; "none" keeps the plain step rule. Off
 # by default: on static-complete6 (a crowd waiting its turn behind obstacles) the slide
 # keeps robots circling and the run no longer settles.
-STALL_REMEDIES = ("none", "right-hand")
+STALL_REMEDIES = ("none", "right-hand", "slide")
 CONTROLLERS = ("fincoop", "dgd", "rahili-ren", "projected-goal", "centralised")
 
 
@@ -50,7 +50,7 @@ class LawParams:
     # rad: the rows' barrier normals turn this much ccw (pass on the right); the stall
     # remedy's slide adds sin(right_hand) of the speed along the row, to its right.
     right_hand: float = 0.3
-    stall_remedy: str = "none"  # one of STALL_REMEDIES (neurodynamics.finish)
+    stall_remedy: str = "slide"  # one of STALL_REMEDIES (neurodynamics.finish, docs/model.md §8)
     K: float = 0.05  # gain of the projected-goal baseline x_dot = -K (x - Pi(U + d_i)), 1/s (paper's)
 
     def __post_init__(self) -> None:

@@ -114,6 +114,9 @@ class LaunchPlan:
     # join an existing Zenoh network instead of opening a router here (run -e / -c)
     connect: tuple[str, ...] = ()
     config: str | None = None
+    # spawn the world role (the built-in plant); False: an outside plant -- a bridge to real
+    # robots, another simulator -- joins on ``listen`` and publishes the poses (docs/plant.md)
+    world: bool = True
 
     def options(self, cls: type[RoleOptions], endpoint: str, **kw) -> RoleOptions:
         """The options of a role process of this run (``cls``: RobotOptions, ...), joined to
@@ -210,6 +213,7 @@ def plan_run(
     run_args: Callable[[list[str]], int] | None = None,
     connect: tuple[str, ...] | list[str] = (),
     config: str | None = None,
+    world: bool = True,
 ) -> LaunchPlan:
     """Check the inputs (raises ValueError/ScenarioError/FaultError with a one-line message),
     resolve the scenario once (file, --set, --robots, --duration) and write it into the run
@@ -236,7 +240,7 @@ def plan_run(
     resolved.write_text(to_toml(scn.raw), encoding="utf-8")
     return LaunchPlan(
         scn, str(resolved), None, None, mode, swarm, out_dir, tuple(listen), progress, faults=plan,
-        run_args=run_args, connect=tuple(connect), config=config,
+        run_args=run_args, connect=tuple(connect), config=config, world=world,
     )  # fmt: skip
 
 
@@ -463,7 +467,8 @@ class _Supervisor:
             self.injector = fl.FaultInjector(fp, self.net, self.on_process, self._record)
         self.children.append(_spawn(plan, "monitor", None, self._monitor_argv(), inherit_stdout=True))
         self.children.append(_spawn(plan, "clock", None, self._clock_argv(), False))
-        self.children.append(_spawn(plan, "world", None, exec_argv(self._options(WorldOptions)), False))
+        if plan.world:
+            self.children.append(_spawn(plan, "world", None, exec_argv(self._options(WorldOptions)), False))
         for i in range(plan.scn.n):
             if self.prefork is not None and i in self.prefork.children:
                 proc, log_path = self.prefork.children[i]

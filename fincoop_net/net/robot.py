@@ -140,7 +140,7 @@ def run_robot(
         raise ValueError(f"--plant must be one of {', '.join(PLANTS)}, got {plant!r}")
     ctrl = None
     if plant == "world":
-        hold = int(getattr(scn, "max_command_age_ticks", 1)) if mode == "realtime" else 0
+        hold = int(getattr(scn, "max_command_age_ticks", 0)) if mode == "realtime" else 0
         ctrl = Controller.from_scenario(scn, robot_id, hold_ticks=hold)
         agent = ctrl.agent
     else:

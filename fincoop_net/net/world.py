@@ -94,7 +94,7 @@ class _World:
         self.plant = make_plant(scn)
         self.disk = getattr(scn, "body", "point") == "disk"
         self.delay = int(getattr(scn, "sensing_delay_ticks", 0))
-        self.max_age = int(getattr(scn, "max_command_age_ticks", 1))
+        self.max_age = int(getattr(scn, "max_command_age_ticks", 0))
         self.k = 0  # tick of the current poses
         self.past: list[np.ndarray] = []  # poses of the last ``delay`` ticks (stale sensing)
         self.cmds: dict[int, m.CmdMsg] = {}  # robot -> newest command received

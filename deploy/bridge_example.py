@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""An example plant bridge: a motion-capture stream in, differential-drive motor commands out.
+
+Written from docs/plant.md alone (the wire format is spelled out here with msgpack, not taken
+from the package), so it is a template for a bridge to real robots. Replace ``Mocap.poses``
+with your localisation (e.g. a VRPN / OptiTrack client) and ``Driver.drive`` with your robot
+driver's velocity call (e.g. a TurtleBot's cmd_vel, a GRITSbot's wheel speeds).
+
+    fincoop run my.toml --no-world -l tcp/0.0.0.0:7448        # the swarm, waiting for a plant
+    python deploy/bridge_example.py my.toml -e tcp/HOST:7448   # this bridge
+
+Per clock tick k it publishes every robot's pose (with the robots within sensing range); each
+command is driven as it arrives (the robot's driver holds it), and at each tick a robot whose
+newest command was computed from a pose older than ``max_command_age_ticks`` is stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import threading
+from collections.abc import Callable, Sequence
+
+import msgpack
+import zenoh
+
+Pose = tuple[float, float, float]  # body centre x, y (m) and heading (rad)
+
+
+class Mocap:
+    """Where the robots are. A real bridge asks its motion-capture system."""
+
+    def poses(self) -> list[Pose]:
+        raise NotImplementedError
+
+
+class Driver:
+    """How robots are moved. A real bridge calls its robot's velocity interface."""
+
+    def drive(self, robot: int, v: float, omega: float) -> None:
+        raise NotImplementedError
+
+
+def sensed(poses: Sequence[Pose], i: int, sensing_range: float) -> list:
+    """The flat [id, x, y, heading, ...] list of robots within range of robot i."""
+    xi, yi, _ = poses[i]
+    out: list = []
+    for j, (x, y, th) in enumerate(poses):
+        if j != i and math.hypot(x - xi, y - yi) <= sensing_range:
+            out += [j, float(x), float(y), float(th)]
+    return out
+
+
+def run_bridge(
+    conf: zenoh.Config,
+    swarm: str,
+    n: int,
+    sensing_range: float,
+    max_age: int,
+    mocap: Mocap,
+    driver: Driver,
+    stop: threading.Event | None = None,
+    on_stop: Callable[[str], None] | None = None,
+) -> None:
+    """Serve the plant boundary of ``swarm`` until the clock's stop message (or ``stop``)."""
+    stop = stop or threading.Event()
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    newest: dict[int, tuple[int, float, float]] = {}  # robot -> (k, v, omega)
+    with zenoh.open(conf) as session:
+        pubs = [session.declare_publisher(f"fincoop/{swarm}/robot/{i}/pose") for i in range(n)]
+
+        # Zenoh's threads only enqueue: the driver is called from this loop, never from theirs
+        def on_cmd(sample: zenoh.Sample) -> None:
+            q.put(("cmd", str(sample.key_expr), sample.payload.to_bytes()))
+
+        def on_clock(sample: zenoh.Sample) -> None:
+            q.put(("clock", "", sample.payload.to_bytes()))
+
+        def command(key: str, payload: bytes) -> None:
+            try:
+                d = msgpack.unpackb(payload, raw=False)
+                i, k, a, b = int(d["id"]), int(d["k"]), float(d["a"]), float(d["b"])
+            except Exception:  # noqa: BLE001 -- a malformed command is not driven
+                return
+            if d.get("type") != "cmd" or not 0 <= i < n or not key.endswith(f"/{i}/cmd"):
+                return
+            if math.isfinite(a) and math.isfinite(b) and k >= newest.get(i, (-1,))[0]:
+                newest[i] = (k, a, b)
+                driver.drive(i, a, b)
+
+        subs = [
+            session.declare_subscriber(f"fincoop/{swarm}/robot/*/cmd", on_cmd),
+            session.declare_subscriber(f"fincoop/{swarm}/clock", on_clock),
+        ]
+        token = session.liveliness().declare_token(f"fincoop/{swarm}/alive/world/0")
+
+        def publish(k: int, t: float) -> None:
+            poses = mocap.poses()
+            for i, (x, y, th) in enumerate(poses):
+                msg = {
+                    "v": 1, "type": "pose", "swarm": swarm, "id": i, "k": k, "t": t,
+                    "pose": [float(x), float(y), float(th)], "ks": k,
+                    "sensed": sensed(poses, i, sensing_range),
+                }  # fmt: skip
+                pubs[i].put(msgpack.packb(msg, use_bin_type=True))
+
+        started = False
+        try:
+            while not stop.is_set():
+                try:
+                    kind, key, payload = q.get(timeout=0.05)
+                except queue.Empty:
+                    if not started:
+                        publish(0, 0.0)  # robots are ready once they have pose 0
+                    continue
+                if kind == "cmd":
+                    command(key, payload)
+                    continue
+                try:
+                    d = msgpack.unpackb(payload, raw=False)
+                except Exception:  # noqa: BLE001 -- not a clock message
+                    continue
+                if d.get("type") == "stop":
+                    if on_stop:
+                        on_stop(str(d.get("reason")))
+                    break
+                if d.get("type") != "tick":
+                    continue
+                started, k = True, int(d["k"])
+                for i in range(n):  # a command from a pose too old is not driven on
+                    c = newest.get(i)
+                    if c is not None and k - 1 - c[0] > max_age and (c[1], c[2]) != (0.0, 0.0):
+                        newest[i] = (c[0], 0.0, 0.0)
+                        driver.drive(i, 0.0, 0.0)
+                publish(k, float(d["t"]))
+        finally:
+            for i in range(n):
+                driver.drive(i, 0.0, 0.0)  # never leave a robot driving on its last command
+            for s in subs:
+                s.undeclare()
+            token.undeclare()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("scenario", help="the run's scenario (for N, the swarm name, sensing range)")
+    p.add_argument("-e", "--connect", action="append", default=[], help="Zenoh endpoint")
+    args = p.parse_args()
+    from fincoop_net.scenario import load
+
+    scn = load(args.scenario)
+    conf = zenoh.Config()
+    if args.connect:
+        conf.insert_json5("connect/endpoints", str(args.connect).replace("'", '"'))
+    raise SystemExit(
+        "connect Mocap and Driver to your system first: subclass them and call run_bridge("
+        f"conf, {scn.name!r}, {scn.n}, {scn.sensing_range}, {scn.max_command_age_ticks}, mocap, driver)"
+    )
+
+
+if __name__ == "__main__":
+    main()
