@@ -8,15 +8,16 @@ writes into OUT:
 
     router.json5      the site router: listens on tls/[::]:PORT, demands a client certificate
                       signed by the CA (mTLS) and a user/password from users.txt, and enforces
-                      the ACL (robot i may put only fincoop/<swarm>/robot/i/state)
+                      the ACL (robot i may put only fincoop/<swarm>/robot/i/state and .../cmd)
     users.txt         the router's user:password dictionary (fresh random passwords;
                       not with --auth mtls)
     robot<i>.json5    robot i: a client of the router, cert robot<i>, user robot<i>
-    clock.json5       the clock (user clock), monitor.json5 the monitor (user monitor)
+    clock.json5       the clock (user clock), monitor.json5 the monitor (user monitor),
+    world.json5       the world, the plant that moves the robots (user world)
     acl.json5         the access_control block alone, for review
 
 Certificates come from deploy/make-test-ca.sh (or your own CA: CN = robot<i>, clock,
-monitor, router). ``--certs`` is the directory where they will be on every host.
+monitor, world, router). ``--certs`` is the directory where they will be on every host.
 ``--auth usrpwd`` uses plain TCP and passwords only, ``--auth mtls`` TLS certificates only
 (the ACL subjects then match the user name or the certificate CN alone).
 ``--acl-only`` prints the ACL block and writes nothing. Standard library only: it runs on
@@ -64,17 +65,21 @@ def _subject(name: str, auth: str) -> dict:
 def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+usrpwd") -> dict:
     """The ``access_control`` config of a site router for robots 0..n-1 of ``swarm``.
 
-    Deny by default. Every authenticated role may subscribe to the swarm's keys and receive
-    them (egress); ingress puts and liveliness tokens are allowed per role on its own keys
-    only. A robot may query its own state key (rejoining after a restart) and only the
+    Deny by default. The clock and the monitor may subscribe to all the swarm's keys and
+    receive them (egress); the world to the robots' commands, the clock and liveliness; robot
+    i to the clock, the states, liveliness and its **own** pose only. Ingress puts and
+    liveliness tokens are allowed per role on its own keys only: robot i its state and its
+    command, the world the poses (``robot/*/pose``: it is the plant of every robot) and its
+    stats. A robot may query its own state key (rejoining after a restart) and only the
     monitor may answer (declare the queryable, reply) on the state keys, so no robot can feed
     another a forged last state. Subjects match the user name (usrpwd) and/or the
     certificate CN (mTLS)."""
     ks = f"fincoop/{swarm}"
+    sub_messages = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
     rules = [
         {
             "id": "subscribe",
-            "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+            "messages": sub_messages,
             "flows": ["ingress"],
             "permission": "allow",
             "key_exprs": [f"{ks}/**"],
@@ -85,6 +90,38 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
             "flows": ["egress"],
             "permission": "allow",
             "key_exprs": [f"{ks}/**"],
+        },
+        {
+            "id": "world-subscribe",
+            "messages": sub_messages,
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{ks}/robot/*/cmd", f"{ks}/clock", f"{ks}/alive/**"],
+        },
+        {
+            "id": "world-deliver",
+            "messages": ALL_MESSAGES,
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": [f"{ks}/robot/*/cmd", f"{ks}/clock", f"{ks}/alive/**"],
+        },
+        {
+            # A publisher puts only while it knows of a matching subscriber (zenoh's write-side
+            # filtering), and a declaration passes an egress rule only when its key expression
+            # is included in the rule's (robot/*/cmd is not in robot/1/cmd): the world and the
+            # robots are told of every subscriber of the swarm. Declarations only, no data.
+            "id": "matching",
+            "messages": ["declare_subscriber"],
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": [f"{ks}/**"],
+        },
+        {
+            "id": "world-publish",
+            "messages": ["put", "liveliness_token"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{ks}/robot/*/pose", f"{ks}/world/stats", f"{ks}/alive/world/*"],
         },
         {
             "id": "clock-publish",
@@ -115,7 +152,7 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
             "key_exprs": [f"{ks}/robot/*/state"],
         },
     ]
-    subjects = [_subject("clock", auth), _subject("monitor", auth)]
+    subjects = [_subject("clock", auth), _subject("monitor", auth), _subject("world", auth)]
     policies = [
         {
             "id": "clock",
@@ -127,15 +164,40 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
             "rules": ["subscribe", "deliver", "monitor-alive", "monitor-answer"],
             "subjects": ["monitor"],
         },
+        {
+            "id": "world",
+            "rules": ["world-subscribe", "world-deliver", "matching", "world-publish"],
+            "subjects": ["world"],
+        },
     ]
+    robot_keys = [f"{ks}/clock", f"{ks}/robot/*/state", f"{ks}/alive/**"]
     for i in range(n):
+        hears = [*robot_keys, f"{ks}/robot/{i}/pose"]  # its own pose, not another robot's
+        rules.append(
+            {
+                "id": f"robot{i}-subscribe",
+                "messages": sub_messages,
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": hears,
+            }
+        )
+        rules.append(
+            {
+                "id": f"robot{i}-deliver",
+                "messages": ALL_MESSAGES,
+                "flows": ["egress"],
+                "permission": "allow",
+                "key_exprs": hears,
+            }
+        )
         rules.append(
             {
                 "id": f"robot{i}-own",
                 "messages": ["put", "liveliness_token"],
                 "flows": ["ingress"],
                 "permission": "allow",
-                "key_exprs": [f"{ks}/robot/{i}/state", f"{ks}/alive/robot/{i}"],
+                "key_exprs": [f"{ks}/robot/{i}/state", f"{ks}/robot/{i}/cmd", f"{ks}/alive/robot/{i}"],
             }
         )
         rules.append(
@@ -151,7 +213,13 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
         policies.append(
             {
                 "id": f"robot{i}",
-                "rules": ["subscribe", "deliver", f"robot{i}-own", f"robot{i}-rejoin"],
+                "rules": [
+                    f"robot{i}-subscribe",
+                    f"robot{i}-deliver",
+                    "matching",
+                    f"robot{i}-own",
+                    f"robot{i}-rejoin",
+                ],
                 "subjects": [f"robot{i}"],
             }
         )
@@ -314,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail("--out DIR is required (or --acl-only)")
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    names = ["clock", "monitor"] + [f"robot{i}" for i in range(args.robots)]
+    names = ["clock", "monitor", "world"] + [f"robot{i}" for i in range(args.robots)]
     if args.peer_router:
         names.append("router")
     known: dict[str, str] = {}

@@ -64,15 +64,36 @@ def test_acl_snippet_is_the_generated_one_and_parses():
         assert own["flows"] == ["ingress"] and set(own["messages"]) == {"put", "liveliness_token"}
         assert own["key_exprs"] == [
             f"fincoop/paper-ring5/robot/{i}/state",
+            f"fincoop/paper-ring5/robot/{i}/cmd",
             f"fincoop/paper-ring5/alive/robot/{i}",
         ]
+        # robot i hears the clock, the states, liveliness and its own pose: no other pose, no cmd
+        for rid in (f"robot{i}-subscribe", f"robot{i}-deliver"):
+            keys = rules[rid]["key_exprs"]
+            assert [k for k in keys if k.endswith("/pose")] == [f"fincoop/paper-ring5/robot/{i}/pose"]
+            assert not any(k.endswith("/cmd") or k.endswith("/**") and "alive" not in k for k in keys)
+    world = rules["world-publish"]
+    assert world["flows"] == ["ingress"] and set(world["messages"]) == {"put", "liveliness_token"}
+    assert world["key_exprs"] == [
+        "fincoop/paper-ring5/robot/*/pose",
+        "fincoop/paper-ring5/world/stats",
+        "fincoop/paper-ring5/alive/world/*",
+    ]
+    assert rules["world-subscribe"]["key_exprs"] == [
+        "fincoop/paper-ring5/robot/*/cmd",
+        "fincoop/paper-ring5/clock",
+        "fincoop/paper-ring5/alive/**",
+    ]
     subjects = {s["id"]: s for s in acl["subjects"]}
     robot3 = {k: v for k, v in subjects["robot3"].items() if v is not None}  # zenoh fills in the rest
     assert robot3 == {"id": "robot3", "usernames": ["robot3"], "cert_common_names": ["robot3"]}
-    # no rule lets anyone put on a state key with a wildcard
+    # no rule lets anyone put on a state or command key with a wildcard; only the world's rule
+    # has one, on the poses (it is the plant of every robot) and its own liveliness token
     for r in acl["rules"]:
-        if "ingress" in r["flows"] and "put" in r["messages"]:
+        if "ingress" in r["flows"] and "put" in r["messages"] and r["id"] != "world-publish":
             assert all("*" not in k for k in r["key_exprs"]), r
+    policies = {p["id"]: p["rules"] for p in acl["policies"]}
+    assert [p for p, rs in policies.items() if "world-publish" in rs] == ["world"]
 
 
 @pytest.mark.parametrize(
@@ -107,7 +128,7 @@ def certs(tmp_path_factory):
 
 
 def test_test_ca_makes_verifiable_certs_with_robot_cns(certs):
-    for name in ("router", "robot0", "robot4", "clock", "monitor"):
+    for name in ("router", "robot0", "robot4", "clock", "monitor", "world"):
         assert (certs / f"{name}.key").stat().st_mode & 0o077 == 0, f"{name}.key is readable by others"
         v = subprocess.run(
             ["openssl", "verify", "-CAfile", str(certs / "ca.crt"), str(certs / f"{name}.crt")],
@@ -268,6 +289,56 @@ def test_tls_router_mtls_passwords_and_acl(site):
 
 
 @pytest.mark.net
+@pytest.mark.parametrize("site", ["mtls+usrpwd"], indirect=True)
+def test_acl_keeps_the_plant_keys_apart(site):
+    """The world's keys under the ACL: robot 1 may put its own command, not robot 2's, and
+    no pose or world stats (only the world moves bodies); the world may put every robot's
+    pose, and robot 1 receives its own pose only."""
+    forged = [
+        ("fincoop/sec/robot/2/cmd", b"forged cmd"),
+        ("fincoop/sec/robot/1/pose", b"forged pose"),
+        ("fincoop/sec/robot/2/pose", b"forged pose"),
+        ("fincoop/sec/world/stats", b"forged stats"),
+    ]
+    own = [("fincoop/sec/robot/1/cmd", b"own cmd")]
+    got = _heard_by_monitor(site, "robot1", [*forged, *own])
+    assert ("fincoop/sec/robot/1/state", b"marker") in got, got
+    assert ("fincoop/sec/robot/1/cmd", b"own cmd") in got, got
+    assert not any(p.startswith(b"forged") for _, p in got), got
+    heard: dict[str, list[bytes]] = {"1": [], "2": [], "monitor": []}
+    with (
+        zenoh.open(site.client("world")) as world,
+        zenoh.open(site.client("robot1")) as rob,
+        zenoh.open(site.client("monitor")) as mon,
+    ):
+        subs = [
+            rob.declare_subscriber(
+                "fincoop/sec/robot/1/pose", lambda s: heard["1"].append(s.payload.to_bytes())
+            ),
+            rob.declare_subscriber(
+                "fincoop/sec/robot/2/pose", lambda s: heard["2"].append(s.payload.to_bytes())
+            ),
+            mon.declare_subscriber(
+                "fincoop/sec/robot/*/pose", lambda s: heard["monitor"].append(s.payload.to_bytes())
+            ),
+        ]
+        deadline = time.monotonic() + 20
+        while not (heard["1"] and len(heard["monitor"]) >= 4) and time.monotonic() < deadline:
+            world.put("fincoop/sec/robot/1/pose", b"pose 1")
+            world.put("fincoop/sec/robot/2/pose", b"pose 2")
+            time.sleep(0.05)
+        world.put("fincoop/sec/robot/1/pose", b"last")  # same session, same order: 2's is through
+        deadline = time.monotonic() + 10
+        while b"last" not in heard["1"] and time.monotonic() < deadline:
+            time.sleep(0.02)
+        for s in subs:
+            s.undeclare()
+    assert heard["1"] and set(heard["1"]) <= {b"pose 1", b"last"}, heard
+    assert heard["2"] == [], "robot 1 received robot 2's pose"
+    assert {b"pose 1", b"pose 2"} <= set(heard["monitor"]), heard
+
+
+@pytest.mark.net
 @pytest.mark.parametrize("site", ["usrpwd", "mtls"], indirect=True)
 def test_single_factor_sites_enforce_the_acl(site):
     got = _heard_by_monitor(site, "robot2", [("fincoop/sec/robot/0/state", b"forged")])
@@ -320,8 +391,8 @@ def test_two_sites_relay_each_others_robots_and_each_enforces_its_acl(tmp_path, 
 
 @pytest.mark.net
 def test_secured_swarm_of_real_roles_equals_simulate(tmp_path, certs):
-    """The ACL lets through everything the real roles use: a lockstep run over mTLS +
-    passwords + ACL ends exactly where ``simulate`` does."""
+    """The ACL lets through everything the real roles use (robots, world, clock, monitor): a
+    lockstep run over mTLS + passwords + ACL ends exactly where ``simulate`` does."""
     from fincoop_net.rundir import simulate_to_dir
     from fincoop_net.scenario import load, with_overrides
 
@@ -343,6 +414,7 @@ def test_secured_swarm_of_real_roles_equals_simulate(tmp_path, certs):
                 [*fincoop, "robot", "--id", str(i), *common, "-c", str(site.dir / f"robot{i}.json5")],
             )
         start("clock", [*fincoop, "clock", *common, "-c", str(site.dir / "clock.json5")])
+        start("world", [*fincoop, "world", *common, "-c", str(site.dir / "world.json5")])
         monitor = [
             *fincoop,
             "monitor",
