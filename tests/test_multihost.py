@@ -5,7 +5,7 @@ Layout (docs/deploy.md, "Testing a LAN on one machine"), all names unique to thi
 RFC 2544 benchmarking range): nothing is added to or changed in the root namespace.
 
     <tag>-br   a bridge br0 and one veth end per host (p1, p2, p3)
-    <tag>-h1   198.18.0.1: router (deploy/fincoop-router.py), clock, monitor
+    <tag>-h1   198.18.0.1: router (deploy/fincoop-router.py), clock, world, monitor
     <tag>-h2   198.18.0.2: robots 0, 1, 2
     <tag>-h3   198.18.0.3: robots 3, 4
 
@@ -146,6 +146,7 @@ def test_lockstep_across_three_namespaces_equals_simulate(lan, tmp_path):
             for i in HOSTS[host][1]:
                 robots[i] = start(host, f"robot{i}", [*fincoop, "robot", "--id", str(i), *common])
         start("h1", "clock", [*fincoop, "clock", *common])
+        start("h1", "world", [*fincoop, "world", *common])  # the plant, beside the clock
         mon_argv = [
             *fincoop,
             "monitor",

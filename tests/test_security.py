@@ -104,13 +104,19 @@ def _refused(conf: zenoh.Config) -> bool:
 
 def _forgeries() -> list[tuple[str, bytes]]:
     """Well-formed messages a receiver would accept if they reached it: robot 2's states
-    (state 0 'ready' and ticks ahead) at a far-away position, and clock ticks."""
+    (state 0 'ready' and ticks ahead) at a far-away position, clock ticks, robot 2's body
+    commands (full speed away) and poses of robots 1 and 2 at the far-away position (only the
+    world may publish a pose)."""
     out = []
     for k in (0, 3, 10, 40, 80):
         s = m.StateMsg(SW, 2, k, k * 0.01, FORGED, (0.0, 0.0), FORGED, ready=k == 0)
         out.append((m.state_key(SW, 2), m.encode_state(s)))
         tick = m.TickMsg(SW, k, k * 0.01, 0.01, FORGED, (0.0, 0.0), time.time())
         out.append((m.clock_key(SW), m.encode_tick(tick)))
+        out.append((m.cmd_key(SW, 2), m.encode_cmd(m.CmdMsg(SW, 2, k, 9.0, 9.0))))
+        for i in (1, 2):
+            pose = m.PoseMsg(SW, i, k, k * 0.01, (*FORGED, 0.0), k)
+            out.append((m.pose_key(SW, i), m.encode_pose(pose)))
     return out
 
 
@@ -168,6 +174,7 @@ def test_forged_state_cannot_reach_a_secured_swarm(site, tmp_path):
                     [*fincoop, "robot", "--id", str(i), *common, "-c", str(cfg / f"robot{i}.json5")],
                 )
             start("clock", [*fincoop, "clock", *common, "-c", str(cfg / "clock.json5")])
+            start("world", [*fincoop, "world", *common, "-c", str(cfg / "world.json5")])
             mon = start(
                 "monitor",
                 [
