@@ -31,15 +31,6 @@ OBSTACLE_BUILTINS = (
     "waypoints-path5",
 )
 UNICYCLE = ("robots.kinematics=unicycle", "robots.max_turn_rate=3.0")
-# Disk swarms that stall for good in the step rule (tracking error > 1 m at the end, also at
-# 90 s): docs/model.md §8, "Deadlock". Reported as xfail; a remedy that makes them settle
-# takes them out of this set.
-DEADLOCKED = {
-    ("static-complete6", ()),
-    ("unicycle-ring5", ()),
-    ("paper-ring5", UNICYCLE),
-    ("static-complete6", UNICYCLE),
-}
 
 
 @functools.cache
@@ -54,8 +45,6 @@ def run(name: str, settings: tuple[str, ...] = ()) -> tuple[object, object, dict
 
 def _settles(name: str, settings: tuple[str, ...]) -> None:
     scn, _, s = run(name, settings)
-    if (name, settings) in DEADLOCKED:
-        pytest.xfail(f"{name} {' '.join(settings)}: disk bodies stall (docs/model.md §8, Deadlock)")
     assert s["settling_time_s"] is not None and s["settling_time_s"] < scn.duration, s["settling_time_s"]
 
 
@@ -102,7 +91,8 @@ def test_point_replication_equals_point_bodies_of_the_default():
     """--set robots.body=point on paper-ring5 without its speed limit is paper-points5."""
     raw = load("paper-ring5").raw
     robots = {k: v for k, v in raw["robots"].items() if k != "max_speed"}
-    a = from_dict({**raw, "robots": {**robots, "body": "point"}}, "x")
+    alg = {**raw.get("algorithm", {}), "eta": "tanh"}  # the replication's printed finite-time term
+    a = from_dict({**raw, "robots": {**robots, "body": "point"}, "algorithm": alg}, "x")
     b = load("paper-points5")
     assert (a.formation, a.params, a.initial, a.target, a.obstacles) == (
         b.formation,

@@ -154,7 +154,7 @@ def test_fused_step_equals_the_reference_formulas(seed, m, phi):
     U, dU = rng.uniform(-2, 2, 2), rng.normal(size=2)
     nbr = [tuple(p - d + rng.normal(scale=0.3, size=2)) for _ in range(3)]
     ref = [tuple(p - d)] * 3
-    params = LawParams(c0=3.0, c_growth=0.5, c_max=1e4, max_speed=None)
+    params = LawParams(c0=3.0, c_growth=0.5, c_max=1e4, max_speed=None, eta="tanh")  # eq. (5) as printed
     t, dt = 1.7, 1e-9  # tiny dt: the fraction-to-boundary rule does not bind
 
     res = step(tuple(p), tuple(v_prev), tuple(d), ref, nbr, tuple(U), tuple(dU), t, dt, params, world, phi)

@@ -112,7 +112,9 @@ def test_paper_ring5_is_the_papers_setup() -> None:
     pts = S.load("paper-points5")
     assert (pts.body, pts.params.max_speed, pts.formation_auto) == ("point", None, False)
     assert pts.formation == ((0.0, 0.0),) * 5
-    assert dataclasses.replace(pts.params, max_speed=0.5) == s.params
+    # the replication keeps eq. (5)'s printed tanh; the product defaults to sign (docs/model.md)
+    assert (pts.params.eta, s.params.eta) == ("tanh", "sign")
+    assert dataclasses.replace(pts.params, max_speed=0.5, eta="sign") == s.params
     assert (pts.initial, pts.target, pts.obstacles) == (s.initial, s.target, s.obstacles)
     assert pts.workspace == s.workspace
     s = pts

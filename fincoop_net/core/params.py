@@ -42,7 +42,7 @@ class LawParams:
     max_speed: float | None = None  # saturates ||x_dot||; None: no limit
     # Finite-time term: "tanh" is eq. (5) as printed; "sign" puts sign(g) where tanh(g) is,
     # the form for which Theorem 1's V' <= -xi2 (2V)^kappa really holds (docs/model.md).
-    eta: str = "tanh"
+    eta: str = "sign"
     controller: str = "fincoop"  # the law a robot runs: one of CONTROLLERS (docs/benchmarks.md)
     # Sensed robots' buffered Voronoi rows (docs/model.md §8): always in the step rule (safety);
     # "barrier": also in L_i's barrier, so robots slide past each other; "step": the step only.
