@@ -489,3 +489,100 @@ def test_robot_refuses_a_start_it_could_not_move_from(start, word):
     assert r.returncode == 2, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if "error" in ln]
     assert len(lines) == 1 and word in lines[0] and "--start" in lines[0], r.stderr
+
+
+# ---------------------------------------------------------------- the world role
+
+
+def test_sigkill_of_the_world_is_detected_and_reported(tmp_path):
+    """The world (the plant) dies mid-run: the launcher says so in one line, like for any
+    role, and stops every other process."""
+    proc, out, kids = _start_long_run(tmp_path)
+    try:
+        victim = next(p for p in kids if "world" in _cmdline(p)[:4])  # python -m fincoop_net world
+        time.sleep(0.5)
+        os.kill(victim, signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=20)
+        err = stderr.decode()
+        assert proc.returncode == 1
+        assert f"world (pid {victim}) died: killed by SIGKILL" in err, err
+        assert len(err.strip().splitlines()) == 1  # one line, no traceback
+        assert _wait_gone(kids, 5) == []  # no orphan
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        _kill_all(kids)
+    _, _, records = _recorded(out)
+    left = [r for r in records if r["kind"] == "event" and r["event"] == "left"]
+    assert {"role": "world", "id": "0"} in [r["detail"] for r in left]
+
+
+def _bad_poses(rid: int) -> list[bytes]:
+    good = m.encode_pose(m.PoseMsg(SW, rid, 0, 0.0, (0.0, 0.0, 0.0), 0))
+    d = msgpack.unpackb(good)
+    return [
+        b"\xc1 not msgpack",
+        good[: len(good) // 2],  # truncated
+        msgpack.packb(d | {"id": rid + 1}),  # sender id does not match the key
+        msgpack.packb(d | {"v": 99}),  # wrong schema version
+        msgpack.packb(d | {"k": "seven"}),  # wrong-typed
+        msgpack.packb([1, 2, 3]),  # not a map
+    ]
+
+
+def test_bad_poses_are_rejected_counted_and_change_nothing(tmp_path):
+    """An extra session publishes malformed poses on every robot's pose key into a live
+    lockstep run: each robot rejects and counts every one, and the run is still simulate's."""
+    import zenoh
+
+    port = free_port()
+    out = tmp_path / "run"
+    args = [SW, "--mode", "lockstep", "--duration", "6", "--out", str(out), "--no-plot", "--no-progress"]
+    proc = subprocess.Popen(
+        _cmd("run", *args, "--listen", loopback_endpoint(port)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    sent = [0] * 5
+    pids: list[int] = []
+    try:
+        with open_session(make_config("client", connect=[loopback_endpoint(port)]), timeout_s=20) as session:
+            newest = [-1]
+
+            def on_tick(sample):
+                with contextlib.suppress(m.BadMessage):
+                    newest[0] = max(newest[0], m.decode_tick(sample.payload.to_bytes(), SW).k)
+
+            sub = session.declare_subscriber(m.clock_key(SW), on_tick, allowed_origin=zenoh.Locality.REMOTE)
+            deadline = time.monotonic() + 30
+            while newest[0] < 5:
+                assert time.monotonic() < deadline and proc.poll() is None
+                time.sleep(0.005)
+            pids = _children(proc.pid)
+            deadline = time.monotonic() + 120
+            while newest[0] < 300:  # well before the end: every bad pose is through by the stop
+                assert time.monotonic() < deadline and proc.poll() is None, "the run stalled"
+                for i in range(5):
+                    for p in _bad_poses(i):
+                        session.put(m.pose_key(SW, i), p, congestion_control=zenoh.CongestionControl.BLOCK)
+                        sent[i] += 1
+                time.sleep(0.01)
+            sub.undeclare()
+        _, stderr = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        _kill_all(pids)
+    assert proc.returncode == 0, stderr.decode()
+    s = json.loads((out / "summary.json").read_text())
+    assert min(sent) > 50
+    for i in range(5):
+        st = s["robot_stats"][str(i)]
+        assert st["rejected"] == sent[i], (i, st["rejected"], sent[i])
+        assert s["messages"]["rejected_by"][f"robot/{i}"] == sent[i]
+    pos, _, _ = _recorded(out)
+    ref = simulate(with_overrides(load(SW), duration=6.0))
+    assert pos.shape == ref.positions.shape
+    assert np.abs(pos - ref.positions).max() <= 1e-9
