@@ -818,6 +818,7 @@ def test_slow_monitor_link_does_not_slow_the_swarm(tmp_path):
             mon = ["monitor", *common, "--no-progress", "--no-table", "--out"]
             lagging = start("slow", [*fincoop, *mon, str(tmp_path / "slow"), "-e", sh.endpoint])
             direct = start("direct", [*fincoop, *mon, str(tmp_path / "direct"), "-e", ep])
+            start("world", [*fincoop, "world", *common, "-e", ep])  # the plant the robots answer
             robots = [
                 start(f"robot{i}", [*fincoop, "robot", "--id", str(i), *common, "-e", ep]) for i in range(5)
             ]
