@@ -113,14 +113,31 @@ def simulate(
 
     from rich.console import Console
 
-    from fincoop_net.rundir import default_out_dir, simulate_to_dir, summary_table
+    from fincoop_net.rundir import (
+        OutDirError,
+        RunDirError,
+        default_out_dir,
+        prepare_out_dir,
+        simulate_to_dir,
+        summary_table,
+    )
+    from fincoop_net.runlog import RunLogError
+    from fincoop_net.sim import NonFiniteState
 
     scn = _load_scenario(scenario, robots, duration, settings)
     out_dir = Path(out) if out else default_out_dir(scn.name)
     try:
+        prepare_out_dir(out_dir)
+    except OutDirError as e:
+        fail(str(e))
+    try:
         summary = simulate_to_dir(scn, out_dir)
     except KeyboardInterrupt:
         fail(f"interrupted; the ticks run so far are in {out_dir}/run.fclog", 130)
+    except (RunDirError, RunLogError) as e:
+        fail(str(e), 1)
+    except NonFiniteState as e:
+        fail(f"run stopped: {e}; the ticks before it are in {out_dir}/run.fclog", 1)
     console = Console()
     console.print(summary_table(summary))
     if plot:
@@ -426,7 +443,7 @@ def export(
 ) -> None:
     """Export a recorded run for other tools: MCAP, which Foxglove opens, or rosbag2 (docs/replay.md)."""
     from fincoop_net.export import export_mcap
-    from fincoop_net.replay import ReplayError, RunLogError, run_notes
+    from fincoop_net.rundata import ReplayError, RunLogError, run_notes
 
     try:
         if rosbag2:  # for ROS 2 readers (fincoop_net/rosbag.py)

@@ -9,6 +9,8 @@ logs/<scenario>-<UTC timestamp>/
 from __future__ import annotations
 
 import dataclasses
+import errno
+import os
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -30,6 +32,54 @@ def default_out_dir(name: str, root: str | Path = "logs") -> Path:
         n += 1
         out = base.with_name(f"{base.name}-{n}")
     return out
+
+
+class OutDirError(ValueError):
+    """``--out`` cannot hold a run: the message is the one line the user sees."""
+
+
+class RunDirError(RuntimeError):
+    """A file of the run directory could not be written (disk full, ...): one line."""
+
+
+def prepare_out_dir(out_dir: str | Path) -> Path:
+    """Make ``out_dir`` the directory of a new run, or raise OutDirError with one line.
+
+    ``simulate`` and ``run`` both call this, so both refuse the same inputs with the same
+    line: a path that is not a directory, a non-empty directory (a run directory is never
+    written over), a place where nothing can be created (read-only, /proc, ...). Writing is
+    tried, not predicted: permission bits do not tell root that a mount is read-only."""
+    out = Path(out_dir)
+    if out.exists() or out.is_symlink():
+        if not out.is_dir():
+            raise OutDirError(f"--out {out}: exists and is not a directory")
+        try:
+            if any(out.iterdir()):
+                raise OutDirError(f"--out {out}: directory exists and is not empty")
+        except OSError as e:
+            raise OutDirError(f"--out {out}: cannot read the directory: {e.strerror or e}") from None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".fincoop-probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise OutDirError(f"--out {out}: {os_error_text(e, 'cannot create a run directory')}") from None
+    return out
+
+
+def os_error_text(e: OSError, doing: str) -> str:
+    """'no space left on device' for ENOSPC, else '<doing>: <strerror>'."""
+    if e.errno == errno.ENOSPC:
+        return "no space left on device"
+    return f"{doing}: {e.strerror or e}"
+
+
+def write_error_line(e: OSError, name: str) -> str:
+    """The one line for a failed write of ``name`` (a file of the run directory)."""
+    if e.errno == errno.ENOSPC:
+        return f"no space left on device writing {name}"
+    return f"cannot write {name}: {e.strerror or e}"
 
 
 def run_header(scn, mode: str, swarm: str | None = None, **extra: Any) -> dict[str, Any]:
@@ -64,18 +114,26 @@ def tick_record(k: int, t: float, U, dU, pos, vel, **extra: Any) -> dict[str, An
 
 def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
     """Run ``scn`` in process, record every tick in ``out_dir``/run.fclog, write summary.json."""
-    from fincoop_net.sim import simulate, summarize
+    from fincoop_net.sim import NonFiniteState, simulate, summarize
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    with RunLogWriter(out_dir / LOG_NAME, run_header(scn, "simulate")) as log:
+    try:
+        with RunLogWriter(out_dir / LOG_NAME, run_header(scn, "simulate")) as log:
 
-        def record(k, tick, pos, vel, head):
-            log.write(tick_record(k, tick.t, tick.U, tick.dU, pos, vel, heading=head.tolist()))
+            def record(k, tick, pos, vel, head):
+                log.write(tick_record(k, tick.t, tick.U, tick.dU, pos, vel, heading=head.tolist()))
 
-        result = simulate(scn, on_tick=record)
-        log.write({"kind": "end", "t": float(result.times[-1]), "ticks": scn.ticks, "reason": "completed"})
+            try:
+                result = simulate(scn, on_tick=record)
+            except NonFiniteState as e:  # the log ends with the reason; the ticks before it replay
+                log.write({"kind": "end", "ticks": scn.ticks, "reason": f"failed: {e}"})
+                raise
+            end = {"kind": "end", "t": float(result.times[-1]), "ticks": scn.ticks, "reason": "completed"}
+            log.write(end)
+    except OSError as e:
+        raise RunDirError(write_error_line(e, LOG_NAME)) from None
     summary = summarize(
         scn, result.times, result.positions, result.targets, "simulate",
         result.headings, result.velocities[:-1],
@@ -84,7 +142,10 @@ def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
     summary["world"] = {"engine": engine, "engine_collisions": result.plant_collisions}
     summary["wall_time_s"] = time.perf_counter() - t0
     summary["log"] = LOG_NAME
-    write_summary(out_dir, summary)
+    try:
+        write_summary(out_dir, summary)
+    except OSError as e:
+        raise RunDirError(write_error_line(e, SUMMARY_NAME)) from None
     return summary
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fincoop_net.core import metrics
-from fincoop_net.core.agent import Neighbour, Tick, tick_of
+from fincoop_net.core.agent import Neighbour, NonFiniteState, Tick, tick_of
 from fincoop_net.core.controller import Controller, Sensed
 from fincoop_net.core.geometry import World
 from fincoop_net.plant import make_plant, sensed_by
@@ -103,6 +103,15 @@ def control_points(poses: np.ndarray, body) -> np.ndarray:
     return poses[:, :2] + body.l * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=-1)
 
 
+def check_finite(k: int, rows: np.ndarray, what: str) -> None:
+    """Raise NonFiniteState for the first robot whose row of ``rows`` (N, 2) is not finite."""
+    ok = np.isfinite(rows).all(axis=-1)
+    if not ok.all():
+        i = int(np.argmin(ok))
+        shown = ", ".join(map(repr, rows[i].tolist()))
+        raise NonFiniteState(f"tick {k}: robot {i}'s {what} is not finite ({shown})")
+
+
 def simulate(scn, on_tick: Callable[..., None] | None = None) -> SimResult:
     """Run ``scn.ticks`` ticks. ``on_tick(k, tick_k, positions_k, commands_k, headings_k)`` is
     called for every recorded tick (k = 0..K; commands are those applied from t_k)."""
@@ -120,6 +129,8 @@ def simulate(scn, on_tick: Callable[..., None] | None = None) -> SimResult:
         vel[k] = swarm.cmds
         poses = swarm.poses
         pos[k + 1], head[k + 1] = control_points(poses, swarm.body), poses[:, 2]
+        check_finite(k, vel[k], "command")
+        check_finite(k + 1, pos[k + 1], "position")
         tgt[k], tgv[k] = tick.U, tick.dU
         if on_tick:
             on_tick(k, tick, pos[k], vel[k], head[k])

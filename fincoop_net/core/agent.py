@@ -30,6 +30,11 @@ Vec = tuple[float, float]
 HISTORY_S = 2.0  # seconds of own states kept for time-aligned disagreement
 
 
+class NonFiniteState(ArithmeticError):
+    """A robot's command or state is NaN or infinite: the run cannot go on (the law
+    overflowed, e.g. a huge gain); the message names the tick and the robot."""
+
+
 @dataclass(frozen=True)
 class Tick:
     k: int

@@ -218,8 +218,9 @@ def plan_run(
     """Check the inputs (raises ValueError/ScenarioError/FaultError with a one-line message),
     resolve the scenario once (file, --set, --robots, --duration) and write it into the run
     directory as ``scenario.toml``, the file every process of the run loads."""
-    from fincoop_net.rundir import default_out_dir
+    from fincoop_net.rundir import default_out_dir, prepare_out_dir, write_error_line
     from fincoop_net.scenario import resolve, to_toml
+    from fincoop_net.summary import write_atomic
 
     if mode not in MODES:
         raise ValueError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -232,12 +233,22 @@ def plan_run(
             raise ValueError("--fault needs the launcher's own router: not with --connect or --config")
     if config is not None and not Path(config).is_file():
         raise ValueError(f"--config {config}: no such file")
-    out_dir = Path(out) if out else default_out_dir(scn.name)
-    if out_dir.exists() and any(out_dir.iterdir()):
-        raise ValueError(f"--out {out_dir}: directory exists and is not empty")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    # a malformed endpoint is the user's input (ConfigError, one line), found before anything
+    # is created; one that parses but cannot be bound is found when the router opens
+    for flag, eps in (("--listen", listen), ("--connect", connect)):
+        for ep in eps:
+            proto, _, addr = str(ep).partition("/")
+            if not proto or not addr or not proto.isalnum() or any(ch.isspace() for ch in str(ep)):
+                raise ValueError(
+                    f"{flag} {ep!r}: a Zenoh endpoint is <protocol>/<address>, e.g. tcp/0.0.0.0:7447"
+                )
+    make_config("router", connect=list(connect), listen=list(listen))
+    out_dir = prepare_out_dir(out if out else default_out_dir(scn.name))  # OutDirError: one line
     resolved = out_dir / SCENARIO_NAME
-    resolved.write_text(to_toml(scn.raw), encoding="utf-8")
+    try:
+        write_atomic(resolved, to_toml(scn.raw))
+    except OSError as e:
+        raise ValueError(write_error_line(e, SCENARIO_NAME)) from None
     return LaunchPlan(
         scn, str(resolved), None, None, mode, swarm, out_dir, tuple(listen), progress, faults=plan,
         run_args=run_args, connect=tuple(connect), config=config, world=world,
@@ -322,6 +333,7 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
         except (SessionError, ValueError) as e:  # ValueError: a bad -c config (session.ConfigError)
             if pre is not None:
                 pre.abort()
+            _undo_start(plan)
             return RoleResult(EXIT_FAILED, str(e))
         if pre is not None:
             pre.release(endpoint or "-")  # "-": no slot to fill, but the children must start
@@ -332,7 +344,21 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
                 result = sup.run()
             finally:
                 sup.shutdown(grace_s)
+                if not sup.children and not sup.retired:
+                    _undo_start(plan)
     return result
+
+
+def _undo_start(plan: LaunchPlan) -> None:
+    """A run that never started a process leaves nothing behind but the directory itself, so
+    the same ``--out`` can be used again once the cause is fixed."""
+    import shutil
+
+    out = plan.out_dir
+    shutil.rmtree(out / "processes", ignore_errors=True)
+    for name in (SCENARIO_NAME, CLIENT_CONF, fl.FAULTS_FILE, "processes.json"):
+        with contextlib.suppress(OSError):
+            (out / name).unlink()
 
 
 def _prefork(plan: LaunchPlan) -> spawner.Prefork | None:

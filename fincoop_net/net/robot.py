@@ -33,7 +33,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
+from fincoop_net.core.agent import Agent, Neighbour, NonFiniteState, Tick, tick_of
 from fincoop_net.core.controller import Controller, Sensed
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
@@ -178,6 +178,13 @@ def run_robot(
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
             loop.close()
+
+
+def _refuse_non_finite(k: int, i: int, what: str, values: tuple[float, float]) -> None:
+    """A NaN or infinite command or state (an overflowing law) is never published: every
+    receiver would reject it and the swarm would stall on the missing robot."""
+    if not all(math.isfinite(v) for v in values):
+        raise NonFiniteState(f"tick {k}: robot {i}'s {what} is not finite ({', '.join(map(repr, values))})")
 
 
 def start_problem(scn, x: tuple[float, float]) -> str | None:
@@ -559,10 +566,13 @@ class _RobotLoop:
         else:  # a controller: from the plant's pose, a command for the body
             sensed = [Sensed(j, pose.ks, (x, y, th)) for j, x, y, th in pose.sensed]
             cmd, _ = self.ctrl.command(tk, heard, pose.pose, pose.k, sensed)
+            _refuse_non_finite(tick.k, a.id, "command", (cmd.a, cmd.b))
             self.cmd_pub.put(m.encode_cmd(m.CmdMsg(self.swarm, a.id, pose.k, cmd.a, cmd.b)))
             self.c.published += 1
         self.x = (float(a.x[0]), float(a.x[1]))
         self.vel = (float(a.v[0]), float(a.v[1]))
+        _refuse_non_finite(tick.k, a.id, "velocity", self.vel)
+        _refuse_non_finite(tick.k + 1, a.id, "position", self.x)
         self.order.advance(a.k)
         self._publish_state()
 
@@ -646,6 +656,12 @@ class _RobotLoop:
         return changed
 
     def run(self, sig: StopSignals, start_timeout_s: float | None, stall_s: float) -> RoleResult:
+        try:
+            return self._run(sig, start_timeout_s, stall_s)
+        except NonFiniteState as e:  # nothing non-finite is ever published: the run stops here
+            return RoleResult(1, f"run stopped: {e}")
+
+    def _run(self, sig: StopSignals, start_timeout_s: float | None, stall_s: float) -> RoleResult:
         a = self.agent
         t_start = time.monotonic()
         self.last_clock = t_start
