@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -198,6 +199,133 @@ def load_warning(n: int, rate: float, mode: str, cores: int | None) -> str | Non
     )
 
 
+# Memory and tasks one process of a run needs, for the up-front check (``capacity_problem``).
+# A forked robot shares the launcher's imported pages and owns what it writes after the fork:
+# 14.6-14.8 MB private memory and 2 threads per robot of ``fincoop run paper-ring5`` (realtime,
+# 20 Hz), read with ``grep -E 'Private_Dirty' /proc/<pid>/smaps_rollup`` and the ``Threads:``
+# line of ``/proc/<pid>/status``. An exec'd role (monitor, clock, world, an exec'd robot) costs
+# the launcher's own private memory, measured at start, plus its Zenoh session's runtime:
+# 53-57 MB private and 10-12 threads for the monitor, clock and world of the same run.
+FORKED_ROBOT_KIB = 16 * 1024
+FORKED_ROBOT_TASKS = 3
+SESSION_KIB = 32 * 1024
+EXEC_TASKS = 12
+LAUNCHER_TASKS = 16  # its own threads plus the router's
+MEMORY_SHARE = 0.9  # of MemAvailable: the rest is left to the machine's other users
+FD_PER_ROBOT = 2  # the router's socket to it, and the pipe of a forked robot until it starts
+
+
+@dataclass(frozen=True)
+class Capacity:
+    """What this machine can hold now, read at start (None: no limit, or cannot tell)."""
+
+    mem_available_kib: int | None  # /proc/meminfo MemAvailable
+    tasks_free: int | None  # min(pid_max, threads-max) minus the tasks that exist now
+    nproc_free: int | None  # RLIMIT_NPROC minus this user's tasks (None for root: not enforced)
+    nofile: int | None  # RLIMIT_NOFILE (soft, after raising it to the hard limit)
+    own_private_kib: int  # this process's private memory (the base of an exec'd role)
+
+
+def _read_int(path: str) -> int | None:
+    try:
+        with open(path) as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _meminfo_kib(key: str) -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _own_private_kib() -> int:
+    total = 0
+    try:
+        with open("/proc/self/smaps_rollup") as f:
+            for line in f:
+                if line.startswith(("Private_Dirty:", "Private_Clean:")):
+                    total += int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return 0
+    return total
+
+
+def _user_tasks(uid: int) -> int:
+    """Threads of every process of ``uid`` (what RLIMIT_NPROC counts)."""
+    count = 0
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/status") as f:
+                fields = dict(line.split(":", 1) for line in f if ":" in line)
+            if int(fields["Uid"].split()[0]) == uid:
+                count += int(fields["Threads"])
+        except (OSError, ValueError, KeyError):
+            continue
+    return count
+
+
+def measure_capacity() -> Capacity:
+    import resource
+
+    limits = [v for v in map(_read_int, ("/proc/sys/kernel/pid_max", "/proc/sys/kernel/threads-max")) if v]
+    tasks_now = None
+    try:
+        with open("/proc/loadavg") as f:
+            tasks_now = int(f.read().split()[3].split("/")[1])  # "running/total" scheduling entities
+    except (OSError, ValueError, IndexError):
+        pass
+    tasks_free = min(limits) - tasks_now if limits and tasks_now is not None else None
+    nproc_free = None
+    soft, _ = resource.getrlimit(resource.RLIMIT_NPROC)
+    if os.geteuid() != 0 and soft != resource.RLIM_INFINITY:
+        nproc_free = soft - _user_tasks(os.getuid())
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != hard:  # sockets and pipes of a big swarm: take what the limit allows
+        with contextlib.suppress(ValueError, OSError):
+            resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+            soft = hard
+    nofile = None if soft == resource.RLIM_INFINITY else soft
+    return Capacity(_meminfo_kib("MemAvailable"), tasks_free, nproc_free, nofile, _own_private_kib())
+
+
+def _gb(kib: float) -> str:
+    return f"{kib * 1024 / 1e9:.1f} GB"
+
+
+def capacity_problem(n: int, others: int, forked: bool, cap: Capacity) -> str | None:
+    """One line when ``n`` robots (forked or exec'd) and ``others`` exec'd roles will not fit
+    in ``cap``; None when they will (or the machine does not tell)."""
+    exec_kib = cap.own_private_kib + SESSION_KIB
+    robot_kib, robot_tasks = (FORKED_ROBOT_KIB, FORKED_ROBOT_TASKS) if forked else (exec_kib, EXEC_TASKS)
+    problems = []
+    mem = n * robot_kib + others * exec_kib
+    if cap.mem_available_kib is not None and mem > MEMORY_SHARE * cap.mem_available_kib:
+        problems.append(
+            f"{n} robot processes need about {_gb(mem)} of memory ({_gb(robot_kib)} per robot, "
+            f"{_gb(exec_kib)} per other role); this machine has {_gb(cap.mem_available_kib)} available"
+        )
+    tasks = n * robot_tasks + others * EXEC_TASKS + LAUNCHER_TASKS
+    limits = ((cap.tasks_free, "the kernel's pid_max/threads-max"), (cap.nproc_free, "RLIMIT_NPROC"))
+    for free, what in limits:
+        if free is not None and tasks > free:
+            problems.append(f"they need about {tasks} processes and threads; {what} leaves {max(free, 0)}")
+    fds = n * FD_PER_ROBOT + 64
+    if cap.nofile is not None and fds > cap.nofile:
+        problems.append(f"they need about {fds} open files; RLIMIT_NOFILE is {cap.nofile}")
+    if not problems:
+        return None
+    return "; ".join(problems) + ": run fewer robots, or --force to start anyway"
+
+
 def plan_run(
     scenario: str | None,
     *,
@@ -214,6 +342,7 @@ def plan_run(
     connect: tuple[str, ...] | list[str] = (),
     config: str | None = None,
     world: bool = True,
+    force: bool = False,
 ) -> LaunchPlan:
     """Check the inputs (raises ValueError/ScenarioError/FaultError with a one-line message),
     resolve the scenario once (file, --set, --robots, --duration) and write it into the run
@@ -227,6 +356,14 @@ def plan_run(
     scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
     swarm = m.check_swarm(swarm or scn.name)
     plan = fl.FaultPlan.for_scenario(list(faults), scn) if faults else None
+    if plan is not None and mode == "realtime" and "max_command_age_ticks" not in scn.raw.get("world", {}):
+        # Commands cross a shaped link twice (pose out, command back): the plant may apply them
+        # that many ticks after their pose, and the robots must plan for it (docs/plant.md).
+        age = math.ceil(2.0 * plan.max_added_delay_s() * scn.rate)
+        if age > 0:
+            settings = [*settings, f"world.max_command_age_ticks={age + 1}"]
+            scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
+            plan = fl.FaultPlan.for_scenario(list(faults), scn)
     if plan is not None:
         plan.check_mode(mode)
         if connect or config:
@@ -243,6 +380,13 @@ def plan_run(
                     f"{flag} {ep!r}: a Zenoh endpoint is <protocol>/<address>, e.g. tcp/0.0.0.0:7447"
                 )
     make_config("router", connect=list(connect), listen=list(listen))
+    forked = plan is None and run_args is not None and os.environ.get(spawner.PREFORK_ENV, "1").strip() != "0"
+    problem = capacity_problem(scn.n, 3 if world else 2, forked, measure_capacity())
+    if problem is not None:
+        if not force:
+            raise ValueError(problem)
+        shown = problem.rsplit(": run fewer", 1)[0]
+        print(f"fincoop: warning: {shown} (--force: starting anyway)", file=sys.stderr)
     out_dir = prepare_out_dir(out if out else default_out_dir(scn.name))  # OutDirError: one line
     resolved = out_dir / SCENARIO_NAME
     try:

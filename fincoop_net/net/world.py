@@ -176,12 +176,16 @@ class _World:
             if c is not None and c.k == kk:
                 self.applied[i] = c
             else:
-                c = self.applied.get(i)
+                # the newest command there is (a late one, or the one applied last)
+                old = self.applied.get(i)
+                if c is None or (old is not None and old.k > c.k):
+                    c = old
                 if c is None:
                     continue  # never commanded: the body stays where it is
                 if kk - c.k > self.max_age:
                     self.stopped += 1
                     continue
+                self.applied[i] = c
                 self.held += 1
             out[i] = (c.a, c.b)
         return out
