@@ -6,6 +6,7 @@ Every message is JSON (message encoding "json") with a JSON-Schema schema (schem
     /fincoop/clock              {k, t}                                   one per tick
     /fincoop/target             {k, t, x, y, vx, vy}                     one per tick
     /fincoop/robot/<i>/state    {robot, k, t, x, y, vx, vy}              one per tick the robot reported
+                                (x, y: the control point the law steers, as logged)
     /fincoop/metrics            {k, t, tracking_error, consensus_error, min_clearance, min_separation}
     /fincoop/events             {t, event, detail}                       one per recorded event
 
@@ -16,6 +17,9 @@ fincoop_net/foxglove.py), so that Foxglove's 3D panel shows the run as it opens:
     /fincoop/scene              foxglove.SceneUpdate      robot disks and the target, one per tick
     /fincoop/robots/poses       foxglove.PosesInFrame     one per tick
     /tf                         foxglove.FrameTransforms  world -> robot_<i>, one per tick
+
+The three per-robot Foxglove channels place each robot at its body centre, oriented by its
+heading (rundata.RunData.centres: for a unicycle l = control_offset behind the control point).
 
 log_time = publish_time = (header started_unix + t) in integer nanoseconds (t alone when the
 header has no start time); a tick's sequence number is its k. The log header (scenario,
@@ -34,10 +38,7 @@ from typing import Any
 
 import numpy as np
 
-try:  # the log-as-arrays API is moving to its own module
-    from fincoop_net.rundata import ReplayError, RunData, error_series, load_run
-except ImportError:
-    from fincoop_net.replay import ReplayError, RunData, error_series, load_run
+from fincoop_net.rundata import ReplayError, RunData, error_series, load_run
 
 __all__ = ["CHANNELS", "SCHEMAS", "ExportResult", "export_mcap", "log_time_ns", "run_headings"]
 
@@ -239,35 +240,11 @@ def export_mcap(path: str | Path | RunData, out: str | Path | None = None) -> Ex
 
 def run_headings(run: RunData) -> np.ndarray | None:
     """Headings (K, N) in rad when the log carries them (NaN where unknown), else None."""
-    h = getattr(run, "headings", None)
-    if h is None:
-        h = _headings_from_log(run)
+    h = run.headings
     if h is None:
         return None
     h = np.asarray(h, dtype=float)
     return h if h.shape == run.positions.shape[:2] and np.isfinite(h).any() else None
-
-
-def _headings_from_log(run: RunData) -> np.ndarray | None:
-    """The tick records' ``heading`` lists (simulate writes them), for a RunData that has none."""
-    from fincoop_net.runlog import iter_log
-
-    row_of = {int(k): r for r, k in enumerate(run.ks)}
-    out = None
-    try:
-        for rec in iter_log(run.log_path):
-            head = rec.get("heading") if rec.get("kind") == "tick" else None
-            row = row_of.get(rec.get("k")) if isinstance(rec.get("k"), int) else None
-            if row is None or not isinstance(head, list) or len(head) != run.n:
-                continue
-            if out is None:
-                out = np.full(run.positions.shape[:2], np.nan)
-            out[row] = [
-                float(v) if isinstance(v, int | float) and not isinstance(v, bool) else np.nan for v in head
-            ]
-    except Exception:  # noqa: BLE001 - headings are an extra: a log that cannot give them has none
-        return None
-    return out
 
 
 class _FoxgloveChannels:
@@ -287,6 +264,7 @@ class _FoxgloveChannels:
         self.radius = fx.disk_radius(run.scenario)
         self.colors = fx.robot_colors(max(1, run.n))
         self.headings = run_headings(run)
+        self.centres = run.centres  # the bodies: a unicycle's disk is l behind its control point
 
     def _put(self, topic: str, ns: int, msg, seq: int = 0) -> int:
         self.w.add_message(
@@ -302,8 +280,9 @@ class _FoxgloveChannels:
     def tick(self, row: int, ns: int, reported: np.ndarray) -> int:
         fx, run = self.fx, self.run
         k, t = int(run.ks[row]), float(run.times[row])
-        ids = np.flatnonzero(reported)
-        pos = run.positions[row, ids]
+        # a unicycle with no heading in this record has no known centre: not drawn
+        ids = np.flatnonzero(reported & np.isfinite(self.centres[row]).all(axis=1))
+        pos = self.centres[row, ids]
         head = None if self.headings is None else self.headings[row, ids]
         scene = fx.swarm_update(
             ns,

@@ -15,7 +15,10 @@ scenario, z up, metres):
     /fincoop/robots/poses  foxglove.PosesInFrame    the reported robots' poses, in robot-id order
     /tf                    foxglove.FrameTransforms world -> robot_<i>, one transform per reported robot
 
-A robot without a heading gets the identity orientation and no arrow (an unoriented disk).
+Every robot position given to these builders is its **body centre** (docs/plant.md): a
+unicycle's disk sits l = control_offset behind the control point the law steers
+(``fincoop_net.rundata.RunData.centres``; the world role's poses are centres already). A robot
+without a heading gets the identity orientation and no arrow (an unoriented disk).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ __all__ = [
     "disk_radius",
     "poses_msg",
     "robot_colors",
+    "robot_rgb",
     "stamp",
     "swarm_update",
     "transforms_msg",
@@ -80,12 +84,36 @@ def _pose(x: float, y: float, z: float = 0.0, heading: float | None = None) -> f
     return fm.Pose(position=fm.Vector3(x=float(x), y=float(y), z=float(z)), orientation=_quat(heading))
 
 
-def robot_colors(n: int) -> list[fm.Color]:
-    """One colour per robot, as the replay figures pick them (tab10 up to 10, viridis beyond)."""
-    from matplotlib import colormaps
+# matplotlib's tab10, and viridis at 17 evenly spaced stops: the figures' colours without
+# importing matplotlib in an export or a live view
+_TAB10 = (
+    (0.1216, 0.4667, 0.7059), (1.0, 0.498, 0.0549), (0.1725, 0.6275, 0.1725), (0.8392, 0.1529, 0.1569),
+    (0.5804, 0.4039, 0.7412), (0.549, 0.3373, 0.2941), (0.8902, 0.4667, 0.7608), (0.498, 0.498, 0.498),
+    (0.7373, 0.7412, 0.1333), (0.0902, 0.7451, 0.8118),
+)  # fmt: skip
+_VIRIDIS = (
+    (0.267, 0.0049, 0.3294), (0.2823, 0.095, 0.4173), (0.2788, 0.1755, 0.4834), (0.259, 0.2515, 0.5247),
+    (0.2297, 0.3224, 0.5457), (0.1994, 0.3876, 0.5546), (0.1727, 0.4488, 0.5579), (0.149, 0.5081, 0.5573),
+    (0.1276, 0.5669, 0.5506), (0.1206, 0.6258, 0.5335), (0.1579, 0.6838, 0.5017), (0.2461, 0.7389, 0.452),
+    (0.3692, 0.7889, 0.3829), (0.516, 0.8312, 0.2943), (0.6785, 0.8637, 0.1895), (0.8456, 0.8873, 0.0997),
+    (0.9932, 0.9062, 0.1439),
+)  # fmt: skip
 
-    rgba = colormaps["tab10"](np.arange(n) % 10) if n <= 10 else colormaps["viridis"](np.linspace(0, 1, n))
-    return [fm.Color(r=float(c[0]), g=float(c[1]), b=float(c[2]), a=0.9) for c in rgba]
+
+def robot_rgb(n: int) -> np.ndarray:
+    """(n, 3) RGB in [0, 1], one per robot, as the replay figures pick them: tab10 up to 10
+    robots, viridis from robot 0 to robot n-1 beyond (interpolated between 17 stops)."""
+    if n <= 10:
+        return np.array(_TAB10[:n], dtype=float).reshape(n, 3)
+    stops = np.array(_VIRIDIS)
+    x = np.linspace(0.0, 1.0, n)
+    grid = np.linspace(0.0, 1.0, len(stops))
+    return np.stack([np.interp(x, grid, stops[:, c]) for c in range(3)], axis=1)
+
+
+def robot_colors(n: int) -> list[fm.Color]:
+    """One colour per robot (robot_rgb), 0.9 opaque."""
+    return [fm.Color(r=float(c[0]), g=float(c[1]), b=float(c[2]), a=0.9) for c in robot_rgb(n)]
 
 
 def disk_radius(scn) -> float:

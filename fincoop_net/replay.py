@@ -1,14 +1,20 @@
 """Replay a recorded run from its log alone: the paper's figures, error curves, an animation.
 
     paths.<fmt>        workspace box, obstacles to scale, every robot's path and the target's,
-                       start markers, robot disks at their final positions (the paper's Fig. 2)
-    coordinates.<fmt>  x(t) and y(t) of every robot with the target's U(t) (the paper's Fig. 3)
-    errors.<fmt>       e_track and e_cons (log scale) and the minimum clearance (zero line =
-                       contact) of docs/model.md §6, settling thresholds, recorded events
+                       start markers, robot bodies at their final positions (the paper's Fig. 2):
+                       disks of radius r at the body centres, a tick along each heading, and an
+                       automatic formation's slots around the target's final position
+    coordinates.<fmt>  x(t) and y(t) of every robot (the control points the law steers) with
+                       the target's U(t) (the paper's Fig. 3)
+    errors.<fmt>       e_track and e_cons (log scale, of the control points) and the minimum
+                       clearance of the bodies (zero line = contact) of docs/model.md §6,
+                       settling thresholds, recorded events
     replay.gif         with ``animate=True`` (replay.mp4 when ffmpeg is installed)
 
-Everything comes from ``run.fclog`` (docs/runlog.md): the header's scenario dict rebuilds the
-geometry, tick records give the arrays, event records the marks. A damaged log is read by
+Everything comes from ``run.fclog`` (docs/runlog.md), read by ``fincoop_net.rundata.load_run``
+(re-exported here): the header's scenario dict rebuilds the geometry, tick records give the
+arrays (``heading`` lists, when present, orient the bodies; a log without them draws unoriented
+disks at the logged points), event records the marks. A damaged log is read by
 runlog's resyncing reader and whatever survived is drawn; ``RunData.damage_report()`` says
 what was skipped. Metrics are those of ``fincoop_net.core.metrics``, evaluated per tick over
 the robots that reported (a robot with no position in a tick is NaN there, not zero).
@@ -21,7 +27,6 @@ from __future__ import annotations
 
 import math
 import shutil
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +40,18 @@ from matplotlib.patches import Circle, Rectangle
 from matplotlib.transforms import blended_transform_factory
 
 from fincoop_net.core import metrics
-from fincoop_net.runlog import LogRead, RunLogError, find_log, iter_log
+
+# The log-as-arrays API lives in fincoop_net.rundata (no matplotlib there); re-exported here
+# so that old imports (from fincoop_net.replay import RunData, load_run, ...) keep working.
+from fincoop_net.rundata import (
+    ErrorSeries,
+    ReplayError,
+    RunData,
+    RunLogError,
+    error_series,
+    load_run,
+    run_notes,
+)
 
 __all__ = [
     "FORMATS",
@@ -59,304 +75,9 @@ FORMATS = ("png", "svg", "pdf")
 LEGEND_MAX_ROBOTS = 10  # above this, robots are told apart by a colormap + colorbar, not a legend
 MAX_FRAMES = 300  # animation length bound (ticks are subsampled)
 FRAME_PX = 640  # animation frame size bound (square), well under 800 x 800
-_MAX_ROBOTS = 100_000  # a robot count beyond this in a record is damage, not a swarm
 _MAX_EVENT_LABELS = 12
 LOG_FLOOR = 1e-9  # m: the error axis stops here; a nanometre is round-off for this model
 _DPI = 120
-
-
-class ReplayError(ValueError):
-    """A run that cannot be replayed (no ticks, bad format, unwritable output); one line."""
-
-
-# --------------------------------------------------------------------------- loading
-
-
-@dataclass
-class RunData:
-    """A run as arrays, rebuilt from its log. K ticks, N robots; NaN where a robot did not report.
-
-    ``ks`` and ``times`` (K,), ``positions`` and ``velocities`` (K, N, 2), ``targets`` and
-    ``target_vel`` (K, 2), sorted by tick number k (a duplicated k keeps its first record).
-    ``scenario`` is rebuilt from the header (None when the header is lost or its scenario
-    does not validate; the figures then fall back to the data's extent). The skip counters
-    are runlog's; ``malformed_records`` counts intact records whose content was unusable.
-    """
-
-    log_path: Path
-    run_dir: Path
-    header: dict[str, Any]
-    scenario: Any  # fincoop_net.scenario.Scenario | None
-    ks: np.ndarray
-    times: np.ndarray
-    positions: np.ndarray
-    velocities: np.ndarray
-    targets: np.ndarray
-    target_vel: np.ndarray
-    events: list[dict[str, Any]] = field(default_factory=list)
-    end: dict[str, Any] | None = None
-    skipped_records: int = 0
-    skipped_bytes: int = 0
-    truncated_tail: bool = False
-    tail_bytes: int = 0
-    malformed_records: int = 0
-    problems: list[str] = field(default_factory=list)
-
-    @property
-    def n(self) -> int:
-        return int(self.positions.shape[1])
-
-    @property
-    def k_count(self) -> int:
-        return int(len(self.times))
-
-    @property
-    def name(self) -> str:
-        if self.scenario is not None:
-            return str(self.scenario.name)
-        raw = self.header.get("scenario")
-        for name in (self.header.get("swarm"), raw.get("name") if isinstance(raw, dict) else None):
-            if isinstance(name, str) and name:
-                return name
-        return self.log_path.parent.name or "run"
-
-    @property
-    def mode(self) -> str:
-        mode = self.header.get("mode")
-        return mode if isinstance(mode, str) else "unknown mode"
-
-    @property
-    def radius(self) -> float | None:
-        return float(self.scenario.radius) if self.scenario is not None else None
-
-    @property
-    def offsets(self) -> np.ndarray:
-        """Formation offsets d_i (N, 2); zeros when the scenario is unknown or does not match N."""
-        if self.scenario is not None and len(self.scenario.formation) == self.n:
-            return np.asarray(self.scenario.formation, dtype=float).reshape(self.n, 2)
-        return np.zeros((self.n, 2))
-
-    @property
-    def ticks_absent(self) -> int:
-        """Tick numbers missing between the first and last surviving tick (lost or never recorded)."""
-        if self.k_count == 0:
-            return 0
-        return int(self.ks[-1] - self.ks[0] + 1 - self.k_count)
-
-    @property
-    def damaged(self) -> bool:
-        return bool(self.skipped_records or self.truncated_tail or self.malformed_records or not self.header)
-
-    def damage_report(self) -> str | None:
-        """One line saying what the reader skipped, or None for a clean log."""
-        if not self.damaged:
-            return None
-        return f"damaged log {self.log_path}: " + ", ".join(self.damage_parts())
-
-    def damage_parts(self) -> list[str]:
-        """What was skipped, one phrase per kind of damage, ending with what was replayed."""
-        parts = []
-        if not self.header:
-            parts.append("header lost")
-        if self.skipped_records:
-            parts.append(f"{self.skipped_records} corrupt region(s) skipped ({self.skipped_bytes} bytes)")
-        if self.truncated_tail:
-            parts.append(f"torn final record ({self.tail_bytes} bytes)")
-        if self.malformed_records:
-            parts.append(f"{self.malformed_records} unusable record(s) ignored")
-        if self.ticks_absent:
-            parts.append(f"{self.ticks_absent} tick(s) absent between k={self.ks[0]} and k={self.ks[-1]}")
-        parts.append(f"replayed {self.k_count} tick(s)")
-        return parts
-
-
-def _num(v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        return math.nan
-    try:
-        return float(v)
-    except OverflowError:
-        return math.nan
-
-
-def _vec2(v: Any) -> tuple[float, float]:
-    if isinstance(v, list | tuple) and len(v) == 2:
-        return _num(v[0]), _num(v[1])
-    return math.nan, math.nan
-
-
-def _rows(v: Any) -> np.ndarray | None:
-    """An [[x, y] | None, ...] list as an (n, 2) float array (None -> NaN); None if not a list."""
-    if not isinstance(v, list | tuple) or len(v) > _MAX_ROBOTS:
-        return None
-    try:  # fast path: a well-formed list of pairs
-        arr = np.asarray(v, dtype=float)
-        if arr.shape == (len(v), 2):
-            return arr
-    except (TypeError, ValueError):
-        pass
-    return np.array([_vec2(p) for p in v], dtype=float).reshape(len(v), 2)
-
-
-def _scenario_of(header: dict[str, Any], log: Path, problems: list[str]) -> Any:
-    raw = header.get("scenario")
-    if not isinstance(raw, dict):
-        return None
-    from fincoop_net.scenario import ScenarioError, from_dict
-
-    try:
-        return from_dict(raw, f"{log}:header")
-    except ScenarioError as e:
-        problems.append(f"scenario in the header does not validate ({e.errors[0]}); drawing without it")
-    except Exception as e:  # noqa: BLE001 - a log from another version must still replay
-        problems.append(f"scenario in the header cannot be rebuilt ({type(e).__name__}); drawing without it")
-    return None
-
-
-def load_run(path: str | Path) -> RunData:
-    """Read a run directory or a run log into arrays (see RunData). Raises RunLogError only when
-    the file is not a run log at all (missing, empty, wrong magic); damage is reported, not raised."""
-    log = find_log(path)
-    info = LogRead(path=str(log))
-    ticks: dict[int, tuple[float, tuple, tuple, np.ndarray, np.ndarray | None, Any]] = {}
-    events: list[dict[str, Any]] = []
-    end: dict[str, Any] | None = None
-    malformed = 0
-    for rec in iter_log(log, into=info):
-        if rec is info.header:
-            continue
-        kind = rec["kind"]
-        if kind == "tick":
-            k, t, pos = rec.get("k"), _num(rec.get("t")), _rows(rec.get("pos"))
-            if isinstance(k, bool) or not isinstance(k, int) or not math.isfinite(t) or pos is None:
-                malformed += 1
-                continue
-            if k not in ticks:  # a resumed monitor may repeat a tick: the first record wins
-                vel = _rows(rec.get("vel"))
-                ticks[k] = (
-                    t,
-                    _vec2(rec.get("target")),
-                    _vec2(rec.get("target_vel")),
-                    pos,
-                    vel,
-                    rec.get("missing"),
-                )
-        elif kind == "event":
-            t = _num(rec.get("t"))
-            name = rec.get("event")
-            if not math.isfinite(t) or not isinstance(name, str):
-                malformed += 1
-                continue
-            detail = rec.get("detail")
-            events.append({"t": t, "event": name, "detail": detail if isinstance(detail, dict) else {}})
-        elif kind == "end":
-            end = rec
-    header = info.header or {}
-    problems = list(info.problems)
-    n_header = header.get("robots")
-    n = (
-        n_header
-        if isinstance(n_header, int) and not isinstance(n_header, bool) and 0 < n_header <= _MAX_ROBOTS
-        else 0
-    )
-    n = max([n, *(len(v[3]) for v in ticks.values())])
-    order = sorted(ticks)
-    K = len(order)
-    pos = np.full((K, n, 2), np.nan)
-    vel = np.full((K, n, 2), np.nan)
-    for row, k in enumerate(order):
-        _, _, _, p, v, missing = ticks[k]
-        pos[row, : len(p)] = p
-        if v is not None:
-            m = min(len(v), n)
-            vel[row, :m] = v[:m]
-        if isinstance(missing, list | tuple):
-            ids = [i for i in missing if isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n]
-            pos[row, ids] = np.nan  # no fresh state: whatever the monitor held is not this tick's
-            vel[row, ids] = np.nan
-    events.sort(key=lambda e: e["t"])
-    return RunData(
-        log_path=log,
-        run_dir=log.parent,
-        header=header,
-        scenario=_scenario_of(header, log, problems),
-        ks=np.array(order, dtype=np.int64),
-        times=np.array([ticks[k][0] for k in order], dtype=float),
-        positions=pos,
-        velocities=vel,
-        targets=np.array([ticks[k][1] for k in order], dtype=float).reshape(K, 2),
-        target_vel=np.array([ticks[k][2] for k in order], dtype=float).reshape(K, 2),
-        events=events,
-        end=end,
-        skipped_records=info.skipped_records,
-        skipped_bytes=info.skipped_bytes,
-        truncated_tail=info.truncated_tail,
-        tail_bytes=info.tail_bytes,
-        malformed_records=malformed,
-        problems=problems,
-    )
-
-
-# --------------------------------------------------------------------------- metrics
-
-
-@dataclass
-class ErrorSeries:
-    """docs/model.md §6 per tick, over the robots that reported in that tick (NaN where none did).
-
-    ``clearance`` is the minimum robot-obstacle clearance, or the robot-wall clearance when the
-    scenario has no obstacles (``clearance_of`` says which; None when the scenario is unknown).
-    """
-
-    times: np.ndarray
-    tracking: np.ndarray
-    consensus: np.ndarray
-    clearance: np.ndarray
-    separation: np.ndarray
-    clearance_of: str | None
-    settling_time: float | None
-
-
-def error_series(run: RunData) -> ErrorSeries:
-    K = run.k_count
-    tracking, consensus = np.full(K, np.nan), np.full(K, np.nan)
-    clearance, separation = np.full(K, np.nan), np.full(K, np.nan)
-    scn, offsets = run.scenario, run.offsets
-    world = None
-    if scn is not None:
-        from fincoop_net.core.geometry import World
-
-        world = World.from_scenario(scn)
-    clearance_of = None if world is None else ("obstacles" if world.m else "walls")
-    if K and run.n:
-        reported = np.isfinite(run.positions).all(axis=2)  # (K, N)
-        patterns, inverse = np.unique(reported, axis=0, return_inverse=True)
-        inverse = np.asarray(inverse).reshape(-1)
-        for j, mask in enumerate(patterns):
-            if not mask.any():
-                continue
-            rows = np.flatnonzero(inverse == j)
-            P = run.positions[rows][:, mask]
-            tracking[rows] = metrics.tracking_error(P, offsets[mask], run.targets[rows])
-            consensus[rows] = metrics.consensus_error(P, offsets[mask])
-            if world is not None:
-                if world.m:
-                    clearance[rows] = metrics.clearances(P, world.obs_c, world.obs_r, world.radius).min(
-                        axis=1
-                    )
-                else:  # the walls (already shrunk by r) are all there is to hit, as in sim.summarize
-                    clearance[rows] = (world.wall_h[None, None, :] - P @ world.wall_n.T).min(axis=(1, 2))
-                separation[rows] = metrics.separation(P, world.radius)
-    idx = metrics.settling_index(tracking, consensus) if K else None
-    return ErrorSeries(
-        times=run.times,
-        tracking=tracking,
-        consensus=consensus,
-        clearance=clearance,
-        separation=separation,
-        clearance_of=clearance_of,
-        settling_time=float(run.times[idx]) if idx is not None else None,
-    )
 
 
 # --------------------------------------------------------------------------- drawing helpers
@@ -423,7 +144,10 @@ def _finite_rows(a: np.ndarray) -> np.ndarray:
 
 def _extent(run: RunData) -> tuple[float, float, float, float]:
     """Axis box: the workspace (when known) joined with everything drawn, plus a margin."""
-    pts = [run.positions.reshape(-1, 2), run.targets]
+    pts = [run.positions.reshape(-1, 2), run.centres.reshape(-1, 2), run.targets]
+    slots = _formation_slots(run)
+    if slots is not None:
+        pts.append(slots)
     if run.scenario is not None:
         ws = run.scenario.workspace
         pts.append(np.array([ws.min, ws.max], dtype=float))
@@ -433,6 +157,20 @@ def _extent(run: RunData) -> tuple[float, float, float, float]:
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     pad = max(0.04 * float(np.max(hi - lo)), 0.1)
     return lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad
+
+
+def _span(run: RunData) -> float:
+    x0, x1, y0, y1 = _extent(run)
+    return max(x1 - x0, y1 - y0)
+
+
+def _formation_slots(run: RunData) -> np.ndarray | None:
+    """Where an automatic formation puts each robot's control point at the end of the run:
+    U(t_end) + d_i (N, 2); None when the formation is given by the scenario or unknown."""
+    if not run.formation_auto or run.k_count == 0:
+        return None
+    end = _last_finite(run.targets)
+    return None if end is None else end[None, :] + run.offsets
 
 
 def _draw_world(ax: Any, run: RunData) -> list[Any]:
@@ -514,41 +252,104 @@ def _paths_layout(run: RunData) -> tuple[Figure, Any, Any, tuple[float, float]]:
 
 def plot_paths(run: RunData) -> Figure:
     """Paper Fig. 2: robot paths (gid ``robot-<i>``, NaN ticks dropped), target path (gid
-    ``target``), start markers, robot disks of radius r at their last known positions."""
+    ``target``), start markers, robot bodies at their last known positions.
+
+    Bodies (docs/plant.md): each robot is drawn where its body is, the body centre
+    (``RunData.centres``; for a unicycle l = control_offset behind the control point the law
+    steers), as a disk of radius r (gid ``body-<i>``) with a tick from the centre to the rim
+    along its heading (gid ``heading-<i>``) when the log has headings; a unicycle's control
+    point is a small dot (gid ``control-<i>``). Paths are of the centres too. With an automatic
+    formation (docs/model.md §8) its slots U(t_end) + d_i are light crosses (gid ``slot-<i>``)."""
     n = run.n
     colors, lw = _colors(n), _line_width(n)
     fig, ax, cax, legend_at = _paths_layout(run)
     handles = _draw_world(ax, run)
     r = run.radius
+    centres = run.centres
+    heads = run.headings if run.oriented else None
+    unicycle = run.control_offset > 0 and heads is not None
+    tick_len = r if r else 0.015 * _span(run)
     for i in range(n):
-        p = _finite_rows(run.positions[:, i])
-        if len(p) == 0:
+        ok = np.flatnonzero(np.isfinite(centres[:, i]).all(axis=1))
+        if len(ok) == 0:
             continue
+        p = centres[ok, i]
         (line,) = ax.plot(p[:, 0], p[:, 1], color=colors[i], lw=lw, alpha=_alpha(n), zorder=3)
         line.set_gid(f"robot-{i}")
         ax.plot(
             *p[0], ls="", marker="o", ms=5 if n <= 20 else 3, mfc="white", mec=colors[i], mew=1.0, zorder=4
         )
         if r is not None:
-            ax.add_patch(
-                Circle(tuple(p[-1]), r, facecolor=colors[i], edgecolor="black", lw=0.5, alpha=0.75, zorder=5)
+            disk = Circle(
+                tuple(p[-1]), r, facecolor=colors[i], edgecolor="black", lw=0.5, alpha=0.75, zorder=5
             )
+            disk.set_gid(f"body-{i}")
+            ax.add_patch(disk)
         else:
-            ax.plot(*p[-1], ls="", marker="o", ms=6, color=colors[i], mec="black", zorder=5)
+            (dot,) = ax.plot(*p[-1], ls="", marker="o", ms=6, color=colors[i], mec="black", zorder=5)
+            dot.set_gid(f"body-{i}")
+        h = float(heads[ok[-1], i]) if heads is not None else math.nan
+        if math.isfinite(h):
+            x, y = p[-1]
+            (tick,) = ax.plot(
+                [x, x + tick_len * math.cos(h)],
+                [y, y + tick_len * math.sin(h)],
+                color="black",
+                lw=1.1,
+                zorder=6,
+            )
+            tick.set_gid(f"heading-{i}")
+        if unicycle:
+            (cp,) = ax.plot(*run.positions[ok[-1], i], ls="", marker="o", ms=2.5, color="black", zorder=6)
+            cp.set_gid(f"control-{i}")
     tgt = _finite_rows(run.targets)
     if len(tgt):
         (tl,) = ax.plot(tgt[:, 0], tgt[:, 1], color="black", ls="--", lw=1.3, zorder=6)
         tl.set_gid("target")
         ax.plot(*tgt[0], ls="", marker="*", ms=13, mfc="white", mec="black", zorder=7)
         ax.plot(*tgt[-1], ls="", marker="*", ms=13, color="black", zorder=7)
+    slots = _formation_slots(run)
+    if slots is not None:
+        for i, d in enumerate(slots):
+            (sl,) = ax.plot(*d, ls="", marker="x", ms=6, mew=1.0, color=colors[i], alpha=0.55, zorder=4)
+            sl.set_gid(f"slot-{i}")
     if n <= LEGEND_MAX_ROBOTS:
         handles += [Line2D([], [], color=colors[i], lw=lw, label=f"robot {i}") for i in range(n)]
+    body = "disk of radius r" if r is not None else "body"
+    if heads is not None:
+        body = "disk r, tick = heading" if r is not None else "tick = heading"
     handles += [
         Line2D([], [], color="black", ls="--", lw=1.3, label="target U(t)"),
         Line2D([], [], ls="", marker="o", ms=6, mfc="white", mec="0.3", label="robot start"),
-        Line2D(
-            [], [], ls="", marker="o", ms=9, mfc="0.5", mec="black", label="robot at end (disk of radius r)"
-        ),
+        Line2D([], [], ls="", marker="o", ms=9, mfc="0.5", mec="black", label=f"robot at end ({body})"),
+    ]
+    if unicycle:
+        handles.append(
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="o",
+                ms=2.5,
+                color="black",
+                label=f"control point (l = {run.control_offset:g} m ahead)",
+            )  # fmt: skip
+        )
+    if slots is not None:
+        handles.append(
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="x",
+                ms=6,
+                mew=1.0,
+                color="0.35",
+                alpha=0.7,
+                label="auto formation slot U(t_end) + d_i",
+            )  # fmt: skip
+        )
+    handles += [
         Line2D([], [], ls="", marker="*", ms=12, mfc="white", mec="black", label="target start"),
         Line2D([], [], ls="", marker="*", ms=12, color="black", label="target end"),
     ]
@@ -886,9 +687,10 @@ def animate_run(
     playback_s: float = 20.0,
     trail_s: float = 5.0,
 ) -> Path:
-    """Write replay.gif (replay.mp4 with ffmpeg) into ``out_dir``: robot disks (radius r, to scale)
-    with trails of the last ``trail_s`` seconds, the target and its trail, over the workspace
-    and obstacles. At most ``max_frames`` frames (ticks subsampled evenly) of ``size_px``
+    """Write replay.gif (replay.mp4 with ffmpeg) into ``out_dir``: robot bodies (disks of radius r,
+    to scale, at the body centres, a heading tick when the log has headings) with trails of the
+    last ``trail_s`` seconds, an automatic formation's final slots, the target and its trail,
+    over the workspace and obstacles. At most ``max_frames`` frames (ticks subsampled evenly) of ``size_px``
     square (capped at 800); plays in real time, or in about ``playback_s`` for a long run."""
     if run.k_count == 0 or run.n == 0:
         raise ReplayError(f"{run.log_path}: no tick records, nothing to animate")
@@ -928,6 +730,13 @@ def animate_run(
         ax.add_patch(Circle(home, r, facecolor=colors[i], edgecolor="black", lw=0.4, zorder=5))
         for i in range(n)
     ]
+    centres = run.centres  # bodies where they are: a unicycle's centre, not its control point
+    heads = run.headings if run.oriented else None
+    ticks = [] if heads is None else [ax.plot([], [], color="black", lw=0.8, zorder=6)[0] for _ in range(n)]
+    slots = _formation_slots(run)
+    if slots is not None:
+        for i, d in enumerate(slots):
+            ax.plot(*d, ls="", marker="x", ms=5, mew=0.9, color=colors[i], alpha=0.55, zorder=4)
     (target_trail,) = ax.plot([], [], color="black", ls="--", lw=1.0, zorder=6)
     (target_dot,) = ax.plot([], [], ls="", marker="*", ms=12, color="black", zorder=7)
     title = ax.set_title(f"{run.name} ({run.mode}, {n} robots)   t = 0000.00 s   playback ×0.00", fontsize=10)
@@ -938,7 +747,7 @@ def animate_run(
     fig.canvas.draw()
     fig.set_layout_engine("none")
     ax.set_autoscale_on(False)
-    moving = [*trails, *disks, target_trail, target_dot, title]
+    moving = [*trails, *disks, *ticks, target_trail, target_dot, title]
     for artist in moving:
         artist.set_animated(True)
     canvas = fig.canvas
@@ -956,13 +765,19 @@ def animate_run(
             step = max(1, (row - lo) // 120)
             idx = np.arange(row, lo - 1, -step)[::-1]  # always ends on this tick
             for i in range(n):
-                seg = run.positions[idx, i]
+                seg = centres[idx, i]
                 trails[i].set_data(seg[:, 0], seg[:, 1])
-                p = run.positions[row, i]
+                p = centres[row, i]
                 ok = bool(np.isfinite(p).all())
                 disks[i].set_visible(ok)
                 if ok:
                     disks[i].set_center((float(p[0]), float(p[1])))
+                if ticks:
+                    h = float(heads[row, i])
+                    on = ok and math.isfinite(h)
+                    ticks[i].set_visible(on)
+                    if on:
+                        ticks[i].set_data([p[0], p[0] + r * math.cos(h)], [p[1], p[1] + r * math.sin(h)])
             ts = run.targets[idx]
             target_trail.set_data(ts[:, 0], ts[:, 1])
             target_dot.set_data([run.targets[row, 0]], [run.targets[row, 1]])
@@ -1033,14 +848,3 @@ def replay_files(
     run = load_run(path)
     files = draw_run(run, out_dir, fmt, animate)
     return files, run_notes(run)
-
-
-def run_notes(run: RunData) -> list[str]:
-    """At most two lines: what the reader skipped, and whether the run closed its log."""
-    notes = []
-    report = run.damage_report()
-    if report:
-        notes.append(report)
-    if run.end is None:
-        notes.append(f"{run.log_path}: no end record: the run did not finish or its last records were lost")
-    return notes

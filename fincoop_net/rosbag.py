@@ -4,7 +4,8 @@ Written with ``rosbags`` (pure Python; messages are CDR of the standard ROS 2 Ja
 type store; bag format version 9). Topics, frame ``world`` (docs/replay.md):
 
     /fincoop/robots         geometry_msgs/msg/PoseArray          the robots that reported, in id
-                                                                 order (oriented when the log has
+                                                                 order, at their body centres
+                                                                 (oriented when the log has
                                                                  headings), one per tick
     /fincoop/target         geometry_msgs/msg/PointStamped       the target U(t_k), one per tick
     /fincoop/obstacles      visualization_msgs/msg/MarkerArray   obstacles (cylinders of their
@@ -13,6 +14,8 @@ type store; bag format version 9). Topics, frame ``world`` (docs/replay.md):
     /fincoop/robot_markers  visualization_msgs/msg/MarkerArray   a disk per robot (ns "robots",
                                                                  id = robot id), one per tick
 
+Robots are placed at their body centres (rundata.RunData.centres: a unicycle's is l =
+control_offset behind the control point the law steers; a single integrator's is the point).
 Every stamp (header and bag timestamp) is the run clock's: the log header's ``started_unix`` plus
 t_k, in nanoseconds, as in the MCAP export. The directory is written aside and renamed into place.
 """
@@ -28,11 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from fincoop_net.export import log_time_ns, run_headings
-
-try:  # the log-as-arrays API is moving to its own module
-    from fincoop_net.rundata import ReplayError, RunData, load_run
-except ImportError:
-    from fincoop_net.replay import ReplayError, RunData, load_run
+from fincoop_net.rundata import ReplayError, RunData, load_run
 
 __all__ = ["BAG_DIR", "FRAME", "TOPICS", "RosbagResult", "export_rosbag2"]
 
@@ -174,7 +173,7 @@ def export_rosbag2(path: str | Path | RunData, out: str | Path | None = None) ->
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.rosbag2.errors import WriterError
 
-    from fincoop_net.foxglove import disk_radius
+    from fincoop_net.foxglove import disk_radius, robot_rgb
 
     run = path if isinstance(path, RunData) else load_run(path)
     if run.k_count == 0:
@@ -187,13 +186,10 @@ def export_rosbag2(path: str | Path | RunData, out: str | Path | None = None) ->
     start = run.header.get("started_unix")
     headings = run_headings(run)
     radius = disk_radius(run.scenario)
-    from matplotlib import colormaps
-
-    n = max(1, run.n)
-    rgba = colormaps["tab10"](np.arange(n) % 10) if n <= 10 else colormaps["viridis"](np.linspace(0, 1, n))
-    colors = [ty.color(*c[:3], 0.9) for c in rgba]
+    colors = [ty.color(*c, 0.9) for c in robot_rgb(max(1, run.n))]
     h = 0.2 * radius
-    reported = np.isfinite(run.positions).all(axis=2)
+    centres = run.centres  # the bodies: a unicycle's disk is l = control_offset behind its control point
+    reported = np.isfinite(centres).all(axis=2)
     # rosbags names the storage file after the directory: write <stage>/<dest.name>, then move it
     stage = dest.with_name(f".{dest.name}.tmp{os.getpid()}")
     shutil.rmtree(stage, ignore_errors=True)
@@ -217,7 +213,7 @@ def export_rosbag2(path: str | Path | RunData, out: str | Path | None = None) ->
                 header = ty.header(ns)
                 ids = np.flatnonzero(reported[row])
                 head = [None] * len(ids) if headings is None else headings[row, ids].tolist()
-                xy = run.positions[row, ids].tolist()
+                xy = centres[row, ids].tolist()
                 put(
                     "/fincoop/robots",
                     ns,

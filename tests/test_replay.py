@@ -105,6 +105,89 @@ def test_load_run_arrays_are_the_logged_ticks(run_dir, scn) -> None:
     assert run.log_path == run_dir / LOG_NAME and run.run_dir == run_dir
 
 
+@pytest.fixture(scope="module")
+def uni_scn():
+    return with_overrides(load("unicycle-ring5"), duration=DURATION)
+
+
+@pytest.fixture(scope="module")
+def uni_dir(tmp_path_factory, uni_scn) -> Path:
+    """`fincoop simulate unicycle-ring5 --duration 2`: unicycles, headings in every tick record."""
+    d = tmp_path_factory.mktemp("uni")
+    result = runner.invoke(
+        app, ["simulate", "unicycle-ring5", "--duration", str(DURATION), "--out", str(d), "--no-plot"]
+    )
+    assert result.exit_code == 0, result.output
+    return d
+
+
+def test_rundata_headings_and_body_centres(uni_dir, uni_scn) -> None:
+    run = load_run(uni_dir)
+    ticks = logged_ticks(uni_dir / LOG_NAME)
+    header = read_log(uni_dir / LOG_NAME).header
+    l = header["scenario"]["robots"]["control_offset"]  # the scenario's, from the header alone
+    assert run.kinematics == "unicycle" and run.control_offset == l == uni_scn.control_offset > 0
+    head = np.array([r["heading"] for r in ticks])
+    pos = np.array([r["pos"] for r in ticks])
+    np.testing.assert_array_equal(run.headings, head)
+    np.testing.assert_array_equal(run.positions, pos)  # pos stays the control point
+    centres = pos - l * np.stack([np.cos(head), np.sin(head)], axis=-1)
+    np.testing.assert_array_equal(run.centres, centres)
+    # the bodies start where the scenario puts them (its starts are centres, docs/model.md §9)
+    np.testing.assert_allclose(run.centres[0], np.array(uni_scn.initial), atol=1e-12)
+    assert run.formation_auto and run.offsets.shape == (run.n, 2) and np.abs(run.offsets).sum() > 0
+
+
+def test_rundata_single_integrator_centres_are_the_points(run_dir) -> None:
+    run = load_run(run_dir)
+    assert run.kinematics == "single-integrator" and run.control_offset == 0.0
+    assert run.headings is not None and run.headings.shape == (run.k_count, run.n)  # simulate logs them
+    assert run.centres is run.positions
+
+
+def test_rundata_without_headings_and_held_positions(tmp_path, scn) -> None:
+    orig = write_gappy_log(tmp_path / LOG_NAME, scn)
+    run = load_run(tmp_path, held=True)
+    assert run.headings is None and not run.oriented and run.centres is run.positions
+    row = int(np.flatnonzero(run.ks == 100)[0])
+    assert np.isnan(run.positions[row, 4]).all()  # listed missing: no fresh state
+    np.testing.assert_array_equal(run.held_positions[row, 4], orig["sim"].positions[100, 4])  # as recorded
+    assert load_run(tmp_path).held_positions is None
+
+
+def test_replay_re_exports_rundata() -> None:
+    import fincoop_net.replay as replay
+    import fincoop_net.rundata as rundata
+
+    for name in (
+        "RunData",
+        "load_run",
+        "ReplayError",
+        "RunLogError",
+        "error_series",
+        "ErrorSeries",
+        "run_notes",
+    ):
+        assert getattr(replay, name) is getattr(rundata, name)
+
+
+def test_export_never_imports_matplotlib(run_dir, uni_dir, tmp_path) -> None:
+    """Exports (and the reader) run without a plotting library: not at import, not while exporting."""
+    code = (
+        "import sys\n"
+        "import fincoop_net.export, fincoop_net.rosbag, fincoop_net.rundata, fincoop_net.foxglove\n"
+        "from fincoop_net.export import export_mcap\n"
+        "from fincoop_net.rosbag import export_rosbag2\n"
+        f"export_mcap({str(run_dir)!r}, {str(tmp_path / 'a.mcap')!r})\n"
+        f"export_rosbag2({str(uni_dir)!r}, {str(tmp_path / 'bag')!r})\n"
+        "bad = sorted(m for m in sys.modules if m == 'matplotlib' or m.startswith('matplotlib.'))\n"
+        "assert not bad, bad[:5]\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "a.mcap").is_file() and (tmp_path / "bag" / "metadata.yaml").is_file()
+
+
 def write_gappy_log(path: Path, scn) -> dict:
     """A realtime-like log: robot 2 silent (null) for ticks 50-80, robot 4 listed missing with a
     held position at tick 100, join/leave events, one duplicated tick, a record without k."""
@@ -193,12 +276,86 @@ def test_paths_figure_draws_the_log(run_dir) -> None:
     (box,) = [p for p in ax.patches if isinstance(p, Rectangle) and p.get_gid() == "workspace"]
     assert box.get_xy() == pytest.approx(run.scenario.workspace.min)
     assert box.get_width() == pytest.approx(6.0) and box.get_height() == pytest.approx(6.0)
-    finals = [p for p in ax.patches if isinstance(p, Circle) and p.get_gid() is None]
+    finals = [p for p in ax.patches if isinstance(p, Circle) and (p.get_gid() or "").startswith("body-")]
     assert sorted(tuple(p.get_center()) for p in finals) == sorted(map(tuple, pos[-1]))
     assert all(p.get_radius() == run.scenario.radius for p in finals)
     assert ax.get_aspect() == 1.0 and ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)"
     legend_text = [t.get_text() for t in fig.legends[0].get_texts()]
     assert "robot 0" in legend_text and "target U(t)" in legend_text
+
+
+def test_paths_figure_draws_unicycle_bodies_at_their_centres(uni_dir) -> None:
+    """Disks at the body centres (pos - l (cos h, sin h)), a tick along each heading, the control
+    point apart, and the automatic formation's slots around the target's end (summary.json)."""
+    run = load_run(uni_dir)
+    ticks = logged_ticks(uni_dir / LOG_NAME)
+    l = read_log(uni_dir / LOG_NAME).header["scenario"]["robots"]["control_offset"]
+    pos = np.array([r["pos"] for r in ticks])
+    head = np.array([r["heading"] for r in ticks])
+    centres = pos - l * np.stack([np.cos(head), np.sin(head)], axis=-1)
+    summary = json.loads((uni_dir / "summary.json").read_text())
+    fig = plot_paths(run)
+    ax = fig.axes[0]
+    bodies = {p.get_gid(): p for p in ax.patches if (p.get_gid() or "").startswith("body-")}
+    assert len(bodies) == run.n
+    r = run.scenario.radius
+    for i in range(run.n):
+        disk = bodies[f"body-{i}"]
+        np.testing.assert_allclose(disk.get_center(), centres[-1, i], rtol=0, atol=1e-12)
+        assert disk.get_radius() == r
+        assert np.linalg.norm(np.subtract(disk.get_center(), pos[-1, i])) == pytest.approx(l)
+        (tick,) = gid_lines(ax, f"heading-{i}")
+        a, b = tick.get_xydata()
+        np.testing.assert_allclose(a, centres[-1, i], atol=1e-12)
+        np.testing.assert_allclose(
+            b - a, r * np.array([np.cos(head[-1, i]), np.sin(head[-1, i])]), atol=1e-12
+        )
+        (cp,) = gid_lines(ax, f"control-{i}")
+        np.testing.assert_array_equal(cp.get_xydata()[0], pos[-1, i])
+        (path,) = gid_lines(ax, f"robot-{i}")
+        np.testing.assert_allclose(path.get_xydata(), centres[:, i], atol=1e-12)
+    assert summary["formation_auto"] is True
+    end = np.array(ticks[-1]["target"])
+    for i, d in enumerate(summary["formation"]):
+        (slot,) = gid_lines(ax, f"slot-{i}")
+        np.testing.assert_allclose(slot.get_xydata()[0], end + d, atol=1e-12)
+    legend_text = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "auto formation slot U(t_end) + d_i" in legend_text
+    assert any(t.startswith("control point (l = 0.1 m") for t in legend_text)
+    assert "robot at end (disk r, tick = heading)" in legend_text
+
+
+def test_given_formation_draws_no_slots_and_points_have_no_control_dot(run_dir) -> None:
+    run = load_run(run_dir)  # paper-ring5: single integrators (centre = point)
+    ax = plot_paths(run).axes[0]
+    assert not [ln for ln in ax.get_lines() if (ln.get_gid() or "").startswith("control-")]
+    if not run.formation_auto:
+        assert not [ln for ln in ax.get_lines() if (ln.get_gid() or "").startswith("slot-")]
+    for i in range(run.n):  # simulate logs headings: ticks from the point itself
+        (tick,) = gid_lines(ax, f"heading-{i}")
+        np.testing.assert_array_equal(tick.get_xydata()[0], run.positions[-1, i])
+
+
+def test_cli_replays_an_old_log_without_headings(tmp_path, scn) -> None:
+    """A log from before bodies (no heading lists): unoriented disks at the logged points."""
+    write_gappy_log(tmp_path / LOG_NAME, scn)
+    assert "heading" not in logged_ticks(tmp_path / LOG_NAME)[0]
+    result = runner.invoke(app, ["replay", str(tmp_path), "--out", str(tmp_path / "figs"), "--animate"])
+    assert result.exit_code == 0, result.output
+    assert {Path(p).name for p in result.stdout.split()} >= {"paths.png", "coordinates.png", "errors.png"}
+    run = load_run(tmp_path)
+    ax = plot_paths(run).axes[0]
+    assert not [ln for ln in ax.get_lines() if (ln.get_gid() or "").startswith(("heading-", "control-"))]
+    bodies = {p.get_gid(): p for p in ax.patches if (p.get_gid() or "").startswith("body-")}
+    for i in range(run.n):
+        last = run.positions[np.isfinite(run.positions[:, i]).all(axis=1), i][-1]
+        assert tuple(bodies[f"body-{i}"].get_center()) == tuple(last)
+
+
+def test_unicycle_animation_and_figures_are_written(uni_dir, tmp_path) -> None:
+    files = draw_run(uni_dir, tmp_path, "png", animate=True)
+    assert [f.name for f in files][:3] == ["paths.png", "coordinates.png", "errors.png"]
+    assert all(f.is_file() and f.stat().st_size > 0 for f in files)
 
 
 def test_coordinates_figure_draws_x_and_y_against_time(run_dir) -> None:
@@ -436,7 +593,9 @@ def test_cli_rejects_junk_with_one_line(tmp_path) -> None:
     short.write_bytes(MAGIC[:4])
     assert "truncated inside the file magic" in _cli_error(["replay", str(short)])
     assert "not a fincoop run log" in _cli_error(["export", str(junk)])
-    assert "no such file" in _cli_error(["export", str(tmp_path / "nope"), "--mcap"])
+    assert "no such file" in _cli_error(["export", str(tmp_path / "nope")])  # MCAP, the default
+    assert "no such file" in _cli_error(["export", str(tmp_path / "nope"), "--rosbag2"])
+    assert "not a fincoop run log" in _cli_error(["export", str(junk), "--rosbag2"])
 
 
 def test_cli_rejects_bad_options_and_empty_runs(tmp_path, run_dir, scn) -> None:
@@ -526,8 +685,9 @@ def test_mcap_round_trip(run_dir, tmp_path) -> None:
 def test_mcap_events_and_missing_robots(tmp_path, scn) -> None:
     write_gappy_log(tmp_path / LOG_NAME, scn)
     run = load_run(tmp_path)
-    result = runner.invoke(app, ["export", str(tmp_path), "--mcap"])
-    assert result.exit_code == 0 and "run.mcap" in result.stdout
+    result = runner.invoke(app, ["export", str(tmp_path)])  # MCAP is the default format
+    assert result.exit_code == 0, result.output
+    assert "run.mcap" in result.stdout
     _, msgs = read_mcap(tmp_path / "run.mcap")
     events = [b for _, ch, _, b in msgs if ch.topic == "/fincoop/events"]
     assert [(b["event"], b["detail"]["id"]) for b in events] == [

@@ -1192,19 +1192,18 @@ def recovery_report(run_dir, scn) -> list[dict]:
       simulate's at the same tick and consensus error below REJOIN_CONS; None if never;
     - ``lost_ticks``, ``down_s``: a monitor restart's gap (its ``monitor_gap`` event)."""
     from fincoop_net.core import metrics
-    from fincoop_net.runlog import LOG_NAME, read_log
+    from fincoop_net.rundata import load_run
     from fincoop_net.sim import simulate
 
-    lg = read_log(Path(run_dir) / LOG_NAME)
-    ticks = [r for r in lg.records if r.get("kind") == "tick"]
-    events = [r for r in lg.records if r.get("kind") == "event"]
-    ts = np.array([float(r["t"]) for r in ticks])
-    pos = np.array([r["pos"] for r in ticks], dtype=float).reshape(len(ticks), scn.n, 2)
+    run = load_run(run_dir, held=True)  # the one log reader: ticks by k, events with their wall
+    events = run.events
+    ts = run.times
+    pos = run.held_positions.reshape(run.k_count, scn.n, 2)  # as recorded: a held state counts
     offsets = np.array(scn.formation, dtype=float).reshape(scn.n, 2)
-    e_t = metrics.tracking_error(pos, offsets, np.array([r["target"] for r in ticks], dtype=float))
+    e_t = metrics.tracking_error(pos, offsets, run.targets)
     e_c = metrics.consensus_error(pos, offsets)
     ref = simulate(scn)
-    ks = np.array([int(r["k"]) for r in ticks], dtype=int)
+    ks = run.ks.astype(int)
     e_ref = metrics.tracking_error(ref.positions, offsets, ref.targets)[np.clip(ks, 0, len(ref.targets) - 1)]
     on_track = (np.abs(e_t - e_ref) <= REJOIN_TRACK) & (e_c < REJOIN_CONS)
     tokens = [

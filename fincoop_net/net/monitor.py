@@ -54,8 +54,9 @@ from fincoop_net.net import faults as fl
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import MonitorOptions
 from fincoop_net.net.session import StopSignals, open_session
+from fincoop_net.rundata import load_run
 from fincoop_net.rundir import run_header, tick_record
-from fincoop_net.runlog import LOG_NAME, RunLogWriter, read_log
+from fincoop_net.runlog import LOG_NAME, RunLogWriter
 from fincoop_net.summary import arrival_figures, complete_rows, missed_ticks, write_summary
 
 _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
@@ -113,7 +114,7 @@ def run_monitor(
     ):
         mon = _Monitor(session, scn, swarm, mode, q, log, writer, window_s, clock_grace_s)
         if resumed:
-            mon.restore(read_log(log_path), last_write, out / fl.FAULTS_FILE)
+            mon.restore(load_run(log_path, held=True), last_write, out / fl.FAULTS_FILE)
         mon.processes.update(processes or {})
         mon.processes["monitor"] = os.getpid()
         try:
@@ -313,21 +314,28 @@ class _Monitor:
 
     def restore(self, old, last_write: float | None, faults_file: Path) -> None:
         """A resumed monitor: take over the tick records and fault events already logged,
-        copy in the fault records missed while no monitor ran, and arm the gap record."""
-        for rec in old.records:
-            kind = rec.get("kind")
-            if kind == "tick" and isinstance(rec.get("k"), int) and rec["k"] >= self.next_k:
-                pos = np.array(rec["pos"], dtype=float).reshape(self.n, 2)
-                self.rows_pos.append(pos)
-                self.rows_missing.append(list(rec.get("missing") or ()))
-                self.rows_k.append(rec["k"])
-                self.last_pos = pos
-                self.next_k = rec["k"] + 1
-                self.t_now = max(self.t_now, float(rec["t"]))
-            elif kind == "event" and rec.get("event") == "fault":
-                seq = (rec.get("detail") or {}).get("seq")
-                if isinstance(seq, int):
-                    self.fault_seqs.add(seq)
+        copy in the fault records missed while no monitor ran, and arm the gap record.
+        ``old`` is the log as arrays (rundata.load_run(..., held=True))."""
+        for row in range(old.k_count):
+            k = int(old.ks[row])
+            if k < self.next_k:
+                continue
+            pos = old.held_positions[row].reshape(self.n, 2).copy()  # as recorded, held values too
+            self.rows_pos.append(pos)
+            self.rows_missing.append(np.flatnonzero(~np.isfinite(old.positions[row]).all(axis=1)).tolist())
+            if old.headings is not None:  # the plant's headings (a run with a world role)
+                head = np.where(np.isfinite(old.headings[row]), old.headings[row], self.last_head)
+                self.rows_head.append(head)
+                self.rows_cmd.append(old.velocities[row].copy())  # the body commands (NaN: missing)
+                self.last_head = head
+            self.rows_k.append(k)
+            self.last_pos = pos
+            self.next_k = k + 1
+            self.t_now = max(self.t_now, float(old.times[row]))
+        for ev in old.events:
+            seq = ev["detail"].get("seq") if ev["event"] == "fault" else None
+            if isinstance(seq, int):
+                self.fault_seqs.add(seq)
         for ev in fl.read_fault_file(faults_file):
             # realtime: run time since the first tick is the simulated time; lockstep: unknown
             self._fault(ev, t=float(ev.get("at", self.t_now)) if self.mode == "realtime" else None)
