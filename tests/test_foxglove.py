@@ -20,14 +20,10 @@ from typer.testing import CliRunner
 
 from fincoop_net.cli import app
 from fincoop_net.export import export_mcap, log_time_ns
+from fincoop_net.rundata import load_run
 from fincoop_net.rundir import run_header, simulate_to_dir, tick_record
 from fincoop_net.runlog import LOG_NAME, RunLogWriter, read_log
 from fincoop_net.scenario import load, with_overrides
-
-try:
-    from fincoop_net.rundata import load_run
-except ImportError:
-    from fincoop_net.replay import load_run
 
 runner = CliRunner()
 FOX_TOPICS = {
@@ -247,3 +243,92 @@ def test_rosbag2_refuses_existing_dir(run_dir, tmp_path) -> None:
     (tmp_path / "bag").mkdir()
     result = runner.invoke(app, ["export", str(run_dir), "--rosbag2", "--out", str(tmp_path / "bag")])
     assert result.exit_code == 2 and "already exists" in result.stderr
+
+
+# --------------------------------------------------------------------------- unicycle bodies
+
+
+@pytest.fixture(scope="module")
+def uni_dir(tmp_path_factory) -> Path:
+    """`fincoop simulate unicycle-ring5 --duration 2`: unicycles (control point l ahead of the centre)."""
+    d = tmp_path_factory.mktemp("uni")
+    result = runner.invoke(
+        app, ["simulate", "unicycle-ring5", "--duration", "2", "--out", str(d), "--no-plot"]
+    )
+    assert result.exit_code == 0, result.output
+    return d
+
+
+def _log_centres(run_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pos, heading, centre) straight from the tick records and the header's control_offset."""
+    lg = read_log(run_dir / LOG_NAME)
+    assert lg.header["scenario"]["robots"]["kinematics"] == "unicycle"
+    l = lg.header["scenario"]["robots"]["control_offset"]
+    ticks = [r for r in lg.records if r.get("kind") == "tick"]
+    pos = np.array([r["pos"] for r in ticks], dtype=float)
+    head = np.array([r["heading"] for r in ticks], dtype=float)
+    return pos, head, pos - l * np.stack([np.cos(head), np.sin(head)], axis=-1)
+
+
+def _yaw(q) -> float:
+    assert q.x == 0.0 and q.y == 0.0
+    return 2 * math.atan2(q.z, q.w)
+
+
+def _same_angle(a: float, b: float) -> bool:
+    return abs(math.remainder(a - b, 2 * math.pi)) < 1e-9
+
+
+def test_mcap_unicycle_bodies_at_their_centres(uni_dir, tmp_path) -> None:
+    pos, head, centre = _log_centres(uni_dir)
+    assert np.abs(centre - pos).max() > 0.09  # l = 0.1: centre and control point are apart
+    res = export_mcap(uni_dir, tmp_path / "uni.mcap")
+    by: dict[str, list] = {}
+    for topic, _, _, d in decode_all(res.path):
+        by.setdefault(topic, []).append(d)
+    assert len(by["/fincoop/robots/poses"]) == len(by["/fincoop/scene"]) == len(by["/tf"]) == len(pos)
+    for row, p in enumerate(by["/fincoop/robots/poses"]):
+        np.testing.assert_allclose([(q.position.x, q.position.y) for q in p.poses], centre[row], atol=1e-12)
+        assert all(_same_angle(_yaw(q.orientation), head[row, i]) for i, q in enumerate(p.poses))
+    for row, s in enumerate(by["/fincoop/scene"]):
+        robots = [e for e in s.entities if e.id.startswith("robot/")]
+        assert len(robots) == pos.shape[1]
+        for i, e in enumerate(robots):
+            (c,) = e.cylinders
+            np.testing.assert_allclose((c.pose.position.x, c.pose.position.y), centre[row, i], atol=1e-12)
+            (arrow,) = e.arrows
+            np.testing.assert_allclose(
+                (arrow.pose.position.x, arrow.pose.position.y), centre[row, i], atol=1e-12
+            )
+            assert _same_angle(_yaw(arrow.pose.orientation), head[row, i])
+    for row, tf in enumerate(by["/tf"]):
+        np.testing.assert_allclose(
+            [(t.translation.x, t.translation.y) for t in tf.transforms], centre[row], atol=1e-12
+        )
+    # the fincoop.* JSON state stays what the law steers: the logged control point
+    for i in range(pos.shape[1]):
+        states = by[f"/fincoop/robot/{i}/state"]
+        np.testing.assert_array_equal([(b["x"], b["y"]) for b in states], pos[:, i])
+
+
+def test_rosbag2_unicycle_poses_at_their_centres(uni_dir, tmp_path) -> None:
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    pos, head, centre = _log_centres(uni_dir)
+    result = runner.invoke(app, ["export", str(uni_dir), "--rosbag2", "--out", str(tmp_path / "bag")])
+    assert result.exit_code == 0, result.output
+    store = get_typestore(Stores.ROS2_JAZZY)
+    by: dict[str, list] = {}
+    with Reader(tmp_path / "bag") as reader:
+        for conn, _, raw in reader.messages():
+            by.setdefault(conn.topic, []).append(store.deserialize_cdr(raw, conn.msgtype))
+    arrays = by["/fincoop/robots"]
+    assert len(arrays) == len(pos)
+    for row, msg in enumerate(arrays):
+        np.testing.assert_allclose([(p.position.x, p.position.y) for p in msg.poses], centre[row], atol=1e-12)
+        assert all(_same_angle(_yaw(p.orientation), head[row, i]) for i, p in enumerate(msg.poses))
+    for row, arr in enumerate(by["/fincoop/robot_markers"]):
+        np.testing.assert_allclose(
+            [(m.pose.position.x, m.pose.position.y) for m in arr.markers], centre[row], atol=1e-12
+        )
