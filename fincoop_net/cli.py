@@ -248,6 +248,9 @@ def run(
         True, "--world/--no-world", help="Spawn the world (the built-in plant); --no-world: an outside plant "
         "(a bridge to real robots, another simulator) joins on --listen (docs/plant.md).",
     ),  # fmt: skip
+    force: bool = typer.Option(
+        False, "--force", help="Start even if this machine's memory or process limits look too small."
+    ),
 ) -> None:
     """Spawn the clock, monitor, world and N robot processes on this machine over Zenoh; supervise them."""
     import json
@@ -287,6 +290,7 @@ def run(
             connect=connect,
             config=config,
             world=world,
+            force=force,
         )
     except ScenarioError as e:
         fail(scenario_error_line(e))

@@ -124,3 +124,124 @@ def test_run_stops_on_a_non_finite_state(tmp_path):
     out = tmp_path / "nan"
     line = _one_line(_fincoop(*RUN, *XI, "--out", str(out)), 1, "tick 0", "not finite", "robot ")
     assert "stalled" not in line
+
+
+# ---------------------------------------------------------------- resource limits
+
+BIG = """name = "big"
+duration = 10.0
+rate = 20.0
+
+[robots]
+radius = 0.05
+initial = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]
+graph = "ring"
+body = "point"
+
+[target]
+kind = "circle"
+center = [0.0, 0.0]
+radius = 5.0
+omega = 0.1
+
+[workspace]
+min = [-100.0, -100.0]
+max = [100.0, 100.0]
+"""
+
+
+def test_ten_thousand_robots_are_refused_up_front():
+    """What the machine has now against what the run would take (both modes plan alike)."""
+    from fincoop_net.net.launcher import Capacity, capacity_problem, measure_capacity
+
+    cap = measure_capacity()
+    assert cap.mem_available_kib and cap.own_private_kib > 0
+    line = capacity_problem(10_000, 3, True, cap)
+    assert line is not None and "10000 robot processes" in line and "memory" in line and "--force" in line
+    assert capacity_problem(5, 3, True, cap) is None  # the paper's swarm fits anywhere this runs
+    tight = Capacity(10**9, 100, None, None, 20_000)
+    assert "pid_max" in capacity_problem(50, 3, True, tight)
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_big_run_refused_with_one_line_and_nothing_started(tmp_path, mode):
+    (tmp_path / "big.toml").write_text(BIG)
+    out = tmp_path / "big"
+    # a safety net, should the check ever go: with 256 files the launcher runs out of pipes
+    # after ~120 forks instead of filling the machine
+    argv = ["prlimit", "--nofile=256:256", sys.executable, "-m", "fincoop_net", "run", "big.toml",
+            "--robots", "10000", "--mode", mode, "--out", str(out), "--no-plot"]  # fmt: skip
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    line = _one_line(p, 2, "cannot hold 10000 robot processes", "memory", "--force")
+    assert "Traceback" not in line and not out.exists()
+
+
+def test_a_process_limit_refuses_and_force_insists(tmp_path):
+    """RLIMIT_NOFILE 65 (hard, so the launcher cannot raise it): one robot needs ~66 files."""
+    run1 = ("run", SW, "--robots", "1", "--mode", "lockstep", "--duration", "0.2", "--no-plot")
+    pre = ["prlimit", "--nofile=65:65", sys.executable, "-m", "fincoop_net"]
+    def go(*extra):
+        return subprocess.run([*pre, *run1, *extra], capture_output=True, text=True, timeout=120)
+
+    _one_line(go("--out", str(tmp_path / "a")), 2, "RLIMIT_NOFILE is 65", "--force")
+    p = go("--out", str(tmp_path / "b"), "--force")
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "fincoop: warning: this machine cannot hold" in p.stderr and "--force: starting anyway" in p.stderr
+
+
+FORK_FAILS = """
+import errno, os, subprocess, sys
+from fincoop_net.cli import run_args
+from fincoop_net.net import launcher, spawner
+kind, nth = sys.argv[1], int(sys.argv[2])
+calls = [0]
+if kind == "popen":
+    real = subprocess.Popen
+    def popen(*a, **kw):
+        calls[0] += 1
+        if calls[0] == nth:
+            raise BlockingIOError(errno.EAGAIN, os.strerror(errno.EAGAIN))
+        return real(*a, **kw)
+    launcher.subprocess.Popen = popen
+else:
+    real = os.fork
+    def fork():
+        calls[0] += 1
+        if calls[0] == nth:
+            raise BlockingIOError(errno.EAGAIN, os.strerror(errno.EAGAIN))
+        return real()
+    spawner.os.fork = fork
+sys.exit(run_args(sys.argv[3:]))
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+    except OSError:
+        return False
+
+
+FORK_CASES = [("popen", 2, "clock"), ("popen", 4, "robot 0"), ("fork", 3, "robot 2")]
+
+
+@pytest.mark.parametrize("kind,nth,who", FORK_CASES)
+def test_a_fork_failure_is_one_line_and_a_clean_stop(tmp_path, kind, nth, who):
+    """fork() returning EAGAIN (a process limit) at the nth process: the launcher says so in one
+    line and stops the processes it had started (real ones, joined to its real router)."""
+    import json
+
+    out = tmp_path / "run"
+    env = {**os.environ, "FINCOOP_PREFORK": "0" if kind == "popen" else "1"}
+    p = subprocess.run(
+        [sys.executable, "-c", FORK_FAILS, kind, str(nth), *RUN, "--out", str(out)],
+        capture_output=True, text=True, timeout=120, env=env,
+    )  # fmt: skip
+    _one_line(p, 1, f"cannot start {who}", "Resource temporarily unavailable")
+    if kind == "popen":  # processes had been started: they are named, each reaped
+        info = json.loads((out / "processes.json").read_text())
+        kids = {k: v for k, v in info.items() if k != "router"}
+        assert kids and all(v["exit"] is not None for v in kids.values()), info
+        assert not any(_alive(v["pid"]) for v in kids.values())
+    else:  # the forked robots were stopped before anything else started: nothing is left behind
+        assert not out.exists() or not any(out.iterdir()), list(out.iterdir())

@@ -298,7 +298,8 @@ def measure_capacity() -> Capacity:
 
 
 def _gb(kib: float) -> str:
-    return f"{kib * 1024 / 1e9:.1f} GB"
+    b = kib * 1024
+    return f"{b / 1e9:.1f} GB" if b >= 1e9 else f"{b / 1e6:.0f} MB"
 
 
 def capacity_problem(n: int, others: int, forked: bool, cap: Capacity) -> str | None:
@@ -310,20 +311,20 @@ def capacity_problem(n: int, others: int, forked: bool, cap: Capacity) -> str | 
     mem = n * robot_kib + others * exec_kib
     if cap.mem_available_kib is not None and mem > MEMORY_SHARE * cap.mem_available_kib:
         problems.append(
-            f"{n} robot processes need about {_gb(mem)} of memory ({_gb(robot_kib)} per robot, "
-            f"{_gb(exec_kib)} per other role); this machine has {_gb(cap.mem_available_kib)} available"
+            f"about {_gb(mem)} of memory needed ({_gb(robot_kib)} per robot, {_gb(exec_kib)} per other "
+            f"role), {_gb(cap.mem_available_kib)} available"
         )
     tasks = n * robot_tasks + others * EXEC_TASKS + LAUNCHER_TASKS
     limits = ((cap.tasks_free, "the kernel's pid_max/threads-max"), (cap.nproc_free, "RLIMIT_NPROC"))
     for free, what in limits:
         if free is not None and tasks > free:
-            problems.append(f"they need about {tasks} processes and threads; {what} leaves {max(free, 0)}")
+            problems.append(f"about {tasks} processes and threads needed, {what} leaves {max(free, 0)}")
     fds = n * FD_PER_ROBOT + 64
     if cap.nofile is not None and fds > cap.nofile:
-        problems.append(f"they need about {fds} open files; RLIMIT_NOFILE is {cap.nofile}")
+        problems.append(f"about {fds} open files needed, RLIMIT_NOFILE is {cap.nofile}")
     if not problems:
         return None
-    return "; ".join(problems) + ": run fewer robots, or --force to start anyway"
+    return f"this machine cannot hold {n} robot processes: {'; '.join(problems)} (run fewer, or --force)"
 
 
 def plan_run(
@@ -385,7 +386,7 @@ def plan_run(
     if problem is not None:
         if not force:
             raise ValueError(problem)
-        shown = problem.rsplit(": run fewer", 1)[0]
+        shown = problem.rsplit(" (run fewer", 1)[0]
         print(f"fincoop: warning: {shown} (--force: starting anyway)", file=sys.stderr)
     out_dir = prepare_out_dir(out if out else default_out_dir(scn.name))  # OutDirError: one line
     resolved = out_dir / SCENARIO_NAME
@@ -467,7 +468,11 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
     if start_timeout_s is None:
         start_timeout_s = 20.0 + 0.25 * plan.scn.n
     with _Signals() as sig:
-        pre = _prefork(plan)  # before the router: no Zenoh thread may exist at a fork
+        try:
+            pre = _prefork(plan)  # before the router: no Zenoh thread may exist at a fork
+        except spawner.SpawnError as e:
+            _undo_start(plan)
+            return RoleResult(EXIT_FAILED, str(e))
         try:
             if plan.connect or plan.config:  # join the given network: no router of our own
                 conf = make_config("client", plan.connect, plan.listen, config_file=plan.config)
@@ -635,16 +640,32 @@ class _Supervisor:
             except OSError as e:
                 return RoleResult(EXIT_FAILED, f"cannot start the link shapers: {e}")
             self.injector = fl.FaultInjector(fp, self.net, self.on_process, self._record)
-        self.children.append(_spawn(plan, "monitor", None, self._monitor_argv(), inherit_stdout=True))
-        self.children.append(_spawn(plan, "clock", None, self._clock_argv(), False))
-        if plan.world:
-            self.children.append(_spawn(plan, "world", None, exec_argv(self._options(WorldOptions)), False))
-        for i in range(plan.scn.n):
-            if self.prefork is not None and i in self.prefork.children:
-                proc, log_path = self.prefork.children[i]
-                self.children.append(Child("robot", i, proc, log_path))
-            else:
-                self.children.append(_spawn(plan, "robot", i, self._robot_argv(i), False))
+        forked = self.prefork.children if self.prefork is not None else {}
+        total = 2 + plan.world + plan.scn.n
+        name = "monitor"
+        try:
+            self.children.append(_spawn(plan, "monitor", None, self._monitor_argv(), inherit_stdout=True))
+            name = "clock"
+            self.children.append(_spawn(plan, "clock", None, self._clock_argv(), False))
+            if plan.world:
+                name = "world"
+                world_argv = exec_argv(self._options(WorldOptions))
+                self.children.append(_spawn(plan, "world", None, world_argv, False))
+            for i in range(plan.scn.n):
+                name = f"robot {i}"
+                if i in forked:
+                    self.children.append(Child("robot", i, *forked[i]))
+                else:
+                    self.children.append(_spawn(plan, "robot", i, self._robot_argv(i), False))
+        except OSError as e:  # EAGAIN/ENOMEM from fork (a process limit), EMFILE, ...: one line
+            adopted = {c.ident for c in self.children if c.role == "robot"}
+            # the forked robots run already: shutdown() stops them with everyone else
+            self.children += [Child("robot", i, *pf) for i, pf in forked.items() if i not in adopted]
+            return RoleResult(
+                EXIT_FAILED,
+                f"cannot start {name}: {e.strerror or e} ({len(self.children)} of {total} processes "
+                "were started; stopped them all)",
+            )
         return self._supervise()
 
     def _child(self, key: str) -> Child:

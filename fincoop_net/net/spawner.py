@@ -249,14 +249,21 @@ def prefork_robots(
     run: Callable[[list[str]], int],
 ) -> Prefork | None:
     """Fork robots 0..n-1 (``argv_of(i)``, ``log_path_of(i)``, each run by ``run``) if
-    ``can_prefork()``, else None."""
+    ``can_prefork()``, else None. A failed fork stops the ones made and raises SpawnError."""
     if not can_prefork():
         return None
     pre = Prefork(run)
+    i = 0
     try:
         for i in range(n):
             pre.fork(i, argv_of(i), log_path_of(i), env)
-    except OSError:
+    except OSError as e:  # no fork (EAGAIN: process limit), no pipe or file: the run cannot start
         pre.abort()
-        return None
+        raise SpawnError(
+            f"cannot start robot {i}: {e.strerror or e} ({i} of {n} robot processes were forked; all stopped)"
+        ) from None
     return pre
+
+
+class SpawnError(RuntimeError):
+    """A robot process could not be forked; the message is one line for the user."""
