@@ -245,3 +245,41 @@ def test_a_fork_failure_is_one_line_and_a_clean_stop(tmp_path, kind, nth, who):
         assert not any(_alive(v["pid"]) for v in kids.values())
     else:  # the forked robots were stopped before anything else started: nothing is left behind
         assert not out.exists() or not any(out.iterdir()), list(out.iterdir())
+
+
+# ---------------------------------------------------------------- a full disk
+
+
+def _procs_mentioning(text: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            with contextlib.suppress(OSError):
+                if text in (d / "cmdline").read_bytes().decode(errors="replace") and _alive(int(d.name)):
+                    pids.append(int(d.name))
+    return pids
+
+
+def test_simulate_on_a_full_disk(tmp_path):
+    with _mounted(tmp_path / "full", "size=200k") as full:
+        out = full / "sim"
+        _one_line(_fincoop("simulate", SW, "--duration", "20", "--no-plot", "--out", str(out)), 1,
+                  "no space left on device writing run.fclog")  # fmt: skip
+        assert not (out / "summary.json").exists()
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_run_on_a_full_disk_stops_the_swarm_in_one_line(tmp_path, mode):
+    from fincoop_net.runlog import read_log
+
+    with _mounted(tmp_path / "full", "size=200k") as full:
+        out = full / "run"
+        cmd = ("run", SW, "--mode", mode, "--duration", "20", "--no-plot", "--no-progress", "--out", str(out))
+        _one_line(_fincoop(*cmd), 1, "no space left on device writing run.fclog")
+        assert _procs_mentioning(str(out)) == []  # every process of the run is gone
+        for name in ("processes.json", "summary.json", "scenario.toml"):  # whole or absent
+            f = out / name
+            assert not f.exists() or f.stat().st_size > 0, name
+        assert (out / "scenario.toml").stat().st_size > 0
+        log = read_log(out / "run.fclog")  # what was written replays
+        assert any(r["kind"] == "tick" for r in log.records)

@@ -69,6 +69,7 @@ EXIT_USAGE = 2
 POLL_S = 0.05
 FAULT_LEASE_MS = 2000  # with faults: a silent peer is declared gone after 2 s (docs/faults.md)
 CLIENT_CONF = "zenoh-client.json5"
+PROCESSES_NAME = "processes.json"
 
 
 @dataclass
@@ -495,6 +496,8 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
                 sup.shutdown(grace_s)
                 if not sup.children and not sup.retired:
                     _undo_start(plan)
+    if result.code == 0 and sup.write_error:
+        return RoleResult(EXIT_FAILED, sup.write_error)
     return result
 
 
@@ -505,7 +508,7 @@ def _undo_start(plan: LaunchPlan) -> None:
 
     out = plan.out_dir
     shutil.rmtree(out / "processes", ignore_errors=True)
-    for name in (SCENARIO_NAME, CLIENT_CONF, fl.FAULTS_FILE, "processes.json"):
+    for name in (SCENARIO_NAME, CLIENT_CONF, fl.FAULTS_FILE, PROCESSES_NAME):
         with contextlib.suppress(OSError):
             (out / name).unlink()
 
@@ -567,6 +570,7 @@ class _Supervisor:
         self.subs: list = []
         self.prefork: spawner.Prefork | None = None  # robots forked before the router (run_swarm)
         self.client_conf: Path | None = None
+        self.write_error: str | None = None  # processes.json could not be written (a full disk)
         fp = plan.faults
         keep_ticks = fp is not None and "clock-restart" in fp.kinds()
         self._clock_sub = router.declare_subscriber(m.clock_key(plan.swarm), self._on_tick)
@@ -872,7 +876,7 @@ class _Supervisor:
         if self.plan.faults is not None:
             with contextlib.suppress(Exception):
                 self.fault_pub.undeclare()
-        _write_processes(self.plan.out_dir, self.children, self.retired, self.endpoint)
+        self.write_error = _write_processes(self.plan.out_dir, self.children, self.retired, self.endpoint)
 
 
 def _group_signal(c: Child, signum: int) -> None:
@@ -924,7 +928,8 @@ def _wait(children: list[Child], timeout: float) -> None:
         time.sleep(POLL_S)
 
 
-def _write_processes(out: Path, children: list[Child], retired: list[Child], endpoint: str) -> None:
+def _write_processes(out: Path, children: list[Child], retired: list[Child], endpoint: str) -> str | None:
+    """processes.json, atomically (whole or absent); the one line if it could not be written."""
     info = {
         "router": {"pid": os.getpid(), "endpoint": endpoint},
         **{
@@ -939,5 +944,11 @@ def _write_processes(out: Path, children: list[Child], retired: list[Child], end
             for c in [*retired, *children]
         },
     }
-    with contextlib.suppress(OSError):
-        (out / "processes.json").write_text(json.dumps(info, indent=2) + "\n")
+    from fincoop_net.rundir import write_error_line
+    from fincoop_net.summary import write_atomic
+
+    try:
+        write_atomic(out / PROCESSES_NAME, json.dumps(info, indent=2) + "\n")
+    except OSError as e:
+        return write_error_line(e, PROCESSES_NAME)
+    return None

@@ -55,9 +55,9 @@ from fincoop_net.net import messages as m
 from fincoop_net.net.options import MonitorOptions
 from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.rundata import load_run
-from fincoop_net.rundir import run_header, tick_record
+from fincoop_net.rundir import run_header, tick_record, write_error_line
 from fincoop_net.runlog import LOG_NAME, RunLogWriter
-from fincoop_net.summary import arrival_figures, complete_rows, missed_ticks, write_summary
+from fincoop_net.summary import SUMMARY_NAME, arrival_figures, complete_rows, missed_ticks, write_summary
 
 _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
 PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
@@ -105,28 +105,33 @@ def run_monitor(
     log_path = out / LOG_NAME
     resumed = resume and log_path.is_file()
     last_write = log_path.stat().st_mtime if resumed else None  # ~ when the old monitor died
-    with (
-        open_session(conf, connect_timeout_s) as session,
-        StopSignals(q, (_WAKE,)) as sig,
-        RunLogWriter(log_path, append=True)
-        if resumed
-        else RunLogWriter(log_path, run_header(scn, mode, swarm)) as writer,
-    ):
-        mon = _Monitor(session, scn, swarm, mode, q, log, writer, window_s, clock_grace_s)
-        if resumed:
-            mon.restore(load_run(log_path, held=True), last_write, out / fl.FAULTS_FILE)
-        mon.processes.update(processes or {})
-        mon.processes["monitor"] = os.getpid()
-        try:
-            reason = mon.run(sig, progress, stop_grace_s)
-        finally:
-            mon.close()
-        summary = mon.summary(reason, launched_at)
-        if summary is None:
-            return RoleResult(1, f"monitor: nothing recorded ({reason})")
-        summary["log"] = LOG_NAME
-        write_summary(out, summary)
-        mon.summary_dict = summary
+    writing = LOG_NAME  # the file a failed write (a full disk) was for: the one line names it
+    try:
+        with (
+            open_session(conf, connect_timeout_s) as session,
+            StopSignals(q, (_WAKE,)) as sig,
+            RunLogWriter(log_path, append=True)
+            if resumed
+            else RunLogWriter(log_path, run_header(scn, mode, swarm)) as writer,
+        ):
+            mon = _Monitor(session, scn, swarm, mode, q, log, writer, window_s, clock_grace_s)
+            if resumed:
+                mon.restore(load_run(log_path, held=True), last_write, out / fl.FAULTS_FILE)
+            mon.processes.update(processes or {})
+            mon.processes["monitor"] = os.getpid()
+            try:
+                reason = mon.run(sig, progress, stop_grace_s)
+            finally:
+                mon.close()
+            summary = mon.summary(reason, launched_at)
+            if summary is None:
+                return RoleResult(1, f"monitor: nothing recorded ({reason})")
+            summary["log"] = LOG_NAME
+            writing = SUMMARY_NAME
+            write_summary(out, summary)  # atomic: whole or absent
+            mon.summary_dict = summary
+    except OSError as e:  # the monitor exits 1 with it; the launcher stops the swarm
+        return RoleResult(1, f"monitor: {write_error_line(e, writing)}")
     if print_summary:
         from rich.console import Console
 
