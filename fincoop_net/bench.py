@@ -614,6 +614,13 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
     )
     if row["latency_p50_ms"] and row["rtt_p50_ms"]:
         row["p50_over_rtt"] = row["latency_p50_ms"] / row["rtt_p50_ms"]
+    # the plant's hop: the world's tick k -> every command of tick k back at the world
+    hop = ((s.get("world") or {}).get("all_commands_ms")) or {}
+    row["world_p50_ms"], row["world_p99_ms"] = hop.get("p50"), hop.get("p99")
+    world = s.get("world") or {}
+    row["world_held"], row["world_stopped"] = world.get("held"), world.get("stopped")
+    if row["world_p99_ms"] and row["rtt_p99_ms"]:
+        row["world_p99_over_rtt"] = row["world_p99_ms"] / row["rtt_p99_ms"]
     return row
 
 
@@ -823,6 +830,9 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                     "Zenoh RTT p50 ms",
                     "RTT p99 ms",
                     "p50 / RTT",
+                    "world: all cmds p50 / p99 ms",
+                    "p99 / RTT p99",
+                    "late cmds held / stopped",
                     "swarm start-up s",
                     "RSS/robot MiB",
                     "PSS/robot MiB",
@@ -841,6 +851,9 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                         _f(r.get("rtt_p50_ms"), "{:.3f}"),
                         _f(r.get("rtt_p99_ms"), "{:.3f}"),
                         _f(r.get("p50_over_rtt"), "{:.1f}"),
+                        f"{_f(r.get('world_p50_ms'), '{:.2f}')} / {_f(r.get('world_p99_ms'), '{:.2f}')}",
+                        _f(r.get("world_p99_over_rtt"), "{:.1f}"),
+                        f"{r.get('world_held')} / {r.get('world_stopped')}",
                         _f(r.get("startup_s"), "{:.2f}"),
                         _f(r.get("robot_rss_mib"), "{:.0f}"),
                         _f(r.get("robot_pss_mib"), "{:.0f}"),
@@ -849,7 +862,10 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                     ]
                     for r in rt["rows"]
                 ],
-                "Latency: clock tick to the robot's state at the monitor; missed: robot-ticks whose state "
+                "Latency: clock tick to the robot's state at the monitor; world: the world's tick k to every "
+                "robot's command of tick k back at the world (pose out, law, command in: the plant's hop); "
+                "late cmds: commands the world held (or stopped the robot for) because they came after the "
+                "next tick; missed: robot-ticks whose state "
                 "missed its deadline; RTT: the monitor's raw Zenoh ping via the same router, same run; "
                 "start-up: launch to the first tick (every process up); RSS/PSS: median peak per robot "
                 "process (PSS shares the libraries out among the processes that map them); stalls: "
