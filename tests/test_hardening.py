@@ -283,3 +283,21 @@ def test_run_on_a_full_disk_stops_the_swarm_in_one_line(tmp_path, mode):
         assert (out / "scenario.toml").stat().st_size > 0
         log = read_log(out / "run.fclog")  # what was written replays
         assert any(r["kind"] == "tick" for r in log.records)
+
+
+# ---------------------------------------------------------------- the monitor's memory
+
+
+def test_a_long_lockstep_run_keeps_the_monitors_maps_bounded(tmp_path):
+    """3000 ticks of 5 robots: the per-tick maps hold a window's worth of ticks, not the run."""
+    import json
+
+    out = tmp_path / "long"
+    p = _fincoop("run", SW, "--mode", "lockstep", "--duration", "30", "--no-plot", "--no-progress",
+                 "--out", str(out), timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    held, window = s["monitor_held_peak"], 50  # WINDOW_S / dt ticks stay open for late states
+    assert s["ticks"] == 3000 and s["step_latency_ms"]["samples"] == 3000 * 5
+    assert held["arrival"] <= 5 * (window + 4), held
+    assert held["sent"] <= window + 4 and held["states"] <= 4, held

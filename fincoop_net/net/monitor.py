@@ -39,6 +39,7 @@ import queue
 import struct
 import sys
 import time
+from array import array
 from pathlib import Path
 
 import msgpack
@@ -57,7 +58,7 @@ from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.rundata import load_run
 from fincoop_net.rundir import run_header, tick_record, write_error_line
 from fincoop_net.runlog import LOG_NAME, RunLogWriter
-from fincoop_net.summary import SUMMARY_NAME, arrival_figures, complete_rows, missed_ticks, write_summary
+from fincoop_net.summary import SUMMARY_NAME, complete_rows, missed_ticks, percentiles, write_summary
 
 _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
 PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
@@ -213,8 +214,16 @@ class _Monitor:
             self.K, slack=2 if mode == "lockstep" else 10, dt=self.dt if mode == "realtime" else None
         )
         self.states: dict[int, dict[int, m.StateMsg]] = {}  # k -> robot -> state
-        self.arrival: dict[tuple[int, int], float] = {}  # (robot, k) -> wall time at the monitor
-        self.sent: dict[int, float] = {}  # tick k -> clock's publish wall time
+        # (robot, k) -> wall time at the monitor, and tick k -> the clock's publish wall time:
+        # both only for the ticks not yet accounted (``_account``), so a long run's memory is flat
+        self.arrival: dict[tuple[int, int], float] = {}
+        self.sent: dict[int, float] = {}
+        self.sent0: float | None = None  # tick 0's, kept for startup_s
+        self.acct_k = 1  # the next tick whose states' arrivals go into the figures below
+        self.lat_ms = array("d")  # tick-to-state latencies of the accounted ticks (8 B each)
+        self.late_states = 0
+        self.lost_by_robot: dict[int, int] = {}
+        self.peak_held = {"arrival": 0, "sent": 0, "states": 0}  # summary.json: memory stays flat
         self.newest_k = -1
         self.next_k = 0  # next record to write
         # the plant's side (docs/plant.md): poses and commands by tick, once a world is heard
@@ -452,7 +461,8 @@ class _Monitor:
         self.latest[rid] = payload
         if msg.k >= self.next_k:
             self.states.setdefault(msg.k, {})[rid] = msg
-        self.arrival[(rid, msg.k)] = at
+        if msg.k >= self.acct_k:  # an older tick's figures are final: a straggler is not kept
+            self.arrival[(rid, msg.k)] = at
         self.newest_k = max(self.newest_k, msg.k)
 
     def _plant(self, key: str, payload: bytes) -> None:
@@ -497,7 +507,10 @@ class _Monitor:
             return
         if not self.order.accept("clock", msg.k):
             return
-        self.sent[msg.k] = msg.sent
+        if msg.k >= self.acct_k - 1:
+            self.sent[msg.k] = msg.sent
+        if msg.k == 0:
+            self.sent0 = msg.sent
         self.t_now = msg.t
 
     # ------------------------------------------------------------ records
@@ -570,11 +583,36 @@ class _Monitor:
             ]
         self.missing_total += len(missing)
         self.writer.write(tick_record(k, tk.t, tk.U, tk.dU, pos, vel, **extra))
+        # arrivals stay open ``window`` ticks after their record (a late state is a latency)
+        self._account(k - self.window)
+        peak = self.peak_held
+        for name, held in (("arrival", self.arrival), ("sent", self.sent), ("states", self.states)):
+            peak[name] = max(peak[name], len(held))
         self.last_pos = pos
         self.rows_pos.append(pos)
         self.rows_missing.append(missing)
         self.rows_k.append(k)
         self.t_now = max(self.t_now, tk.t)
+
+    def _account(self, upto: int) -> None:
+        """Fold the arrivals of ticks acct_k..upto into the latency figures (what
+        summary.arrival_figures computes from whole maps) and forget them and their ticks."""
+        while self.acct_k <= upto:
+            k = self.acct_k
+            t0 = self.sent.get(k - 1)
+            for i in range(self.n):
+                at = self.arrival.pop((i, k), None)
+                if t0 is None:
+                    continue  # tick k-1 unheard: no latency to measure, nothing lost
+                if at is None:
+                    self.lost_by_robot[i] = self.lost_by_robot.get(i, 0) + 1
+                    continue
+                d = at - t0
+                self.lat_ms.append(d * 1e3)
+                self.late_states += d > self.dt
+            if len(self.sent) > 1:  # the newest tick stays: "ticks flow" (_probe, _lag_note)
+                self.sent.pop(k - 1, None)
+            self.acct_k += 1
 
     # ------------------------------------------------------------ main loop
 
@@ -695,8 +733,9 @@ class _Monitor:
         s = summarize(self.scn, times, positions, targets, self.mode, heads, cmds)
         if self.world_stats is not None:
             s["world"] = self.world_stats
-        s["ticks"] = int(ks[-1])
-        s["recorded_ticks"] = int(len(ks))
+        # the log's records, complete or not (recorded_ticks_complete counts the others)
+        s["ticks"] = int(self.rows_k[-1])
+        s["recorded_ticks"] = int(len(self.rows_k))
         s["swarm"] = self.swarm
         s["completed"] = reason == "done"
         s["stop_reason"] = reason
@@ -737,10 +776,17 @@ class _Monitor:
             }
             for i, st in sorted(self.stats.items())
         }
-        arr = arrival_figures(self.arrival, self.sent, self.n, min(self.K, self.next_k - 1), self.dt)
+        self._account(min(self.K, self.next_k - 1))
+        arr = {
+            "latency_ms": percentiles(self.lat_ms.tolist()),
+            "late_states": self.late_states,
+            "lost_states": sum(self.lost_by_robot.values()),
+            "lost_by_robot": self.lost_by_robot,
+        }
         # In lockstep the same number is the time one step round takes, not a deadline.
         s["latency_ms" if self.mode == "realtime" else "step_latency_ms"] = arr["latency_ms"]
         s["recorded_ticks_complete"] = int(len(keep))
+        s["monitor_held_peak"] = dict(self.peak_held)  # entries of its per-tick maps, at most
         if self.mode == "realtime":
             # a tick a robot did not act on (its own count) is not a state that came late
             skipped = {i: st.skipped for i, st in self.stats.items()}
@@ -755,8 +801,8 @@ class _Monitor:
                 "p99": float(np.percentile(r, 99)),
                 "samples": int(len(r)),
             }
-        if launched_at is not None and 0 in self.sent:
-            s["startup_s"] = self.sent[0] - launched_at
+        if launched_at is not None and self.sent0 is not None:
+            s["startup_s"] = self.sent0 - launched_at
         return s
 
 
