@@ -176,8 +176,12 @@ def summary_table(summary: dict[str, Any]):
         ),
         ("min clearance (robot-obstacle)", num(summary.get("min_clearance"), "{:.4f}")),
         ("min separation (robot-robot)", num(summary.get("min_separation"), "{:.4f}")),
-        ("collisions", str(summary.get("collisions"))),
+        # "collisions" counts robot-ticks inside an obstacle; robot contacts are counted apart
+        ("obstacle contacts (robot-ticks)", str(summary.get("collisions"))),
     ]
+    contacts = summary.get("contacts")
+    if isinstance(contacts, dict):
+        rows.append(("robot-robot contacts (robot-ticks)", str(contacts.get("robot_robot"))))
     if "latency_ms" in summary:
         lat = summary["latency_ms"]
         rows.append(("latency p50 / p99", f"{num(lat.get('p50'))} / {num(lat.get('p99'))} ms"))

@@ -301,3 +301,81 @@ def test_a_long_lockstep_run_keeps_the_monitors_maps_bounded(tmp_path):
     assert s["ticks"] == 3000 and s["step_latency_ms"]["samples"] == 3000 * 5
     assert held["arrival"] <= 5 * (window + 4), held
     assert held["sent"] <= window + 4 and held["states"] <= 4, held
+
+
+# ---------------------------------------------------------------- stop_reason names the first failure
+
+
+def _child_pid(launcher: int, needle: str) -> int:
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            stat = (d / "stat").read_text()
+            if int(stat[stat.rindex(")") + 2 :].split()[1]) != launcher:
+                continue
+            if needle in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode():
+                return int(d.name)
+    raise AssertionError(f"no child of {launcher} runs {needle!r}")
+
+
+def _started(out: Path, timeout: float = 60.0) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout
+    log = out / "run.fclog"
+    while not (log.is_file() and log.stat().st_size > 30_000):  # ticks are flowing
+        assert time.monotonic() < deadline, "the run did not start"
+        time.sleep(0.1)
+
+
+@pytest.mark.parametrize(
+    "victim,needle,says",
+    [("clock", " clock ", "clock"), ("robot 3", "--id 3", "robot 3"), ("launcher", None, "interrupted")],
+)
+def test_stop_reason_names_the_first_failure(tmp_path, victim, needle, says):
+    import json
+    import signal
+
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "fincoop_net", "run", SW, "--duration", "60", "--no-plot", "--no-progress",
+            "--out", str(out)]  # fmt: skip
+    p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        _started(out)
+        if needle is None:
+            p.send_signal(signal.SIGINT)  # a terminal's Ctrl-C reaches only the launcher
+        else:
+            os.kill(_child_pid(p.pid, needle), signal.SIGKILL)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode != 0
+    s = json.loads((out / "summary.json").read_text())
+    assert says in s["stop_reason"] and s["completed"] is False, (s["stop_reason"], err[-1000:])
+    if needle is not None:
+        assert "died" in s["stop_reason"] and "SIGKILL" in s["stop_reason"], s["stop_reason"]
+    assert "signal 15" not in s["stop_reason"]
+
+
+def test_a_fault_after_the_end_of_the_run_is_refused(tmp_path):
+    out = tmp_path / "f"
+    _one_line(
+        _fincoop("run", SW, "--duration", "5", "--fault", "kill=2@10s", "--out", str(out), "--no-plot"),
+        2, "kill=2@10s", "after the end of the run", "never happen",
+    )  # fmt: skip
+    assert not out.exists()
+
+
+def test_summary_table_says_what_collisions_count():
+    from rich.console import Console
+
+    from fincoop_net.rundir import summary_table
+
+    console = Console(width=120, record=True)
+    console.print(summary_table({"collisions": 0, "contacts": {"robot_robot": 7, "robot_obstacle": 0}}))
+    text = console.export_text()
+    assert "obstacle contacts" in text and "robot-robot contacts" in text and "7" in text
+    assert "│ collisions" not in text

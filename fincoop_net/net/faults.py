@@ -948,6 +948,17 @@ class FaultPlan:
                     f"--fault restart={f.robot}@... or use --mode realtime"
                 )
 
+    def check_schedule(self, duration_s: float) -> None:
+        """A fault that would start at or after the end of a realtime run never happens: say
+        so at start instead of running without it. (Lockstep's run time is wall time, which
+        the scenario's duration does not bound, so it is not checked there.)"""
+        for f in self.faults:
+            if f.at_s >= duration_s:
+                raise FaultError(
+                    f"--fault {f.spec!r}: starts at {f.at_s:g} s, at or after the end of the run "
+                    f"({duration_s:g} s): it would never happen"
+                )
+
 
 def _edges(edges) -> frozenset[Edge] | None:
     if edges is None:

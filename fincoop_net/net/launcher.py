@@ -368,6 +368,8 @@ def plan_run(
             plan = fl.FaultPlan.for_scenario(list(faults), scn)
     if plan is not None:
         plan.check_mode(mode)
+        if mode == "realtime":
+            plan.check_schedule(scn.duration)
         if connect or config:
             raise ValueError("--fault needs the launcher's own router: not with --connect or --config")
     if config is not None and not Path(config).is_file():
@@ -498,7 +500,21 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
                     _undo_start(plan)
     if result.code == 0 and sup.write_error:
         return RoleResult(EXIT_FAILED, sup.write_error)
+    if result.code != 0:
+        _name_first_failure(plan.out_dir, result.reason)
     return result
+
+
+def _name_first_failure(out: Path, reason: str) -> None:
+    """summary.json's ``stop_reason`` is the launcher's: it saw the first failure (a child
+    that died, a signal to the launcher) before it stopped the others, whose own reasons --
+    the monitor's "stopped by signal 15" -- are the consequence. The monitor's stays beside it."""
+    from fincoop_net.summary import read_summary, update_summary
+
+    with contextlib.suppress(OSError, ValueError):
+        s = read_summary(out)
+        if s is not None and s.get("stop_reason") != reason:
+            update_summary(out, stop_reason=reason, completed=False, monitor_stop_reason=s.get("stop_reason"))
 
 
 def _undo_start(plan: LaunchPlan) -> None:
