@@ -960,6 +960,8 @@ def _build(d: Any, source: str) -> Scenario:
     if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
         hold = world["max_command_age_ticks"]
         formation = _auto_formation(rv, radius, initial, headings, target, params, rate, hold)
+    if rv["body"] == "disk" and radius is not None and rate is not None and params is not None:
+        _check_sensing_range(rv, radius, params.max_speed, rate, world["max_command_age_ticks"] or 0, errs)
 
     if workspace is not None and obstacles is not None:
         obs_ok = _check_obstacles(workspace, obstacles, errs, radius)
@@ -1004,6 +1006,24 @@ def _build(d: Any, source: str) -> Scenario:
         raw=raw,
         warnings=tuple(errs.warnings),
     )
+
+
+def _check_sensing_range(rv: dict, radius: float, vmax: float | None, rate: float, hold: int, errs) -> None:
+    """Warn when a robot could come inside another's buffer before either senses it: the
+    range must exceed both buffers plus what two robots close in a tick (docs/model.md §8)."""
+    if vmax is None:
+        return  # no speed bound: nothing to compare the range with
+    from fincoop_net.core.controller import ROW_GAP_OF_R
+
+    l = rv["control_offset"] if rv["kinematics"] == "unicycle" else 0.0
+    buffer = radius + l + ROW_GAP_OF_R * radius + vmax * hold / rate
+    need = 2.0 * buffer + 2.0 * vmax * (1 + hold) / rate
+    if rv["sensing_range"] <= need:
+        errs.warn(
+            "robots.sensing_range",
+            f"{_fmt(rv['sensing_range'])} m is not more than two robots' buffers plus what they close in "
+            f"a tick ({_fmt(need)} m): a robot may be inside another's buffer before it is sensed",
+        )
 
 
 def _auto_formation(rv: dict, radius: float, initial, headings, target, params, rate, hold_ticks) -> tuple:

@@ -1027,3 +1027,14 @@ def test_run_and_simulate_print_the_same_error_line(tmp_path: Path) -> None:
     assert lines[0] == lines[1] == lines[2]
     assert len(lines[0]) == 1 and lines[0][0].startswith("fincoop: error: bad.toml: robots.max_turn_rate: ")
     assert not (tmp_path / "run").exists()  # nothing was started or written
+
+
+def test_a_sensing_range_shorter_than_two_buffers_and_a_ticks_closing_warns():
+    from fincoop_net.scenario import load, with_settings
+
+    """docs/model.md §8: a robot must be sensed before it can be inside another's buffer."""
+    short = with_settings(load("paper-ring5"), ["robots.sensing_range=0.2"])
+    assert any("robots.sensing_range" in w and "0.22 m" in w for w in short.warnings), short.warnings
+    assert not any("sensing_range" in w for w in load("paper-ring5").warnings)
+    # point robots have no buffers, and without a speed limit there is no closing bound
+    assert not with_settings(load("paper-ring5"), ["robots.sensing_range=0.2", "robots.body=point"]).warnings
