@@ -112,3 +112,19 @@ def test_disk_scenario_without_formation_gets_one_with_mean_zero():
     assert gaps.min() >= 2 * scn.radius  # the offsets themselves keep the disks apart
     _, _, given = run("formation-square4")
     assert given["formation_auto"] is False
+
+
+@pytest.mark.parametrize("name", ["paper-ring5", "unicycle-ring5", "static-complete6", "waypoints-path5"])
+def test_irsim_judges_the_built_ins_collision_free(name):
+    """The same runs with IR-SIM moving the bodies: its own collision detection (robot-
+    obstacle, robot-robot, walls) flags nothing, and neither does ours (first 8 s)."""
+    from fincoop_net.scenario import with_overrides, with_settings
+    from fincoop_net.sim import simulate, summarize
+
+    scn = with_overrides(with_settings(load(name), ["world.engine=irsim"]), duration=8.0)
+    res = simulate(scn)
+    s = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities[:-1])
+    assert res.plant_collisions == 0
+    assert s["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+    assert s["min_separation"] >= 0.0 and s["min_clearance"] >= 0.0
+    assert np.isfinite(res.positions).all()
