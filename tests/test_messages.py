@@ -202,6 +202,11 @@ def test_tick_order_refuses_ticks_outside_the_run_or_far_ahead_and_records_nothi
     with pytest.raises(m.BadMessage):
         order.accept(4, 80)
     assert order.accept(4, 81) and order.front == 81
+    # ... and that refusal is withdrawn (genuine, it only came first); a lone forgery is not
+    assert order.withdrawn == 1 and order.withdrawn_reasons == {"tick 80 implausibly far ahead of tick 12": 1}
+    with pytest.raises(m.BadMessage):
+        order.accept(5, 95)
+    assert order.accept(5, 82) and order.withdrawn == 1
     # realtime: wall time since the front last moved widens the window
     rt = m.TickOrder(10_000, slack=2, dt=0.001)
     rt.accept(0, 0)

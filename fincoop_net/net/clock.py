@@ -244,7 +244,7 @@ class _Clock:
                     os.getpid(),
                     self.published + sent,
                     self.received,
-                    self.rejected,
+                    self.rejected - self.order.withdrawn,  # corroborated catch-ups: no junk
                 )
                 try:
                     self.pub.put(m.encode_stop(msg))

@@ -424,7 +424,10 @@ class TickOrder:
     last moved allows. A longer jump is taken only when the same sender's next message
     continues from it (``slack`` ticks on): a receiver that was away (a restarted monitor, a
     robot rejoining from scratch) catches up with one message's delay, while a lone forged
-    message is refused (two in a row from one sender are taken like genuine ones)."""
+    message is refused (two in a row from one sender are taken like genuine ones). Such a
+    catch-up refusal, once corroborated, is counted in ``withdrawn`` (and its reason in
+    ``withdrawn_reasons``): a receiver reports rejected messages net of these, as the message
+    was genuine and only came first."""
 
     def __init__(
         self, last: int | None = None, *, front: int = 0, slack: int | None = None, dt: float | None = None
@@ -436,6 +439,9 @@ class TickOrder:
         self.dt = dt
         self._front_at = time.monotonic()
         self._held: dict[object, int] = {}  # sender -> a far tick awaiting its sender's next one
+        self._held_why: dict[object, str] = {}  # sender -> the reason its far tick was refused with
+        self.withdrawn = 0
+        self.withdrawn_reasons: dict[str, int] = {}  # as Rejects.by_reason counts them
 
     def advance(self, k: int) -> None:
         """The receiver itself reached tick ``k`` (a robot acted, the clock ticked)."""
@@ -464,10 +470,18 @@ class TickOrder:
         if k > self.limit():
             held = self._held.get(sender)
             if held is None or not held <= k <= held + self.slack:
+                why = f"tick {k} implausibly far ahead of tick {self.front}"
                 if len(self._held) < 4096:  # bounded: senders are few, ids in keys are not
                     self._held[sender] = k
-                raise BadMessage(f"tick {k} implausibly far ahead of tick {self.front}")
-        self._held.pop(sender, None)
+                    self._held_why[sender] = why
+                raise BadMessage(why)
+        held = self._held.pop(sender, None)
+        why = self._held_why.pop(sender, None)
+        if held is not None and why is not None and held <= k <= held + (self.slack or 0):
+            # the sender's next message continues from the far tick: that was a catch-up
+            self.withdrawn += 1
+            short = why.split(":")[0][:40]
+            self.withdrawn_reasons[short] = self.withdrawn_reasons.get(short, 0) + 1
         self.newest[sender] = k
         self.advance(k)
         return True

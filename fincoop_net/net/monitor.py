@@ -700,6 +700,15 @@ class _Monitor:
         self.rejected += self.pong_rejected
         if self.pong_rejected:
             self.rejects.by_reason["forged or stale pong"] = self.pong_rejected
+        # a restarted monitor's catch-up: each sender's first far-ahead message was refused,
+        # then corroborated by its next one (TickOrder): genuine, not rejected
+        self.rejected -= self.order.withdrawn
+        for why, n in self.order.withdrawn_reasons.items():
+            left = self.rejects.by_reason.get(why, 0) - n
+            if left > 0:
+                self.rejects.by_reason[why] = left
+            else:
+                self.rejects.by_reason.pop(why, None)
 
     # ------------------------------------------------------------ summary
 

@@ -452,7 +452,7 @@ class _RobotLoop:
             self.pid,
             c.published + 1,
             c.received,
-            c.rejected,
+            c.rejected - self.order.withdrawn,  # a corroborated catch-up was no junk (TickOrder)
             c.skipped,
             c.per_sender,
             _cpu_s() - self.cpu_at_start if self.cpu_at_start is not None else None,

@@ -311,7 +311,7 @@ class _World:
             "k": self.k,
             "published": self.published,
             "received": self.received,
-            "rejected": self.rejected,
+            "rejected": self.rejected - self.order.withdrawn,  # corroborated catch-ups: no junk
             "held": self.held,
             "stopped": self.stopped,
             "engine": getattr(self.scn, "world_engine", "builtin"),
