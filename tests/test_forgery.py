@@ -167,3 +167,34 @@ def test_forged_probe_pongs_are_rejected_and_do_not_make_the_rtt(tmp_path):
         s = live.finish()
     assert s["zenoh_rtt_ms"]["p99"] < 1000, s["zenoh_rtt_ms"]
     assert s["messages"]["monitor_rejected_reasons"].get("forged or stale pong") == 20
+
+
+def _state_at(rid: int, k: int, pos: tuple[float, float]) -> bytes:
+    return m.encode_state(m.StateMsg(SW, rid, k, k * 0.01, pos, (0.0, 0.0), pos))
+
+
+def test_forged_positions_outside_the_workspace_or_in_an_obstacle_are_rejected(tmp_path):
+    """A state at (1e300, -1e300) or at an obstacle's centre is counted as rejected by the
+    monitor and by the robots that hear it, and changes nothing: lockstep stays simulate."""
+    duration = 4.0
+    scn = with_overrides(load(SW), duration=duration)
+    centre = scn.obstacles[0].center
+    with _Live(tmp_path, "lockstep", duration) as live:
+        live.wait_tick(100)
+        k = live.newest
+        live.put(m.state_key(SW, 2), _state_at(2, k + 2, (1e300, -1e300)))
+        live.put(m.state_key(SW, 3), _state_at(3, k + 2, tuple(centre)))
+        s = live.finish()
+    assert s["completed"] is True, s["stop_reason"]
+    reasons = s["messages"]["monitor_rejected_reasons"]
+    assert any("outside the workspace" in r for r in reasons), reasons
+    assert any("inside an obstacle" in r for r in reasons), reasons
+    by = s["messages"]["rejected_by"]
+    assert by["monitor"] == 2, by
+    for i in range(scn.n):  # each robot hears the forgeries of its neighbours 2 and 3
+        want = (2 in scn.graph[i]) + (3 in scn.graph[i])
+        assert by[f"robot/{i}"] == want, (i, by)
+    assert s["collisions"] == 0 and s["min_clearance"] > 0
+    ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
+    ref = simulate(scn)
+    assert np.abs(np.array([r["pos"] for r in ticks]) - ref.positions).max() <= 1e-9

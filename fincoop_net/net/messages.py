@@ -283,14 +283,26 @@ def _int(d: dict, name: str, lo: int, hi: int) -> int:
     return x
 
 
-def _float(d: dict, name: str) -> float:
-    x = d.get(name)
+def _num(x, name: str) -> float:
+    """A finite number (int or float on the wire), as a float."""
     if type(x) not in (float, int):
         raise BadMessage(f"{name}: want number, got {type(x).__name__}")
     x = float(x)
     if not math.isfinite(x):
         raise BadMessage(f"{name}: not finite")
     return x
+
+
+def _float(d: dict, name: str) -> float:
+    return _num(d.get(name), name)
+
+
+def check_stop(msg: StopMsg, last: int | None) -> StopMsg:
+    """A stop message of a tick inside the run 0..last (BadMessage otherwise): a forged stop
+    from the far future must not end anything."""
+    if last is not None and msg.k > last:
+        raise BadMessage(f"stop at tick {msg.k} outside the run 0..{last}")
+    return msg
 
 
 def _vec2(d: dict, name: str) -> Vec:
@@ -600,15 +612,6 @@ def encode_cmd(m: CmdMsg) -> bytes:
     return _pack(d)
 
 
-def _num(x, name: str) -> float:
-    if type(x) not in (float, int):
-        raise BadMessage(f"{name}: want number, got {type(x).__name__}")
-    x = float(x)
-    if not math.isfinite(x):
-        raise BadMessage(f"{name}: not finite")
-    return x
-
-
 def decode_pose(payload, key_id: int, swarm: str | None = None, n: int | None = None) -> PoseMsg:
     """A message from a robot's pose key; its ``id`` must equal the key's, sensed ids < n."""
     if isinstance(payload, bytes | bytearray | memoryview) and 0 < len(payload) <= MAX_PAYLOAD:
@@ -652,3 +655,36 @@ def decode_cmd(payload, key_id: int, swarm: str | None = None) -> CmdMsg:
     if ident != key_id:
         raise BadMessage(f"sender id {ident} does not match key id {key_id}")
     return CmdMsg(d["swarm"], ident, _int(d, "k", 0, MAX_TICK), _float(d, "a"), _float(d, "b"))
+
+
+class StateBounds:
+    """Where a robot's published position can be, from the scenario: inside the workspace
+    (give or take ``margin``: a control point ahead of its body, a small overshoot) and not
+    deep inside an obstacle (the barrier keeps every robot outside; half the radius in is
+    never reached). A state elsewhere -- (1e300, -1e300), an obstacle's centre -- is forged
+    or broken: ``check`` raises BadMessage, and the receiver counts it as rejected."""
+
+    def __init__(self, lo: tuple[float, float], hi: tuple[float, float], obstacles=(), margin: float = 0.0):
+        self.lo = (float(lo[0]) - margin, float(lo[1]) - margin)
+        self.hi = (float(hi[0]) + margin, float(hi[1]) + margin)
+        self.margin = margin
+        self.obstacles = tuple((float(x), float(y), float(r)) for x, y, r in obstacles)
+
+    @classmethod
+    def for_scenario(cls, scn) -> StateBounds:
+        from fincoop_net.core.controller import Body
+
+        ws = scn.workspace
+        diag = math.hypot(ws.max[0] - ws.min[0], ws.max[1] - ws.min[1])
+        lead = float(getattr(Body.from_scenario(scn), "l", 0.0) or 0.0)
+        margin = max(float(scn.radius) + lead, 0.05 * diag)
+        obstacles = [(o.center[0], o.center[1], max(0.0, 0.5 * o.radius - lead)) for o in scn.obstacles]
+        return cls(ws.min, ws.max, [ob for ob in obstacles if ob[2] > 0], margin)
+
+    def check(self, pos: tuple[float, float]) -> None:
+        x, y = pos
+        if not (self.lo[0] <= x <= self.hi[0] and self.lo[1] <= y <= self.hi[1]):
+            raise BadMessage(f"pos outside the workspace: ({x:.3g}, {y:.3g})")
+        for ox, oy, deep in self.obstacles:
+            if (x - ox) ** 2 + (y - oy) ** 2 < deep * deep:
+                raise BadMessage(f"pos inside an obstacle: ({x:.3g}, {y:.3g}), centre ({ox:g}, {oy:g})")

@@ -195,6 +195,7 @@ class _Monitor:
         self.session = session
         self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
         self.world = World.from_scenario(scn)
+        self.bounds = m.StateBounds.for_scenario(scn)
         self.offsets = np.array(scn.formation, dtype=float).reshape(self.n, 2)
         self.window = max(3, int(round(window_s / self.dt)))
         self.clock_grace_s = clock_grace_s
@@ -442,6 +443,7 @@ class _Monitor:
                 self.stats[rid] = msg
                 self.pids[rid] = msg.pid
                 return
+            self.bounds.check(msg.pos)  # a forged position is never recorded
             if msg.k == self.order.newest.get(rid, -2) - 1:
                 # a lockstep catch-up re-send for a neighbour (robot.py): not news, not junk
                 if msg.k >= self.next_k:
@@ -484,6 +486,7 @@ class _Monitor:
             if rid >= self.n:
                 raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
             pose = m.decode_pose(payload, rid, self.swarm, self.n)
+            self.bounds.check(pose.pose[:2])
             if pose.k > self.K:
                 raise m.BadMessage(f"pose of tick {pose.k} outside the run 0..{self.K}")
             self.with_world = True
@@ -501,9 +504,7 @@ class _Monitor:
 
     def _clock(self, msg: m.TickMsg | m.StopMsg) -> None:
         if isinstance(msg, m.StopMsg):
-            if msg.k > self.K:
-                raise m.BadMessage(f"stop at tick {msg.k} outside the run 0..{self.K}")
-            self.stop = msg
+            self.stop = m.check_stop(msg, self.K)
             return
         if not self.order.accept("clock", msg.k):
             return

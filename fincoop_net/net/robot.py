@@ -174,6 +174,7 @@ def run_robot(
         loop = _RobotLoop(
             session, agent, swarm, mode, q, log, scn.dt, via_sessions, clock_grace_s, scn.ticks, ctrl, scn.n
         )
+        loop.bounds = m.StateBounds.for_scenario(scn)
         try:
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
@@ -340,6 +341,7 @@ class _RobotLoop:
     ) -> None:
         self.session, self.agent, self.swarm, self.mode = session, agent, swarm, mode
         self.ctrl, self.n = ctrl, n
+        self.bounds: m.StateBounds | None = None  # where a neighbour's state can be (run_robot sets it)
         self.poses: dict[int, m.PoseMsg] = {}  # the plant's poses of this robot, by tick
         self.pose_key = m.pose_key(swarm, agent.id)
         self.ticks_total = ticks  # K: the run is over once the robot has acted on tick K-1
@@ -482,9 +484,7 @@ class _RobotLoop:
             try:
                 msg = m.decode_clock(payload, self.swarm)
                 if isinstance(msg, m.StopMsg):
-                    if self.order.last is not None and msg.k > self.order.last:
-                        raise m.BadMessage(f"stop at tick {msg.k} outside the run 0..{self.order.last}")
-                    self.stop = msg
+                    self.stop = m.check_stop(msg, self.order.last)
                     return True
                 if not self.order.accept("clock", msg.k):
                     return False
@@ -531,6 +531,8 @@ class _RobotLoop:
                 return False
             if sender not in self.buf:
                 raise m.BadMessage(f"robot {sender} is not a neighbour")
+            if self.bounds is not None:
+                self.bounds.check(msg.pos)  # before it changes anything (TickOrder included)
             if msg.k == self.order.newest.get(sender, -2) - 1:
                 # a lockstep catch-up re-send (see RESEND_S): use it if it is the tick we
                 # wait for, else it was meant for another robot
