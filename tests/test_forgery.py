@@ -198,3 +198,21 @@ def test_forged_positions_outside_the_workspace_or_in_an_obstacle_are_rejected(t
     ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
     ref = simulate(scn)
     assert np.abs(np.array([r["pos"] for r in ticks]) - ref.positions).max() <= 1e-9
+
+
+def test_forged_stop_done_at_tick_100_does_not_complete_the_run(tmp_path):
+    """A stop "done" from an outside session at tick 100 of 600: the run may end, but never
+    as completed, and no record is written for a tick nobody reached."""
+    duration = 6.0
+    scn = with_overrides(load(SW), duration=duration)
+    with _Live(tmp_path, "lockstep", duration) as live:
+        live.wait_tick(100)
+        live.put(m.clock_key(SW), m.encode_stop(m.StopMsg(SW, scn.ticks, scn.duration, "done")))
+        _, err = live.proc.communicate(timeout=90)
+    s = json.loads((live.out / "summary.json").read_text())
+    assert s["completed"] is False and live.proc.returncode != 0, (s["stop_reason"], err.decode()[-1000:])
+    ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
+    assert ticks[-1]["k"] < 300, ticks[-1]["k"]  # no made-up records up to K
+    # only the newest tick may be partial (states of it were on their way), and it says so
+    assert all(not r.get("missing") for r in ticks[:-1]), [r["k"] for r in ticks if r.get("missing")][:5]
+    assert s["ticks"] < 300

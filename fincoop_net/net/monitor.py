@@ -538,7 +538,9 @@ class _Monitor:
         """Write every record that is complete (or overdue in realtime, or all at the end)."""
         if self.gap is not None and not self._gap_closes(final):
             return
-        last = self.K if final else self.newest_k
+        # never past the newest tick any state came for: a record of a tick nobody reached
+        # would be all held positions (a forged or early stop "done")
+        last = min(self.K, self.newest_k)
         while self.next_k <= last:
             k = self.next_k
             overdue = self.mode == "realtime" and self.newest_k - k > self.window
@@ -658,6 +660,14 @@ class _Monitor:
                 if self._all_in(reason):
                     break
                 self._pump(0.05)
+            # "done" is the clock's word for a run that reached tick K; the states say whether
+            # it did (realtime may lose the very last ones: a window's worth is allowed)
+            short = self.K - (self.window if self.mode == "realtime" else 0)
+            if reason == "done" and self.newest_k < short:
+                reason = (
+                    f"a stop 'done' came at tick {self.newest_k} of {self.K}: the run did not reach "
+                    "its end (a forged or early stop)"
+                )
             self._flush(final=reason == "done")
             if reason != "done":  # write what we have up to the newest state
                 while self.next_k <= self.newest_k:
