@@ -6,7 +6,7 @@ from the package), so it is a template for a bridge to real robots. Replace ``Mo
 with your localisation (e.g. a VRPN / OptiTrack client) and ``Driver.drive`` with your robot
 driver's velocity call (e.g. a TurtleBot's cmd_vel, a GRITSbot's wheel speeds).
 
-    fincoop run my.toml --no-world -l tcp/0.0.0.0:7448        # the swarm, waiting for a plant
+    fincoop run my.toml --plant external -l tcp/0.0.0.0:7448        # the swarm, waiting for a plant
     python deploy/bridge_example.py my.toml -e tcp/HOST:7448   # this bridge
 
 Per clock tick k it publishes every robot's pose (with the robots within sensing range); each

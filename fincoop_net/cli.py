@@ -244,9 +244,10 @@ def run(
     view: str = typer.Option(
         None, "--view", is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]", help=_VIEW_HELP
     ),
-    world: bool = typer.Option(
-        True, "--world/--no-world", help="Spawn the world (the built-in plant); --no-world: an outside plant "
-        "(a bridge to real robots, another simulator) joins on --listen (docs/plant.md).",
+    plant: str = typer.Option(
+        "world", "--plant", help="world: spawn the world (the built-in plant); external: an outside plant "
+        "(a bridge to real robots, another simulator) joins on --listen (docs/plant.md); self: no plant, "
+        "each robot moves itself as a point.",
     ),  # fmt: skip
     force: bool = typer.Option(
         False, "--force", help="Start even if this machine's memory or process limits look too small."
@@ -289,7 +290,7 @@ def run(
             run_args=run_args,
             connect=connect,
             config=config,
-            world=world,
+            plant=plant,
             force=force,
         )
     except ScenarioError as e:

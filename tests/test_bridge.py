@@ -1,6 +1,6 @@
 """The example hardware bridge (deploy/bridge_example.py) against a fake fleet.
 
-`fincoop run --no-world` starts the clock, the monitor and the robot processes with no
+`fincoop run --plant external` starts the clock, the monitor and the robot processes with no
 plant; the bridge joins on the run's --listen endpoint, reads poses from a fake motion-
 capture system and drives fake differential-drive robots that move in real time under the
 commands they are given (and record them). The swarm must track the target through it.
@@ -95,7 +95,7 @@ def test_the_example_bridge_drives_a_fake_fleet_to_the_target(tmp_path):
     ep = loopback_endpoint(free_port())
     out = tmp_path / "run"
     run = subprocess.Popen(
-        [sys.executable, "-m", "fincoop_net", "run", str(path), "--no-world", "-l", ep, "--no-plot",
+        [sys.executable, "-m", "fincoop_net", "run", str(path), "--plant", "external", "-l", ep, "--no-plot",
          "--no-progress", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip

@@ -116,9 +116,14 @@ class LaunchPlan:
     # join an existing Zenoh network instead of opening a router here (run -e / -c)
     connect: tuple[str, ...] = ()
     config: str | None = None
-    # spawn the world role (the built-in plant); False: an outside plant -- a bridge to real
-    # robots, another simulator -- joins on ``listen`` and publishes the poses (docs/plant.md)
-    world: bool = True
+    # who moves the bodies (docs/plant.md): "world" the world role spawned here; "external" an
+    # outside plant -- a bridge to real robots, another simulator -- that joins on ``listen``;
+    # "self": no plant, every robot moves itself as a point (the plant-less runtime)
+    plant: str = "world"
+
+    @property
+    def world(self) -> bool:
+        return self.plant == "world"
 
     def options(self, cls: type[RoleOptions], endpoint: str, **kw) -> RoleOptions:
         """The options of a role process of this run (``cls``: RobotOptions, ...), joined to
@@ -126,6 +131,8 @@ class LaunchPlan:
         connect = self.connect or ((endpoint,) if endpoint else ())
         if self.config is not None:
             kw["config"] = self.config
+        if cls is RobotOptions and self.plant == "self":
+            kw["plant"] = "self"
         return cls(scenario=self.scenario_arg, mode=self.mode, swarm=self.swarm, connect=connect, **kw)
 
 
@@ -343,7 +350,7 @@ def plan_run(
     run_args: Callable[[list[str]], int] | None = None,
     connect: tuple[str, ...] | list[str] = (),
     config: str | None = None,
-    world: bool = True,
+    plant: str = "world",
     force: bool = False,
 ) -> LaunchPlan:
     """Check the inputs (raises ValueError/ScenarioError/FaultError with a one-line message),
@@ -385,7 +392,9 @@ def plan_run(
                 )
     make_config("router", connect=list(connect), listen=list(listen))
     forked = plan is None and run_args is not None and os.environ.get(spawner.PREFORK_ENV, "1").strip() != "0"
-    problem = capacity_problem(scn.n, 3 if world else 2, forked, measure_capacity())
+    if plant not in PLANTS:
+        raise ValueError(f"--plant must be one of {', '.join(PLANTS)}, got {plant!r}")
+    problem = capacity_problem(scn.n, 3 if plant == "world" else 2, forked, measure_capacity())
     if problem is not None:
         if not force:
             raise ValueError(problem)
@@ -399,11 +408,12 @@ def plan_run(
         raise ValueError(write_error_line(e, SCENARIO_NAME)) from None
     return LaunchPlan(
         scn, str(resolved), None, None, mode, swarm, out_dir, tuple(listen), progress, faults=plan,
-        run_args=run_args, connect=tuple(connect), config=config, world=world,
+        run_args=run_args, connect=tuple(connect), config=config, plant=plant,
     )  # fmt: skip
 
 
 SCENARIO_NAME = "scenario.toml"
+PLANTS = ("world", "external", "self")
 
 
 def exec_argv(opts: RoleOptions) -> list[str]:
