@@ -20,7 +20,10 @@ from fincoop_net.scenario import load, with_overrides
 
 pytestmark = pytest.mark.net
 
-SW = "paper-ring5"
+# The paper's point robots (the recovery of the runtime, not bodies, is measured here: a
+# killed disk robot's body stays where it stopped and may block a passage, a different
+# experiment -- tests/test_runtime.py kills the world and docs/plant.md says what a dead body does)
+SW = "paper-points5"
 DURATION = 18.0
 # apart enough that each recovery is over before the next fault (a restart takes ~0.3-1.5 s).
 # The monitor's restart comes 2 s after the clock's: the old monitor writes the records of
@@ -205,7 +208,7 @@ def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path
             while newest[0] < 350:  # the kill at 2 s is well past
                 assert time.monotonic() < deadline and launcher.poll() is None, "the run did not get going"
                 time.sleep(0.01)
-            cmd = [sys.executable, "-m", "fincoop_net", "robot", "--id", "2", "--mode", "realtime"]
+            cmd = [sys.executable, "-m", "fincoop_net", "robot", SW, "--id", "2", "--mode", "realtime"]
             cmd += ["-e", loopback_endpoint(port)]
             robot = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             _, err = robot.communicate(timeout=60)
