@@ -178,6 +178,38 @@ def main(opts: MonitorOptions) -> RoleResult:
     return role_entry("monitor", body)
 
 
+class _Rows:
+    """Rows of one shape appended to a float array that doubles when full: per record 8 bytes a
+    number, not a numpy object per row. ``np.array(rows)`` and ``rows[i]`` see the rows so far."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self.a = np.empty((64, *shape))
+        self.n = 0
+
+    def append(self, row) -> None:
+        if self.n == len(self.a):
+            self.a = np.concatenate([self.a, np.empty_like(self.a)])
+        self.a[self.n] = row
+        self.n += 1
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i):
+        return self.a[: self.n][i]
+
+    def __array__(self, dtype=None, copy=None):
+        return self.a[: self.n] if dtype is None else self.a[: self.n].astype(dtype)
+
+
+_COMPLETE: tuple[int, ...] = ()
+
+
+def _held(missing: list[int]) -> tuple[int, ...]:
+    """A record's missing robots; the usual none shares one empty tuple."""
+    return tuple(missing) if missing else _COMPLETE
+
+
 class _Monitor:
     def __init__(
         self,
@@ -206,7 +238,7 @@ class _Monitor:
         self.faults_heard = 0
         self.gap: dict | None = None  # resumed: the gap to record when the first state arrives
         self.seen: set[int] = set()  # robots whose state arrived (a resumed monitor has no state 0)
-        self.rows_k: list[int] = []
+        self.rows_k = _Rows(())  # per record, in compact arrays (a long run's records add up)
         self.received = 0
         self.rejected = 0
         self.rejects = m.Rejects(log)
@@ -236,11 +268,11 @@ class _Monitor:
         self.cmds: dict[int, dict[int, tuple[float, float]]] = {}
         starts = [initial_pose(scn, i) for i in range(self.n)]
         self.last_head = np.array([p[2] for p in starts], dtype=float)
-        self.rows_head: list[np.ndarray] = []
-        self.rows_cmd: list[np.ndarray] = []
+        self.rows_head = _Rows((self.n,))
+        self.rows_cmd = _Rows((self.n, 2))
         self.last_pos = np.array([self.body.point(p) for p in starts], dtype=float).reshape(self.n, 2)
-        self.rows_pos: list[np.ndarray] = []
-        self.rows_missing: list[list[int]] = []  # per record: robots whose position is held
+        self.rows_pos = _Rows((self.n, 2))
+        self.rows_missing: list[tuple[int, ...]] = []  # per record: robots whose position is held
         self.missing_total = 0
         self.stats: dict[int, m.StatsMsg] = {}
         self.pids: dict[int, int] = {}
@@ -337,7 +369,7 @@ class _Monitor:
                 continue
             pos = old.held_positions[row].reshape(self.n, 2).copy()  # as recorded, held values too
             self.rows_pos.append(pos)
-            self.rows_missing.append(np.flatnonzero(~np.isfinite(old.positions[row]).all(axis=1)).tolist())
+            self.rows_missing.append(_held(np.flatnonzero(~np.isfinite(old.positions[row]).all(axis=1)).tolist()))
             if old.headings is not None:  # the plant's headings (a run with a world role)
                 head = np.where(np.isfinite(old.headings[row]), old.headings[row], self.last_head)
                 self.rows_head.append(head)
@@ -593,7 +625,7 @@ class _Monitor:
             peak[name] = max(peak[name], len(held))
         self.last_pos = pos
         self.rows_pos.append(pos)
-        self.rows_missing.append(missing)
+        self.rows_missing.append(_held(missing))
         self.rows_k.append(k)
         self.t_now = max(self.t_now, tk.t)
 
@@ -743,7 +775,7 @@ class _Monitor:
         if not len(keep):
             return None
         positions = np.array(self.rows_pos)[keep]
-        ks = np.array(self.rows_k)[keep]  # 0, 1, 2, ... unless ticks went unrecorded or incomplete
+        ks = np.array(self.rows_k, dtype=int)[keep]  # 0, 1, 2, ... unless ticks went unrecorded or incomplete
         times = ks / self.scn.rate  # as simulate computes them
         targets = np.array([tick_of(self.scn, int(k)).U for k in ks])
         heads = cmds = None
