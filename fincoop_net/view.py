@@ -32,7 +32,6 @@ import queue
 import time
 from dataclasses import dataclass, field
 
-import msgpack
 import numpy as np
 import zenoh
 
@@ -96,37 +95,11 @@ class _Swarm:
     stopped: str | None = None
 
 
-def _decode_pose(payload: bytes, rid: int) -> _Robot:
-    """A world role's pose message (msgpack map): ``pose: [x, y, heading]`` (the body centre,
-    net/messages.py), or ``x``, ``y`` and optional ``heading``; optional ``k``, ``t``."""
-    try:
-        d = msgpack.unpackb(payload, raw=False, max_buffer_size=m.MAX_PAYLOAD)
-    except Exception as e:  # noqa: BLE001 - any junk is a reject
-        raise m.BadMessage(f"pose: not msgpack ({type(e).__name__})") from None
-    if not isinstance(d, dict):
-        raise m.BadMessage("pose: not a map")
-
-    def num(key: str, default: float = math.nan) -> float:
-        v = d.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise m.BadMessage(f"pose: {key} is not a number")
-        return float(v)
-
-    pose = d.get("pose")
-    if isinstance(pose, list | tuple) and len(pose) == 3:  # the world role's pose: [x, y, heading]
-        d.setdefault("x", pose[0])
-        d.setdefault("y", pose[1])
-        d.setdefault("heading", pose[2])
-    if isinstance(d.get("pos"), list | tuple) and len(d["pos"]) == 2:  # pos: [x, y] like a state
-        d.setdefault("x", d["pos"][0])
-        d.setdefault("y", d["pos"][1])
-    x, y = num("x"), num("y")
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise m.BadMessage("pose: x, y must be finite")
-    k = d.get("k", -1)
-    return _Robot(
-        k if type(k) is int else -1, num("t", math.nan), x, y, num("heading", num("theta", math.nan))
-    )
+def _decode_pose(payload: bytes, rid: int, swarm: str | None = None) -> _Robot:
+    """A plant's pose message (docs/plant.md; net/messages.decode_pose validates it): the body
+    centre and heading of robot ``rid`` at tick k."""
+    p = m.decode_pose(payload, rid, swarm)
+    return _Robot(p.k, p.t, p.pose[0], p.pose[1], p.pose[2])
 
 
 def handle(sw: _Swarm, swarm: str, key: str, payload: bytes, stats: ViewStats) -> None:
@@ -145,7 +118,7 @@ def handle(sw: _Swarm, swarm: str, key: str, payload: bytes, stats: ViewStats) -
         if len(parts) == 5 and parts[4] == "pose":
             rid = m.parse_state_key("/".join([*parts[:4], "state"]), swarm)
             if rid < sw.n:
-                sw.poses[rid] = _decode_pose(payload, rid)
+                sw.poses[rid] = _decode_pose(payload, rid, swarm)
                 stats.poses += 1
                 sw.changed = True
             return
