@@ -190,7 +190,7 @@ def test_forged_positions_outside_the_workspace_or_in_an_obstacle_are_rejected(t
     assert any("outside the workspace" in r for r in reasons), reasons
     assert any("inside an obstacle" in r for r in reasons), reasons
     by = s["messages"]["rejected_by"]
-    assert by["monitor"] == 2, by
+    assert by["monitor"] == 2 and by["clock"] == 2, by  # the clock's wait for states too
     for i in range(scn.n):  # each robot hears the forgeries of its neighbours 2 and 3
         want = (2 in scn.graph[i]) + (3 in scn.graph[i])
         assert by[f"robot/{i}"] == want, (i, by)

@@ -124,6 +124,7 @@ class _Clock:
         # a forged far-future state is refused before it counts (TickOrder): states run one tick
         # behind the clock's own
         self.order = m.TickOrder(self.K, slack=2)
+        self.bounds = m.StateBounds.for_scenario(scn)
         self.ready: set[int] = set()
         self.have: dict[int, set[int]] = {}  # tick -> robots whose state of that tick arrived
         self.alive_robots: set[int] = set()
@@ -194,6 +195,7 @@ class _Clock:
             msg = m.decode_state(payload, rid, self.swarm)
             if isinstance(msg, m.StatsMsg):
                 return
+            self.bounds.check(msg.pos)  # a forged state must not move this robot's TickOrder
             if msg.k == 0 and msg.ready and self.k_next == 0:
                 self.ready.add(rid)
             if msg.k == self.order.newest.get(rid, -2) - 1:
