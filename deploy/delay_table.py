@@ -95,11 +95,17 @@ def one_run(scenario_file: Path, delay_ms: float, duration: float, out: Path, t_
     row |= errors_after(out, load(str(scenario_file)), t_from)
     row |= {
         "collisions": s["collisions"],
+        "min_separation": s.get("min_separation"),
+        "robot_contacts": (s.get("contacts") or {}).get("robot_robot"),
         "missed_ticks": s.get("missed_ticks"),
         "latency_p50_ms": (s.get("latency_ms") or {}).get("p50"),
         "settling_time_s": s.get("settling_time_s"),
     }
     return row
+
+
+def _sep(x) -> str:
+    return "-" if x is None else f"{x:.3f}"
 
 
 def markdown(rows: dict[str, list[dict]], scenario: str, duration: float, t_from: float) -> str:
@@ -108,8 +114,8 @@ def markdown(rows: dict[str, list[dict]], scenario: str, duration: float, t_from
         "(mean / max); `delay` on every robot's link",
         "",
         "| delay | law | tracking error mean / max | consensus error mean / max | collisions "
-        "| missed ticks | latency p50 |",
-        "|---|---|---|---|---|---|---|",
+        "| robot contacts | min_separation | missed ticks | latency p50 |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     delays = sorted({r["delay_ms"] for rs in rows.values() for r in rs})
     for d in delays:
@@ -118,12 +124,13 @@ def markdown(rows: dict[str, list[dict]], scenario: str, duration: float, t_from
             if r is None:
                 continue
             if "track_mean" not in r:
-                lines.append(f"| {d:g} ms | {law} | failed: {r.get('error', '?')} | | | | |")
+                lines.append(f"| {d:g} ms | {law} | failed: {r.get('error', '?')} | | | | | | |")
                 continue
             lat = r["latency_p50_ms"]
             lines.append(
                 f"| {d:g} ms | {law} | {r['track_mean']:.4f} / {r['track_max']:.4f} "
                 f"| {r['cons_mean']:.4f} / {r['cons_max']:.4f} | {r['collisions']} "
+                f"| {r.get('robot_contacts')} | {_sep(r.get('min_separation'))} "
                 f"| {r['missed_ticks']} | {'-' if lat is None else f'{lat:.1f} ms'} |"
             )
     return "\n".join(lines) + "\n"

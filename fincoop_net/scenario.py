@@ -1011,8 +1011,8 @@ def _build(d: Any, source: str) -> Scenario:
 def _check_sensing_range(rv: dict, radius: float, vmax: float | None, rate: float, hold: int, errs) -> None:
     """Warn when a robot could come inside another's buffer before either senses it: the
     range must exceed both buffers plus what two robots close in a tick (docs/model.md §8)."""
-    if vmax is None:
-        return  # no speed bound: nothing to compare the range with
+    if vmax is None or rv["sensing_range"] is None or rv["control_offset"] is None or errs.items:
+        return  # no speed bound (nothing to compare the range with), or the keys are already wrong
     from fincoop_net.core.controller import ROW_GAP_OF_R
 
     l = rv["control_offset"] if rv["kinematics"] == "unicycle" else 0.0

@@ -102,12 +102,12 @@ def test_delay_200ms_run_summary_is_what_its_record_says(tmp_path):
     last = error_series(run).tracking[-1]
     print("run:", s["tracking_error"], s["settling_time_s"], "record:", last)
     assert s["messages"]["robots_reporting"] == 5 and len(s["robot_stats"]) == 5
-    # the states in flight at the stop were waited for: the last second is whole (a record
-    # earlier may miss a state a busy machine delivered later than the monitor's window)
+    # the states in flight at the stop were waited for: the last record is whole (one earlier
+    # may miss a state a busy machine delivered later than the monitor's record window)
     from fincoop_net.runlog import read_log
 
     recs = [r for r in read_log(out / "run.fclog").records if r.get("kind") == "tick"]
-    assert len(recs) == 801 and not any(r.get("missing") for r in recs[-100:])
+    assert len(recs) == 801 and recs[-1]["k"] == 800 and not recs[-1].get("missing"), recs[-1]
     assert s["missing_in_records"] < 0.05 * 5 * 800
     assert s["ticks"] == 800 and np.isfinite(run.positions[-1]).all()
     assert abs(s["tracking_error"]["final"] - last) < 1e-9

@@ -205,9 +205,7 @@ class _World:
             if kind == _CLOCK:
                 msg = m.decode_clock(payload, self.swarm)
                 if isinstance(msg, m.StopMsg):
-                    if msg.k > self.K:
-                        raise m.BadMessage(f"stop at tick {msg.k} outside the run 0..{self.K}")
-                    self.stop = msg
+                    self.stop = m.check_stop(msg, self.K)
                     return
                 if not self.order.accept("clock", msg.k):
                     return
