@@ -61,6 +61,16 @@ def role_entry(name: str, body: Callable[[], RoleResult]) -> RoleResult:
         return RoleResult(2, f"{name}: {e}")
 
 
+def role_main(name: str, opts, run: Callable[[object, object], RoleResult]) -> RoleResult:
+    """A role's entry from its options: the scenario (``load_role_scenario``), the Zenoh config
+    (``role_config``), then ``run(scenario, config)``, with ``role_entry``'s one-line errors."""
+
+    def body() -> RoleResult:
+        return run(load_role_scenario(opts), role_config(opts.connect, opts.listen, opts.config))
+
+    return role_entry(name, body)
+
+
 def drain(q, handle: Callable[[object], None], timeout: float) -> None:
     """Wait up to ``timeout`` s for the first queued item, then handle it and every item
     already queued behind it (the roles' loops: zenoh callbacks only enqueue)."""

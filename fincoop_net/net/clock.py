@@ -37,7 +37,7 @@ import time
 import zenoh
 
 from fincoop_net.core.agent import tick_of
-from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
+from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import ClockOptions
 from fincoop_net.net.session import StopSignals, open_session
@@ -94,23 +94,14 @@ def run_clock(
 
 def main(opts: ClockOptions) -> RoleResult:
     """``fincoop clock``: load the scenario, build the Zenoh config, pace the run."""
-
-    def body() -> RoleResult:
-        scn = load_role_scenario(opts)
-        conf = role_config(opts.connect, opts.listen, opts.config)
-        return run_clock(
-            scn,
-            conf,
-            mode=opts.mode,
-            swarm=opts.swarm,
-            wait_monitor=opts.wait_monitor,
-            start_timeout_s=opts.start_timeout,
-            resume_tick=opts.resume_tick,
-            t0_wall=opts.t0_wall,
-            rejoin_wait_s=opts.rejoin_wait,
-        )
-
-    return role_entry("clock", body)
+    o = opts
+    return role_main(
+        "clock", o, lambda scn, conf: run_clock(
+            scn, conf, mode=o.mode, swarm=o.swarm, wait_monitor=o.wait_monitor,
+            start_timeout_s=o.start_timeout, resume_tick=o.resume_tick, t0_wall=o.t0_wall,
+            rejoin_wait_s=o.rejoin_wait,
+        ),
+    )  # fmt: skip
 
 
 class _Clock:

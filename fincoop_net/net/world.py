@@ -30,7 +30,7 @@ import msgpack
 import numpy as np
 import zenoh
 
-from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
+from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
 from fincoop_net.net.session import StopSignals, open_session
@@ -71,13 +71,7 @@ def run_world(
 
 def main(opts: WorldOptions) -> RoleResult:
     """``fincoop world``: load the scenario, build the Zenoh config, run the plant."""
-
-    def body() -> RoleResult:
-        scn = load_role_scenario(opts)
-        conf = role_config(opts.connect, opts.listen, opts.config)
-        return run_world(scn, conf, mode=opts.mode, swarm=opts.swarm)
-
-    return role_entry("world", body)
+    return role_main("world", opts, lambda scn, conf: run_world(scn, conf, mode=opts.mode, swarm=opts.swarm))
 
 
 def _percentiles(xs: list[float]) -> dict:
