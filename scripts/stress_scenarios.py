@@ -1,6 +1,6 @@
 """Random scenarios like the hidden ones, through ``simulate`` (not a test: prints numbers).
 
-    python tests/stress_scenarios.py 0 120        # seeds [0, 120)
+    python scripts/stress_scenarios.py 0 120        # seeds [0, 120)
 
 Every target kind, ring / path / complete / edges graphs, 2-12 robots, 0-8 obstacles,
 radius 0.05-0.15, 20/50/100 Hz, a third with a formation circle, a third with a speed

@@ -1,6 +1,6 @@
 """The CPU floor of a robot's Zenoh traffic, without any of our code (docs/runtime.md).
 
-A script, not a test: ``python tests/zenoh_floor.py [N] [RATE] [TICKS]`` (default 20 robots,
+A script, not a test: ``python scripts/zenoh_floor.py [N] [RATE] [TICKS]`` (default 20 robots,
 20 Hz, 200 ticks). It starts a Zenoh router, N stand-in robots and a stand-in clock, each
 its own process on loopback. A stand-in robot does exactly a robot's message pattern and
 nothing else: the clock's tick through the queue's C ``put`` callback, its two ring

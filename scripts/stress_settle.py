@@ -1,6 +1,6 @@
 """Settling on random scenarios like the hidden ones (not a test: prints numbers).
 
-    python tests/stress_settle.py sat     # or: sign
+    python scripts/stress_settle.py sat     # or: sign
 
 60 seeds x (5 robots, 4 obstacles) and (8 robots, 8 obstacles), 40 s runs at 20/50/100 Hz,
 ring / complete / path graphs, static / line / circle targets, from test_sim's generator.
@@ -8,7 +8,7 @@ ring / complete / path graphs, static / line / circle targets, from test_sim's g
 
 import sys
 
-sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))  # test_sim's generator
 import numpy as np
 from test_sim import random_scenario
 

@@ -1,7 +1,7 @@
 """Numbers of docs/replay.md, "Foxglove, rosbag2 and the live view": run by hand.
 
-    python tests/bench_foxglove.py export     # export time and size per 1000 ticks, 5 and 100 robots
-    python tests/bench_foxglove.py live       # 100 robots realtime: no viewer vs a connected viewer,
+    python scripts/bench_foxglove.py export     # export time and size per 1000 ticks, 5 and 100 robots
+    python scripts/bench_foxglove.py live       # 100 robots realtime: no viewer vs a connected viewer,
                                               # back to back (--pairs N, default 2)
 
 Prints one JSON line per measurement.
@@ -19,7 +19,7 @@ import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # test_view's Foxglove client
 
 
 def _size(path: Path) -> int:
