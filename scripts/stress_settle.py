@@ -8,7 +8,7 @@ ring / complete / path graphs, static / line / circle targets, from test_sim's g
 
 import sys
 
-sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))  # test_sim's generator
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))
 import numpy as np
 from test_sim import random_scenario
 
