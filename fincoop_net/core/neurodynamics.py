@@ -253,7 +253,11 @@ def project_on_rows(xdx: float, xdy: float, rows: list[Row], step: float, tau: f
     uses at most a fraction tau of every row's slack: a_j^T v <= tau s_j / step for each
     row (a 2-D quadratic program: x_dot itself, its projection on one row, or the corner of
     two). Stopping is always feasible when the slacks are >= 0."""
-    cons = [(ax, ay, tau * s / step) for ax, ay, s in rows]
+    # A row can bind only a velocity no faster than x_dot if |a| |x_dot| > its limit: the
+    # others (robots farther than a step away) are left out of the program; the
+    # fraction-to-boundary rule still cuts the result by every row.
+    sp = math.hypot(xdx, xdy)
+    cons = [(ax, ay, c) for ax, ay, s in rows if (c := tau * s / step) < sp * math.hypot(ax, ay)]
 
     def ok(vx: float, vy: float) -> bool:
         return all(ax * vx + ay * vy <= c + 1e-12 * (abs(c) + 1.0) for ax, ay, c in cons)

@@ -64,6 +64,11 @@ _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
 PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
 WINDOW_S = 0.5  # realtime: a record is written at the latest this long after newer states arrive
 CLOCK_GRACE_S = 5.0  # a clock gone without a stop message is waited for this long (a restart)
+# After a stop "done", states still short of tick K are waited for while they keep coming (a
+# lagging monitor on a loaded machine), LAG_WAIT_S without progress, LAG_WAIT_MAX_S at most;
+# a forged early stop has no states coming after it and is told apart within LAG_WAIT_S.
+LAG_WAIT_S = 2.0
+LAG_WAIT_MAX_S = 60.0
 
 
 def run_monitor(
@@ -693,12 +698,24 @@ class _Monitor:
                     break
                 self._pump(0.05)
             # "done" is the clock's word for a run that reached tick K; the states say whether
-            # it did (realtime may lose the very last ones: a window's worth is allowed)
+            # it did (realtime may lose the very last ones: a window's worth is allowed). An
+            # overloaded machine delivers them seconds after the stop: wait while they still come.
             short = self.K - (self.window if self.mode == "realtime" else 0)
-            if reason == "done" and self.newest_k < short:
+            progress_at, seen_k, give_up = time.monotonic(), self.newest_k, time.monotonic() + LAG_WAIT_MAX_S
+            while reason == "done" and self.newest_k < short and sig.signum is None:
+                now = time.monotonic()
+                if now - progress_at > LAG_WAIT_S or now > give_up:
+                    break
+                self._pump(0.05)
+                if self.newest_k > seen_k:
+                    progress_at, seen_k = time.monotonic(), self.newest_k
+            # The clock publishes every tick before its stop (one publisher: in order), so a
+            # genuine "done" comes after tick K-1; a lagging swarm's states may not have.
+            clock_k = self.order.newest.get("clock", -1)
+            if reason == "done" and clock_k < self.K - 1 and self.newest_k < short:
                 reason = (
-                    f"a stop 'done' came at tick {self.newest_k} of {self.K}: the run did not reach "
-                    "its end (a forged or early stop)"
+                    f"a stop 'done' came at tick {max(clock_k, self.newest_k)} of {self.K}: the run did "
+                    "not reach its end (a forged or early stop)"
                 )
             self._flush(final=reason == "done")
             if reason != "done":  # write what we have up to the newest state
