@@ -36,7 +36,7 @@ from fincoop_net.net.options import WorldOptions
 from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.plant import make_plant, sensed_by
 
-_CMD, _CLOCK, _ALIVE, _WAKE = "cmd", "clock", "alive", "wake"
+_CMD, _CLOCK, _ALIVE, _WAKE, _MONITOR = "cmd", "clock", "alive", "wake", "monitor"
 RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command
 CLOCK_GONE_GRACE_S = 2.0
 FINAL_CMDS_S = 0.5  # realtime: how long the last commands are waited for after the stop
@@ -122,6 +122,13 @@ class _World:
                 lambda s: q.put((_ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
                 history=True,
             ),
+            # A monitor that comes up records the poses of the current tick: it may have
+            # subscribed after the last re-send of pose 0 (or be a restarted one)
+            session.liveliness().declare_subscriber(
+                m.alive_key(swarm, "monitor", "*"),
+                lambda s: q.put((_MONITOR,)) if s.kind == zenoh.SampleKind.PUT else None,
+                history=True,
+            ),
         ]
         self.token = session.liveliness().declare_token(m.alive_key(swarm, "world", 0))
 
@@ -189,6 +196,9 @@ class _World:
     def _handle(self, item: tuple) -> None:
         kind = item[0]
         if kind == _WAKE:
+            return
+        if kind == _MONITOR:
+            self._publish()
             return
         if kind == _ALIVE:
             self.clock_gone_at = None if item[2] else time.monotonic()
