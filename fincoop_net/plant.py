@@ -86,14 +86,27 @@ def make_plant(scn) -> Plant:
     return BuiltinPlant(scn)
 
 
-def sensed_by(poses: np.ndarray, sensing_range: float) -> list[list[int]]:
-    """For each robot, the others whose body centre is within ``sensing_range`` of its own,
-    in robot order (a range sensor: positions only, no communication)."""
+# Robots reported per sensing: the nearest this many within range. In a packed swarm the
+# nearest two rings of neighbours (18 in a hexagonal packing) are all a step can reach; more
+# rows only cost every robot and the wire (docs/plant.md).
+MAX_SENSED = 24
+
+
+def sensed_by(poses: np.ndarray, sensing_range: float, most: int = MAX_SENSED) -> list[list[int]]:
+    """For each robot, the others whose body centre is within ``sensing_range`` of its own --
+    the ``most`` nearest of them (ties by robot number) -- in robot order (a range sensor:
+    positions only, no communication)."""
     c = poses[:, :2]
     d2 = ((c[:, None, :] - c[None, :, :]) ** 2).sum(axis=2)
     near = d2 <= sensing_range * sensing_range
     np.fill_diagonal(near, False)
-    return [np.flatnonzero(row).tolist() for row in near]
+    out = []
+    for i, row in enumerate(near):
+        js = np.flatnonzero(row)
+        if len(js) > most:
+            js = np.sort(js[np.argsort(d2[i, js], kind="stable")[:most]])
+        out.append(js.tolist())
+    return out
 
 
 @dataclass(frozen=True)

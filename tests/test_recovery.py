@@ -227,8 +227,11 @@ def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path
     gone = [r["k"] for r in ticks if 2 in r["missing"]]
     assert gone, "robot 2 was never missing: the kill did not happen"
     before = [r for r in ticks if 2 not in r["missing"] and r["k"] < gone[0]]
-    after = [r for r in ticks if 2 not in r["missing"] and r["k"] > gone[-1]]
+    # the outage is the stretch from the first missing tick until robot 2 is back: a single
+    # state a loaded machine delivered late, later on, is "missing" too, and no outage
+    after = [r for r in ticks if 2 not in r["missing"] and r["k"] > gone[0]]
     assert after, "robot 2 never came back"
+    gone = [k for k in gone if k < after[0]["k"]]
     first = np.array(after[0]["pos"][2])
     back_jump = np.linalg.norm(first - np.array(before[-1]["pos"][2]))  # from its last state ...
     from_start = np.linalg.norm(first - np.array(load(SW).initial[2]))  # ... not its scenario start

@@ -612,8 +612,11 @@ def encode_cmd(m: CmdMsg) -> bytes:
     return _pack(d)
 
 
-def decode_pose(payload, key_id: int, swarm: str | None = None, n: int | None = None) -> PoseMsg:
-    """A message from a robot's pose key; its ``id`` must equal the key's, sensed ids < n."""
+def decode_pose(
+    payload, key_id: int, swarm: str | None = None, n: int | None = None, sensed: bool = True
+) -> PoseMsg:
+    """A message from a robot's pose key; its ``id`` must equal the key's, sensed ids < n.
+    ``sensed=False``: the sensed robots are not read (a recorder that only needs the pose)."""
     if isinstance(payload, bytes | bytearray | memoryview) and 0 < len(payload) <= MAX_PAYLOAD:
         try:
             d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, **_POSE_LIMITS)
@@ -633,6 +636,8 @@ def decode_pose(payload, key_id: int, swarm: str | None = None, n: int | None = 
     if not isinstance(p, list) or len(p) != 3:
         raise BadMessage("pose: want [x, y, heading]")
     pose = (_num(p[0], "pose"), _num(p[1], "pose"), _num(p[2], "pose"))
+    if not sensed:
+        return PoseMsg(d["swarm"], ident, k, _float(d, "t"), pose, ks, ())
     flat = d.get("sensed")
     if not isinstance(flat, list) or len(flat) % 4:
         raise BadMessage("sensed: want a flat list of [id, x, y, heading] groups")

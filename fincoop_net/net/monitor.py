@@ -522,7 +522,7 @@ class _Monitor:
             rid = m.parse_robot_key(key, self.swarm, "pose")
             if rid >= self.n:
                 raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
-            pose = m.decode_pose(payload, rid, self.swarm, self.n)
+            pose = m.decode_pose(payload, rid, self.swarm, self.n, sensed=False)
             self.bounds.check(pose.pose[:2])
             if pose.k > self.K:
                 raise m.BadMessage(f"pose of tick {pose.k} outside the run 0..{self.K}")

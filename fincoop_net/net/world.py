@@ -144,11 +144,7 @@ class _World:
         for i in range(self.n):
             if only is not None and i not in only:
                 continue
-            js = near[i]
-            if len(js) > m.MAX_SENSED:  # the nearest ones
-                d = np.hypot(*(seen[js, :2] - poses[i, :2]).T)
-                js = [js[j] for j in np.argsort(d, kind="stable")[: m.MAX_SENSED]]
-            sensed = tuple((j, seen[j, 0], seen[j, 1], seen[j, 2]) for j in js)
+            sensed = tuple((j, seen[j, 0], seen[j, 1], seen[j, 2]) for j in near[i])
             msg = m.PoseMsg(self.swarm, i, self.k, t, (poses[i, 0], poses[i, 1], poses[i, 2]), ks, sensed)
             self.pubs[i].put(m.encode_pose(msg))
             self.published += 1
