@@ -146,9 +146,11 @@ class RunData:
         NaN where the robot did not report (or, for a unicycle, where its heading is unknown)."""
         l = self.control_offset
         h = self.headings
-        if l == 0.0 or h is None or h.shape != self.positions.shape[:2]:
+        if h is None or h.shape != self.positions.shape[:2]:
             return self.positions
-        return self.positions - l * np.stack([np.cos(h), np.sin(h)], axis=-1)
+        from fincoop_net.core.metrics import body_centres
+
+        return body_centres(self.positions, h, l)
 
     @property
     def offsets(self) -> np.ndarray:

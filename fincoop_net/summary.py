@@ -32,8 +32,7 @@ def body_centres(scn, positions: np.ndarray, headings: np.ndarray | None) -> np.
     """The body centres of recorded control points (a unicycle's point is l ahead)."""
     if getattr(scn, "kinematics", "single-integrator") != "unicycle" or headings is None:
         return positions
-    l = scn.control_offset
-    return positions - l * np.stack([np.cos(headings), np.sin(headings)], axis=-1)
+    return metrics.body_centres(positions, headings, scn.control_offset)
 
 
 def summarize(

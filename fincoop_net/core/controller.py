@@ -80,12 +80,6 @@ class Body:
             return (pose[0], pose[1])
         return bodies.control_point((pose[0], pose[1]), pose[2], self.l)
 
-    def centre(self, p: Vec, theta: float) -> Vec:
-        """The body centre whose control point is ``p`` at heading ``theta``."""
-        if self.l == 0.0:
-            return p
-        return (p[0] - self.l * math.cos(theta), p[1] - self.l * math.sin(theta))
-
 
 @dataclass(frozen=True, slots=True)
 class Sensed:
@@ -126,7 +120,6 @@ class Controller:
         self.dt = dt
         self.hold_ticks = hold_ticks  # ticks the plant may hold a late command (realtime)
         self.cmd: Command | None = None
-        self.scale = 1.0  # last factor the unicycle's limits and arc margin applied
 
     @classmethod
     def from_scenario(cls, scn, i: int, hold_ticks: int = 0) -> Controller:
@@ -176,10 +169,8 @@ class Controller:
                     break
             if s < 1.0:
                 a.scale_last(s)
-            self.scale = s
             self.cmd = Command(tick.k, cv, cw)
         else:
-            self.scale = 1.0
             self.cmd = Command(tick.k, u[0], u[1])
         return self.cmd, a.last
 

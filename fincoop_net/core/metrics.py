@@ -64,3 +64,11 @@ def lemma2_bound(grad_sum0: np.ndarray, xi2: float, kappa: float) -> float:
 def finite(x: float) -> float | None:
     """JSON has no inf/nan: report them as None."""
     return float(x) if math.isfinite(x) else None
+
+
+def body_centres(points: np.ndarray, headings: np.ndarray, l: float) -> np.ndarray:
+    """Unicycle body centres c = p - l (cos th, sin th) of control points ``points`` (..., 2)
+    at ``headings`` (...) (docs/model.md §9); l = 0 (single integrators): the points."""
+    if l == 0.0:
+        return points
+    return points - l * np.stack([np.cos(headings), np.sin(headings)], axis=-1)
