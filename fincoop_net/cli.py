@@ -481,7 +481,7 @@ def bench(
     runtime: bool = typer.Option(True, "--runtime/--no-runtime", help="Also time fincoop run subprocesses."),
 ) -> None:
     """Benchmarks and baselines: step cost, batch throughput, baseline laws, runtime latency."""
-    from fincoop_net.bench import BenchError, bench_command
+    from fincoop_net.bench.cli import BenchError, bench_command
 
     try:
         files = bench_command(quick, json_out, markdown, scenario or None, duration, runtime)

@@ -95,7 +95,7 @@ def _viewer(port: int, stop: threading.Event, counts: dict) -> None:
 
 
 def bench_live(work: Path, pairs: int, robots: int, rate: float, duration: float) -> None:
-    from fincoop_net.bench import rate_variant
+    from fincoop_net.bench.runtime import rate_variant
     from fincoop_net.net.session import free_port
     from fincoop_net.scenario import load
 

@@ -12,8 +12,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from fincoop_net import bench
 from fincoop_net.batch import BatchSwarm, batch_simulate, grid_scenario, point_variant
+from fincoop_net.bench.cli import main as bench_main
+from fincoop_net.bench.laws import with_controller
+from fincoop_net.bench.report import findings, tables
+from fincoop_net.bench.runtime import StallProbe, run_once, scenario_toml
 from fincoop_net.cli import app
 from fincoop_net.scenario import from_dict, load, with_overrides
 from fincoop_net.sim import simulate
@@ -63,7 +66,7 @@ def test_batch_matches_per_robot_where_the_head_on_tie_break_acts():
 def test_batch_refuses_other_laws():
     scn = point_variant(load("paper-ring5"))
     with pytest.raises(ValueError, match="fincoop law only"):
-        BatchSwarm(bench.with_controller(scn, "dgd"))
+        BatchSwarm(with_controller(scn, "dgd"))
 
 
 @pytest.mark.parametrize("settings", [[], ["robots.kinematics=unicycle"]])
@@ -87,7 +90,7 @@ def test_scenario_toml_round_trips():
 
     for name in ("paper-ring5", "waypoints-path5", "formation-square4"):
         scn = load(name)
-        assert from_dict(tomllib.loads(bench.scenario_toml(scn.raw))) == scn
+        assert from_dict(tomllib.loads(scenario_toml(scn.raw))) == scn
 
 
 def test_bench_quick_smoke(tmp_path):
@@ -125,7 +128,7 @@ def test_bench_bad_input_is_one_line(args, msg):
 
 
 def test_bench_module_main_rejects_unknown():
-    assert bench.main(["nope"]) == 2
+    assert bench_main(["nope"]) == 2
 
 
 def test_stall_probe_sees_a_stall_and_nothing_when_idle():
@@ -135,7 +138,7 @@ def test_stall_probe_sees_a_stall_and_nothing_when_idle():
     import time
 
     old = sys.getswitchinterval()
-    with bench.StallProbe(period_s=0.002, threshold_s=0.05) as p:
+    with StallProbe(period_s=0.002, threshold_s=0.05) as p:
         time.sleep(0.05)
         sys.setswitchinterval(1.0)
         try:
@@ -154,7 +157,7 @@ def test_stall_probe_sees_a_stall_and_nothing_when_idle():
 def test_runtime_row_of_a_real_run(tmp_path):
     """One real `fincoop run` as the runtime table measures it: its numbers, and the table
     and headline sentences drawn from them."""
-    row = bench.run_once("paper-ring5", 5, 1.0, tmp_path / "run", timeout=90)
+    row = run_once("paper-ring5", 5, 1.0, tmp_path / "run", timeout=90)
     assert "error" not in row, row
     assert row["robot_ticks"] == 5 * 100 and 0 <= row["missed_ticks"] <= row["robot_ticks"]
     assert row["latency_samples"] > 0 and 0 < row["latency_p50_ms"] <= row["latency_p99_ms"]
@@ -164,8 +167,8 @@ def test_runtime_row_of_a_real_run(tmp_path):
     row["rate_hz"] = 100.0
     res = {"step": [], "batch": [], "batch_check": [], "baselines": []}
     res["runtime"] = {"rows": [row], "scenario": "paper-ring5", "duration_s": 1.0}
-    (title, header, rows, note) = next(t for t in bench.tables(res) if t[0].startswith("Runtime"))
+    (title, header, rows, note) = next(t for t in tables(res) if t[0].startswith("Runtime"))
     assert header[-2:] == ["stalls >15 / >50 ms", "worst stall ms"]
     assert rows[0][4] == f"{row['missed_ticks']} / 500"
-    (line,) = [f for f in bench.findings(res) if f.startswith("At 100 Hz")]
+    (line,) = [f for f in findings(res) if f.startswith("At 100 Hz")]
     assert ("zero missed ticks with 5 robot" in line) == (row["missed_ticks"] == 0), line

@@ -1,10 +1,10 @@
-"""The inter-robot safety baselines of fincoop bench (fincoop_net/safety_baselines.py)."""
+"""The inter-robot safety baselines of fincoop bench (fincoop_net/bench/safety.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from fincoop_net import safety_baselines as sb
+from fincoop_net.bench import safety as sb
 from fincoop_net.scenario import load, with_overrides
 
 

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from fincoop_net.bench.timing import BOX, obstacle_field
 from fincoop_net.plant import count_contacts
 
 METHODS = ("fincoop", "orca", "bc-qp")
@@ -208,7 +209,6 @@ def step_cost(number: int = 300, repeat: int = 3) -> dict[str, float]:
 
     from cvxopt import matrix, solvers
 
-    from fincoop_net.bench import BOX, obstacle_field
     from fincoop_net.core.geometry import World
     from fincoop_net.core.neurodynamics import step
     from fincoop_net.core.params import LawParams
@@ -310,7 +310,7 @@ def _f(v: Any, fmt: str = "{:.3g}") -> str:
 
 
 def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
-    """The bench tables of ``bench_safety``'s result (bench.tables' format)."""
+    """The bench tables of ``bench_safety``'s result (report.tables' format)."""
     s = res.get("safety")
     if not s:
         return []
