@@ -16,7 +16,7 @@ from fincoop_net.batch import BatchSwarm, batch_simulate, grid_scenario, point_v
 from fincoop_net.bench.cli import main as bench_main
 from fincoop_net.bench.laws import with_controller
 from fincoop_net.bench.report import findings, tables
-from fincoop_net.bench.runtime import StallProbe, run_once, scenario_toml
+from fincoop_net.bench.runtime import StallProbe, monitor_growth, run_once, scenario_toml
 from fincoop_net.cli import app
 from fincoop_net.scenario import from_dict, load, with_overrides
 from fincoop_net.sim import simulate
@@ -153,22 +153,41 @@ def test_stall_probe_sees_a_stall_and_nothing_when_idle():
     assert 0.2 < s["probe_s"] < 5
 
 
+def test_monitor_growth_uses_the_samples_inside_the_ticks():
+    """Start: the first sample a second or more after the first tick; end: the last one
+    before the ticks end; the ticks between them from their time apart and the rate."""
+    samples = [(0.5, 9000), (1.7, 20000), (2.1, 30720), (2.6, 31744), (3.1, 32768), (4.4, 60000)]
+    g = monitor_growth(samples, startup_s=1.0, duration=2.5, rate=100.0)
+    assert g["monitor_rss_start_mib"] == 30.0 and g["monitor_rss_end_mib"] == 32.0
+    assert g["monitor_rss_ticks"] == pytest.approx(100.0)
+    assert g["monitor_rss_kib_per_1000_ticks"] == pytest.approx(2048 / 100 * 1000)
+    for few in ([], samples[:3], [(2.0, 1)]):
+        assert monitor_growth(few, 1.0, 2.5, 100.0)["monitor_rss_kib_per_1000_ticks"] is None
+    assert monitor_growth(samples, None, 2.5, 100.0)["monitor_rss_start_mib"] is None
+
+
 @pytest.mark.net
 def test_runtime_row_of_a_real_run(tmp_path):
     """One real `fincoop run` as the runtime table measures it: its numbers, and the table
-    and headline sentences drawn from them."""
-    row = run_once("paper-ring5", 5, 1.0, tmp_path / "run", timeout=90)
+    and headline sentences drawn from them. 2.5 s: the monitor's memory is read from a second
+    into the ticks (bench.runtime.monitor_growth)."""
+    row = run_once("paper-ring5", 5, 2.5, tmp_path / "run", timeout=90)
     assert "error" not in row, row
-    assert row["robot_ticks"] == 5 * 100 and 0 <= row["missed_ticks"] <= row["robot_ticks"]
+    assert row["robot_ticks"] == 5 * 250 and 0 <= row["missed_ticks"] <= row["robot_ticks"]
     assert row["latency_samples"] > 0 and 0 < row["latency_p50_ms"] <= row["latency_p99_ms"]
     assert row["rtt_samples"] > 0 and row["startup_s"] > 0
     assert row["robot_processes_sampled"] == 5 and row["robot_rss_mib"] > 10
+    assert 10 < row["monitor_rss_start_mib"] <= row["monitor_rss_end_mib"] + 1, row
+    assert row["monitor_rss_ticks"] > 0 and row["monitor_rss_kib_per_1000_ticks"] is not None
     assert row["host"]["probe_s"] > 1.0 and row["host"]["stalls"] >= row["host"]["stalls_over_50ms"] >= 0
     row["rate_hz"] = 100.0
     res = {"step": [], "batch": [], "batch_check": [], "baselines": []}
-    res["runtime"] = {"rows": [row], "scenario": "paper-ring5", "duration_s": 1.0}
+    res["runtime"] = {"rows": [row], "scenario": "paper-ring5", "duration_s": 2.5}
     (title, header, rows, note) = next(t for t in tables(res) if t[0].startswith("Runtime"))
     assert header[-2:] == ["stalls >15 / >50 ms", "worst stall ms"]
-    assert rows[0][4] == f"{row['missed_ticks']} / 500"
+    mon = header.index("monitor RSS start / end MiB")
+    assert rows[0][mon] == f"{row['monitor_rss_start_mib']:.1f} / {row['monitor_rss_end_mib']:.1f}"
+    assert header[mon + 1] == "monitor KiB / 1000 ticks" and rows[0][mon + 1] != "—"
+    assert rows[0][4] == f"{row['missed_ticks']} / 1250"
     (line,) = [f for f in findings(res) if f.startswith("At 100 Hz")]
     assert ("zero missed ticks with 5 robot" in line) == (row["missed_ticks"] == 0), line

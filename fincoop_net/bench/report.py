@@ -164,6 +164,8 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                     "swarm start-up s",
                     "RSS/robot MiB",
                     "PSS/robot MiB",
+                    "monitor RSS start / end MiB",
+                    "monitor KiB / 1000 ticks",
                     "stalls >15 / >50 ms",
                     "worst stall ms",
                 ],
@@ -185,6 +187,9 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                         _f(r.get("startup_s"), "{:.2f}"),
                         _f(r.get("robot_rss_mib"), "{:.0f}"),
                         _f(r.get("robot_pss_mib"), "{:.0f}"),
+                        f"{_f(r.get('monitor_rss_start_mib'), '{:.1f}')} / "
+                        f"{_f(r.get('monitor_rss_end_mib'), '{:.1f}')}",
+                        _f(r.get("monitor_rss_kib_per_1000_ticks"), "{:.0f}"),
                         f"{r['host']['stalls']} / {r['host']['stalls_over_50ms']}" if r.get("host") else "—",
                         _f((r.get("host") or {}).get("stall_max_ms"), "{:.0f}"),
                     ]
@@ -196,7 +201,9 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                 "next tick; missed: robot-ticks whose state "
                 "missed its deadline; RTT: the monitor's raw Zenoh ping via the same router, same run; "
                 "start-up: launch to the first tick (every process up); RSS/PSS: median peak per robot "
-                "process (PSS shares the libraries out among the processes that map them); stalls: "
+                "process (PSS shares the libraries out among the processes that map them); monitor: "
+                "its RSS a second into the ticks and at their end, and the growth between the two "
+                "per 1000 ticks (it keeps every record for the summary, so it grows with the run); stalls: "
                 "wake-ups of an idle probe thread beside the run (2 ms sleeps) that came more than 15 "
                 "(50) ms late: the machine's own stalls, plus the run queue once the run fills both cores."
                 + "".join(

@@ -85,6 +85,57 @@ def _mem_kib(pid: int) -> tuple[int | None, int | None, str]:
     return rss, pss, cmd
 
 
+def _rss_now_kib(pid: int) -> int | None:
+    """A process's RSS from /proc/<pid>/status: kernel counters, no page-table walk, so cheap
+    enough to read ten times a second beside a run (smaps_rollup walks every mapping)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+# startup_s counts from the launcher's own start, which comes after our Popen by its import
+# time, and the monitor allocates its per-record arrays and first figures during the first
+# ticks: its start sample is taken this long after t0 + startup_s, so that it measures what
+# the ticks add and not the start-up.
+MONITOR_START_MARGIN_S = 1.0
+
+
+def monitor_growth(
+    samples: list[tuple[float, int]], startup_s: float | None, duration: float, rate: float | None
+) -> dict[str, Any]:
+    """The monitor's RSS at the start and the end of the ticks and its growth per 1000 ticks,
+    from (seconds since the launch, RSS KiB) samples: the first sample at least
+    MONITOR_START_MARGIN_S after the first tick and the last one before the ticks end (the
+    run log's writer and the summary come after), both inside the ticks, so the ticks between
+    them are their time apart times the rate. None where there are not two such samples."""
+    out: dict[str, Any] = {
+        "monitor_rss_start_mib": None,
+        "monitor_rss_end_mib": None,
+        "monitor_rss_ticks": None,
+        "monitor_rss_kib_per_1000_ticks": None,
+    }
+    if startup_s is None or not rate or not samples:
+        return out
+    inside = [(t, r) for t, r in samples if startup_s + MONITOR_START_MARGIN_S <= t <= startup_s + duration]
+    if len(inside) < 2:
+        return out
+    (ta, ra), (tb, rb) = inside[0], inside[-1]
+    ticks = (tb - ta) * rate
+    out.update(
+        {
+            "monitor_rss_start_mib": ra / 1024,
+            "monitor_rss_end_mib": rb / 1024,
+            "monitor_rss_ticks": ticks,
+            "monitor_rss_kib_per_1000_ticks": (rb - ra) / ticks * 1000 if ticks > 0 else None,
+        }
+    )
+    return out
+
+
 def rate_variant(raw: dict, rate: float, workdir: Path) -> Path:
     """A TOML copy of a scenario at another clock rate (``fincoop run`` has no --rate)."""
     d = json.loads(json.dumps(raw))
@@ -141,14 +192,17 @@ class StallProbe:
 def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, timeout: float) -> dict:
     """One ``fincoop run --mode realtime`` subprocess: the figures of its summary.json, the
     peak RSS of its robot processes (sampled from /proc once a second: reading the page
-    tables of 100 processes more often perturbs the run), the stalls of the machine meanwhile
-    (StallProbe) and its wall time."""
+    tables of 100 processes more often perturbs the run), the monitor's RSS over the ticks
+    (monitor_growth; read every 0.1 s), the stalls of the machine meanwhile (StallProbe) and
+    its wall time."""
     cmd = [*_fincoop_cmd(), "run", scenario_arg, "--robots", str(robots), "--mode", "realtime"]
     cmd += ["--duration", f"{duration:g}", "--out", str(out_dir), "--no-progress", "--no-plot"]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peak: dict[int, tuple[int, int]] = {}  # pid -> peak (RSS, PSS) KiB
     cmdline: dict[int, str] = {}
+    monitor: list[tuple[float, int]] = []  # (seconds since t0, RSS KiB) of the monitor process
+    monitor_pid: int | None = None
     try:
         with StallProbe() as probe:
             while proc.poll() is None:
@@ -165,9 +219,15 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
                         old = peak.get(pid, (0, 0))
                         peak[pid] = (max(old[0], rss), max(old[1], pss))
                         cmdline.setdefault(pid, c)
+                        if monitor_pid is None and " monitor " in f" {c} ":
+                            monitor_pid = pid
                 for _ in range(10):  # poll the exit every 0.1 s, sample memory every 1 s
                     if proc.poll() is not None:
                         break
+                    if monitor_pid is not None:
+                        rss = _rss_now_kib(monitor_pid)
+                        if rss is not None:
+                            monitor.append((time.perf_counter() - t0, rss))
                     time.sleep(0.1)
         stdout, stderr = proc.communicate(timeout=30)
     finally:
@@ -218,6 +278,9 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
     row["world_held"], row["world_stopped"] = world.get("held"), world.get("stopped")
     if row["world_p99_ms"] and row["rtt_p99_ms"]:
         row["world_p99_over_rtt"] = row["world_p99_ms"] / row["rtt_p99_ms"]
+    # the series is one process's: a monitor restarted during the run has another pid
+    same = (s.get("processes") or {}).get("monitor", monitor_pid) == monitor_pid
+    row.update(monitor_growth(monitor if same else [], s.get("startup_s"), duration, row["rate_hz"]))
     return row
 
 
