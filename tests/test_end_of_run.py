@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from fincoop_net.net.faults import LinkShaper, Shape
+from fincoop_net.net.faults.shaper import LinkShaper, Shape
 from fincoop_net.summary import arrival_figures, complete_rows, missed_ticks
 
 SW = "paper-ring5"

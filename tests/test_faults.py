@@ -16,19 +16,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fincoop_net.net.faults import (
-    CLEAR,
+from fincoop_net.net.faults.inject import FaultInjector, shaped_network
+from fincoop_net.net.faults.plan import (
     FaultError,
-    FaultInjector,
     FaultPlan,
     LinkFault,
-    LinkShaper,
     ProcessFault,
-    Shape,
     ShapeFault,
     parse_fault,
-    shaped_network,
 )
+from fincoop_net.net.faults.shaper import CLEAR, LinkShaper, Shape
 
 # ---------------------------------------------------------------- plain-socket helpers
 
@@ -765,7 +762,7 @@ def test_run_refuses_bad_faults_in_one_line(tmp_path):
 
 
 def test_fault_records_round_trip_and_junk_is_refused(tmp_path):
-    from fincoop_net.net.faults import decode_fault_event, encode_fault_event, read_fault_file
+    from fincoop_net.net.faults.events import decode_fault_event, encode_fault_event, read_fault_file
 
     ev = {
         "seq": 3,

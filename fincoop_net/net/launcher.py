@@ -51,8 +51,11 @@ from pathlib import Path
 import zenoh
 
 from fincoop_net.net import MODES, RoleResult, spawner
-from fincoop_net.net import faults as fl
 from fincoop_net.net import messages as m
+from fincoop_net.net.faults.events import FAULTS_FILE, encode_fault_event, fault_key
+from fincoop_net.net.faults.inject import FaultInjector, ShapedNetwork, shaped_network
+from fincoop_net.net.faults.plan import Action, FaultPlan
+from fincoop_net.net.faults.recovery import recovery_report
 from fincoop_net.net.options import ClockOptions, MonitorOptions, RobotOptions, RoleOptions, WorldOptions
 from fincoop_net.net.session import (
     PARENT_ENV,
@@ -109,7 +112,7 @@ class LaunchPlan:
     listen: tuple[str, ...] = ()
     progress: bool | None = None
     extra_env: dict[str, str] = field(default_factory=dict)
-    faults: fl.FaultPlan | None = None
+    faults: FaultPlan | None = None
     # ``fincoop ARGS`` run in this process (the CLI's entry): lets robots be pre-forked
     # (net/spawner.py); None: every robot is exec'd
     run_args: Callable[[list[str]], int] | None = None
@@ -364,7 +367,7 @@ def plan_run(
         raise ValueError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
     scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
     swarm = m.check_swarm(swarm or scn.name)
-    plan = fl.FaultPlan.for_scenario(list(faults), scn) if faults else None
+    plan = FaultPlan.for_scenario(list(faults), scn) if faults else None
     if plan is not None and mode == "realtime" and "max_command_age_ticks" not in scn.raw.get("world", {}):
         # Commands cross a shaped link twice (pose out, command back): the plant may apply them
         # that many ticks after their pose, and the robots must plan for it (docs/plant.md).
@@ -372,7 +375,7 @@ def plan_run(
         if age > 0:
             settings = [*settings, f"world.max_command_age_ticks={age + 1}"]
             scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
-            plan = fl.FaultPlan.for_scenario(list(faults), scn)
+            plan = FaultPlan.for_scenario(list(faults), scn)
     if plan is not None:
         plan.check_mode(mode)
         if mode == "realtime":
@@ -534,7 +537,7 @@ def _undo_start(plan: LaunchPlan) -> None:
 
     out = plan.out_dir
     shutil.rmtree(out / "processes", ignore_errors=True)
-    for name in (SCENARIO_NAME, CLIENT_CONF, fl.FAULTS_FILE, PROCESSES_NAME):
+    for name in (SCENARIO_NAME, CLIENT_CONF, FAULTS_FILE, PROCESSES_NAME):
         with contextlib.suppress(OSError):
             (out / name).unlink()
 
@@ -591,8 +594,8 @@ class _Supervisor:
         # the last few states each restartable robot sent: a lockstep robot also re-sends its
         # previous state (robot.py, catch-up), so the newest arrival is not always the newest tick
         self.last_state: dict[int, deque[bytes]] = {}
-        self.net: fl.ShapedNetwork | None = None
-        self.injector: fl.FaultInjector | None = None
+        self.net: ShapedNetwork | None = None
+        self.injector: FaultInjector | None = None
         self.subs: list = []
         self.prefork: spawner.Prefork | None = None  # robots forked before the router (run_swarm)
         self.client_conf: Path | None = None
@@ -604,7 +607,7 @@ class _Supervisor:
         if fp is not None:
             for i in sorted(fp.restarted_robots()):
                 self.subs.append(router.declare_subscriber(m.state_key(plan.swarm, i), self._state_cb(i)))
-            self.fault_pub = router.declare_publisher(fl.fault_key(plan.swarm))
+            self.fault_pub = router.declare_publisher(fault_key(plan.swarm))
             self.client_conf = plan.out_dir / CLIENT_CONF
             self.client_conf.write_text(_client_conf_text(FAULT_LEASE_MS))
 
@@ -666,10 +669,10 @@ class _Supervisor:
         fp = plan.faults
         if fp is not None:
             try:
-                self.net = fl.shaped_network(fp, int(self.endpoint.rsplit(":", 1)[1]))
+                self.net = shaped_network(fp, int(self.endpoint.rsplit(":", 1)[1]))
             except OSError as e:
                 return RoleResult(EXIT_FAILED, f"cannot start the link shapers: {e}")
-            self.injector = fl.FaultInjector(fp, self.net, self.on_process, self._record)
+            self.injector = FaultInjector(fp, self.net, self.on_process, self._record)
         forked = self.prefork.children if self.prefork is not None else {}
         total = 2 + plan.world + plan.scn.n
         name = "monitor"
@@ -776,17 +779,17 @@ class _Supervisor:
             ev["robot"] = int(rest)  # replay labels the mark with it
         self.events.append(ev)
         try:
-            payload = fl.encode_fault_event(ev)
+            payload = encode_fault_event(ev)
         except ValueError as e:
             keep = ("seq", "wall", "t", "at", "fault", "action", "target")
             ev = {k: ev[k] for k in keep} | {"error": str(e)}
-            payload = fl.encode_fault_event(ev)
-        with contextlib.suppress(OSError), open(self.plan.out_dir / fl.FAULTS_FILE, "ab") as f:
+            payload = encode_fault_event(ev)
+        with contextlib.suppress(OSError), open(self.plan.out_dir / FAULTS_FILE, "ab") as f:
             f.write(payload + b"\n")
         with contextlib.suppress(Exception):  # noqa: BLE001 -- a lost record is in faults.jsonl
             self.fault_pub.put(payload)
 
-    def on_process(self, a: fl.Action) -> dict:
+    def on_process(self, a: Action) -> dict:
         """A process fault (called by the injector): returns details for its record."""
         c = self._child(a.target)
         if a.kind == "pause":
@@ -882,7 +885,7 @@ class _Supervisor:
             }
         }
         with contextlib.suppress(Exception):  # noqa: BLE001 -- a measurement must not fail the run
-            extra["recovery"] = fl.recovery_report(self.plan.out_dir, self.plan.scn)
+            extra["recovery"] = recovery_report(self.plan.out_dir, self.plan.scn)
         with contextlib.suppress(OSError):  # atomic: the monitor's summary stays whole if this fails
             update_summary(self.plan.out_dir, **extra)
 

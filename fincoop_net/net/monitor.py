@@ -51,8 +51,8 @@ from fincoop_net.core.agent import tick_of
 from fincoop_net.core.controller import Body, initial_pose
 from fincoop_net.core.geometry import World
 from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
-from fincoop_net.net import faults as fl
 from fincoop_net.net import messages as m
+from fincoop_net.net.faults import events as fl
 from fincoop_net.net.options import MonitorOptions
 from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.rundata import load_run
