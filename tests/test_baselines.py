@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import itertools
+import typing
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from fincoop_net.core import baselines
 from fincoop_net.core.agent import Agent, tick_of
 from fincoop_net.core.barrier import barrier_c
 from fincoop_net.core.geometry import World, halfplanes
-from fincoop_net.core.neurodynamics import step
+from fincoop_net.core.neurodynamics import LawInput, step
 from fincoop_net.core.params import LawParams
 from fincoop_net.scenario import ScenarioError, from_dict, load, with_overrides
 from fincoop_net.sim import simulate
@@ -189,10 +190,11 @@ def test_dispatch_keeps_fincoop_bit_identical():
                 for j in range(scn.n)
                 if j != i and (x[j][0] - x[i][0]) ** 2 + (x[j][1] - x[i][1]) ** 2 <= scn.sensing_range**2
             ]
-            res = step(
+            inp = LawInput(
                 x[i], v[i], d[i], [z[i]] * len(nb), [z[j] for j in nb], tick.U, tick.feedforward(),
-                tick.t, tick.dt, p, world, phi, sensed,
+                tick.t, tick.dt, world, phi, sensed,
             )  # fmt: skip
+            res = step(inp, p)
             new.append(res)
         x = [r.x for r in new]
         v = [r.v for r in new]
@@ -217,9 +219,8 @@ def test_projected_goal_in_open_space_is_proportional_control():
         0.1, [], [((1.0, 0.0), 5.0), ((-1.0, 0.0), 5.0), ((0.0, 1.0), 5.0), ((0.0, -1.0), 5.0)]
     )
     params = LawParams(controller="projected-goal", K=2.0)
-    res = baselines.projected_goal_step(
-        (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), [], [], (1.0, -0.5), (0.0, 0.0), 0.0, 0.01, params, world
-    )
+    inp = LawInput((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), [], [], (1.0, -0.5), (0.0, 0.0), 0.0, 0.01, world)
+    res = baselines.projected_goal_step(inp, params)
     assert res.v == pytest.approx((2.0, -1.0))
 
 
@@ -237,10 +238,9 @@ def test_projected_goal_stops_at_the_cell_boundary():
 def test_dgd_is_gradient_plus_linear_consensus():
     world = World.build(0.1, [], [((1.0, 0.0), 50.0), ((-1.0, 0.0), 50.0)])
     params = LawParams(controller="dgd", c0=1e4, c_max=1e4)
-    res = baselines.dgd_step(
-        (1.0, 0.0), (0.0, 0.0), (0.0, 0.0), [(1.0, 0.0)], [(0.0, 1.0)], (0.0, 0.0), (0.0, 0.0), 0.0, 0.01,
-        params, world,
-    )  # fmt: skip
+    zero = (0.0, 0.0)
+    inp = LawInput((1.0, 0.0), zero, zero, [(1.0, 0.0)], [(0.0, 1.0)], zero, zero, 0.0, 0.01, world)
+    res = baselines.dgd_step(inp, params)
     c, _ = barrier_c(0.0, params)
     s1, s2 = 50.0 - 0.1 - 1.0, 50.0 - 0.1 + 1.0
     gx = 2.0 * 1.0 + (1.0 / s1 - 1.0 / s2) / c
@@ -292,11 +292,16 @@ def test_centralised_is_refused_per_robot():
     params = dataclasses.replace(scn.params, controller="centralised")
     with pytest.raises(ValueError, match="whole-swarm reference"):
         Agent(0, (0.0, 0.0), (0.0, 0.0), (1,), params, World.from_scenario(scn), scn.rate)
+    zero = (0.0, 0.0)
+    inp = LawInput(zero, zero, zero, [], [], zero, zero, 0.0, 0.01, World.from_scenario(scn))
     with pytest.raises(ValueError, match="not a per-robot law"):
-        baselines.baseline_step("centralised")
+        baselines.baseline_step("centralised", inp, params)
 
 
 def test_every_law_takes_the_inputs_of_step():
-    want = list(inspect.signature(step).parameters)
+    want = typing.get_type_hints(step)
+    assert want == {"inp": LawInput, "params": LawParams, "return": baselines.StepResult}
+    assert list(inspect.signature(step).parameters) == ["inp", "params"]
     for law in baselines.STEPS.values():
-        assert list(inspect.signature(law).parameters) == want
+        assert list(inspect.signature(law).parameters) == ["inp", "params"]
+        assert typing.get_type_hints(law) == want

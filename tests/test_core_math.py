@@ -12,7 +12,15 @@ from hypothesis import strategies as st
 from fincoop_net.core import barrier, graphs, metrics
 from fincoop_net.core import trajectories as tr
 from fincoop_net.core.geometry import World, clearance, halfplanes, halfplanes_paper, slack_at_robot
-from fincoop_net.core.neurodynamics import HEAD_ON, NUDGE, consensus_term, finite_time_term, step, tie_break
+from fincoop_net.core.neurodynamics import (
+    HEAD_ON,
+    NUDGE,
+    LawInput,
+    consensus_term,
+    finite_time_term,
+    step,
+    tie_break,
+)
 from fincoop_net.core.params import LawParams
 
 BOX = [((1.0, 0.0), 3.0), ((-1.0, 0.0), 3.0), ((0.0, 1.0), 3.0), ((0.0, -1.0), 3.0)]
@@ -157,7 +165,9 @@ def test_fused_step_equals_the_reference_formulas(seed, m, phi):
     params = LawParams(c0=3.0, c_growth=0.5, c_max=1e4, max_speed=None, eta="tanh")  # eq. (5) as printed
     t, dt = 1.7, 1e-9  # tiny dt: the fraction-to-boundary rule does not bind
 
-    res = step(tuple(p), tuple(v_prev), tuple(d), ref, nbr, tuple(U), tuple(dU), t, dt, params, world, phi)
+    res = step(
+        LawInput(tuple(p), tuple(v_prev), tuple(d), ref, nbr, tuple(U), tuple(dU), t, dt, world, phi), params
+    )
 
     A, b = halfplanes(p, world)
     c, c_dot = barrier.barrier_c(t, params)
@@ -200,7 +210,10 @@ def test_consensus_terms_cancel_over_an_undirected_graph(zs, phi):
 def test_step_moves_towards_the_target_and_respects_the_speed_limit():
     world = World.build(0.1, [], BOX)
     params = LawParams(max_speed=0.5)
-    res = step((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), [], [], (2.0, 1.0), (0.0, 0.0), 100.0, 0.01, params, world)
+    res = step(
+        LawInput((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), [], [], (2.0, 1.0), (0.0, 0.0), 100.0, 0.01, world),
+        params,
+    )
     assert math.hypot(*res.v) == pytest.approx(0.5)
     assert res.v[0] > 0 and res.v[1] > 0
 
@@ -210,7 +223,9 @@ def test_fraction_to_boundary_stops_short_of_the_obstacle():
     world = World.build(0.1, [((1.0, 0.0), 0.3)], BOX)
     params = LawParams(c0=1e4, c_max=1e4, tau=0.9)
     p = (0.45, 0.0)
-    res = step(p, (0.0, 0.0), (0.0, 0.0), [], [], (3.0, 0.0), (50.0, 0.0), 100.0, 1.0, params, world)
+    res = step(
+        LawInput(p, (0.0, 0.0), (0.0, 0.0), [], [], (3.0, 0.0), (50.0, 0.0), 100.0, 1.0, world), params
+    )
     assert res.alpha < 1.0
     s0 = slack_at_robot(np.array(p), world)[0]
     A, b = halfplanes(np.array(p), world)

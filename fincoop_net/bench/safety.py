@@ -210,7 +210,7 @@ def step_cost(number: int = 300, repeat: int = 3) -> dict[str, float]:
     from cvxopt import matrix, solvers
 
     from fincoop_net.core.geometry import World
-    from fincoop_net.core.neurodynamics import step
+    from fincoop_net.core.neurodynamics import LawInput, step
     from fincoop_net.core.params import LawParams
 
     obs = obstacle_field(10)
@@ -221,23 +221,11 @@ def step_cost(number: int = 300, repeat: int = 3) -> dict[str, float]:
     sensed = [(qx, qy, 0.105) for qx, qy in others]
     params = LawParams()
     ref, nbr = [p, p], [(0.1, 0.05), (0.09, 0.04)]
+    v, d = (0.1, 0.05), (0.0, 0.0)
+    inp = LawInput(p, v, d, ref, nbr, (1.0, 0.5), (0.1, -0.2), 20.0, 0.01, world, 0.04, sensed)
 
     def ours() -> None:
-        step(
-            p,
-            (0.1, 0.05),
-            (0.0, 0.0),
-            ref,
-            nbr,
-            (1.0, 0.5),
-            (0.1, -0.2),
-            20.0,
-            0.01,
-            params,
-            world,
-            0.04,
-            sensed,
-        )
+        step(inp, params)
 
     out = {"fincoop": min(timeit.repeat(ours, repeat=repeat, number=number * 10)) / (number * 10) * 1e6}
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from fincoop_net.core.baselines import STEPS
 from fincoop_net.core.geometry import World
-from fincoop_net.core.neurodynamics import step
+from fincoop_net.core.neurodynamics import LawInput, step
 from fincoop_net.core.params import LawParams
 
 BOX = [((1.0, 0.0), 3.0), ((-1.0, 0.0), 3.0), ((0.0, 1.0), 3.0), ((0.0, -1.0), 3.0)]
@@ -95,7 +95,8 @@ def bench_step(
     laws: tuple[str, ...] = ("fincoop",),
 ) -> list[dict]:
     """Best-of-``repeat`` mean time of one step of one robot (ring: 2 neighbours), per law.
-    ``step_us`` is eq. (5)'s; ``laws`` maps every law timed to its microseconds."""
+    ``step_us`` is eq. (5)'s; ``laws`` maps every law timed to its microseconds. The law's
+    input is built once: the time is the law's alone (Agent.act builds one a tick)."""
     rows = []
     params = LawParams()
     for m in obstacle_counts:
@@ -103,12 +104,13 @@ def bench_step(
         p, v, d = (0.05, -0.02), (0.1, 0.05), (0.0, 0.0)
         nbr = [(0.1 + 0.01 * j, 0.05 - 0.01 * j) for j in range(neighbours)]
         ref = [p] * neighbours
+        inp = LawInput(p, v, d, ref, nbr, (1.0, 0.5), (0.1, -0.2), 20.0, 0.01, world, 0.04)
         times = {}
         for law in laws:
             fn = step if law == "fincoop" else STEPS[law]
 
-            def one(fn=fn, p=p, v=v, d=d, ref=ref, nbr=nbr, world=world) -> None:
-                fn(p, v, d, ref, nbr, (1.0, 0.5), (0.1, -0.2), 20.0, 0.01, params, world, 0.04)
+            def one(fn=fn, inp=inp) -> None:
+                fn(inp, params)
 
             times[law] = min(timeit.repeat(one, repeat=repeat, number=number)) / number * 1e6
         rows.append(

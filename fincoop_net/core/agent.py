@@ -23,7 +23,7 @@ import numpy as np
 
 from fincoop_net.core.baselines import PER_ROBOT, baseline_step
 from fincoop_net.core.geometry import World
-from fincoop_net.core.neurodynamics import StepResult, step
+from fincoop_net.core.neurodynamics import LawInput, StepResult, step
 from fincoop_net.core.params import LawParams
 
 Vec = tuple[float, float]
@@ -200,16 +200,14 @@ class Agent:
         if heard:
             age = max(tick.t - n.t for n in heard)
             self.delay_s += 0.1 * (max(age, 0.0) - self.delay_s)
+        inp = LawInput(
+            self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(), tick.t, tick.dt,
+            self.world, self.phi(), sensed, horizon,
+        )  # fmt: skip
         if self.params.controller == "fincoop":
-            res = step(
-                self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(), tick.t, tick.dt,
-                self.params, self.world, self.phi(), sensed, horizon,
-            )  # fmt: skip
-        else:  # a comparison law of core/baselines.py, same inputs (docs/benchmarks.md)
-            res = baseline_step(
-                self.params.controller, self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(),
-                tick.t, tick.dt, self.params, self.world, self.phi(), sensed, horizon,
-            )  # fmt: skip
+            res = step(inp, self.params)
+        else:  # a comparison law of core/baselines.py, same input (docs/benchmarks.md)
+            res = baseline_step(self.params.controller, inp, self.params)
         self._x, self._v, self.k, self.last, self.last_dt = res.x, res.v, tick.k + 1, res, tick.dt
         self._hist.append((self.k, self.z_tuple))
         return res

@@ -1,4 +1,5 @@
-"""The comparison laws of docs/benchmarks.md, with the same inputs as neurodynamics.step.
+"""The comparison laws of docs/benchmarks.md: each takes what neurodynamics.step takes,
+``law(inp: LawInput, params: LawParams) -> StepResult``.
 
 Per-robot laws (selected by ``LawParams.controller``; ``Agent.act`` dispatches here):
 
@@ -44,6 +45,7 @@ from fincoop_net.core.barrier import barrier_c
 from fincoop_net.core.geometry import World, halfplanes, sensed_rows
 from fincoop_net.core.neurodynamics import (
     CellTerms,
+    LawInput,
     StepResult,
     cell_terms,
     consensus_term,
@@ -138,84 +140,42 @@ def _grad(p: Vec, d: Vec, U: Vec, cell: CellTerms, q: float, inv_c: float) -> Ve
     return 2.0 * q * (p[0] - d[0] - U[0]) + cell.sx * inv_c, 2.0 * q * (p[1] - d[1] - U[1]) + cell.sy * inv_c
 
 
-def dgd_step(
-    p: Vec,
-    v_prev: Vec,
-    d: Vec,
-    ref: Sequence[Vec],
-    nbr_z: Sequence[Vec],
-    U: Vec,
-    dU: Vec,
-    t: float,
-    dt: float,
-    params: LawParams,
-    world: World,
-    phi: float = 0.0,
-    sensed: Sequence[tuple[float, float, float]] = (),
-    horizon: float = 1.0,
-) -> StepResult:
+def dgd_step(inp: LawInput, params: LawParams) -> StepResult:
     """x_dot = -alpha grad L_i - beta sum_j (z_i - z_j), alpha = xi2 / (2q), beta = xi1."""
-    c, _ = barrier_c(t, params)
-    cell = cell_terms(p, v_prev, world)
-    gx, gy = _grad(p, d, U, cell, params.q, 1.0 / c)
+    p = inp.p
+    c, _ = barrier_c(inp.t, params)
+    cell = cell_terms(p, inp.v_prev, inp.world)
+    gx, gy = _grad(p, inp.d, inp.U, cell, params.q, 1.0 / c)
     ex = ey = 0.0
-    for (rx, ry), (zx, zy) in zip(ref, nbr_z, strict=True):
+    for (rx, ry), (zx, zy) in zip(inp.ref, inp.nbr_z, strict=True):
         ex += rx - zx
         ey += ry - zy
     alpha, beta = params.xi2 / (2.0 * params.q), params.xi1
-    rows = _with_sensed(p, cell.rows, sensed)
-    return finish(p, -alpha * gx - beta * ex, -alpha * gy - beta * ey, rows, dt, params, (gx, gy), horizon)
+    rows = _with_sensed(p, cell.rows, inp.sensed)
+    xdx, xdy = -alpha * gx - beta * ex, -alpha * gy - beta * ey
+    return finish(p, xdx, xdy, rows, inp.dt, params, (gx, gy), inp.horizon)
 
 
-def rahili_ren_step(
-    p: Vec,
-    v_prev: Vec,
-    d: Vec,
-    ref: Sequence[Vec],
-    nbr_z: Sequence[Vec],
-    U: Vec,
-    dU: Vec,
-    t: float,
-    dt: float,
-    params: LawParams,
-    world: World,
-    phi: float = 0.0,
-    sensed: Sequence[tuple[float, float, float]] = (),
-    horizon: float = 1.0,
-) -> StepResult:
+def rahili_ren_step(inp: LawInput, params: LawParams) -> StepResult:
     """x_dot = -H^-1 [ xi1 sum_j sign(z_i - z_j) + xi2 grad L_i + d/dt grad L_i ]."""
-    q = params.q
-    c, c_dot = barrier_c(t, params)
+    q, p, dU = params.q, inp.p, inp.dU
+    c, c_dot = barrier_c(inp.t, params)
     inv_c = 1.0 / c
-    cell = cell_terms(p, v_prev, world)
-    gx, gy = _grad(p, d, U, cell, q, inv_c)
+    cell = cell_terms(p, inp.v_prev, inp.world)
+    gx, gy = _grad(p, inp.d, inp.U, cell, q, inv_c)
     kc = c_dot * inv_c * inv_c
     gtx = -2.0 * q * dU[0] - kc * cell.sx - cell.rx * inv_c
     gty = -2.0 * q * dU[1] - kc * cell.sy - cell.ry * inv_c
-    cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
+    cx, cy = consensus_term(inp.ref, inp.nbr_z, params.xi1, inp.phi)
     xdx, xdy = newton_velocity(cell, q, inv_c, cx + params.xi2 * gx + gtx, cy + params.xi2 * gy + gty)
-    return finish(p, xdx, xdy, _with_sensed(p, cell.rows, sensed), dt, params, (gx, gy), horizon)
+    return finish(p, xdx, xdy, _with_sensed(p, cell.rows, inp.sensed), inp.dt, params, (gx, gy), inp.horizon)
 
 
-def projected_goal_step(
-    p: Vec,
-    v_prev: Vec,
-    d: Vec,
-    ref: Sequence[Vec],
-    nbr_z: Sequence[Vec],
-    U: Vec,
-    dU: Vec,
-    t: float,
-    dt: float,
-    params: LawParams,
-    world: World,
-    phi: float = 0.0,
-    sensed: Sequence[tuple[float, float, float]] = (),
-    horizon: float = 1.0,
-) -> StepResult:
+def projected_goal_step(inp: LawInput, params: LawParams) -> StepResult:
     """x_dot = -K (x - Pi_LF(p)(U + d_i)); ignores the neighbours (independent robots)."""
-    c, _ = barrier_c(t, params)
-    cell = cell_terms(p, v_prev, world)
+    p, d, U = inp.p, inp.d, inp.U
+    c, _ = barrier_c(inp.t, params)
+    cell = cell_terms(p, inp.v_prev, inp.world)
     rows = cell.rows
     grad = _grad(p, d, U, cell, params.q, 1.0 / c)
     goal = (U[0] + d[0], U[1] + d[1])
@@ -225,15 +185,15 @@ def projected_goal_step(
     shrunk = [(ax, ay, ax * p[0] + ay * p[1] + s - GOAL_MARGIN * math.hypot(ax, ay)) for ax, ay, s in rows]
     pi = project(goal, shrunk) or p
     K = params.K
-    rows = _with_sensed(p, rows, sensed)
-    return finish(p, -K * (p[0] - pi[0]), -K * (p[1] - pi[1]), rows, dt, params, grad, horizon)
+    rows = _with_sensed(p, rows, inp.sensed)
+    return finish(p, -K * (p[0] - pi[0]), -K * (p[1] - pi[1]), rows, inp.dt, params, grad, inp.horizon)
 
 
 STEPS = {"dgd": dgd_step, "rahili-ren": rahili_ren_step, "projected-goal": projected_goal_step}
 
 
-def baseline_step(controller: str, *args, **kwargs) -> StepResult:
-    """The per-robot law named ``controller``, called like neurodynamics.step."""
+def baseline_step(controller: str, inp: LawInput, params: LawParams) -> StepResult:
+    """One step of the per-robot law named ``controller``, taking what neurodynamics.step takes."""
     try:
         law = STEPS[controller]
     except KeyError:
@@ -241,7 +201,7 @@ def baseline_step(controller: str, *args, **kwargs) -> StepResult:
             f"controller {controller!r} is not a per-robot law (per-robot: fincoop, {', '.join(PER_ROBOT)}; "
             "'centralised' is a whole-swarm reference run by fincoop_net.batch.simulate_centralised)"
         ) from None
-    return law(*args, **kwargs)
+    return law(inp, params)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,6 +16,8 @@ moves with the robot; see docs/model.md for why it is lagged by one tick).
 This function is the only implementation of the law: the in-process simulator and the
 robot process both call it, so their results agree bit for bit. It works on plain floats:
 in 2-D, numpy's per-call overhead costs more than the arithmetic (docs/benchmarks.md).
+Its per-tick inputs are one ``LawInput``, the type every comparison law of baselines.py
+takes too: ``step(inp, params)``.
 """
 
 from __future__ import annotations
@@ -37,6 +39,40 @@ class StepResult:
     v: Vec  # applied velocity alpha * x_dot (what the robot really moved with)
     alpha: float  # fraction-to-boundary scale in (0, 1]
     grad: Vec  # grad L_i at the start of the step
+
+
+@dataclass(frozen=True, slots=True)
+class LawInput:
+    """What robot i knows at tick k: the input of ``step`` and of every law in baselines.py.
+
+    p, v_prev, d: own position x(t_k), last applied velocity, formation offset d_i.
+    ref, nbr_z:   own reference z and neighbour z_j, one pair per neighbour heard (ref is
+                  z_i itself for the paper's law, or z_i at the neighbour's tick for the
+                  time-aligned law).
+    U, dU:        target at t_k and the target velocity of the prediction term.
+    t, dt:        t_k and the tick length.
+    world:        the obstacles and walls of the cell LF(p), for the radius the robot plans with.
+    phi:          consensus boundary-layer width (0 = the paper's sign).
+    sensed:       (q_x, q_y, buffer) of each robot sensed nearby: one buffered Voronoi row
+                  each (geometry.sensed_rows, docs/model.md §8).
+    horizon:      ticks the velocity must stay inside the cell (``finish``).
+
+    Agent.act builds one a tick, positionally: by keyword costs about twice as much.
+    """
+
+    p: Vec
+    v_prev: Vec
+    d: Vec
+    ref: Sequence[Vec]
+    nbr_z: Sequence[Vec]
+    U: Vec
+    dU: Vec
+    t: float
+    dt: float
+    world: World
+    phi: float = 0.0
+    sensed: Sequence[tuple[float, float, float]] = ()
+    horizon: float = 1.0
 
 
 def _sgn(e: float) -> float:
@@ -342,48 +378,25 @@ def finish(
             a2, _ = _alpha(sx, sy, rows, dt * horizon, params.tau)
             # a2 <= 0: the slide runs along a row whose slack rounded to <= 0 (it would step back)
             static = rows[:-n_robot_rows]
-            if a2 > 0.0 and _alpha(xdx, xdy, static, dt * horizon, params.tau)[0] == 1.0 and (
-                _alpha(sx, sy, static, dt * horizon, params.tau)[0] == 1.0
+            if (
+                a2 > 0.0
+                and _alpha(xdx, xdy, static, dt * horizon, params.tau)[0] == 1.0
+                and _alpha(sx, sy, static, dt * horizon, params.tau)[0] == 1.0
             ):
                 xdx, xdy, alpha = sx, sy, a2
     vx, vy = alpha * xdx, alpha * xdy
     return StepResult((p[0] + dt * vx, p[1] + dt * vy), (vx, vy), alpha, grad)
 
 
-def step(
-    p: Vec,
-    v_prev: Vec,
-    d: Vec,
-    ref: Sequence[Vec],
-    nbr_z: Sequence[Vec],
-    U: Vec,
-    dU: Vec,
-    t: float,
-    dt: float,
-    params: LawParams,
-    world: World,
-    phi: float = 0.0,
-    sensed: Sequence[tuple[float, float, float]] = (),
-    horizon: float = 1.0,
-) -> StepResult:
-    """Advance robot i by one tick of eq. (5).
-
-    p, v_prev, d: own position x(t_k), last applied velocity, formation offset d_i.
-    ref, nbr_z:   own reference z and neighbour z_j, one pair per neighbour heard (ref is
-                  z_i itself for the paper's law, or z_i at the neighbour's tick for the
-                  time-aligned law).
-    U, dU:        target at t_k and the target velocity of the prediction term.
-    phi:          consensus boundary-layer width (0 = the paper's sign).
-    sensed:       (q_x, q_y, buffer) of each robot sensed nearby: one buffered Voronoi row
-                  each (geometry.sensed_rows, docs/model.md §8).
-    horizon:      ticks the velocity must stay inside the cell (``finish``).
-    """
+def step(inp: LawInput, params: LawParams) -> StepResult:
+    """Advance robot i by one tick of eq. (5) from what it knows (``LawInput``)."""
     q = params.q
-    c, c_dot = barrier_c(t, params)
-    cell = cell_terms(p, v_prev, world)
+    p, d, U, dU = inp.p, inp.d, inp.U, inp.dU
+    c, c_dot = barrier_c(inp.t, params)
+    cell = cell_terms(p, inp.v_prev, inp.world)
     rows: list[Row] = []
-    if sensed:
-        rows = sensed_rows(p, sensed)
+    if inp.sensed:
+        rows = sensed_rows(p, inp.sensed)
         cell = with_robot_rows(cell, rows, params.robot_rows == "barrier", params.right_hand)
     inv_c = 1.0 / c
     gx = 2.0 * q * (p[0] - d[0] - U[0]) + cell.sx * inv_c
@@ -393,7 +406,7 @@ def step(
     gtx = -2.0 * q * dU[0] - kc * cell.sx - cell.rx * inv_c
     gty = -2.0 * q * dU[1] - kc * cell.sy - cell.ry * inv_c
 
-    cx, cy = consensus_term(ref, nbr_z, params.xi1, phi)
+    cx, cy = consensus_term(inp.ref, inp.nbr_z, params.xi1, inp.phi)
     ex, ey = finite_time_term(gx, gy, params.xi2, params.kappa, params.eta)
     xdx, xdy = newton_velocity(cell, q, inv_c, cx + ex + gtx, cy + ey + gty)
-    return finish(p, xdx, xdy, cell.rows, dt, params, (gx, gy), horizon, len(rows))
+    return finish(p, xdx, xdy, cell.rows, inp.dt, params, (gx, gy), inp.horizon, len(rows))
