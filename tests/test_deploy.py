@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from helpers import RoleProcesses
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 MAKE_CONFIGS = DEPLOY / "make-configs.py"
@@ -400,41 +401,30 @@ def test_secured_swarm_of_real_roles_equals_simulate(tmp_path, certs):
     ep = f"tls/localhost:{site.port}"
     fincoop = [sys.executable, "-m", "fincoop_net"]
     common = ["--mode", "lockstep", "--duration", "0.5", "-e", ep]
-    procs: list[tuple[subprocess.Popen, Path]] = []
-
-    def start(name: str, argv: list[str]) -> None:
-        log = tmp_path / f"{name}.log"
-        with open(log, "wb") as err:  # a file, not a pipe: a full pipe would block the role
-            procs.append((subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err), log))
-
     try:
-        for i in range(5):
-            start(
-                f"robot{i}",
-                [*fincoop, "robot", "--id", str(i), *common, "-c", str(site.dir / f"robot{i}.json5")],
+        with RoleProcesses(tmp_path) as roles:
+            for i in range(5):
+                roles.start(
+                    f"robot{i}",
+                    [*fincoop, "robot", "--id", str(i), *common, "-c", str(site.dir / f"robot{i}.json5")],
+                )
+            roles.start("clock", [*fincoop, "clock", *common, "-c", str(site.dir / "clock.json5")])
+            roles.start("world", [*fincoop, "world", *common, "-c", str(site.dir / "world.json5")])
+            monitor = [
+                *fincoop,
+                "monitor",
+                *common,
+                "-c",
+                str(site.dir / "monitor.json5"),
+                "--out",
+                str(tmp_path / "run"),
+            ]
+            mon = subprocess.run(
+                [*monitor, "--no-progress", "--no-table"], capture_output=True, text=True, timeout=60
             )
-        start("clock", [*fincoop, "clock", *common, "-c", str(site.dir / "clock.json5")])
-        start("world", [*fincoop, "world", *common, "-c", str(site.dir / "world.json5")])
-        monitor = [
-            *fincoop,
-            "monitor",
-            *common,
-            "-c",
-            str(site.dir / "monitor.json5"),
-            "--out",
-            str(tmp_path / "run"),
-        ]
-        mon = subprocess.run(
-            [*monitor, "--no-progress", "--no-table"], capture_output=True, text=True, timeout=60
-        )
-        assert mon.returncode == 0, mon.stderr[-2000:]
-        for p, log in procs:
-            assert p.wait(timeout=20) == 0, log.read_text()[-2000:]
+            assert mon.returncode == 0, mon.stderr[-2000:]
+            roles.wait_ok()
     finally:
-        for p, _ in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
         site.close()
     run = json.loads((tmp_path / "run" / "summary.json").read_text())
     scn = with_overrides(load("paper-ring5"), duration=0.5)

@@ -9,7 +9,6 @@ import socket
 import struct
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -21,38 +20,13 @@ from fincoop_net.summary import arrival_figures, complete_rows, missed_ticks
 SW = "paper-ring5"
 
 
-class _Sink:
-    """A loopback TCP server that records every byte it reads."""
-
-    def __init__(self) -> None:
-        self.got = bytearray()
-        self.sock = socket.socket()
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.listen()
-        self.port = self.sock.getsockname()[1]
-        threading.Thread(target=self._serve, daemon=True).start()
-
-    def _serve(self) -> None:
-        c, _ = self.sock.accept()
-        with c:
-            while True:
-                try:
-                    d = c.recv(65536)
-                except OSError:
-                    return
-                if not d:
-                    return
-                self.got += d
-
-
 def _reset_close(c: socket.socket) -> None:
     c.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
     c.close()  # an RST, as a process that exits with unread input sends
 
 
 @pytest.mark.parametrize("how", ["reset", "close"])
-def test_shaper_delivers_its_delay_queue_when_the_sender_resets_or_the_shaper_closes(how):
-    sink = _Sink()
+def test_shaper_delivers_its_delay_queue_when_the_sender_resets_or_the_shaper_closes(how, sink):
     sh = LinkShaper(upstream=("127.0.0.1", sink.port), up=Shape(delay_s=0.2), name="t")
     try:
         c = socket.create_connection(sh.address, timeout=2)
@@ -62,14 +36,14 @@ def test_shaper_delivers_its_delay_queue_when_the_sender_resets_or_the_shaper_cl
         if how == "reset":
             _reset_close(c)
             deadline = time.monotonic() + 2
-            while len(sink.got) < len(data) and time.monotonic() < deadline:
+            while len(sink.received()) < len(data) and time.monotonic() < deadline:
                 time.sleep(0.01)
         else:
             sh.close()
             c.close()
     finally:
         sh.close()
-    assert bytes(sink.got) == data
+    assert sink.received() == data
 
 
 def test_summary_figures_separate_late_lost_and_not_acted():

@@ -9,10 +9,10 @@ import struct
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 
 import pytest
+from helpers import LoopbackServer
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -28,65 +28,6 @@ from fincoop_net.net.faults.plan import (
 from fincoop_net.net.faults.shaper import CLEAR, LinkShaper, Shape
 
 # ---------------------------------------------------------------- plain-socket helpers
-
-
-class _Server:
-    """A loopback TCP server in a thread: ``echo`` sends back what it reads; else it records
-    (arrival time, bytes) of every read."""
-
-    def __init__(self, echo: bool) -> None:
-        self.echo = echo
-        self.reads: list[tuple[float, bytes]] = []
-        self.sock = socket.socket()
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.listen()
-        self.port = self.sock.getsockname()[1]
-        self.conns: list[socket.socket] = []
-        threading.Thread(target=self._accept, daemon=True).start()
-
-    def _accept(self) -> None:
-        while True:
-            try:
-                c, _ = self.sock.accept()
-            except OSError:
-                return
-            c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self.conns.append(c)
-            threading.Thread(target=self._serve, args=(c,), daemon=True).start()
-
-    def _serve(self, c: socket.socket) -> None:
-        with c:
-            while True:
-                try:
-                    d = c.recv(65536)
-                except OSError:
-                    return
-                if not d:
-                    return
-                if self.echo:
-                    c.sendall(d)
-                else:
-                    self.reads.append((time.monotonic(), d))
-
-    def close(self) -> None:
-        self.sock.close()
-        for c in self.conns:
-            with contextlib.suppress(OSError):
-                c.close()
-
-
-@pytest.fixture
-def echo():
-    s = _Server(echo=True)
-    yield s
-    s.close()
-
-
-@pytest.fixture
-def sink():
-    s = _Server(echo=False)
-    yield s
-    s.close()
 
 
 def _client(sh: LinkShaper, timeout: float = 2.0) -> socket.socket:
@@ -147,7 +88,7 @@ def test_delay_is_added_within_15ms(echo, delay, direction, added):
     assert abs(measured - added) <= 0.015, f"asked {added * 1e3:.0f} ms, measured {measured * 1e3:.1f} ms"
 
 
-def _one_way(sh: LinkShaper, sink: _Server, count: int, gap_s: float) -> list[tuple[int, float]]:
+def _one_way(sh: LinkShaper, sink: LoopbackServer, count: int, gap_s: float) -> list[tuple[int, float]]:
     """Send ``count`` framed sequence numbers with their send time; return (seq, latency)."""
     sent: dict[int, float] = {}
     with _client(sh) as c:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import RoleProcesses
 
 from fincoop_net.runlog import read_log
 from fincoop_net.scenario import load, with_overrides
@@ -112,22 +113,13 @@ def test_lockstep_across_three_namespaces_equals_simulate(lan, tmp_path):
     duration = 1.0
     router_ep = f"tcp/{lan['h1'][1]}:{PORT}"
     common = ["--scenario", SW, "--mode", "lockstep", "--duration", repr(duration), "-e", router_ep]
-    procs: list[tuple[subprocess.Popen, Path]] = []
-
-    def start(host: str, name: str, argv: list[str]) -> subprocess.Popen:
-        log = tmp_path / f"{name}.log"
-        with open(log, "wb") as err:  # a file, not a pipe: a full pipe would block the role
-            p = subprocess.Popen(
-                ["ip", "netns", "exec", lan[host][0], *argv],
-                stdout=subprocess.PIPE if name == "router" else subprocess.DEVNULL,
-                stderr=err,
-                cwd=tmp_path,
-            )
-        procs.append((p, log))
-        return p
-
     fincoop = [sys.executable, "-m", "fincoop_net"]
-    try:
+    with RoleProcesses(tmp_path) as roles:
+
+        def start(host: str, name: str, argv: list[str]) -> subprocess.Popen:
+            stdout = subprocess.PIPE if name == "router" else subprocess.DEVNULL
+            return roles.start(name, ["ip", "netns", "exec", lan[host][0], *argv], stdout, cwd=tmp_path)
+
         router = start(
             "h1",
             "router",
@@ -162,14 +154,7 @@ def test_lockstep_across_three_namespaces_equals_simulate(lan, tmp_path):
         assert _all_in({robots[i].pid for i in (3, 4)}, lan["h3"][0])
         assert _all_in({monitor.pid}, lan["h1"][0])
         assert monitor.wait(timeout=90) == 0, (tmp_path / "monitor.log").read_text()[-2000:]
-        for p, log in procs:
-            if p is not router:
-                assert p.wait(timeout=20) == 0, log.read_text()[-2000:]
-    finally:
-        for p, _ in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        roles.wait_ok(skip=(router,))
     run = tmp_path / "run"
     s = json.loads((run / "summary.json").read_text())
     assert s["completed"] and s["messages"]["rejected"] == 0

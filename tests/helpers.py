@@ -1,0 +1,93 @@
+"""Helpers shared by several test modules (their fixtures are in conftest.py)."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+
+class LoopbackServer:
+    """A loopback TCP server in a thread: ``echo`` sends back what it reads; else it records
+    (arrival time, bytes) of every read."""
+
+    def __init__(self, echo: bool) -> None:
+        self.echo = echo
+        self.reads: list[tuple[float, bytes]] = []
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen()
+        self.port = self.sock.getsockname()[1]
+        self.conns: list[socket.socket] = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                c, _ = self.sock.accept()
+            except OSError:
+                return
+            c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.conns.append(c)
+            threading.Thread(target=self._serve, args=(c,), daemon=True).start()
+
+    def _serve(self, c: socket.socket) -> None:
+        with c:
+            while True:
+                try:
+                    d = c.recv(65536)
+                except OSError:
+                    return
+                if not d:
+                    return
+                if self.echo:
+                    c.sendall(d)
+                else:
+                    self.reads.append((time.monotonic(), d))
+
+    def received(self) -> bytes:
+        """Every byte read so far, in order (one connection at a time)."""
+        return b"".join(d for _, d in self.reads)
+
+    def close(self) -> None:
+        self.sock.close()
+        for c in self.conns:
+            with contextlib.suppress(OSError):
+                c.close()
+
+
+class RoleProcesses:
+    """Role processes started by hand (one per ``start``), each with its stderr in
+    ``<log_dir>/<name>.log``. Leaving the ``with`` block kills the ones still running."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = Path(log_dir)
+        self.procs: list[tuple[subprocess.Popen, Path]] = []
+
+    def start(self, name: str, argv: list[str], stdout=subprocess.DEVNULL, cwd=None) -> subprocess.Popen:
+        log = self.log_dir / f"{name}.log"
+        with open(log, "wb") as err:  # a file, not a pipe: a full pipe would block the role
+            p = subprocess.Popen(argv, stdout=stdout, stderr=err, cwd=cwd)
+        self.procs.append((p, log))
+        return p
+
+    def wait_ok(self, timeout: float = 20.0, skip: tuple[subprocess.Popen, ...] = ()) -> None:
+        """Every process but ``skip`` exits 0 (else: the tail of its log)."""
+        for p, log in self.procs:
+            if p not in skip:
+                assert p.wait(timeout=timeout) == 0, log.read_text()[-2000:]
+
+    def kill(self) -> None:
+        for p, _ in self.procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+    def __enter__(self) -> RoleProcesses:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.kill()
