@@ -13,6 +13,7 @@ import json
 import math
 import os
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,54 +51,214 @@ def summarize(
     ``commands`` the body commands applied from each tick. Clearance, separation and
     contacts are judged on the bodies (radius r around each centre). ``extra``: keys computed
     elsewhere (a caller's own figures), added last."""
-    from fincoop_net.sim import initial_gradient_sum  # the scenario's t = 0 gradient: the law's side
-
     N = positions.shape[1]
     offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
     e_t = metrics.tracking_error(positions, offsets, targets)
     e_c = metrics.consensus_error(positions, offsets)
     centres = body_centres(scn, positions, headings)
-    world = World.from_scenario(scn)
-    if world.m:
-        clear = metrics.clearances(centres, world.obs_c, world.obs_r, scn.radius)
-    else:
-        # No obstacles: the workspace walls are the only thing to hit (docs/model.md).
-        clear = (world.wall_h[None, None, :] - centres @ world.wall_n.T).min(axis=2)
+    clear = _clearances(scn, World.from_scenario(scn), centres)
     sep = metrics.separation(centres, scn.radius)
     i0 = metrics.settling_index(e_t, e_c)
     after_t = e_t[i0:] if i0 is not None else None
     after_c = e_c[i0:] if i0 is not None else None
+    after = None
+    if after_t is not None:
+        after = (float(after_t.max()), float(np.sqrt(np.mean(after_t**2))), float(after_c.max()))
+    figures = _Figures(
+        duration=float(times[-1] - times[0]) if len(times) else 0.0,
+        ticks=int(len(times) - 1),
+        settled_at=float(times[i0]) if i0 is not None else None,
+        track_final=float(e_t[-1]),
+        cons_final=float(e_c[-1]),
+        after=after,
+        min_clearance=float(clear.min()),
+        min_separation=float(sep.min()) if N > 1 else math.inf,
+        collisions=int((clear < 0).sum()),
+        final_positions=positions[-1].tolist(),
+        contacts=count_contacts(centres, scn),
+        peaks=_peaks(scn, commands),
+    )
+    return _summary_keys(scn, mode, int(N), figures, extra)
+
+
+@dataclass
+class _Figures:
+    """What summary.json says of a run's recorded rows (``summarize``, ``SummaryStream``).
+    ``after``: (max tracking error, its rms, max consensus error) from settling on, or None."""
+
+    duration: float
+    ticks: int
+    settled_at: float | None
+    track_final: float
+    cons_final: float
+    after: tuple[float, float, float] | None
+    min_clearance: float
+    min_separation: float
+    collisions: int
+    final_positions: list
+    contacts: dict[str, int]
+    peaks: dict[str, float]
+
+
+def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] | None) -> dict:
+    from fincoop_net.sim import initial_gradient_sum  # the scenario's t = 0 gradient: the law's side
+
+    after = f.after
     return {
         "scenario": scn.name,
         "mode": mode,
         "warnings": list(scn.warnings),  # what the loader let run (scenario.Scenario.warnings)
-        "robots": int(N),
-        "duration_s": float(times[-1] - times[0]) if len(times) else 0.0,
-        "ticks": int(len(times) - 1),
-        "settling_time_s": float(times[i0]) if i0 is not None else None,
+        "robots": n,
+        "duration_s": f.duration,
+        "ticks": f.ticks,
+        "settling_time_s": f.settled_at,
         "lemma2_bound_s": metrics.lemma2_bound(initial_gradient_sum(scn), scn.params.xi2, scn.params.kappa),
         "tracking_error": {
-            "final": float(e_t[-1]),
-            "max_after_settling": float(after_t.max()) if after_t is not None else None,
-            "rms_after_settling": float(np.sqrt(np.mean(after_t**2))) if after_t is not None else None,
+            "final": f.track_final,
+            "max_after_settling": after[0] if after is not None else None,
+            "rms_after_settling": after[1] if after is not None else None,
         },
         "consensus_error": {
-            "final": float(e_c[-1]),
-            "max_after_settling": float(after_c.max()) if after_c is not None else None,
+            "final": f.cons_final,
+            "max_after_settling": after[2] if after is not None else None,
         },
-        "min_clearance": float(clear.min()),
+        "min_clearance": f.min_clearance,
         # One robot has no pair: report the workspace diagonal, a distance nothing can exceed.
-        "min_separation": float(sep.min()) if N > 1 else _diagonal(scn),
-        "collisions": int((clear < 0).sum()),
-        "final_positions": positions[-1].tolist(),
+        "min_separation": f.min_separation if n > 1 else _diagonal(scn),
+        "collisions": f.collisions,
+        "final_positions": f.final_positions,
         "body": getattr(scn, "body", "point"),
         "kinematics": getattr(scn, "kinematics", "single-integrator"),
-        "contacts": count_contacts(centres, scn),
+        "contacts": f.contacts,
         "formation": [[float(d[0]), float(d[1])] for d in scn.formation],
         "formation_auto": bool(getattr(scn, "formation_auto", False)),
-        **_peaks(scn, commands),
+        **f.peaks,
         **dict(extra or {}),
     }
+
+
+def _clearances(scn, world: World, centres: np.ndarray) -> np.ndarray:
+    """(K, N) clearance of each body: to the nearest obstacle, or with none to the nearest wall."""
+    if world.m:
+        return metrics.clearances(centres, world.obs_c, world.obs_r, scn.radius)
+    # No obstacles: the workspace walls are the only thing to hit (docs/model.md).
+    return (world.wall_h[None, None, :] - centres @ world.wall_n.T).min(axis=2)
+
+
+class SummaryStream:
+    """``summarize`` of rows fed one at a time (``add``), in memory that does not grow with the
+    run (a recorder's summary of a long run): rows are folded in blocks of CHUNK by the same
+    vectorised metrics, and only minima, maxima, sums and counts are kept. ``result`` has the
+    keys ``summarize`` gives for the same rows; only the rms after settling is summed in
+    another order (it may differ in its last bits). The last row's command is left out, as
+    ``summarize`` is given one command fewer than rows; a row without a heading or a command
+    drops the figures that need them from the whole summary (peak speed, turn rate)."""
+
+    CHUNK = 256
+
+    def __init__(self, scn, mode: str) -> None:
+        self.scn, self.mode = scn, mode
+        self.n = scn.n
+        self.offsets = np.array(scn.formation, dtype=float).reshape(self.n, 2)
+        self.world = World.from_scenario(scn)
+        self.rows = 0
+        self._block: list[tuple] = []  # (t, positions, target, headings or None)
+        self._cmds: list = []  # commands of rows before the newest
+        self._cmd_last = None
+        self._no_cmds = False  # a row came without its command or heading
+        self._first_t = self._last_t = 0.0
+        self._last: tuple | None = None  # (positions, e_track, e_cons) of the newest row
+        self._clear, self._sep, self._collisions = math.inf, math.inf, 0
+        self._contacts = {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+        # from the row after the newest one over a settling threshold: its time, and the errors
+        self._settled_at: float | None = None
+        self._after = [-math.inf, 0.0, 0, -math.inf]  # max e_track, sum e_track^2, rows, max e_cons
+        self._peak = [-math.inf, -math.inf]  # speed (unicycle: |v|), |omega|
+
+    def add(self, t: float, positions, target, headings=None, command=None) -> None:
+        """One recorded row: time, positions (N, 2), the target U(t), headings (N,), the body
+        commands (N, 2) applied from this row on."""
+        if self.rows + len(self._block) == 0:
+            self._first_t = float(t)
+        if self._cmd_last is not None:
+            self._cmds.append(self._cmd_last)
+        self._cmd_last = None if command is None else np.array(command, dtype=float)
+        if headings is None or command is None:
+            self._no_cmds = True
+        head = None if headings is None else np.array(headings, dtype=float)
+        row = (float(t), np.array(positions, dtype=float), np.asarray(target, dtype=float), head)
+        self._block.append(row)
+        if len(self._block) >= self.CHUNK:
+            self._fold()
+
+    def _fold(self) -> None:
+        if not self._block:
+            return
+        times = np.array([b[0] for b in self._block])
+        pos = np.stack([b[1] for b in self._block])
+        targets = np.stack([b[2] for b in self._block])
+        heads = None if any(b[3] is None for b in self._block) else np.stack([b[3] for b in self._block])
+        self._block = []
+        e_t = metrics.tracking_error(pos, self.offsets, targets)
+        e_c = metrics.consensus_error(pos, self.offsets)
+        centres = body_centres(self.scn, pos, heads)
+        clear = _clearances(self.scn, self.world, centres)
+        self._clear = min(self._clear, float(clear.min()))
+        self._collisions += int((clear < 0).sum())
+        if self.n > 1:
+            self._sep = min(self._sep, float(metrics.separation(centres, self.scn.radius).min()))
+        for key, v in count_contacts(centres, self.scn).items():
+            self._contacts[key] += v
+        ok = (e_t < metrics.SETTLE_TRACK) & (e_c < metrics.SETTLE_CONS)
+        bad = np.flatnonzero(~ok)
+        j = 0
+        if len(bad):  # over a threshold: settling starts again after that row
+            j = int(bad[-1]) + 1
+            self._settled_at, self._after = None, [-math.inf, 0.0, 0, -math.inf]
+        if j < len(times):
+            if self._settled_at is None:
+                self._settled_at = float(times[j])
+            a = self._after
+            a[0] = max(a[0], float(e_t[j:].max()))
+            a[1] += float(np.sum(e_t[j:] ** 2))
+            a[2] += len(times) - j
+            a[3] = max(a[3], float(e_c[j:].max()))
+        self.rows += len(times)
+        self._last_t = float(times[-1])
+        self._last = (pos[-1], float(e_t[-1]), float(e_c[-1]))
+        if self._cmds:
+            peaks = _peaks(self.scn, np.stack(self._cmds))
+            self._cmds = []
+            self._peak[0] = max(self._peak[0], peaks.get("peak_speed", -math.inf))
+            self._peak[1] = max(self._peak[1], peaks.get("peak_turn_rate", -math.inf))
+
+    def result(self, extra: Mapping[str, Any] | None = None) -> dict | None:
+        """The summary keys of the rows so far (None before the first row)."""
+        self._fold()
+        if self._last is None:
+            return None
+        a = self._after
+        after = None if self._settled_at is None else (a[0], math.sqrt(a[1] / a[2]), a[3])
+        peaks: dict[str, float] = {}
+        if not self._no_cmds and math.isfinite(self._peak[0]):
+            peaks["peak_speed"] = self._peak[0]
+            if getattr(self.scn, "kinematics", "single-integrator") == "unicycle":
+                peaks["peak_turn_rate"] = self._peak[1]
+        figures = _Figures(
+            duration=self._last_t - self._first_t,
+            ticks=self.rows - 1,
+            settled_at=self._settled_at,
+            track_final=self._last[1],
+            cons_final=self._last[2],
+            after=after,
+            min_clearance=self._clear,
+            min_separation=self._sep,
+            collisions=self._collisions,
+            final_positions=self._last[0].tolist(),
+            contacts=dict(self._contacts),
+            peaks=peaks,
+        )
+        return _summary_keys(self.scn, self.mode, self.n, figures, extra)
 
 
 def _peaks(scn, commands: np.ndarray | None) -> dict:
@@ -206,6 +367,71 @@ def percentiles(values_ms: list[float]) -> dict[str, Any]:
         "mean": float(a.mean()),
         "samples": int(len(a)),
     }
+
+
+class Quantiles:
+    """``percentiles`` of a stream of numbers (ms) in memory that does not grow with it: counts
+    in logarithmic bins REL wide (so p50 and p99 are within REL/2 of np.percentile's, which they
+    follow: linear between the two ranks), max, mean and count exact."""
+
+    REL = 1e-3
+    _TINY = 1e-9  # |v| below this counts as 0
+    _LOG = math.log1p(REL)
+
+    def __init__(self) -> None:
+        self.bins: dict[int, int] = {}
+        self.samples = 0
+        self.total = 0.0
+        self.lo, self.hi = math.inf, -math.inf
+
+    def add(self, v: float) -> None:
+        v = float(v)
+        a = abs(v)
+        b = 0 if a < self._TINY else int(math.log(a / self._TINY) / self._LOG) + 1
+        b = -b if v < 0 else b
+        self.bins[b] = self.bins.get(b, 0) + 1
+        self.samples += 1
+        self.total += v
+        self.lo, self.hi = min(self.lo, v), max(self.hi, v)
+
+    def extend(self, values: Iterable[float]) -> None:
+        for v in values:
+            self.add(v)
+
+    def _value(self, b: int) -> float:
+        if b == 0:
+            return 0.0
+        v = self._TINY * math.exp((abs(b) - 0.5) * self._LOG)
+        return min(self.hi, max(self.lo, -v if b < 0 else v))
+
+    def percentile(self, q: float) -> float | None:
+        if not self.samples:
+            return None
+        rank = q / 100 * (self.samples - 1)
+        lo, hi = math.floor(rank), math.ceil(rank)
+        at: dict[int, float] = {}
+        seen = 0
+        for b in sorted(self.bins):
+            nxt = seen + self.bins[b]
+            for r in (lo, hi):
+                if seen <= r < nxt:
+                    at[r] = self._value(b)
+            if hi in at:
+                break
+            seen = nxt
+        return at[lo] + (at[hi] - at[lo]) * (rank - lo)
+
+    def figures(self) -> dict[str, Any]:
+        """The keys of ``percentiles``."""
+        if not self.samples:
+            return {"p50": None, "p99": None, "samples": 0}
+        return {
+            "p50": self.percentile(50),
+            "p99": self.percentile(99),
+            "max": self.hi,
+            "mean": self.total / self.samples,
+            "samples": self.samples,
+        }
 
 
 def arrival_figures(

@@ -255,7 +255,7 @@ def encode_stop(m: StopMsg) -> bytes:
 # ---------------------------------------------------------------- decoding and validation
 
 
-def _unpack(payload) -> dict:
+def _unpack(payload, limits: dict = _LIMITS) -> dict:
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise BadMessage(f"payload is {type(payload).__name__}, not bytes")
     if len(payload) > MAX_PAYLOAD:
@@ -263,7 +263,7 @@ def _unpack(payload) -> dict:
     if len(payload) == 0:
         raise BadMessage("empty payload")
     try:
-        obj = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, **_LIMITS)
+        obj = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, **limits)
     except Exception as e:  # noqa: BLE001 -- msgpack raises many kinds; all mean "not our message"
         raise BadMessage(f"not msgpack: {type(e).__name__}") from None
     if not isinstance(obj, dict):
@@ -557,6 +557,12 @@ def cmds_pattern(swarm: str) -> str:
     return f"{PREFIX}/{swarm}/robot/*/cmd"
 
 
+def frame_key(swarm: str) -> str:
+    """``fincoop/<swarm>/world/frame``: the world role's poses of every robot at one tick and the
+    commands it applied up to that tick, for recorders (one message per tick, not 2N)."""
+    return f"{PREFIX}/{swarm}/world/frame"
+
+
 def parse_robot_key(key: str, swarm: str, leaf: str) -> int:
     """The robot id of ``fincoop/<swarm>/robot/<id>/<leaf>`` (BadMessage otherwise)."""
     prefix = f"{PREFIX}/{swarm}/robot/"
@@ -660,6 +666,69 @@ def decode_cmd(payload, key_id: int, swarm: str | None = None) -> CmdMsg:
     if ident != key_id:
         raise BadMessage(f"sender id {ident} does not match key id {key_id}")
     return CmdMsg(d["swarm"], ident, _int(d, "k", 0, MAX_TICK), _float(d, "a"), _float(d, "b"))
+
+
+# A frame holds the robots i0 .. i0+m-1, m <= FRAME_ROBOTS (a larger swarm sends several per
+# tick): 5 floats a robot keeps one message under MAX_PAYLOAD.
+FRAME_ROBOTS = 256
+_FRAME_LIMITS = dict(_LIMITS, max_array_len=3 * FRAME_ROBOTS)
+
+
+@dataclass(frozen=True)
+class FrameMsg:
+    """The plant's view of robots i0 .. i0+len(poses)-1 at tick k: each body's pose (x, y,
+    heading of its centre, as in ``pose``) and the command it applied over [t_k-1, t_k]
+    (None at tick 0, or when the plant sends none: a zero-order hold or a stop shows as what it
+    applied, not as what the robot sent)."""
+
+    swarm: str
+    k: int
+    t: float
+    i0: int
+    poses: tuple[tuple[float, float, float], ...]
+    applied: tuple[tuple[float, float], ...] | None = None
+
+
+def encode_frames(swarm: str, k: int, t: float, poses: list, applied: list | None = None) -> list[bytes]:
+    """The frame messages of tick k for every robot: ``poses`` (x, y, heading) by robot and
+    ``applied`` (a, b) by robot, or None; FRAME_ROBOTS robots a message."""
+    out = []
+    for i0 in range(0, len(poses), FRAME_ROBOTS):
+        part = poses[i0 : i0 + FRAME_ROBOTS]
+        d = {"v": SCHEMA_VERSION, "type": "frame", "swarm": swarm, "k": int(k), "t": float(t), "i0": i0}
+        d["pose"] = [float(v) for p in part for v in p[:3]]
+        if applied is not None:
+            d["applied"] = [float(v) for c in applied[i0 : i0 + len(part)] for v in c[:2]]
+        out.append(_pack(d))
+    return out
+
+
+def _floats(d: dict, name: str, count: int) -> list[float]:
+    x = d.get(name)
+    if not isinstance(x, list) or len(x) != count:
+        raise BadMessage(f"{name}: want {count} numbers")
+    if not set(map(type, x)) <= {float, int} or not all(map(math.isfinite, x)):
+        raise BadMessage(f"{name}: want finite numbers")
+    return [float(v) for v in x]
+
+
+def decode_frame(payload, swarm: str | None = None, n: int | None = None) -> FrameMsg:
+    """A message from the frame key; its robots must lie in 0..n-1."""
+    d = _unpack(payload, _FRAME_LIMITS)
+    _head(d, ("frame",), swarm)
+    k = _int(d, "k", 0, MAX_TICK)
+    i0 = _int(d, "i0", 0, MAX_ID if n is None else n - 1)
+    flat = d.get("pose")
+    m = len(flat) // 3 if isinstance(flat, list) else 0
+    if not 1 <= m <= FRAME_ROBOTS or (n is not None and i0 + m > n):
+        raise BadMessage(f"pose: want 3 numbers a robot, for 1..{FRAME_ROBOTS} robots from i0 up to n")
+    p = _floats(d, "pose", 3 * m)
+    poses = tuple(zip(p[0::3], p[1::3], p[2::3], strict=True))
+    applied = None
+    if "applied" in d:
+        c = _floats(d, "applied", 2 * m)
+        applied = tuple(zip(c[0::2], c[1::2], strict=True))
+    return FrameMsg(d["swarm"], k, _float(d, "t"), i0, poses, applied)
 
 
 class StateBounds:

@@ -39,7 +39,6 @@ import queue
 import struct
 import sys
 import time
-from array import array
 from pathlib import Path
 
 import msgpack
@@ -58,7 +57,7 @@ from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.rundata import load_run
 from fincoop_net.rundir import run_header, tick_record, write_error_line
 from fincoop_net.runlog import LOG_NAME, RunLogWriter
-from fincoop_net.summary import SUMMARY_NAME, complete_rows, missed_ticks, percentiles, write_summary
+from fincoop_net.summary import SUMMARY_NAME, Quantiles, SummaryStream, missed_ticks, write_summary
 
 _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
 PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
@@ -183,38 +182,6 @@ def main(opts: MonitorOptions) -> RoleResult:
     return role_entry("monitor", body)
 
 
-class _Rows:
-    """Rows of one shape appended to a float array that doubles when full: per record 8 bytes a
-    number, not a numpy object per row. ``np.array(rows)`` and ``rows[i]`` see the rows so far."""
-
-    def __init__(self, shape: tuple[int, ...]) -> None:
-        self.a = np.empty((64, *shape))
-        self.n = 0
-
-    def append(self, row) -> None:
-        if self.n == len(self.a):
-            self.a = np.concatenate([self.a, np.empty_like(self.a)])
-        self.a[self.n] = row
-        self.n += 1
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, i):
-        return self.a[: self.n][i]
-
-    def __array__(self, dtype=None, copy=None):
-        return self.a[: self.n] if dtype is None else self.a[: self.n].astype(dtype)
-
-
-_COMPLETE: tuple[int, ...] = ()
-
-
-def _held(missing: list[int]) -> tuple[int, ...]:
-    """A record's missing robots; the usual none shares one empty tuple."""
-    return tuple(missing) if missing else _COMPLETE
-
-
 class _Monitor:
     def __init__(
         self,
@@ -243,7 +210,11 @@ class _Monitor:
         self.faults_heard = 0
         self.gap: dict | None = None  # resumed: the gap to record when the first state arrives
         self.seen: set[int] = set()  # robots whose state arrived (a resumed monitor has no state 0)
-        self.rows_k = _Rows(())  # per record, in compact arrays (a long run's records add up)
+        # The summary's figures are folded in as records are written (SummaryStream): what the
+        # monitor holds does not grow with the run's length
+        self.figures = SummaryStream(scn, mode)
+        self.records = self.complete_records = 0
+        self.last_k = -1  # the newest record's tick
         self.received = 0
         self.rejected = 0
         self.rejects = m.Rejects(log)
@@ -258,7 +229,7 @@ class _Monitor:
         self.sent: dict[int, float] = {}
         self.sent0: float | None = None  # tick 0's, kept for startup_s
         self.acct_k = 1  # the next tick whose states' arrivals go into the figures below
-        self.lat_ms = array("d")  # tick-to-state latencies of the accounted ticks (8 B each)
+        self.lat_ms = Quantiles()  # tick-to-state latencies of the accounted ticks
         self.late_states = 0
         self.lost_by_robot: dict[int, int] = {}
         self.peak_held = {"arrival": 0, "sent": 0, "states": 0}  # summary.json: memory stays flat
@@ -273,11 +244,7 @@ class _Monitor:
         self.cmds: dict[int, dict[int, tuple[float, float]]] = {}
         starts = [initial_pose(scn, i) for i in range(self.n)]
         self.last_head = np.array([p[2] for p in starts], dtype=float)
-        self.rows_head = _Rows((self.n,))
-        self.rows_cmd = _Rows((self.n, 2))
         self.last_pos = np.array([self.body.point(p) for p in starts], dtype=float).reshape(self.n, 2)
-        self.rows_pos = _Rows((self.n, 2))
-        self.rows_missing: list[tuple[int, ...]] = []  # per record: robots whose position is held
         self.missing_total = 0
         self.stats: dict[int, m.StatsMsg] = {}
         self.pids: dict[int, int] = {}
@@ -295,10 +262,15 @@ class _Monitor:
         def data(s):
             q.put((_DATA, str(s.key_expr), s.payload.to_bytes(), time.time()))
 
-        self.sub = session.declare_subscriber(m.swarm_pattern(swarm), data)
+        self.data = data
+        # Everything under the swarm, until the world's first frame (``_narrow``): from then on
+        # every key but the per-robot pose and cmd streams, which the frames replace.
+        self.subs = [session.declare_subscriber(m.swarm_pattern(swarm), data)]
+        self.frame_key = m.frame_key(swarm)
+        self.framed = False
         # Raw round trip beside the swarm's traffic: monitor -> router -> clock -> router -> monitor,
         # the same two hops as tick -> robot -> state at the monitor, minus the robot's work.
-        self.rtts: list[float] = []
+        self.rtts = Quantiles()
         self.probe_prefix = m.probe_key(swarm, "")
         self.ping = session.declare_publisher(
             m.probe_key(swarm, "ping"), express=True, congestion_control=zenoh.CongestionControl.BLOCK
@@ -313,7 +285,7 @@ class _Monitor:
         def pong(sample) -> None:
             payload = sample.payload.to_bytes()
             if pings_out.pop(payload, False) is None:
-                rtts.append((time.perf_counter() - struct.unpack("<d", payload)[0]) * 1e3)
+                rtts.add((time.perf_counter() - struct.unpack("<d", payload)[0]) * 1e3)
             else:
                 self.pong_rejected += 1
 
@@ -373,15 +345,12 @@ class _Monitor:
             if k < self.next_k:
                 continue
             pos = old.held_positions[row].reshape(self.n, 2).copy()  # as recorded, held values too
-            self.rows_pos.append(pos)
-            self.rows_missing.append(_held(np.flatnonzero(~np.isfinite(old.positions[row]).all(axis=1)).tolist()))
+            head = cmd = None
             if old.headings is not None:  # the plant's headings (a run with a world role)
                 head = np.where(np.isfinite(old.headings[row]), old.headings[row], self.last_head)
-                self.rows_head.append(head)
-                self.rows_cmd.append(old.velocities[row].copy())  # the body commands (NaN: missing)
+                cmd = old.velocities[row]  # the body commands (NaN: missing)
                 self.last_head = head
-            self.rows_k.append(k)
-            self.last_pos = pos
+            self._recorded(k, pos, np.isfinite(old.positions[row]).all(), head, cmd)
             self.next_k = k + 1
             self.t_now = max(self.t_now, float(old.times[row]))
         for ev in old.events:
@@ -393,7 +362,7 @@ class _Monitor:
             self._fault(ev, t=float(ev.get("at", self.t_now)) if self.mode == "realtime" else None)
         self.gap = {"from_k": self.next_k, "from_t": self.t_now, "last_write_wall": last_write}
         self.order.advance(self.next_k)
-        self.log.info("resumed the run log after tick %d (%d records)", self.next_k - 1, len(self.rows_k))
+        self.log.info("resumed the run log after tick %d (%d records)", self.next_k - 1, self.records)
 
     def _gap_closes(self, final: bool) -> bool:
         """A resumed monitor starts recording at the first tick it holds complete (every
@@ -469,7 +438,7 @@ class _Monitor:
                 except ValueError as e:
                     raise m.BadMessage(str(e)) from None
                 return
-            if key.endswith("/pose") or key.endswith("/cmd") or key == self.world_key:
+            if key.endswith(("/pose", "/cmd")) or key in (self.world_key, self.frame_key):
                 self._plant(key, payload)
                 return
             rid = m.parse_state_key(key, self.swarm)  # anything else under the swarm is junk
@@ -518,6 +487,11 @@ class _Monitor:
                      "all_commands_ms")  # fmt: skip
             self.world_stats = {k: d[k] for k in names if k in d}
             return
+        if key == self.frame_key:
+            self._frame(m.decode_frame(payload, self.swarm, self.n))
+            return
+        if self.framed:
+            return  # the frames hold the same poses, and the commands as the world applied them
         if key.endswith("/pose"):
             rid = m.parse_robot_key(key, self.swarm, "pose")
             if rid >= self.n:
@@ -538,6 +512,35 @@ class _Monitor:
             raise m.BadMessage(f"command of tick {cmd.k} outside the run 0..{self.K}")
         if cmd.k >= self.next_k:
             self.cmds.setdefault(cmd.k, {})[rid] = (cmd.a, cmd.b)
+
+    def _frame(self, f: m.FrameMsg) -> None:
+        """The world's frame of tick k: poses of tick k, the commands applied over [t_k-1, t_k]."""
+        if f.k > self.K:
+            raise m.BadMessage(f"frame of tick {f.k} outside the run 0..{self.K}")
+        for p in f.poses:
+            self.bounds.check(p[:2])  # a forged position is never recorded
+        self.with_world = True
+        if not self.framed:
+            self._narrow()
+        ids = range(f.i0, f.i0 + len(f.poses))
+        if f.k >= self.next_k:
+            self.poses.setdefault(f.k, {}).update(zip(ids, f.poses, strict=True))
+        if f.applied is not None and f.k >= 1 and f.k - 1 >= self.next_k:
+            self.cmds.setdefault(f.k - 1, {}).update(zip(ids, f.applied, strict=True))
+
+    def _narrow(self) -> None:
+        """The world sends frames: hear every key under the swarm except the per-robot pose and
+        cmd streams (2N messages a tick this monitor would only have to take and drop; under
+        congestion control BLOCK a slow taker holds the router's forwarding for everyone).
+        Key expressions cannot exclude, so the rest is covered by chunk count: one, two, four
+        or more chunks under the swarm, and of three the state and liveliness keys."""
+        self.framed = True
+        p = f"{m.PREFIX}/{self.swarm}"
+        keys = (f"{p}/*", f"{p}/*/*", f"{p}/robot/*/state", f"{p}/alive/*/*", f"{p}/*/*/*/*/**")
+        wide = self.subs
+        self.subs = [self.session.declare_subscriber(k, self.data) for k in keys]
+        for s in wide:  # after: for a moment a sample may come twice, but none is missed
+            s.undeclare()
 
     def _clock(self, msg: m.TickMsg | m.StopMsg) -> None:
         if isinstance(msg, m.StopMsg):
@@ -569,6 +572,8 @@ class _Monitor:
             return False
         if self.with_world and len(self.poses.get(k, ())) < self.n:
             return False
+        if self.framed and k < self.K and len(self.cmds.get(k, ())) < self.n:
+            return False  # the commands applied from tick k come with frame k+1
         return k == self.K or len(self.states.get(k + 1, ())) == self.n
 
     def _flush(self, final: bool = False) -> None:
@@ -606,8 +611,6 @@ class _Monitor:
                 vel[i] = c  # the body command applied over [t_k, t_k+1]
             self.last_head = head
             extra["heading"] = head.tolist()
-            self.rows_head.append(head)
-            self.rows_cmd.append(vel.copy())
         have = set(now_states)
         if self.with_world:  # a robot-tick is there when the plant's pose of it is
             have &= set(poses)
@@ -628,11 +631,19 @@ class _Monitor:
         peak = self.peak_held
         for name, held in (("arrival", self.arrival), ("sent", self.sent), ("states", self.states)):
             peak[name] = max(peak[name], len(held))
-        self.last_pos = pos
-        self.rows_pos.append(pos)
-        self.rows_missing.append(_held(missing))
-        self.rows_k.append(k)
+        world = self.with_world
+        self._recorded(k, pos, not missing, self.last_head if world else None, vel if world else None)
         self.t_now = max(self.t_now, tk.t)
+
+    def _recorded(self, k: int, pos: np.ndarray, complete: bool, head, cmd) -> None:
+        """Record k is in the log: it counts, and if it holds every robot's own state (no held
+        position) its row goes into the summary's figures."""
+        self.records += 1
+        self.last_k = k
+        self.last_pos = pos
+        if complete:
+            self.complete_records += 1
+            self.figures.add(k / self.scn.rate, pos, tick_of(self.scn, k).U, head, cmd)
 
     def _account(self, upto: int) -> None:
         """Fold the arrivals of ticks acct_k..upto into the latency figures (what
@@ -648,7 +659,7 @@ class _Monitor:
                     self.lost_by_robot[i] = self.lost_by_robot.get(i, 0) + 1
                     continue
                 d = at - t0
-                self.lat_ms.append(d * 1e3)
+                self.lat_ms.add(d * 1e3)
                 self.late_states += d > self.dt
             if len(self.sent) > 1:  # the newest tick stays: "ticks flow" (_probe, _lag_note)
                 self.sent.pop(k - 1, None)
@@ -754,7 +765,7 @@ class _Monitor:
         return reason != "done" or self.next_k > self.K or len(self.states.get(self.K, ())) == self.n
 
     def close(self) -> None:
-        for ent in (self.sub, self.queryable, self.alive_sub, self.pong_sub, self.ping, self.token):
+        for ent in (*self.subs, self.queryable, self.alive_sub, self.pong_sub, self.ping, self.token):
             if ent is not None:
                 ent.undeclare()
         self.rejected += self.pong_rejected
@@ -783,28 +794,16 @@ class _Monitor:
         return min(cap_s, 2 * worst)
 
     def summary(self, reason: str, launched_at: float | None) -> dict | None:
-        from fincoop_net.sim import summarize
-
-        if not self.rows_pos:
-            return None
         # No figure from a held position: only the records that hold every robot's state
-        keep = complete_rows(self.rows_missing)
-        if not len(keep):
+        # (_recorded), at times k / rate as simulate computes them
+        s = self.figures.result()
+        if s is None:
             return None
-        positions = np.array(self.rows_pos)[keep]
-        ks = np.array(self.rows_k, dtype=int)[keep]  # 0, 1, 2, ... unless ticks went unrecorded or incomplete
-        times = ks / self.scn.rate  # as simulate computes them
-        targets = np.array([tick_of(self.scn, int(k)).U for k in ks])
-        heads = cmds = None
-        if self.with_world and len(self.rows_head) == len(self.rows_pos):
-            heads = np.array(self.rows_head)[keep]
-            cmds = np.array(self.rows_cmd)[keep][:-1]
-        s = summarize(self.scn, times, positions, targets, self.mode, heads, cmds)
         if self.world_stats is not None:
             s["world"] = self.world_stats
         # the log's records, complete or not (recorded_ticks_complete counts the others)
-        s["ticks"] = int(self.rows_k[-1])
-        s["recorded_ticks"] = int(len(self.rows_k))
+        s["ticks"] = int(self.last_k)
+        s["recorded_ticks"] = int(self.records)
         s["swarm"] = self.swarm
         s["completed"] = reason == "done"
         s["stop_reason"] = reason
@@ -847,14 +846,14 @@ class _Monitor:
         }
         self._account(min(self.K, self.next_k - 1))
         arr = {
-            "latency_ms": percentiles(self.lat_ms.tolist()),
+            "latency_ms": self.lat_ms.figures(),
             "late_states": self.late_states,
             "lost_states": sum(self.lost_by_robot.values()),
             "lost_by_robot": self.lost_by_robot,
         }
         # In lockstep the same number is the time one step round takes, not a deadline.
         s["latency_ms" if self.mode == "realtime" else "step_latency_ms"] = arr["latency_ms"]
-        s["recorded_ticks_complete"] = int(len(keep))
+        s["recorded_ticks_complete"] = int(self.complete_records)
         s["monitor_held_peak"] = dict(self.peak_held)  # entries of its per-tick maps, at most
         if self.mode == "realtime":
             # a tick a robot did not act on (its own count) is not a state that came late
@@ -863,13 +862,9 @@ class _Monitor:
             s["late_states"] = arr["late_states"]
             s["lost_states"] = arr["lost_states"]
             s["missing_in_records"] = int(self.missing_total)
-        if self.rtts:
-            r = np.array(self.rtts)
-            s["zenoh_rtt_ms"] = {
-                "p50": float(np.percentile(r, 50)),
-                "p99": float(np.percentile(r, 99)),
-                "samples": int(len(r)),
-            }
+        if self.rtts.samples:
+            r = self.rtts.figures()
+            s["zenoh_rtt_ms"] = {"p50": r["p50"], "p99": r["p99"], "samples": r["samples"]}
         if launched_at is not None and self.sent0 is not None:
             s["startup_s"] = self.sent0 - launched_at
         return s
@@ -897,8 +892,8 @@ class _Progress:
         t.add_column(justify="right")
         k = mon.next_k - 1
         t.add_row("tick", f"{max(k, 0)} / {mon.K}")
-        if mon.rows_pos:
-            p = mon.rows_pos[-1][None]
+        if mon.records:
+            p = mon.last_pos[None]
             tgt = np.array([tick_of(mon.scn, k).U])
             t.add_row("tracking error", f"{metrics.tracking_error(p, mon.offsets, tgt)[0]:.4f}")
             t.add_row("consensus error", f"{metrics.consensus_error(p, mon.offsets)[0]:.4f}")

@@ -110,6 +110,10 @@ class _World:
             session.declare_publisher(m.pose_key(swarm, i), express=True, congestion_control=cc)
             for i in range(self.n)
         ]
+        # Recorders take every robot's pose and applied command of a tick from one message
+        # (docs/plant.md): N messages a tick fewer for the router to forward and for them to take.
+        self.frame_pub = session.declare_publisher(m.frame_key(swarm), express=True, congestion_control=cc)
+        self.applied_cmds: np.ndarray | None = None  # the commands the bodies moved with last
         self.subs = [
             session.declare_subscriber(
                 m.cmds_pattern(swarm), lambda s: q.put((_CMD, str(s.key_expr), s.payload.to_bytes()))
@@ -148,6 +152,11 @@ class _World:
             msg = m.PoseMsg(self.swarm, i, self.k, t, (poses[i, 0], poses[i, 1], poses[i, 2]), ks, sensed)
             self.pubs[i].put(m.encode_pose(msg))
             self.published += 1
+        if only is None:
+            applied = None if self.applied_cmds is None else self.applied_cmds.tolist()
+            for part in m.encode_frames(self.swarm, self.k, t, poses.tolist(), applied):
+                self.frame_pub.put(part)
+                self.published += 1
         self.last_put = time.monotonic()
 
     def _remember(self) -> None:
@@ -157,6 +166,7 @@ class _World:
             self.past.pop(0)
 
     def _apply(self, cmds: np.ndarray) -> None:
+        self.applied_cmds = np.array(cmds, dtype=float)  # over [t_k, t_k+1]: in frame k+1
         self.plant.apply(cmds, self.dt)
         flags = self.plant.collisions()
         if flags is not None:
@@ -329,4 +339,5 @@ class _World:
             s.undeclare()
         for p in self.pubs:
             p.undeclare()
+        self.frame_pub.undeclare()
         self.token.undeclare()
