@@ -370,16 +370,18 @@ def percentiles(values_ms: list[float]) -> dict[str, Any]:
 
 
 class Quantiles:
-    """``percentiles`` of a stream of numbers (ms) in memory that does not grow with it: counts
-    in logarithmic bins REL wide (so p50 and p99 are within REL/2 of np.percentile's, which they
-    follow: linear between the two ranks), max, mean and count exact."""
+    """``percentiles`` of a stream of numbers (ms) in memory fixed at the start: counts in
+    logarithmic bins REL wide from LO to HI in magnitude (so p50 and p99 are within REL/2 of
+    np.percentile's, which they follow: linear between the two ranks; magnitudes below LO count
+    as 0, above HI as HI), max, mean and count exact."""
 
     REL = 1e-3
-    _TINY = 1e-9  # |v| below this counts as 0
+    LO, HI = 1e-3, 1e7
     _LOG = math.log1p(REL)
+    _NB = int(math.log(HI / LO) / _LOG) + 1
 
     def __init__(self) -> None:
-        self.bins: dict[int, int] = {}
+        self.counts = np.zeros(2 * self._NB + 1, dtype=np.int64)  # -HI .. 0 .. +HI
         self.samples = 0
         self.total = 0.0
         self.lo, self.hi = math.inf, -math.inf
@@ -387,9 +389,8 @@ class Quantiles:
     def add(self, v: float) -> None:
         v = float(v)
         a = abs(v)
-        b = 0 if a < self._TINY else int(math.log(a / self._TINY) / self._LOG) + 1
-        b = -b if v < 0 else b
-        self.bins[b] = self.bins.get(b, 0) + 1
+        b = 0 if a < self.LO else min(self._NB, int(math.log(a / self.LO) / self._LOG) + 1)
+        self.counts[self._NB + (b if v >= 0 else -b)] += 1
         self.samples += 1
         self.total += v
         self.lo, self.hi = min(self.lo, v), max(self.hi, v)
@@ -398,28 +399,17 @@ class Quantiles:
         for v in values:
             self.add(v)
 
-    def _value(self, b: int) -> float:
-        if b == 0:
-            return 0.0
-        v = self._TINY * math.exp((abs(b) - 0.5) * self._LOG)
-        return min(self.hi, max(self.lo, -v if b < 0 else v))
-
     def percentile(self, q: float) -> float | None:
         if not self.samples:
             return None
+        b = np.arange(-self._NB, self._NB + 1)
+        centre = np.sign(b) * self.LO * np.exp((np.abs(b) - 0.5) * self._LOG)
+        cum = np.cumsum(self.counts)
         rank = q / 100 * (self.samples - 1)
         lo, hi = math.floor(rank), math.ceil(rank)
-        at: dict[int, float] = {}
-        seen = 0
-        for b in sorted(self.bins):
-            nxt = seen + self.bins[b]
-            for r in (lo, hi):
-                if seen <= r < nxt:
-                    at[r] = self._value(b)
-            if hi in at:
-                break
-            seen = nxt
-        return at[lo] + (at[hi] - at[lo]) * (rank - lo)
+        at = centre[np.searchsorted(cum, [lo, hi], side="right")]
+        v_lo, v_hi = (float(v) for v in np.clip(at, self.lo, self.hi))
+        return v_lo + (v_hi - v_lo) * (rank - lo)
 
     def figures(self) -> dict[str, Any]:
         """The keys of ``percentiles``."""

@@ -73,4 +73,4 @@ def test_quantiles_follow_np_percentile():
     one.add(2.5)
     assert one.figures()["p50"] == one.figures()["p99"] == 2.5  # clamped to what was seen
     assert Quantiles().figures() == percentiles([])
-    assert len(q.bins) < 5000  # bins, not samples
+    assert q.counts.nbytes == Quantiles().counts.nbytes  # bins fixed at the start, not samples
