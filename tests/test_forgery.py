@@ -44,10 +44,10 @@ def _forged_state(rid: int, k: int) -> bytes:
 class _Live:
     """``fincoop run`` on its own router port, and a session of our own on it."""
 
-    def __init__(self, tmp_path, mode: str, duration: float) -> None:
+    def __init__(self, tmp_path, mode: str, duration: float, *extra: str) -> None:
         self.port = free_port()
         self.out = tmp_path / "run"
-        args = [SW, "--mode", mode, "--duration", str(duration), "--out", str(self.out)]
+        args = [SW, "--mode", mode, "--duration", str(duration), "--out", str(self.out), *extra]
         args += ["--no-plot", "--no-progress", "--listen", loopback_endpoint(self.port)]
         self.proc = subprocess.Popen(_cmd("run", *args), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self.newest = -1
@@ -200,19 +200,153 @@ def test_forged_positions_outside_the_workspace_or_in_an_obstacle_are_rejected(t
     assert np.abs(np.array([r["pos"] for r in ticks]) - ref.positions).max() <= 1e-9
 
 
-def test_forged_stop_done_at_tick_100_does_not_complete_the_run(tmp_path):
-    """A stop "done" from an outside session at tick 100 of 600: the run may end, but never
-    as completed, and no record is written for a tick nobody reached."""
+# ---------------------------------------------------------------- stops and fault records
+
+
+def _stop(k: int, reason: str) -> bytes:
+    return m.encode_stop(m.StopMsg(SW, k, k * 0.01, reason))
+
+
+def _withdrawn_and_refused(s: dict) -> dict[str, int]:
+    """Per receiver of the clock key: its rejected count (robots, world, monitor)."""
+    by = dict(s["messages"]["rejected_by"])
+    by["world"] = s["world"]["rejected"]
+    return {k: v for k, v in by.items() if k != "clock"}
+
+
+def test_forged_stops_do_not_end_a_lockstep_run(tmp_path):
+    """Stops from an outside session: "done" at tick K while the run is at tick 100 (pending:
+    withdrawn by the clock's next tick), "done" at tick 100 (refused: the clock says "done"
+    only at K), and an early stop at tick 200 (withdrawn likewise). Robots, the world and the
+    monitor go on; the run completes and equals simulate bit for bit."""
     duration = 6.0
     scn = with_overrides(load(SW), duration=duration)
     with _Live(tmp_path, "lockstep", duration) as live:
         live.wait_tick(100)
-        live.put(m.clock_key(SW), m.encode_stop(m.StopMsg(SW, scn.ticks, scn.duration, "done")))
-        _, err = live.proc.communicate(timeout=90)
-    s = json.loads((live.out / "summary.json").read_text())
-    assert s["completed"] is False and live.proc.returncode != 0, (s["stop_reason"], err.decode()[-1000:])
+        live.put(m.clock_key(SW), _stop(scn.ticks, "done"))
+        live.put(m.clock_key(SW), _stop(live.newest, "done"))
+        live.wait_tick(200)
+        live.put(m.clock_key(SW), _stop(live.newest + 1, f"robot 3 left at tick {live.newest + 1}"))
+        s = live.finish()
+    assert s["completed"] is True and s["stop_reason"] == "done", s["stop_reason"]
+    by = _withdrawn_and_refused(s)
+    assert by == {"monitor": 3, "world": 3, **{f"robot/{i}": 3 for i in range(scn.n)}}, by
+    reasons = s["messages"]["monitor_rejected_reasons"]
+    assert reasons == {"stop withdrawn": 2, "stop 'done' at tick 100": 1} or (
+        reasons.get("stop withdrawn") == 2 and sum(reasons.values()) == 3
+    ), reasons
     ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
-    assert ticks[-1]["k"] < 300, ticks[-1]["k"]  # no made-up records up to K
-    # only the newest tick may be partial (states of it were on their way), and it says so
-    assert all(not r.get("missing") for r in ticks[:-1]), [r["k"] for r in ticks if r.get("missing")][:5]
-    assert s["ticks"] < 300
+    assert [r["k"] for r in ticks] == list(range(scn.ticks + 1))
+    ref = simulate(scn)
+    assert np.abs(np.array([r["pos"] for r in ticks]) - ref.positions).max() <= 1e-9
+
+
+def test_a_forged_stop_done_does_not_end_a_realtime_run(tmp_path):
+    duration = 5.0
+    scn = with_overrides(load(SW), duration=duration)
+    with _Live(tmp_path, "realtime", duration) as live:
+        live.wait_tick(100)
+        live.put(m.clock_key(SW), _stop(scn.ticks, "done"))
+        s = live.finish()
+    assert s["completed"] is True and s["ticks"] == scn.ticks, s["stop_reason"]
+    by = _withdrawn_and_refused(s)
+    assert all(by[f"robot/{i}"] >= 1 for i in range(scn.n)) and by["world"] >= 1 and by["monitor"] >= 1, by
+    assert s["messages"]["monitor_rejected_reasons"].get("stop withdrawn") == 1
+
+
+def _fault_record(seq: int, t: float, fault: str, action: str, target: str) -> bytes:
+    from fincoop_net.net.faults import events
+
+    ev = dict(seq=seq, t=t, at=t, wall=time.time(), fault=fault, action=action, target=target)
+    return events.encode_fault_event(ev)
+
+
+def _logged_faults(out) -> list[dict]:
+    return [r["detail"] for r in read_log(out / "run.fclog").records if r.get("event") == "fault"]
+
+
+def test_a_forged_fault_record_is_rejected_in_a_run_without_faults(tmp_path):
+    from fincoop_net.net.faults import events
+
+    with _Live(tmp_path, "realtime", 3.0) as live:
+        live.wait_tick(50)
+        live.put(events.fault_key(SW), _fault_record(0, 0.5, "kill=2@0.5s", "kill", "robot/2"))
+        s = live.finish()
+    assert _logged_faults(live.out) == []
+    assert s["messages"]["monitor_rejected_reasons"].get("fault record not in the run's plan") == 1
+
+
+def test_only_the_plans_fault_records_are_logged(tmp_path):
+    """A run with --fault: the launcher's records are logged; a forged record of another
+    time, and a copy of a genuine one under a new number, are rejected and counted."""
+    from fincoop_net.net.faults import events
+
+    spec = "delay=5ms"
+    with _Live(tmp_path, "realtime", 3.0, "--fault", spec) as live:
+        live.wait_tick(50)
+        genuine = events.read_fault_file(live.out / events.FAULTS_FILE)
+        assert genuine, "the launcher wrote no fault record"
+        g = genuine[0]
+        live.put(events.fault_key(SW), _fault_record(90, 1.0, g["fault"], g["action"], g["target"]))
+        live.put(events.fault_key(SW), _fault_record(91, g["t"], g["fault"], g["action"], g["target"]))
+        s = live.finish()
+    logged = _logged_faults(live.out)
+    assert sorted(r["seq"] for r in logged) == sorted(r["seq"] for r in genuine)
+    assert s["messages"]["monitor_rejected_reasons"].get("fault record not in the run's plan") == 2
+
+
+def test_a_forged_state_that_jumps_is_rejected(tmp_path):
+    """Robot 2's state a few ticks ahead, 2 m from where robot 2 is (inside the workspace,
+    clear of the obstacles): farther than max_speed allows since its last state. The monitor
+    and robot 2's neighbours reject it as unreachable; the monitor keeps taking robot 2's
+    genuine states (a forged state that were taken would refuse them as going backwards)."""
+    duration = 4.0
+    scn = with_overrides(load(SW), duration=duration)
+    ref = simulate(scn)
+    with _Live(tmp_path, "realtime", duration) as live:
+        live.wait_tick(150)
+        k = live.newest + 3
+        x, y = ref.positions[min(k, scn.ticks)][2]
+        pos = (x + 2.0 if x < 0 else x - 2.0, y)
+        m.StateBounds.for_scenario(scn).check(pos)  # a position validation alone accepts
+        live.put(m.state_key(SW, 2), _state_at(2, k, pos))
+        s = live.finish()
+    reasons = s["messages"]["monitor_rejected_reasons"]
+    assert reasons.get("pos unreachable") == 1, reasons
+    assert "tick went backwards for 2" not in reasons, reasons
+    by = s["messages"]["rejected_by"]
+    for i in range(scn.n):
+        if 2 in scn.graph[i]:
+            assert by[f"robot/{i}"] >= 1, (i, by)
+    ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
+    assert all(np.hypot(*(np.array(r["pos"][2]) - pos)) > 1.0 for r in ticks)
+
+
+def test_stop_guard_and_reach_rules():
+    """The rules the live tests above exercise, on their own."""
+    g = m.StopGuard(600, grace_s=0.05)
+    with pytest.raises(m.BadMessage, match="last tick is 600"):
+        g.offer(m.StopMsg(SW, 100, 1.0, "done"), 99)
+    with pytest.raises(m.BadMessage, match="outside the run"):
+        g.offer(m.StopMsg(SW, 601, 6.0, "done"), 99)
+    g.offer(m.StopMsg(SW, 600, 6.0, "done"), 99)  # the receiver is at tick 99: pending
+    assert g.due() is None and g.ticked() == 1 and g.pending is None and g.withdrawn == 1
+    g.offer(m.StopMsg(SW, 101, 1.0, "stalled"), 100)
+    assert g.due() is None and g.due(clock_gone=True) is not None
+    time.sleep(0.06)
+    assert g.due().reason == "stalled"  # no tick after it: obeyed
+    final = m.StopGuard(600, grace_s=60)
+    final.offer(m.StopMsg(SW, 600, 6.0, "done"), 599)
+    assert final.due().reason == "done" and final.ticked() == 0  # never withdrawn
+
+    r = m.Reach(speed=0.5, dt=0.01)
+    r.accept(2, 10, (0.0, 0.0))
+    r.check(2, 11, (0.005, 0.0))  # one tick at full speed
+    with pytest.raises(m.BadMessage, match="unreachable"):
+        r.check(2, 11, (0.01, 0.0))
+    with pytest.raises(m.BadMessage, match="unreachable"):
+        r.check(2, 12, (1.0, 0.0))  # a jump: held
+    r.check(2, 13, (1.004, 0.0))  # the next state continues from it: a genuine jump
+    r.accept(2, 13, (1.004, 0.0))
+    r.check(2, 14, (1.008, 0.0))
+    assert m.Reach.for_scenario(load("paper-points5")) is None  # no speed limit, no bound

@@ -116,6 +116,7 @@ class _Clock:
         # behind the clock's own
         self.order = m.TickOrder(self.K, slack=2)
         self.bounds = m.StateBounds.for_scenario(scn)
+        self.reach = m.Reach.for_scenario(scn)  # None: no speed limit
         self.ready: set[int] = set()
         self.have: dict[int, set[int]] = {}  # tick -> robots whose state of that tick arrived
         self.alive_robots: set[int] = set()
@@ -187,6 +188,8 @@ class _Clock:
             if isinstance(msg, m.StatsMsg):
                 return
             self.bounds.check(msg.pos)  # a forged state must not move this robot's TickOrder
+            if self.reach is not None:
+                self.reach.check(rid, msg.k, msg.pos)
             if msg.k == 0 and msg.ready and self.k_next == 0:
                 self.ready.add(rid)
             if msg.k == self.order.newest.get(rid, -2) - 1:
@@ -197,6 +200,8 @@ class _Clock:
             self.rejected += 1
             self.rejects.reject(key, e)
             return
+        if self.reach is not None:
+            self.reach.accept(rid, msg.k, msg.pos)
         if msg.k >= self.k_next:
             self.have.setdefault(msg.k, set()).add(rid)
 

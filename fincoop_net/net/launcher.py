@@ -639,6 +639,7 @@ class _Supervisor:
         if plan.faults is not None:
             # records wait for states as late as the planned delay; a restarted clock is waited for
             kw = {"window": max(0.5, plan.faults.max_added_delay_s() + 0.5), "clock_grace": 30.0}
+            kw["faults"] = tuple(f.spec for f in plan.faults.faults)  # what its fault records can be
         opts = self._options(
             MonitorOptions, out=str(plan.out_dir), table=False, processes=(f"launcher={os.getpid()}",),
             launched_at=self.launched_at, progress=plan.progress, resume=resume, **kw,

@@ -762,3 +762,138 @@ class StateBounds:
         for ox, oy, deep in self.obstacles:
             if (x - ox) ** 2 + (y - oy) ** 2 < deep * deep:
                 raise BadMessage(f"pos inside an obstacle: ({x:.3g}, {y:.3g}), centre ({ox:g}, {oy:g})")
+
+
+class Reach:
+    """How far a sender's position can get from its previous accepted one: at most
+    ``speed`` x the ticks elapsed x ``dt``, plus ``slack`` (a control point ahead of its body
+    swings by up to 2 l; a predicted pose misses by up to the body's margin; rounding). A
+    position farther away is forged or broken: ``check`` raises BadMessage, recording
+    nothing. ``accept`` records a message the receiver took.
+
+    A genuine jump (a robot restarted from its initial position, a replaced plant) is taken
+    when the same sender's next message, of a later tick, is reachable from the jumped-to
+    position: one lone forged position is refused, as ``TickOrder`` refuses one far tick."""
+
+    REL = 1e-3  # laws saturate ||x'|| at max_speed exactly (finish()); this is rounding room
+
+    def __init__(self, speed: float, dt: float, slack: float = 1e-6) -> None:
+        self.step = float(speed) * float(dt) * (1.0 + self.REL)
+        self.slack = float(slack)
+        self.last: dict[object, tuple[int, float, float]] = {}
+        self._held: dict[object, tuple[int, float, float]] = {}
+
+    @classmethod
+    def for_scenario(cls, scn, pose: bool = False) -> Reach | None:
+        """The bound for a robot's published state (``pose=False``: its control point) or
+        the plant's pose of its body centre; None when the scenario has no speed limit."""
+        params = getattr(scn, "params", None)
+        vmax = getattr(params, "max_speed", None)
+        if vmax is None:
+            return None
+        from fincoop_net.core.controller import Body
+
+        body = Body.from_scenario(scn)
+        lead = float(getattr(body, "l", 0.0) or 0.0)
+        margin = float(getattr(body, "margin", 0.0) or 0.0)
+        slack = 1e-6 + (margin if pose else 2.0 * lead + margin)
+        return cls(vmax, scn.dt, slack)
+
+    def _within(self, prev: tuple[int, float, float], k: int, pos: tuple[float, float]) -> bool:
+        return math.hypot(pos[0] - prev[1], pos[1] - prev[2]) <= self.step * (k - prev[0]) + self.slack
+
+    def check(self, sender: object, k: int, pos: tuple[float, float]) -> None:
+        prev = self.last.get(sender)
+        if prev is None or k <= prev[0]:
+            return  # a sender's first message, or a tick the receiver's TickOrder judges
+        if self._within(prev, k, pos):
+            return
+        held = self._held.get(sender)
+        if held is not None and k > held[0] and self._within(held, k, pos):
+            return  # it continues from the jump: a genuine one (see the class docstring)
+        if len(self._held) < 4096 or sender in self._held:  # bounded, as TickOrder's
+            self._held[sender] = (k, float(pos[0]), float(pos[1]))
+        d = math.hypot(pos[0] - prev[1], pos[1] - prev[2])
+        raise BadMessage(
+            f"pos unreachable: {d:.3g} m from tick {prev[0]} to {k}, "
+            f"at most {self.step * (k - prev[0]) + self.slack:.3g} m"
+        )
+
+    def accept(self, sender: object, k: int, pos: tuple[float, float]) -> None:
+        prev = self.last.get(sender)
+        if prev is None or k >= prev[0]:
+            self.last[sender] = (k, float(pos[0]), float(pos[1]))
+            self._held.pop(sender, None)
+
+
+STOP_CONFIRM_S = 2.0  # a stop not known to be final is obeyed after this long with no tick after it
+
+
+class StopGuard:
+    """Which of the clock key's stop messages to obey, where anyone may publish on it (an
+    open ``--listen`` endpoint: under the shipped ACL only the clock can, docs/deploy.md).
+
+    Nothing on the wire says who sent a stop (Zenoh's ``source_info`` is whatever the
+    publisher wrote), so its plausibility decides:
+
+    - a stop outside the run (after tick K), or "done" at a tick other than K, is refused
+      (``offer`` raises BadMessage): the clock says "done" only at K;
+    - "done" at K once this receiver has the clock's tick K-1 is final: obeyed at once;
+    - any other stop is pending: obeyed ``grace_s`` after it came, unless a tick from the
+      clock comes after it (``ticked``). The clock publishes every tick before its own stop
+      and none after it (one publisher on one key: in order), so a tick after a stop means
+      the clock is still running and that stop was not its: it is withdrawn (counted by the
+      receiver as rejected, ``withdrawn`` here) and the receiver goes on.
+
+    The cost: a genuine early stop (a stall, a robot that left, a signal) is obeyed
+    ``grace_s`` late. What stays open: a forger may end a run early if the clock's ticks
+    reach this receiver more than ``grace_s`` apart, and a forged tick right after a genuine
+    early stop withdraws it (the receiver then ends when the clock's token goes)."""
+
+    def __init__(self, last: int | None, grace_s: float = STOP_CONFIRM_S) -> None:
+        self.last = last
+        self.grace_s = grace_s
+        self.pending: StopMsg | None = None
+        self.final = False
+        self.withdrawn = 0
+        self._at = 0.0
+        self._held = 0  # stops pending since the clock's last tick (each is counted if withdrawn)
+
+    def offer(self, msg: StopMsg, clock_k: int | None) -> None:
+        """A stop from the clock key; ``clock_k``: this receiver's newest tick of the clock."""
+        check_stop(msg, self.last)
+        if msg.reason == "done" and self.last is not None and msg.k != self.last:
+            raise BadMessage(f"stop 'done' at tick {msg.k}: the run's last tick is {self.last}")
+        if self.final:
+            return  # the clock's own final stop is in: a later one changes nothing
+        if self.pending is None:
+            self._at = time.monotonic()
+        self.pending = msg
+        self._held += 1
+        self.final = msg.reason == "done" and (
+            self.last is None or (clock_k is not None and clock_k >= self.last - 1)
+        )
+
+    def ticked(self) -> int:
+        """The clock's tick (new or an exact repeat) came: withdraw a pending stop that is not
+        final. Returns how many stop messages that withdrew (0: none was pending)."""
+        if self.pending is None or self.final:
+            return 0
+        n, self._held = self._held, 0
+        self.pending = None
+        self.withdrawn += n
+        return n
+
+    def due(self, clock_gone: bool = False) -> StopMsg | None:
+        """The stop to obey now, if any (``clock_gone``: the clock's token went after it)."""
+        if self.pending is None:
+            return None
+        if self.final or clock_gone or time.monotonic() - self._at >= self.grace_s:
+            return self.pending
+        return None
+
+    def wait_s(self) -> float:
+        """Seconds until a pending stop falls due (inf: none pending)."""
+        if self.pending is None:
+            return math.inf
+        return 0.0 if self.final else max(0.0, self._at + self.grace_s - time.monotonic())

@@ -86,6 +86,7 @@ def run_monitor(
     resume: bool = False,
     window_s: float = WINDOW_S,
     clock_grace_s: float = CLOCK_GRACE_S,
+    faults: tuple[str, ...] | list[str] = (),
 ) -> RoleResult:
     """Record one run of ``scn`` into ``out_dir``; return how it ended.
 
@@ -94,7 +95,8 @@ def run_monitor(
     the run was launched, to report ``startup_s``. ``resume``: continue the run log of a
     monitor that died (see the module docstring). ``window_s``: realtime, how long a record
     waits for late states (make it longer than the network's delay). ``clock_grace_s``: how
-    long a clock that vanished without a stop message is waited for."""
+    long a clock that vanished without a stop message is waited for. ``faults``: the run's
+    ``--fault`` specs; only the fault records of their plan are logged."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     for name, v in (("--window", window_s), ("--clock-grace", clock_grace_s)):
@@ -120,6 +122,10 @@ def run_monitor(
             else RunLogWriter(log_path, run_header(scn, mode, swarm)) as writer,
         ):
             mon = _Monitor(session, scn, swarm, mode, q, log, writer, window_s, clock_grace_s)
+            if faults:
+                from fincoop_net.net.faults.plan import FaultPlan
+
+                mon.planned = fl.PlannedFaults(FaultPlan.for_scenario(list(faults), scn))
             if resumed:
                 mon.restore(load_run(log_path, held=True), last_write, out / fl.FAULTS_FILE)
             mon.processes.update(processes or {})
@@ -177,6 +183,7 @@ def main(opts: MonitorOptions) -> RoleResult:
             resume=opts.resume,
             window_s=opts.window,
             clock_grace_s=opts.clock_grace,
+            faults=opts.faults,
         )
 
     return role_entry("monitor", body)
@@ -200,6 +207,9 @@ class _Monitor:
         self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
         self.world = World.from_scenario(scn)
         self.bounds = m.StateBounds.for_scenario(scn)
+        self.reach = m.Reach.for_scenario(scn)  # None: no speed limit
+        self.pose_reach = m.Reach.for_scenario(scn, pose=True)
+        self.planned = fl.PlannedFaults()  # no --fault: no fault record is genuine
         self.offsets = np.array(scn.formation, dtype=float).reshape(self.n, 2)
         self.window = max(3, int(round(window_s / self.dt)))
         self.clock_grace_s = clock_grace_s
@@ -253,6 +263,8 @@ class _Monitor:
         self.clock_alive = False
         self.clock_seen = False
         self.stop: m.StopMsg | None = None
+        # a stop is obeyed only when plausible, or when no tick of the clock follows it (StopGuard)
+        self.stop_guard = m.StopGuard(self.K, max(m.STOP_CONFIRM_S, 3 * self.dt))
         self.processes: dict[str, int] = {}
         self.have0: set[int] = set()
         self.token = None
@@ -411,7 +423,7 @@ class _Monitor:
             if role == "robot" and ident.isdigit():
                 i = int(ident)
                 (self.alive.add if up else self.alive.discard)(i)
-                if not up and self.stop is None:
+                if not up and self.stop is None and self.stop_guard.pending is None:
                     self.died.add(i)  # left before the end: no final stats will come
                 if up:
                     self.died.discard(i)  # back (restarted, or its link healed)
@@ -434,7 +446,10 @@ class _Monitor:
                 return
             if key == self.fault_key:
                 try:
-                    self._fault(fl.decode_fault_event(payload))
+                    ev = fl.decode_fault_event(payload)
+                    if ev["seq"] not in self.fault_seqs:  # a repeat is dropped by _fault
+                        self.planned.take(ev)
+                    self._fault(ev)
                 except ValueError as e:
                     raise m.BadMessage(str(e)) from None
                 return
@@ -450,6 +465,8 @@ class _Monitor:
                 self.pids[rid] = msg.pid
                 return
             self.bounds.check(msg.pos)  # a forged position is never recorded
+            if self.reach is not None:
+                self.reach.check(rid, msg.k, msg.pos)
             if msg.k == self.order.newest.get(rid, -2) - 1:
                 # a lockstep catch-up re-send for a neighbour (robot.py): not news, not junk
                 if msg.k >= self.next_k:
@@ -461,6 +478,8 @@ class _Monitor:
             self.rejected += 1
             self.rejects.reject(key, e)
             return
+        if self.reach is not None:
+            self.reach.accept(rid, msg.k, msg.pos)
         if msg.pid is not None:
             self.pids[rid] = msg.pid
         if msg.k == 0:
@@ -500,6 +519,9 @@ class _Monitor:
             self.bounds.check(pose.pose[:2])
             if pose.k > self.K:
                 raise m.BadMessage(f"pose of tick {pose.k} outside the run 0..{self.K}")
+            if self.pose_reach is not None:
+                self.pose_reach.check(rid, pose.k, pose.pose[:2])
+                self.pose_reach.accept(rid, pose.k, pose.pose[:2])
             self.with_world = True
             if pose.k >= self.next_k:
                 self.poses.setdefault(pose.k, {})[rid] = pose.pose
@@ -544,9 +566,14 @@ class _Monitor:
 
     def _clock(self, msg: m.TickMsg | m.StopMsg) -> None:
         if isinstance(msg, m.StopMsg):
-            self.stop = m.check_stop(msg, self.K)
+            self.stop_guard.offer(msg, self.order.newest.get("clock"))
             return
-        if not self.order.accept("clock", msg.k):
+        fresh = self.order.accept("clock", msg.k)
+        for _ in range(self.stop_guard.ticked()):
+            self.rejected += 1
+            why = m.BadMessage("stop withdrawn: the clock ticked on after it")
+            self.rejects.reject(m.clock_key(self.swarm), why)
+        if not fresh:
             return
         if msg.k >= self.acct_k - 1:
             self.sent[msg.k] = msg.sent
@@ -689,6 +716,7 @@ class _Monitor:
                 if sig.signum is not None:
                     reason = f"monitor stopped by signal {sig.signum}"
                     break
+                self.stop = self.stop_guard.due(self.clock_gone_at is not None)
                 if self.stop is not None:
                     reason = self.stop.reason
                     break
@@ -697,6 +725,7 @@ class _Monitor:
                 gone = self.clock_gone_at
                 if gone is not None and time.monotonic() - gone > max(0.3, self.clock_grace_s):
                     self._pump(0.05)
+                    self.stop = self.stop_guard.due(clock_gone=True)
                     reason = self.stop.reason if self.stop else "the clock left without a stop message"
                     reason += self._lag_note()
                     break

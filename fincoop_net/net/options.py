@@ -129,6 +129,9 @@ class MonitorOptions(RoleOptions):
     clock_grace: float = opt(
         "--clock-grace", "Wait S s for a clock that vanished without a stop message.", default=5.0
     )
+    faults: tuple[str, ...] = opt(
+        "--fault", "A --fault SPEC of the run (repeatable): only its fault records are logged.", factory=tuple
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -175,6 +175,8 @@ def run_robot(
             session, agent, swarm, mode, q, log, scn.dt, via_sessions, clock_grace_s, scn.ticks, ctrl, scn.n
         )
         loop.bounds = m.StateBounds.for_scenario(scn)
+        loop.reach = m.Reach.for_scenario(scn)
+        loop.pose_reach = m.Reach.for_scenario(scn, pose=True)
         try:
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
@@ -342,6 +344,8 @@ class _RobotLoop:
         self.session, self.agent, self.swarm, self.mode = session, agent, swarm, mode
         self.ctrl, self.n = ctrl, n
         self.bounds: m.StateBounds | None = None  # where a neighbour's state can be (run_robot sets it)
+        self.reach: m.Reach | None = None  # how far it can move in a tick (None: no speed limit)
+        self.pose_reach: m.Reach | None = None  # the same for this robot's body, from the world
         self.poses: dict[int, m.PoseMsg] = {}  # the plant's poses of this robot, by tick
         self.pose_key = m.pose_key(swarm, agent.id)
         self.ticks_total = ticks  # K: the run is over once the robot has acted on tick K-1
@@ -363,6 +367,8 @@ class _RobotLoop:
         self.ticks: dict[int, m.TickMsg] = {}
         self.rt_ticks: list[m.TickMsg] = []  # realtime: ticks not acted on yet, in order
         self.stop: m.StopMsg | None = None
+        # a stop is obeyed only when plausible, or when no tick of the clock follows it (StopGuard)
+        self.stop_guard = m.StopGuard(ticks, max(m.STOP_CONFIRM_S, 3 * dt))
         self.clock_gone = False
         self.started = False  # tick 0 seen
         self.cpu_at_start: float | None = None
@@ -484,9 +490,12 @@ class _RobotLoop:
             try:
                 msg = m.decode_clock(payload, self.swarm)
                 if isinstance(msg, m.StopMsg):
-                    self.stop = m.check_stop(msg, self.order.last)
+                    self.stop_guard.offer(msg, self.order.newest.get("clock"))
                     return True
-                if not self.order.accept("clock", msg.k):
+                fresh = self.order.accept("clock", msg.k)
+                for _ in range(self.stop_guard.ticked()):
+                    self._stop_withdrawn(key)
+                if not fresh:
                     return False
             except m.BadMessage as e:
                 self.c.rejected += 1
@@ -505,8 +514,12 @@ class _RobotLoop:
             self.c.heard("world")
             try:
                 pose = m.decode_pose(payload, self.agent.id, self.swarm, self.n)
+                if self.pose_reach is not None:
+                    self.pose_reach.check("world", pose.k, pose.pose[:2])
                 if not self.order.accept("world", pose.k):
                     return False
+                if self.pose_reach is not None:
+                    self.pose_reach.accept("world", pose.k, pose.pose[:2])
             except m.BadMessage as e:
                 self.c.rejected += 1
                 self.rejects.reject(key, e)
@@ -533,6 +546,8 @@ class _RobotLoop:
                 raise m.BadMessage(f"robot {sender} is not a neighbour")
             if self.bounds is not None:
                 self.bounds.check(msg.pos)  # before it changes anything (TickOrder included)
+            if self.reach is not None:
+                self.reach.check(sender, msg.k, msg.pos)
             if msg.k == self.order.newest.get(sender, -2) - 1:
                 # a lockstep catch-up re-send (see RESEND_S): use it if it is the tick we
                 # wait for, else it was meant for another robot
@@ -547,6 +562,8 @@ class _RobotLoop:
             return False
         if not fresh:
             return False
+        if self.reach is not None:
+            self.reach.accept(sender, msg.k, msg.pos)
         if msg.k >= self.agent.k or self.mode == "realtime":
             self.buf[sender][msg.k] = msg
         if msg.k == 0 and not self.started:
@@ -685,6 +702,7 @@ class _RobotLoop:
                 self._resend()
             if sig.signum is not None:
                 return RoleResult(128 + sig.signum, f"robot {a.id}: stopped by signal {sig.signum}")
+            self.stop = self.stop_guard.due(self.clock_gone)
             if self.stop is not None:
                 return self._stopped()
             if self.clock_gone:
@@ -700,6 +718,7 @@ class _RobotLoop:
                     except queue.Empty:
                         pass
                     deadline = max(deadline, self.last_clock + self.clock_grace_s)
+                    self.stop = self.stop_guard.due(self.clock_gone)
                     if sig.signum is not None:
                         break
                 if self.stop is not None:
@@ -726,6 +745,11 @@ class _RobotLoop:
             if kk == k or (lag and kk == k - 1):
                 self.pub.put(payload)
         self.last_put = time.monotonic()
+
+    def _stop_withdrawn(self, key: str) -> None:
+        """The clock ticked after a stop that was not final: that stop was forged (StopGuard)."""
+        self.c.rejected += 1
+        self.rejects.reject(key, m.BadMessage("stop withdrawn: the clock ticked on after it"))
 
     def _stopped(self) -> RoleResult:
         self.log.info("stop at tick %d: %s", self.stop.k, self.stop.reason)

@@ -98,6 +98,8 @@ class _World:
         self.rejects = m.Rejects(log)
         self.order = m.TickOrder(self.K, slack=2 if mode == "lockstep" else 10, dt=None)
         self.stop: m.StopMsg | None = None
+        # a stop is obeyed only when plausible, or when no tick of the clock follows it (StopGuard)
+        self.stop_guard = m.StopGuard(self.K, max(m.STOP_CONFIRM_S, 3 * self.dt))
         self.clock_gone_at: float | None = None
         self.last_put = 0.0
         self.engine_collisions = 0
@@ -215,9 +217,13 @@ class _World:
             if kind == _CLOCK:
                 msg = m.decode_clock(payload, self.swarm)
                 if isinstance(msg, m.StopMsg):
-                    self.stop = m.check_stop(msg, self.K)
+                    self.stop_guard.offer(msg, self.order.newest.get("clock"))
                     return
-                if not self.order.accept("clock", msg.k):
+                fresh = self.order.accept("clock", msg.k)
+                for _ in range(self.stop_guard.ticked()):
+                    self.rejected += 1
+                    self.rejects.reject(key, m.BadMessage("stop withdrawn: the clock ticked on after it"))
+                if not fresh:
                     return
                 if self.mode == "realtime":
                     self._on_tick(msg.k)
@@ -264,6 +270,7 @@ class _World:
             if sig.signum is not None:
                 reason = f"world stopped by signal {sig.signum}"
                 break
+            self.stop = self.stop_guard.due(self.clock_gone_at is not None)
             if self.stop is not None:
                 reason = self.stop.reason
                 if self.mode == "realtime":

@@ -65,3 +65,32 @@ def read_fault_file(path) -> list[dict]:
         with contextlib.suppress(ValueError):
             out.append(decode_fault_event(line))
     return out
+
+
+class PlannedFaults:
+    """The fault records a run's plan can produce (``FaultPlan.describe``), each once: the
+    launcher publishes exactly these. Anyone who may publish on the fault key could write
+    a record into the run log; where the network does not keep them out (the shipped ACL
+    gives the key to the injector alone, docs/deploy.md), the monitor takes a record only
+    if ``take`` finds it in the plan, and counts any other as rejected."""
+
+    def __init__(self, plan=None) -> None:
+        self.left: dict[tuple, int] = {}
+        for ev in plan.describe() if plan is not None else ():
+            key = self._key(ev)
+            self.left[key] = self.left.get(key, 0) + 1
+
+    @staticmethod
+    def _key(ev: dict) -> tuple:
+        return (float(ev["t"]), ev["fault"], ev["action"], ev["target"])
+
+    def take(self, ev: dict) -> None:
+        """Consume the planned entry ``ev`` is (ValueError, one line, if there is none left)."""
+        t = ev.get("t")
+        if isinstance(t, bool) or not isinstance(t, int | float):
+            raise ValueError("fault record without its planned time")
+        key = self._key(ev)
+        if not self.left.get(key):
+            what = f"{ev['action']} {ev['target']} ({ev['fault']}) at {float(t):g} s"
+            raise ValueError(f"fault record not in the run's plan: {what[:120]}")
+        self.left[key] -= 1
