@@ -14,10 +14,11 @@ writes into OUT:
     robot<i>.json5    robot i: a client of the router, cert robot<i>, user robot<i>
     clock.json5       the clock (user clock), monitor.json5 the monitor (user monitor),
     world.json5       the world, the plant that moves the robots (user world)
+    injector.json5    a fault injector: the only role that may put fault records (user injector)
     acl.json5         the access_control block alone, for review
 
 Certificates come from deploy/make-test-ca.sh (or your own CA: CN = robot<i>, clock,
-monitor, world, router). ``--certs`` is the directory where they will be on every host.
+monitor, world, injector, router). ``--certs`` is the directory where they will be on every host.
 ``--auth usrpwd`` uses plain TCP and passwords only, ``--auth mtls`` TLS certificates only
 (the ACL subjects then match the user name or the certificate CN alone).
 ``--acl-only`` prints the ACL block and writes nothing. Standard library only: it runs on
@@ -70,7 +71,9 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
     i to the clock, the states, liveliness and its **own** pose only. Ingress puts and
     liveliness tokens are allowed per role on its own keys only: robot i its state and its
     command, the world the poses (``robot/*/pose``: it is the plant of every robot) and its
-    stats. A robot may query its own state key (rejoining after a restart) and only the
+    stats; the clock alone the clock key (ticks and the stop), the injector alone the fault
+    key (the records the monitor logs), and the probe's two legs: the monitor its ping, the
+    clock its pong. A robot may query its own state key (rejoining after a restart) and only the
     monitor may answer (declare the queryable, reply) on the state keys, so no robot can feed
     another a forged last state. Subjects match the user name (usrpwd) and/or the
     certificate CN (mTLS)."""
@@ -151,18 +154,47 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
             "permission": "allow",
             "key_exprs": [f"{ks}/robot/*/state"],
         },
+        {
+            # the round-trip probe (zenoh_rtt_ms): the monitor pings, the clock echoes
+            "id": "monitor-ping",
+            "messages": ["put"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{ks}/probe/ping"],
+        },
+        {
+            "id": "clock-pong",
+            "messages": ["put"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{ks}/probe/pong"],
+        },
+        {
+            # the fault records the monitor logs: written by a fault injector alone
+            "id": "injector-publish",
+            "messages": ["put"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{ks}/fault"],
+        },
     ]
-    subjects = [_subject("clock", auth), _subject("monitor", auth), _subject("world", auth)]
+    subjects = [_subject(name, auth) for name in ("clock", "monitor", "world", "injector")]
     policies = [
         {
             "id": "clock",
-            "rules": ["subscribe", "deliver", "clock-publish", "clock-alive"],
+            "rules": ["subscribe", "deliver", "clock-publish", "clock-alive", "clock-pong"],
             "subjects": ["clock"],
         },
         {
             "id": "monitor",
-            "rules": ["subscribe", "deliver", "monitor-alive", "monitor-answer"],
+            "rules": ["subscribe", "deliver", "monitor-alive", "monitor-answer", "monitor-ping"],
             "subjects": ["monitor"],
+        },
+        {
+            # told of the monitor's subscription (``matching``): a publisher puts only then
+            "id": "injector",
+            "rules": ["matching", "injector-publish"],
+            "subjects": ["injector"],
         },
         {
             "id": "world",
@@ -382,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail("--out DIR is required (or --acl-only)")
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    names = ["clock", "monitor", "world"] + [f"robot{i}" for i in range(args.robots)]
+    names = ["clock", "monitor", "world", "injector"] + [f"robot{i}" for i in range(args.robots)]
     if args.peer_router:
         names.append("router")
     known: dict[str, str] = {}

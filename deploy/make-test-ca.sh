@@ -8,7 +8,8 @@
 #   router.crt router.key         server + client cert of the site router(s); SAN = localhost,
 #                                 127.0.0.1 and every ROUTER_NAME (host name or IP address)
 #   robot<i>.crt robot<i>.key     one client cert per robot, CN = robot<i>, i = 0..N_ROBOTS-1
-#   clock.crt monitor.crt world.crt (+ .key)  client certs of the clock, monitor and world roles
+#   clock.crt monitor.crt world.crt injector.crt (+ .key)  client certs of the clock, monitor,
+#                                 world and fault-injector roles
 # A Zenoh ACL can match these with `cert_common_names` (deploy/acl/, docs/deploy.md).
 # Keys are EC P-256 in PKCS#8; certificates are valid for 825 days. Test use only: a real
 # deployment keeps its CA key offline and rotates certificates.
@@ -53,15 +54,16 @@ printf 'basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\nextendedK
   "$san" > "$tmp/router.ext"
 sign router router "$tmp/router.ext"
 
-# clients: robots, clock, monitor, world (CN = the name an ACL matches)
+# clients: robots, clock, monitor, world, injector (CN = the name an ACL matches)
 printf 'basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\nextendedKeyUsage=clientAuth\n' > "$tmp/client.ext"
 for ((i = 0; i < n; i++)); do sign "robot$i" "robot$i" "$tmp/client.ext"; done
 sign clock clock "$tmp/client.ext"
 sign monitor monitor "$tmp/client.ext"
 sign world world "$tmp/client.ext"
+sign injector injector "$tmp/client.ext"
 
 chmod 644 "$out"/*.crt
-for c in "$out"/router.crt "$out"/robot*.crt "$out"/clock.crt "$out"/monitor.crt "$out"/world.crt; do
+for c in "$out"/router.crt "$out"/robot*.crt "$out"/clock.crt "$out"/monitor.crt "$out"/world.crt "$out"/injector.crt; do
   openssl verify -CAfile "$out/ca.crt" "$c" >/dev/null
 done
-echo "test CA and $((n + 4)) certificates in $out (router SAN: $san)"
+echo "test CA and $((n + 5)) certificates in $out (router SAN: $san)"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -102,12 +103,26 @@ def _refused(conf: zenoh.Config) -> bool:
     return False
 
 
+def _fault_record(seq: int) -> bytes:
+    from fincoop_net.net.faults.events import encode_fault_event
+
+    ev = dict(seq=seq, t=0.5, at=0.5, wall=time.time(), fault="kill=2@0.5s", action="kill", target="robot/2")
+    return encode_fault_event(ev)
+
+
 def _forgeries() -> list[tuple[str, bytes]]:
     """Well-formed messages a receiver would accept if they reached it: robot 2's states
     (state 0 'ready' and ticks ahead) at a far-away position, clock ticks, robot 2's body
     commands (full speed away) and poses of robots 1 and 2 at the far-away position (only the
-    world may publish a pose)."""
-    out = []
+    world may publish a pose); stops of the clock, a fault record, probe pongs."""
+    from fincoop_net.net.faults.events import fault_key
+
+    out = [
+        (m.clock_key(SW), m.encode_stop(m.StopMsg(SW, 100, 1.0, "done"))),  # the run's last tick
+        (m.clock_key(SW), m.encode_stop(m.StopMsg(SW, 40, 0.4, "interrupted"))),
+        (fault_key(SW), _fault_record(7)),
+        (m.probe_key(SW, "pong"), struct.pack("<d", time.perf_counter() - 59.0)),
+    ]
     for k in (0, 3, 10, 40, 80):
         s = m.StateMsg(SW, 2, k, k * 0.01, FORGED, (0.0, 0.0), FORGED, ready=k == 0)
         out.append((m.state_key(SW, 2), m.encode_state(s)))
@@ -203,6 +218,8 @@ def test_forged_state_cannot_reach_a_secured_swarm(site, tmp_path):
     sim = simulate_to_dir(with_overrides(load(SW), duration=duration), tmp_path / "sim")
     assert run["final_positions"] == sim["final_positions"]  # the swarm's result is unchanged
     assert run["completed"] and run["messages"]["rejected"] == 0  # nothing forged reached a role
+    # the probe's legs are allowed to the monitor (ping) and the clock (pong): a round trip
+    assert run["zenoh_rtt_ms"]["samples"] > 0 and run["zenoh_rtt_ms"]["p99"] < 1000, run.get("zenoh_rtt_ms")
     assert sent[0] > 500  # the attacker really tried, all along the run
     forged = {p for _, p in forgeries}
     genuine = [p for k, p in heard if k == m.state_key(SW, 2) and p not in forged]
@@ -250,3 +267,45 @@ def test_rejoin_query_is_answered_only_by_the_monitor_and_only_for_ones_own_key(
         assert asked == ["monitor"]
         for q in qs:
             q.undeclare()
+
+
+def test_only_the_owner_of_a_key_may_put_on_it(site):
+    """The clock key (ticks and the stop) is the clock's, the fault key the injector's, the
+    probe's ping the monitor's and its pong the clock's: a stop, a fault record and a pong put
+    by every other role (robot 1, the world, the monitor, the injector) are dropped by the
+    router; the owner's arrive. Heard by a session with the monitor's credentials."""
+    from fincoop_net.net.faults.events import fault_key
+
+    cfg, ep, _ = site
+    stop = m.encode_stop(m.StopMsg(SW, 40, 0.4, "interrupted"))
+    pong = struct.pack("<d", 1.0)
+    keys = {m.clock_key(SW): "clock", fault_key(SW): "injector", m.probe_key(SW, "pong"): "clock",
+            m.probe_key(SW, "ping"): "monitor"}  # fmt: skip
+    heard: list[tuple[str, bytes]] = []
+    roles = ("robot1", "world", "monitor", "injector", "clock")
+    sessions = {r: zenoh.open(_conf(cfg, r, ep)) for r in roles}
+    spy = zenoh.open(_conf(cfg, "monitor", ep))
+    try:
+        subs = [
+            spy.declare_subscriber(key, lambda smp: heard.append((str(smp.key_expr), smp.payload.to_bytes())))
+            for key in keys
+        ]
+        time.sleep(0.5)  # the spy's declarations reach every role (a publisher puts only then)
+        for role, session in sessions.items():
+            tag = role.encode()
+            session.put(m.clock_key(SW), stop + tag)  # a trailing tag: who put it
+            session.put(fault_key(SW), _fault_record(len(heard)) + tag)
+            session.put(m.probe_key(SW, "pong"), pong + tag)
+            session.put(m.probe_key(SW, "ping"), pong + tag)
+        deadline = time.monotonic() + 5
+        while len(heard) < len(keys) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)  # anything the router let through has arrived by now
+        for s in subs:
+            s.undeclare()
+    finally:
+        spy.close()
+        for session in sessions.values():
+            session.close()
+    got = sorted((key, next(r for r in roles if p.endswith(r.encode()))) for key, p in heard)
+    assert got == sorted(keys.items()), got
