@@ -63,11 +63,8 @@ class BuiltinPlant:
     def apply(self, cmds, dt: float) -> None:
         for i in range(self.n):
             a, b = float(cmds[i][0]), float(cmds[i][1])
-            if self.unicycle:
-                self._c[i], self._th[i] = bodies.integrate_unicycle(self._c[i], self._th[i], a, b, dt)
-            else:
-                self._c[i] = bodies.integrate_single(self._c[i], (a, b), dt)
-                self._th[i] = bodies.heading_of(a, b, self._th[i])
+            x, y, th = bodies.advance(self.pose(i), a, b, dt, self.unicycle)
+            self._c[i], self._th[i] = (x, y), th
 
     def collisions(self) -> np.ndarray | None:
         return None

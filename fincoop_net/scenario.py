@@ -112,6 +112,7 @@ class Scenario:
     world_engine: str  # "builtin" or "irsim"
     sensing_delay_ticks: int
     max_command_age_ticks: int
+    command_lead_ticks: int
     # Where it came from and the dict it was built from: not part of what the scenario *is*.
     source: str = field(default="<dict>", compare=False)
     raw: dict = field(default_factory=dict, compare=False, repr=False)
@@ -421,6 +422,8 @@ SPEC: tuple[Key, ...] = (
         ge=0),
     Key("world", "max_command_age_ticks", "integer", 0, "ticks", "the oldest command the world still applies",
         ge=0),
+    Key("world", "command_lead_ticks", "integer", 0, "ticks",
+        "realtime: how many ticks ahead of its pose each robot plans its command", ge=0),
 )  # fmt: skip
 
 KEYS: dict[str, Key] = {k.path: k for k in SPEC}
@@ -443,11 +446,7 @@ def _interval(k: Key) -> str:
 
 
 def _in_bounds(k: Key, f: float, path: str, errs: _Errors) -> bool:
-    ok = (
-        (k.gt is None or f > k.gt)
-        and (k.ge is None or f >= k.ge)
-        and (k.lt is None or f < k.lt)
-    )
+    ok = (k.gt is None or f > k.gt) and (k.ge is None or f >= k.ge) and (k.lt is None or f < k.lt)
     if not ok:
         errs.add(path, f"must be {_interval(k)}, got {_fmt(f)}")
     return ok
@@ -958,10 +957,22 @@ def _build(d: Any, source: str) -> Scenario:
     if headings is None and initial is not None and target is not None:
         headings = _face_target(target, initial)
     if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
-        hold = world["max_command_age_ticks"]
-        formation = _auto_formation(rv, radius, initial, headings, target, params, rate, hold)
+        formation = _auto_formation(rv, radius, initial, headings, target, params, rate, world)
     if rv["body"] == "disk" and radius is not None and rate is not None and params is not None:
-        _check_sensing_range(rv, radius, params.max_speed, rate, world["max_command_age_ticks"] or 0, errs)
+        _check_sensing_range(rv, radius, params.max_speed, rate, _buffer_ticks(world), errs)
+    lead = world["command_lead_ticks"] or 0
+    if lead > 0 and rv["body"] == "disk" and params is not None and params.max_speed is None:
+        errs.warn(
+            "world.command_lead_ticks",
+            "robots.max_speed is not set: robots that plan ahead cannot bound how far the others "
+            "move in the meantime, so their rows do not cover it",
+        )
+    if (world["max_command_age_ticks"] or 0) > 0 and lead > 0:
+        errs.add(
+            "world.command_lead_ticks",
+            "cannot be combined with world.max_command_age_ticks > 0 (a held command is applied at a "
+            "pose it was not planned for; with a lead a late command stops the robot)",
+        )
 
     if workspace is not None and obstacles is not None:
         obs_ok = _check_obstacles(workspace, obstacles, errs, radius)
@@ -1002,10 +1013,18 @@ def _build(d: Any, source: str) -> Scenario:
         world_engine=world["engine"],
         sensing_delay_ticks=world["sensing_delay_ticks"],
         max_command_age_ticks=world["max_command_age_ticks"],
+        command_lead_ticks=world["command_lead_ticks"],
         source=source,
         raw=raw,
         warnings=tuple(errs.warnings),
     )
+
+
+def _buffer_ticks(world: dict) -> int:
+    """How many ticks of v_max the robot rows' buffers add (controller.row_buffer): a hold of
+    N ticks adds N, a lead of L ticks 2 L (the sensed pose is L ticks older than the planned
+    one, and both robots may have moved since)."""
+    return (world["max_command_age_ticks"] or 0) + 2 * (world["command_lead_ticks"] or 0)
 
 
 def _check_sensing_range(rv: dict, radius: float, vmax: float | None, rate: float, hold: int, errs) -> None:
@@ -1026,7 +1045,7 @@ def _check_sensing_range(rv: dict, radius: float, vmax: float | None, rate: floa
         )
 
 
-def _auto_formation(rv: dict, radius: float, initial, headings, target, params, rate, hold_ticks) -> tuple:
+def _auto_formation(rv: dict, radius: float, initial, headings, target, params, rate, world: dict) -> tuple:
     """Offsets packed around the target for a disk swarm given none (docs/model.md §8): the
     radius the law protects (a unicycle's r + l + margin), room for the rows' realtime
     buffers (controller.formation_margin), the control points at t = 0."""
@@ -1047,7 +1066,8 @@ def _auto_formation(rv: dict, radius: float, initial, headings, target, params, 
     if rv["kinematics"] == "unicycle":
         starts = [bodies.control_point(c, th, body.l) for c, th in zip(initial, headings, strict=True)]
     U0, _ = target.at(0.0)
-    margin = formation_margin(body, (hold_ticks or 0) / rate)
+    hold, lag = (world["max_command_age_ticks"] or 0) / rate, (world["command_lead_ticks"] or 0) / rate
+    margin = formation_margin(body, hold, lag, 1.0 / rate)
     return auto_formation(len(initial), body.r_eff, starts, (float(U0[0]), float(U0[1])), margin)
 
 

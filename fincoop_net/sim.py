@@ -19,7 +19,7 @@ import numpy as np
 
 from fincoop_net.core import metrics
 from fincoop_net.core.agent import Neighbour, NonFiniteState, Tick, tick_of
-from fincoop_net.core.controller import Controller, Sensed
+from fincoop_net.core.controller import Controller, Sensed, same_pose
 from fincoop_net.core.geometry import World
 from fincoop_net.plant import make_plant, sensed_by
 
@@ -97,6 +97,74 @@ class Swarm:
         return control_points(self.plant.poses(), self.body)
 
 
+class DelayedSwarm(Swarm):
+    """The swarm over links of a constant delay of ``delay`` ticks each way -- what
+    ``fincoop run --fault delay=D`` does in realtime, as a deterministic model in one process
+    (docs/model.md §10). A pose reaches its robot ``delay`` ticks after its tick, the command
+    back reaches the plant ``delay`` ticks later, a state crosses two such links. Each robot
+    plans its command ``lead`` ticks ahead of its newest pose (``Controller.predict``); the
+    plant applies a command at its tick if it has arrived and the body is where it was
+    planned for (``same_pose``), else stops the body for that tick -- the world's rule.
+    Commands in ``drop`` ((robot, tick) pairs) are lost on the way."""
+
+    def __init__(self, scn, delay: int, lead: int | None = None, drop: frozenset = frozenset()) -> None:
+        super().__init__(scn)
+        self.link = int(delay)
+        self.lead = 2 * self.link + 1 if lead is None else int(lead)
+        self.drop = drop
+        self.controllers = [Controller.from_scenario(scn, i, lead_ticks=self.lead) for i in range(scn.n)]
+        self.agents = [c.agent for c in self.controllers]
+        self._poses: list[tuple[list, list[list[int]]]] = []  # per tick: poses, who senses whom
+        self._states: list[tuple[int, Neighbour]] = []  # (tick published, state), by tick
+        self._inflight: dict[int, list] = {}  # arrival tick -> [(robot, Command)]
+        self._ahead: list[dict] = [{} for _ in range(scn.n)]  # the plant's commands by tick
+        self.stopped = self.mispredicted = 0
+
+    def step(self) -> Tick:
+        scn, k, K = self.scenario, self.k, self.scenario.ticks
+        poses = self.plant.poses()
+        near = sensed_by(poses, scn.sensing_range) if self.body.disk else [[] for _ in self.agents]
+        self._poses.append((poses.tolist(), near))
+        j = k - self.link  # the newest pose the robots have
+        heard = [(kp, n) for kp, n in self._states if kp <= k - 2 * self.link - 1]
+        if j >= 0:
+            pz, nz = self._poses[j]
+            for i, c in enumerate(self.controllers):
+                a = c.agent
+                if not a.k <= j + self.lead <= K - 1:
+                    continue
+                m = j + self.lead
+                nbrs: dict[int, Neighbour] = {}
+                for _, n in heard:  # each neighbour's newest state of a tick <= m
+                    if n.id in a.neighbours and n.k <= m and (n.id not in nbrs or n.k > nbrs[n.id].k):
+                        nbrs[n.id] = n
+                others = [Sensed(q, j, tuple(pz[q])) for q in nz[i]]
+                cmd, _ = c.command(tick_of(scn, m), nbrs, tuple(pz[i]), j, others)
+                if (i, m) not in self.drop:
+                    self._inflight.setdefault(k + self.link, []).append((i, cmd))
+                t = a.k * (1.0 / scn.rate)
+                self._states.append((k, Neighbour(i, a.k, t, a.z_tuple)))
+        # states older than every robot's use (two links): no longer needed
+        self._states = [(kp, n) for kp, n in self._states if kp > k - 2 * self.link - 1 - 4 * self.lead]
+        for i, cmd in self._inflight.pop(k, []):
+            self._ahead[i][cmd.k] = cmd
+        pl = poses.tolist()
+        self.cmds = np.zeros((scn.n, 2))
+        for i in range(scn.n):
+            cmd = self._ahead[i].pop(k, None)
+            if cmd is None:
+                self.stopped += int(k >= self.lead)
+            elif cmd.at is not None and not same_pose(self.body, cmd.at, tuple(pl[i])):
+                self.stopped += 1
+                self.mispredicted += 1
+            else:
+                self.cmds[i] = (cmd.a, cmd.b)
+        tick = tick_of(scn, k)
+        self.plant.apply(self.cmds, tick.dt)
+        self.k += 1
+        return tick
+
+
 def control_points(poses: np.ndarray, body) -> np.ndarray:
     if body.l == 0.0:
         return poses[:, :2].copy()
@@ -112,10 +180,11 @@ def check_finite(k: int, rows: np.ndarray, what: str) -> None:
         raise NonFiniteState(f"tick {k}: robot {i}'s {what} is not finite ({shown})")
 
 
-def simulate(scn, on_tick: Callable[..., None] | None = None) -> SimResult:
+def simulate(scn, on_tick: Callable[..., None] | None = None, swarm: Swarm | None = None) -> SimResult:
     """Run ``scn.ticks`` ticks. ``on_tick(k, tick_k, positions_k, commands_k, headings_k)`` is
-    called for every recorded tick (k = 0..K; commands are those applied from t_k)."""
-    swarm = Swarm(scn)
+    called for every recorded tick (k = 0..K; commands are those applied from t_k).
+    ``swarm``: another loop over the same scenario (a ``DelayedSwarm``)."""
+    swarm = swarm if swarm is not None else Swarm(scn)
     K, N = scn.ticks, scn.n
     pos = np.zeros((K + 1, N, 2))
     vel = np.zeros((K + 1, N, 2))

@@ -55,9 +55,10 @@ def test_small_packings_are_compact():
 
 @pytest.mark.parametrize(("n", "shells"), [(7, 1), (19, 2), (37, 3)])
 def test_full_hexagons(n, shells):
-    """n = 7, 19, 37 are the centred hexagons: one point at 0, max radius `shells` spacings."""
+    """Without the access rule n = 7, 19, 37 are the centred hexagons: one point at 0, max
+    radius `shells` spacings."""
     s = 0.3
-    p = packing(n, s)
+    p = packing(n, s, accessible=False)
     r = np.linalg.norm(p, axis=1)
     assert r.max() == pytest.approx(shells * s, rel=1e-12)
     assert np.sum(r < 1e-12) == 1
@@ -172,3 +173,63 @@ def test_auto_formation_margin():
         auto_formation(3, 0.1, np.zeros((3, 2)), (0.0, 0.0), margin=-0.1)
     with pytest.raises(ValueError):
         auto_formation(3, 0.1, np.zeros((2, 2)), (0.0, 0.0))
+
+
+def _free_neighbours_reach_out(p: np.ndarray, s: float) -> bool:
+    """Independently of the lattice indices: every slot has a free lattice neighbour (a
+    point s away at a multiple of 60 degrees from a slot lattice direction) from which free
+    neighbours lead farther than every slot from the centre."""
+    # the lattice directions: the slots lie on a lattice through p[0] with spacing s
+    dirs = [(s * math.cos(a), s * math.sin(a)) for a in np.arange(6) * math.pi / 3]
+    key = lambda x: (round(x[0] / s * 8), round(x[1] / s * 8))  # noqa: E731
+    taken = {key(x) for x in p}
+    far = np.linalg.norm(p, axis=1).max() + 1.5 * s
+    out_cache: dict = {}
+
+    def reaches_out(start) -> bool:
+        k0 = key(start)
+        if k0 in out_cache:
+            return out_cache[k0]
+        seen, todo = {k0}, [start]
+        ok = False
+        while todo and not ok:
+            x = todo.pop()
+            if math.hypot(*x) > far:
+                ok = True
+                break
+            for dx, dy in dirs:
+                y = (x[0] + dx, x[1] + dy)
+                ky = key(y)
+                if ky not in taken and ky not in seen:
+                    seen.add(ky)
+                    todo.append(y)
+        for kk in seen:
+            out_cache[kk] = ok
+        return ok
+
+    for x in p:
+        free = [(x[0] + dx, x[1] + dy) for dx, dy in dirs if key((x[0] + dx, x[1] + dy)) not in taken]
+        if not any(reaches_out(y) for y in free):
+            return False
+    return True
+
+
+@pytest.mark.parametrize("n", range(1, 61))
+def test_every_slot_can_be_reached_after_the_others(n):
+    """The access rule: a robot whose slot is still empty when every other slot is taken can
+    get in (a free lattice neighbour connected to the outside) -- not so for the plain
+    nearest points (n = 7: the centre of the full hexagon; the ring12 stress layout stalled
+    on it)."""
+    s = 1.0
+    assert _free_neighbours_reach_out(packing(n, s), s)
+    if n == 7:
+        assert not _free_neighbours_reach_out(packing(n, s, accessible=False), s)
+
+
+def test_the_access_rule_keeps_packings_compact():
+    """Skipping enclosed points spreads a packing a little: by about one lattice ring at most
+    (the channels to the inner slots)."""
+    for n in range(1, 61):
+        r_acc = np.linalg.norm(packing(n, 1.0), axis=1).max()
+        r_plain = np.linalg.norm(packing(n, 1.0, accessible=False), axis=1).max()
+        assert r_acc <= r_plain + 1.25, (n, r_acc, r_plain)

@@ -679,7 +679,7 @@ PATHS = [
     ("obstacles",), ("description",), ("robots", "body"), ("robots", "kinematics"),
     ("robots", "max_turn_rate"), ("robots", "control_offset"), ("robots", "headings"),
     ("robots", "sensing_range"), ("world",), ("world", "engine"), ("world", "sensing_delay_ticks"),
-    ("world", "max_command_age_ticks"),
+    ("world", "max_command_age_ticks"), ("world", "command_lead_ticks"),
 ]  # fmt: skip
 
 
@@ -816,8 +816,9 @@ WORLD_ERRORS = [
     ("sensing_delay_ticks = 1.5", "world.sensing_delay_ticks: expected an integer, got a float 1.5"),
     ("max_command_age_ticks = true", "world.max_command_age_ticks: expected an integer, got a boolean True"),
     ("max_command_age_ticks = -2", "world.max_command_age_ticks: must be >= 0, got -2"),
+    ("command_lead_ticks = -1", "world.command_lead_ticks: must be >= 0, got -1"),
     ("engin = 1", "world.engin: unknown key world.engin (expected one of: engine, sensing_delay_ticks, "
-     "max_command_age_ticks; did you mean engine?)"),
+     "max_command_age_ticks, command_lead_ticks; did you mean engine?)"),
 ]  # fmt: skip
 
 

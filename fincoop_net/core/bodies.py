@@ -105,6 +105,19 @@ def integrate_single(c: Vec, u: Vec, dt: float) -> Vec:
     return c[0] + dt * u[0], c[1] + dt * u[1]
 
 
+def advance(pose: tuple[float, float, float], a: float, b: float, dt: float, unicycle: bool):
+    """The pose after dt of the constant command (a, b): (v, omega) of a unicycle (the exact
+    arc), (vx, vy) of a single integrator (its heading follows the velocity). The plant
+    moves its bodies with this, and a robot that plans ahead (a command lead) predicts its
+    own pose with it: the same floats."""
+    c = (pose[0], pose[1])
+    if unicycle:
+        c, th = integrate_unicycle(c, pose[2], a, b, dt)
+    else:
+        c, th = integrate_single(c, (a, b), dt), heading_of(a, b, pose[2])
+    return (c[0], c[1], th)
+
+
 def arc_margin(max_speed: float | None, max_turn_rate: float | None, l: float, dt: float) -> float:
     """An upper bound of || p(dt) - (p(0) + dt u) || for a unicycle with |v| <= v_max,
     |omega| <= omega_max held constant over dt, u = p'(0) the applied control-point velocity.

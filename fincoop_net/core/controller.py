@@ -16,19 +16,26 @@ answers with a command for the body:
   p, and the arc stays within the margin.
 
 Robots sensed at a pose that is Δt old, with speeds <= v_max, may have closed 2 v_max Δt
-since: their buffered Voronoi rows use the buffer r_eff + 2 v_max (Δt + hold), ``hold`` the
-time the plant may keep applying a command after its tick (docs/model.md §8). In simulate
-and lockstep Δt = hold = 0, so both compute the same floats.
+since: their buffered Voronoi rows use the buffer r_eff + 2 v_max Δt + v_max hold, ``hold``
+the time the plant may keep applying a command after its tick (docs/model.md §8). In
+simulate and lockstep Δt = hold = 0, so both compute the same floats.
+
+With a command lead of L ticks (realtime over a slow link, docs/model.md §10) the command
+computed from pose k is for tick k + L: the controller predicts its own pose there from the
+commands it already sent for ticks k .. k+L-1, applied as the plant applies them (a command
+whose pose is not where the body is stops the body instead: ``same_pose``), and the command
+carries that predicted pose, so the plant can refuse it where the prediction failed.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 
 from fincoop_net.core import bodies
-from fincoop_net.core.agent import Agent, Neighbour, Tick
+from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
 from fincoop_net.core.geometry import World
 from fincoop_net.core.neurodynamics import StepResult
 
@@ -43,6 +50,14 @@ MAX_MARGIN_OF_R = 0.1
 # a row approaches it geometrically (each step stops a factor tau short), so without a gap
 # the bodies would end a rounding error from touching.
 ROW_GAP_OF_R = 0.05
+# A command planned for a predicted pose is applied only if the body is within this (a
+# fraction of r, at the control point) of it: well inside the gap above, so a plant whose
+# integration differs a little from ours (IR-SIM, hardware) can still apply it safely.
+PREDICTION_TOL_OF_R = 0.01
+# With a command lead, robot rows come from the sensed snapshot's pair of positions, which
+# every robot planning the same tick shares; the pair moves between ticks, by at most this
+# many ticks of the control point's top speed at the robot (docs/model.md §8).
+DRIFT_TICKS = 2.0
 
 
 @dataclass(frozen=True)
@@ -98,6 +113,15 @@ class Command:
     k: int
     a: float
     b: float
+    at: Pose | None = None  # the (predicted) pose of tick k it was planned for; None: pose k as sent
+
+
+def same_pose(body: Body, planned: Pose, actual: Pose) -> bool:
+    """Whether a command planned at ``planned`` may be applied at ``actual``: the control
+    points (and so the law's step) at most PREDICTION_TOL_OF_R r apart."""
+    tol = PREDICTION_TOL_OF_R * body.radius
+    dth = abs(math.remainder(actual[2] - planned[2], math.tau)) if body.l else 0.0
+    return math.hypot(actual[0] - planned[0], actual[1] - planned[1]) + body.l * dth <= tol
 
 
 def agent_world(scn, body: Body) -> World:
@@ -114,43 +138,103 @@ def agent_world(scn, body: Body) -> World:
 class Controller:
     """Robot i's controller: an ``Agent`` (eq. (5) on the control point) and its body."""
 
-    def __init__(self, agent: Agent, body: Body, dt: float, hold_ticks: int = 0) -> None:
+    def __init__(
+        self,
+        agent: Agent,
+        body: Body,
+        dt: float,
+        hold_ticks: int = 0,
+        lead_ticks: int = 0,
+        tick_at: Callable[[int], Tick] | None = None,
+    ) -> None:
         self.agent = agent
         self.body = body
         self.dt = dt
         self.hold_ticks = hold_ticks  # ticks the plant may hold a late command (realtime)
+        self.lead = lead_ticks  # ticks ahead of its pose each command is planned for (realtime)
+        self.tick_at = tick_at  # the clock's tick k, for planning ahead of the ticks heard
         self.cmd: Command | None = None
+        self.sent: dict[int, Command] = {}  # with a lead: the commands not yet applied, by tick
 
     @classmethod
-    def from_scenario(cls, scn, i: int, hold_ticks: int = 0) -> Controller:
+    def from_scenario(cls, scn, i: int, hold_ticks: int = 0, lead_ticks: int = 0) -> Controller:
         body = Body.from_scenario(scn)
         pose = initial_pose(scn, i)
         agent = Agent(
             i, body.point(pose), scn.formation[i], scn.graph[i], scn.params, agent_world(scn, body), scn.rate
         )
-        return cls(agent, body, scn.dt, hold_ticks)
+        return cls(agent, body, scn.dt, hold_ticks, lead_ticks, partial(tick_of, scn))
 
-    def sensed_rows(self, tick: Tick, sensed: Sequence[Sensed]) -> list[tuple[float, float, float]]:
-        """(q_x, q_y, buffer) per sensed robot: its control point and its stale-grown buffer."""
+    def predict(self, pose: Pose, k: int) -> Pose:
+        """The body's pose at tick k + lead from its pose at tick k: each command already sent
+        for a tick in between moves it as the plant does, if it was planned for where the body
+        then is; otherwise the plant stops the body for that tick (net/world.py)."""
+        unicycle = self.body.kinematics == "unicycle"
+        p = pose
+        for kk in range(k, k + self.lead):
+            c = self.sent.get(kk)
+            if c is not None and c.at is not None and same_pose(self.body, c.at, p):
+                p = bodies.advance(p, c.a, c.b, self.dt, unicycle)
+        return p
+
+    def sensed_rows(
+        self,
+        tick: Tick,
+        sensed: Sequence[Sensed],
+        snapshot: tuple[int, Pose] | None = None,
+        p: Vec | None = None,
+    ) -> list[tuple[float, float, float]]:
+        """(q_x, q_y, buffer) per sensed robot: its control point and its stale-grown buffer.
+
+        ``snapshot`` (a command lead: the own pose of the tick the others were sensed at; ``p``
+        the predicted control point):
+        the row is the buffered bisector of the snapshot's two positions -- the plane robot j
+        planning the same tick uses too -- moved to where the predicted point p is, as
+        geometry.sensed_rows takes it: q' = p + (q_j - o), buffer beta + a^T (p - o) / |a|
+        with a = q_j - o, o the own snapshot point. The pair is exact; only its drift from
+        one tick to the next (DRIFT_TICKS) is buffered, not the lead."""
         if not self.body.disk:
             return []
         b = self.body
         vmax = b.max_speed or 0.0
         hold = self.hold_ticks * self.dt
         out = []
+        a = o = None
+        if snapshot is not None and p is not None:
+            o = b.point(snapshot[1])
+            a = snapshot_buffer(b, self.dt)
         for s in sensed:
-            age = max(0, tick.k - s.k) * self.dt
             q = b.point(s.pose)
+            if o is not None and s.k == snapshot[0]:
+                ax, ay = q[0] - o[0], q[1] - o[1]
+                na = math.hypot(ax, ay)
+                if na > 0.0:
+                    # p inside the buffer (the bisector moved since the last step, by at most
+                    # the drift the buffer holds): the row passes through p -- no deeper, but
+                    # along it and out, as robots in a jam must to get round each other
+                    shift = (ax * (p[0] - o[0]) + ay * (p[1] - o[1])) / na
+                    out.append((p[0] + ax, p[1] + ay, min(a + shift, 0.5 * na)))
+                    continue
+            age = max(0, tick.k - s.k) * self.dt
             out.append((q[0], q[1], row_buffer(b, vmax, age, hold)))
         return out
 
     def command(
         self, tick: Tick, nbrs: dict[int, Neighbour], pose: Pose, pose_k: int, sensed: Sequence[Sensed] = ()
     ) -> tuple[Command, StepResult]:
-        """The command for tick ``tick`` from the body's pose of tick ``pose_k``."""
+        """The command for tick ``tick`` from the body's pose of tick ``pose_k``; with a lead,
+        ``tick`` is tick pose_k + lead and the command is planned from the predicted pose."""
         a = self.agent
-        a.observe(self.body.point(pose), pose_k)
-        res = a.act(tick, nbrs, self.sensed_rows(tick, sensed), 1.0 + self.hold_ticks)
+        at: Pose | None = None
+        snapshot = None
+        if self.lead:
+            self.sent = {kk: c for kk, c in self.sent.items() if kk >= pose_k}
+            snapshot = (pose_k, pose)
+            pose = at = self.predict(pose, pose_k)
+            pose_k += self.lead
+        point = self.body.point(pose)
+        a.observe(point, pose_k)
+        res = a.act(tick, nbrs, self.sensed_rows(tick, sensed, snapshot, point), 1.0 + self.hold_ticks)
         u = res.v
         if self.body.kinematics == "unicycle":
             b = self.body
@@ -169,9 +253,11 @@ class Controller:
                     break
             if s < 1.0:
                 a.scale_last(s)
-            self.cmd = Command(tick.k, cv, cw)
+            self.cmd = Command(tick.k, cv, cw, at)
         else:
-            self.cmd = Command(tick.k, u[0], u[1])
+            self.cmd = Command(tick.k, u[0], u[1], at)
+        if self.lead:
+            self.sent[tick.k] = self.cmd
         return self.cmd, a.last
 
     def _arc_scale(self, v: float, w: float) -> float:
@@ -233,12 +319,27 @@ def row_buffer(body: Body, vmax: float, age: float, hold: float) -> float:
     return body.r_eff + ROW_GAP_OF_R * body.radius + vmax * (2.0 * age + hold)
 
 
-def formation_margin(body: Body, hold: float) -> float:
+def snapshot_buffer(body: Body, dt: float) -> float:
+    """The buffer of a row from the sensed snapshot's pair of positions (a command lead,
+    Controller.sensed_rows): r_eff, the gap, and DRIFT_TICKS of the control point's top speed
+    (sqrt(v_max^2 + l^2 omega_max^2)), the most the pair's bisector moves from one planned
+    tick to the next."""
+    vp = math.hypot(body.max_speed or 0.0, body.l * (body.max_turn_rate or 0.0))
+    return row_buffer(body, 0.0, 0.0, 0.0) + DRIFT_TICKS * vp * dt
+
+
+def formation_margin(body: Body, hold: float, lag: float = 0.0, dt: float = 0.0) -> float:
     """The gap between two automatic formation slots (core/formation.py): half r_eff, and
     at least what the two rows' buffers need plus a quarter r_eff of slack, so robots on
-    their slots are never pressed against each other's rows, in realtime as in lockstep."""
+    their slots are never pressed against each other's rows, in realtime as in lockstep.
+    ``hold``: s a command may be held. ``lag``: s the sensed snapshot is older than the tick
+    a command is planned for (a command lead of lag / dt ticks): the rows then keep the
+    snapshot's bisector, which trails a formation moving at up to v_max by v_max lag."""
     vmax = body.max_speed or 0.0
-    need = 2.0 * (row_buffer(body, vmax, 0.0, hold) - body.r_eff)
+    if lag > 0.0:
+        need = 2.0 * (snapshot_buffer(body, dt) - body.r_eff) + vmax * lag
+    else:
+        need = 2.0 * (row_buffer(body, vmax, 0.0, hold) - body.r_eff)
     return max(0.5 * body.r_eff, need + 0.25 * body.r_eff)
 
 

@@ -35,28 +35,63 @@ def _lattice_key(i: int, j: int) -> tuple[int, float]:
     return i * i + i * j + j * j, a + math.tau if a < 0.0 else a
 
 
-def packing(n: int, spacing: float) -> np.ndarray:
-    """(n, 2) disk centres on the triangular (hexagonal) lattice of the given spacing: the n
-    lattice points nearest to the origin lattice point (ties counter-clockwise from +x),
-    shifted so their mean is 0. Pairwise distances are >= spacing; n = 2 is a pair, n = 3 a
-    triangle, n = 7 the hexagon with its centre, n = 19 and n = 37 the next full hexagons
-    (radii 2 and 3 spacings)."""
+_NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, -1), (-1, 1))
+# Above this many robots the access check (a search of the free lattice per slot) costs
+# more than it is worth at load time: big swarms get the plain nearest points.
+ACCESS_CHECK_MAX_N = 400
+
+
+def _reachable(taken: set[tuple[int, int]], k: int) -> set[tuple[int, int]]:
+    """The free lattice points of the box |i|, |j| <= k connected to its border."""
+    seen: set[tuple[int, int]] = set()
+    todo = [(i, j) for i in range(-k, k + 1) for j in (-k, k)] + [
+        (i, j) for i in (-k, k) for j in range(-k, k + 1)
+    ]
+    todo = [p for p in todo if p not in taken]
+    seen.update(todo)
+    while todo:
+        i, j = todo.pop()
+        for di, dj in _NEIGHBOURS:
+            q = (i + di, j + dj)
+            if q not in seen and q not in taken and max(abs(q[0]), abs(q[1])) <= k:
+                seen.add(q)
+                todo.append(q)
+    return seen
+
+
+def _accessible(taken: set[tuple[int, int]], k: int) -> bool:
+    """Every taken point has a free neighbour from which the outside can be reached."""
+    out = _reachable(taken, k)
+    return all(any((i + di, j + dj) in out for di, dj in _NEIGHBOURS) for i, j in taken)
+
+
+def packing(n: int, spacing: float, accessible: bool = True) -> np.ndarray:
+    """(n, 2) disk centres on the triangular (hexagonal) lattice of the given spacing,
+    shifted so their mean is 0: the lattice points nearest to the origin lattice point (ties
+    counter-clockwise from +x), skipping any that would leave a chosen point with no free
+    neighbour connected to the outside (``accessible``; n <= ACCESS_CHECK_MAX_N). A slot
+    surrounded by six others can only be reached by a robot that arrives before all six
+    neighbours, which robots converging together rarely do: its robot stays outside (a
+    deadlock). Pairwise distances are >= spacing; n = 2 is a pair, n = 3 a triangle;
+    ``accessible=False``: the plain nearest points (n = 7, 19, 37 the centred hexagons)."""
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
     if not spacing >= 0.0:
         raise ValueError(f"spacing must be >= 0, got {spacing}")
     if n == 0:
         return np.zeros((0, 2))
+    check = accessible and n <= ACCESS_CHECK_MAX_N
     # The box |i|, |j| <= k holds every point of norm^2 < 3 (k + 1)^2 / 4, since
     # i^2 + i j + j^2 >= 3 max(i, j)^2 / 4; grow it until the n-th norm (and all its ties)
-    # lies strictly inside that disk.
+    # lies strictly inside that disk (with the access check: the n-th point chosen).
     k = math.isqrt(n) + 1
     while True:
         keys = sorted((_lattice_key(i, j), i, j) for i in range(-k, k + 1) for j in range(-k, k + 1))
-        if 4 * keys[n - 1][0][0] < 3 * (k + 1) ** 2:
+        chosen = keys[:n] if not check else _choose_accessible(keys, n, k)
+        if chosen is not None and 4 * chosen[-1][0][0] < 3 * (k + 1) ** 2:
             break
         k *= 2
-    ij = np.array([(i, j) for _, i, j in keys[:n]], dtype=float)
+    ij = np.array([(i, j) for _, i, j in chosen], dtype=float)
     pts = np.empty((n, 2))
     pts[:, 0] = spacing * (ij[:, 0] + 0.5 * ij[:, 1])
     pts[:, 1] = spacing * (_SQRT3_2 * ij[:, 1])
@@ -64,6 +99,23 @@ def packing(n: int, spacing: float) -> np.ndarray:
     pts -= pts.mean(axis=0)
     pts -= pts.mean(axis=0)
     return pts
+
+
+def _choose_accessible(keys: list, n: int, k: int) -> list | None:
+    """The first n of ``keys`` (lattice order) that keep every chosen point accessible, or
+    None if the box runs out. The search box is two rings wider than the candidates'."""
+    chosen: list = []
+    taken: set[tuple[int, int]] = set()
+    for key in keys:
+        p = (key[1], key[2])
+        taken.add(p)
+        if _accessible(taken, k + 2):
+            chosen.append(key)
+            if len(chosen) == n:
+                return chosen
+        else:
+            taken.discard(p)
+    return None
 
 
 def assign(slots: np.ndarray, starts: np.ndarray, target0: Sequence[float]) -> np.ndarray:

@@ -49,7 +49,7 @@ class LawParams:
     robot_rows: str = "step"
     # rad: the rows' barrier normals turn this much ccw (pass on the right); the stall
     # remedy's slide adds sin(right_hand) of the speed along the row, to its right.
-    right_hand: float = 0.3
+    right_hand: float = 0.6
     stall_remedy: str = "slide"  # one of STALL_REMEDIES (neurodynamics.finish, docs/model.md §8)
     K: float = 0.05  # gain of the projected-goal baseline x_dot = -K (x - Pi(U + d_i)), 1/s (paper's)
 

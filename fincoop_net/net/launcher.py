@@ -338,6 +338,17 @@ def capacity_problem(n: int, others: int, forked: bool, cap: Capacity) -> str | 
     return f"this machine cannot hold {n} robot processes: {'; '.join(problems)} (run fewer, or --force)"
 
 
+# The lead covers the round trip plus this much jitter (and one tick): a command that reaches
+# the plant after its tick stops the robot for it, and the ones planned on top of it too.
+LEAD_JITTER_S = 0.02
+
+
+def command_lead_ticks(delay_s: float, rate: float) -> int:
+    """The command lead for links of ``delay_s`` each way (docs/plant.md): the pose goes out
+    and the command comes back over the delayed link, so it lands 2 delay_s after its pose."""
+    return math.ceil((2.0 * delay_s + LEAD_JITTER_S) * rate) + 1
+
+
 def plan_run(
     scenario: str | None,
     *,
@@ -368,14 +379,20 @@ def plan_run(
     scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
     swarm = m.check_swarm(swarm or scn.name)
     plan = FaultPlan.for_scenario(list(faults), scn) if faults else None
-    if plan is not None and mode == "realtime" and "max_command_age_ticks" not in scn.raw.get("world", {}):
-        # Commands cross a shaped link twice (pose out, command back): the plant may apply them
-        # that many ticks after their pose, and the robots must plan for it (docs/plant.md).
-        age = math.ceil(2.0 * plan.max_added_delay_s() * scn.rate)
-        if age > 0:
-            settings = [*settings, f"world.max_command_age_ticks={age + 1}"]
-            scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
-            plan = FaultPlan.for_scenario(list(faults), scn)
+    world_keys = scn.raw.get("world", {})
+    if (
+        plan is not None
+        and mode == "realtime"
+        and "max_command_age_ticks" not in world_keys
+        and "command_lead_ticks" not in world_keys
+        and plan.max_added_delay_s() > 0
+    ):
+        # Commands cross a shaped link twice (pose out, command back): the robots plan each
+        # one for the tick it will reach the plant by, from their predicted pose (docs/plant.md).
+        lead = command_lead_ticks(plan.max_added_delay_s(), scn.rate)
+        settings = [*settings, f"world.command_lead_ticks={lead}"]
+        scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
+        plan = FaultPlan.for_scenario(list(faults), scn)
     if plan is not None:
         plan.check_mode(mode)
         if mode == "realtime":

@@ -592,6 +592,7 @@ class CmdMsg:
     k: int
     a: float
     b: float
+    at: tuple[float, float, float] | None = None  # the predicted pose of tick k it was planned for
 
 
 def encode_pose(m: PoseMsg) -> bytes:
@@ -615,6 +616,8 @@ def encode_pose(m: PoseMsg) -> bytes:
 def encode_cmd(m: CmdMsg) -> bytes:
     d = {"v": SCHEMA_VERSION, "type": "cmd", "swarm": m.swarm, "id": int(m.id), "k": int(m.k)}
     d["a"], d["b"] = float(m.a), float(m.b)
+    if m.at is not None:
+        d["at"] = [float(m.at[0]), float(m.at[1]), float(m.at[2])]
     return _pack(d)
 
 
@@ -665,7 +668,12 @@ def decode_cmd(payload, key_id: int, swarm: str | None = None) -> CmdMsg:
     ident = _int(d, "id", 0, MAX_ID)
     if ident != key_id:
         raise BadMessage(f"sender id {ident} does not match key id {key_id}")
-    return CmdMsg(d["swarm"], ident, _int(d, "k", 0, MAX_TICK), _float(d, "a"), _float(d, "b"))
+    at = d.get("at")
+    if at is not None:
+        if not isinstance(at, list) or len(at) != 3:
+            raise BadMessage("at: want [x, y, heading]")
+        at = (_num(at[0], "at"), _num(at[1], "at"), _num(at[2], "at"))
+    return CmdMsg(d["swarm"], ident, _int(d, "k", 0, MAX_TICK), _float(d, "a"), _float(d, "b"), at)
 
 
 # A frame holds the robots i0 .. i0+m-1, m <= FRAME_ROBOTS (a larger swarm sends several per

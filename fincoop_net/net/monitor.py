@@ -205,6 +205,8 @@ class _Monitor:
         self.scn, self.swarm, self.mode, self.q, self.log, self.writer = scn, swarm, mode, q, log, writer
         self.session = session
         self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
+        # with a command lead L a robot's state of tick k comes from the pose of tick k-1-L
+        self.lead = int(getattr(scn, "command_lead_ticks", 0)) if mode == "realtime" else 0
         self.world = World.from_scenario(scn)
         self.bounds = m.StateBounds.for_scenario(scn)
         self.reach = m.Reach.for_scenario(scn)  # None: no speed limit
@@ -502,8 +504,8 @@ class _Monitor:
                 raise m.BadMessage("world stats: not msgpack") from None
             if not isinstance(d, dict) or d.get("type") != "world":
                 raise m.BadMessage("world stats: not a world map")
-            names = ("held", "stopped", "rejected", "published", "received", "engine", "engine_collisions",
-                     "all_commands_ms")  # fmt: skip
+            names = ("held", "stopped", "mispredicted", "rejected", "published", "received", "engine",
+                     "engine_collisions", "all_commands_ms")  # fmt: skip
             self.world_stats = {k: d[k] for k in names if k in d}
             return
         if key == self.frame_key:
@@ -677,7 +679,7 @@ class _Monitor:
         summary.arrival_figures computes from whole maps) and forget them and their ticks."""
         while self.acct_k <= upto:
             k = self.acct_k
-            t0 = self.sent.get(k - 1)
+            t0 = self.sent.get(k - 1 - self.lead)
             for i in range(self.n):
                 at = self.arrival.pop((i, k), None)
                 if t0 is None:
@@ -689,7 +691,7 @@ class _Monitor:
                 self.lat_ms.add(d * 1e3)
                 self.late_states += d > self.dt
             if len(self.sent) > 1:  # the newest tick stays: "ticks flow" (_probe, _lag_note)
-                self.sent.pop(k - 1, None)
+                self.sent.pop(k - 1 - self.lead, None)
             self.acct_k += 1
 
     # ------------------------------------------------------------ main loop

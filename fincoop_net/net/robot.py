@@ -141,7 +141,8 @@ def run_robot(
     ctrl = None
     if plant == "world":
         hold = int(getattr(scn, "max_command_age_ticks", 0)) if mode == "realtime" else 0
-        ctrl = Controller.from_scenario(scn, robot_id, hold_ticks=hold)
+        lead = int(getattr(scn, "command_lead_ticks", 0)) if mode == "realtime" else 0
+        ctrl = Controller.from_scenario(scn, robot_id, hold_ticks=hold, lead_ticks=lead)
         agent = ctrl.agent
     else:
         agent = Agent.from_scenario(scn, robot_id)
@@ -358,8 +359,10 @@ class _RobotLoop:
         self.c = _Counters()
         self.rejects = m.Rejects(log)
         # a forged far-future tick or state is refused before it counts (TickOrder)
+        # with a command lead the neighbours' states are that many ticks ahead of the clock's
+        lead = ctrl.lead if ctrl is not None else 0
         self.order = m.TickOrder(
-            ticks, front=agent.k, slack=_slack(mode), dt=dt if mode == "realtime" else None
+            ticks, front=agent.k, slack=_slack(mode) + lead, dt=dt if mode == "realtime" else None
         )
         self.nbr_ids = agent.neighbours
         # neighbour states by tick: lockstep needs exactly tick k, realtime the newest <= k
@@ -575,7 +578,8 @@ class _RobotLoop:
 
     def _act(self, tick: m.TickMsg, nbrs: dict[int, m.StateMsg], pose: m.PoseMsg | None = None) -> None:
         a = self.agent
-        if tick.k > a.k:
+        if tick.k > a.k and not (a.k == 0 and self.ctrl is not None and tick.k <= self.ctrl.lead):
+            # (with a command lead L the first command is for tick L: ticks 0..L-1 cannot be had)
             self.c.skipped += tick.k - a.k
         self._dt = tick.dt
         heard = {j: Neighbour(j, s.k, s.t, s.z) for j, s in nbrs.items()}
@@ -586,7 +590,7 @@ class _RobotLoop:
             sensed = [Sensed(j, pose.ks, (x, y, th)) for j, x, y, th in pose.sensed]
             cmd, _ = self.ctrl.command(tk, heard, pose.pose, pose.k, sensed)
             _refuse_non_finite(tick.k, a.id, "command", (cmd.a, cmd.b))
-            self.cmd_pub.put(m.encode_cmd(m.CmdMsg(self.swarm, a.id, pose.k, cmd.a, cmd.b)))
+            self.cmd_pub.put(m.encode_cmd(m.CmdMsg(self.swarm, a.id, cmd.k, cmd.a, cmd.b, cmd.at)))
             self.c.published += 1
         self.x = (float(a.x[0]), float(a.x[1]))
         self.vel = (float(a.v[0]), float(a.v[1]))
@@ -623,6 +627,9 @@ class _RobotLoop:
         """Realtime controller: act on the newest pose that has its tick (the plant publishes
         pose k on tick k); a robot whose poses stop coming stops commanding."""
         a = self.agent
+        if self.ctrl.lead:
+            self._advance_ahead()
+            return
         ticks = {t.k: t for t in self.rt_ticks if t.k >= a.k}
         ready = [k for k in self.poses if k >= a.k and k in ticks]
         if not ready:
@@ -632,6 +639,25 @@ class _RobotLoop:
         self._act(ticks[k], self._newest_at(k), self.poses[k])
         self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
         self.rt_ticks = [t for t in ticks.values() if t.k > k]
+
+    def _advance_ahead(self) -> None:
+        """Realtime with a command lead L: the newest pose k plans tick k + L (the plant applies
+        that command at its tick k + L; docs/model.md §10), with the clock's tick k + L computed
+        here from the scenario, as the clock computes it. Nothing is planned past tick K-1."""
+        a, lead = self.agent, self.ctrl.lead
+        if not self.started:
+            return  # tick k + L is only planned once the clock runs (its first tick heard)
+        self.rt_ticks = []  # the ticks heard only keep the robot alive (last_clock)
+        last = (self.ticks_total if self.ticks_total is not None else 2**62) - 1
+        ready = [k for k in self.poses if a.k <= k + lead <= last]
+        if not ready:
+            self.poses = {kk: p for kk, p in self.poses.items() if kk + lead > last or kk + lead >= a.k}
+            return
+        k = max(ready)
+        tk = self.ctrl.tick_at(k + lead)
+        tick = m.TickMsg(self.swarm, tk.k, tk.t, tk.dt, tk.U, tk.dU, 0.0, tk.U_next)
+        self._act(tick, self._newest_at(k + lead), self.poses[k])
+        self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
 
     def _newest_at(self, k: int) -> dict[int, m.StateMsg]:
         """Realtime: each neighbour's newest state of a tick <= k. A state of a later tick

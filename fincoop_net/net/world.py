@@ -15,6 +15,11 @@ commands is the plant: this process, an independent simulator, or a bridge to re
   most ``max_command_age_ticks`` old -- older, the robot is stopped (zero command) and it is
   counted as ``stopped``: a command computed from a pose that far back could leave the cell
   it was safe in. Then pose k is published.
+- ``realtime`` with ``command_lead_ticks`` L > 0 (a slow link): each robot plans its command
+  for tick k + L from pose k, from the pose it predicts there; the world applies each
+  command at its own tick, and only if the body is where the command was planned for
+  (core/controller.py ``same_pose``). A command missing at its tick, or planned for another
+  pose, stops the robot for that tick (``stopped``; the second kind also ``mispredicted``).
 
 The world stops with the clock's stop message, or when the clock has been gone for
 ``clock_grace_s``; its counters go out once on its stats key at the end.
@@ -30,6 +35,7 @@ import msgpack
 import numpy as np
 import zenoh
 
+from fincoop_net.core.controller import Body, same_pose
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
@@ -89,6 +95,10 @@ class _World:
         self.disk = getattr(scn, "body", "point") == "disk"
         self.delay = int(getattr(scn, "sensing_delay_ticks", 0))
         self.max_age = int(getattr(scn, "max_command_age_ticks", 0))
+        self.lead = int(getattr(scn, "command_lead_ticks", 0)) if mode == "realtime" else 0
+        self.body = Body.from_scenario(scn)
+        self.ahead: dict[int, dict[int, m.CmdMsg]] = {i: {} for i in range(self.n)}  # lead: by tick
+        self.mispredicted = 0
         self.k = 0  # tick of the current poses
         self.past: list[np.ndarray] = []  # poses of the last ``delay`` ticks (stale sensing)
         self.cmds: dict[int, m.CmdMsg] = {}  # robot -> newest command received
@@ -180,6 +190,8 @@ class _World:
         """The commands applied over [t_kk, t_kk+1]: each robot's of tick kk, else a hold of
         the previous one while its pose is at most ``max_age`` ticks old, else zero."""
         out = np.zeros((self.n, 2))
+        if self.lead:
+            return self._planned_cmds(kk, out)
         for i in range(self.n):
             c = self.cmds.get(i)
             if c is not None and c.k == kk:
@@ -196,6 +208,28 @@ class _World:
                     continue
                 self.applied[i] = c
                 self.held += 1
+            out[i] = (c.a, c.b)
+        return out
+
+    def _planned_cmds(self, kk: int, out: np.ndarray) -> np.ndarray:
+        """With a lead: each robot's command planned for tick kk, if the body is where it was
+        planned for; else zero (a late command, a failed prediction)."""
+        poses = self.plant.poses()
+        for i in range(self.n):
+            ahead = self.ahead[i]
+            c = ahead.pop(kk, None)
+            for old in [t for t in ahead if t < kk]:
+                del ahead[old]
+            if c is None:
+                if self.cmds.get(i) is not None:  # a robot that commands, not one that has not begun
+                    self.stopped += 1
+                continue
+            pose = (float(poses[i, 0]), float(poses[i, 1]), float(poses[i, 2]))
+            if c.at is not None and not same_pose(self.body, c.at, pose):
+                self.stopped += 1
+                self.mispredicted += 1
+                continue
+            self.applied[i] = c
             out[i] = (c.a, c.b)
         return out
 
@@ -232,18 +266,20 @@ class _World:
             if rid >= self.n:
                 raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
             cmd = m.decode_cmd(payload, rid, self.swarm)
-            if cmd.k > self.k or cmd.k > self.K:
+            if cmd.k > self.k + self.lead or cmd.k > self.K:
                 raise m.BadMessage(f"command for tick {cmd.k}, but the poses are of tick {self.k}")
             old = self.cmds.get(rid)
             if old is not None and cmd.k <= old.k:
                 return  # a repeat or an overtaken command
             self.cmds[rid] = cmd
-            at = self.tick_at.get(cmd.k)
+            if self.lead:
+                self.ahead[rid][cmd.k] = cmd
+            at = self.tick_at.get(cmd.k - self.lead)  # the tick of the pose it was computed from
             if at is not None and all(
                 (c := self.cmds.get(i)) is not None and c.k >= cmd.k for i in range(self.n)
             ):
                 self.all_in_ms.append((time.monotonic() - at) * 1e3)
-                del self.tick_at[cmd.k]
+                del self.tick_at[cmd.k - self.lead]
         except m.BadMessage as e:
             self.rejected += 1
             self.rejects.reject(key, e)
@@ -329,6 +365,7 @@ class _World:
             "rejected": self.rejected - self.order.withdrawn,  # corroborated catch-ups: no junk
             "held": self.held,
             "stopped": self.stopped,
+            "mispredicted": self.mispredicted,
             "engine": getattr(self.scn, "world_engine", "builtin"),
             "engine_collisions": self.engine_collisions,
             "all_commands_ms": _percentiles(self.all_in_ms),
