@@ -216,15 +216,16 @@ def _withdrawn_and_refused(s: dict) -> dict[str, int]:
 
 def test_forged_stops_do_not_end_a_lockstep_run(tmp_path):
     """Stops from an outside session: "done" at tick K while the run is at tick 100 (pending:
-    withdrawn by the clock's next tick), "done" at tick 100 (refused: the clock says "done"
-    only at K), and an early stop at tick 200 (withdrawn likewise). Robots, the world and the
-    monitor go on; the run completes and equals simulate bit for bit."""
+    withdrawn by the clock's next tick), "done" at a tick the receivers have the clock's tick
+    of already (refused: the clock stops at the tick after its last), and an early stop at
+    tick 200 (withdrawn like the first). Robots, the world and the monitor go on; the run
+    completes and equals simulate bit for bit."""
     duration = 6.0
     scn = with_overrides(load(SW), duration=duration)
     with _Live(tmp_path, "lockstep", duration) as live:
         live.wait_tick(100)
         live.put(m.clock_key(SW), _stop(scn.ticks, "done"))
-        live.put(m.clock_key(SW), _stop(live.newest, "done"))
+        live.put(m.clock_key(SW), _stop(live.newest - 5, "done"))
         live.wait_tick(200)
         live.put(m.clock_key(SW), _stop(live.newest + 1, f"robot 3 left at tick {live.newest + 1}"))
         s = live.finish()
@@ -232,9 +233,8 @@ def test_forged_stops_do_not_end_a_lockstep_run(tmp_path):
     by = _withdrawn_and_refused(s)
     assert by == {"monitor": 3, "world": 3, **{f"robot/{i}": 3 for i in range(scn.n)}}, by
     reasons = s["messages"]["monitor_rejected_reasons"]
-    assert reasons == {"stop withdrawn": 2, "stop 'done' at tick 100": 1} or (
-        reasons.get("stop withdrawn") == 2 and sum(reasons.values()) == 3
-    ), reasons
+    assert reasons.get("stop withdrawn") == 2 and sum(reasons.values()) == 3, reasons
+    assert [r for r in reasons if r.startswith("stop at tick")], reasons
     ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
     assert [r["k"] for r in ticks] == list(range(scn.ticks + 1))
     ref = simulate(scn)
@@ -325,12 +325,13 @@ def test_a_forged_state_that_jumps_is_rejected(tmp_path):
 def test_stop_guard_and_reach_rules():
     """The rules the live tests above exercise, on their own."""
     g = m.StopGuard(600, grace_s=0.05)
-    with pytest.raises(m.BadMessage, match="last tick is 600"):
-        g.offer(m.StopMsg(SW, 100, 1.0, "done"), 99)
+    with pytest.raises(m.BadMessage, match="the clock is at tick 99 already"):
+        g.offer(m.StopMsg(SW, 99, 1.0, "done"), 99)
     with pytest.raises(m.BadMessage, match="outside the run"):
         g.offer(m.StopMsg(SW, 601, 6.0, "done"), 99)
     g.offer(m.StopMsg(SW, 600, 6.0, "done"), 99)  # the receiver is at tick 99: pending
-    assert g.due() is None and g.ticked() == 1 and g.pending is None and g.withdrawn == 1
+    g.offer(m.StopMsg(SW, 100, 1.0, "done"), 99)  # a shorter run's end, or forged: pending
+    assert g.due() is None and g.ticked() == 2 and g.pending is None and g.withdrawn == 2
     g.offer(m.StopMsg(SW, 101, 1.0, "stalled"), 100)
     assert g.due() is None and g.due(clock_gone=True) is not None
     time.sleep(0.06)

@@ -844,8 +844,9 @@ class StopGuard:
     Nothing on the wire says who sent a stop (Zenoh's ``source_info`` is whatever the
     publisher wrote), so its plausibility decides:
 
-    - a stop outside the run (after tick K), or "done" at a tick other than K, is refused
-      (``offer`` raises BadMessage): the clock says "done" only at K;
+    - a stop outside the run (after tick K), or at a tick this receiver has a tick of the
+      clock for already, is refused (``offer`` raises BadMessage): the clock's stop is of the
+      tick after its last one;
     - "done" at K once this receiver has the clock's tick K-1 is final: obeyed at once;
     - any other stop is pending: obeyed ``grace_s`` after it came, unless a tick from the
       clock comes after it (``ticked``). The clock publishes every tick before its own stop
@@ -870,8 +871,8 @@ class StopGuard:
     def offer(self, msg: StopMsg, clock_k: int | None) -> None:
         """A stop from the clock key; ``clock_k``: this receiver's newest tick of the clock."""
         check_stop(msg, self.last)
-        if msg.reason == "done" and self.last is not None and msg.k != self.last:
-            raise BadMessage(f"stop 'done' at tick {msg.k}: the run's last tick is {self.last}")
+        if clock_k is not None and msg.k <= clock_k:
+            raise BadMessage(f"stop at tick {msg.k}: the clock is at tick {clock_k} already")
         if self.final:
             return  # the clock's own final stop is in: a later one changes nothing
         if self.pending is None:
