@@ -959,7 +959,7 @@ def _build(d: Any, source: str) -> Scenario:
     if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
         formation = _auto_formation(rv, radius, initial, headings, target, params, rate, world)
     if rv["body"] == "disk" and radius is not None and rate is not None and params is not None:
-        _check_sensing_range(rv, radius, params.max_speed, rate, _buffer_ticks(world), errs)
+        _check_sensing_range(rv, radius, params.max_speed, rate, world, errs)
     lead = world["command_lead_ticks"] or 0
     if lead > 0 and rv["body"] == "disk" and params is not None and params.max_speed is None:
         errs.warn(
@@ -1020,23 +1020,21 @@ def _build(d: Any, source: str) -> Scenario:
     )
 
 
-def _buffer_ticks(world: dict) -> int:
-    """How many ticks of v_max the robot rows' buffers add (controller.row_buffer): a hold of
-    N ticks adds N, a lead of L ticks 2 L (the sensed pose is L ticks older than the planned
-    one, and both robots may have moved since)."""
-    return (world["max_command_age_ticks"] or 0) + 2 * (world["command_lead_ticks"] or 0)
-
-
-def _check_sensing_range(rv: dict, radius: float, vmax: float | None, rate: float, hold: int, errs) -> None:
+def _check_sensing_range(rv: dict, radius: float, vmax: float | None, rate: float, world: dict, errs) -> None:
     """Warn when a robot could come inside another's buffer before either senses it: the
-    range must exceed both buffers plus what two robots close in a tick (docs/model.md §8)."""
+    range must exceed both buffers plus what two robots close in a tick -- or, with a command
+    lead of L ticks, since the snapshot the rows come from (docs/model.md §8)."""
     if vmax is None or rv["sensing_range"] is None or rv["control_offset"] is None or errs.items:
         return  # no speed bound (nothing to compare the range with), or the keys are already wrong
-    from fincoop_net.core.controller import ROW_GAP_OF_R
+    from fincoop_net.core.controller import DRIFT_TICKS, ROW_GAP_OF_R
 
+    hold, lead = world["max_command_age_ticks"] or 0, world["command_lead_ticks"] or 0
     l = rv["control_offset"] if rv["kinematics"] == "unicycle" else 0.0
     buffer = radius + l + ROW_GAP_OF_R * radius + vmax * hold / rate
-    need = 2.0 * buffer + 2.0 * vmax * (1 + hold) / rate
+    if lead:
+        vp = math.hypot(vmax, l * (rv["max_turn_rate"] or 0.0))
+        buffer = radius + l + ROW_GAP_OF_R * radius + DRIFT_TICKS * vp / rate
+    need = 2.0 * buffer + 2.0 * vmax * (1 + hold + lead) / rate
     if rv["sensing_range"] <= need:
         errs.warn(
             "robots.sensing_range",

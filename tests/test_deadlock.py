@@ -36,6 +36,26 @@ def test_stress_settles_without_contact(name: str) -> None:
     assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
     assert sm["min_separation"] >= 0.0 and sm["min_clearance"] >= 0.0
     assert sm["settling_time_s"] is not None, name
+    # the slide's right-hand turn adds speed; the limit still holds
+    assert sm["peak_speed"] <= scn.params.max_speed * (1 + 1e-12), sm["peak_speed"]
+
+
+@pytest.mark.parametrize("name", ["stress-rotate6", "stress-ring12"])
+def test_stress_under_100ms_links(name: str) -> None:
+    """Over links of 100 ms each way (the model of the realtime runtime, sim.DelayedSwarm):
+    stress-rotate6 jammed for good with right_hand = 0.3, stress-ring12 on its enclosed
+    centre slot."""
+    from fincoop_net.net.launcher import command_lead_ticks
+    from fincoop_net.scenario import with_settings
+    from fincoop_net.sim import DelayedSwarm
+
+    base = load(name)
+    lead = command_lead_ticks(0.1, base.rate)
+    scn = with_settings(base, [f"world.command_lead_ticks={lead}"])
+    r = simulate(scn, swarm=DelayedSwarm(scn, round(0.1 * scn.rate), lead))
+    sm = summarize(scn, r.times, r.positions, r.targets, "simulate", r.headings, r.velocities)
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+    assert sm["settling_time_s"] is not None, name
 
 
 @pytest.mark.parametrize("name", sorted(STALLS))

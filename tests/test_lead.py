@@ -158,3 +158,5 @@ def test_realtime_100ms_delay_plans_ahead(tmp_path):
     ticks = s["ticks"] * s["robots"]
     assert s["world"]["stopped"] < 0.2 * ticks, s["world"]
     assert s["tracking_error"]["final"] < 0.1, s["tracking_error"]
+    # a plan's state may be far from the one before it, never "unreachable": nothing rejected
+    assert s["messages"]["rejected"] == 0, s["messages"]

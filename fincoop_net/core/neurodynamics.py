@@ -370,6 +370,10 @@ def finish(
         robot_rows = rows[-n_robot_rows:]
         if _alpha(xdx, xdy, robot_rows, dt * horizon, params.tau)[0] < 1.0:
             xdx, xdy = slide_past(xdx, xdy, robot_rows, dt * horizon, params.tau, params.right_hand)
+            if params.max_speed is not None:  # the right-hand turn adds speed: the limit again
+                sp = math.hypot(xdx, xdy)
+                if sp > params.max_speed:
+                    xdx, xdy = xdx * params.max_speed / sp, xdy * params.max_speed / sp
             alpha, _ = _alpha(xdx, xdy, rows, dt * horizon, params.tau)
     if n_robot_rows and alpha < STALL_ALPHA and params.stall_remedy == "right-hand":
         stall = _stall_row(xdx, xdy, rows[-n_robot_rows:], dt * horizon, params.tau)

@@ -805,6 +805,11 @@ class Reach:
         lead = float(getattr(body, "l", 0.0) or 0.0)
         margin = float(getattr(body, "margin", 0.0) or 0.0)
         slack = 1e-6 + (margin if pose else 2.0 * lead + margin)
+        ahead = int(getattr(scn, "command_lead_ticks", 0) or 0)
+        if not pose and ahead:
+            # with a command lead a state is a plan from a predicted pose: two plans from
+            # different poses may differ by what the body could do over both leads
+            slack += 2.0 * ahead * float(vmax) * scn.dt
         return cls(vmax, scn.dt, slack)
 
     def _within(self, prev: tuple[int, float, float], k: int, pos: tuple[float, float]) -> bool:
