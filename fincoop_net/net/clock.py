@@ -116,7 +116,7 @@ class _Clock:
         # behind the clock's own
         self.order = m.TickOrder(self.K, slack=2)
         self.bounds = m.StateBounds.for_scenario(scn)
-        self.reach = m.Reach.for_scenario(scn)  # None: no speed limit
+        self.reach = m.Reach.for_scenario(scn, realtime=mode == "realtime")  # None: no speed limit
         self.ready: set[int] = set()
         self.have: dict[int, set[int]] = {}  # tick -> robots whose state of that tick arrived
         self.alive_robots: set[int] = set()

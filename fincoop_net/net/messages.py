@@ -779,6 +779,10 @@ class Reach:
     position farther away is forged or broken: ``check`` raises BadMessage, recording
     nothing. ``accept`` records a message the receiver took.
 
+    In realtime a robot's state is a belief: its pose of the last tick, re-read from the
+    plant, plus the step it commanded. A command the plant applied late, held or stopped
+    moves that belief by up to two steps more than the body moved (``realtime=True``).
+
     A genuine jump (a robot restarted from its initial position, a replaced plant) is taken
     when the same sender's next message, of a later tick, is reachable from the jumped-to
     position: one lone forged position is refused, as ``TickOrder`` refuses one far tick."""
@@ -792,7 +796,7 @@ class Reach:
         self._held: dict[object, tuple[int, float, float]] = {}
 
     @classmethod
-    def for_scenario(cls, scn, pose: bool = False) -> Reach | None:
+    def for_scenario(cls, scn, pose: bool = False, realtime: bool = False) -> Reach | None:
         """The bound for a robot's published state (``pose=False``: its control point) or
         the plant's pose of its body centre; None when the scenario has no speed limit."""
         params = getattr(scn, "params", None)
@@ -810,6 +814,8 @@ class Reach:
             # with a command lead a state is a plan from a predicted pose: two plans from
             # different poses may differ by what the body could do over both leads
             slack += 2.0 * ahead * float(vmax) * scn.dt
+        if realtime and not pose:
+            slack += 2.0 * float(vmax) * scn.dt
         return cls(vmax, scn.dt, slack)
 
     def _within(self, prev: tuple[int, float, float], k: int, pos: tuple[float, float]) -> bool:

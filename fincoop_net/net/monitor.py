@@ -209,7 +209,7 @@ class _Monitor:
         self.lead = int(getattr(scn, "command_lead_ticks", 0)) if mode == "realtime" else 0
         self.world = World.from_scenario(scn)
         self.bounds = m.StateBounds.for_scenario(scn)
-        self.reach = m.Reach.for_scenario(scn)  # None: no speed limit
+        self.reach = m.Reach.for_scenario(scn, realtime=mode == "realtime")  # None: no speed limit
         self.pose_reach = m.Reach.for_scenario(scn, pose=True)
         self.planned = fl.PlannedFaults()  # no --fault: no fault record is genuine
         self.offsets = np.array(scn.formation, dtype=float).reshape(self.n, 2)

@@ -176,7 +176,7 @@ def run_robot(
             session, agent, swarm, mode, q, log, scn.dt, via_sessions, clock_grace_s, scn.ticks, ctrl, scn.n
         )
         loop.bounds = m.StateBounds.for_scenario(scn)
-        loop.reach = m.Reach.for_scenario(scn)
+        loop.reach = m.Reach.for_scenario(scn, realtime=mode == "realtime")
         loop.pose_reach = m.Reach.for_scenario(scn, pose=True)
         try:
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
