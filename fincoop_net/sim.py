@@ -20,7 +20,6 @@ import numpy as np
 from fincoop_net.core import metrics
 from fincoop_net.core.agent import Neighbour, NonFiniteState, Tick, tick_of
 from fincoop_net.core.controller import Controller, Sensed, same_pose
-from fincoop_net.core.geometry import World
 from fincoop_net.plant import make_plant, sensed_by
 
 
@@ -221,23 +220,6 @@ def simulate(scn, on_tick: Callable[..., None] | None = None, swarm: Swarm | Non
         head,
         swarm.plant_collisions,
     )
-
-
-def initial_gradient_sum(scn) -> np.ndarray:
-    """sum_i grad L_i at t = 0: the Lyapunov function's argument in Theorem 1."""
-    from fincoop_net.core.barrier import barrier_c
-    from fincoop_net.core.geometry import halfplanes
-
-    world = World.from_scenario(scn)
-    U, _ = scn.target.at(0.0)
-    c, _ = barrier_c(0.0, scn.params)
-    total = np.zeros(2)
-    for x0, d in zip(scn.initial, scn.formation, strict=True):
-        p = np.array(x0, dtype=float)
-        A, b = halfplanes(p, world)
-        s = b - A @ p
-        total += 2 * scn.params.q * (p - np.array(d) - np.array(U)) + (A / s[:, None]).sum(axis=0) / c
-    return total
 
 
 # summary.json's figures live in fincoop_net.summary; these names stay importable from here

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from fincoop_net.core import metrics
+from fincoop_net.core.barrier import initial_gradient_sum
 from fincoop_net.core.geometry import World
 from fincoop_net.plant import count_contacts
 
@@ -101,7 +102,6 @@ class _Figures:
 
 
 def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] | None) -> dict:
-    from fincoop_net.sim import initial_gradient_sum  # the scenario's t = 0 gradient: the law's side
 
     after = f.after
     return {

@@ -75,3 +75,19 @@ def gradient_rate(x, A, b, adot, bdot, U_dot, c, c_dot, q) -> np.ndarray:
         - (c_dot / c**2) * (A / s[:, None]).sum(axis=0)
         + ((adot / s[:, None]) - A * (sdot / s**2)[:, None]).sum(axis=0) / c
     )
+
+
+def initial_gradient_sum(scn) -> np.ndarray:
+    """sum_i grad L_i at t = 0 (eq. (4)): the Lyapunov function's argument in Theorem 1."""
+    from fincoop_net.core.geometry import halfplanes
+
+    world = World.from_scenario(scn)
+    U, _ = scn.target.at(0.0)
+    c, _ = barrier_c(0.0, scn.params)
+    total = np.zeros(2)
+    for x0, d in zip(scn.initial, scn.formation, strict=True):
+        p = np.array(x0, dtype=float)
+        A, b = halfplanes(p, world)
+        s = b - A @ p
+        total += 2 * scn.params.q * (p - np.array(d) - np.array(U)) + (A / s[:, None]).sum(axis=0) / c
+    return total
