@@ -371,7 +371,12 @@ class _Monitor:
             seq = ev["detail"].get("seq") if ev["event"] == "fault" else None
             if isinstance(seq, int):
                 self.fault_seqs.add(seq)
+                with contextlib.suppress(ValueError, KeyError):  # logged: its planned entry is used
+                    self.planned.take(ev["detail"])
         for ev in fl.read_fault_file(faults_file):
+            if ev["seq"] not in self.fault_seqs:
+                with contextlib.suppress(ValueError):
+                    self.planned.take(ev)
             # realtime: run time since the first tick is the simulated time; lockstep: unknown
             self._fault(ev, t=float(ev.get("at", self.t_now)) if self.mode == "realtime" else None)
         self.gap = {"from_k": self.next_k, "from_t": self.t_now, "last_write_wall": last_write}
