@@ -70,13 +70,13 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
     receive them (egress); the world to the robots' commands, the clock and liveliness; robot
     i to the clock, the states, liveliness and its **own** pose only. Ingress puts and
     liveliness tokens are allowed per role on its own keys only: robot i its state and its
-    command, the world the poses (``robot/*/pose``: it is the plant of every robot) and its
-    stats; the clock alone the clock key (ticks and the stop), the injector alone the fault
-    key (the records the monitor logs), and the probe's two legs: the monitor its ping, the
-    clock its pong. A robot may query its own state key (rejoining after a restart) and only the
-    monitor may answer (declare the queryable, reply) on the state keys, so no robot can feed
-    another a forged last state. Subjects match the user name (usrpwd) and/or the
-    certificate CN (mTLS)."""
+    command, the world the poses (``robot/*/pose``: it is the plant of every robot), its
+    frames (every pose of a tick, for the monitor) and its stats; the clock alone the clock
+    key (ticks and the stop), the injector alone the fault key (the records the monitor
+    logs), and the probe's two legs: the monitor its ping, the clock its pong. A robot may
+    query its own state key (rejoining after a restart) and only the monitor may answer
+    (declare the queryable, reply) on the state keys, so no robot can feed another a forged
+    last state. Subjects match the user name (usrpwd) and/or the certificate CN (mTLS)."""
     ks = f"fincoop/{swarm}"
     sub_messages = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
     rules = [
@@ -124,7 +124,12 @@ def acl_block(swarm: str, n: int, peer_routers: bool = False, auth: str = "mtls+
             "messages": ["put", "liveliness_token"],
             "flows": ["ingress"],
             "permission": "allow",
-            "key_exprs": [f"{ks}/robot/*/pose", f"{ks}/world/stats", f"{ks}/alive/world/*"],
+            "key_exprs": [
+                f"{ks}/robot/*/pose",
+                f"{ks}/world/frame",
+                f"{ks}/world/stats",
+                f"{ks}/alive/world/*",
+            ],
         },
         {
             "id": "clock-publish",

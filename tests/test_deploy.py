@@ -77,6 +77,7 @@ def test_acl_snippet_is_the_generated_one_and_parses():
     assert world["flows"] == ["ingress"] and set(world["messages"]) == {"put", "liveliness_token"}
     assert world["key_exprs"] == [
         "fincoop/paper-ring5/robot/*/pose",
+        "fincoop/paper-ring5/world/frame",
         "fincoop/paper-ring5/world/stats",
         "fincoop/paper-ring5/alive/world/*",
     ]

@@ -109,6 +109,11 @@ def test_monitor_records_the_commands_the_world_applied_from_its_frames(tmp_path
                 mo._flush()
             assert mo.next_k == 2  # record 2 waits for its states 3 and its frame 3
             assert mo.rejected == 0
+            # a frame whose bodies jumped farther than max_speed allows: refused whole
+            far = [(x + 1.0, y, th) for x, y, th in heads]
+            for part in m.encode_frames(SW, 3, 0.03, far, applied[2]):
+                mo._handle((mon._DATA, m.frame_key(SW), part, 0.0))
+            assert mo.rejected == 1 and 3 not in mo.poses and 2 not in mo.cmds
         finally:
             mo.close()
     run = load_run(log_path)

@@ -546,12 +546,17 @@ class _Monitor:
         """The world's frame of tick k: poses of tick k, the commands applied over [t_k-1, t_k]."""
         if f.k > self.K:
             raise m.BadMessage(f"frame of tick {f.k} outside the run 0..{self.K}")
+        ids = range(f.i0, f.i0 + len(f.poses))
         for p in f.poses:
             self.bounds.check(p[:2])  # a forged position is never recorded
+        if self.pose_reach is not None:  # every body within reach first: a bad frame records nothing
+            for i, p in zip(ids, f.poses, strict=True):
+                self.pose_reach.check(i, f.k, p[:2])
+            for i, p in zip(ids, f.poses, strict=True):
+                self.pose_reach.accept(i, f.k, p[:2])
         self.with_world = True
         if not self.framed:
             self._narrow()
-        ids = range(f.i0, f.i0 + len(f.poses))
         if f.k >= self.next_k:
             self.poses.setdefault(f.k, {}).update(zip(ids, f.poses, strict=True))
         if f.applied is not None and f.k >= 1 and f.k - 1 >= self.next_k:

@@ -47,6 +47,8 @@ CLOCK_GONE_GRACE_S = 1.0  # wait this long for a stop message after the clock's 
 # realtime: a neighbour's states wait in a ring of this many until the loop drains it (every
 # tick); more than MAX_CATCHUP, so only a robot stalled for longer loses (the oldest) states
 NBR_RING = 256
+CLOCK_RING = 1024  # realtime controller: the ticks (and the stop) waiting for the next pose
+RING_POLL_S = 0.1  # ... drained at least this often when no pose comes (the stop, a dead plant)
 # Recovery (docs/faults.md): realtime ignores a neighbour whose newest state is older than
 # STALE_S (a dead or cut-off robot must not hold the others back; longer than any delay we
 # test, 0.5 s). Lockstep, blocked for RESEND_S: re-send the newest state, and the one before
@@ -399,7 +401,17 @@ class _RobotLoop:
         def queued() -> zenoh.handlers.Callback:
             return zenoh.handlers.Callback(q.put, indirect=False)
 
-        self.subs = [session.declare_subscriber(self.clock_key, queued())]
+        # A realtime controller acts on its pose, and the plant publishes pose k only once it
+        # has tick k, so tick k is in before pose k (one router, and its link to this robot,
+        # in order): the ticks wait in a ring drained when the pose wakes the loop -- one
+        # wake-up of this thread a tick instead of two (each costs more than the decoding).
+        self.clock_ring = None
+        if mode == "realtime" and ctrl is not None:
+            ring = zenoh.handlers.RingChannel(CLOCK_RING)
+            self.clock_ring = session.declare_subscriber(self.clock_key, ring)
+            self.subs = [self.clock_ring]
+        else:
+            self.subs = [session.declare_subscriber(self.clock_key, queued())]
         if ctrl is not None:  # the plant's pose of this robot, and where its command goes
             self.subs.append(session.declare_subscriber(self.pose_key, queued()))
             ck = m.cmd_key(swarm, agent.id)
@@ -682,6 +694,10 @@ class _RobotLoop:
         """Handle ``first`` and everything already queued behind it, so that a step uses the
         newest tick and the newest neighbour states. True if anything changed."""
         changed = False
+        if self.clock_ring is not None:  # first: the ticks came before the poses queued
+            while (s := self.clock_ring.try_recv()) is not None:
+                self.last_clock = time.monotonic()
+                changed = self._handle((_CLOCK, self.clock_key, s.payload.to_bytes())) or changed
         item = first
         while item is not None:
             if not isinstance(item, tuple):  # a Sample, as a subscriber's callback queued it
@@ -718,6 +734,8 @@ class _RobotLoop:
                 self._publish_state()
                 next_republish = now + REPUBLISH_S
             timeout = max(0.0, next_republish - now) if not self.started else 0.5
+            if self.clock_ring is not None:
+                timeout = min(timeout, RING_POLL_S)
             try:
                 first = self.q.get(timeout=timeout)
             except queue.Empty:
