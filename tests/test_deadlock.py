@@ -16,7 +16,7 @@ from fincoop_net.sim import simulate, summarize
 STRESS = ["stress-swap8", "stress-rotate6", "stress-ring12", "stress-gap3", "stress-dense30"]
 # Robots that are mirror images of each other: without the slide they stop at each
 # other's buffer for good (measured: the others settle either way).
-STALLS = {"stress-swap8", "stress-rotate6"}
+STALLS = {"stress-swap8", "stress-rotate6", "stress-gap3"}
 
 
 def _run(scn) -> dict:
