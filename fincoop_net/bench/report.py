@@ -355,9 +355,10 @@ running), Python {python}, numpy {numpy}, eclipse-zenoh {zenoh}, {platform}. Too
 
 ## The laws compared
 
-All laws get the same inputs as `core/neurodynamics.step` (own state, neighbours' states,
-target and its velocity, t, dt) and end with the same fraction-to-boundary rule (`tau`),
-so every law is collision-free by construction and they differ only in the velocity they ask for.
+All laws take the input of `core/neurodynamics.step`, one `LawInput` (own state,
+neighbours' states, target and its velocity, t, dt, the sensed robots), and end with the
+same fraction-to-boundary rule (`tau`), so every law is collision-free by construction and
+they differ only in the velocity they ask for.
 Select one with `controller = "..."` under `[algorithm]`.
 
 | law | `controller` | x_dot |
