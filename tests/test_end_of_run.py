@@ -61,9 +61,8 @@ def test_summary_figures_separate_late_lost_and_not_acted():
 def test_delay_200ms_run_summary_is_what_its_record_says(tmp_path):
     """The summary of a run whose states are all late is computed from what arrived: its
     final tracking error is the error of the last record (every robot's pose and state in
-    it), not of positions held at the stop. (The swarm is slower than simulate here: with
-    the plant boundary a command reaches the body 400 ms after its pose, and the law plans
-    for that, docs/plant.md.)"""
+    it), not of positions held at the stop. (With the plant boundary a command reaches the
+    body 400 ms after its pose: the robots plan that far ahead, docs/plant.md.)"""
     from fincoop_net.rundata import error_series, load_run
 
     out = tmp_path / "run"
@@ -85,7 +84,12 @@ def test_delay_200ms_run_summary_is_what_its_record_says(tmp_path):
     assert s["missing_in_records"] < 0.05 * 5 * 800
     assert s["ticks"] == 800 and np.isfinite(run.positions[-1]).all()
     assert abs(s["tracking_error"]["final"] - last) < 1e-9
-    assert s["world"]["held"] > 0 and s["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+    # the robots plan each command for the tick it reaches the plant by (a command lead)
+    from fincoop_net.net.launcher import command_lead_ticks
+    from fincoop_net.scenario import load
+
+    assert load(str(out / "scenario.toml")).command_lead_ticks == command_lead_ticks(0.2, 100.0)
+    assert s["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
     # every state was late (200 ms > dt), yet every robot acted on every tick
     assert s["late_states"] > 0.9 * 5 * 800
     assert s["missed_ticks"] == sum(st["skipped_ticks"] for st in s["robot_stats"].values())

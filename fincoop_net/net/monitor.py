@@ -231,8 +231,11 @@ class _Monitor:
         self.rejected = 0
         self.rejects = m.Rejects(log)
         # a forged far-future tick or state is refused before it counts (TickOrder)
+        # (with a command lead the robots' states are plans that many ticks ahead of the clock)
         self.order = m.TickOrder(
-            self.K, slack=2 if mode == "lockstep" else 10, dt=self.dt if mode == "realtime" else None
+            self.K,
+            slack=2 if mode == "lockstep" else 10 + self.lead,
+            dt=self.dt if mode == "realtime" else None,
         )
         self.states: dict[int, dict[int, m.StateMsg]] = {}  # k -> robot -> state
         # (robot, k) -> wall time at the monitor, and tick k -> the clock's publish wall time:
@@ -606,14 +609,19 @@ class _Monitor:
             return ""
         return f" (this monitor was {lag:.1f} s behind the clock, at tick {k}: its link is too slow)"
 
+    def _unplanned(self, k: int) -> bool:
+        """With a command lead L no robot plans ticks 1..L (its first command is for tick L,
+        from pose 0): no state of them is ever sent, the plant's poses are the record."""
+        return self.with_world and 0 < k <= self.lead
+
     def _complete(self, k: int) -> bool:
-        if len(self.states.get(k, ())) < self.n:
+        if len(self.states.get(k, ())) < self.n and not self._unplanned(k):
             return False
         if self.with_world and len(self.poses.get(k, ())) < self.n:
             return False
         if self.framed and k < self.K and len(self.cmds.get(k, ())) < self.n:
             return False  # the commands applied from tick k come with frame k+1
-        return k == self.K or len(self.states.get(k + 1, ())) == self.n
+        return k == self.K or len(self.states.get(k + 1, ())) == self.n or self._unplanned(k + 1)
 
     def _flush(self, final: bool = False) -> None:
         """Write every record that is complete (or overdue in realtime, or all at the end)."""
@@ -652,13 +660,13 @@ class _Monitor:
             extra["heading"] = head.tolist()
         have = set(now_states)
         if self.with_world:  # a robot-tick is there when the plant's pose of it is
-            have &= set(poses)
+            have = set(poses) if self._unplanned(k) else have & set(poses)
         missing = sorted(set(range(self.n)) - have)
         tk = tick_of(self.scn, k)
         if self.mode == "realtime" or missing:  # lockstep: only a resumed or stopped run
             extra["missing"] = missing
         if self.mode == "realtime":
-            sent = self.sent.get(k - 1)
+            sent = self.sent.get(k - 1 - self.lead)
             extra["latency_ms"] = [
                 None if sent is None or (i, k) not in self.arrival else (self.arrival[(i, k)] - sent) * 1e3
                 for i in range(self.n)
