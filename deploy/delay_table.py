@@ -92,7 +92,9 @@ def one_run(scenario_file: Path, delay_ms: float, duration: float, out: Path, t_
         row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
         return row
     s = json.loads((out / "summary.json").read_text())
-    row |= errors_after(out, load(str(scenario_file)), t_from)
+    # the run's own resolved scenario: --fault delay sets the command lead, which spreads an
+    # automatic formation (its offsets are the ones to measure against)
+    row |= errors_after(out, load(str(out / "scenario.toml")), t_from)
     row |= {
         "collisions": s["collisions"],
         "min_separation": s.get("min_separation"),
