@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import queue
 
 import msgpack
@@ -120,3 +121,41 @@ def test_monitor_records_the_commands_the_world_applied_from_its_frames(tmp_path
     assert run.k_count == 2
     for k in (0, 1):
         assert run.velocities[k].tolist() == [list(c) for c in applied[k + 1]]
+
+
+# ---------------------------------------------------------------- the pose's sensed list
+
+
+def _sensed_by_hand(flat, ident: int, n: int):
+    """The sensed groups as a plain loop checks them, one value at a time (or None: rejected)."""
+    out = []
+    for g in range(0, len(flat), 4):
+        j, vals = flat[g], flat[g + 1 : g + 4]
+        if type(j) is not int or not 0 <= j < n or j == ident:
+            return None
+        if any(type(v) not in (float, int) or not math.isfinite(v) for v in vals):
+            return None
+        out.append((j, *(float(v) for v in vals)))
+    return tuple(out)
+
+
+_value = st.one_of(
+    st.integers(-3, 12), st.floats(allow_nan=True, allow_infinity=True), st.booleans(), st.text(max_size=2)
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.tuples(st.integers(-2, 12), _value, _value, _value), max_size=6))
+def test_pose_sensed_lists_are_checked_value_by_value(groups):
+    n, ident = 10, 3
+    flat = [v for g in groups for v in g]
+    d = {"v": 1, "type": "pose", "swarm": SW, "id": ident, "k": 4, "t": 0.04, "pose": [0.0, 0.0, 0.0]}
+    d |= {"ks": 4, "sensed": flat}
+    payload = msgpack.packb(d, use_bin_type=True)
+    want = _sensed_by_hand(flat, ident, n)
+    if want is None:
+        with pytest.raises(m.BadMessage):
+            m.decode_pose(payload, ident, SW, n)
+    else:
+        got = m.decode_pose(payload, ident, SW, n).sensed
+        assert got == want and all(type(v) is float for g in got for v in g[1:])

@@ -650,8 +650,21 @@ def decode_pose(
     flat = d.get("sensed")
     if not isinstance(flat, list) or len(flat) % 4:
         raise BadMessage("sensed: want a flat list of [id, x, y, heading] groups")
-    sensed = []
     hi = MAX_ID if n is None else n - 1
+    # Every robot decodes one of these a tick: whole-list checks first (a few C loops, not
+    # four Python calls a sensed robot); only a list that fails them is walked for the reason.
+    ids, vals = flat[0::4], flat[1::4] + flat[2::4] + flat[3::4]
+    if not ids or (
+        set(map(type, ids)) == {int}
+        and min(ids) >= 0
+        and max(ids) <= hi
+        and ident not in ids
+        and set(map(type, vals)) <= {float, int}
+        and all(map(math.isfinite, vals))
+    ):
+        groups = zip(ids, *(map(float, flat[i::4]) for i in (1, 2, 3)), strict=True)
+        return PoseMsg(d["swarm"], ident, k, _float(d, "t"), pose, ks, tuple(groups))
+    sensed = []
     for g in range(0, len(flat), 4):
         j = flat[g]
         if type(j) is not int or not 0 <= j <= hi or j == ident:
