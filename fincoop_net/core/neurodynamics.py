@@ -112,7 +112,10 @@ def finite_time_term(gx: float, gy: float, xi2: float, kappa: float, eta: str = 
 Row = tuple[float, float, float]  # (a_x, a_y, s_k): a cell row and its slack at x = p
 
 
-@dataclass(frozen=True, slots=True)
+# Not frozen: built once or twice in every step, and a frozen dataclass's __init__ sets each
+# field through object.__setattr__, which costs about as much as the LawInput of the step.
+# Nothing changes one after it is built.
+@dataclass(slots=True)
 class CellTerms:
     """LF(p)'s rows at x = p and the sums eq. (5) needs (docs/model.md §2-3):
     S = sum_k a_k / s_k, H_b = sum_k a_k a_k^T / s_k^2, and
