@@ -41,28 +41,27 @@ _NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, -1), (-1, 1))
 ACCESS_CHECK_MAX_N = 400
 
 
-def _reachable(taken: set[tuple[int, int]], k: int) -> set[tuple[int, int]]:
-    """The free lattice points of the box |i|, |j| <= k connected to its border."""
-    seen: set[tuple[int, int]] = set()
-    todo = [(i, j) for i in range(-k, k + 1) for j in (-k, k)] + [
-        (i, j) for i in (-k, k) for j in range(-k, k + 1)
-    ]
-    todo = [p for p in todo if p not in taken]
-    seen.update(todo)
-    while todo:
-        i, j = todo.pop()
-        for di, dj in _NEIGHBOURS:
-            q = (i + di, j + dj)
-            if q not in seen and q not in taken and max(abs(q[0]), abs(q[1])) <= k:
-                seen.add(q)
-                todo.append(q)
-    return seen
+# The six lattice neighbours as a 3 x 3 structure over (i, j) (ndimage.label's connectivity).
+_HEX = np.array([[0, 1, 1], [1, 1, 1], [1, 1, 0]], dtype=bool)
 
 
 def _accessible(taken: set[tuple[int, int]], k: int) -> bool:
-    """Every taken point has a free neighbour from which the outside can be reached."""
-    out = _reachable(taken, k)
-    return all(any((i + di, j + dj) in out for di, dj in _NEIGHBOURS) for i, j in taken)
+    """Every taken point of the box |i|, |j| <= k has a free neighbour from which free points
+    lead to the box's border (its free points that are connected to the border: one
+    connected-component labelling of the free lattice)."""
+    from scipy import ndimage
+
+    size = 2 * k + 1
+    free = np.ones((size, size), dtype=bool)
+    idx = np.array(sorted(taken), dtype=int).reshape(-1, 2) + k
+    free[idx[:, 0], idx[:, 1]] = False
+    labels, _ = ndimage.label(free, structure=_HEX)
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    out = np.isin(labels, border[border > 0])
+    near = np.zeros_like(out)
+    for di, dj in _NEIGHBOURS:
+        near |= np.roll(out, (-di, -dj), axis=(0, 1))  # near[i, j]: out[i + di, j + dj]
+    return bool(near[idx[:, 0], idx[:, 1]].all())
 
 
 def packing(n: int, spacing: float, accessible: bool = True) -> np.ndarray:
