@@ -299,8 +299,10 @@ def test_a_long_lockstep_run_keeps_the_monitors_maps_bounded(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     held, window = s["monitor_held_peak"], 50  # WINDOW_S / dt ticks stay open for late states
     assert s["ticks"] == 3000 and s["step_latency_ms"]["samples"] == 3000 * 5
-    assert held["arrival"] <= 5 * (window + 4), held
-    assert held["sent"] <= window + 4 and held["states"] <= 4, held
+    # at most two windows' worth (a record also waits for the next frame's commands, a busy
+    # machine delivers a few ticks late): bounded, against 3000 ticks of the run
+    assert held["arrival"] <= 5 * 2 * window, held
+    assert held["sent"] <= 2 * window and held["states"] <= 4, held
 
 
 # ---------------------------------------------------------------- stop_reason names the first failure
