@@ -57,7 +57,7 @@ class LawInput:
                   each (geometry.sensed_rows, docs/model.md §8).
     horizon:      ticks the velocity must stay inside the cell (``finish``).
 
-    Agent.act builds one a tick, positionally: by keyword costs about twice as much.
+    Agent.act builds one a tick, positionally (cheaper than by keyword).
     """
 
     p: Vec
@@ -112,9 +112,9 @@ def finite_time_term(gx: float, gy: float, xi2: float, kappa: float, eta: str = 
 Row = tuple[float, float, float]  # (a_x, a_y, s_k): a cell row and its slack at x = p
 
 
-# Not frozen: built once or twice in every step, and a frozen dataclass's __init__ sets each
-# field through object.__setattr__, which costs about as much as the LawInput of the step.
-# Nothing changes one after it is built.
+# Not frozen: it is built once or twice in every step, on the per-tick path, and a frozen
+# dataclass's __init__ sets each field through object.__setattr__, several times slower than
+# a plain one's. Nothing changes one after it is built.
 @dataclass(slots=True)
 class CellTerms:
     """LF(p)'s rows at x = p and the sums eq. (5) needs (docs/model.md §2-3):
