@@ -150,6 +150,10 @@ def main() -> None:
     from fincoop_net.scenario import load
 
     scn = load(args.scenario)
+    if scn.command_lead_ticks:
+        # commands planned for a later tick must wait for it (docs/plant.md); this bridge
+        # drives each one as it arrives
+        raise SystemExit(f"{args.scenario}: this bridge needs world.command_lead_ticks = 0")
     conf = zenoh.Config()
     if args.connect:
         conf.insert_json5("connect/endpoints", str(args.connect).replace("'", '"'))
