@@ -203,7 +203,8 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                 "start-up: launch to the first tick (every process up); RSS/PSS: median peak per robot "
                 "process (PSS shares the libraries out among the processes that map them); monitor: "
                 "its RSS a second into the ticks and at their end, and the growth between the two "
-                "per 1000 ticks (it keeps every record for the summary, so it grows with the run); stalls: "
+                "per 1000 ticks (a few-second row is mostly the monitor's warm-up: it folds the summary's "
+                "figures in as records are written, so a long run's memory is flat); stalls: "
                 "wake-ups of an idle probe thread beside the run (2 ms sleeps) that came more than 15 "
                 "(50) ms late: the machine's own stalls, plus the run queue once the run fills both cores."
                 + "".join(
