@@ -245,7 +245,9 @@ def run(
         None, "--view", is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]", help=_VIEW_HELP
     ),
     plant: str = typer.Option(
-        "world", "--plant", help="world: spawn the world (the built-in plant); external: an outside plant "
+        "world",
+        "--plant",
+        help="world: spawn the world (the built-in plant); external: an outside plant "
         "(a bridge to real robots, another simulator) joins on --listen (docs/plant.md); self: no plant, "
         "each robot moves itself as a point.",
     ),  # fmt: skip

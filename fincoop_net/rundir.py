@@ -135,8 +135,13 @@ def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
     except OSError as e:
         raise RunDirError(write_error_line(e, LOG_NAME)) from None
     summary = summarize(
-        scn, result.times, result.positions, result.targets, "simulate",
-        result.headings, result.velocities[:-1],
+        scn,
+        result.times,
+        result.positions,
+        result.targets,
+        "simulate",
+        result.headings,
+        result.velocities[:-1],
     )
     engine = getattr(scn, "world_engine", "builtin")
     summary["world"] = {"engine": engine, "engine_collisions": result.plant_collisions}

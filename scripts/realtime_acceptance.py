@@ -61,7 +61,10 @@ def main() -> None:
     names = [n for n in args.names.split(",") if n] or builtin_names()
     root = Path(args.out)
     root.mkdir(parents=True, exist_ok=True)
-    head = "settles (s) | contacts robot / obstacle | min_separation | world stopped / mispredicted | rejected | rc"
+    head = (
+        "settles (s) | contacts robot / obstacle | min_separation | world stopped / mispredicted "
+        "| rejected | rc"
+    )
     lines = [
         f"| scenario | delay | {head} |",
         "|---" * 8 + "|",

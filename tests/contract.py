@@ -73,11 +73,7 @@ def _is_int(value: Any) -> bool:
 
 
 def _finite_pair(p: Any) -> bool:
-    return (
-        isinstance(p, list)
-        and len(p) == 2
-        and all(_is(v, NUMBER) and math.isfinite(v) for v in p)
-    )
+    return isinstance(p, list) and len(p) == 2 and all(_is(v, NUMBER) and math.isfinite(v) for v in p)
 
 
 def required_keys(mode: str) -> dict[str, str]:

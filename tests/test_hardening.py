@@ -180,6 +180,7 @@ def test_a_process_limit_refuses_and_force_insists(tmp_path):
     """RLIMIT_NOFILE 65 (hard, so the launcher cannot raise it): one robot needs ~66 files."""
     run1 = ("run", SW, "--robots", "1", "--mode", "lockstep", "--duration", "0.2", "--no-plot")
     pre = ["prlimit", "--nofile=65:65", sys.executable, "-m", "fincoop_net"]
+
     def go(*extra):
         return subprocess.run([*pre, *run1, *extra], capture_output=True, text=True, timeout=120)
 
