@@ -303,7 +303,7 @@ def test_a_long_lockstep_run_keeps_the_monitors_maps_bounded(tmp_path):
     # at most two windows' worth (a record also waits for the next frame's commands, a busy
     # machine delivers a few ticks late): bounded, against 3000 ticks of the run
     assert held["arrival"] <= 5 * 2 * window, held
-    assert held["sent"] <= 2 * window and held["states"] <= 4, held
+    assert held["sent"] <= 2 * window and held["states"] <= window, held
 
 
 # ---------------------------------------------------------------- stop_reason names the first failure

@@ -60,6 +60,8 @@ from fincoop_net.runlog import LOG_NAME, RunLogWriter
 from fincoop_net.summary import SUMMARY_NAME, Quantiles, SummaryStream, missed_ticks, write_summary
 
 _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
+OVERLAP_S = 2.0  # after the subscriptions' swap: how long a sample may still come twice
+OVERLAP_KEPT = 4096  # accepted messages remembered meanwhile (bounded)
 PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
 WINDOW_S = 0.5  # realtime: a record is written at the latest this long after newer states arrive
 CLOCK_GRACE_S = 5.0  # a clock gone without a stop message is waited for this long (a restart)
@@ -285,6 +287,8 @@ class _Monitor:
         self.subs = [session.declare_subscriber(m.swarm_pattern(swarm), data)]
         self.frame_key = m.frame_key(swarm)
         self.framed = False
+        self.overlap_until = 0.0  # until then the accepted messages are remembered (_narrow)
+        self.overlap_seen: dict[tuple[str, bytes], None] = {}
         # Raw round trip beside the swarm's traffic: monitor -> router -> clock -> router -> monitor,
         # the same two hops as tick -> robot -> state at the monitor, minus the robot's work.
         self.rtts = Quantiles()
@@ -450,6 +454,11 @@ class _Monitor:
         if key.startswith(self.probe_prefix):
             return  # the round-trip probe, measured by its own subscriber
         self.received += 1
+        # while ``_narrow`` swaps subscriptions one sample may come through both, on two
+        # callback threads and so in either order: the second copy of an accepted message
+        # is no junk (a tick would read as "went backwards")
+        sig = (key, payload) if time.monotonic() < self.overlap_until else None
+        failed = False
         try:
             if key == m.clock_key(self.swarm):
                 self._clock(m.decode_clock(payload, self.swarm))
@@ -485,9 +494,18 @@ class _Monitor:
             if not self.order.accept(rid, msg.k):
                 return
         except m.BadMessage as e:
+            failed = True
+            if sig is not None and sig in self.overlap_seen:
+                self.received -= 1
+                return
             self.rejected += 1
             self.rejects.reject(key, e)
             return
+        finally:
+            if sig is not None and not failed:
+                self.overlap_seen[sig] = None
+                if len(self.overlap_seen) > OVERLAP_KEPT:
+                    self.overlap_seen.pop(next(iter(self.overlap_seen)))
         if self.reach is not None:
             self.reach.accept(rid, msg.k, msg.pos)
         if msg.pid is not None:
@@ -572,6 +590,7 @@ class _Monitor:
         Key expressions cannot exclude, so the rest is covered by chunk count: one, two, four
         or more chunks under the swarm, and of three the state and liveliness keys."""
         self.framed = True
+        self.overlap_until = time.monotonic() + OVERLAP_S
         p = f"{m.PREFIX}/{self.swarm}"
         keys = (f"{p}/*", f"{p}/*/*", f"{p}/robot/*/state", f"{p}/alive/*/*", f"{p}/*/*/*/*/**")
         wide = self.subs
