@@ -20,7 +20,7 @@ from typing import Protocol
 import numpy as np
 
 from fincoop_net.core import bodies
-from fincoop_net.core.controller import initial_pose
+from fincoop_net.core.controller import Body, initial_pose, same_pose
 
 ENGINES = ("builtin", "irsim")
 
@@ -81,6 +81,20 @@ def make_plant(scn) -> Plant:
 
         return IrsimPlant(scn)
     return BuiltinPlant(scn)
+
+
+def take_planned(ahead: dict, k: int, pose: tuple[float, float, float], body: Body) -> tuple[object, bool]:
+    """A command lead's rule (docs/plant.md): the command planned for tick ``k`` taken out of
+    ``ahead`` (tick -> command, older ones dropped too), and whether the plant applies it at
+    ``pose`` -- only if it was planned for where the body is (``same_pose``). (None, False):
+    no command for the tick; (cmd, False): planned for another pose. Either way the body
+    stops for the tick. The world role and sim.DelayedSwarm both apply it."""
+    cmd = ahead.pop(k, None)
+    for old in [t for t in ahead if t < k]:
+        del ahead[old]
+    if cmd is None:
+        return None, False
+    return cmd, cmd.at is None or same_pose(body, cmd.at, pose)
 
 
 # Robots reported per sensing: the nearest this many within range. In a packed swarm the

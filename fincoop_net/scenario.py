@@ -1030,10 +1030,11 @@ def _check_sensing_range(rv: dict, radius: float, vmax: float | None, rate: floa
 
     hold, lead = world["max_command_age_ticks"] or 0, world["command_lead_ticks"] or 0
     l = rv["control_offset"] if rv["kinematics"] == "unicycle" else 0.0
-    buffer = radius + l + ROW_GAP_OF_R * radius + vmax * hold / rate
-    if lead:
-        vp = math.hypot(vmax, l * (rv["max_turn_rate"] or 0.0))
-        buffer = radius + l + ROW_GAP_OF_R * radius + DRIFT_TICKS * vp / rate
+    buffer = radius + l + ROW_GAP_OF_R * radius
+    if lead:  # the snapshot rows' drift (controller.snapshot_buffer)
+        buffer += DRIFT_TICKS * math.hypot(vmax, l * (rv["max_turn_rate"] or 0.0)) / rate
+    else:
+        buffer += vmax * hold / rate
     need = 2.0 * buffer + 2.0 * vmax * (1 + hold + lead) / rate
     if rv["sensing_range"] <= need:
         errs.warn(

@@ -19,8 +19,8 @@ import numpy as np
 
 from fincoop_net.core import metrics
 from fincoop_net.core.agent import Neighbour, NonFiniteState, Tick, tick_of
-from fincoop_net.core.controller import Controller, Sensed, same_pose
-from fincoop_net.plant import make_plant, sensed_by
+from fincoop_net.core.controller import Controller, Sensed
+from fincoop_net.plant import make_plant, sensed_by, take_planned
 
 
 @dataclass
@@ -125,7 +125,10 @@ class DelayedSwarm(Swarm):
         near = sensed_by(poses, scn.sensing_range) if self.body.disk else [[] for _ in self.agents]
         self._poses.append((poses.tolist(), near))
         j = k - self.link  # the newest pose the robots have
-        heard = [(kp, n) for kp, n in self._states if kp <= k - 2 * self.link - 1]
+        heard: dict[int, list[Neighbour]] = {}  # by robot: the states that have crossed both links
+        for kp, n in self._states:
+            if kp <= k - 2 * self.link - 1:
+                heard.setdefault(n.id, []).append(n)
         if j >= 0:
             pz, nz = self._poses[j]
             for i, c in enumerate(self.controllers):
@@ -134,9 +137,10 @@ class DelayedSwarm(Swarm):
                     continue
                 m = j + self.lead
                 nbrs: dict[int, Neighbour] = {}
-                for _, n in heard:  # each neighbour's newest state of a tick <= m
-                    if n.id in a.neighbours and n.k <= m and (n.id not in nbrs or n.k > nbrs[n.id].k):
-                        nbrs[n.id] = n
+                for q in a.neighbours:  # each neighbour's newest state of a tick <= m
+                    got = [n for n in heard.get(q, ()) if n.k <= m]
+                    if got:
+                        nbrs[q] = max(got, key=lambda n: n.k)
                 others = [Sensed(q, j, tuple(pz[q])) for q in nz[i]]
                 cmd, _ = c.command(tick_of(scn, m), nbrs, tuple(pz[i]), j, others)
                 if (i, m) not in self.drop:
@@ -150,14 +154,12 @@ class DelayedSwarm(Swarm):
         pl = poses.tolist()
         self.cmds = np.zeros((scn.n, 2))
         for i in range(scn.n):
-            cmd = self._ahead[i].pop(k, None)
-            if cmd is None:
-                self.stopped += int(k >= self.lead)
-            elif cmd.at is not None and not same_pose(self.body, cmd.at, tuple(pl[i])):
-                self.stopped += 1
-                self.mispredicted += 1
-            else:
+            cmd, ok = take_planned(self._ahead[i], k, tuple(pl[i]), self.body)
+            if ok:
                 self.cmds[i] = (cmd.a, cmd.b)
+            else:  # ticks 0..L-1 cannot have a command: not counted
+                self.stopped += cmd is not None or k >= self.lead
+                self.mispredicted += cmd is not None
         tick = tick_of(scn, k)
         self.plant.apply(self.cmds, tick.dt)
         self.k += 1

@@ -663,7 +663,7 @@ class _RobotLoop:
         last = (self.ticks_total if self.ticks_total is not None else 2**62) - 1
         ready = [k for k in self.poses if a.k <= k + lead <= last]
         if not ready:
-            self.poses = {kk: p for kk, p in self.poses.items() if kk + lead > last or kk + lead >= a.k}
+            self.poses = {}  # each planned its tick already, or would plan one past the run
             return
         k = max(ready)
         tk = self.ctrl.tick_at(k + lead)

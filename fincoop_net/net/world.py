@@ -35,12 +35,12 @@ import msgpack
 import numpy as np
 import zenoh
 
-from fincoop_net.core.controller import Body, same_pose
+from fincoop_net.core.controller import Body
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
 from fincoop_net.net.session import StopSignals, open_session
-from fincoop_net.plant import make_plant, sensed_by
+from fincoop_net.plant import make_plant, sensed_by, take_planned
 
 _CMD, _CLOCK, _ALIVE, _WAKE, _MONITOR = "cmd", "clock", "alive", "wake", "monitor"
 RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command
@@ -214,20 +214,13 @@ class _World:
     def _planned_cmds(self, kk: int, out: np.ndarray) -> np.ndarray:
         """With a lead: each robot's command planned for tick kk, if the body is where it was
         planned for; else zero (a late command, a failed prediction)."""
-        poses = self.plant.poses()
+        poses = self.plant.poses().tolist()
         for i in range(self.n):
-            ahead = self.ahead[i]
-            c = ahead.pop(kk, None)
-            for old in [t for t in ahead if t < kk]:
-                del ahead[old]
-            if c is None:
-                if self.cmds.get(i) is not None:  # a robot that commands, not one that has not begun
-                    self.stopped += 1
-                continue
-            pose = (float(poses[i, 0]), float(poses[i, 1]), float(poses[i, 2]))
-            if c.at is not None and not same_pose(self.body, c.at, pose):
-                self.stopped += 1
-                self.mispredicted += 1
+            c, ok = take_planned(self.ahead[i], kk, tuple(poses[i]), self.body)
+            if not ok:
+                # counted once the robot commands at all (not before its first command)
+                self.stopped += c is not None or self.cmds.get(i) is not None
+                self.mispredicted += c is not None
                 continue
             self.applied[i] = c
             out[i] = (c.a, c.b)
