@@ -286,3 +286,72 @@ def test_wrong_typed_maps_only_ever_raise_bad_message(fields):
             if hasattr(msg, name):
                 assert math.isfinite(getattr(msg, name))
         assert type(msg.k if hasattr(msg, "k") else 0) is int
+
+
+# The decoders' flat tests (messages._fast_*) must accept only what the field-by-field walk
+# accepts, and build the same message: maps near the common shape, each field perturbed.
+_near_float = st.floats() | st.integers(-3, 3) | st.booleans() | st.none() | st.just("x")
+_near_vec = st.lists(_near_float, min_size=0, max_size=3) | _near_float
+_FIELDS = {
+    "state": dict(
+        v=1, type="state", swarm=SW, id=3, k=7, t=0.07, pos=[0.1, -2.3], vel=[0.5, 0.0], z=[0.1, -2.3]
+    ),
+    "tick": dict(
+        v=1,
+        type="tick",
+        swarm=SW,
+        k=7,
+        t=0.07,
+        dt=0.01,
+        U=[0.0, -1.0],
+        dU=[0.3, 0.0],
+        sent=1.7e9,
+        U_next=[0.0, -1.0],
+    ),
+    "cmd": dict(v=1, type="cmd", swarm=SW, id=3, k=7, a=0.2, b=-0.1, at=[0.1, 0.2, 0.3]),
+}
+_PERTURB = {
+    "swarm": st.sampled_from([SW, "other", 3, "x" * 70]),
+    "type": st.sampled_from(["state", "tick", "cmd", "stats", "stop", 1]),
+    "id": st.sampled_from([3, 4, -1, True, 3.0, 10**7]),
+    "k": st.sampled_from([7, 0, -1, 10**9, 10**9 + 1, True, 7.0]),
+    "ready": st.sampled_from([True, False, 1, None]),
+    "pid": st.sampled_from([12, -1, None]),
+    "host": st.sampled_from(["h", None, 3]),
+}
+
+
+@settings(max_examples=600, deadline=None)
+@given(
+    st.sampled_from(sorted(_FIELDS)),
+    st.data(),
+)
+def test_fast_paths_accept_a_subset_of_the_walk_and_agree(kind, data):
+    d = dict(_FIELDS[kind])
+    for name in data.draw(st.lists(st.sampled_from([*d, "ready", "pid", "host"]), max_size=3, unique=True)):
+        if data.draw(st.booleans()):
+            d.pop(name, None)
+        elif name in _PERTURB:
+            d[name] = data.draw(_PERTURB[name])
+        else:
+            d[name] = data.draw(_near_vec if isinstance(d.get(name), list) else _near_float)
+    fast, walk = {
+        "state": (lambda: m._fast_state(d, 3, SW), lambda: m._walk_state(d, 3, SW)),
+        "tick": (lambda: m._fast_tick(d, SW), lambda: m._walk_clock(d, SW)),
+        "cmd": (lambda: m._fast_cmd(d, 3, SW), lambda: m._walk_cmd(d, 3, SW)),
+    }[kind]
+    got = fast()
+    if got is None:
+        return  # the walk decides (and names the problem)
+    assert got == walk()
+
+
+def test_fast_paths_take_the_common_shape():
+    """The messages robots and the world send every tick go through the flat tests."""
+    state = msgpack.unpackb(m.encode_state(_state()))
+    assert m._fast_state(state, 3, SW) == m._walk_state(state, 3, SW)
+    tick = msgpack.unpackb(m.encode_tick(_tick()))
+    assert m._fast_tick(tick, SW) == m._walk_clock(tick, SW)
+    for at in (None, (0.1, 0.2, 0.3)):
+        cmd = msgpack.unpackb(m.encode_cmd(m.CmdMsg(SW, 3, 7, 0.2, -0.1, at)))
+        assert m._fast_cmd(cmd, 3, SW) == m._walk_cmd(cmd, 3, SW) is not None

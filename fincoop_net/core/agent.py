@@ -158,6 +158,15 @@ class Agent:
         return np.array(self._v)
 
     @property
+    def x_tuple(self) -> Vec:
+        """x as plain floats (no array: the robot process reads it every tick)."""
+        return (float(self._x[0]), float(self._x[1]))
+
+    @property
+    def v_tuple(self) -> Vec:
+        return (float(self._v[0]), float(self._v[1]))
+
+    @property
     def z_tuple(self) -> Vec:
         return (self._x[0] - self.d[0], self._x[1] - self.d[1])
 

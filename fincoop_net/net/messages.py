@@ -341,9 +341,58 @@ def _head(d: dict, types: tuple[str, ...], swarm: str | None) -> str:
     return kind
 
 
+# Fast paths. Every robot decodes a few messages a tick, and a swarm's processes share two
+# cores: each decoder first tries one flat test of the common shape (exact types, finite
+# floats, no optional fields) and only a message that fails it takes the field-by-field walk,
+# which accepts more shapes (ints for floats, optional fields) and names what is wrong. The
+# flat test accepts a subset of what the walk accepts and builds the same message
+# (tests/test_messages.py checks both against each other).
+_isfinite = math.isfinite
+
+
+def _fin2(v) -> bool:
+    """``v`` is [float, float], both finite (the common shape of a vector on the wire)."""
+    return (
+        type(v) is list
+        and len(v) == 2
+        and type(v[0]) is float
+        and type(v[1]) is float
+        and _isfinite(v[0])
+        and _isfinite(v[1])
+    )
+
+
+def _fast_state(d: dict, key_id: int, swarm: str | None) -> StateMsg | None:
+    sw, k, t = d.get("swarm"), d.get("k"), d.get("t")
+    if (
+        d.get("type") == "state"
+        and type(sw) is str
+        and len(sw) <= 64
+        and (swarm is None or sw == swarm)
+        and d.get("id") == key_id
+        and type(d.get("id")) is int
+        and 0 <= key_id <= MAX_ID
+        and type(k) is int
+        and 0 <= k <= MAX_TICK
+        and type(t) is float
+        and _isfinite(t)
+        and type(d.get("ready", False)) is bool
+        and "pid" not in d
+        and "host" not in d
+    ):
+        p, v, z = d.get("pos"), d.get("vel"), d.get("z")
+        if _fin2(p) and _fin2(v) and _fin2(z):
+            return StateMsg(sw, key_id, k, t, (p[0], p[1]), (v[0], v[1]), (z[0], z[1]), d.get("ready", False))
+    return None
+
+
 def decode_state(payload, key_id: int, swarm: str | None = None) -> StateMsg | StatsMsg:
     """A message from a robot's state key; its ``id`` must equal ``key_id`` (the key's id)."""
     d = _unpack(payload)
+    return _fast_state(d, key_id, swarm) or _walk_state(d, key_id, swarm)
+
+
+def _walk_state(d: dict, key_id: int, swarm: str | None) -> StateMsg | StatsMsg:
     kind = _head(d, ("state", "stats"), swarm)
     ident = _int(d, "id", 0, MAX_ID)
     if ident != key_id:
@@ -386,9 +435,38 @@ def decode_state(payload, key_id: int, swarm: str | None = None) -> StateMsg | S
     )
 
 
+def _fast_tick(d: dict, swarm: str | None) -> TickMsg | None:
+    sw, k, t, dt, sent = d.get("swarm"), d.get("k"), d.get("t"), d.get("dt"), d.get("sent")
+    if (
+        d.get("type") == "tick"
+        and type(sw) is str
+        and len(sw) <= 64
+        and (swarm is None or sw == swarm)
+        and type(k) is int
+        and 0 <= k <= MAX_TICK
+        and type(t) is float
+        and type(dt) is float
+        and type(sent) is float
+        and _isfinite(t)
+        and _isfinite(dt)
+        and dt > 0
+        and _isfinite(sent)
+    ):
+        U, dU, Un = d.get("U"), d.get("dU"), d.get("U_next")
+        if _fin2(U) and _fin2(dU) and (Un is None and "U_next" not in d or _fin2(Un)):
+            return TickMsg(
+                sw, k, t, dt, (U[0], U[1]), (dU[0], dU[1]), sent, None if Un is None else (Un[0], Un[1])
+            )
+    return None
+
+
 def decode_clock(payload, swarm: str | None = None) -> TickMsg | StopMsg:
     """A message from the clock key: a tick or the stop message."""
     d = _unpack(payload)
+    return _fast_tick(d, swarm) or _walk_clock(d, swarm)
+
+
+def _walk_clock(d: dict, swarm: str | None) -> TickMsg | StopMsg:
     kind = _head(d, ("tick", "stop"), swarm)
     k = _int(d, "k", 0, MAX_TICK)
     t = _float(d, "t")
@@ -677,6 +755,34 @@ def decode_pose(
 def decode_cmd(payload, key_id: int, swarm: str | None = None) -> CmdMsg:
     """A message from a robot's cmd key; its ``id`` must equal the key's."""
     d = _unpack(payload)
+    return _fast_cmd(d, key_id, swarm) or _walk_cmd(d, key_id, swarm)
+
+
+def _fast_cmd(d: dict, key_id: int, swarm: str | None) -> CmdMsg | None:
+    sw, k, a, b, at = d.get("swarm"), d.get("k"), d.get("a"), d.get("b"), d.get("at")
+    if (
+        d.get("type") == "cmd"
+        and type(sw) is str
+        and len(sw) <= 64
+        and (swarm is None or sw == swarm)
+        and d.get("id") == key_id
+        and type(d.get("id")) is int
+        and 0 <= key_id <= MAX_ID
+        and type(k) is int
+        and 0 <= k <= MAX_TICK
+        and type(a) is float
+        and type(b) is float
+        and _isfinite(a)
+        and _isfinite(b)
+    ):  # the flat test (see _fast_state)
+        if at is None and "at" not in d:
+            return CmdMsg(sw, key_id, k, a, b, None)
+        if type(at) is list and len(at) == 3 and all(type(x) is float and _isfinite(x) for x in at):
+            return CmdMsg(sw, key_id, k, a, b, (at[0], at[1], at[2]))
+    return None
+
+
+def _walk_cmd(d: dict, key_id: int, swarm: str | None) -> CmdMsg:
     _head(d, ("cmd",), swarm)
     ident = _int(d, "id", 0, MAX_ID)
     if ident != key_id:

@@ -418,14 +418,17 @@ class _RobotLoop:
             self.cmd_pub = session.declare_publisher(ck, express=True, congestion_control=cc)
         # a neighbour with its own (shaped) link is heard there only: no duplicates
         via = via or {}
-        self.rings: list[tuple[str, zenoh.Subscriber]] = []  # (key, subscriber) drained by _drain
+        # (sender, its counter's name, key, subscriber) drained by _drain: the ring says who sent
+        self.rings: list[tuple[int, str, str, zenoh.Subscriber]] = []
         for j in self.nbr_ids:
             key, s = m.state_key(swarm, j), via.get(j, session)
             if mode == "realtime":
-                self.rings.append((key, s.declare_subscriber(key, zenoh.handlers.RingChannel(NBR_RING))))
+                self.rings.append(
+                    (j, str(j), key, s.declare_subscriber(key, zenoh.handlers.RingChannel(NBR_RING)))
+                )
             else:
                 self.subs.append(s.declare_subscriber(key, queued()))
-        self.subs += [sub for _, sub in self.rings]
+        self.subs += [r[3] for r in self.rings]
         self.subs.append(
             session.liveliness().declare_subscriber(
                 m.alive_key(swarm, "clock", "*"),
@@ -552,7 +555,11 @@ class _RobotLoop:
             self.c.rejected += 1
             self.rejects.reject(key, e)
             return False
-        self.c.heard(str(sender))
+        return self._on_state(sender, str(sender), key, payload)
+
+    def _on_state(self, sender: int, name: str, key: str, payload: bytes) -> bool:
+        """A message on robot ``sender``'s state key (``name``: its counter's name)."""
+        self.c.heard(name)
         try:
             msg = m.decode_state(payload, sender, self.swarm)
             if isinstance(msg, m.StatsMsg):
@@ -596,19 +603,20 @@ class _RobotLoop:
         self._dt = tick.dt
         heard = {j: Neighbour(j, s.k, s.t, s.z) for j, s in nbrs.items()}
         tk = Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next)
+        cmd = None
         if pose is None:
             a.act(tk, heard)
         else:  # a controller: from the plant's pose, a command for the body
             sensed = [Sensed(j, pose.ks, (x, y, th)) for j, x, y, th in pose.sensed]
             cmd, _ = self.ctrl.command(tk, heard, pose.pose, pose.k, sensed)
             _refuse_non_finite(tick.k, a.id, "command", (cmd.a, cmd.b))
-            self.cmd_pub.put(m.encode_cmd(m.CmdMsg(self.swarm, a.id, cmd.k, cmd.a, cmd.b, cmd.at)))
-            self.c.published += 1
-        self.x = (float(a.x[0]), float(a.x[1]))
-        self.vel = (float(a.v[0]), float(a.v[1]))
+        self.x, self.vel = a.x_tuple, a.v_tuple
         _refuse_non_finite(tick.k, a.id, "velocity", self.vel)
         _refuse_non_finite(tick.k + 1, a.id, "position", self.x)
         self.order.advance(a.k)
+        if cmd is not None:  # first: the plant waits for it (it is checked finite with the state)
+            self.cmd_pub.put(m.encode_cmd(m.CmdMsg(self.swarm, a.id, cmd.k, cmd.a, cmd.b, cmd.at)))
+            self.c.published += 1
         self._publish_state()
 
     def _advance(self) -> None:
@@ -707,13 +715,10 @@ class _RobotLoop:
             if item[0] == _CLOCK:
                 self.last_clock = time.monotonic()
             changed = self._handle(item) or changed
-            try:
-                item = self.q.get_nowait()
-            except queue.Empty:
-                item = None
-        for key, sub in self.rings:  # realtime: the neighbours' states that came meanwhile
+            item = None if self.q.empty() else self.q.get_nowait()  # one consumer: no race
+        for j, name, key, sub in self.rings:  # realtime: the neighbours' states that came meanwhile
             while (s := sub.try_recv()) is not None:
-                changed = self._handle((_STATE, key, s.payload.to_bytes())) or changed
+                changed = self._on_state(j, name, key, s.payload.to_bytes()) or changed
         return changed
 
     def run(self, sig: StopSignals, start_timeout_s: float | None, stall_s: float) -> RoleResult:

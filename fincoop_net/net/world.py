@@ -126,6 +126,11 @@ class _World:
         # (docs/plant.md): N messages a tick fewer for the router to forward and for them to take.
         self.frame_pub = session.declare_publisher(m.frame_key(swarm), express=True, congestion_control=cc)
         self.applied_cmds: np.ndarray | None = None  # the commands the bodies moved with last
+        # Plain callables, not the queue's C ``put`` on Zenoh's receiving thread: that thread
+        # would wait for the GIL while this loop publishes N poses, and under congestion
+        # control BLOCK stall the router's forwarding to everyone (docs/runtime.md).
+        self.cmd_ids = {m.cmd_key(swarm, i): i for i in range(self.n)}  # the known keys, at once
+        self.cmds_in: dict[int, int] = {}  # tick -> robots whose newest command is of that tick
         self.subs = [
             session.declare_subscriber(
                 m.cmds_pattern(swarm), lambda s: q.put((_CMD, str(s.key_expr), s.payload.to_bytes()))
@@ -157,16 +162,20 @@ class _World:
         ks = self.k - (len(self.past) - 1) if self.past else self.k
         near = sensed_by(seen, self.scn.sensing_range) if self.disk else [[] for _ in range(self.n)]
         t = self.k * self.dt
+        # plain floats (the same float64 values): indexing the arrays would make N x sensed
+        # numpy scalars a tick
+        pl = poses.tolist()
+        sl = pl if seen is poses else seen.tolist()
         for i in range(self.n):
             if only is not None and i not in only:
                 continue
-            sensed = tuple((j, seen[j, 0], seen[j, 1], seen[j, 2]) for j in near[i])
-            msg = m.PoseMsg(self.swarm, i, self.k, t, (poses[i, 0], poses[i, 1], poses[i, 2]), ks, sensed)
+            sensed = tuple((j, *sl[j]) for j in near[i])
+            msg = m.PoseMsg(self.swarm, i, self.k, t, tuple(pl[i]), ks, sensed)
             self.pubs[i].put(m.encode_pose(msg))
             self.published += 1
         if only is None:
             applied = None if self.applied_cmds is None else self.applied_cmds.tolist()
-            for part in m.encode_frames(self.swarm, self.k, t, poses.tolist(), applied):
+            for part in m.encode_frames(self.swarm, self.k, t, pl, applied):
                 self.frame_pub.put(part)
                 self.published += 1
         self.last_put = time.monotonic()
@@ -255,7 +264,9 @@ class _World:
                 if self.mode == "realtime":
                     self._on_tick(msg.k)
                 return
-            rid = m.parse_robot_key(key, self.swarm, "cmd")
+            rid = self.cmd_ids.get(key)
+            if rid is None:
+                rid = m.parse_robot_key(key, self.swarm, "cmd")  # raises: not one of ours
             if rid >= self.n:
                 raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
             cmd = m.decode_cmd(payload, rid, self.swarm)
@@ -267,10 +278,15 @@ class _World:
             self.cmds[rid] = cmd
             if self.lead:
                 self.ahead[rid][cmd.k] = cmd
+            # every robot's newest command is of tick >= cmd.k once the robots counted at the
+            # ticks >= cmd.k are all N: counted per tick, not by a scan of N a command
+            if old is not None:
+                self.cmds_in[old.k] -= 1
+                if not self.cmds_in[old.k]:
+                    del self.cmds_in[old.k]
+            self.cmds_in[cmd.k] = self.cmds_in.get(cmd.k, 0) + 1
             at = self.tick_at.get(cmd.k - self.lead)  # the tick of the pose it was computed from
-            if at is not None and all(
-                (c := self.cmds.get(i)) is not None and c.k >= cmd.k for i in range(self.n)
-            ):
+            if at is not None and sum(c for kk, c in self.cmds_in.items() if kk >= cmd.k) == self.n:
                 self.all_in_ms.append((time.monotonic() - at) * 1e3)
                 del self.tick_at[cmd.k - self.lead]
         except m.BadMessage as e:
