@@ -108,16 +108,22 @@ def sensed_by(poses: np.ndarray, sensing_range: float, most: int = MAX_SENSED) -
     the ``most`` nearest of them (ties by robot number) -- in robot order (a range sensor:
     positions only, no communication)."""
     c = poses[:, :2]
+    n = len(c)
     d2 = ((c[:, None, :] - c[None, :, :]) ** 2).sum(axis=2)
     near = d2 <= sensing_range * sensing_range
     np.fill_diagonal(near, False)
-    out = []
-    for i, row in enumerate(near):
-        js = np.flatnonzero(row)
-        if len(js) > most:
-            js = np.sort(js[np.argsort(d2[i, js], kind="stable")[:most]])
-        out.append(js.tolist())
-    return out
+    counts = near.sum(axis=1)
+    if n and counts.max() > most:
+        # whole-matrix operations, not a few numpy calls per robot (the world does this every
+        # tick): each robot's rank of every other by distance, ties by robot number (a stable
+        # sort puts out-of-range ones, at inf, last); keep the ``most`` nearest in range
+        order = np.argsort(np.where(near, d2, np.inf), axis=1, kind="stable")
+        rank = np.empty_like(order)
+        rank[np.arange(n)[:, None], order] = np.arange(n)
+        near &= rank < most
+        counts = np.minimum(counts, most)
+    cols = np.nonzero(near)[1]  # row by row, each row's in robot order
+    return [part.tolist() for part in np.split(cols, np.cumsum(counts)[:-1])] if n else []
 
 
 @dataclass(frozen=True)
