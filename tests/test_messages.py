@@ -355,3 +355,44 @@ def test_fast_paths_take_the_common_shape():
     for at in (None, (0.1, 0.2, 0.3)):
         cmd = msgpack.unpackb(m.encode_cmd(m.CmdMsg(SW, 3, 7, 0.2, -0.1, at)))
         assert m._fast_cmd(cmd, 3, SW) == m._walk_cmd(cmd, 3, SW) is not None
+
+
+def _number(x) -> bool:
+    return type(x) in (int, float) and math.isfinite(x)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.sampled_from(["swarm", "id", "k", "ks", "t", "pose", "type"]),
+    st.sampled_from(
+        [None, 3, -1, 7, 8, 0.5, True, "x", SW, "pose", [0.1, 0.2], [0.1, 0.2, math.nan], [1, 2, 3]]
+    ),
+)
+def test_pose_header_is_decoded_by_the_schema(name, value):
+    """A pose with one header field changed is taken exactly when the schema allows it (ints
+    where floats may be: the walk's case, not the flat test's), with the same values."""
+    d = dict(
+        v=1, type="pose", swarm=SW, id=3, k=7, t=0.35, pose=[0.1, 0.2, 0.3], ks=6, sensed=[1, 0.5, 0.5, 0.0]
+    )
+    d[name] = value
+    ok = (
+        d["type"] == "pose"
+        and d["swarm"] == SW
+        and type(d["id"]) is int
+        and d["id"] == 3
+        and type(d["k"]) is int
+        and type(d["ks"]) is int
+        and 0 <= d["ks"] <= d["k"]
+        and _number(d["t"])
+        and isinstance(d["pose"], list)
+        and len(d["pose"]) == 3
+        and all(map(_number, d["pose"]))
+    )
+    try:
+        got = m.decode_pose(_raw(d), 3, SW, n=5)
+    except m.BadMessage:
+        assert not ok
+        return
+    assert ok
+    assert (got.k, got.ks, got.id, got.t) == (d["k"], d["ks"], 3, float(d["t"]))
+    assert got.pose == tuple(float(x) for x in d["pose"]) and got.sensed == ((1, 0.5, 0.5, 0.0),)

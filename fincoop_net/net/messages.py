@@ -713,18 +713,38 @@ def decode_pose(
             raise BadMessage("not a version-1 map")
     else:
         d = _unpack(payload)
-    _head(d, ("pose",), swarm)
-    ident = _int(d, "id", 0, MAX_ID)
-    if ident != key_id:
-        raise BadMessage(f"sender id {ident} does not match key id {key_id}")
-    k = _int(d, "k", 0, MAX_TICK)
-    ks = _int(d, "ks", 0, k)
-    p = d.get("pose")
-    if not isinstance(p, list) or len(p) != 3:
-        raise BadMessage("pose: want [x, y, heading]")
-    pose = (_num(p[0], "pose"), _num(p[1], "pose"), _num(p[2], "pose"))
+    sw, k, ks, t, p = d.get("swarm"), d.get("k"), d.get("ks"), d.get("t"), d.get("pose")
+    if (
+        d.get("type") == "pose"
+        and type(sw) is str
+        and len(sw) <= 64
+        and (swarm is None or sw == swarm)
+        and d.get("id") == key_id
+        and type(d.get("id")) is int
+        and 0 <= key_id <= MAX_ID
+        and type(k) is int
+        and type(ks) is int
+        and 0 <= ks <= k <= MAX_TICK
+        and type(t) is float
+        and _isfinite(t)
+        and type(p) is list
+        and len(p) == 3
+        and all(type(x) is float and _isfinite(x) for x in p)
+    ):  # the flat test of the header (see _fast_state)
+        ident, pose = key_id, (p[0], p[1], p[2])
+    else:
+        _head(d, ("pose",), swarm)
+        ident = _int(d, "id", 0, MAX_ID)
+        if ident != key_id:
+            raise BadMessage(f"sender id {ident} does not match key id {key_id}")
+        k = _int(d, "k", 0, MAX_TICK)
+        ks = _int(d, "ks", 0, k)
+        if not isinstance(p, list) or len(p) != 3:
+            raise BadMessage("pose: want [x, y, heading]")
+        pose = (_num(p[0], "pose"), _num(p[1], "pose"), _num(p[2], "pose"))
+        t = _float(d, "t")
     if not sensed:
-        return PoseMsg(d["swarm"], ident, k, _float(d, "t"), pose, ks, ())
+        return PoseMsg(sw, ident, k, t, pose, ks, ())
     flat = d.get("sensed")
     if not isinstance(flat, list) or len(flat) % 4:
         raise BadMessage("sensed: want a flat list of [id, x, y, heading] groups")
@@ -741,7 +761,7 @@ def decode_pose(
         and all(map(math.isfinite, vals))
     ):
         groups = zip(ids, *(map(float, flat[i::4]) for i in (1, 2, 3)), strict=True)
-        return PoseMsg(d["swarm"], ident, k, _float(d, "t"), pose, ks, tuple(groups))
+        return PoseMsg(sw, ident, k, t, pose, ks, tuple(groups))
     sensed = []
     for g in range(0, len(flat), 4):
         j = flat[g]
@@ -749,7 +769,7 @@ def decode_pose(
             raise BadMessage(f"sensed: bad robot id {j!r:.20}")
         x, y, th = (_num(v, "sensed") for v in flat[g + 1 : g + 4])
         sensed.append((j, x, y, th))
-    return PoseMsg(d["swarm"], ident, k, _float(d, "t"), pose, ks, tuple(sensed))
+    return PoseMsg(sw, ident, k, t, pose, ks, tuple(sensed))
 
 
 def decode_cmd(payload, key_id: int, swarm: str | None = None) -> CmdMsg:

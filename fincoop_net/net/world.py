@@ -131,9 +131,15 @@ class _World:
         # control BLOCK stall the router's forwarding to everyone (docs/runtime.md).
         self.cmd_ids = {m.cmd_key(swarm, i): i for i in range(self.n)}  # the known keys, at once
         self.cmds_in: dict[int, int] = {}  # tick -> robots whose newest command is of that tick
+        # Realtime: the commands wait in a queue of their own, taken in when the loop wakes
+        # (a tick, a timeout) -- N wake-ups of this thread a tick fewer; each keeps the time it
+        # came (the "every command in" figure). Lockstep waits for commands: they wake the loop.
+        self.cq: queue.SimpleQueue = queue.SimpleQueue() if mode == "realtime" else q
+        cq = self.cq
         self.subs = [
             session.declare_subscriber(
-                m.cmds_pattern(swarm), lambda s: q.put((_CMD, str(s.key_expr), s.payload.to_bytes()))
+                m.cmds_pattern(swarm),
+                lambda s: cq.put((_CMD, str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
             ),
             session.declare_subscriber(
                 m.clock_key(swarm), lambda s: q.put((_CLOCK, str(s.key_expr), s.payload.to_bytes()))
@@ -287,11 +293,22 @@ class _World:
             self.cmds_in[cmd.k] = self.cmds_in.get(cmd.k, 0) + 1
             at = self.tick_at.get(cmd.k - self.lead)  # the tick of the pose it was computed from
             if at is not None and sum(c for kk, c in self.cmds_in.items() if kk >= cmd.k) == self.n:
-                self.all_in_ms.append((time.monotonic() - at) * 1e3)
+                came = item[3] if len(item) > 3 else time.monotonic()
+                self.all_in_ms.append((came - at) * 1e3)
                 del self.tick_at[cmd.k - self.lead]
         except m.BadMessage as e:
             self.rejected += 1
             self.rejects.reject(key, e)
+
+    def _take_cmds(self) -> None:
+        """Realtime: handle the commands queued since the loop last woke (in arrival order)."""
+        cq = self.cq
+        while cq is not self.q and not cq.empty():
+            self._handle(cq.get_nowait())
+
+    def _handle_woken(self, item: tuple) -> None:
+        self._take_cmds()  # first: what came before the item (a tick applies them)
+        self._handle(item)
 
     def _on_tick(self, k: int) -> None:
         """Realtime: the clock's tick k -- move the bodies up to t_k, publish pose k."""
@@ -311,7 +328,8 @@ class _World:
         self._publish()  # pose 0: a robot is ready (and the clock starts) once it has it
         reason = ""
         while True:
-            drain(self.q, self._handle, RESEND_S / 2)
+            drain(self.q, self._handle_woken, RESEND_S / 2)
+            self._take_cmds()
             if sig.signum is not None:
                 reason = f"world stopped by signal {sig.signum}"
                 break
@@ -346,7 +364,8 @@ class _World:
         while time.monotonic() < deadline:
             if all((c := self.cmds.get(i)) is not None and c.k >= last - 1 for i in range(self.n)):
                 break
-            drain(self.q, self._handle, 0.01)
+            drain(self.q, self._handle_woken, 0.01)
+            self._take_cmds()
         self.ticked = True
         while self.k < last:
             self._apply(self._realtime_cmds(self.k))
