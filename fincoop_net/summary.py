@@ -145,6 +145,19 @@ def _clearances(scn, world: World, centres: np.ndarray) -> np.ndarray:
     return (world.wall_h[None, None, :] - centres @ world.wall_n.T).min(axis=2)
 
 
+def _separation(centres: np.ndarray, radius: float) -> np.ndarray:
+    """metrics.separation's values for a block of rows (K, N, 2), N > 1, without its
+    (K, pairs, 2) gathered copies: the same squares summed in the same order (norm's
+    ``sqrt(dx*dx + dy*dy)``), the square root taken of the row's minimum (sqrt is monotone,
+    so it is the same number). A recorder folds long runs of many robots."""
+    iu, ju = np.triu_indices(centres.shape[1], 1)
+    x, y = np.ascontiguousarray(centres[..., 0]), np.ascontiguousarray(centres[..., 1])
+    dx, dy = x[:, iu] - x[:, ju], y[:, iu] - y[:, ju]
+    sq = dx * dx
+    sq += dy * dy
+    return np.sqrt(sq.min(axis=1)) - 2 * radius
+
+
 class SummaryStream:
     """``summarize`` of rows fed one at a time (``add``), in memory that does not grow with the
     run (a recorder's summary of a long run): rows are folded in blocks of CHUNK by the same
@@ -206,7 +219,7 @@ class SummaryStream:
         self._clear = min(self._clear, float(clear.min()))
         self._collisions += int((clear < 0).sum())
         if self.n > 1:
-            self._sep = min(self._sep, float(metrics.separation(centres, self.scn.radius).min()))
+            self._sep = min(self._sep, float(_separation(centres, self.scn.radius).min()))
         for key, v in count_contacts(centres, self.scn).items():
             self._contacts[key] += v
         ok = (e_t < metrics.SETTLE_TRACK) & (e_c < metrics.SETTLE_CONS)
@@ -380,20 +393,35 @@ class Quantiles:
     _LOG = math.log1p(REL)
     _NB = int(math.log(HI / LO) / _LOG) + 1
 
+    PENDING = 1024  # bins counted in a Python list first, folded into ``counts`` in one call
+
     def __init__(self) -> None:
         self.counts = np.zeros(2 * self._NB + 1, dtype=np.int64)  # -HI .. 0 .. +HI
         self.samples = 0
         self.total = 0.0
         self.lo, self.hi = math.inf, -math.inf
+        # a numpy element increment per value costs more than the bin's arithmetic
+        self._pending: list[int] = []
 
     def add(self, v: float) -> None:
         v = float(v)
         a = abs(v)
         b = 0 if a < self.LO else min(self._NB, int(math.log(a / self.LO) / self._LOG) + 1)
-        self.counts[self._NB + (b if v >= 0 else -b)] += 1
+        pending = self._pending
+        pending.append(self._NB + (b if v >= 0 else -b))
+        if len(pending) >= self.PENDING:
+            self._fold()
         self.samples += 1
         self.total += v
-        self.lo, self.hi = min(self.lo, v), max(self.hi, v)
+        if v < self.lo:
+            self.lo = v
+        if v > self.hi:
+            self.hi = v
+
+    def _fold(self) -> None:
+        if self._pending:
+            np.add.at(self.counts, self._pending, 1)
+            self._pending = []
 
     def extend(self, values: Iterable[float]) -> None:
         for v in values:
@@ -402,6 +430,7 @@ class Quantiles:
     def percentile(self, q: float) -> float | None:
         if not self.samples:
             return None
+        self._fold()
         b = np.arange(-self._NB, self._NB + 1)
         centre = np.sign(b) * self.LO * np.exp((np.abs(b) - 0.5) * self._LOG)
         cum = np.cumsum(self.counts)

@@ -39,6 +39,7 @@ import queue
 import struct
 import sys
 import time
+from collections import OrderedDict
 from pathlib import Path
 
 import msgpack
@@ -256,6 +257,8 @@ class _Monitor:
         self.body = Body.from_scenario(scn)
         self.with_world = False
         self.world_key = f"{m.PREFIX}/{swarm}/world/stats"
+        self.clock_key = m.clock_key(swarm)
+        self.state_ids = {m.state_key(swarm, i): i for i in range(self.n)}
         self.world_stats: dict | None = None
         self.poses: dict[int, dict[int, tuple[float, float, float]]] = {}
         self.cmds: dict[int, dict[int, tuple[float, float]]] = {}
@@ -288,13 +291,19 @@ class _Monitor:
         self.frame_key = m.frame_key(swarm)
         self.framed = False
         self.overlap_until = 0.0  # until then the accepted messages are remembered (_narrow)
-        self.overlap_seen: dict[tuple[str, bytes], None] = {}
+        # oldest first, dropped from the front in O(1) (a dict's front is found by a scan)
+        self.overlap_seen: OrderedDict[tuple[str, bytes], None] = OrderedDict()
         # Raw round trip beside the swarm's traffic: monitor -> router -> clock -> router -> monitor,
         # the same two hops as tick -> robot -> state at the monitor, minus the robot's work.
         self.rtts = Quantiles()
         self.probe_prefix = m.probe_key(swarm, "")
+        # REMOTE: the ping is for the clock; delivered to this session's own subscriber on the
+        # swarm's keys it would only wake the loop to be dropped there
         self.ping = session.declare_publisher(
-            m.probe_key(swarm, "ping"), express=True, congestion_control=zenoh.CongestionControl.BLOCK
+            m.probe_key(swarm, "ping"),
+            express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            allowed_destination=zenoh.Locality.REMOTE,
         )
         rtts = self.rtts
         # Only an echo of a ping this monitor sent (each once) is a round trip; anything else
@@ -451,33 +460,42 @@ class _Monitor:
                 self.log.info("%s %s %s", role, ident, "joined" if up else "left")
             return
         key, payload, at = item[1], item[2], item[3]
-        if key.startswith(self.probe_prefix):
+        # the N state keys, most of the traffic, by a lookup (no other check matches them)
+        rid = self.state_ids.get(key)
+        if rid is None and key.startswith(self.probe_prefix):
             return  # the round-trip probe, measured by its own subscriber
         self.received += 1
         # while ``_narrow`` swaps subscriptions one sample may come through both, on two
         # callback threads and so in either order: the second copy of an accepted message
         # is no junk (a tick would read as "went backwards")
-        sig = (key, payload) if time.monotonic() < self.overlap_until else None
+        sig = None
+        if self.overlap_until:
+            if time.monotonic() < self.overlap_until:
+                sig = (key, payload)
+            else:  # the swap is long over: nothing is remembered any more
+                self.overlap_until = 0.0
+                self.overlap_seen.clear()
         failed = False
         try:
-            if key == m.clock_key(self.swarm):
-                self._clock(m.decode_clock(payload, self.swarm))
-                return
-            if key == self.fault_key:
-                try:
-                    ev = fl.decode_fault_event(payload)
-                    if ev["seq"] not in self.fault_seqs:  # a repeat is dropped by _fault
-                        self.planned.take(ev)
-                    self._fault(ev)
-                except ValueError as e:
-                    raise m.BadMessage(str(e)) from None
-                return
-            if key.endswith(("/pose", "/cmd")) or key in (self.world_key, self.frame_key):
-                self._plant(key, payload)
-                return
-            rid = m.parse_state_key(key, self.swarm)  # anything else under the swarm is junk
-            if rid >= self.n:
-                raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
+            if rid is None:
+                if key == self.clock_key:
+                    self._clock(m.decode_clock(payload, self.swarm))
+                    return
+                if key == self.fault_key:
+                    try:
+                        ev = fl.decode_fault_event(payload)
+                        if ev["seq"] not in self.fault_seqs:  # a repeat is dropped by _fault
+                            self.planned.take(ev)
+                        self._fault(ev)
+                    except ValueError as e:
+                        raise m.BadMessage(str(e)) from None
+                    return
+                if key.endswith(("/pose", "/cmd")) or key in (self.world_key, self.frame_key):
+                    self._plant(key, payload)
+                    return
+                rid = m.parse_state_key(key, self.swarm)  # anything else under the swarm is junk
+                if rid >= self.n:
+                    raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
             msg = m.decode_state(payload, rid, self.swarm)
             if isinstance(msg, m.StatsMsg):
                 self.stats[rid] = msg
@@ -505,7 +523,7 @@ class _Monitor:
             if sig is not None and not failed:
                 self.overlap_seen[sig] = None
                 if len(self.overlap_seen) > OVERLAP_KEPT:
-                    self.overlap_seen.pop(next(iter(self.overlap_seen)))
+                    self.overlap_seen.popitem(last=False)
         if self.reach is not None:
             self.reach.accept(rid, msg.k, msg.pos)
         if msg.pid is not None:
@@ -568,13 +586,16 @@ class _Monitor:
         if f.k > self.K:
             raise m.BadMessage(f"frame of tick {f.k} outside the run 0..{self.K}")
         ids = range(f.i0, f.i0 + len(f.poses))
-        for p in f.poses:
-            self.bounds.check(p[:2])  # a forged position is never recorded
-        if self.pose_reach is not None:  # every body within reach first: a bad frame records nothing
-            for i, p in zip(ids, f.poses, strict=True):
-                self.pose_reach.check(i, f.k, p[:2])
-            for i, p in zip(ids, f.poses, strict=True):
-                self.pose_reach.accept(i, f.k, p[:2])
+        xys = [p[:2] for p in f.poses]
+        check = self.bounds.check
+        for xy in xys:
+            check(xy)  # a forged position is never recorded
+        reach = self.pose_reach
+        if reach is not None:  # every body within reach first: a bad frame records nothing
+            for i, xy in zip(ids, xys, strict=True):
+                reach.check(i, f.k, xy)
+            for i, xy in zip(ids, xys, strict=True):
+                reach.accept(i, f.k, xy)
         self.with_world = True
         if not self.framed:
             self._narrow()
@@ -606,7 +627,7 @@ class _Monitor:
         for _ in range(self.stop_guard.ticked()):
             self.rejected += 1
             why = m.BadMessage("stop withdrawn: the clock ticked on after it")
-            self.rejects.reject(m.clock_key(self.swarm), why)
+            self.rejects.reject(self.clock_key, why)
         if not fresh:
             return
         if msg.k >= self.acct_k - 1:
@@ -658,10 +679,12 @@ class _Monitor:
             self.next_k += 1
 
     def _write(self, k: int) -> None:
+        # Rows are gathered in lists and made arrays once: a numpy row assignment per robot
+        # costs more than the whole conversion.
         now_states = self.states.pop(k, {})
         nxt = self.states.get(k + 1, {})
-        pos = self.last_pos.copy()
-        vel = np.zeros((self.n, 2))
+        pos = self.last_pos.tolist()
+        vel = [(0.0, 0.0)] * self.n
         for i, s in now_states.items():
             pos[i] = s.pos
         for i, s in nxt.items():
@@ -669,14 +692,17 @@ class _Monitor:
         extra = {}
         poses = self.poses.pop(k, {})
         if self.with_world:  # the plant's truth, not the controllers' beliefs
-            head = self.last_head.copy()
+            head = self.last_head.tolist()
+            point = self.body.point
             for i, pz in poses.items():
-                pos[i] = self.body.point(pz)
+                pos[i] = point(pz)
                 head[i] = pz[2]
             for i, c in self.cmds.pop(k, {}).items():
                 vel[i] = c  # the body command applied over [t_k, t_k+1]
-            self.last_head = head
-            extra["heading"] = head.tolist()
+            self.last_head = np.array(head, dtype=float)
+            extra["heading"] = self.last_head
+        pos = np.array(pos, dtype=float)
+        vel = np.array(vel, dtype=float)
         have = set(now_states)
         if self.with_world:  # a robot-tick is there when the plant's pose of it is
             have = set(poses) if self._unplanned(k) else have & set(poses)
@@ -686,30 +712,39 @@ class _Monitor:
             extra["missing"] = missing
         if self.mode == "realtime":
             sent = self.sent.get(k - 1 - self.lead)
-            extra["latency_ms"] = [
-                None if sent is None or (i, k) not in self.arrival else (self.arrival[(i, k)] - sent) * 1e3
-                for i in range(self.n)
-            ]
+            if sent is None:
+                lat = [None] * self.n
+            else:
+                got = self.arrival.get
+                lat = [None if (at := got((i, k))) is None else (at - sent) * 1e3 for i in range(self.n)]
+            # an array when every robot has one: the log writer then converts it in one call
+            extra["latency_ms"] = lat if None in lat else np.array(lat, dtype=float)
         self.missing_total += len(missing)
-        self.writer.write(tick_record(k, tk.t, tk.U, tk.dU, pos, vel, **extra))
+        rec = tick_record(k, tk.t, tk.U, tk.dU, pos, vel, **extra)
+        # the same values as the lists tick_record made, converted by the writer in one call
+        # each instead of element by element
+        rec["pos"], rec["vel"] = pos, vel
+        self.writer.write(rec)
         # arrivals stay open ``window`` ticks after their record (a late state is a latency)
         self._account(k - self.window)
         peak = self.peak_held
         for name, held in (("arrival", self.arrival), ("sent", self.sent), ("states", self.states)):
             peak[name] = max(peak[name], len(held))
         world = self.with_world
-        self._recorded(k, pos, not missing, self.last_head if world else None, vel if world else None)
+        self._recorded(k, pos, not missing, self.last_head if world else None, vel if world else None, tk.U)
         self.t_now = max(self.t_now, tk.t)
 
-    def _recorded(self, k: int, pos: np.ndarray, complete: bool, head, cmd) -> None:
+    def _recorded(self, k: int, pos: np.ndarray, complete: bool, head, cmd, target=None) -> None:
         """Record k is in the log: it counts, and if it holds every robot's own state (no held
-        position) its row goes into the summary's figures."""
+        position) its row goes into the summary's figures. ``target``: U(t_k), if known."""
         self.records += 1
         self.last_k = k
         self.last_pos = pos
         if complete:
             self.complete_records += 1
-            self.figures.add(k / self.scn.rate, pos, tick_of(self.scn, k).U, head, cmd)
+            if target is None:
+                target = tick_of(self.scn, k).U
+            self.figures.add(k / self.scn.rate, pos, target, head, cmd)
 
     def _account(self, upto: int) -> None:
         """Fold the arrivals of ticks acct_k..upto into the latency figures (what
