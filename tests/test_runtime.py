@@ -7,6 +7,7 @@ started, even on failure.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import math
 import os
@@ -586,3 +587,37 @@ def test_bad_poses_are_rejected_counted_and_change_nothing(tmp_path):
     ref = simulate(with_overrides(load(SW), duration=6.0))
     assert pos.shape == ref.positions.shape
     assert np.abs(pos - ref.positions).max() <= 1e-9
+
+
+def test_state_zero_is_resent_less_and_less_often_before_the_clock_starts():
+    """Before tick 0 a robot re-sends its state 0 at growing intervals (robot.REPUBLISH_S
+    doubling up to REPUBLISH_MAX_S): late joiners still hear it, and a large swarm waiting
+    for its clock does not flood the router with 20 copies a second from every robot."""
+    from fincoop_net.net.robot import REPUBLISH_MAX_S, REPUBLISH_S
+
+    ep = loopback_endpoint(free_port())
+    with (
+        open_session(make_config("router", listen=[ep]), timeout_s=10),
+        open_session(make_config("client", connect=[ep]), timeout_s=10) as s,
+    ):
+        heard: list[float] = []
+        sub = s.declare_subscriber(m.state_key(SW, 0), lambda _: heard.append(time.monotonic()))
+        robot = subprocess.Popen(
+            _cmd("robot", "-s", SW, "--mode", "realtime", "--id", "0", "-e", ep, "--plant", "self"),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            deadline = time.monotonic() + 30
+            while not heard:
+                assert time.monotonic() < deadline and robot.poll() is None
+                time.sleep(0.01)
+            time.sleep(3.0)
+        finally:
+            robot.terminate()
+            robot.wait(timeout=10)
+            sub.undeclare()
+    gaps = [b - a for a, b in itertools.pairwise(heard[: int(3.0 / REPUBLISH_S)])]
+    # 3 s at a fixed REPUBLISH_S would be ~60 copies; doubling to the cap gives ~10
+    assert 5 <= len(heard) <= 3.0 / REPUBLISH_MAX_S + 6, heard
+    assert max(gaps) >= 0.8 * REPUBLISH_MAX_S and min(gaps) < 2 * REPUBLISH_S, gaps

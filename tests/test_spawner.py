@@ -183,3 +183,24 @@ def test_exec_fallback_lockstep_still_equals_simulate(tmp_path):
     ticks = [rec for rec in read_log(out / "run.fclog").records if rec["kind"] == "tick"]
     ref = simulate(with_overrides(load("paper-ring5"), duration=1.0))
     assert np.abs(np.array([t["pos"] for t in ticks]) - ref.positions).max() <= 1e-9
+
+
+def test_forked_robots_take_the_launchers_resolution_of_an_unchanged_file(tmp_path, monkeypatch):
+    """load_role_scenario reuses a preloaded scenario only for the same path and the same
+    text, without overrides; anything else is resolved again."""
+    import fincoop_net.net as net
+    from fincoop_net.net.options import RobotOptions
+    from fincoop_net.scenario import resolve, to_toml
+
+    path = tmp_path / "scenario.toml"
+    path.write_text(to_toml(resolve("paper-ring5").raw))
+    monkeypatch.setattr(net, "_PRELOADED", {})
+    net.preload_role_scenario(str(path))
+    pre = next(iter(net._PRELOADED.values()))
+    opts = RobotOptions(scenario=str(path), robot_id=0)
+    assert net.load_role_scenario(opts) is pre
+    again = net.load_role_scenario(RobotOptions(scenario=str(path), robot_id=0, robots=7))
+    assert again is not pre and again.n == 7  # an override: resolved here
+    path.write_text(path.read_text().replace("paper-ring5", "paper-ring5-edited", 1))
+    edited = net.load_role_scenario(opts)
+    assert edited is not pre and edited.name != pre.name  # the file changed: resolved again

@@ -7,6 +7,7 @@ It imports nothing heavy, so ``fincoop_net.net.messages`` stays cheap to import.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import sys
 from collections.abc import Callable, Sequence
@@ -24,12 +25,41 @@ class RoleResult:
     reason: str
 
 
+# Scenarios resolved before this process forked its robots: (path, the file's text) -> the
+# resolved scenario. Each forked robot would otherwise resolve the same file again (~0.1 s
+# of CPU each, cold: 100 robots spent seconds of the two cores' start-up on it).
+_PRELOADED: dict[tuple[str, str], object] = {}
+
+
+def preload_role_scenario(path: str) -> None:
+    """Resolve ``path`` here, as ``load_role_scenario`` would with no overrides, for the
+    processes forked from this one (net/spawner.py)."""
+    from pathlib import Path
+
+    from fincoop_net.scenario import resolve
+
+    with contextlib.suppress(Exception):  # each robot then resolves it and reports what is wrong
+        _PRELOADED[(path, Path(path).read_text())] = resolve(path)
+
+
 def load_role_scenario(opts):
     """A role's scenario (``opts``: its RoleOptions). Started by ``fincoop run`` it is the
     run directory's scenario.toml, resolved once by the launcher, with no overrides left;
-    started by hand, the same ``scenario.resolve`` as every command (raises ScenarioError)."""
+    started by hand, the same ``scenario.resolve`` as every command (raises ScenarioError).
+    A forked robot takes the launcher's resolution of the file if the file still reads the
+    same (the same text resolves to the same scenario)."""
     from fincoop_net.scenario import resolve
 
+    if _PRELOADED and opts.robots is None and opts.duration is None and not opts.settings:
+        from pathlib import Path
+
+        try:
+            text = Path(opts.scenario).read_text()
+        except (OSError, TypeError, ValueError):
+            text = None
+        scn = _PRELOADED.get((opts.scenario, text))
+        if scn is not None:
+            return scn
     return resolve(opts.scenario, robots=opts.robots, duration=opts.duration, settings=opts.settings)
 
 

@@ -50,7 +50,7 @@ from pathlib import Path
 
 import zenoh
 
-from fincoop_net.net import MODES, RoleResult, spawner
+from fincoop_net.net import MODES, RoleResult, preload_role_scenario, spawner
 from fincoop_net.net import messages as m
 from fincoop_net.net.faults.events import FAULTS_FILE, encode_fault_event, fault_key
 from fincoop_net.net.faults.inject import FaultInjector, ShapedNetwork, shaped_network
@@ -517,14 +517,14 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
                 pre.abort()
             _undo_start(plan)
             return RoleResult(EXIT_FAILED, str(e))
-        if pre is not None:
-            pre.release(endpoint or "-")  # "-": no slot to fill, but the children must start
         with router:
             sup = _Supervisor(plan, router, endpoint, launched_at, sig, start_timeout_s)
-            sup.prefork = pre
+            sup.prefork = pre  # released by sup.run once the other roles are spawned
             try:
                 result = sup.run()
             finally:
+                if pre is not None:
+                    pre.cancel()  # never released (a failed start): the waiting robots exit
                 sup.shutdown(grace_s)
                 if not sup.children and not sup.retired:
                     _undo_start(plan)
@@ -566,6 +566,7 @@ def _prefork(plan: LaunchPlan) -> spawner.Prefork | None:
     if plan.faults is not None or plan.run_args is None:
         return None
     env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **plan.extra_env}
+    preload_role_scenario(plan.scenario_arg)  # once here, not once in every forked robot
     return spawner.prefork_robots(
         plan.scn.n,
         lambda i: exec_argv(plan.options(RobotOptions, spawner.ENDPOINT_SLOT, robot_id=i)),
@@ -708,6 +709,10 @@ class _Supervisor:
                     self.children.append(Child("robot", i, *forked[i]))
                 else:
                     self.children.append(_spawn(plan, "robot", i, self._robot_argv(i), False))
+            if self.prefork is not None:
+                # the forked robots start only now: the monitor, clock and world import and
+                # start on cores the robots' own start-up is not yet taking
+                self.prefork.release(self.endpoint or "-")  # "-": no slot to fill
         except OSError as e:  # EAGAIN/ENOMEM from fork (a process limit), EMFILE, ...: one line
             adopted = {c.ident for c in self.children if c.role == "robot"}
             # the forked robots run already: shutdown() stops them with everyone else

@@ -362,18 +362,25 @@ def _fin2(v) -> bool:
     )
 
 
-def _fast_state(d: dict, key_id: int, swarm: str | None) -> StateMsg | None:
-    sw, k, t = d.get("swarm"), d.get("k"), d.get("t")
-    if (
-        d.get("type") == "state"
+def _flat_head(d: dict, kind: str, swarm: str | None, key_id: int | None = None) -> bool:
+    """The flat test of what the messages share: ``type``, ``swarm``, ``id`` (when the key
+    names a sender) and ``k``."""
+    sw, k, ident = d.get("swarm"), d.get("k"), d.get("id")
+    return (
+        d.get("type") == kind
         and type(sw) is str
         and len(sw) <= 64
         and (swarm is None or sw == swarm)
-        and d.get("id") == key_id
-        and type(d.get("id")) is int
-        and 0 <= key_id <= MAX_ID
+        and (key_id is None or (ident == key_id and type(ident) is int and 0 <= key_id <= MAX_ID))
         and type(k) is int
         and 0 <= k <= MAX_TICK
+    )
+
+
+def _fast_state(d: dict, key_id: int, swarm: str | None) -> StateMsg | None:
+    sw, k, t = d.get("swarm"), d.get("k"), d.get("t")
+    if (
+        _flat_head(d, "state", swarm, key_id)
         and type(t) is float
         and _isfinite(t)
         and type(d.get("ready", False)) is bool
@@ -438,12 +445,7 @@ def _walk_state(d: dict, key_id: int, swarm: str | None) -> StateMsg | StatsMsg:
 def _fast_tick(d: dict, swarm: str | None) -> TickMsg | None:
     sw, k, t, dt, sent = d.get("swarm"), d.get("k"), d.get("t"), d.get("dt"), d.get("sent")
     if (
-        d.get("type") == "tick"
-        and type(sw) is str
-        and len(sw) <= 64
-        and (swarm is None or sw == swarm)
-        and type(k) is int
-        and 0 <= k <= MAX_TICK
+        _flat_head(d, "tick", swarm)
         and type(t) is float
         and type(dt) is float
         and type(sent) is float
@@ -715,16 +717,9 @@ def decode_pose(
         d = _unpack(payload)
     sw, k, ks, t, p = d.get("swarm"), d.get("k"), d.get("ks"), d.get("t"), d.get("pose")
     if (
-        d.get("type") == "pose"
-        and type(sw) is str
-        and len(sw) <= 64
-        and (swarm is None or sw == swarm)
-        and d.get("id") == key_id
-        and type(d.get("id")) is int
-        and 0 <= key_id <= MAX_ID
-        and type(k) is int
+        _flat_head(d, "pose", swarm, key_id)
         and type(ks) is int
-        and 0 <= ks <= k <= MAX_TICK
+        and 0 <= ks <= k
         and type(t) is float
         and _isfinite(t)
         and type(p) is list
@@ -781,15 +776,7 @@ def decode_cmd(payload, key_id: int, swarm: str | None = None) -> CmdMsg:
 def _fast_cmd(d: dict, key_id: int, swarm: str | None) -> CmdMsg | None:
     sw, k, a, b, at = d.get("swarm"), d.get("k"), d.get("a"), d.get("b"), d.get("at")
     if (
-        d.get("type") == "cmd"
-        and type(sw) is str
-        and len(sw) <= 64
-        and (swarm is None or sw == swarm)
-        and d.get("id") == key_id
-        and type(d.get("id")) is int
-        and 0 <= key_id <= MAX_ID
-        and type(k) is int
-        and 0 <= k <= MAX_TICK
+        _flat_head(d, "cmd", swarm, key_id)
         and type(a) is float
         and type(b) is float
         and _isfinite(a)

@@ -1,7 +1,7 @@
 """The robot process: one ``Agent`` driven by the clock, talking only to its graph neighbours.
 
 Protocol (docs/runtime.md): the state at tick k is x(t_k). Once subscribed, the robot
-publishes its state 0 and re-publishes it every ``REPUBLISH_S`` (and at once when a new
+publishes its state 0 and re-publishes it, every ``REPUBLISH_S`` at first (and at once when a new
 neighbour shows up) until tick 0 arrives, so late joiners still hear it; the copy sent
 once it holds every neighbour's state 0 carries ``ready = True``. On tick k it calls
 ``agent.act(tick_k, neighbour states)`` -- the step ``simulate`` uses -- and publishes its
@@ -41,7 +41,12 @@ from fincoop_net.net.options import RobotOptions
 from fincoop_net.net.session import StopSignals, open_session, use_lean_runtime
 from fincoop_net.scenario import position_problems
 
-REPUBLISH_S = 0.05  # state-0 re-send period before the clock starts
+# State 0 is re-sent before the clock starts: first after REPUBLISH_S, then at twice the
+# previous interval up to REPUBLISH_MAX_S. Whoever joins late is answered at once (a new
+# neighbour's state 0 makes a robot re-send); the re-sends are for a monitor or clock that
+# came up after it, and 20 a second from every robot of a large swarm slowed their start.
+REPUBLISH_S = 0.05
+REPUBLISH_MAX_S = 0.4
 MAX_CATCHUP = 100  # realtime: a backlog up to this many ticks is stepped through (steps are cheap)
 CLOCK_GONE_GRACE_S = 1.0  # wait this long for a stop message after the clock's token goes
 # realtime: a neighbour's states wait in a ring of this many until the loop drains it (every
@@ -732,12 +737,14 @@ class _RobotLoop:
         t_start = time.monotonic()
         self.last_clock = t_start
         next_republish = t_start
+        every = REPUBLISH_S
         self.log.info("robot %d up: neighbours %s, mode %s", a.id, list(self.nbr_ids), self.mode)
         while True:
             now = time.monotonic()
             if not self.started and now >= next_republish:
                 self._publish_state()
-                next_republish = now + REPUBLISH_S
+                next_republish = now + every
+                every = min(REPUBLISH_MAX_S, 2 * every)
             timeout = max(0.0, next_republish - now) if not self.started else 0.5
             if self.clock_ring is not None:
                 timeout = min(timeout, RING_POLL_S)

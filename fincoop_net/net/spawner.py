@@ -139,11 +139,15 @@ class Prefork:
             os.close(wfd)
         self._pipes.clear()
 
-    def abort(self) -> None:
-        """No router after all: the waiting children read end-of-file and exit 1."""
+    def cancel(self) -> None:
+        """Children still waiting read end-of-file and exit 1 (no-op once released)."""
         for wfd in self._pipes.values():
             os.close(wfd)
         self._pipes.clear()
+
+    def abort(self) -> None:
+        """No router after all: the waiting children read end-of-file and exit 1."""
+        self.cancel()
         for proc, _ in self.children.values():
             try:
                 proc.wait(timeout=2.0)

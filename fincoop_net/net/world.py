@@ -44,6 +44,9 @@ from fincoop_net.plant import make_plant, sensed_by, take_planned
 
 _CMD, _CLOCK, _ALIVE, _WAKE, _MONITOR = "cmd", "clock", "alive", "wake", "monitor"
 RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command
+# Before any command, pose 0 is re-published at twice the previous interval up to this (as
+# robots re-send their state 0): a robot that comes up asks for nothing, it waits for one
+PRESTART_MAX_S = 0.4
 CLOCK_GONE_GRACE_S = 2.0
 FINAL_CMDS_S = 0.5  # realtime: how long the last commands are waited for after the stop
 
@@ -112,6 +115,7 @@ class _World:
         self.stop_guard = m.StopGuard(self.K, max(m.STOP_CONFIRM_S, 3 * self.dt))
         self.clock_gone_at: float | None = None
         self.last_put = 0.0
+        self.prestart_every = RESEND_S  # the pose-0 re-send interval before the first command
         self.engine_collisions = 0
         self.ticked = False  # realtime: the clock's first tick has come
         # realtime: tick k heard -> every command of tick k in (the extra hop's cost)
@@ -344,8 +348,9 @@ class _World:
                 break
             if self.mode == "lockstep":
                 self._lockstep()
-            elif not self.ticked and time.monotonic() - self.last_put > RESEND_S:
+            elif not self.ticked and time.monotonic() - self.last_put > self.prestart_every:
                 self._publish()  # until the first tick: robots that joined late need pose 0
+                self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
         self.log.info(
             "world: %s at tick %d; %d held, %d stopped commands, %d rejected",
             reason, self.k, self.held, self.stopped, self.rejected,
@@ -379,6 +384,10 @@ class _World:
             cmds = np.array([(self.cmds[i].a, self.cmds[i].b) for i in range(self.n)], dtype=float)
             self._apply(cmds)
             self._publish()
+        elif self.k == 0 and not self.cmds:  # before the start: re-sent less and less often
+            if time.monotonic() - self.last_put > self.prestart_every:
+                self._publish()
+                self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
         elif time.monotonic() - self.last_put > RESEND_S:
             self._publish(waiting)
 
