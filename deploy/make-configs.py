@@ -324,7 +324,9 @@ def _proto(auth: str) -> str:
 
 
 def router_config(args, password: str | None) -> dict:
-    link: dict = {"tx": {"lease": 2000, "keep_alive": 4}}  # a lost host is declared gone after ~2 s
+    # a lost host is declared gone after ~2 s; 16 batches of data queued per link, not 2:
+    # bursts (N poses, a tick's fan-out) must not hold a link under congestion control BLOCK
+    link: dict = {"tx": {"lease": 2000, "keep_alive": 4, "queue": {"size": {"data": 16}}}}
     transport: dict = {"link": link}
     if "mtls" in args.auth:
         link["tls"] = _tls(args.certs, "router", server=True)
@@ -344,7 +346,7 @@ def router_config(args, password: str | None) -> dict:
 
 
 def client_config(args, name: str, password: str) -> dict:
-    link: dict = {"tx": {"lease": 2000, "keep_alive": 4}}
+    link: dict = {"tx": {"lease": 2000, "keep_alive": 4, "queue": {"size": {"data": 16}}}}
     transport: dict = {"link": link}
     if "mtls" in args.auth:
         link["tls"] = _tls(args.certs, name, server=False)

@@ -59,6 +59,7 @@ from fincoop_net.net.faults.recovery import recovery_report
 from fincoop_net.net.options import ClockOptions, MonitorOptions, RobotOptions, RoleOptions, WorldOptions
 from fincoop_net.net.session import (
     PARENT_ENV,
+    TX_QUEUE_DATA,
     SessionError,
     free_port,
     loopback_endpoint,
@@ -479,13 +480,16 @@ def _open_router(listen: tuple[str, ...], lease_ms: int | None) -> tuple[object,
 
 def _client_conf_text(lease_ms: int) -> str:
     """The children's Zenoh config under faults: clients, no discovery, the short lease (and
-    no shared memory, as the configs built in session.py)."""
+    no shared memory and the deeper transmit queue, as the configs built in session.py)."""
     return (
         json.dumps(
             {
                 "mode": "client",
                 "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-                "transport": {"link": {"tx": {"lease": lease_ms}}, "shared_memory": {"enabled": False}},
+                "transport": {
+                    "link": {"tx": {"lease": lease_ms, "queue": {"size": {"data": TX_QUEUE_DATA}}}},
+                    "shared_memory": {"enabled": False},
+                },
             },
             indent=2,
         )

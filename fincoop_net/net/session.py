@@ -59,7 +59,18 @@ def _one_line(e: BaseException) -> str:
 # keeps a watchdog that wakes periodically in every process, even if no buffer is ever
 # shared, and our messages (< 1 KiB) never use it: turning it off cuts an idle process's CPU
 # several times (measured in docs/runtime.md, "Performance").
-TRANSPORT_DEFAULTS: dict[str, object] = {"transport/shared_memory/enabled": False}
+#
+# Each link's transmit queue holds Zenoh's maximum of 16 batches of data, not its default 2.
+# An express message is flushed as a batch of its own, so 2 fill with the first burst (the world's N
+# poses, the router's fan-out of a tick) and under congestion control BLOCK the sender --
+# or the router's forwarding from the whole incoming link -- waits for the writer thread:
+# a loaded swarm can fall behind for good (docs/runtime.md, "Performance"). Batches are
+# allocated when used.
+TX_QUEUE_DATA = 16
+TRANSPORT_DEFAULTS: dict[str, object] = {
+    "transport/shared_memory/enabled": False,
+    "transport/link/tx/queue/size/data": TX_QUEUE_DATA,
+}
 
 # A role with one message loop needs no pool of Zenoh threads. Default pools: app 1, acc 1,
 # rx 2, tx 1, net 1 worker(s); this hands every pool over to one worker thread. Only for a
