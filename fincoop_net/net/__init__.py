@@ -38,6 +38,7 @@ def preload_role_scenario(path: str) -> None:
 
     from fincoop_net.scenario import resolve
 
+    _PRELOADED.clear()  # only the run about to fork its robots (a process may launch many)
     with contextlib.suppress(Exception):  # each robot then resolves it and reports what is wrong
         _PRELOADED[(path, Path(path).read_text())] = resolve(path)
 
