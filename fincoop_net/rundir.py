@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from fincoop_net import __version__
-from fincoop_net.runlog import LOG_NAME, RunLogWriter, to_plain
+from fincoop_net.runlog import LOG_NAME, RunLogWriter
 
 # summary.json has one owner, fincoop_net.summary; these names stay importable from here
 from fincoop_net.summary import SUMMARY_NAME, write_summary  # noqa: F401
@@ -105,8 +105,8 @@ def tick_record(k: int, t: float, U, dU, pos, vel, **extra: Any) -> dict[str, An
         "t": float(t),
         "target": [float(U[0]), float(U[1])],
         "target_vel": [float(dU[0]), float(dU[1])],
-        "pos": to_plain(pos),
-        "vel": to_plain(vel),
+        "pos": pos,  # arrays stay arrays: the writer converts each in one call (runlog.to_plain)
+        "vel": vel,
     }
     rec.update(extra)
     return rec

@@ -145,19 +145,6 @@ def _clearances(scn, world: World, centres: np.ndarray) -> np.ndarray:
     return (world.wall_h[None, None, :] - centres @ world.wall_n.T).min(axis=2)
 
 
-def _separation(centres: np.ndarray, radius: float) -> np.ndarray:
-    """metrics.separation's values for a block of rows (K, N, 2), N > 1, without its
-    (K, pairs, 2) gathered copies: the same squares summed in the same order (norm's
-    ``sqrt(dx*dx + dy*dy)``), the square root taken of the row's minimum (sqrt is monotone,
-    so it is the same number). A recorder folds long runs of many robots."""
-    iu, ju = np.triu_indices(centres.shape[1], 1)
-    x, y = np.ascontiguousarray(centres[..., 0]), np.ascontiguousarray(centres[..., 1])
-    dx, dy = x[:, iu] - x[:, ju], y[:, iu] - y[:, ju]
-    sq = dx * dx
-    sq += dy * dy
-    return np.sqrt(sq.min(axis=1)) - 2 * radius
-
-
 class SummaryStream:
     """``summarize`` of rows fed one at a time (``add``), in memory that does not grow with the
     run (a recorder's summary of a long run): rows are folded in blocks of CHUNK by the same
@@ -219,7 +206,7 @@ class SummaryStream:
         self._clear = min(self._clear, float(clear.min()))
         self._collisions += int((clear < 0).sum())
         if self.n > 1:
-            self._sep = min(self._sep, float(_separation(centres, self.scn.radius).min()))
+            self._sep = min(self._sep, float(metrics.separation(centres, self.scn.radius).min()))
         for key, v in count_contacts(centres, self.scn).items():
             self._contacts[key] += v
         ok = (e_t < metrics.SETTLE_TRACK) & (e_c < metrics.SETTLE_CONS)

@@ -38,9 +38,15 @@ def separation(positions: np.ndarray, radius: float) -> np.ndarray:
     n = positions.shape[1]
     if n < 2:
         return np.full(positions.shape[0], np.inf)
+    # per coordinate, without (K, pairs, 2) gathered copies (a recorder folds long runs of
+    # many robots): the squares summed in norm's order, the root of each row's minimum (sqrt
+    # is monotone and correctly rounded: the same number as the minimum of the roots)
     iu, ju = np.triu_indices(n, 1)
-    d = np.linalg.norm(positions[:, iu, :] - positions[:, ju, :], axis=2)
-    return d.min(axis=1) - 2 * radius
+    x, y = np.ascontiguousarray(positions[..., 0]), np.ascontiguousarray(positions[..., 1])
+    dx, dy = x[:, iu] - x[:, ju], y[:, iu] - y[:, ju]
+    sq = dx * dx
+    sq += dy * dy
+    return np.sqrt(sq.min(axis=1)) - 2 * radius
 
 
 def settling_index(

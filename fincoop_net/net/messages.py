@@ -378,18 +378,18 @@ def _flat_head(d: dict, kind: str, swarm: str | None, key_id: int | None = None)
 
 
 def _fast_state(d: dict, key_id: int, swarm: str | None) -> StateMsg | None:
-    sw, k, t = d.get("swarm"), d.get("k"), d.get("t")
+    sw, k, t, ready = d.get("swarm"), d.get("k"), d.get("t"), d.get("ready", False)
     if (
         _flat_head(d, "state", swarm, key_id)
         and type(t) is float
         and _isfinite(t)
-        and type(d.get("ready", False)) is bool
+        and type(ready) is bool
         and "pid" not in d
         and "host" not in d
     ):
         p, v, z = d.get("pos"), d.get("vel"), d.get("z")
         if _fin2(p) and _fin2(v) and _fin2(z):
-            return StateMsg(sw, key_id, k, t, (p[0], p[1]), (v[0], v[1]), (z[0], z[1]), d.get("ready", False))
+            return StateMsg(sw, key_id, k, t, (p[0], p[1]), (v[0], v[1]), (z[0], z[1]), ready)
     return None
 
 

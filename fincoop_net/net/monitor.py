@@ -720,11 +720,7 @@ class _Monitor:
             # an array when every robot has one: the log writer then converts it in one call
             extra["latency_ms"] = lat if None in lat else np.array(lat, dtype=float)
         self.missing_total += len(missing)
-        rec = tick_record(k, tk.t, tk.U, tk.dU, pos, vel, **extra)
-        # the same values as the lists tick_record made, converted by the writer in one call
-        # each instead of element by element
-        rec["pos"], rec["vel"] = pos, vel
-        self.writer.write(rec)
+        self.writer.write(tick_record(k, tk.t, tk.U, tk.dU, pos, vel, **extra))
         # arrivals stay open ``window`` ticks after their record (a late state is a latency)
         self._account(k - self.window)
         peak = self.peak_held

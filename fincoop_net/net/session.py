@@ -61,11 +61,11 @@ def _one_line(e: BaseException) -> str:
 # several times (measured in docs/runtime.md, "Performance").
 #
 # Each link's transmit queue holds Zenoh's maximum of 16 batches of data, not its default 2.
-# An express message is flushed as a batch of its own, so 2 fill with the first burst (the world's N
-# poses, the router's fan-out of a tick) and under congestion control BLOCK the sender --
-# or the router's forwarding from the whole incoming link -- waits for the writer thread:
-# a loaded swarm can fall behind for good (docs/runtime.md, "Performance"). Batches are
-# allocated when used.
+# Express messages are not held back to be batched with later ones, so a burst (the world's
+# N poses, the router's fan-out of a tick) fills 2 at once, and under congestion control
+# BLOCK the sender -- or the router's forwarding from the whole incoming link -- waits for
+# the writer thread: a loaded swarm can fall behind for good (docs/runtime.md,
+# "Performance"). Batches are allocated when used.
 TX_QUEUE_DATA = 16
 TRANSPORT_DEFAULTS: dict[str, object] = {
     "transport/shared_memory/enabled": False,

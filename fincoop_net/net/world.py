@@ -297,8 +297,7 @@ class _World:
             self.cmds_in[cmd.k] = self.cmds_in.get(cmd.k, 0) + 1
             at = self.tick_at.get(cmd.k - self.lead)  # the tick of the pose it was computed from
             if at is not None and sum(c for kk, c in self.cmds_in.items() if kk >= cmd.k) == self.n:
-                came = item[3] if len(item) > 3 else time.monotonic()
-                self.all_in_ms.append((came - at) * 1e3)
+                self.all_in_ms.append((item[3] - at) * 1e3)  # item[3]: when it came
                 del self.tick_at[cmd.k - self.lead]
         except m.BadMessage as e:
             self.rejected += 1
@@ -307,7 +306,9 @@ class _World:
     def _take_cmds(self) -> None:
         """Realtime: handle the commands queued since the loop last woke (in arrival order)."""
         cq = self.cq
-        while cq is not self.q and not cq.empty():
+        if cq is self.q:
+            return  # lockstep: the commands came through the loop's own queue
+        while not cq.empty():
             self._handle(cq.get_nowait())
 
     def _handle_woken(self, item: tuple) -> None:
@@ -348,9 +349,8 @@ class _World:
                 break
             if self.mode == "lockstep":
                 self._lockstep()
-            elif not self.ticked and time.monotonic() - self.last_put > self.prestart_every:
-                self._publish()  # until the first tick: robots that joined late need pose 0
-                self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
+            elif not self.ticked:
+                self._prestart_publish()  # until the first tick: robots that joined late need pose 0
         self.log.info(
             "world: %s at tick %d; %d held, %d stopped commands, %d rejected",
             reason, self.k, self.held, self.stopped, self.rejected,
@@ -384,12 +384,16 @@ class _World:
             cmds = np.array([(self.cmds[i].a, self.cmds[i].b) for i in range(self.n)], dtype=float)
             self._apply(cmds)
             self._publish()
-        elif self.k == 0 and not self.cmds:  # before the start: re-sent less and less often
-            if time.monotonic() - self.last_put > self.prestart_every:
-                self._publish()
-                self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
+        elif self.k == 0 and not self.cmds:  # before the start
+            self._prestart_publish()
         elif time.monotonic() - self.last_put > RESEND_S:
             self._publish(waiting)
+
+    def _prestart_publish(self) -> None:
+        """Before the start: pose 0 again, at doubling intervals up to PRESTART_MAX_S."""
+        if time.monotonic() - self.last_put > self.prestart_every:
+            self._publish()
+            self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
 
     def _publish_stats(self, reason: str) -> None:
         stats = {
