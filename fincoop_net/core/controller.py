@@ -33,6 +33,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
+from typing import NamedTuple
 
 from fincoop_net.core import bodies
 from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
@@ -96,9 +97,9 @@ class Body:
         return bodies.control_point((pose[0], pose[1]), pose[2], self.l)
 
 
-@dataclass(frozen=True, slots=True)
-class Sensed:
-    """Robot ``id`` as the plant sensed it: its pose at tick ``k``."""
+class Sensed(NamedTuple):
+    """Robot ``id`` as the plant sensed it: its pose at tick ``k``. A tuple: a controller
+    builds ~20 of these a tick at 100 robots, and a frozen dataclass costs twice as much."""
 
     id: int
     k: int
@@ -203,9 +204,19 @@ class Controller:
         if snapshot is not None and p is not None:
             o = b.point(snapshot[1])
             a = snapshot_buffer(b, self.dt)
+        if o is None:  # the common case: each row's buffer depends on its age alone
+            buffers: dict[int, float] = {}
+            for s in sensed:
+                beta = buffers.get(s.k)
+                if beta is None:
+                    beta = buffers[s.k] = row_buffer(b, vmax, max(0, tick.k - s.k) * self.dt, hold)
+                ps = s.pose
+                q = (ps[0], ps[1]) if b.l == 0.0 else b.point(ps)
+                out.append((q[0], q[1], beta))
+            return out
         for s in sensed:
             q = b.point(s.pose)
-            if o is not None and s.k == snapshot[0]:
+            if s.k == snapshot[0]:
                 ax, ay = q[0] - o[0], q[1] - o[1]
                 na = math.hypot(ax, ay)
                 if na > 0.0:
