@@ -130,7 +130,9 @@ def test_lockstep_equals_simulate(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["mode"] == "lockstep" and s["completed"]
     assert np.abs(np.array(s["final_positions"]) - ref.positions[-1]).max() <= 1e-9
-    assert set(s["processes"]) >= {"launcher", "monitor", "clock", *(f"robot/{i}" for i in range(5))}
+    roles = {"launcher", "monitor", "clock", "world", *(f"robot/{i}" for i in range(5))}
+    assert set(s["processes"]) >= roles
+    assert len(set(s["processes"].values())) == len(s["processes"])  # a pid each
     assert records[-1] == {"kind": "end", "t": 2.0, "ticks": 200, "reason": "done"}
 
 
@@ -279,6 +281,7 @@ def test_junk_on_every_key_is_rejected_and_counted(tmp_path):
     assert by["monitor"] == total
     # The clock hears robot/*/state: every robot key, including the unknown robot 99.
     assert by["clock"] == sum(v for key, v in sent.items() if key.endswith("/state"))
+    assert by["world"] == sent[m.clock_key(SW)]  # the world hears the clock (and commands)
     graph = load(SW).graph
     for i in range(n):
         want = sent[m.clock_key(SW)] + sum(sent[m.state_key(SW, j)] for j in graph[i])

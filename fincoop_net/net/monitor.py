@@ -260,6 +260,7 @@ class _Monitor:
         self.clock_key = m.clock_key(swarm)
         self.state_ids = {m.state_key(swarm, i): i for i in range(self.n)}
         self.world_stats: dict | None = None
+        self.world_pid: int | None = None
         self.poses: dict[int, dict[int, tuple[float, float, float]]] = {}
         self.cmds: dict[int, dict[int, tuple[float, float]]] = {}
         starts = [initial_pose(scn, i) for i in range(self.n)]
@@ -551,6 +552,8 @@ class _Monitor:
             names = ("held", "stopped", "mispredicted", "rejected", "published", "received", "engine",
                      "engine_collisions", "all_commands_ms")  # fmt: skip
             self.world_stats = {k: d[k] for k in names if k in d}
+            pid = d.get("pid")
+            self.world_pid = pid if type(pid) is int and 0 < pid < 2**31 else None
             return
         if key == self.frame_key:
             self._frame(m.decode_frame(payload, self.swarm, self.n))
@@ -909,6 +912,8 @@ class _Monitor:
         procs = dict(self.processes)
         if self.stop is not None and self.stop.pid is not None:
             procs["clock"] = self.stop.pid
+        if self.world_pid is not None:
+            procs["world"] = self.world_pid
         for i in sorted(self.pids):
             procs[f"robot/{i}"] = self.pids[i]
         s["processes"] = procs
@@ -922,6 +927,10 @@ class _Monitor:
         by = {"monitor": self.rejected}
         if self.stop is not None and self.stop.rejected is not None:
             by["clock"] = self.stop.rejected
+        w = self.world_stats or {}
+        if all(type(w.get(k)) is int for k in ("published", "received", "rejected")):
+            pub, rec, rej = pub + w["published"], rec + w["received"], rej + w["rejected"]
+            by["world"] = w["rejected"]
         by |= {f"robot/{i}": st.rejected for i, st in sorted(self.stats.items())}
         s["messages"] = {
             "published": pub,

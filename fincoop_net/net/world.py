@@ -28,6 +28,7 @@ The world stops with the clock's stop message, or when the clock has been gone f
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import time
 
@@ -401,6 +402,7 @@ class _World:
             "type": "world",
             "swarm": self.swarm,
             "k": self.k,
+            "pid": os.getpid(),
             "published": self.published,
             "received": self.received,
             "rejected": self.rejected - self.order.withdrawn,  # corroborated catch-ups: no junk
@@ -413,7 +415,14 @@ class _World:
             "reason": reason[:200],
         }
         try:
-            self.session.put(world_stats_key(self.swarm), msgpack.packb(stats, use_bin_type=True))
+            # BLOCK, not a put's default DROP: when the world stops, the monitor's link is full
+            # of the robots' last states, and a dropped message loses the run's counters
+            self.session.put(
+                world_stats_key(self.swarm),
+                msgpack.packb(stats, use_bin_type=True),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
+            )
             time.sleep(0.05)
         except zenoh.ZError as e:
             self.log.warning("could not publish the world's stats: %s", e)
