@@ -357,6 +357,27 @@ def test_fast_paths_take_the_common_shape():
         assert m._fast_cmd(cmd, 3, SW) == m._walk_cmd(cmd, 3, SW) is not None
 
 
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(0, 99),
+            st.floats(-5, 5, allow_nan=False),
+            st.floats(-5, 5, allow_nan=False),
+            st.floats(-4, 4, allow_nan=False),
+        ),
+        max_size=m.MAX_SENSED + 3,
+    )
+)
+def test_the_worlds_pose_payload_is_encode_pose(sensed):
+    """The world's per-tick encoder sends the very bytes of ``encode_pose`` (at most
+    MAX_SENSED groups: the world cuts the list as encode_pose does)."""
+    pose = [0.25, -1.5, 0.3]
+    flat = [v for g in sensed[: m.MAX_SENSED] for v in g]
+    want = m.encode_pose(m.PoseMsg(SW, 3, 7, 0.35, tuple(pose), 6, tuple(sensed)))
+    assert m.pose_payload(SW, 3, 7, 0.35, pose, 6, flat) == want
+
+
 def _number(x) -> bool:
     return type(x) in (int, float) and math.isfinite(x)
 

@@ -679,15 +679,24 @@ def encode_pose(m: PoseMsg) -> bytes:
     flat: list = []
     for j, x, y, th in m.sensed[:MAX_SENSED]:
         flat += [int(j), float(x), float(y), float(th)]
+    pose = [float(m.pose[0]), float(m.pose[1]), float(m.pose[2])]
+    return pose_payload(m.swarm, int(m.id), int(m.k), float(m.t), pose, int(m.ks), flat)
+
+
+def pose_payload(swarm: str, ident: int, k: int, t: float, pose: list, ks: int, flat: list) -> bytes:
+    """The pose message from parts already of the wire's types: ints, floats, ``pose`` as
+    [x, y, heading] and the sensed robots as one flat [id, x, y, heading, ...] list of at
+    most MAX_SENSED groups. The world's per-tick path (N of these a tick), without the
+    ``PoseMsg`` and the conversions of ``encode_pose``."""
     d = {
         "v": SCHEMA_VERSION,
         "type": "pose",
-        "swarm": m.swarm,
-        "id": int(m.id),
-        "k": int(m.k),
-        "t": float(m.t),
-        "pose": [float(m.pose[0]), float(m.pose[1]), float(m.pose[2])],
-        "ks": int(m.ks),
+        "swarm": swarm,
+        "id": ident,
+        "k": k,
+        "t": t,
+        "pose": pose,
+        "ks": ks,
         "sensed": flat,
     }
     return _pack(d)

@@ -180,9 +180,11 @@ class _World:
         for i in range(self.n):
             if only is not None and i not in only:
                 continue
-            sensed = tuple((j, *sl[j]) for j in near[i])
-            msg = m.PoseMsg(self.swarm, i, self.k, t, tuple(pl[i]), ks, sensed)
-            self.pubs[i].put(m.encode_pose(msg))
+            flat: list = []
+            for j in near[i][: m.MAX_SENSED]:  # ints and floats already (tolist)
+                flat.append(j)
+                flat += sl[j]
+            self.pubs[i].put(m.pose_payload(self.swarm, i, self.k, t, pl[i], ks, flat))
             self.published += 1
         if only is None:
             applied = None if self.applied_cmds is None else self.applied_cmds.tolist()
