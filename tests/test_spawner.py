@@ -14,6 +14,7 @@ import textwrap
 
 import pytest
 
+from fincoop_net.net import spawner
 from fincoop_net.net.session import LEAN_RUNTIME, RUNTIME_ENV, make_config
 
 pytestmark = pytest.mark.net
@@ -185,6 +186,62 @@ def test_exec_fallback_lockstep_still_equals_simulate(tmp_path):
     assert np.abs(np.array([t["pos"] for t in ticks]) - ref.positions).max() <= 1e-9
 
 
+def _children_cmdlines(pid: int) -> dict[int, list[str]]:
+    out = {}
+    for t in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{t}/children") as f:
+            for c in f.read().split():
+                with open(f"/proc/{c}/cmdline", "rb") as g:
+                    out[int(c)] = [a for a in g.read().decode().split("\0") if a]
+    return out
+
+
+@pytest.mark.parametrize("prefork", ["1", "0"])
+def test_every_role_is_forked_unless_turned_off(tmp_path, prefork):
+    """fincoop run forks the monitor, clock, world and robots (each shows ``fincoop ROLE``);
+    with FINCOOP_PREFORK=0 each is exec'd as ``python -m fincoop_net ROLE``. Either way the
+    summary's processes are exactly the launcher's children, one per role."""
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--mode", "realtime", "--duration", "3"]
+    cmd += ["--out", str(out), "--no-plot", "--no-progress"]
+    p = subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "FINCOOP_PREFORK": prefork},
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "run.fclog").is_file() or (out / "run.fclog").stat().st_size < 2_000:
+            assert time.monotonic() < deadline and p.poll() is None, "no ticks"
+            time.sleep(0.05)
+        kids = _children_cmdlines(p.pid)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, err
+    roles = {}
+    for pid, argv in kids.items():
+        if prefork == "1":
+            assert argv[0] == "fincoop", argv
+            role = argv[1]
+        else:
+            assert argv[1:3] == ["-m", "fincoop_net"], argv
+            role = argv[3]
+        roles.setdefault(role, []).append(pid)
+    assert sorted(roles) == ["clock", "monitor", "robot", "world"] and len(roles["robot"]) == 5, roles
+    s = json.loads((out / "summary.json").read_text())
+    procs = dict(s["processes"])
+    assert procs.pop("launcher") == p.pid
+    assert set(procs.values()) == set(kids)
+    assert all(procs[r] == roles[r][0] for r in ("monitor", "clock", "world"))
+
+
 def test_forked_robots_take_the_launchers_resolution_of_an_unchanged_file(tmp_path, monkeypatch):
     """load_role_scenario reuses a preloaded scenario only for the same path and the same
     text, without overrides; anything else is resolved again."""
@@ -204,3 +261,16 @@ def test_forked_robots_take_the_launchers_resolution_of_an_unchanged_file(tmp_pa
     path.write_text(path.read_text().replace("paper-ring5", "paper-ring5-edited", 1))
     edited = net.load_role_scenario(opts)
     assert edited is not pre and edited.name != pre.name  # the file changed: resolved again
+
+
+def test_a_long_command_line_keeps_its_role_and_its_tail():
+    """What ``ps`` shows of a forked child whose command line is longer than the launcher's:
+    ``fincoop ROLE`` and the whole words of the tail that fit."""
+    head, tail = b"fincoop\0monitor", b"run.toml\0--out\0/tmp/x\0--id\x007"
+    assert spawner._fit(head, tail, 100) == head + b"\0" + tail  # it fits: all of it
+    assert spawner._fit(head, tail, len(head) + 8) == head + b"\0--id\x007"
+    assert spawner._fit(head, tail, len(head) + 7) == head + b"\0--id\x007"
+    assert spawner._fit(head, tail, len(head) + 6) == head + b"\x007"  # "--id" no longer fits
+    assert spawner._fit(head, tail, len(head) + 1) == head
+    assert spawner._fit(head, tail, 10) == b"fincoop\0mo"
+    assert spawner._fit(head, b"", 100) == head

@@ -218,7 +218,7 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
                     if rss is not None and pss is not None:
                         old = peak.get(pid, (0, 0))
                         peak[pid] = (max(old[0], rss), max(old[1], pss))
-                        cmdline.setdefault(pid, c)
+                        cmdline[pid] = c  # a forked child sets its own a moment after the fork
                         if monitor_pid is None and " monitor " in f" {c} ":
                             monitor_pid = pid
                 for _ in range(10):  # poll the exit every 0.1 s, sample memory every 1 s

@@ -506,7 +506,7 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
         start_timeout_s = 20.0 + 0.25 * plan.scn.n
     with _Signals() as sig:
         try:
-            pre = _prefork(plan)  # before the router: no Zenoh thread may exist at a fork
+            pre = _prefork(plan, launched_at)  # before the router: no Zenoh thread may exist at a fork
         except spawner.SpawnError as e:
             _undo_start(plan)
             return RoleResult(EXIT_FAILED, str(e))
@@ -563,21 +563,61 @@ def _undo_start(plan: LaunchPlan) -> None:
             (out / name).unlink()
 
 
-def _prefork(plan: LaunchPlan) -> spawner.Prefork | None:
-    """The robots forked from this process, already imported (net/spawner.py: start-up in
-    ~2 s instead of ~0.25 s per robot), or None: then they are exec'd. Not with faults: their
-    endpoints are the shapers', known only later. Their argv is ``_robot_argv`` without faults."""
+def _prefork(plan: LaunchPlan, launched_at: float) -> spawner.Prefork | None:
+    """The monitor, clock, world and robots forked from this process, already imported
+    (net/spawner.py: start-up in ~2 s instead of ~0.25 s per robot, and no interpreter start
+    for the other roles), or None: then they are exec'd. Not with faults: their endpoints
+    are the shapers', known only later. Their argvs are the exec'd ones without faults."""
     if plan.faults is not None or plan.run_args is None:
         return None
     env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **plan.extra_env}
-    preload_role_scenario(plan.scenario_arg)  # once here, not once in every forked robot
-    return spawner.prefork_robots(
+    preload_role_scenario(plan.scenario_arg)  # once here, not once in every forked process
+    slot = spawner.ENDPOINT_SLOT
+    pre = spawner.prefork_robots(
         plan.scn.n,
-        lambda i: exec_argv(plan.options(RobotOptions, spawner.ENDPOINT_SLOT, robot_id=i)),
+        lambda i: exec_argv(plan.options(RobotOptions, slot, robot_id=i)),
         lambda i: plan.out_dir / "processes" / f"robot-{i}.log",
         env,
         plan.run_args,
     )
+    if pre is None:
+        return None
+    roles = [
+        ("monitor", _monitor_options(plan, slot, None, launched_at)),
+        ("clock", _clock_options(plan, slot, None)),
+    ]
+    if plan.world:
+        roles.append(("world", plan.options(WorldOptions, slot)))
+    try:
+        for role, opts in roles:
+            log = plan.out_dir / "processes" / f"{role}.log"
+            pre.fork(None, exec_argv(opts), log, env, role=role, keep_stdout=role == "monitor")
+    except OSError as e:
+        pre.abort()
+        raise spawner.SpawnError(
+            f"cannot start the {role}: {e.strerror or e} (every forked process stopped)"
+        ) from None
+    return pre
+
+
+def _monitor_options(plan: LaunchPlan, endpoint: str, config: str | None, launched_at: float, resume=False):
+    kw = {}
+    if plan.faults is not None:
+        # records wait for states as late as the planned delay; a restarted clock is waited for
+        kw = {"window": max(0.5, plan.faults.max_added_delay_s() + 0.5), "clock_grace": 30.0}
+        kw["faults"] = tuple(f.spec for f in plan.faults.faults)  # what its fault records can be
+    return plan.options(
+        MonitorOptions, endpoint, config=config, out=str(plan.out_dir), table=False,
+        processes=(f"launcher={os.getpid()}",), launched_at=launched_at, progress=plan.progress,
+        resume=resume, **kw,
+    )  # fmt: skip
+
+
+def _clock_options(plan: LaunchPlan, endpoint: str, config: str | None, **kw):
+    fp = plan.faults
+    if fp is not None and plan.mode == "lockstep":
+        kw["rejoin_wait"] = min(1e5, max(10.0, fp.longest_outage_s() + 10.0))
+    return plan.options(ClockOptions, endpoint, config=config, **kw)
 
 
 def _spawn(
@@ -656,23 +696,14 @@ class _Supervisor:
         conf = None if self.client_conf is None else str(self.client_conf)
         return self.plan.options(cls, endpoint or self.endpoint, config=conf, **kw)
 
+    def _conf(self) -> str | None:
+        return None if self.client_conf is None else str(self.client_conf)
+
     def _monitor_argv(self, resume: bool = False) -> list[str]:
-        plan, kw = self.plan, {}
-        if plan.faults is not None:
-            # records wait for states as late as the planned delay; a restarted clock is waited for
-            kw = {"window": max(0.5, plan.faults.max_added_delay_s() + 0.5), "clock_grace": 30.0}
-            kw["faults"] = tuple(f.spec for f in plan.faults.faults)  # what its fault records can be
-        opts = self._options(
-            MonitorOptions, out=str(plan.out_dir), table=False, processes=(f"launcher={os.getpid()}",),
-            launched_at=self.launched_at, progress=plan.progress, resume=resume, **kw,
-        )  # fmt: skip
-        return exec_argv(opts)
+        return exec_argv(_monitor_options(self.plan, self.endpoint, self._conf(), self.launched_at, resume))
 
     def _clock_argv(self, **kw) -> list[str]:
-        fp = self.plan.faults
-        if fp is not None and self.plan.mode == "lockstep":
-            kw["rejoin_wait"] = min(1e5, max(10.0, fp.longest_outage_s() + 10.0))
-        return exec_argv(self._options(ClockOptions, **kw))
+        return exec_argv(_clock_options(self.plan, self.endpoint, self._conf(), **kw))
 
     def _robot_argv(self, i: int, **kw) -> list[str]:
         net = self.net
@@ -700,27 +731,38 @@ class _Supervisor:
         total = 2 + plan.world + plan.scn.n
         name = "monitor"
         try:
-            self.children.append(_spawn(plan, "monitor", None, self._monitor_argv(), inherit_stdout=True))
+            if "monitor" in forked:
+                self.children.append(Child("monitor", None, *forked["monitor"]))
+            else:
+                self.children.append(_spawn(plan, "monitor", None, self._monitor_argv(), inherit_stdout=True))
             name = "clock"
-            self.children.append(_spawn(plan, "clock", None, self._clock_argv(), False))
+            if "clock" in forked:
+                self.children.append(Child("clock", None, *forked["clock"]))
+            else:
+                self.children.append(_spawn(plan, "clock", None, self._clock_argv(), False))
             if plan.world:
                 name = "world"
-                world_argv = exec_argv(self._options(WorldOptions))
-                self.children.append(_spawn(plan, "world", None, world_argv, False))
+                if "world" in forked:
+                    self.children.append(Child("world", None, *forked["world"]))
+                else:
+                    world_argv = exec_argv(self._options(WorldOptions))
+                    self.children.append(_spawn(plan, "world", None, world_argv, False))
             for i in range(plan.scn.n):
                 name = f"robot {i}"
-                if i in forked:
-                    self.children.append(Child("robot", i, *forked[i]))
+                if f"robot-{i}" in forked:
+                    self.children.append(Child("robot", i, *forked[f"robot-{i}"]))
                 else:
                     self.children.append(_spawn(plan, "robot", i, self._robot_argv(i), False))
             if self.prefork is not None:
-                # the forked robots start only now: the monitor, clock and world import and
-                # start on cores the robots' own start-up is not yet taking
                 self.prefork.release(self.endpoint or "-")  # "-": no slot to fill
         except OSError as e:  # EAGAIN/ENOMEM from fork (a process limit), EMFILE, ...: one line
-            adopted = {c.ident for c in self.children if c.role == "robot"}
-            # the forked robots run already: shutdown() stops them with everyone else
-            self.children += [Child("robot", i, *pf) for i, pf in forked.items() if i not in adopted]
+            adopted = {c.key for c in self.children}
+            # the forked ones run already: shutdown() stops them with everyone else
+            for key, (proc, log) in forked.items():
+                role, _, ident = key.partition("-")
+                child = Child(role, int(ident) if ident else None, proc, log)
+                if child.key not in adopted:
+                    self.children.append(child)
             return RoleResult(
                 EXIT_FAILED,
                 f"cannot start {name}: {e.strerror or e} ({len(self.children)} of {total} processes "

@@ -1,9 +1,10 @@
-"""Pre-forked robot processes: the interpreter and its imports, paid once (docs/runtime.md).
+"""Pre-forked role processes: the interpreter and its imports, paid once (docs/runtime.md).
 
 A robot started as ``python -m fincoop_net robot ...`` spends ~0.4 s of CPU starting Python
 and importing numpy, Zenoh and the project before it does anything; 100 robots took 25 s to
 start on two cores. ``fincoop run`` has imported all of that already. So, before it opens
-its router, the launcher forks one child per robot (``prefork_robots``). Each child is an
+its router, the launcher forks one child per robot (``prefork_robots``), and one for each
+of the monitor, the clock and the world (``Prefork.fork`` with their role). Each child is an
 ordinary OS process of its own, with its own Zenoh session -- opened after the fork, as a
 fork copies only the calling thread and a Zenoh session runs threads. A child waits on a
 pipe for the router's endpoint, then runs the very command line an exec'd robot gets
@@ -103,31 +104,43 @@ class ForkedProcess:
 
 
 class Prefork:
-    """Robot children forked before the router exists, each waiting for ``release``."""
+    """Children forked before the router exists, each waiting for ``release``."""
 
     def __init__(self, run: Callable[[list[str]], int]) -> None:
         """``run(args)``: run ``fincoop ARGS`` in this process, return its exit code."""
         self.run = run
-        self.children: dict[int, tuple[ForkedProcess, Path]] = {}
-        self._pipes: dict[int, int] = {}  # robot -> write end of its pipe
+        # by name: "robot-<i>", or the role ("monitor", "clock", "world")
+        self.children: dict[str, tuple[ForkedProcess, Path]] = {}
+        self._pipes: dict[str, int] = {}  # name -> write end of its pipe
 
-    def fork(self, ident: int, argv: Sequence[str], log_path: Path, env: dict[str, str]) -> ForkedProcess:
-        """Fork the child that will run ``argv`` (``[python, -m, fincoop_net, robot, ...]``,
-        with ENDPOINT_SLOT where the endpoint goes) with ``env``, stderr to ``log_path``."""
+    def fork(
+        self,
+        ident: int | None,
+        argv: Sequence[str],
+        log_path: Path,
+        env: dict[str, str],
+        role: str = "robot",
+        keep_stdout: bool = False,
+    ) -> ForkedProcess:
+        """Fork the child that will run ``argv`` (``[python, -m, fincoop_net, ROLE, ...]``,
+        with ENDPOINT_SLOT where the endpoint goes) with ``env``, stderr to ``log_path``;
+        stdout to /dev/null unless ``keep_stdout`` (the monitor's progress panel). It is
+        ``children["robot-<ident>"]``, or ``children[role]`` with ``ident`` None."""
+        name = role if ident is None else f"{role}-{ident}"
         rfd, wfd = os.pipe()
         log_fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         for stream in (sys.stdout, sys.stderr):  # else the child would repeat buffered output
             stream.flush()
         pid = os.fork()
         if pid == 0:  # the child: never returns
-            _child(rfd, wfd, log_fd, list(argv), env, ident, self.run)
+            _child(rfd, wfd, log_fd, list(argv), env, name, keep_stdout, self.run)
         os.close(rfd)
         os.close(log_fd)
         with contextlib.suppress(OSError):
             os.setpgid(pid, pid)  # also done in the child: whichever runs first
         proc = ForkedProcess(pid)
-        self.children[ident] = (proc, log_path)
-        self._pipes[ident] = wfd
+        self.children[name] = (proc, log_path)
+        self._pipes[name] = wfd
         return proc
 
     def release(self, endpoint: str) -> None:
@@ -157,7 +170,14 @@ class Prefork:
 
 
 def _child(
-    rfd: int, wfd: int, log_fd: int, argv: list[str], env: dict[str, str], ident: int, run: Callable
+    rfd: int,
+    wfd: int,
+    log_fd: int,
+    argv: list[str],
+    env: dict[str, str],
+    name: str,
+    keep_stdout: bool,
+    run: Callable,
 ) -> None:
     code = 1
     try:
@@ -168,7 +188,8 @@ def _child(
             signal.signal(s, signal.SIG_DFL)  # the launcher's handlers are not ours
         null = os.open(os.devnull, os.O_RDWR)
         os.dup2(null, 0)
-        os.dup2(null, 1)
+        if not keep_stdout:
+            os.dup2(null, 1)
         os.dup2(log_fd, 2)
         os.closerange(3, rfd)  # the launcher's other descriptors (pipes of other robots, ...)
         os.closerange(rfd + 1, _max_fd())
@@ -176,7 +197,7 @@ def _child(
         os.environ.update(env)
         gc.freeze()  # the launcher's objects: never scanned here, so their pages stay shared
         set_cmdline(["fincoop", *("?" if a == ENDPOINT_SLOT else a for a in argv[3:])])
-        _set_name(f"robot-{ident}")
+        _set_name(name)
         endpoint = _read_line(rfd)
         os.close(rfd)
         if not endpoint:
@@ -187,7 +208,8 @@ def _child(
             code = run(args)
     except BaseException as e:  # noqa: BLE001 -- report it like a dying process would, then exit
         with contextlib.suppress(OSError):
-            os.write(2, f"fincoop: error: robot {ident}: {type(e).__name__}: {e}\n".encode())
+            label = name.replace("-", " ")  # "robot 7", "monitor"
+            os.write(2, f"fincoop: error: {label}: {type(e).__name__}: {e}\n".encode())
     finally:
         try:
             sys.stdout.flush()
@@ -216,7 +238,8 @@ def _max_fd() -> int:
 def set_cmdline(args: Sequence[str]) -> bool:
     """Show ``args`` as this process's ``/proc/<pid>/cmdline`` (what ``ps`` prints), as
     setproctitle does: the original argv area is overwritten, NUL-padded, never overrun. A
-    title longer than the area keeps its tail (``--id N``). False if it could not be done."""
+    title longer than the area keeps its first two words (``fincoop ROLE``) and as much of
+    its tail (``--id N``) as fits, whole words only. False if it could not be done."""
     try:
         with open("/proc/self/stat") as f:
             stat = f.read()
@@ -227,13 +250,27 @@ def set_cmdline(args: Sequence[str]) -> bool:
     size = end - start
     if size <= 1:
         return False
-    text = b"\0".join(a.encode() for a in args)
-    if len(text) > size - 1:
-        text = text[len(text) - (size - 1) :]
-        text = text[text.find(b"\0") + 1 :] if b"\0" in text else text  # start at a whole word
+    text = _fit(b"\0".join(a.encode() for a in args[:2]), b"\0".join(a.encode() for a in args[2:]), size - 1)
     buf = text + b"\0" * (size - len(text))
     ctypes.memmove(start, buf, size)
     return True
+
+
+def _fit(head: bytes, tail: bytes, room: int) -> bytes:
+    """``head`` NUL ``tail`` in ``room`` bytes: all of it, or the head and the end of the tail
+    from a whole word on, or as much of the head as fits."""
+    if not tail:
+        return head[:room]
+    whole = head + b"\0" + tail
+    if len(whole) <= room:
+        return whole
+    left = room - len(head) - 1
+    if left <= 0:
+        return head[:room]
+    cut = tail[len(tail) - left :]
+    if len(cut) < len(tail) and tail[len(tail) - left - 1 : len(tail) - left] != b"\0":
+        cut = cut[cut.find(b"\0") + 1 :] if b"\0" in cut else b""  # start at a whole word
+    return head + b"\0" + cut if cut else head
 
 
 def _set_name(name: str) -> None:
