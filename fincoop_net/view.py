@@ -67,6 +67,7 @@ class ViewStats:
     states: int = 0
     poses: int = 0
     rejected: int = 0
+    first_tick: int = -1  # the view joins when it is up: the swarm does not wait for it
     newest_tick: int = -1
     url: str = ""
     reason: str = ""
@@ -112,6 +113,8 @@ def handle(sw: _Swarm, swarm: str, key: str, payload: bytes, stats: ViewStats) -
             elif msg.k >= sw.tick_k:
                 sw.tick_k, sw.tick_t, sw.target = msg.k, msg.t, msg.U
                 stats.newest_tick = msg.k
+                if stats.first_tick < 0:
+                    stats.first_tick = msg.k
                 sw.changed = True
             return
         parts = key.split("/")
@@ -300,7 +303,8 @@ def run_view(
                 s.undeclare()
     stats.reason = sw.stopped if sw.stopped is not None else f"stopped by signal {sig.signum}"
     line = (
-        f"view: {stats.frames} frames, {stats.states} states heard (newest tick {stats.newest_tick}), "
+        f"view: {stats.frames} frames, {stats.states} states heard "
+        f"(first tick {stats.first_tick}, newest tick {stats.newest_tick}), "
         f"{stats.rejected} rejected; {stats.reason}"
     )
     print(line, flush=True)

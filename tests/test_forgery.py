@@ -233,8 +233,11 @@ def test_forged_stops_do_not_end_a_lockstep_run(tmp_path):
     by = _withdrawn_and_refused(s)
     assert by == {"monitor": 3, "world": 3, **{f"robot/{i}": 3 for i in range(scn.n)}}, by
     reasons = s["messages"]["monitor_rejected_reasons"]
-    assert reasons.get("stop withdrawn") == 2 and sum(reasons.values()) == 3, reasons
-    assert [r for r in reasons if r.startswith("stop at tick")], reasons
+    # the first is withdrawn, the second refused; the third, at the tick after the newest this
+    # test saw, is withdrawn, or refused at once when the lockstep run got there before it came
+    at = sum(v for r, v in reasons.items() if r.startswith("stop at tick"))
+    assert reasons.get("stop withdrawn") in (1, 2) and sum(reasons.values()) == 3, reasons
+    assert at == 3 - reasons["stop withdrawn"], reasons
     ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
     assert [r["k"] for r in ticks] == list(range(scn.ticks + 1))
     ref = simulate(scn)

@@ -314,10 +314,14 @@ def test_stuck_client_does_not_slow_the_swarm(tmp_path) -> None:
     # unchanged: both at the noise floor of this host (0 on a quiet one), 0.5 % of robot-ticks at most
     assert stuck["missed_ticks"] <= base["missed_ticks"] + 0.005 * robot_ticks
     assert stuck["completed"] and stuck["ticks"] == 800
-    # the view kept up with the swarm the whole run: it heard the last tick and sent frames throughout
+    # the view kept up with the swarm the whole run: from the tick it joined at (the swarm does
+    # not wait for it; it comes up within the first second), every state of every robot, up
+    # to the last tick, and frames throughout
     (line,) = [ln for ln in view_log.splitlines() if ln.startswith("view: ")]
     frames, states = int(line.split()[1]), int(line.split()[3])
-    assert "newest tick 799" in line and states >= 5 * 800 and frames >= 8 * 10, line
+    first = int(line.split("first tick ")[1].split(",")[0])
+    assert "newest tick 799" in line and 0 <= first < 100, line
+    assert states >= 5 * (800 - first) and frames >= 8 * 10, line
     # (at 5 robots the whole run's frames may fit in the kernel's socket buffers: the drops
     # themselves are shown by test_stuck_client_drops_frames_without_blocking)
     print(f"the stuck client got {got} bytes; the view sent {frames} frames")

@@ -600,8 +600,11 @@ def _prefork(plan: LaunchPlan, launched_at: float) -> spawner.Prefork | None:
     return pre
 
 
-def _monitor_options(plan: LaunchPlan, endpoint: str, config: str | None, launched_at: float, resume=False):
-    kw = {}
+def _monitor_options(
+    plan: LaunchPlan, endpoint: str, config: str | None, launched_at: float, resume: bool = False
+) -> MonitorOptions:
+    """The monitor's options for this run, forked or exec'd (``resume``: a restarted one)."""
+    kw: dict = {}
     if plan.faults is not None:
         # records wait for states as late as the planned delay; a restarted clock is waited for
         kw = {"window": max(0.5, plan.faults.max_added_delay_s() + 0.5), "clock_grace": 30.0}
@@ -613,7 +616,8 @@ def _monitor_options(plan: LaunchPlan, endpoint: str, config: str | None, launch
     )  # fmt: skip
 
 
-def _clock_options(plan: LaunchPlan, endpoint: str, config: str | None, **kw):
+def _clock_options(plan: LaunchPlan, endpoint: str, config: str | None, **kw) -> ClockOptions:
+    """The clock's options for this run, forked or exec'd."""
     fp = plan.faults
     if fp is not None and plan.mode == "lockstep":
         kw["rejoin_wait"] = min(1e5, max(10.0, fp.longest_outage_s() + 10.0))
@@ -693,10 +697,10 @@ class _Supervisor:
     # ---- argv of each role
 
     def _options(self, cls: type[RoleOptions], endpoint: str | None = None, **kw) -> RoleOptions:
-        conf = None if self.client_conf is None else str(self.client_conf)
-        return self.plan.options(cls, endpoint or self.endpoint, config=conf, **kw)
+        return self.plan.options(cls, endpoint or self.endpoint, config=self._conf(), **kw)
 
     def _conf(self) -> str | None:
+        """The client config file the children get (the fault runs'), or None."""
         return None if self.client_conf is None else str(self.client_conf)
 
     def _monitor_argv(self, resume: bool = False) -> list[str]:

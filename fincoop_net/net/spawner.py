@@ -307,4 +307,4 @@ def prefork_robots(
 
 
 class SpawnError(RuntimeError):
-    """A robot process could not be forked; the message is one line for the user."""
+    """A child process could not be forked; the message is one line for the user."""
