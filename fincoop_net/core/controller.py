@@ -204,19 +204,10 @@ class Controller:
         if snapshot is not None and p is not None:
             o = b.point(snapshot[1])
             a = snapshot_buffer(b, self.dt)
-        if o is None:  # the common case: each row's buffer depends on its age alone
-            buffers: dict[int, float] = {}
-            for s in sensed:
-                beta = buffers.get(s.k)
-                if beta is None:
-                    beta = buffers[s.k] = row_buffer(b, vmax, max(0, tick.k - s.k) * self.dt, hold)
-                ps = s.pose
-                q = (ps[0], ps[1]) if b.l == 0.0 else b.point(ps)
-                out.append((q[0], q[1], beta))
-            return out
+        buffers: dict[int, float] = {}  # an age-grown buffer depends on the sensing's tick alone
         for s in sensed:
             q = b.point(s.pose)
-            if s.k == snapshot[0]:
+            if o is not None and s.k == snapshot[0]:
                 ax, ay = q[0] - o[0], q[1] - o[1]
                 na = math.hypot(ax, ay)
                 if na > 0.0:
@@ -226,8 +217,10 @@ class Controller:
                     shift = (ax * (p[0] - o[0]) + ay * (p[1] - o[1])) / na
                     out.append((p[0] + ax, p[1] + ay, min(a + shift, 0.5 * na)))
                     continue
-            age = max(0, tick.k - s.k) * self.dt
-            out.append((q[0], q[1], row_buffer(b, vmax, age, hold)))
+            beta = buffers.get(s.k)
+            if beta is None:
+                beta = buffers[s.k] = row_buffer(b, vmax, max(0, tick.k - s.k) * self.dt, hold)
+            out.append((q[0], q[1], beta))
         return out
 
     def command(

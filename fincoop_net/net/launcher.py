@@ -663,7 +663,7 @@ class _Supervisor:
         self.net: ShapedNetwork | None = None
         self.injector: FaultInjector | None = None
         self.subs: list = []
-        self.prefork: spawner.Prefork | None = None  # robots forked before the router (run_swarm)
+        self.prefork: spawner.Prefork | None = None  # children forked before the router (run_swarm)
         self.client_conf: Path | None = None
         self.write_error: str | None = None  # processes.json could not be written (a full disk)
         fp = plan.faults
@@ -733,40 +733,32 @@ class _Supervisor:
             self.injector = FaultInjector(fp, self.net, self.on_process, self._record)
         forked = self.prefork.children if self.prefork is not None else {}
         total = 2 + plan.world + plan.scn.n
+
+        def start(role: str, ident: int | None, argv: Callable[[], list[str]], stdout: bool = False) -> None:
+            """The forked child of this role, waiting for its endpoint, or one exec'd now."""
+            pf = forked.get((role, ident))
+            if pf is not None:
+                self.children.append(Child(role, ident, *pf))
+            else:
+                self.children.append(_spawn(plan, role, ident, argv(), inherit_stdout=stdout))
+
         name = "monitor"
         try:
-            if "monitor" in forked:
-                self.children.append(Child("monitor", None, *forked["monitor"]))
-            else:
-                self.children.append(_spawn(plan, "monitor", None, self._monitor_argv(), inherit_stdout=True))
+            start("monitor", None, self._monitor_argv, stdout=True)
             name = "clock"
-            if "clock" in forked:
-                self.children.append(Child("clock", None, *forked["clock"]))
-            else:
-                self.children.append(_spawn(plan, "clock", None, self._clock_argv(), False))
+            start("clock", None, self._clock_argv)
             if plan.world:
                 name = "world"
-                if "world" in forked:
-                    self.children.append(Child("world", None, *forked["world"]))
-                else:
-                    world_argv = exec_argv(self._options(WorldOptions))
-                    self.children.append(_spawn(plan, "world", None, world_argv, False))
+                start("world", None, lambda: exec_argv(self._options(WorldOptions)))
             for i in range(plan.scn.n):
                 name = f"robot {i}"
-                if f"robot-{i}" in forked:
-                    self.children.append(Child("robot", i, *forked[f"robot-{i}"]))
-                else:
-                    self.children.append(_spawn(plan, "robot", i, self._robot_argv(i), False))
+                start("robot", i, lambda i=i: self._robot_argv(i))
             if self.prefork is not None:
                 self.prefork.release(self.endpoint or "-")  # "-": no slot to fill
         except OSError as e:  # EAGAIN/ENOMEM from fork (a process limit), EMFILE, ...: one line
-            adopted = {c.key for c in self.children}
+            adopted = {(c.role, c.ident) for c in self.children}
             # the forked ones run already: shutdown() stops them with everyone else
-            for key, (proc, log) in forked.items():
-                role, _, ident = key.partition("-")
-                child = Child(role, int(ident) if ident else None, proc, log)
-                if child.key not in adopted:
-                    self.children.append(child)
+            self.children += [Child(*key, *pf) for key, pf in forked.items() if key not in adopted]
             return RoleResult(
                 EXIT_FAILED,
                 f"cannot start {name}: {e.strerror or e} ({len(self.children)} of {total} processes "

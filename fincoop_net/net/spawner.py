@@ -109,9 +109,9 @@ class Prefork:
     def __init__(self, run: Callable[[list[str]], int]) -> None:
         """``run(args)``: run ``fincoop ARGS`` in this process, return its exit code."""
         self.run = run
-        # by name: "robot-<i>", or the role ("monitor", "clock", "world")
-        self.children: dict[str, tuple[ForkedProcess, Path]] = {}
-        self._pipes: dict[str, int] = {}  # name -> write end of its pipe
+        # (role, ident) -> the child and its log: ("robot", i), or (role, None) for the others
+        self.children: dict[tuple[str, int | None], tuple[ForkedProcess, Path]] = {}
+        self._pipes: list[int] = []  # the write ends of the children's pipes
 
     def fork(
         self,
@@ -125,7 +125,7 @@ class Prefork:
         """Fork the child that will run ``argv`` (``[python, -m, fincoop_net, ROLE, ...]``,
         with ENDPOINT_SLOT where the endpoint goes) with ``env``, stderr to ``log_path``;
         stdout to /dev/null unless ``keep_stdout`` (the monitor's progress panel). It is
-        ``children["robot-<ident>"]``, or ``children[role]`` with ``ident`` None."""
+        ``children[(role, ident)]``."""
         name = role if ident is None else f"{role}-{ident}"
         rfd, wfd = os.pipe()
         log_fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -139,14 +139,14 @@ class Prefork:
         with contextlib.suppress(OSError):
             os.setpgid(pid, pid)  # also done in the child: whichever runs first
         proc = ForkedProcess(pid)
-        self.children[name] = (proc, log_path)
-        self._pipes[name] = wfd
+        self.children[(role, ident)] = (proc, log_path)
+        self._pipes.append(wfd)
         return proc
 
     def release(self, endpoint: str) -> None:
         """Give every waiting child the router's endpoint: they start now."""
         line = (endpoint + "\n").encode()
-        for wfd in self._pipes.values():
+        for wfd in self._pipes:
             with contextlib.suppress(OSError):  # a child that is gone: the launcher sees its exit
                 os.write(wfd, line)
             os.close(wfd)
@@ -154,7 +154,7 @@ class Prefork:
 
     def cancel(self) -> None:
         """Children still waiting read end-of-file and exit 1 (no-op once released)."""
-        for wfd in self._pipes.values():
+        for wfd in self._pipes:
             os.close(wfd)
         self._pipes.clear()
 
@@ -267,9 +267,9 @@ def _fit(head: bytes, tail: bytes, room: int) -> bytes:
     left = room - len(head) - 1
     if left <= 0:
         return head[:room]
-    cut = tail[len(tail) - left :]
-    if len(cut) < len(tail) and tail[len(tail) - left - 1 : len(tail) - left] != b"\0":
-        cut = cut[cut.find(b"\0") + 1 :] if b"\0" in cut else b""  # start at a whole word
+    cut = tail[-left:]  # left < len(tail) here
+    if tail[-left - 1] != 0:  # the cut is inside a word: start at the next whole one
+        cut = cut[cut.find(b"\0") + 1 :] if b"\0" in cut else b""
     return head + b"\0" + cut if cut else head
 
 

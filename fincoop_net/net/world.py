@@ -131,9 +131,6 @@ class _World:
         # (docs/plant.md): N messages a tick fewer for the router to forward and for them to take.
         self.frame_pub = session.declare_publisher(m.frame_key(swarm), express=True, congestion_control=cc)
         self.applied_cmds: np.ndarray | None = None  # the commands the bodies moved with last
-        # Plain callables, not the queue's C ``put`` on Zenoh's receiving thread: that thread
-        # would wait for the GIL while this loop publishes N poses, and under congestion
-        # control BLOCK stall the router's forwarding to everyone (docs/runtime.md).
         self.cmd_ids = {m.cmd_key(swarm, i): i for i in range(self.n)}  # the known keys, at once
         self.cmds_in: dict[int, int] = {}  # tick -> robots whose newest command is of that tick
         # Realtime: the commands wait in a queue of their own, taken in when the loop wakes
@@ -141,6 +138,9 @@ class _World:
         # came (the "every command in" figure). Lockstep waits for commands: they wake the loop.
         self.cq: queue.SimpleQueue = queue.SimpleQueue() if mode == "realtime" else q
         cq = self.cq
+        # Plain callables, not the queue's C ``put`` on Zenoh's receiving thread: that thread
+        # would wait for the GIL while this loop publishes N poses, and under congestion
+        # control BLOCK stall the router's forwarding to everyone (docs/runtime.md).
         self.subs = [
             session.declare_subscriber(
                 m.cmds_pattern(swarm),
