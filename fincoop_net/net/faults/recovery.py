@@ -20,6 +20,23 @@ REJOIN_TRACK = 0.01  # back on the no-fault run: tracking error within this of s
 REJOIN_CONS = 0.05  # ... and consensus error below this, for the rest of the run
 
 
+def on_track_series(run, scn) -> np.ndarray:
+    """Per record of a loaded run (``rundata.load_run(..., held=True)``): is the swarm on the
+    no-fault run there -- tracking error within REJOIN_TRACK of ``simulate``'s at the same
+    tick and consensus error below REJOIN_CONS (a held state counts, as recorded)."""
+    from fincoop_net.core import metrics
+    from fincoop_net.sim import simulate
+
+    pos = run.held_positions.reshape(run.k_count, scn.n, 2)
+    offsets = np.array(scn.formation, dtype=float).reshape(scn.n, 2)
+    e_t = metrics.tracking_error(pos, offsets, run.targets)
+    e_c = metrics.consensus_error(pos, offsets)
+    ref = simulate(scn)
+    ks = np.clip(run.ks.astype(int), 0, len(ref.targets) - 1)
+    e_ref = metrics.tracking_error(ref.positions, offsets, ref.targets)[ks]
+    return (np.abs(e_t - e_ref) <= REJOIN_TRACK) & (e_c < REJOIN_CONS)
+
+
 def recovery_report(run_dir, scn) -> list[dict]:
     """Recovery of a run with faults, from its run log (and ``simulate`` of the same
     scenario as the no-fault reference; docs/faults.md). One entry per fault record, with
@@ -32,21 +49,12 @@ def recovery_report(run_dir, scn) -> list[dict]:
       no-fault run for the rest of the run: tracking error within REJOIN_TRACK of
       simulate's at the same tick and consensus error below REJOIN_CONS; None if never;
     - ``lost_ticks``, ``down_s``: a monitor restart's gap (its ``monitor_gap`` event)."""
-    from fincoop_net.core import metrics
     from fincoop_net.rundata import load_run
-    from fincoop_net.sim import simulate
 
     run = load_run(run_dir, held=True)  # the one log reader: ticks by k, events with their wall
     events = run.events
     ts = run.times
-    pos = run.held_positions.reshape(run.k_count, scn.n, 2)  # as recorded: a held state counts
-    offsets = np.array(scn.formation, dtype=float).reshape(scn.n, 2)
-    e_t = metrics.tracking_error(pos, offsets, run.targets)
-    e_c = metrics.consensus_error(pos, offsets)
-    ref = simulate(scn)
-    ks = run.ks.astype(int)
-    e_ref = metrics.tracking_error(ref.positions, offsets, ref.targets)[np.clip(ks, 0, len(ref.targets) - 1)]
-    on_track = (np.abs(e_t - e_ref) <= REJOIN_TRACK) & (e_c < REJOIN_CONS)
+    on_track = on_track_series(run, scn)
     tokens = [
         (float(e.get("wall", 0.0)), e["event"], (e["detail"].get("role"), str(e["detail"].get("id"))))
         for e in events
