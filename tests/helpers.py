@@ -91,3 +91,17 @@ class RoleProcesses:
 
     def __exit__(self, *exc: object) -> None:
         self.kill()
+
+
+def world_stops(records: list[dict]) -> list[tuple[float, list[int]]]:
+    """(t, robots) of every tick record on which the world stopped live robots: their
+    applied velocity is exactly zero, which the law never commands while it moves (a command
+    that came too late, docs/plant.md). A stall of the host shows as such ticks (docs/runtime.md,
+    "The VM's floor"). The last tick record is left out: nothing is applied after it."""
+    ticks = [r for r in records if r["kind"] == "tick"][:-1]
+    out = []
+    for r in ticks:
+        idle = [i for i, v in enumerate(r["vel"]) if i not in r["missing"] and v is not None and not any(v)]
+        if idle:
+            out.append((r["t"], idle))
+    return out

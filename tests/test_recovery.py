@@ -13,6 +13,7 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import world_stops
 
 from fincoop_net.core import metrics
 from fincoop_net.net.faults.recovery import on_track_series
@@ -141,12 +142,7 @@ def _stalled_after_reconverging(out, lg, t_restart: float) -> None:
     long = [(a, b) for a, b in stretches if b - a >= 1.0]
     assert long, f"robot 2 never brought the swarm back on the no-fault run: {stretches}"
     t_on, t_off = long[0]
-    stops = [
-        r["t"]
-        for r in _ticks(lg)[:-1]  # the last record's velocities: nothing applied after it
-        if t_on <= r["t"] <= t_off + 0.1
-        and any(i not in r["missing"] and r["vel"][i] == [0.0, 0.0] for i in range(5))
-    ]
+    stops = [t for t, _ in world_stops(lg.records) if t_on <= t <= t_off + 0.1]
     assert stops, f"back on the no-fault run from {t_on} s to {t_off} s, and off it with no stall"
 
 

@@ -21,6 +21,7 @@ import msgpack
 import numpy as np
 import pytest
 from contract import assert_contract
+from helpers import world_stops
 
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
@@ -162,10 +163,9 @@ def test_realtime_completes_settles_without_collision(realtime_run):
         # robots fall behind the moving target, and a stall in the last seconds of the run
         # leaves them no time to close up. The log shows it: ticks after the settling time of
         # a quiet run (~8.2 s) on which the world stopped all five at once.
-        _, vel, _ = _recorded(out)
-        moved = vel[:-1]  # the last record's velocities: nothing applied after it (zeros)
-        stopped_all = np.flatnonzero((np.abs(moved).sum(axis=2) == 0).all(axis=1))
-        assert (stopped_all >= 800).any(), "did not settle, and no host stall explains it"
+        _, _, records = _recorded(out)
+        stalls = [t for t, idle in world_stops(records) if t >= 8.0 and len(idle) == 5]
+        assert stalls, "did not settle, and no host stall explains it"
     else:
         assert s["settling_time_s"] < 11.0, s["settling_time_s"]
     assert 12.0 <= wall < 40.0  # realtime: paced by the wall clock
