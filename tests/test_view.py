@@ -316,12 +316,17 @@ def test_stuck_client_does_not_slow_the_swarm(tmp_path) -> None:
     assert stuck["completed"] and stuck["ticks"] == 800
     # the view kept up with the swarm the whole run: from the tick it joined at (the swarm does
     # not wait for it; it comes up within the first second), every state of every robot, up
-    # to the last tick, and frames throughout
+    # to the last tick, and frames throughout -- but for the ticks a robot skipped (it sends no
+    # state for those: missed_ticks) and the states a robot ahead of the others sent just
+    # before the view's subscription was in place (one or two ticks of skew at the join)
     (line,) = [ln for ln in view_log.splitlines() if ln.startswith("view: ")]
     frames, states = int(line.split()[1]), int(line.split()[3])
     first = int(line.split("first tick ")[1].split(",")[0])
     assert "newest tick 799" in line and 0 <= first < 100, line
-    assert states >= 5 * (800 - first) and frames >= 8 * 10, line
+    assert states >= 5 * (800 - first) - stuck["missed_ticks"] - 2 * 5 and frames >= 8 * 10, (
+        line,
+        stuck["missed_ticks"],
+    )
     # (at 5 robots the whole run's frames may fit in the kernel's socket buffers: the drops
     # themselves are shown by test_stuck_client_drops_frames_without_blocking)
     print(f"the stuck client got {got} bytes; the view sent {frames} frames")
