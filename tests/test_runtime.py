@@ -137,6 +137,44 @@ def test_lockstep_equals_simulate(tmp_path):
     assert records[-1] == {"kind": "end", "t": 2.0, "ticks": 200, "reason": "done"}
 
 
+def test_lockstep_world_behind_the_clock_still_sends_the_last_pose(tmp_path):
+    """A world that is mostly descheduled (SIGSTOP 40 ms, SIGCONT 1 ms, as on a loaded host)
+    gets the last commands (tick K-1) and the clock's stop in one drain: it must still apply
+    them and publish pose K, the run's last record, so the run ends where simulate does. (Off
+    by one step in 4 of 5 such runs when the stop was obeyed first.)"""
+    out = tmp_path / "run"
+    argv = _cmd("run", SW, "--mode", "lockstep", "--duration", "0.5", "--out", str(out), "--no-plot")
+    proc = subprocess.Popen([*argv, "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    world = None
+    try:
+        deadline = time.monotonic() + 30
+        while world is None and proc.poll() is None:
+            assert time.monotonic() < deadline, "no world process"
+            world = next((c for c in _children(proc.pid) if _cmdline(c)[:2] == ["fincoop", "world"]), None)
+            time.sleep(0.01)
+        while proc.poll() is None and _alive(world):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(world, signal.SIGSTOP)
+                time.sleep(0.04)
+                os.kill(world, signal.SIGCONT)
+            time.sleep(0.001)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if world is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(world, signal.SIGCONT)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err.decode()[-2000:]
+    ref = simulate(with_overrides(load(SW), duration=0.5))
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] and s["ticks"] == 50
+    assert np.abs(np.array(s["final_positions"]) - ref.positions[-1]).max() <= 1e-9
+    pos, _, _ = _recorded(out)
+    assert np.abs(pos - ref.positions).max() <= 1e-9
+
+
 # ---------------------------------------------------------------- realtime paper-ring5
 
 

@@ -94,20 +94,29 @@ def test_aborted_children_exit_without_running(tmp_path):
 
 
 def test_no_fork_once_zenoh_runs():
+    """A session opened by the roles' own helper forbids forking at once; one opened by other
+    code, once its threads have named themselves (a thread does that when it first runs: on a
+    loaded host, after zenoh.open returned)."""
     out = _py(
         """
-        import json, zenoh
+        import json, time, zenoh
         from fincoop_net.net import spawner
+        from fincoop_net.net.session import make_config, open_session
         before = spawner.can_prefork()
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
         conf.insert_json5("scouting/multicast/enabled", "false")
         with zenoh.open(conf):
-            during = spawner.can_prefork()
-        print(json.dumps([before, during]))
+            deadline = time.monotonic() + 10
+            while not spawner.zenoh_threads() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            foreign = spawner.can_prefork()
+        with open_session(make_config("peer")):
+            ours = spawner.can_prefork()
+        print(json.dumps([before, foreign, ours]))
         """
     )
-    assert out == [True, False]
+    assert out == [True, False, False]
 
 
 def test_prefork_can_be_turned_off():

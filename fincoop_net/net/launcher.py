@@ -48,8 +48,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import zenoh
-
 from fincoop_net.net import MODES, RoleResult, preload_role_scenario, spawner
 from fincoop_net.net import messages as m
 from fincoop_net.net.faults.events import FAULTS_FILE, encode_fault_event, fault_key
@@ -61,8 +59,6 @@ from fincoop_net.net.session import (
     PARENT_ENV,
     TX_QUEUE_DATA,
     SessionError,
-    free_port,
-    loopback_endpoint,
     make_config,
     open_local_router,
     open_session,
@@ -460,24 +456,6 @@ class _Signals:
             signal.signal(s, h)
 
 
-def _open_router(listen: tuple[str, ...], lease_ms: int | None) -> tuple[object, str]:
-    """The launcher's router on a free loopback port (plus ``listen``); with ``lease_ms`` its
-    own lease, which decides how soon a silent client is declared gone."""
-    if lease_ms is None:
-        return open_local_router(listen)
-    last = ""
-    for _ in range(8):  # the probed port can be taken before we bind it: try another
-        ep = loopback_endpoint(free_port())
-        conf = make_config("router", listen=[ep, *listen], lease_ms=lease_ms)
-        try:
-            return zenoh.open(conf), ep
-        except Exception as e:  # noqa: BLE001
-            last = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            if any(ep2 in last for ep2 in listen):
-                break
-    raise SessionError(f"cannot start the local Zenoh router: {last.split(' at /')[0]}")
-
-
 def _client_conf_text(lease_ms: int) -> str:
     """The children's Zenoh config under faults: clients, no discovery, the short lease (and
     no shared memory and the deeper transmit queue, as the configs built in session.py)."""
@@ -515,7 +493,8 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
                 conf = make_config("client", plan.connect, plan.listen, config_file=plan.config)
                 router, endpoint = open_session(conf, timeout_s=start_timeout_s), ""
             else:
-                router, endpoint = _open_router(plan.listen, FAULT_LEASE_MS if plan.faults else None)
+                lease = FAULT_LEASE_MS if plan.faults else None
+                router, endpoint = open_local_router(plan.listen, lease_ms=lease)
         except (SessionError, ValueError) as e:  # ValueError: a bad -c config (session.ConfigError)
             if pre is not None:
                 pre.abort()

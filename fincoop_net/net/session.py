@@ -139,29 +139,50 @@ def make_config(
     return conf
 
 
+_opened = False
+
+
+def zenoh_open(conf: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open``, remembered: from the first session on, Zenoh's runtime threads run in
+    this process and forking it is unsafe (spawner.can_prefork). Every role opens its sessions
+    here. (A thread names itself only once it first runs -- on a loaded host that can be after
+    ``zenoh.open`` returned -- so their names alone cannot tell in time.)"""
+    global _opened
+    _opened = True
+    return zenoh.open(conf)
+
+
+def zenoh_opened() -> bool:
+    """Whether this process has opened a Zenoh session (``zenoh_open``)."""
+    return _opened
+
+
 def open_session(conf: zenoh.Config, timeout_s: float = 0.0) -> zenoh.Session:
     """``zenoh.open`` that retries (every 0.2 s) for up to ``timeout_s`` while the router is
     not up yet, e.g. a LAN robot started before ``fincoop run``. Use it in ``with``."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return zenoh.open(conf)
+            return zenoh_open(conf)
         except Exception as e:  # noqa: BLE001
             if time.monotonic() >= deadline:
                 raise SessionError(f"cannot open Zenoh session: {_one_line(e)}") from None
             time.sleep(0.2)
 
 
-def open_local_router(listen: Sequence[str] = (), attempts: int = 8) -> tuple[zenoh.Session, str]:
+def open_local_router(
+    listen: Sequence[str] = (), attempts: int = 8, lease_ms: int | None = None
+) -> tuple[zenoh.Session, str]:
     """A router session on a free loopback port (plus ``listen``); returns (session, endpoint).
+    ``lease_ms``: its own lease, which decides how soon a silent client is declared gone.
 
     The free port can be taken by someone else between probe and bind: retry on a new one."""
     last = ""
     for _ in range(attempts):
         ep = loopback_endpoint(free_port())
-        conf = make_config("router", listen=[ep, *listen])
+        conf = make_config("router", listen=[ep, *listen], lease_ms=lease_ms)
         try:
-            return zenoh.open(conf), ep
+            return zenoh_open(conf), ep
         except Exception as e:  # noqa: BLE001
             last = _one_line(e)
             if any(ep2 in last for ep2 in listen):  # the user's endpoint is the problem

@@ -56,14 +56,17 @@ def zenoh_threads() -> list[str]:
 
 
 def can_prefork() -> bool:
-    """Forking is possible and safe here: Linux, and this process runs no Zenoh thread and
-    no other Python thread (a fork copies one thread; a lock another thread held would stay
+    """Forking is possible and safe here: Linux, and this process has opened no Zenoh session
+    (``session.zenoh_open``), runs no Zenoh thread (of a session other code opened) and no
+    other Python thread (a fork copies one thread; a lock another thread held would stay
     locked in the child). ``FINCOOP_PREFORK=0`` turns it off."""
     if os.environ.get(PREFORK_ENV, "1").strip() == "0":
         return False
     if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
         return False
-    return threading.active_count() == 1 and not zenoh_threads()
+    from fincoop_net.net.session import zenoh_opened
+
+    return threading.active_count() == 1 and not zenoh_opened() and not zenoh_threads()
 
 
 class ForkedProcess:

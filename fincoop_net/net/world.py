@@ -338,6 +338,10 @@ class _World:
         while True:
             drain(self.q, self._handle_woken, RESEND_S / 2)
             self._take_cmds()
+            if self.mode == "lockstep":
+                # before the stop: on a loaded host the last commands (tick K-1) and the clock's
+                # stop come in one drain, and pose K -- the run's last record -- must still go out
+                self._lockstep()
             if sig.signum is not None:
                 reason = f"world stopped by signal {sig.signum}"
                 break
@@ -350,9 +354,7 @@ class _World:
             if self.clock_gone_at is not None and time.monotonic() - self.clock_gone_at > clock_grace_s:
                 reason = "the clock left without a stop message"
                 break
-            if self.mode == "lockstep":
-                self._lockstep()
-            elif not self.ticked:
+            if self.mode != "lockstep" and not self.ticked:
                 self._prestart_publish()  # until the first tick: robots that joined late need pose 0
         self.log.info(
             "world: %s at tick %d; %d held, %d stopped commands, %d rejected",
