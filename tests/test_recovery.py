@@ -255,14 +255,20 @@ def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path
                 p.wait()
     lg = read_log(out / "run.fclog")
     ticks = _ticks(lg)
-    gone = [r["k"] for r in ticks if 2 in r["missing"]]
-    assert gone, "robot 2 was never missing: the kill did not happen"
+    # the outage is the longest stretch of ticks without robot 2: a single state a loaded
+    # machine delivered late, before or after it, is "missing" too, and no outage
+    runs: list[list[int]] = []
+    for r in ticks:
+        if 2 in r["missing"]:
+            if runs and runs[-1][-1] == r["k"] - 1:
+                runs[-1].append(r["k"])
+            else:
+                runs.append([r["k"]])
+    assert runs, "robot 2 was never missing: the kill did not happen"
+    gone = max(runs, key=len)
     before = [r for r in ticks if 2 not in r["missing"] and r["k"] < gone[0]]
-    # the outage is the stretch from the first missing tick until robot 2 is back: a single
-    # state a loaded machine delivered late, later on, is "missing" too, and no outage
-    after = [r for r in ticks if 2 not in r["missing"] and r["k"] > gone[0]]
+    after = [r for r in ticks if 2 not in r["missing"] and r["k"] > gone[-1]]
     assert after, "robot 2 never came back"
-    gone = [k for k in gone if k < after[0]["k"]]
     first = np.array(after[0]["pos"][2])
     back_jump = np.linalg.norm(first - np.array(before[-1]["pos"][2]))  # from its last state ...
     from_start = np.linalg.norm(first - np.array(load(SW).initial[2]))  # ... not its scenario start

@@ -49,7 +49,7 @@ RESEND_S = 0.05  # lockstep: re-publish the current poses after this long withou
 # robots re-send their state 0): a robot that comes up asks for nothing, it waits for one
 PRESTART_MAX_S = 0.4
 CLOCK_GONE_GRACE_S = 2.0
-FINAL_CMDS_S = 0.5  # realtime: how long the last commands are waited for after the stop
+FINAL_CMDS_S = 0.5  # how long the last commands are waited for after the stop
 
 
 def world_stats_key(swarm: str) -> str:
@@ -338,23 +338,20 @@ class _World:
         while True:
             drain(self.q, self._handle_woken, RESEND_S / 2)
             self._take_cmds()
-            if self.mode == "lockstep":
-                # before the stop: on a loaded host the last commands (tick K-1) and the clock's
-                # stop come in one drain, and pose K -- the run's last record -- must still go out
-                self._lockstep()
             if sig.signum is not None:
                 reason = f"world stopped by signal {sig.signum}"
                 break
             self.stop = self.stop_guard.due(self.clock_gone_at is not None)
             if self.stop is not None:
                 reason = self.stop.reason
-                if self.mode == "realtime":
-                    self._finish_realtime()
+                self._finish()
                 break
             if self.clock_gone_at is not None and time.monotonic() - self.clock_gone_at > clock_grace_s:
                 reason = "the clock left without a stop message"
                 break
-            if self.mode != "lockstep" and not self.ticked:
+            if self.mode == "lockstep":
+                self._lockstep()
+            elif not self.ticked:
                 self._prestart_publish()  # until the first tick: robots that joined late need pose 0
         self.log.info(
             "world: %s at tick %d; %d held, %d stopped commands, %d rejected",
@@ -364,9 +361,12 @@ class _World:
         code = 0 if reason in ("done", "") or self.stop is not None else 1
         return RoleResult(code, reason)
 
-    def _finish_realtime(self) -> None:
-        """The clock stopped at tick K: the last commands (of tick K-1) are in flight -- wait for
-        them a little, then move the bodies to t_K and publish pose K, the run's last record."""
+    def _finish(self) -> None:
+        """The clock stopped at tick K: the last commands (of tick K-1) may still be in flight
+        -- the router keeps each sender's messages in order, not one sender's against another's,
+        so on a loaded host a command can come after the clock's stop. Wait for them a little,
+        then move the bodies to t_K and publish pose K, the run's last record (lockstep: only
+        with every command of tick K-1, as every lockstep tick)."""
         last = min(self.stop.k, self.K)
         if self.k >= last:
             return
@@ -376,6 +376,9 @@ class _World:
                 break
             drain(self.q, self._handle_woken, 0.01)
             self._take_cmds()
+        if self.mode == "lockstep":
+            self._lockstep()
+            return
         self.ticked = True
         while self.k < last:
             self._apply(self._realtime_cmds(self.k))
