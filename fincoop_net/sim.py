@@ -19,7 +19,7 @@ import numpy as np
 
 from fincoop_net.core import metrics
 from fincoop_net.core.agent import Neighbour, NonFiniteState, Tick, tick_of
-from fincoop_net.core.controller import Controller, Sensed
+from fincoop_net.core.controller import Controller
 from fincoop_net.plant import make_plant, sensed_by, take_planned
 
 
@@ -75,8 +75,8 @@ class Swarm:
         # a power or a product differently, and one flipped branch is a different run
         pz, sz = poses.tolist(), seen.tolist()
         for i, c in enumerate(self.controllers):
-            others = [Sensed(j, ks, tuple(sz[j])) for j in near[i]]
-            cmd, _ = c.command(tick, snapshot, tuple(pz[i]), self.k, others)
+            others = [(j, *sz[j]) for j in near[i]]
+            cmd, _ = c.command(tick, snapshot, tuple(pz[i]), self.k, others, ks)
             self.cmds[i] = (cmd.a, cmd.b)
         self.plant.apply(self.cmds, tick.dt)
         flags = self.plant.collisions()
@@ -141,8 +141,8 @@ class DelayedSwarm(Swarm):
                     got = [n for n in heard.get(q, ()) if n.k <= m]
                     if got:
                         nbrs[q] = max(got, key=lambda n: n.k)
-                others = [Sensed(q, j, tuple(pz[q])) for q in nz[i]]
-                cmd, _ = c.command(tick_of(scn, m), nbrs, tuple(pz[i]), j, others)
+                others = [(q, *pz[q]) for q in nz[i]]
+                cmd, _ = c.command(tick_of(scn, m), nbrs, tuple(pz[i]), j, others, j)
                 if (i, m) not in self.drop:
                     self._inflight.setdefault(k + self.link, []).append((i, cmd))
                 t = a.k * (1.0 / scn.rate)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,8 +35,7 @@ class NonFiniteState(ArithmeticError):
     overflowed, e.g. a huge gain); the message names the tick and the robot."""
 
 
-@dataclass(frozen=True)
-class Tick:
+class Tick(NamedTuple):
     k: int
     t: float
     dt: float
@@ -53,8 +52,7 @@ class Tick:
         return ((self.U_next[0] - self.U[0]) / self.dt, (self.U_next[1] - self.U[1]) / self.dt)
 
 
-@dataclass(frozen=True)
-class Neighbour:
+class Neighbour(NamedTuple):
     id: int
     k: int  # tick the state belongs to
     t: float

@@ -42,6 +42,7 @@ from fincoop_net.core.neurodynamics import StepResult
 
 Vec = tuple[float, float]
 Pose = tuple[float, float, float]  # x, y of the body centre (m), heading (rad)
+SensedPose = tuple[int, float, float, float]  # a sensed robot: its id and its body's pose
 
 KINEMATICS = ("single-integrator", "unicycle")
 # Largest arc margin a unicycle's law keeps (a fraction of r): with loose or no limits the
@@ -97,17 +98,7 @@ class Body:
         return bodies.control_point((pose[0], pose[1]), pose[2], self.l)
 
 
-class Sensed(NamedTuple):
-    """Robot ``id`` as the plant sensed it: its pose at tick ``k``. A tuple: a controller
-    builds ~20 of these a tick at 100 robots, and a frozen dataclass costs twice as much."""
-
-    id: int
-    k: int
-    pose: Pose
-
-
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(NamedTuple):
     """A body command computed from the pose of tick ``k``: (vx, vy) in m/s for a single
     integrator, (v m/s, omega rad/s) for a unicycle."""
 
@@ -181,12 +172,15 @@ class Controller:
     def sensed_rows(
         self,
         tick: Tick,
-        sensed: Sequence[Sensed],
+        sensed: Sequence[SensedPose],
+        sensed_k: int,
         snapshot: tuple[int, Pose] | None = None,
         p: Vec | None = None,
     ) -> list[tuple[float, float, float]]:
         """(q_x, q_y, buffer) per sensed robot: its control point and its stale-grown buffer.
 
+        ``sensed``: (id, x, y, heading) of each robot the plant sensed, all at tick ``sensed_k``
+        (one snapshot of the plant's, as the pose message carries it).
         ``snapshot`` (a command lead: the own pose of the tick the others were sensed at; ``p``
         the predicted control point):
         the row is the buffered bisector of the snapshot's two positions -- the plane robot j
@@ -194,20 +188,19 @@ class Controller:
         geometry.sensed_rows takes it: q' = p + (q_j - o), buffer beta + a^T (p - o) / |a|
         with a = q_j - o, o the own snapshot point. The pair is exact; only its drift from
         one tick to the next (DRIFT_TICKS) is buffered, not the lead."""
-        if not self.body.disk:
+        if not self.body.disk or not sensed:
             return []
         b = self.body
         vmax = b.max_speed or 0.0
-        hold = self.hold_ticks * self.dt
-        out = []
-        a = o = None
-        if snapshot is not None and p is not None:
+        beta = row_buffer(b, vmax, max(0, tick.k - sensed_k) * self.dt, self.hold_ticks * self.dt)
+        o = None
+        if snapshot is not None and p is not None and sensed_k == snapshot[0]:
             o = b.point(snapshot[1])
             a = snapshot_buffer(b, self.dt)
-        buffers: dict[int, float] = {}  # an age-grown buffer depends on the sensing's tick alone
-        for s in sensed:
-            q = b.point(s.pose)
-            if o is not None and s.k == snapshot[0]:
+        out = []
+        for _, x, y, th in sensed:
+            q = (x, y) if b.l == 0.0 else bodies.control_point((x, y), th, b.l)
+            if o is not None:
                 ax, ay = q[0] - o[0], q[1] - o[1]
                 na = math.hypot(ax, ay)
                 if na > 0.0:
@@ -217,17 +210,21 @@ class Controller:
                     shift = (ax * (p[0] - o[0]) + ay * (p[1] - o[1])) / na
                     out.append((p[0] + ax, p[1] + ay, min(a + shift, 0.5 * na)))
                     continue
-            beta = buffers.get(s.k)
-            if beta is None:
-                beta = buffers[s.k] = row_buffer(b, vmax, max(0, tick.k - s.k) * self.dt, hold)
             out.append((q[0], q[1], beta))
         return out
 
     def command(
-        self, tick: Tick, nbrs: dict[int, Neighbour], pose: Pose, pose_k: int, sensed: Sequence[Sensed] = ()
+        self,
+        tick: Tick,
+        nbrs: dict[int, Neighbour],
+        pose: Pose,
+        pose_k: int,
+        sensed: Sequence[SensedPose] = (),
+        sensed_k: int = 0,
     ) -> tuple[Command, StepResult]:
-        """The command for tick ``tick`` from the body's pose of tick ``pose_k``; with a lead,
-        ``tick`` is tick pose_k + lead and the command is planned from the predicted pose."""
+        """The command for tick ``tick`` from the body's pose of tick ``pose_k`` and the robots
+        sensed at tick ``sensed_k`` (``sensed_rows``); with a lead, ``tick`` is tick
+        pose_k + lead and the command is planned from the predicted pose."""
         a = self.agent
         at: Pose | None = None
         snapshot = None
@@ -238,7 +235,8 @@ class Controller:
             pose_k += self.lead
         point = self.body.point(pose)
         a.observe(point, pose_k)
-        res = a.act(tick, nbrs, self.sensed_rows(tick, sensed, snapshot, point), 1.0 + self.hold_ticks)
+        rows = self.sensed_rows(tick, sensed, sensed_k, snapshot, point)
+        res = a.act(tick, nbrs, rows, 1.0 + self.hold_ticks)
         u = res.v
         if self.body.kinematics == "unicycle":
             b = self.body

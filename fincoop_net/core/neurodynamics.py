@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from fincoop_net.core.barrier import barrier_c
 from fincoop_net.core.geometry import World, sensed_rows
@@ -33,16 +34,14 @@ from fincoop_net.core.params import LawParams
 Vec = tuple[float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class StepResult:
+class StepResult(NamedTuple):
     x: Vec  # position after the step, x(t_{k+1})
     v: Vec  # applied velocity alpha * x_dot (what the robot really moved with)
     alpha: float  # fraction-to-boundary scale in (0, 1]
     grad: Vec  # grad L_i at the start of the step
 
 
-@dataclass(frozen=True, slots=True)
-class LawInput:
+class LawInput(NamedTuple):
     """What robot i knows at tick k: the input of ``step`` and of every law in baselines.py.
 
     p, v_prev, d: own position x(t_k), last applied velocity, formation offset d_i.

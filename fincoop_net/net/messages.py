@@ -31,6 +31,7 @@ import math
 import re
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import msgpack
 
@@ -120,10 +121,12 @@ def parse_alive_key(key: str, swarm: str) -> tuple[str, str]:
 
 
 # ---------------------------------------------------------------- decoded messages
+# The messages of every tick are NamedTuples: immutable like a frozen dataclass, and built in
+# a tenth of its time (a frozen dataclass sets each field through object.__setattr__), which
+# counts when a hundred processes each decode and build several a tick on two cores.
 
 
-@dataclass(frozen=True)
-class StateMsg:
+class StateMsg(NamedTuple):
     swarm: str
     id: int
     k: int
@@ -149,8 +152,7 @@ class StatsMsg:
     cpu_s: float | None = None  # CPU seconds from tick 0 to the stop (per-tick cost, for benchmarks)
 
 
-@dataclass(frozen=True)
-class TickMsg:
+class TickMsg(NamedTuple):
     swarm: str
     k: int
     t: float
@@ -161,8 +163,7 @@ class TickMsg:
     U_next: Vec | None = None
 
 
-@dataclass(frozen=True)
-class StopMsg:
+class StopMsg(NamedTuple):
     swarm: str
     k: int
     t: float
@@ -654,8 +655,7 @@ def parse_robot_key(key: str, swarm: str, leaf: str) -> int:
     return int(ident)
 
 
-@dataclass(frozen=True)
-class PoseMsg:
+class PoseMsg(NamedTuple):
     swarm: str
     id: int
     k: int
@@ -665,8 +665,7 @@ class PoseMsg:
     sensed: tuple[tuple[int, float, float, float], ...] = ()
 
 
-@dataclass(frozen=True)
-class CmdMsg:
+class CmdMsg(NamedTuple):
     swarm: str
     id: int
     k: int

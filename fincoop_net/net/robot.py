@@ -34,7 +34,7 @@ from collections.abc import Callable
 import zenoh
 
 from fincoop_net.core.agent import Agent, Neighbour, NonFiniteState, Tick, tick_of
-from fincoop_net.core.controller import Controller, Sensed
+from fincoop_net.core.controller import Controller
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import RobotOptions
@@ -194,7 +194,7 @@ def run_robot(
 def _refuse_non_finite(k: int, i: int, what: str, values: tuple[float, float]) -> None:
     """A NaN or infinite command or state (an overflowing law) is never published: every
     receiver would reject it and the swarm would stall on the missing robot."""
-    if not all(math.isfinite(v) for v in values):
+    if not (math.isfinite(values[0]) and math.isfinite(values[1])):  # pairs, every tick: no generator
         raise NonFiniteState(f"tick {k}: robot {i}'s {what} is not finite ({', '.join(map(repr, values))})")
 
 
@@ -612,8 +612,7 @@ class _RobotLoop:
         if pose is None:
             a.act(tk, heard)
         else:  # a controller: from the plant's pose, a command for the body
-            sensed = [Sensed(j, pose.ks, (x, y, th)) for j, x, y, th in pose.sensed]
-            cmd, _ = self.ctrl.command(tk, heard, pose.pose, pose.k, sensed)
+            cmd, _ = self.ctrl.command(tk, heard, pose.pose, pose.k, pose.sensed, pose.ks)
             _refuse_non_finite(tick.k, a.id, "command", (cmd.a, cmd.b))
         self.x, self.vel = a.x_tuple, a.v_tuple
         _refuse_non_finite(tick.k, a.id, "velocity", self.vel)
