@@ -114,9 +114,11 @@ def simulate(
     from rich.console import Console
 
     from fincoop_net.rundir import (
+        Interrupted,
         OutDirError,
         RunDirError,
         default_out_dir,
+        interruptible,
         prepare_out_dir,
         simulate_to_dir,
         summary_table,
@@ -131,9 +133,10 @@ def simulate(
     except OutDirError as e:
         fail(str(e))
     try:
-        summary = simulate_to_dir(scn, out_dir)
-    except KeyboardInterrupt:
-        fail(f"interrupted; the ticks run so far are in {out_dir}/run.fclog", 130)
+        with interruptible():
+            summary = simulate_to_dir(scn, out_dir)
+    except Interrupted as e:
+        fail(f"interrupted; the ticks run so far are in {out_dir}/run.fclog", 128 + e.signum)
     except (RunDirError, RunLogError) as e:
         fail(str(e), 1)
     except NonFiniteState as e:

@@ -8,10 +8,13 @@ logs/<scenario>-<UTC timestamp>/
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import errno
 import os
+import signal
 import time
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -152,6 +155,31 @@ def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
     except OSError as e:
         raise RunDirError(write_error_line(e, SUMMARY_NAME)) from None
     return summary
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM ended an in-process run (``interruptible``); ``signum`` says which."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def interruptible() -> Iterator[None]:
+    """SIGINT and SIGTERM raise ``Interrupted`` in the block (main thread only), as Ctrl-C
+    stops ``fincoop run``: also when this process was started with SIGINT ignored (a
+    background job of a shell script, where Python installs no KeyboardInterrupt)."""
+
+    def handler(signum: int, _frame: object) -> None:
+        raise Interrupted(signum)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def summary_table(summary: dict[str, Any]):

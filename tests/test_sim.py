@@ -197,16 +197,26 @@ def test_sign_eta_settles_faster_than_the_printed_law():
     assert sign.tracking_error[-1000:].max() < tanh.tracking_error[-1000:].max()
 
 
-def test_ctrl_c_stops_simulate_cleanly_and_keeps_the_log(tmp_path):
+@pytest.mark.parametrize(
+    "signame, ignored",
+    [("SIGINT", False), ("SIGINT", True), ("SIGTERM", False)],  # ignored: a background job's SIGINT
+)
+def test_ctrl_c_stops_simulate_cleanly_and_keeps_the_log(tmp_path, signame, ignored):
     import contextlib
     import signal
     import subprocess
     import sys
     import time
 
+    signum = getattr(signal, signame)
     out = tmp_path / "run"
     args = [sys.executable, "-m", "fincoop_net", "simulate", "lemniscate-ring8", "--duration", "5000"]
-    proc = subprocess.Popen([*args, "--out", str(out), "--no-plot"], stderr=subprocess.PIPE, text=True)
+    # a shell without job control starts a background job with SIGINT ignored, and Python then
+    # raises no KeyboardInterrupt: simulate must stop anyway
+    pre = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignored else None
+    proc = subprocess.Popen(
+        [*args, "--out", str(out), "--no-plot"], stderr=subprocess.PIPE, text=True, preexec_fn=pre
+    )
     try:
         deadline = time.monotonic() + 30
         ticks_so_far = 0  # wait until it is well into the run (not a fixed sleep: a slow start)
@@ -214,11 +224,11 @@ def test_ctrl_c_stops_simulate_cleanly_and_keeps_the_log(tmp_path):
             time.sleep(0.1)
             with contextlib.suppress(FileNotFoundError, RunLogError):  # not there, or no magic yet
                 ticks_so_far = sum(1 for r in read_log(out / "run.fclog").records if r["kind"] == "tick")
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         _, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
-    assert proc.returncode == 130
+    assert proc.returncode == 128 + signum
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     log = read_log(out / "run.fclog")
     ticks = [r["k"] for r in log.records if r["kind"] == "tick"]

@@ -199,7 +199,7 @@ class Controller:
             a = snapshot_buffer(b, self.dt)
         out = []
         for _, x, y, th in sensed:
-            q = (x, y) if b.l == 0.0 else bodies.control_point((x, y), th, b.l)
+            q = b.point((x, y, th))
             if o is not None:
                 ax, ay = q[0] - o[0], q[1] - o[1]
                 na = math.hypot(ax, ay)
