@@ -16,7 +16,6 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from helpers import world_stops
 
 from fincoop_net.net import messages as m
 from fincoop_net.net.robot import last_state_in_swarm
@@ -120,7 +119,12 @@ def test_forged_far_future_tick_and_state_change_nothing_in_lockstep(tmp_path):
 
 
 def test_forged_far_future_tick_and_state_realtime_keeps_tracking(tmp_path):
-    duration = 8.0
+    # 11 s: simulate has settled by ~8.2 s (tracking error 0.037 at 8 s, 7e-5 at 11 s). A
+    # realtime run on a loaded host converges up to a second or two later (its states are
+    # older, the world stops late commands), so an end at 8 s, on the steep part of the
+    # curve, measured the host (0.18-0.31 beside a CPU hog) more than the forgeries; a
+    # forgery that took hold would leave the swarm stopped or skipping, far off at any end.
+    duration = 11.0
     scn = with_overrides(load(SW), duration=duration)
     with _Live(tmp_path, "realtime", duration) as live:
         live.wait_tick(100)
@@ -132,12 +136,7 @@ def test_forged_far_future_tick_and_state_realtime_keeps_tracking(tmp_path):
     assert max(skipped) < 50, skipped
     by = s["messages"]["rejected_by"]
     assert by["monitor"] >= 4 and all(by[f"robot/{i}"] >= 2 for i in range(scn.n)), by
-    if s["tracking_error"]["final"] >= ref.tracking_error[-1] + 0.02:
-        # behind simulate at the end: only a stall of the host does that to this run (the world
-        # stops the robots whose commands came late, test_runtime's settling test), and the log shows it
-        records = read_log(live.out / "run.fclog").records
-        stalls = [t for t, idle in world_stops(records) if t >= duration - 3.0 and len(idle) == scn.n]
-        assert stalls, ("behind simulate with no host stall to explain it", s["tracking_error"])
+    assert s["tracking_error"]["final"] < ref.tracking_error[-1] + 0.02, s["tracking_error"]
 
 
 def test_forged_rejoin_reply_past_the_clock_is_ignored(tmp_path):
