@@ -157,8 +157,9 @@ def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
     return summary
 
 
-class Interrupted(Exception):
-    """SIGINT or SIGTERM ended an in-process run (``interruptible``); ``signum`` says which."""
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM ended an in-process run (``interruptible``); ``signum`` says which.
+    A BaseException, as KeyboardInterrupt: no ``except Exception`` on the way swallows it."""
 
     def __init__(self, signum: int) -> None:
         super().__init__(f"signal {signum}")

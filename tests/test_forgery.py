@@ -122,8 +122,9 @@ def test_forged_far_future_tick_and_state_realtime_keeps_tracking(tmp_path):
     # 11 s: simulate has settled by ~8.2 s (tracking error 0.037 at 8 s, 7e-5 at 11 s). A
     # realtime run on a loaded host converges up to a second or two later (its states are
     # older, the world stops late commands), so an end at 8 s, on the steep part of the
-    # curve, measured the host (0.18-0.31 beside a CPU hog) more than the forgeries; a
-    # forgery that took hold would leave the swarm stopped or skipping, far off at any end.
+    # curve, measured the host (0.18 beside a CPU hog, 0.31 with a second test run too) more
+    # than the forgeries; a forgery that took hold would leave the swarm stopped or skipping,
+    # far off at any end.
     duration = 11.0
     scn = with_overrides(load(SW), duration=duration)
     with _Live(tmp_path, "realtime", duration) as live:

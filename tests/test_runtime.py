@@ -139,9 +139,10 @@ def test_lockstep_equals_simulate(tmp_path):
 
 def test_lockstep_world_behind_the_clock_still_sends_the_last_pose(tmp_path):
     """A world that is mostly descheduled (SIGSTOP 40 ms, SIGCONT 1 ms, as on a loaded host)
-    gets the last commands (tick K-1) and the clock's stop in one drain: it must still apply
-    them and publish pose K, the run's last record, so the run ends where simulate does. (Off
-    by one step in 4 of 5 such runs when the stop was obeyed first.)"""
+    gets the clock's stop with the last commands (tick K-1), or before some of them (the
+    router keeps each sender's order, not one sender's against another's): it must still
+    apply them and publish pose K, the run's last record, so the run ends where simulate
+    does. (Off by one step in 4 of 5 such runs when the stop was obeyed at once.)"""
     out = tmp_path / "run"
     argv = _cmd("run", SW, "--mode", "lockstep", "--duration", "0.5", "--out", str(out), "--no-plot")
     proc = subprocess.Popen([*argv, "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

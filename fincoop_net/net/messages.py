@@ -121,8 +121,8 @@ def parse_alive_key(key: str, swarm: str) -> tuple[str, str]:
 
 
 # ---------------------------------------------------------------- decoded messages
-# The messages of every tick are NamedTuples: immutable like a frozen dataclass, and built in
-# a tenth of its time (a frozen dataclass sets each field through object.__setattr__), which
+# The messages of every tick are NamedTuples: immutable like a frozen dataclass, and built
+# several times faster (a frozen dataclass sets each field through object.__setattr__), which
 # counts when a hundred processes each decode and build several a tick on two cores.
 
 

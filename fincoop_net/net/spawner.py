@@ -35,6 +35,8 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from fincoop_net.net.session import zenoh_opened
+
 PREFORK_ENV = "FINCOOP_PREFORK"  # "0": exec every robot (the fallback, and for comparisons)
 ENDPOINT_SLOT = "\0endpoint\0"  # in a child's argv: replaced by the router's endpoint
 _ZENOH_POOLS = ("app-", "acc-", "rx-", "tx-", "net-")  # Zenoh's thread names (zenoh-runtime)
@@ -64,8 +66,6 @@ def can_prefork() -> bool:
         return False
     if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
         return False
-    from fincoop_net.net.session import zenoh_opened
-
     return threading.active_count() == 1 and not zenoh_opened() and not zenoh_threads()
 
 
