@@ -825,31 +825,72 @@ def position_problems(r: float, p: Vec, ws: Workspace, obs: tuple[Obstacle, ...]
     return out
 
 
+class _PointGrid:
+    """Points by grid cell of side ``side``: ``near(q)`` yields every point that can be less
+    than ``side`` from q (those of the 3 x 3 cells around q's), so that checking thousands of
+    robots needs no N x N comparison. A point whose cell index overflows (a side of 1e-300)
+    goes to a list that every query yields too."""
+
+    def __init__(self, side: float) -> None:
+        self.side = side * (1.0 + 1e-9)  # a pair just under ``side`` apart never rounds 2 cells apart
+        self.cells: dict[tuple[int, int], list[tuple[int, Vec]]] = {}
+        self.odd: list[tuple[int, Vec]] = []
+
+    def _cell(self, q: Vec) -> tuple[int, int] | None:
+        fx, fy = q[0] / self.side, q[1] / self.side
+        return (math.floor(fx), math.floor(fy)) if math.isfinite(fx) and math.isfinite(fy) else None
+
+    def add(self, i: int, q: Vec) -> None:
+        c = self._cell(q)
+        (self.odd if c is None else self.cells.setdefault(c, [])).append((i, q))
+
+    def near(self, q: Vec):
+        c = self._cell(q)
+        if c is None:
+            for members in self.cells.values():
+                yield from members
+        else:
+            for dx in (-1, 0, 1):
+                for dy in (-1, 0, 1):
+                    yield from self.cells.get((c[0] + dx, c[1] + dy), ())
+        yield from self.odd
+
+
+def _close_pairs(pts: tuple[Vec, ...], limit: float) -> list[tuple[int, int, float]]:
+    """Every pair i < j of points less than ``limit`` apart, with their distance, in (i, j)
+    order (a non-finite point is near nothing)."""
+    grid, out = _PointGrid(limit), []
+    for j, (x, y) in enumerate(pts):
+        if not (math.isfinite(x) and math.isfinite(y)):
+            continue
+        for i, (xi, yi) in grid.near((x, y)):
+            ex, ey = xi - x, yi - y
+            d = math.sqrt(ex * ex + ey * ey)
+            if d < limit:
+                out.append((i, j, d))
+        grid.add(j, (x, y))
+    out.sort()
+    return out
+
+
 def _check_starts(
     r: float, xs: tuple[Vec, ...], ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors
 ) -> None:
     for i, x in enumerate(xs):
         for what in position_problems(r, x, ws, obs):
             errs.add(f"robots.initial[{i}]", what)
-    pts = np.asarray(xs, dtype=float)
-    if len(pts) > 1:
-        d = np.sqrt(((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1))
-        for i, j in zip(*np.nonzero(np.triu(d < 2 * r, k=1)), strict=True):
-            errs.add(
-                f"robots.initial[{j}]",
-                f"overlaps robot {i} (centres {_fmt(d[i, j])} apart, need >= 2 radius = {_fmt(2 * r)})",
-            )
+    for i, j, d in _close_pairs(xs, 2 * r):
+        errs.add(
+            f"robots.initial[{j}]",
+            f"overlaps robot {i} (centres {_fmt(d)} apart, need >= 2 radius = {_fmt(2 * r)})",
+        )
 
 
 def _check_formation(r: float, ds: tuple[Vec, ...], errs: _Errors) -> None:
-    pts = np.asarray(ds, dtype=float)
-    if len(pts) < 2:
-        return
-    d = np.sqrt(((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1))
-    for i, j in zip(*np.nonzero(np.triu(d < 2 * r, k=1)), strict=True):
+    for i, j, d in _close_pairs(ds, 2 * r):
         errs.warn(
             f"robots.formation[{j}]",
-            f"offset is {_fmt(d[i, j])} from offset {i}; robots at their spots would overlap "
+            f"offset is {_fmt(d)} from offset {i}; robots at their spots would overlap "
             f"(>= 2 radius = {_fmt(2 * r)} keeps them apart; the law has no robot-robot constraint)",
         )
 
@@ -1154,7 +1195,9 @@ def _grid_fill(
     first, ties by j then i), each >= step from ``taken`` and from each other and passing
     ``fits``; None when the grid runs out. Deterministic: same inputs, same points."""
     nd = _digits(step)
-    placed = list(taken)
+    placed = _PointGrid(step)
+    for q in taken:
+        placed.add(0, q)
     new: list[Vec] = []
     tried = 0
     for layer in range(max_layer + 1):
@@ -1169,11 +1212,11 @@ def _grid_fill(
             if tried > _MAX_CANDIDATES:
                 return None
             p = (round(centre[0] + i * step, nd), round(centre[1] + j * step, nd))
-            if any(math.dist(p, q) < 0.999 * step for q in placed):  # 0.999: grid neighbours pass
+            if any(math.dist(p, q) < 0.999 * step for _, q in placed.near(p)):  # 0.999: grid neighbours pass
                 continue
             if not fits(p):
                 continue
-            placed.append(p)
+            placed.add(0, p)
             new.append(p)
             if len(new) == k:
                 return new

@@ -1039,3 +1039,43 @@ def test_a_sensing_range_shorter_than_two_buffers_and_a_ticks_closing_warns():
     assert not any("sensing_range" in w for w in load("paper-ring5").warnings)
     # point robots have no buffers, and without a speed limit there is no closing bound
     assert not with_settings(load("paper-ring5"), ["robots.sensing_range=0.2", "robots.body=point"]).warnings
+
+
+def _pairs_by_matrix(pts, limit):
+    """The N x N reference: every pair i < j closer than ``limit``, as numpy computes it."""
+    p = np.asarray(pts, dtype=float).reshape(-1, 2)
+    with np.errstate(invalid="ignore", over="ignore"):
+        d = np.sqrt(((p[:, None, :] - p[None, :, :]) ** 2).sum(-1))
+        hits = np.nonzero(np.triu(d < limit, k=1))
+    return [(int(i), int(j), float(d[i, j])) for i, j in zip(*hits, strict=True)]
+
+
+coord = st.one_of(
+    st.floats(-3.0, 3.0, allow_nan=False),
+    st.sampled_from([0.0, 0.2, -0.2, 0.19999999999999998, 0.4, 1e300, -1e300, math.inf, math.nan]),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(coord, coord), max_size=40), st.sampled_from([0.2, 0.1, 1e-3, 1e-310, 5.0]))
+def test_close_pairs_are_the_distance_matrix_pairs(pts, limit):
+    """The grid search finds exactly the pairs (and distances) of the full matrix, in order:
+    points on cell edges, a pair a rounding under the limit, huge and non-finite values."""
+    assert S._close_pairs(tuple(pts), limit) == _pairs_by_matrix(pts, limit)
+
+
+def test_thousands_of_robots_resolve_without_a_square_matrix(tmp_path):
+    """--robots 3000: the extra starts keep 3r apart, and the overlap check finds the one
+    pair planted closer than 2r (a grid search, not an N x N matrix of 9 million)."""
+    (tmp_path / "wide.toml").write_text(
+        'name = "wide"\nduration = 10.0\nrate = 20.0\n'
+        '[robots]\nradius = 0.05\ninitial = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]\ngraph = "ring"\n'
+        'body = "point"\n[target]\nkind = "circle"\ncenter = [0.0, 0.0]\nradius = 5.0\nomega = 0.1\n'
+        "[workspace]\nmin = [-100.0, -100.0]\nmax = [100.0, 100.0]\n"
+    )
+    s = S.with_overrides(S.load(tmp_path / "wide.toml"), robots=3000)
+    xs = s.initial
+    assert len(xs) == 3000 and len(set(xs)) == 3000
+    assert S._close_pairs(xs, 2.999 * s.radius) == []
+    planted = (*xs[:-1], (xs[0][0] + 1.5 * s.radius, xs[0][1]))
+    assert [(i, j) for i, j, _ in S._close_pairs(planted, 2 * s.radius)] == [(0, 2999)]
