@@ -96,6 +96,7 @@ def test_listen_garbage_is_usage_and_creates_nothing(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.net  # starts a swarm
 def test_a_failed_start_leaves_the_out_dir_reusable(tmp_path):
     out = tmp_path / "again"
     # parses, but no local interface has this address: the router cannot bind it
@@ -120,6 +121,7 @@ def test_simulate_stops_on_a_non_finite_state(tmp_path):
     assert read_log(out / "run.fclog").end["reason"].startswith("failed: tick 0")
 
 
+@pytest.mark.net  # starts a swarm
 def test_run_stops_on_a_non_finite_state(tmp_path):
     out = tmp_path / "nan"
     line = _one_line(_fincoop(*RUN, *XI, "--out", str(out)), 1, "tick 0", "not finite", "robot ")
@@ -176,6 +178,7 @@ def test_big_run_refused_with_one_line_and_nothing_started(tmp_path, mode):
     assert "Traceback" not in line and not out.exists()
 
 
+@pytest.mark.net  # starts a swarm
 def test_a_process_limit_refuses_and_force_insists(tmp_path):
     """RLIMIT_NOFILE 65 (hard, so the launcher cannot raise it): one robot needs ~66 files."""
     run1 = ("run", SW, "--robots", "1", "--mode", "lockstep", "--duration", "0.2", "--no-plot")
@@ -226,6 +229,7 @@ def _alive(pid: int) -> bool:
 FORK_CASES = [("popen", 2, "clock"), ("popen", 4, "robot 0"), ("fork", 3, "robot 2")]
 
 
+@pytest.mark.net  # starts a swarm
 @pytest.mark.parametrize("kind,nth,who", FORK_CASES)
 def test_a_fork_failure_is_one_line_and_a_clean_stop(tmp_path, kind, nth, who):
     """fork() returning EAGAIN (a process limit) at the nth process: the launcher says so in one
@@ -269,6 +273,7 @@ def test_simulate_on_a_full_disk(tmp_path):
         assert not (out / "summary.json").exists()
 
 
+@pytest.mark.net  # starts a swarm
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_run_on_a_full_disk_stops_the_swarm_in_one_line(tmp_path, mode):
     from fincoop_net.runlog import read_log
@@ -289,6 +294,7 @@ def test_run_on_a_full_disk_stops_the_swarm_in_one_line(tmp_path, mode):
 # ---------------------------------------------------------------- the monitor's memory
 
 
+@pytest.mark.net  # starts a swarm
 def test_a_long_lockstep_run_keeps_the_monitors_maps_bounded(tmp_path):
     """3000 ticks of 5 robots: the per-tick maps hold a window's worth of ticks, not the run."""
     import json
@@ -332,6 +338,7 @@ def _started(out: Path, timeout: float = 60.0) -> None:
         time.sleep(0.1)
 
 
+@pytest.mark.net  # starts a swarm
 @pytest.mark.parametrize(
     "victim,needle,says",
     [("clock", " clock ", "clock"), ("robot 3", "--id 3", "robot 3"), ("launcher", None, "interrupted")],
