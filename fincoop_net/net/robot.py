@@ -420,7 +420,9 @@ class _RobotLoop:
         if ctrl is not None:  # the plant's pose of this robot, and where its command goes
             self.subs.append(session.declare_subscriber(self.pose_key, queued()))
             ck = m.cmd_key(swarm, agent.id)
-            self.cmd_pub = session.declare_publisher(ck, express=True, congestion_control=cc)
+            # Not express, as the state: the command and the state put just after it leave in
+            # one batch, and the router can batch the commands bound for the world
+            self.cmd_pub = session.declare_publisher(ck, express=False, congestion_control=cc)
         # a neighbour with its own (shaped) link is heard there only: no duplicates
         via = via or {}
         # (sender, its counter's name, key, subscriber) drained by _drain: the ring says who sent
