@@ -124,8 +124,8 @@ class _World:
         self.all_in_ms: list[float] = []
         cc = zenoh.CongestionControl.BLOCK
         # Not express: a tick's N poses leave in a few batches, not N writes the router reads
-        # one by one; an idle link still sends at once (docs/runtime.md, "Poses and commands
-        # not express": the world's CPU -30 %, 100 robots at 20 Hz).
+        # one by one; an idle link still sends at once (docs/runtime.md, "Performance",
+        # "Poses and commands not express").
         self.pubs = [
             session.declare_publisher(m.pose_key(swarm, i), express=False, congestion_control=cc)
             for i in range(self.n)
