@@ -86,3 +86,14 @@ def test_a_directory_without_summary(tmp_path: Path) -> None:
     assert problems(tmp_path) == [f"{tmp_path}: no summary.json"]
     (tmp_path / "summary.json").write_text("{not json")
     assert problems(tmp_path)[0].startswith(f"{tmp_path / 'summary.json'}: not JSON")
+
+
+def test_ci_runs_the_readme_test_command_verbatim() -> None:
+    """The Quickstart block has two command lines, and .ci/run runs the second one as written."""
+    root = Path(__file__).resolve().parent.parent
+    readme = (root / "README.md").read_text()
+    block = readme.split("## Quickstart", 1)[1].split("```bash\n", 1)[1].split("```", 1)[0]
+    lines = [ln for ln in block.splitlines() if ln.strip()]
+    assert len(lines) == 2 and "pytest" in lines[1]
+    ci = (root / ".ci" / "run").read_text().splitlines()
+    assert lines[1] in ci
