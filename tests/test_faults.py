@@ -792,3 +792,19 @@ def test_slow_monitor_link_does_not_slow_the_swarm(tmp_path):
         assert json.loads(slow.read_text())["latency_ms"]["p50"] > 1000
     log = (tmp_path / "slow.log").read_text()
     assert lagging.returncode == 1 and "s behind the clock" in log, log[-2000:]
+
+
+def test_the_world_waits_for_a_restarted_clock_as_the_monitor_does(tmp_path):
+    """A restarted clock comes back in seconds on a loaded host: in a run with faults the world
+    gets the monitor's --clock-grace (its 2 s default once ended such a run: "the clock left
+    without a stop message" 2 ms before the new clock was up), forked or exec'd alike."""
+    from fincoop_net.net import launcher
+
+    ep = "tcp/127.0.0.1:7447"
+    plan = launcher.plan_run(SW, mode="lockstep", out=tmp_path / "a", faults=("clock-restart@1s",))
+    world = launcher._world_options(plan, ep, None)
+    assert world.clock_grace == launcher._monitor_options(plan, ep, None, 0.0).clock_grace == 30.0
+    argv = launcher.exec_argv(world)
+    assert argv[argv.index("--clock-grace") + 1] == "30.0"
+    plain = launcher.plan_run(SW, mode="lockstep", out=tmp_path / "b")
+    assert launcher._world_options(plain, ep, None).clock_grace == 2.0

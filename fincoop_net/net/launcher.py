@@ -566,7 +566,7 @@ def _prefork(plan: LaunchPlan, launched_at: float) -> spawner.Prefork | None:
         ("clock", _clock_options(plan, slot, None)),
     ]
     if plan.world:
-        roles.append(("world", plan.options(WorldOptions, slot)))
+        roles.append(("world", _world_options(plan, slot, None)))
     try:
         for role, opts in roles:
             log = plan.out_dir / "processes" / f"{role}.log"
@@ -593,6 +593,13 @@ def _monitor_options(
         processes=(f"launcher={os.getpid()}",), launched_at=launched_at, progress=plan.progress,
         resume=resume, **kw,
     )  # fmt: skip
+
+
+def _world_options(plan: LaunchPlan, endpoint: str, config: str | None) -> WorldOptions:
+    """The world's options for this run, forked or exec'd: with faults, a restarted clock is
+    waited for as the monitor waits for it (a restart takes seconds on a loaded host)."""
+    kw = {"clock_grace": 30.0} if plan.faults is not None else {}
+    return plan.options(WorldOptions, endpoint, config=config, **kw)
 
 
 def _clock_options(plan: LaunchPlan, endpoint: str, config: str | None, **kw) -> ClockOptions:
@@ -688,6 +695,9 @@ class _Supervisor:
     def _clock_argv(self, **kw) -> list[str]:
         return exec_argv(_clock_options(self.plan, self.endpoint, self._conf(), **kw))
 
+    def _world_argv(self) -> list[str]:
+        return exec_argv(_world_options(self.plan, self.endpoint, self._conf()))
+
     def _robot_argv(self, i: int, **kw) -> list[str]:
         net = self.net
         if net is not None:
@@ -728,7 +738,7 @@ class _Supervisor:
             start("clock", None, self._clock_argv)
             if plan.world:
                 name = "world"
-                start("world", None, lambda: exec_argv(self._options(WorldOptions)))
+                start("world", None, self._world_argv)
             for i in range(plan.scn.n):
                 name = f"robot {i}"
                 start("robot", i, lambda i=i: self._robot_argv(i))

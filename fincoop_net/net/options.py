@@ -136,15 +136,16 @@ class MonitorOptions(RoleOptions):
 
 @dataclass(frozen=True, kw_only=True)
 class WorldOptions(RoleOptions):
-    """The world process (the plant that moves the robots): the common options only, so far."""
+    """The world process (the plant that moves the robots)."""
 
     ROLE: ClassVar[str] = "world"
     HELP: ClassVar[str] = "Run the world process: the plant that moves the robots."
+    clock_grace: float = opt(
+        "--clock-grace", "Wait S s for a clock that vanished without a stop message.", default=2.0
+    )
 
 
 # role -> (options class, "module:function" of its entry, which takes the options object).
-# The world's entry is a colleague's (fincoop_net/net/world.py); its command appears once
-# that module exists.
 ROLES: dict[str, tuple[type[RoleOptions], str]] = {
     "robot": (RobotOptions, "fincoop_net.net.robot:main"),
     "clock": (ClockOptions, "fincoop_net.net.clock:main"),

@@ -81,7 +81,11 @@ def run_world(
 
 def main(opts: WorldOptions) -> RoleResult:
     """``fincoop world``: load the scenario, build the Zenoh config, run the plant."""
-    return role_main("world", opts, lambda scn, conf: run_world(scn, conf, mode=opts.mode, swarm=opts.swarm))
+
+    def run(scn, conf: zenoh.Config) -> RoleResult:
+        return run_world(scn, conf, mode=opts.mode, swarm=opts.swarm, clock_grace_s=opts.clock_grace)
+
+    return role_main("world", opts, run)
 
 
 def _percentiles(xs: list[float]) -> dict:
