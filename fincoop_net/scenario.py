@@ -27,6 +27,7 @@ import json
 import math
 import re
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -828,23 +829,28 @@ def position_problems(r: float, p: Vec, ws: Workspace, obs: tuple[Obstacle, ...]
 class _PointGrid:
     """Points by grid cell of side ``side``: ``near(q)`` yields every point that can be less
     than ``side`` from q (those of the 3 x 3 cells around q's), so that checking thousands of
-    robots needs no N x N comparison. A point whose cell index overflows (a side of 1e-300)
-    goes to a list that every query yields too."""
+    robots needs no N x N comparison. A point whose cell index overflows goes to a list that
+    every query yields too; so does every point for a side below 1e-150, where a distance's
+    square underflows and points far apart in cells compute as close (as the matrix did)."""
 
     def __init__(self, side: float) -> None:
         self.side = side * (1.0 + 1e-9)  # a pair just under ``side`` apart never rounds 2 cells apart
+        self.tiny = not side >= 1e-150
         self.cells: dict[tuple[int, int], list[tuple[int, Vec]]] = {}
         self.odd: list[tuple[int, Vec]] = []
 
     def _cell(self, q: Vec) -> tuple[int, int] | None:
+        if self.tiny:
+            return None
         fx, fy = q[0] / self.side, q[1] / self.side
         return (math.floor(fx), math.floor(fy)) if math.isfinite(fx) and math.isfinite(fy) else None
 
-    def add(self, i: int, q: Vec) -> None:
+    def add(self, q: Vec, i: int = -1) -> None:
+        """Point q, with its index i (for the caller; -1: none)."""
         c = self._cell(q)
         (self.odd if c is None else self.cells.setdefault(c, [])).append((i, q))
 
-    def near(self, q: Vec):
+    def near(self, q: Vec) -> Iterator[tuple[int, Vec]]:
         c = self._cell(q)
         if c is None:
             for members in self.cells.values():
@@ -868,7 +874,7 @@ def _close_pairs(pts: tuple[Vec, ...], limit: float) -> list[tuple[int, int, flo
             d = math.sqrt(ex * ex + ey * ey)
             if d < limit:
                 out.append((i, j, d))
-        grid.add(j, (x, y))
+        grid.add((x, y), j)
     out.sort()
     return out
 
@@ -1197,7 +1203,7 @@ def _grid_fill(
     nd = _digits(step)
     placed = _PointGrid(step)
     for q in taken:
-        placed.add(0, q)
+        placed.add(q)
     new: list[Vec] = []
     tried = 0
     for layer in range(max_layer + 1):
@@ -1216,7 +1222,7 @@ def _grid_fill(
                 continue
             if not fits(p):
                 continue
-            placed.add(0, p)
+            placed.add(p)
             new.append(p)
             if len(new) == k:
                 return new

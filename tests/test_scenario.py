@@ -14,7 +14,7 @@ from types import SimpleNamespace
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from fincoop_net import scenario as S
@@ -1052,15 +1052,17 @@ def _pairs_by_matrix(pts, limit):
 
 coord = st.one_of(
     st.floats(-3.0, 3.0, allow_nan=False),
-    st.sampled_from([0.0, 0.2, -0.2, 0.19999999999999998, 0.4, 1e300, -1e300, math.inf, math.nan]),
+    st.sampled_from([0.0, 0.2, -0.2, 0.19999999999999998, 0.4, 1e300, -1e300, 2.6e-245, math.inf, math.nan]),
 )
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(coord, coord), max_size=40), st.sampled_from([0.2, 0.1, 1e-3, 1e-310, 5.0]))
+@given(st.lists(st.tuples(coord, coord), max_size=40), st.sampled_from([0.2, 0.1, 1e-3, 1e-140, 1e-310, 5.0]))
+@example([(0.0, 0.0), (0.0, 2.646742974873951e-245)], 1e-310)  # far apart in cells, 0.0 as computed
 def test_close_pairs_are_the_distance_matrix_pairs(pts, limit):
     """The grid search finds exactly the pairs (and distances) of the full matrix, in order:
-    points on cell edges, a pair a rounding under the limit, huge and non-finite values."""
+    points on cell edges, a pair a rounding under the limit, huge and non-finite values, limits
+    so small that a distance's square underflows."""
     assert S._close_pairs(tuple(pts), limit) == _pairs_by_matrix(pts, limit)
 
 

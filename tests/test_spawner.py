@@ -101,6 +101,7 @@ def test_no_fork_once_zenoh_runs():
         """
         import json, time, zenoh
         from fincoop_net.net import spawner
+        from fincoop_net.net import session
         from fincoop_net.net.session import make_config, open_session
         before = spawner.can_prefork()
         conf = zenoh.Config()
@@ -111,12 +112,14 @@ def test_no_fork_once_zenoh_runs():
             while not spawner.zenoh_threads() and time.monotonic() < deadline:
                 time.sleep(0.01)
             foreign = spawner.can_prefork()
+        flag_foreign = session.zenoh_opened()  # a foreign session is seen by its threads alone
         with open_session(make_config("peer")):
             ours = spawner.can_prefork()
-        print(json.dumps([before, foreign, ours]))
+            flag_ours = session.zenoh_opened()  # ours at once, whatever its threads have done
+        print(json.dumps([before, foreign, ours, flag_foreign, flag_ours]))
         """
     )
-    assert out == [True, False, False]
+    assert out == [True, False, False, False, True]
 
 
 def test_prefork_can_be_turned_off():

@@ -68,6 +68,8 @@ EXIT_FAILED = 1
 EXIT_USAGE = 2
 POLL_S = 0.05
 FAULT_LEASE_MS = 2000  # with faults: a silent peer is declared gone after 2 s (docs/faults.md)
+# with faults the monitor and the world wait this long for a restarted clock (seconds on a loaded host)
+FAULT_CLOCK_GRACE_S = 30.0
 CLIENT_CONF = "zenoh-client.json5"
 PROCESSES_NAME = "processes.json"
 
@@ -586,7 +588,7 @@ def _monitor_options(
     kw: dict = {}
     if plan.faults is not None:
         # records wait for states as late as the planned delay; a restarted clock is waited for
-        kw = {"window": max(0.5, plan.faults.max_added_delay_s() + 0.5), "clock_grace": 30.0}
+        kw = {"window": max(0.5, plan.faults.max_added_delay_s() + 0.5), "clock_grace": FAULT_CLOCK_GRACE_S}
         kw["faults"] = tuple(f.spec for f in plan.faults.faults)  # what its fault records can be
     return plan.options(
         MonitorOptions, endpoint, config=config, out=str(plan.out_dir), table=False,
@@ -597,8 +599,8 @@ def _monitor_options(
 
 def _world_options(plan: LaunchPlan, endpoint: str, config: str | None) -> WorldOptions:
     """The world's options for this run, forked or exec'd: with faults, a restarted clock is
-    waited for as the monitor waits for it (a restart takes seconds on a loaded host)."""
-    kw = {"clock_grace": 30.0} if plan.faults is not None else {}
+    waited for as the monitor waits for it."""
+    kw = {"clock_grace": FAULT_CLOCK_GRACE_S} if plan.faults is not None else {}
     return plan.options(WorldOptions, endpoint, config=config, **kw)
 
 
