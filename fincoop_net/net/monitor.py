@@ -64,8 +64,10 @@ _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
 OVERLAP_S = 2.0  # after the subscriptions' swap: how long a sample may still come twice
 OVERLAP_KEPT = 4096  # accepted messages remembered meanwhile (bounded)
 PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
-WINDOW_S = 0.5  # realtime: a record is written at the latest this long after newer states arrive
-CLOCK_GRACE_S = 5.0  # a clock gone without a stop message is waited for this long (a restart)
+# realtime: a record is written at the latest this long after newer states arrive (--window)
+WINDOW_S: float = MonitorOptions.window
+# a clock gone without a stop message is waited for this long, a restart (--clock-grace)
+CLOCK_GRACE_S: float = MonitorOptions.clock_grace
 # After a stop "done", states still short of tick K are waited for while they keep coming (a
 # lagging monitor on a loaded machine), LAG_WAIT_S without progress, LAG_WAIT_MAX_S at most;
 # a forged early stop has no states coming after it and is told apart within LAG_WAIT_S.

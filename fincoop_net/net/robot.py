@@ -48,7 +48,8 @@ from fincoop_net.scenario import position_problems
 REPUBLISH_S = 0.05
 REPUBLISH_MAX_S = 0.4
 MAX_CATCHUP = 100  # realtime: a backlog up to this many ticks is stepped through (steps are cheap)
-CLOCK_GONE_GRACE_S = 1.0  # wait this long for a stop message after the clock's token goes
+# wait this long for a stop message after the clock's token goes (the --clock-grace default)
+CLOCK_GONE_GRACE_S: float = RobotOptions.clock_grace
 # realtime: a neighbour's states wait in a ring of this many until the loop drains it (every
 # tick); more than MAX_CATCHUP, so only a robot stalled for longer loses (the oldest) states
 NBR_RING = 256

@@ -48,7 +48,7 @@ RESEND_S = 0.05  # lockstep: re-publish the current poses after this long withou
 # Before any command, pose 0 is re-published at twice the previous interval up to this (as
 # robots re-send their state 0): a robot that comes up asks for nothing, it waits for one
 PRESTART_MAX_S = 0.4
-CLOCK_GONE_GRACE_S = 2.0
+CLOCK_GONE_GRACE_S: float = WorldOptions.clock_grace  # the --clock-grace default
 FINAL_CMDS_S = 0.5  # how long the last commands are waited for after the stop
 
 
