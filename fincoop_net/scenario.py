@@ -952,6 +952,27 @@ def _check_target_path(
                     )
 
 
+def _check_target_speed(traj: Trajectory, duration: float, ticks: int, vmax: float, errs: _Errors) -> None:
+    """Warn when the target moves at least as fast as the robots may: every robot tracks
+    U(t) + d_i, so it needs the target's speed, and where the target is as fast as the limit
+    the swarm falls behind (a run that ends so never settles). Sampled at the ticks (at
+    most MAX_PATH_SAMPLES)."""
+    n = max(2, min(ticks + 1, MAX_PATH_SAMPLES))
+    ts = np.linspace(0.0, duration, n)
+    with np.errstate(all="ignore"):
+        try:
+            speed = np.array([math.hypot(*traj.at(float(t))[1]) for t in ts])
+        except (ValueError, OverflowError, ArithmeticError):
+            return  # _check_target_path reports a path that cannot be evaluated
+    k = int(np.argmax(speed))
+    if speed[k] >= vmax:
+        errs.warn(
+            "robots.max_speed",
+            f"{_fmt(vmax)} m/s, but the target moves at up to {_fmt(speed[k])} m/s (at t = {_fmt(ts[k])} s): "
+            "the robots fall behind wherever it is that fast, and a run that ends so never settles",
+        )
+
+
 # ---------------------------------------------------------------------------------------------
 # Building
 
@@ -1033,6 +1054,8 @@ def _build(d: Any, source: str) -> Scenario:
             and ticks is not None
         ):
             _check_target_path(target, duration, ticks, radius, formation, workspace, obstacles, errs)
+    if target is not None and ticks is not None and params is not None and params.max_speed is not None:
+        _check_target_speed(target, duration, ticks, params.max_speed, errs)
 
     if headings is None and initial is not None:
         headings = _face_target(target, initial)

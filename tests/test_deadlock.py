@@ -100,3 +100,31 @@ def test_finish_unchanged_when_not_stalled() -> None:
     a = nd.finish((0.0, 0.0), 1.0, 0.2, rows, 0.02, LawParams(stall_remedy="right-hand"), (0.0, 0.0), 1.0, 1)
     b = nd.finish((0.0, 0.0), 1.0, 0.2, rows, 0.02, LawParams(stall_remedy="none"), (0.0, 0.0), 1.0, 1)
     assert a == b and a.alpha > nd.STALL_ALPHA
+
+
+# docs/model.md §8, "Stalls that remain": three robots arriving in a diagonal chain; the
+# middle one's slide is cancelled by the right-hand turn and all three stop off their goals.
+CHAIN3 = {
+    "duration": 60.0,
+    "rate": 50.0,
+    "robots": {
+        "radius": 0.1,
+        "initial": [[-2.35, -2.42], [-2.042, -2.432], [-1.641, -2.358]],
+        "graph": "path",
+        "max_speed": 0.5,
+    },
+    "target": {"kind": "static", "point": [-0.46, 0.26]},
+    "workspace": {"min": [-3.0, -3.0], "max": [3.0, 3.0]},
+}
+
+
+def test_the_known_stall_of_three_robots_in_a_chain_is_still_safe() -> None:
+    """Safe (no contact), and still the stall docs/model.md describes: when a change makes it
+    settle, that section and this test are out of date."""
+    from fincoop_net.scenario import from_dict
+
+    sm = _run(from_dict(CHAIN3, "chain3.toml"))
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+    assert sm["min_separation"] >= 0.0
+    assert sm["settling_time_s"] is None, "the chain settles now: update docs/model.md §8"
+    assert sm["tracking_error"]["final"] > 0.4

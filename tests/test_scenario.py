@@ -1041,6 +1041,21 @@ def test_a_sensing_range_shorter_than_two_buffers_and_a_ticks_closing_warns():
     assert not with_settings(load("paper-ring5"), ["robots.sensing_range=0.2", "robots.body=point"]).warnings
 
 
+def test_a_target_as_fast_as_the_speed_limit_warns():
+    """Every robot tracks U(t) + d_i: a target that reaches robots.max_speed cannot be kept up
+    with there (paper-ring5: a circle of radius 1.5 m, max_speed 0.5 m/s)."""
+    from fincoop_net.scenario import load, with_settings
+
+    assert not any("max_speed" in w for w in load("paper-ring5").warnings)  # 0.3 m/s
+    assert not with_settings(load("paper-ring5"), ["target.omega=0.33"]).warnings  # 0.495 m/s
+    fast = with_settings(load("paper-ring5"), ["target.omega=-0.4"])  # 0.6 m/s, either way round
+    hits = [w for w in fast.warnings if w.startswith("builtin:paper-ring5: robots.max_speed: ")]
+    assert len(hits) == 1 and "0.5 m/s" in hits[0] and "up to 0.6 m/s" in hits[0], fast.warnings
+    # no limit: nothing to fall behind
+    raw = {**fast.raw, "robots": {k: v for k, v in fast.raw["robots"].items() if k != "max_speed"}}
+    assert not any("max_speed" in w for w in S.from_dict(raw, "free.toml").warnings)
+
+
 def _pairs_by_matrix(pts, limit):
     """The N x N reference: every pair i < j closer than ``limit``, as numpy computes it."""
     p = np.asarray(pts, dtype=float).reshape(-1, 2)
