@@ -189,5 +189,9 @@ def test_runtime_row_of_a_real_run(tmp_path):
     assert rows[0][mon] == f"{row['monitor_rss_start_mib']:.1f} / {row['monitor_rss_end_mib']:.1f}"
     assert header[mon + 1] == "monitor KiB / 1000 ticks" and rows[0][mon + 1] != "—"
     assert rows[0][4] == f"{row['missed_ticks']} / 1250"
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert row["missed_ticks"] == summary["missed_ticks"]  # the same figure under the same name
+    assert row["late_states"] == summary["late_states"] + summary["lost_states"]
+    assert header[5] == "late states" and rows[0][5] == f"{row['late_states']} / 1250"
     (line,) = [f for f in findings(res) if f.startswith("At 100 Hz")]
     assert ("zero missed ticks with 5 robot" in line) == (row["missed_ticks"] == 0), line

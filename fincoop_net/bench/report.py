@@ -155,6 +155,7 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                     "latency p50 ms",
                     "p99 ms",
                     "missed ticks",
+                    "late states",
                     "Zenoh RTT p50 ms",
                     "RTT p99 ms",
                     "p50 / RTT",
@@ -178,6 +179,9 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                         "run failed (below)"
                         if "error" in r
                         else f"{r.get('missed_ticks')} / {r.get('robot_ticks')}",
+                        "—"
+                        if r.get("late_states") is None
+                        else f"{r['late_states']} / {r.get('robot_ticks')}",
                         _f(r.get("rtt_p50_ms"), "{:.3f}"),
                         _f(r.get("rtt_p99_ms"), "{:.3f}"),
                         _f(r.get("p50_over_rtt"), "{:.1f}"),
@@ -198,8 +202,10 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                 "Latency: clock tick to the robot's state at the monitor; world: the world's tick k to every "
                 "robot's command of tick k back at the world (pose out, law, command in: the plant's hop); "
                 "late cmds: commands the world held (or stopped the robot for) because they came after the "
-                "next tick; missed: robot-ticks whose state "
-                "missed its deadline; RTT: the monitor's raw Zenoh ping via the same router, same run; "
+                "next tick; missed: robot-ticks a robot did not act on (summary.json's missed_ticks); late "
+                "states: robot-ticks whose state reached the monitor later than one period after the "
+                "tick, or never (late_states + lost_states); RTT: the monitor's raw Zenoh ping via the "
+                "same router, same run; "
                 "start-up: launch to the first tick (every process up); RSS/PSS: median peak per robot "
                 "process (PSS shares the libraries out among the processes that map them); monitor: "
                 "its RSS a second into the ticks and at their end, and the growth between the two "
@@ -270,6 +276,9 @@ def findings(res: dict) -> list[str]:
             line += f"; {worst['robots']} robots missed {pct:.1f} % of their robot-ticks" + (
                 f" (an idle probe saw {stalls} stalls > 15 ms in that run)" if stalls is not None else ""
             )
+        if worst.get("late_states") is not None:
+            late = 100 * worst["late_states"] / max(1, worst["robot_ticks"])
+            line += f"; {late:.1f} % of the {worst['robots']} robots' states came later than a period"
         out.append(line + ".")
     small = [r for r in rows if r["robots"] == min(x["robots"] for x in rows) and r.get("rtt_p99_ms")]
     for r in small:  # the runtime's latency target: p99 within 3x of the raw round trip

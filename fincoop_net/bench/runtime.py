@@ -254,10 +254,10 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
             "latency_p50_ms": lat.get("p50"),
             "latency_p99_ms": lat.get("p99"),
             "latency_samples": lat.get("samples"),
-            # the deadline figure: states late or never at the monitor (not the ticks not acted on)
-            "missed_ticks": (s["late_states"] + s["lost_states"])
-            if "late_states" in s
-            else s.get("missed_ticks"),
+            # summary.json's two figures under its names: robot-ticks not acted on, and the
+            # deadline figure (states later than one period at the monitor, or never there)
+            "missed_ticks": s.get("missed_ticks"),
+            "late_states": s["late_states"] + s.get("lost_states", 0) if "late_states" in s else None,
             "robot_ticks": robots * s.get("ticks", 0),
             "rtt_p50_ms": rtt.get("p50"),
             "rtt_p99_ms": rtt.get("p99"),
