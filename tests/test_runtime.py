@@ -118,19 +118,26 @@ def _recorded(run_dir: Path) -> tuple[np.ndarray, np.ndarray, list[dict]]:
 # ---------------------------------------------------------------- lockstep == simulate
 
 
-def test_lockstep_equals_simulate(tmp_path):
+@pytest.mark.parametrize(("name", "kinematics"), [(SW, "single-integrator"), ("unicycle-ring5", "unicycle")])
+def test_lockstep_equals_simulate(tmp_path, name, kinematics):
+    """Every kinematics: the robots' processes, the world's and the monitor's record give
+    simulate's floats exactly (positions, velocities, headings), not nearly."""
     out = tmp_path / "run"
-    r = _run([SW, "--mode", "lockstep", "--duration", "2", "--out", str(out), "--no-plot", "--no-progress"])
+    r = _run([name, "--mode", "lockstep", "--duration", "2", "--out", str(out), "--no-plot", "--no-progress"])
     assert r.returncode == 0, r.stderr
     _contract_ok(out)
     pos, vel, records = _recorded(out)
-    ref = simulate(with_overrides(load(SW), duration=2.0))
+    ref = simulate(with_overrides(load(name), duration=2.0))
     assert pos.shape == ref.positions.shape
-    assert np.abs(pos - ref.positions).max() <= 1e-9
-    assert np.abs(vel - ref.velocities).max() <= 1e-9
+    np.testing.assert_array_equal(pos, ref.positions)
+    np.testing.assert_array_equal(vel, ref.velocities)
+    heading = np.array([rec["heading"] for rec in records if rec["kind"] == "tick"])
+    np.testing.assert_array_equal(heading, ref.headings)
     s = json.loads((out / "summary.json").read_text())
-    assert s["mode"] == "lockstep" and s["completed"]
-    assert np.abs(np.array(s["final_positions"]) - ref.positions[-1]).max() <= 1e-9
+    assert s["mode"] == "lockstep" and s["completed"] and s["kinematics"] == kinematics
+    assert s["final_positions"] == ref.positions[-1].tolist()
+    if kinematics == "unicycle":  # the bodies turned: a heading that stayed put tests nothing
+        assert np.ptp(heading[:, 0]) > 0.1
     roles = {"launcher", "monitor", "clock", "world", *(f"robot/{i}" for i in range(5))}
     assert set(s["processes"]) >= roles
     assert len(set(s["processes"].values())) == len(s["processes"])  # a pid each
