@@ -7,6 +7,7 @@ started, even on failure.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import itertools
 import json
 import math
@@ -142,6 +143,38 @@ def test_lockstep_equals_simulate(tmp_path, name, kinematics):
     assert set(s["processes"]) >= roles
     assert len(set(s["processes"].values())) == len(s["processes"])  # a pid each
     assert records[-1] == {"kind": "end", "t": 2.0, "ticks": 200, "reason": "done"}
+
+
+def _random_scenario(seed: int, path: Path) -> Path:
+    """The scenario of ``seed`` that scripts/random_scenarios.py writes (the kind a user writes)."""
+    script = Path(__file__).resolve().parents[1] / "scripts" / "random_scenarios.py"
+    spec = importlib.util.spec_from_file_location("random_scenarios", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    path.write_text(mod.scenario_text(seed))
+    return path
+
+
+# seed 1: point bodies, an edge list, waypoints, 100 Hz; 5: 11 unicycles on a path graph
+# between two obstacles at 20 Hz; 31: two unicycle points
+@pytest.mark.parametrize("seed", [1, 5, 31])
+def test_lockstep_equals_simulate_on_random_scenarios(tmp_path, seed):
+    """Scenarios unlike the built-ins take the same path: fincoop run in lockstep gives
+    simulate's floats exactly, and its run directory meets the contract."""
+    scn_file = _random_scenario(seed, tmp_path / f"s{seed}.toml")
+    out = tmp_path / "run"
+    args = ["--mode", "lockstep", "--duration", "2", "--out", str(out), "--no-plot", "--no-progress"]
+    r = _run([str(scn_file), *args])
+    assert r.returncode == 0, r.stderr
+    _contract_ok(out)
+    pos, vel, records = _recorded(out)
+    ref = simulate(with_overrides(load(scn_file), duration=2.0))
+    np.testing.assert_array_equal(pos, ref.positions)
+    np.testing.assert_array_equal(vel, ref.velocities)
+    heading = np.array([rec["heading"] for rec in records if rec["kind"] == "tick"])
+    np.testing.assert_array_equal(heading, ref.headings)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] and s["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
 
 
 def test_lockstep_world_behind_the_clock_still_sends_the_last_pose(tmp_path):
