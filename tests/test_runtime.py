@@ -119,24 +119,33 @@ def _recorded(run_dir: Path) -> tuple[np.ndarray, np.ndarray, list[dict]]:
 # ---------------------------------------------------------------- lockstep == simulate
 
 
-@pytest.mark.parametrize(("name", "kinematics"), [(SW, "single-integrator"), ("unicycle-ring5", "unicycle")])
-def test_lockstep_equals_simulate(tmp_path, name, kinematics):
-    """Every kinematics: the robots' processes, the world's and the monitor's record give
-    simulate's floats exactly (positions, velocities, headings), not nearly."""
-    out = tmp_path / "run"
-    r = _run([name, "--mode", "lockstep", "--duration", "2", "--out", str(out), "--no-plot", "--no-progress"])
+def _lockstep_against_simulate(scenario: str, out: Path) -> tuple[dict, np.ndarray, list[dict]]:
+    """`fincoop run SCENARIO --mode lockstep` for 2 s against simulate of the same scenario:
+    the recorded positions, velocities and headings must be simulate's floats exactly, not
+    nearly. Returns the summary, the recorded headings and the records."""
+    args = ["--mode", "lockstep", "--duration", "2", "--out", str(out), "--no-plot", "--no-progress"]
+    r = _run([scenario, *args])
     assert r.returncode == 0, r.stderr
     _contract_ok(out)
     pos, vel, records = _recorded(out)
-    ref = simulate(with_overrides(load(name), duration=2.0))
+    ref = simulate(with_overrides(load(scenario), duration=2.0))
     assert pos.shape == ref.positions.shape
     np.testing.assert_array_equal(pos, ref.positions)
     np.testing.assert_array_equal(vel, ref.velocities)
     heading = np.array([rec["heading"] for rec in records if rec["kind"] == "tick"])
     np.testing.assert_array_equal(heading, ref.headings)
     s = json.loads((out / "summary.json").read_text())
-    assert s["mode"] == "lockstep" and s["completed"] and s["kinematics"] == kinematics
+    assert s["mode"] == "lockstep" and s["completed"]
     assert s["final_positions"] == ref.positions[-1].tolist()
+    return s, heading, records
+
+
+@pytest.mark.parametrize(("name", "kinematics"), [(SW, "single-integrator"), ("unicycle-ring5", "unicycle")])
+def test_lockstep_equals_simulate(tmp_path, name, kinematics):
+    """Every kinematics: the robots' processes, the world's and the monitor's record give
+    simulate's floats exactly."""
+    s, heading, records = _lockstep_against_simulate(name, tmp_path / "run")
+    assert s["kinematics"] == kinematics
     if kinematics == "unicycle":  # the bodies turned: a heading that stayed put tests nothing
         assert np.ptp(heading[:, 0]) > 0.1
     roles = {"launcher", "monitor", "clock", "world", *(f"robot/{i}" for i in range(5))}
@@ -159,22 +168,10 @@ def _random_scenario(seed: int, path: Path) -> Path:
 # between two obstacles at 20 Hz; 31: two unicycle points
 @pytest.mark.parametrize("seed", [1, 5, 31])
 def test_lockstep_equals_simulate_on_random_scenarios(tmp_path, seed):
-    """Scenarios unlike the built-ins take the same path: fincoop run in lockstep gives
-    simulate's floats exactly, and its run directory meets the contract."""
+    """Scenarios unlike the built-ins take the same path, exactly, with no contact."""
     scn_file = _random_scenario(seed, tmp_path / f"s{seed}.toml")
-    out = tmp_path / "run"
-    args = ["--mode", "lockstep", "--duration", "2", "--out", str(out), "--no-plot", "--no-progress"]
-    r = _run([str(scn_file), *args])
-    assert r.returncode == 0, r.stderr
-    _contract_ok(out)
-    pos, vel, records = _recorded(out)
-    ref = simulate(with_overrides(load(scn_file), duration=2.0))
-    np.testing.assert_array_equal(pos, ref.positions)
-    np.testing.assert_array_equal(vel, ref.velocities)
-    heading = np.array([rec["heading"] for rec in records if rec["kind"] == "tick"])
-    np.testing.assert_array_equal(heading, ref.headings)
-    s = json.loads((out / "summary.json").read_text())
-    assert s["completed"] and s["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+    s, _, _ = _lockstep_against_simulate(str(scn_file), tmp_path / "run")
+    assert s["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
 
 
 def test_lockstep_world_behind_the_clock_still_sends_the_last_pose(tmp_path):
