@@ -1,0 +1,157 @@
+"""The runtime target as repeated real runs: `fincoop run` of a large realtime swarm, a row per
+run with what decides whether it held (not a test: prints numbers; docs/runtime.md,
+"Good runs and bad runs").
+
+    python scripts/target_runs.py --runs 8                  # 100 robots at 20 Hz, 5 s runs
+    python scripts/target_runs.py --runs 8 --code /tmp/a --code /tmp/b   # A/B, alternating
+
+Each row: missed ticks (robot-ticks not acted on, summary.json's ``missed_ticks``) and late
+states as shares of the run's robot-ticks, the robots' CPU per robot-tick (their own
+``cpu_s`` from tick 0 on, summed, over N x ticks), the world's stopped commands, the
+latency p50 / p99, the world's, monitor's and clock's CPU per second of run
+(``processes.json``'s ``cpu_s_sampled`` over the duration), and, with ``--probe``, the
+median CPU time of a fixed pure-Python loop timed every 0.5 s beside the run (it shares
+the cores: the host's speed and the swarm's cache pressure together). ``--code DIR`` runs
+the code of DIR (a checkout or ``git archive`` of one, imported through PYTHONPATH); given
+more than once, the trees alternate run by run, so that the host's slow and fast minutes
+fall on both. Runs are sequential: a realtime run must not share the CPU with another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PROBE_LOOP = 100_000
+PROBE_EVERY_S = 0.5
+
+
+def target_command(args: argparse.Namespace, out: Path) -> list[str]:
+    cmd = [sys.executable, "-m", "fincoop_net", "run", args.scenario, "--robots", str(args.robots)]
+    cmd += ["--set", f"rate={args.rate:g}", "--duration", f"{args.duration:g}", "--no-plot"]
+    cmd += ["--no-progress", "--out", str(out)]
+    for s in args.set or ():
+        cmd += ["--set", s]
+    return cmd
+
+
+def probe_ms() -> float:
+    """CPU time of one fixed pure-Python loop, in ms."""
+    t = time.process_time()
+    s = 0
+    for i in range(PROBE_LOOP):
+        s += i * i % 7
+    return (time.process_time() - t) * 1e3
+
+
+def row(run_dir: Path) -> dict:
+    """The figures of one finished run, from its summary.json and processes.json."""
+    s = json.loads((run_dir / "summary.json").read_text())
+    procs = json.loads((run_dir / "processes.json").read_text())
+    stats = s.get("robot_stats") or {}
+    robot_ticks = s["robots"] * s["ticks"]
+    cpu = [v["cpu_s"] for v in stats.values() if v.get("cpu_s") is not None]
+    lat = s.get("latency_ms") or {}
+    world = s.get("world") or {}
+    dur = s["duration_s"]
+    return {
+        "missed_pct": 100.0 * s["missed_ticks"] / robot_ticks,
+        "late_pct": 100.0 * (s.get("late_states", 0) + s.get("lost_states", 0)) / robot_ticks,
+        # ticks acted on by the robots that reported their CPU
+        "cpu_per_tick_ms": 1e3 * sum(cpu) / (len(cpu) * s["ticks"]) if cpu else None,
+        "stopped_pct": 100.0 * world.get("stopped", 0) / robot_ticks,
+        "lat_p50_ms": lat.get("p50"),
+        "lat_p99_ms": lat.get("p99"),
+    } | {
+        f"{r}_cores": (procs.get(r) or {}).get("cpu_s_sampled", 0.0) / dur
+        for r in ("world", "monitor", "clock")
+    }
+
+
+def run_once(args: argparse.Namespace, code: str | None, out: Path) -> dict:
+    env = dict(os.environ)
+    if code:
+        env["PYTHONPATH"] = code
+    p = subprocess.Popen(
+        target_command(args, out), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+    probes = []
+    while p.poll() is None:
+        if args.probe:
+            probes.append(probe_ms())
+        time.sleep(PROBE_EVERY_S)
+    err = p.stderr.read() if p.stderr else ""
+    if p.returncode != 0 or not (out / "summary.json").exists():
+        return {"rc": p.returncode, "error": (err.strip().splitlines() or ["no summary"])[-1]}
+    r = row(out)
+    r["rc"] = p.returncode
+    # the first probes are of the start-up, the swarm not yet ticking
+    r["probe_ms"] = statistics.median(probes[len(probes) // 3 :]) if len(probes) >= 3 else None
+    return r
+
+
+def fmt(label: str, r: dict) -> str:
+    if "error" in r:
+        return f"| {label} | rc {r['rc']}: {r['error'][:70]} |"
+
+    def f(v, spec: str) -> str:
+        return "–" if v is None else format(v, spec)
+
+    cells = [
+        f(r["missed_pct"], ".2f"),
+        f(r["late_pct"], ".1f"),
+        f(r["cpu_per_tick_ms"], ".3f"),
+        f(r["stopped_pct"], ".1f"),
+        f"{f(r['lat_p50_ms'], '.1f')} / {f(r['lat_p99_ms'], '.1f')}",
+        f"{r['world_cores']:.3f} / {r['monitor_cores']:.3f} / {r['clock_cores']:.3f}",
+        f(r["probe_ms"], ".2f"),
+    ]
+    return f"| {label} | " + " | ".join(cells) + " |"
+
+
+HEAD = (
+    "| code | missed % | late % | robot CPU / tick (ms) | world stopped % | latency p50 / p99 (ms) "
+    "| world / monitor / clock (cores) | probe (ms) |\n" + "|---" * 8 + "|"
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=6, help="runs of each code tree")
+    ap.add_argument("--scenario", default="paper-ring5")
+    ap.add_argument("--robots", type=int, default=100)
+    ap.add_argument("--rate", type=float, default=20.0, help="Hz")
+    ap.add_argument("--duration", type=float, default=5.0, help="s of each run")
+    ap.add_argument("--set", action="append", help="a further scenario key, as fincoop run --set")
+    ap.add_argument("--code", action="append", help="a code tree to import (repeatable: A/B)")
+    ap.add_argument("--probe", action="store_true", help="time a fixed Python loop beside each run")
+    ap.add_argument("--out", default="/tmp/fincoop-target")
+    args = ap.parse_args(argv)
+    codes = args.code or [None]
+    root = Path(args.out)
+    root.mkdir(parents=True, exist_ok=True)
+    print(HEAD, flush=True)
+    rows: dict[str, list[dict]] = {}
+    for i in range(args.runs):
+        for j, code in enumerate(codes):
+            label = Path(code).name if code else "installed"
+            r = run_once(args, code, root / f"run{i:02d}-{j}")
+            rows.setdefault(label, []).append(r)
+            print(fmt(label, r), flush=True)
+    for label, rs in rows.items():
+        ok = [r for r in rs if "error" not in r]
+        held = sum(r["missed_pct"] <= 1.0 for r in ok)
+        cpus = [r["cpu_per_tick_ms"] for r in ok if r["cpu_per_tick_ms"] is not None]
+        med = f"{statistics.median(cpus):.3f} ms" if cpus else "–"
+        print(f"{label}: missed <= 1 % in {held} of {len(rs)} runs; robot CPU per tick median {med}")
+    return 0 if all("error" not in r for rs in rows.values() for r in rs) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

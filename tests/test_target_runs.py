@@ -1,0 +1,73 @@
+"""scripts/target_runs.py: its rows are the run's own figures (summary.json, processes.json)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "target_runs.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("target_runs", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _cells(line: str) -> list[str]:
+    return [c.strip() for c in line.strip().strip("|").split("|")]
+
+
+def test_row_reads_the_shares_of_the_robot_ticks(tmp_path):
+    summary = {
+        "robots": 4,
+        "ticks": 50,
+        "duration_s": 2.5,
+        "missed_ticks": 3,
+        "late_states": 8,
+        "lost_states": 2,
+        "latency_ms": {"p50": 12.5, "p99": 40.0},
+        "world": {"stopped": 20},
+        # one robot did not report its CPU: the figure is over the three that did
+        "robot_stats": {str(i): {"cpu_s": c} for i, c in enumerate([0.03, 0.04, 0.05, None])},
+    }
+    procs = {"world": {"cpu_s_sampled": 0.5}, "monitor": {"cpu_s_sampled": 0.25}, "clock": {}}
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    (tmp_path / "processes.json").write_text(json.dumps(procs))
+    r = _script().row(tmp_path)
+    assert r["missed_pct"] == pytest.approx(1.5)
+    assert r["late_pct"] == pytest.approx(5.0)
+    assert r["cpu_per_tick_ms"] == pytest.approx(1e3 * 0.12 / (3 * 50))
+    assert r["stopped_pct"] == pytest.approx(10.0)
+    assert (r["world_cores"], r["monitor_cores"], r["clock_cores"]) == pytest.approx((0.2, 0.1, 0.0))
+
+
+@pytest.mark.net
+def test_a_real_run_is_one_row_of_its_own_figures(tmp_path, capsys):
+    mod = _script()
+    rc = mod.main(["--runs", "1", "--robots", "5", "--duration", "1", "--probe", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    rows = [line for line in out.splitlines() if line.startswith("| installed |")]
+    assert len(rows) == 1
+    cells = _cells(rows[0])
+    s = json.loads((tmp_path / "run00-0" / "summary.json").read_text())
+    n, k = s["robots"], s["ticks"]
+    assert (n, k) == (5, 20)
+    assert float(cells[1]) == pytest.approx(100.0 * s["missed_ticks"] / (n * k), abs=0.005)
+    cpu = sum(v["cpu_s"] for v in s["robot_stats"].values())
+    assert float(cells[3]) == pytest.approx(1e3 * cpu / (n * k), abs=0.0005)
+    assert float(cells[7]) > 0.0  # the probe ran beside the run
+    assert "installed: missed <= 1 % in" in out
+
+
+@pytest.mark.net
+def test_a_failed_run_is_an_error_row_and_exit_1(tmp_path, capsys):
+    rc = _script().main(["--runs", "1", "--scenario", "no-such-scenario", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 1
+    assert "| installed | rc " in out
