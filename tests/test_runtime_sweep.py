@@ -1,0 +1,37 @@
+"""scripts/runtime_sweep.py: a random scenario through simulate, lockstep and realtime runs."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.net
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "runtime_sweep.py"
+
+
+def _main(argv: list[str]) -> int:
+    spec = importlib.util.spec_from_file_location("runtime_sweep", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.main(argv)
+
+
+def test_a_seed_passes_every_check(tmp_path, capsys):
+    rc = _main(["1", "1", "--duration", "0.5", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    line = next(x for x in out.splitlines() if x.startswith("seed 1:"))
+    assert line.count("rc 0 contract ok contacts 0 engine 0") == 3
+    assert "lockstep == simulate True" in line
+    assert (tmp_path / "s1-realtime" / "summary.json").exists()
+    assert out.rstrip().endswith("1 of 1 seeds passed every check")
+
+
+def test_a_refused_scenario_fails_the_seed(tmp_path, capsys):
+    rc = _main(["1", "1", "--duration", "0.5", "--set", "robots.radius=-1", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 1
+    assert "0 of 1 seeds passed every check; failed: [1]" in out
