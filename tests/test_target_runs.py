@@ -59,8 +59,8 @@ def test_a_real_run_is_one_row_of_its_own_figures(tmp_path, capsys):
     n, k = s["robots"], s["ticks"]
     assert (n, k) == (5, 20)
     assert float(cells[1]) == pytest.approx(100.0 * s["missed_ticks"] / (n * k), abs=0.005)
-    cpu = sum(v["cpu_s"] for v in s["robot_stats"].values())
-    assert float(cells[3]) == pytest.approx(1e3 * cpu / (n * k), abs=0.0005)
+    cpu = [v["cpu_s"] for v in s["robot_stats"].values() if v["cpu_s"] is not None]
+    assert float(cells[3]) == pytest.approx(1e3 * sum(cpu) / (len(cpu) * k), abs=0.0005)
     assert float(cells[7]) > 0.0  # the probe ran beside the run
     assert "installed: missed <= 1 % in" in out
 
