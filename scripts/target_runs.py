@@ -7,11 +7,12 @@ run with what decides whether it held (not a test: prints numbers; docs/runtime.
 
 Each row: missed ticks (robot-ticks not acted on, summary.json's ``missed_ticks``) and late
 states as shares of the run's robot-ticks, the robots' CPU per robot-tick (their own
-``cpu_s`` from tick 0 on, summed, over N x ticks), the world's stopped commands, the
-latency p50 / p99, the world's, monitor's and clock's CPU per second of run
-(``processes.json``'s ``cpu_s_sampled`` over the duration), and, with ``--probe``, the
-median CPU time of a fixed pure-Python loop timed every 0.5 s beside the run (it shares
-the cores: the host's speed and the swarm's cache pressure together). ``--code DIR`` runs
+``cpu_s`` from tick 0 on, summed over the robots that reported it, over their number x
+ticks), the world's stopped commands, the latency p50 / p99, the world's, monitor's and
+clock's CPU per second of run (``processes.json``'s ``cpu_s_sampled`` over the duration),
+and, with ``--probe``, the median CPU time of a fixed pure-Python loop timed every 0.5 s
+beside the run (it shares the cores: the host's speed and the swarm's cache pressure
+together). ``--code DIR`` runs
 the code of DIR (a checkout or ``git archive`` of one, imported through PYTHONPATH); given
 more than once, the trees alternate run by run, so that the host's slow and fast minutes
 fall on both. Runs are sequential: a realtime run must not share the CPU with another.
