@@ -12,10 +12,13 @@ ticks), the world's stopped commands, the latency p50 / p99, the world's, monito
 clock's CPU per second of run (``processes.json``'s ``cpu_s_sampled`` over the duration),
 and, with ``--probe``, the median CPU time of a fixed pure-Python loop timed every 0.5 s
 beside the run (it shares the cores: the host's speed and the swarm's cache pressure
-together). ``--code DIR`` runs
-the code of DIR (a checkout or ``git archive`` of one, imported through PYTHONPATH); given
-more than once, the trees alternate run by run, so that the host's slow and fast minutes
-fall on both. Runs are sequential: a realtime run must not share the CPU with another.
+together). ``--threads A,B`` adds a line per run: the CPU of every thread of the swarm
+between A and B s after the launch, by role and thread (``/proc/<pid>/task/<tid>/stat``:
+``robot/main`` the robots' Python, ``robot/app-0`` their Zenoh worker, ``launcher/tx-0``
+the router's). ``--code DIR`` runs the code of DIR (a checkout or ``git archive`` of one,
+imported through PYTHONPATH); given more than once, the trees alternate run by run, so that
+the host's slow and fast minutes fall on both. Runs are sequential: a realtime run must not
+share the CPU with another.
 """
 
 from __future__ import annotations
@@ -51,6 +54,56 @@ def probe_ms() -> float:
     return (time.process_time() - t) * 1e3
 
 
+def _descendants(root: int) -> list[int]:
+    """``root`` and every live process below it (the forked roles are children of the launcher)."""
+    parent: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                line = next(x for x in (d / "status").read_text().splitlines() if x.startswith("PPid:"))
+            except (OSError, StopIteration):
+                continue
+            parent[int(d.name)] = int(line.split()[1])
+    out, todo = [], [root]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo += [c for c, pp in parent.items() if pp == p]
+    return out
+
+
+def thread_cpu(root: int) -> dict[tuple[int, int], tuple[str, str, float]]:
+    """CPU seconds so far (utime + stime) of every thread of ``root``'s process tree, by
+    (pid, tid): (role, thread, seconds). The role is the process's name with a robot's id
+    dropped (``robot``), ``launcher`` for ``root``; the thread is ``main`` or its own name
+    (Zenoh's workers: ``app-0``, ``tx-0``, ...)."""
+    hz = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for pid in _descendants(root):
+        try:
+            comm = Path(f"/proc/{pid}/comm").read_text().strip()
+            tids = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
+            role = "launcher" if pid == root else ("robot" if comm.startswith("robot-") else comm)
+            for tid in tids:
+                stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+                name = stat[stat.index("(") + 1 : stat.rindex(")")]
+                fields = stat[stat.rindex(")") + 2 :].split()
+                secs = (int(fields[11]) + int(fields[12])) / hz  # utime, stime
+                out[(pid, tid)] = (role, "main" if tid == pid else name, secs)
+        except (OSError, ValueError):
+            continue  # gone meanwhile
+    return out
+
+
+def thread_split(a: dict, b: dict, seconds: float) -> dict[tuple[str, str], float]:
+    """Cores (CPU s per s) by (role, thread) between two ``thread_cpu`` snapshots."""
+    split: dict[tuple[str, str], float] = {}
+    for key, (role, name, secs) in b.items():
+        if key in a:
+            split[(role, name)] = split.get((role, name), 0.0) + (secs - a[key][2]) / seconds
+    return split
+
+
 def row(run_dir: Path) -> dict:
     """The figures of one finished run, from its summary.json and processes.json."""
     s = json.loads((run_dir / "summary.json").read_text())
@@ -83,9 +136,13 @@ def run_once(args: argparse.Namespace, code: str | None, out: Path) -> dict:
         target_command(args, out), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
     probes = []
+    launched = time.monotonic()
+    snaps: list[tuple[float, dict]] = []
     while p.poll() is None:
         if args.probe:
             probes.append(probe_ms())
+        if args.threads and len(snaps) < 2 and time.monotonic() - launched >= args.threads[len(snaps)]:
+            snaps.append((time.monotonic(), thread_cpu(p.pid)))
         time.sleep(PROBE_EVERY_S)
     err = p.stderr.read() if p.stderr else ""
     if p.returncode != 0 or not (out / "summary.json").exists():
@@ -94,6 +151,8 @@ def run_once(args: argparse.Namespace, code: str | None, out: Path) -> dict:
     r["rc"] = p.returncode
     # the first probes are of the start-up, the swarm not yet ticking
     r["probe_ms"] = statistics.median(probes[len(probes) // 3 :]) if len(probes) >= 3 else None
+    if len(snaps) == 2:
+        r["threads"] = thread_split(snaps[0][1], snaps[1][1], snaps[1][0] - snaps[0][0])
     return r
 
 
@@ -132,6 +191,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", help="a further scenario key, as fincoop run --set")
     ap.add_argument("--code", action="append", help="a code tree to import (repeatable: A/B)")
     ap.add_argument("--probe", action="store_true", help="time a fixed Python loop beside each run")
+    ap.add_argument(
+        "--threads",
+        type=lambda s: tuple(float(x) for x in s.split(",")),
+        help="A,B: every thread's CPU between A and B s after each launch (e.g. 4,7)",
+    )
     ap.add_argument("--out", default="/tmp/fincoop-target")
     args = ap.parse_args(argv)
     codes = args.code or [None]
@@ -145,6 +209,10 @@ def main(argv: list[str] | None = None) -> int:
             r = run_once(args, code, root / f"run{i:02d}-{j}")
             rows.setdefault(label, []).append(r)
             print(fmt(label, r), flush=True)
+            if r.get("threads"):
+                top = sorted(r["threads"].items(), key=lambda kv: -kv[1])
+                cells = ", ".join(f"{role}/{name} {v:.3f}" for (role, name), v in top if v >= 0.005)
+                print(f"  threads (cores): {cells}; total {sum(r['threads'].values()):.3f}", flush=True)
     for label, rs in rows.items():
         ok = [r for r in rs if "error" not in r]
         held = sum(r["missed_pct"] <= 1.0 for r in ok)

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -71,3 +74,30 @@ def test_a_failed_run_is_an_error_row_and_exit_1(tmp_path, capsys):
     out = capsys.readouterr().out
     assert rc == 1
     assert "| installed | rc " in out
+
+
+def test_thread_split_finds_a_child_process_that_burns_cpu():
+    mod = _script()
+    # a child that burns ~0.4 s of CPU on its main thread once told to, then waits to be read
+    code = "import sys, time\nsys.stdin.readline()\nt = time.process_time()\n"
+    code += "while time.process_time() - t < 0.4: pass\nprint('done', flush=True)\nsys.stdin.readline()\n"
+    p = subprocess.Popen(
+        [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        time.sleep(0.2)
+        a = mod.thread_cpu(p.pid)
+        t0 = time.monotonic()
+        p.stdin.write("go\n")
+        p.stdin.flush()
+        assert p.stdout.readline() == "done\n"
+        b = mod.thread_cpu(p.pid)
+        span = time.monotonic() - t0
+        split = mod.thread_split(a, b, span)
+    finally:
+        p.kill()
+        p.wait()
+    # the root of the tree is the "launcher"; its main thread did the burning
+    burned = b[(p.pid, p.pid)][2] - a[(p.pid, p.pid)][2]
+    assert 0.3 <= burned <= 1.0
+    assert split[("launcher", "main")] == pytest.approx(burned / span)
