@@ -196,10 +196,10 @@ def main(argv: list[str] | None = None) -> int:
         type=lambda s: tuple(float(x) for x in s.split(",")),
         help="A,B: every thread's CPU between A and B s after each launch (e.g. 4,7)",
     )
-    ap.add_argument("--out", default="/tmp/fincoop-target")
+    ap.add_argument("--out", default="/tmp/fincoop-target", help="runs go under OUT/<time>-<pid>/")
     args = ap.parse_args(argv)
     codes = args.code or [None]
-    root = Path(args.out)
+    root = Path(args.out) / f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"  # run dirs must be new
     root.mkdir(parents=True, exist_ok=True)
     print(HEAD, flush=True)
     rows: dict[str, list[dict]] = {}

@@ -58,7 +58,8 @@ def test_a_real_run_is_one_row_of_its_own_figures(tmp_path, capsys):
     rows = [line for line in out.splitlines() if line.startswith("| installed |")]
     assert len(rows) == 1
     cells = _cells(rows[0])
-    s = json.loads((tmp_path / "run00-0" / "summary.json").read_text())
+    (run_dir,) = tmp_path.glob("*/run00-0")  # under a directory named by the time
+    s = json.loads((run_dir / "summary.json").read_text())
     n, k = s["robots"], s["ticks"]
     assert (n, k) == (5, 20)
     assert float(cells[1]) == pytest.approx(100.0 * s["missed_ticks"] / (n * k), abs=0.005)
