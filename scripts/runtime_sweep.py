@@ -44,9 +44,12 @@ def command(mode: str, scn: Path, out: Path, duration: float, sets: list[str]) -
     return cmd
 
 
-def check_seed(seed: int, root: Path, duration: float, sets: list[str], contract) -> tuple[str, bool]:
-    """One line for the seed, and whether every check held."""
-    text = _load(HERE / "random_scenarios.py", "random_scenarios").scenario_text(seed)
+def check_seed(
+    seed: int, root: Path, duration: float, sets: list[str], scenarios, contract
+) -> tuple[str, bool]:
+    """One line for the seed, and whether every check held (``scenarios``: random_scenarios.py,
+    ``contract``: tests/contract.py, as modules)."""
+    text = scenarios.scenario_text(seed)
     scn = root / f"s{seed}.toml"
     scn.write_text(text)
     ok, parts, finals = True, [], {}
@@ -84,12 +87,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], help="a scenario key for every run")
     ap.add_argument("--out", default="/tmp/fincoop-sweep")
     args = ap.parse_args(argv)
+    scenarios = _load(HERE / "random_scenarios.py", "random_scenarios")
     contract = _load(HERE.parent / "tests" / "contract.py", "contract")
     root = Path(args.out)
     root.mkdir(parents=True, exist_ok=True)
     failed = []
     for seed in range(args.first, args.last + 1):
-        line, ok = check_seed(seed, root, args.duration, args.set, contract)
+        line, ok = check_seed(seed, root, args.duration, args.set, scenarios, contract)
         print(line, flush=True)
         if not ok:
             failed.append(seed)

@@ -56,19 +56,19 @@ def probe_ms() -> float:
 
 def _descendants(root: int) -> list[int]:
     """``root`` and every live process below it (the forked roles are children of the launcher)."""
-    parent: dict[int, int] = {}
+    children: dict[int, list[int]] = {}
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
                 line = next(x for x in (d / "status").read_text().splitlines() if x.startswith("PPid:"))
             except (OSError, StopIteration):
                 continue
-            parent[int(d.name)] = int(line.split()[1])
+            children.setdefault(int(line.split()[1]), []).append(int(d.name))
     out, todo = [], [root]
     while todo:
         p = todo.pop()
         out.append(p)
-        todo += [c for c, pp in parent.items() if pp == p]
+        todo += children.get(p, [])
     return out
 
 
@@ -132,9 +132,9 @@ def run_once(args: argparse.Namespace, code: str | None, out: Path) -> dict:
     env = dict(os.environ)
     if code:
         env["PYTHONPATH"] = code
-    p = subprocess.Popen(
-        target_command(args, out), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
-    )
+    err_path = out.with_name(out.name + ".stderr")  # a file: a pipe read only at the end can fill
+    with err_path.open("w") as err_file:
+        p = subprocess.Popen(target_command(args, out), env=env, stdout=subprocess.DEVNULL, stderr=err_file)
     probes = []
     launched = time.monotonic()
     snaps: list[tuple[float, dict]] = []
@@ -144,7 +144,7 @@ def run_once(args: argparse.Namespace, code: str | None, out: Path) -> dict:
         if args.threads and len(snaps) < 2 and time.monotonic() - launched >= args.threads[len(snaps)]:
             snaps.append((time.monotonic(), thread_cpu(p.pid)))
         time.sleep(PROBE_EVERY_S)
-    err = p.stderr.read() if p.stderr else ""
+    err = err_path.read_text(errors="replace")
     if p.returncode != 0 or not (out / "summary.json").exists():
         return {"rc": p.returncode, "error": (err.strip().splitlines() or ["no summary"])[-1]}
     r = row(out)

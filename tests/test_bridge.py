@@ -8,21 +8,19 @@ commands they are given (and record them). The swarm must track the target throu
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
+from helpers import load_file
 
 from fincoop_net.core.bodies import integrate_unicycle
 from fincoop_net.net.session import free_port, loopback_endpoint, make_config
 
 pytestmark = pytest.mark.net
-ROOT = Path(__file__).resolve().parents[1]
 
 SCENARIO = """
 name = "bridge3"
@@ -49,10 +47,7 @@ radius = 0.2
 
 
 def _bridge_module():
-    spec = importlib.util.spec_from_file_location("bridge_example", ROOT / "deploy" / "bridge_example.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_file("deploy/bridge_example.py")
 
 
 class FakeFleet:

@@ -7,7 +7,6 @@ started, even on failure.
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import itertools
 import json
 import math
@@ -22,7 +21,7 @@ import msgpack
 import numpy as np
 import pytest
 from contract import assert_contract
-from helpers import world_stops
+from helpers import load_file, world_stops
 
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
@@ -156,11 +155,7 @@ def test_lockstep_equals_simulate(tmp_path, name, kinematics):
 
 def _random_scenario(seed: int, path: Path) -> Path:
     """The scenario of ``seed`` that scripts/random_scenarios.py writes (the kind a user writes)."""
-    script = Path(__file__).resolve().parents[1] / "scripts" / "random_scenarios.py"
-    spec = importlib.util.spec_from_file_location("random_scenarios", script)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    path.write_text(mod.scenario_text(seed))
+    path.write_text(load_file("scripts/random_scenarios.py").scenario_text(seed))
     return path
 
 

@@ -2,21 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from helpers import load_file
 
 pytestmark = pytest.mark.net
 
-SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "runtime_sweep.py"
-
 
 def _main(argv: list[str]) -> int:
-    spec = importlib.util.spec_from_file_location("runtime_sweep", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main(argv)
+    return load_file("scripts/runtime_sweep.py").main(argv)
 
 
 def test_a_seed_passes_every_check(tmp_path, capsys):

@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "target_runs.py"
+from helpers import load_file
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("target_runs", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_file("scripts/target_runs.py")
 
 
 def _cells(line: str) -> list[str]:
