@@ -128,13 +128,35 @@ def row(run_dir: Path) -> dict:
     }
 
 
-def run_once(args: argparse.Namespace, code: str | None, out: Path) -> dict:
+def code_env(code: str | None) -> dict[str, str]:
     env = dict(os.environ)
     if code:
-        env["PYTHONPATH"] = code
+        env["PYTHONPATH"] = str(Path(code).resolve())
+    return env
+
+
+def imported_from(code: str | None, cwd: Path) -> Path:
+    """The package directory a run of ``code`` imports, started as run_once starts it.
+    ``python -m`` puts its working directory first on sys.path, ahead of PYTHONPATH: started
+    inside a checkout, every tree would import that checkout."""
+    probe = "import fincoop_net; print(fincoop_net.__file__)"
+    out = subprocess.run(
+        [sys.executable, "-c", probe], env=code_env(code), cwd=cwd, capture_output=True, text=True, check=True
+    )
+    return Path(out.stdout.strip()).resolve().parent
+
+
+def run_once(args: argparse.Namespace, code: str | None, out: Path) -> dict:
     err_path = out.with_name(out.name + ".stderr")  # a file: a pipe read only at the end can fill
     with err_path.open("w") as err_file:
-        p = subprocess.Popen(target_command(args, out), env=env, stdout=subprocess.DEVNULL, stderr=err_file)
+        # cwd: the runs' own directory, so that -m imports the tree of PYTHONPATH (imported_from)
+        p = subprocess.Popen(
+            target_command(args, out),
+            env=code_env(code),
+            cwd=out.parent,
+            stdout=subprocess.DEVNULL,
+            stderr=err_file,
+        )
     probes = []
     launched = time.monotonic()
     snaps: list[tuple[float, dict]] = []
@@ -201,6 +223,12 @@ def main(argv: list[str] | None = None) -> int:
     codes = args.code or [None]
     root = Path(args.out) / f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"  # run dirs must be new
     root.mkdir(parents=True, exist_ok=True)
+    for code in codes:
+        pkg = imported_from(code, root)
+        if code and not pkg.is_relative_to(Path(code).resolve()):
+            print(f"--code {code}: the runs would import {pkg}, not that tree", file=sys.stderr)
+            return 2
+        print(f"{Path(code).name if code else 'installed'}: imports {pkg}", flush=True)
     print(HEAD, flush=True)
     rows: dict[str, list[dict]] = {}
     for i in range(args.runs):

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import time
 
 import pytest
+from helpers import ROOT as REPO
 from helpers import load_file
 
 
@@ -96,3 +98,22 @@ def test_thread_split_finds_a_child_process_that_burns_cpu():
     burned = b[(p.pid, p.pid)][2] - a[(p.pid, p.pid)][2]
     assert 0.3 <= burned <= 1.0
     assert split[("launcher", "main")] == pytest.approx(burned / span)
+
+
+def test_each_code_tree_is_the_one_imported(tmp_path, monkeypatch, capsys):
+    """--code A --code B must run A's and B's code: a launcher started inside a checkout would
+    import that checkout whatever PYTHONPATH says (``python -m`` puts its cwd first)."""
+    mod = _script()
+    tree = tmp_path / "tree"
+    shutil.copytree(REPO / "fincoop_net", tree / "fincoop_net", ignore=shutil.ignore_patterns("__pycache__"))
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    assert mod.imported_from(str(tree), runs) == (tree / "fincoop_net").resolve()
+    # started from the repository itself, the copy would be shadowed: that is why runs start in OUT
+    assert mod.imported_from(str(tree), REPO) == (REPO / "fincoop_net").resolve()
+    monkeypatch.chdir(REPO)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    rc = mod.main(["--runs", "1", "--code", str(empty), "--out", str(tmp_path / "out")])
+    assert rc == 2
+    assert "not that tree" in capsys.readouterr().err
