@@ -13,7 +13,7 @@ clock's CPU per second of run (``processes.json``'s ``cpu_s_sampled`` over the d
 and, with ``--probe``, the median CPU time of a fixed pure-Python loop timed every 0.5 s
 beside the run (it shares the cores: the host's speed and the swarm's cache pressure
 together). ``--threads A,B`` adds a line per run: the CPU of every thread of the swarm
-between A and B s after the launch, by role and thread (``/proc/<pid>/task/<tid>/stat``:
+between A and B s after the launch, by role and thread (``/proc/<pid>/task/<tid>/schedstat``:
 ``robot/main`` the robots' Python, ``robot/app-0`` their Zenoh worker, ``launcher/tx-0``
 the router's). ``--code DIR`` runs the code of DIR (a checkout or ``git archive`` of one,
 imported through PYTHONPATH); given more than once, the trees alternate run by run, so that
@@ -72,11 +72,25 @@ def _descendants(root: int) -> list[int]:
     return out
 
 
+def _thread_seconds(task: Path, hz: int) -> tuple[str, float]:
+    """A thread's name and CPU seconds so far: the scheduler's own count of the time it ran
+    (``schedstat``, ns), else utime + stime of ``stat`` (whole clock ticks of 1 / hz s: a
+    Zenoh thread of a robot runs ~1 ms a second, so over a few seconds a tick more or less
+    is most of it)."""
+    stat = (task / "stat").read_text()
+    name = stat[stat.index("(") + 1 : stat.rindex(")")]
+    try:
+        return name, int((task / "schedstat").read_text().split()[0]) / 1e9
+    except (OSError, ValueError, IndexError):
+        fields = stat[stat.rindex(")") + 2 :].split()
+        return name, (int(fields[11]) + int(fields[12])) / hz  # utime, stime
+
+
 def thread_cpu(root: int) -> dict[tuple[int, int], tuple[str, str, float]]:
-    """CPU seconds so far (utime + stime) of every thread of ``root``'s process tree, by
-    (pid, tid): (role, thread, seconds). The role is the process's name with a robot's id
-    dropped (``robot``), ``launcher`` for ``root``; the thread is ``main`` or its own name
-    (Zenoh's workers: ``app-0``, ``tx-0``, ...)."""
+    """CPU seconds so far of every thread of ``root``'s process tree, by (pid, tid): (role,
+    thread, seconds). The role is the process's name with a robot's id dropped (``robot``),
+    ``launcher`` for ``root``; the thread is ``main`` or its own name (Zenoh's workers:
+    ``app-0``, ``tx-0``, ...)."""
     hz = os.sysconf("SC_CLK_TCK")
     out = {}
     for pid in _descendants(root):
@@ -85,10 +99,7 @@ def thread_cpu(root: int) -> dict[tuple[int, int], tuple[str, str, float]]:
             tids = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
             role = "launcher" if pid == root else ("robot" if comm.startswith("robot-") else comm)
             for tid in tids:
-                stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
-                name = stat[stat.index("(") + 1 : stat.rindex(")")]
-                fields = stat[stat.rindex(")") + 2 :].split()
-                secs = (int(fields[11]) + int(fields[12])) / hz  # utime, stime
+                name, secs = _thread_seconds(Path(f"/proc/{pid}/task/{tid}"), hz)
                 out[(pid, tid)] = (role, "main" if tid == pid else name, secs)
         except (OSError, ValueError):
             continue  # gone meanwhile

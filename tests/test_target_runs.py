@@ -100,6 +100,31 @@ def test_thread_split_finds_a_child_process_that_burns_cpu():
     assert split[("launcher", "main")] == pytest.approx(burned / span)
 
 
+def test_thread_seconds_are_the_threads_own_cpu_time_not_whole_clock_ticks():
+    """A robot's Zenoh thread runs ~1 ms a second: counted in 10 ms clock ticks, a few
+    seconds of it would be mostly rounding. The scheduler's own count agrees with the
+    thread's clock to well under a tick."""
+    mod = _script()
+    code = "import sys, time\nsys.stdin.readline()\nt = time.thread_time()\n"
+    code += "while time.thread_time() - t < 0.0137: pass\n"
+    code += "print(time.thread_time() - t, flush=True)\nsys.stdin.readline()\n"
+    p = subprocess.Popen(
+        [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        time.sleep(0.2)
+        a = mod.thread_cpu(p.pid)[(p.pid, p.pid)][2]
+        p.stdin.write("go\n")
+        p.stdin.flush()
+        own = float(p.stdout.readline())
+        b = mod.thread_cpu(p.pid)[(p.pid, p.pid)][2]
+    finally:
+        p.kill()
+        p.wait()
+    # the read between the two snapshots (stdin, print) is a fraction of a millisecond
+    assert b - a == pytest.approx(own, abs=0.002)
+
+
 def test_each_code_tree_is_the_one_imported(tmp_path, monkeypatch, capsys):
     """--code A --code B must run A's and B's code: a launcher started inside a checkout would
     import that checkout whatever PYTHONPATH says (``python -m`` puts its cwd first)."""
