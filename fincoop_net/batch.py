@@ -32,7 +32,7 @@ from fincoop_net.core.agent import tick_of
 from fincoop_net.core.barrier import barrier_c
 from fincoop_net.core.baselines import centralised_goals, move_towards
 from fincoop_net.core.geometry import World
-from fincoop_net.core.neurodynamics import HEAD_ON, NUDGE, finite_time_term
+from fincoop_net.core.neurodynamics import HEAD_ON, NUDGE, SLACK_FLOOR, finite_time_term
 
 
 @dataclass
@@ -113,14 +113,21 @@ class BatchSwarm:
         ax = self.ox - px
         ay = self.oy - py
         na = np.sqrt(ax * ax + ay * ay)
-        s = 0.5 * ((na - r) ** 2 - self.rho2)
+        gap = na - r
+        # exact: the square as the step takes it, a float power (libm pow can round x ** 2
+        # one ulp away from numpy's x * x)
+        if self.exact:
+            sq = np.array([[g**2 for g in row] for row in gap.tolist()]).reshape(gap.shape)
+        else:
+            sq = gap**2
+        s = np.maximum(0.5 * (sq - self.rho2), SLACK_FLOOR)
         w = 1.0 / s
         wx, wy = ax * w, ay * w
         pr = r * (ax * vx + ay * vy) * w * w / na
         rx = (vx * w + ax * pr).sum(axis=0)
         ry = (vy * w + ay * pr).sum(axis=0)
         # Wall rows, (w, N). Obstacles then walls in one stack: sums run in the step's order.
-        sw = self.wh - (self.nx * px + self.ny * py)
+        sw = np.maximum(self.wh - (self.nx * px + self.ny * py), SLACK_FLOOR)
         WX = np.concatenate([wx, self.nx / sw])
         WY = np.concatenate([wy, self.ny / sw])
         sx, sy = WX.sum(axis=0), WY.sum(axis=0)
@@ -165,6 +172,7 @@ class BatchSwarm:
         h01 = hxy * inv_c
         h11 = 2.0 * q + hyy * inv_c
         det = h00 * h11 - h01 * h01
+        det = np.maximum(det, 2.0 * q * (2.0 * q + (hxx + hyy) * inv_c))  # as newton_velocity
         xdx = -(h11 * bx - h01 * by) / det
         xdy = -(h00 * by - h01 * bx) / det
         if p.max_speed is not None:

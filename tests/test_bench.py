@@ -33,6 +33,13 @@ def test_batch_matches_per_robot_simulator(name):
     assert np.allclose(fast.tracking_error, ref.tracking_error, atol=1e-9)
 
 
+def test_batch_exact_mode_squares_obstacle_gaps_as_the_step_does():
+    """static-complete6's point variant: within 300 ticks a libm ``x ** 2`` rounds one ulp
+    from numpy's ``x * x`` on an obstacle's slack, and exact mode must take the step's."""
+    scn = with_overrides(point_variant(load("static-complete6")), duration=3.0)
+    assert np.array_equal(batch_simulate(scn, exact=True).positions, simulate(scn).positions)
+
+
 def test_batch_matches_with_sign_consensus_speed_limit_and_phi():
     d = load("waypoints-path5").raw | {"duration": 2.0}
     d = json.loads(json.dumps(d))
