@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from fincoop_net.core import neurodynamics as nd
@@ -102,8 +103,10 @@ def test_finish_unchanged_when_not_stalled() -> None:
     assert a == b and a.alpha > nd.STALL_ALPHA
 
 
-# docs/model.md §8, "Stalls that remain": three robots arriving in a diagonal chain; the
-# middle one's slide is cancelled by the right-hand turn and all three stop off their goals.
+# docs/model.md §8, "Room to pass": three robots arriving in a diagonal chain, the middle
+# one's slot the far one of the triangle, between the other two. With slots packed only as
+# close as the rows allow, its slide was cancelled by the right-hand turn and all three
+# stopped off their goals for good.
 CHAIN3 = {
     "duration": 60.0,
     "rate": 50.0,
@@ -118,13 +121,19 @@ CHAIN3 = {
 }
 
 
-def test_the_known_stall_of_three_robots_in_a_chain_is_still_safe() -> None:
-    """Safe (no contact), and still the stall docs/model.md describes: when a change makes it
-    settle, that section and this test are out of date."""
+def test_three_robots_in_a_chain_get_past_each_other_to_their_slots() -> None:
+    """The automatic formation leaves room to pass (PASS_ROOM_OF_R_EFF): the late robot slides
+    between the two already on their slots, safely, and the swarm settles."""
+    from fincoop_net.core.controller import PASS_ROOM_OF_R_EFF
     from fincoop_net.scenario import from_dict
 
-    sm = _run(from_dict(CHAIN3, "chain3.toml"))
+    scn = from_dict(CHAIN3, "chain3.toml")
+    sm = _run(scn)
     assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
     assert sm["min_separation"] >= 0.0
-    assert sm["settling_time_s"] is None, "the chain settles now: update docs/model.md §8"
-    assert sm["tracking_error"]["final"] > 0.4
+    assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 20.0
+    assert sm["tracking_error"]["final"] < 0.01
+    # the room is in the slots: every pair at least 2 r + PASS_ROOM_OF_R_EFF r apart
+    d = np.array(scn.formation)
+    gaps = [np.linalg.norm(d[i] - d[j]) for i in range(3) for j in range(i + 1, 3)]
+    assert min(gaps) >= (2.0 + PASS_ROOM_OF_R_EFF) * 0.1

@@ -330,10 +330,18 @@ def snapshot_buffer(body: Body, dt: float) -> float:
     return row_buffer(body, 0.0, 0.0, 0.0) + DRIFT_TICKS * vp * dt
 
 
+# Room left between two automatic slots for a robot to get past (docs/model.md §8, "Room to
+# pass"), in units of r_eff: the slots are assigned by distance from the starts, not by the
+# order the robots arrive in, so a robot may find its way to a slot beyond two occupied ones.
+PASS_ROOM_OF_R_EFF = 1.2
+
+
 def formation_margin(body: Body, hold: float, lag: float = 0.0, dt: float = 0.0) -> float:
     """The gap between two automatic formation slots (core/formation.py): half r_eff, and
     at least what the two rows' buffers need plus a quarter r_eff of slack, so robots on
-    their slots are never pressed against each other's rows, in realtime as in lockstep.
+    their slots are never pressed against each other's rows, in realtime as in lockstep;
+    then PASS_ROOM_OF_R_EFF r_eff more, so that a late robot can slide between two robots
+    already on their slots instead of stalling at them.
     ``hold``: s a command may be held. ``lag``: s the sensed snapshot is older than the tick
     a command is planned for (a command lead of lag / dt ticks): the rows then keep the
     snapshot's bisector, which trails a formation moving at up to v_max by v_max lag."""
@@ -342,7 +350,7 @@ def formation_margin(body: Body, hold: float, lag: float = 0.0, dt: float = 0.0)
         need = 2.0 * (snapshot_buffer(body, dt) - body.r_eff) + vmax * lag
     else:
         need = 2.0 * (row_buffer(body, vmax, 0.0, hold) - body.r_eff)
-    return max(0.5 * body.r_eff, need + 0.25 * body.r_eff)
+    return max(0.5 * body.r_eff, need + 0.25 * body.r_eff) + PASS_ROOM_OF_R_EFF * body.r_eff
 
 
 def initial_pose(scn, i: int) -> Pose:
