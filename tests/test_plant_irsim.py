@@ -236,7 +236,7 @@ def test_builtin_scenario_starts_clear_and_no_leftovers(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("kinematics", ["unicycle", "single-integrator"])
 def test_time_per_step(kinematics, capsys):
-    obstacles = [((-1.35, -1.5), 0.3), ((-0.35, -1.55), 0.25), ((0.65, -1.5), 0.3)]  # paper-ring5's
+    obstacles = [((-1.35, -1.5), 0.3), ((-0.35, -1.55), 0.25), ((0.7, -1.6), 0.3)]  # paper-ring5's
     for n in (5, 30):
         starts = [(-2.5 + 0.5 * (i % 10), 0.5 * (i // 10)) for i in range(n)]
         scn = _scn(starts, kinematics=kinematics, obstacles=obstacles, rate=100.0, max_speed=0.5)
