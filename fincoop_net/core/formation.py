@@ -8,7 +8,8 @@ sit on the target. When a scenario gives no formation we pick one:
     d      = slots permuted by  min_pi sum_i || x_i(0) - (U(0) + slot_pi(i)) ||^2
              (linear assignment, Hungarian method)
 
-with s = 2 r + margin, so that two robots sitting on their slots never touch.
+with s = 2 r + margin, so that two robots sitting on their slots never touch and a third
+can pass between them (controller.formation_margin).
 Everything here is deterministic: the same inputs give the same floats in every process,
 which the robot processes rely on to agree on the offsets without exchanging them.
 """
