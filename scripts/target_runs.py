@@ -139,6 +139,11 @@ def row(run_dir: Path) -> dict:
     }
 
 
+def label(code: str | None) -> str:
+    """A code tree's name in the rows: its directory's, or ``installed``."""
+    return Path(code).name if code else "installed"
+
+
 def code_env(code: str | None) -> dict[str, str]:
     env = dict(os.environ)
     if code:
@@ -239,25 +244,25 @@ def main(argv: list[str] | None = None) -> int:
         if code and not pkg.is_relative_to(Path(code).resolve()):
             print(f"--code {code}: the runs would import {pkg}, not that tree", file=sys.stderr)
             return 2
-        print(f"{Path(code).name if code else 'installed'}: imports {pkg}", flush=True)
+        print(f"{label(code)}: imports {pkg}", flush=True)
     print(HEAD, flush=True)
     rows: dict[str, list[dict]] = {}
     for i in range(args.runs):
         for j, code in enumerate(codes):
-            label = Path(code).name if code else "installed"
+            tree = label(code)
             r = run_once(args, code, root / f"run{i:02d}-{j}")
-            rows.setdefault(label, []).append(r)
-            print(fmt(label, r), flush=True)
+            rows.setdefault(tree, []).append(r)
+            print(fmt(tree, r), flush=True)
             if r.get("threads"):
                 top = sorted(r["threads"].items(), key=lambda kv: -kv[1])
                 cells = ", ".join(f"{role}/{name} {v:.3f}" for (role, name), v in top if v >= 0.005)
                 print(f"  threads (cores): {cells}; total {sum(r['threads'].values()):.3f}", flush=True)
-    for label, rs in rows.items():
+    for tree, rs in rows.items():
         ok = [r for r in rs if "error" not in r]
         held = sum(r["missed_pct"] <= 1.0 for r in ok)
         cpus = [r["cpu_per_tick_ms"] for r in ok if r["cpu_per_tick_ms"] is not None]
         med = f"{statistics.median(cpus):.3f} ms" if cpus else "–"
-        print(f"{label}: missed <= 1 % in {held} of {len(rs)} runs; robot CPU per tick median {med}")
+        print(f"{tree}: missed <= 1 % in {held} of {len(rs)} runs; robot CPU per tick median {med}")
     return 0 if all("error" not in r for rs in rows.values() for r in rs) else 1
 
 

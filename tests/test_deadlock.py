@@ -136,4 +136,4 @@ def test_three_robots_in_a_chain_get_past_each_other_to_their_slots() -> None:
     # the room is in the slots: every pair at least 2 r + PASS_ROOM_OF_R_EFF r apart
     d = np.array(scn.formation)
     gaps = [np.linalg.norm(d[i] - d[j]) for i in range(3) for j in range(i + 1, 3)]
-    assert min(gaps) >= (2.0 + PASS_ROOM_OF_R_EFF) * 0.1
+    assert min(gaps) >= (2.0 + PASS_ROOM_OF_R_EFF) * CHAIN3["robots"]["radius"]
