@@ -136,7 +136,10 @@ def test_forged_far_future_tick_and_state_realtime_keeps_tracking(tmp_path):
     skipped = [st["skipped_ticks"] for st in s["robot_stats"].values()]
     assert max(skipped) < 50, skipped
     by = s["messages"]["rejected_by"]
-    assert by["monitor"] >= 4 and all(by[f"robot/{i}"] >= 2 for i in range(scn.n)), by
+    # the world and the monitor hear every tick: both forged ticks; 2's neighbours both
+    # forged states (a realtime controller hears the clock mid-run only when its poses stop)
+    assert by["monitor"] >= 4 and by["world"] >= 2, by
+    assert all(by[f"robot/{i}"] >= 2 for i in range(scn.n) if 2 in scn.graph[i]), by
     assert s["tracking_error"]["final"] < ref.tracking_error[-1] + 0.02, s["tracking_error"]
 
 
@@ -259,7 +262,9 @@ def test_a_forged_stop_done_does_not_end_a_realtime_run(tmp_path):
         s = live.finish()
     assert s["completed"] is True and s["ticks"] == scn.ticks, s["stop_reason"]
     by = _withdrawn_and_refused(s)
-    assert all(by[f"robot/{i}"] >= 1 for i in range(scn.n)) and by["world"] >= 1 and by["monitor"] >= 1, by
+    # the robots, controllers of a realtime plant, do not hear the clock mid-run while their
+    # poses come: the world, which does, withdraws it and poses on
+    assert by["world"] >= 1 and by["monitor"] >= 1, by
     assert s["messages"]["monitor_rejected_reasons"].get("stop withdrawn") == 1
 
 
@@ -348,6 +353,21 @@ def test_stop_guard_and_reach_rules():
     final = m.StopGuard(600, grace_s=60)
     final.offer(m.StopMsg(SW, 600, 6.0, "done"), 599)
     assert final.due().reason == "done" and final.ticked() == 0  # never withdrawn
+
+    # a realtime plant's poses as the ticks' evidence (a controller that does not hear them)
+    posed = m.StopGuard(600, grace_s=60)
+    with pytest.raises(m.BadMessage, match="the plant is at tick 300 already"):
+        posed.offer(m.StopMsg(SW, 299, 3.0, "stalled"), 100, posed_k=300)
+    posed.offer(m.StopMsg(SW, 600, 6.0, "done"), 100, posed_k=300)  # forged, or early: pending
+    assert posed.posed(301) == 0 and posed.pending is not None  # no pose is past tick 600
+    assert posed.posed(599) == 0 and posed.final and posed.due().reason == "done"
+    early = m.StopGuard(600, grace_s=60)
+    early.offer(m.StopMsg(SW, 310, 3.1, "stalled"), None, posed_k=300)
+    assert early.posed(310) == 0 and early.pending is not None  # the plant's last pose: its tick
+    assert early.posed(311) == 1 and early.pending is None and early.withdrawn == 1
+    at_end = m.StopGuard(600, grace_s=60)
+    at_end.offer(m.StopMsg(SW, 600, 6.0, "done"), None, posed_k=599)  # pose 599: final at once
+    assert at_end.final and at_end.posed(600) == 0 and at_end.due() is not None
 
     r = m.Reach(speed=0.5, dt=0.01)
     r.accept(2, 10, (0.0, 0.0))

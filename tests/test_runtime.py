@@ -24,6 +24,7 @@ from contract import assert_contract
 from helpers import load_file, world_stops
 
 from fincoop_net.net import messages as m
+from fincoop_net.net import robot as robot_mod
 from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
 from fincoop_net.runlog import read_log
 from fincoop_net.scenario import load, with_overrides
@@ -264,7 +265,13 @@ def test_realtime_robots_hear_only_neighbours(realtime_run):
     for i, st in s["robot_stats"].items():
         want = {str(j) for j in graph[int(i)]} | {"clock", "world"}  # the world: its pose
         assert set(st["per_sender"]) == want, (i, st["per_sender"])
-        assert all(v > 1100 for v in st["per_sender"].values())  # heard nearly every tick
+        heard = dict(st["per_sender"])
+        clock = heard.pop("clock")
+        assert all(v > 1100 for v in heard.values()), heard  # heard nearly every tick
+        # the clock only before the start and over the run's last END_LISTEN_S (its stop):
+        # while the plant's poses come, a controller takes its ticks from the scenario
+        end = math.ceil(robot_mod.END_LISTEN_S * load(SW).rate)
+        assert 2 <= clock <= end + 20, clock
 
 
 # ---------------------------------------------------------------- junk on every key
@@ -448,6 +455,31 @@ def test_sigkill_of_a_robot_is_detected_and_reported(tmp_path):
     _, _, records = _recorded(out)
     left = [r for r in records if r["kind"] == "event" and r["event"] == "left"]
     assert {"role": "robot", "id": "2"} in [r["detail"] for r in left]
+
+
+def test_sigterm_of_the_clock_alone_stops_every_robot_cleanly(tmp_path):
+    """The clock, stopped by a signal, publishes its stop: the world obeys it and poses no
+    more, and the robots -- realtime controllers that do not hear the clock mid-run -- listen
+    once their poses stop and obey it too (exit 0, the clock's reason in their logs)."""
+    proc, out, kids = _start_long_run(tmp_path)
+    try:
+        clock = next(p for p in kids if "clock" in _cmdline(p))
+        time.sleep(1.0)
+        os.kill(clock, signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=30)
+        assert proc.returncode == 1 and "clock (pid" in stderr.decode()  # the clock's 143
+        assert _wait_gone(kids, 5) == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        _kill_all(kids)
+    procs = json.loads((out / "processes.json").read_text())
+    ended = {k: v["exit"] for k, v in procs.items() if k.startswith(("robot/", "world"))}
+    assert ended == {"world": 0, **{f"robot/{i}": 0 for i in range(5)}}, procs
+    for i in range(5):
+        log = (out / "processes" / f"robot-{i}.log").read_text()
+        assert "clock stopped by signal 15" in log, log[-1000:]
 
 
 def test_sigkill_of_the_launcher_leaves_no_orphan(tmp_path):

@@ -50,8 +50,11 @@ STOP_LINGER_S = 0.1  # keep the token up a little after the stop, so the stop us
 # 50-100 Hz on 2 cores) the clock's messages reach the robots seconds late (measured: the stop
 # arrived 6.7 s after it was sent), and a stop sent just before the session closed was lost
 # with it: every robot ended with "the clock left before the end of the run".
+# A realtime controller hears the clock key again only once its poses have stopped for
+# robot.POSE_GAP_S (the plant obeys the stop first): a copy soon after that reaches it
+# before the launcher, 1 s after the clock's SIGTERM, signals everyone.
 STOP_WAIT_S = 10.0
-STOP_RESEND_S = 1.0
+STOP_RESEND_S = 0.25
 RESEND_S = 0.25  # lockstep: re-publish the newest tick after this long without progress
 
 

@@ -999,6 +999,11 @@ class StopGuard:
       the clock is still running and that stop was not its: it is withdrawn (counted by the
       receiver as rejected, ``withdrawn`` here) and the receiver goes on.
 
+    A realtime plant publishes pose k on the clock's tick k, and its last pose at the stop's
+    tick: a receiver that hears its poses and not every tick (a realtime controller) takes
+    them as the ticks' evidence (``offer``'s ``posed_k``, ``posed``): a stop is refused, or
+    withdrawn, by a pose past its tick, and "done" at K is final once pose K-1 is in.
+
     The cost: a genuine early stop (a stall, a robot that left, a signal) is obeyed
     ``grace_s`` late. What stays open: a forger may end a run early if the clock's ticks
     reach this receiver more than ``grace_s`` apart, and a forged tick right after a genuine
@@ -1013,20 +1018,22 @@ class StopGuard:
         self._at = 0.0
         self._held = 0  # stops pending since the clock's last tick (each is counted if withdrawn)
 
-    def offer(self, msg: StopMsg, clock_k: int | None) -> None:
-        """A stop from the clock key; ``clock_k``: this receiver's newest tick of the clock."""
+    def offer(self, msg: StopMsg, clock_k: int | None, posed_k: int | None = None) -> None:
+        """A stop from the clock key; ``clock_k``: this receiver's newest tick of the clock;
+        ``posed_k``: its newest pose of a realtime plant (None: not taken as evidence)."""
         check_stop(msg, self.last)
         if clock_k is not None and msg.k <= clock_k:
             raise BadMessage(f"stop at tick {msg.k}: the clock is at tick {clock_k} already")
+        if posed_k is not None and msg.k < posed_k:
+            raise BadMessage(f"stop at tick {msg.k}: the plant is at tick {posed_k} already")
+        known = max(-1 if clock_k is None else clock_k, -1 if posed_k is None else posed_k)
         if self.final:
             return  # the clock's own final stop is in: a later one changes nothing
         if self.pending is None:
             self._at = time.monotonic()
         self.pending = msg
         self._held += 1
-        self.final = msg.reason == "done" and (
-            self.last is None or (clock_k is not None and clock_k >= self.last - 1)
-        )
+        self.final = msg.reason == "done" and (self.last is None or known >= self.last - 1)
 
     def ticked(self) -> int:
         """The clock's tick (new or an exact repeat) came: withdraw a pending stop that is not
@@ -1037,6 +1044,18 @@ class StopGuard:
         self.pending = None
         self.withdrawn += n
         return n
+
+    def posed(self, k: int) -> int:
+        """A realtime plant's pose of tick k came: a pending "done" at K becomes final with
+        pose K-1, and a pending stop that is not final is withdrawn by a pose past its tick
+        (the clock ticked on). Returns how many stop messages that withdrew."""
+        p = self.pending
+        if p is None or self.final:
+            return 0
+        if p.reason == "done" and k <= p.k and (self.last is None or k >= self.last - 1):
+            self.final = True
+            return 0
+        return self.ticked() if k > p.k else 0
 
     def due(self, clock_gone: bool = False) -> StopMsg | None:
         """The stop to obey now, if any (``clock_gone``: the clock's token went after it)."""

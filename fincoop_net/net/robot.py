@@ -13,8 +13,10 @@ state k+1.
   order, a longer one is skipped to the newest tick and counted (``skipped``).
 
 Subscriptions: the clock key and the state key of each graph neighbour, nothing else of
-other robots. Every sample is counted per sender (``per_sender``, from the key the sample
-came on) and reported in the stats message sent at exit, so a test can check it.
+other robots (with a plant, its pose and command keys too). A realtime controller, whose
+plant poses it on every tick, holds the clock key only while it needs it (``END_LISTEN_S``).
+Every sample is counted per sender (``per_sender``, from the key the sample came on) and
+reported in the stats message sent at exit, so a test can check it.
 """
 
 from __future__ import annotations
@@ -55,6 +57,15 @@ CLOCK_GONE_GRACE_S: float = RobotOptions.clock_grace
 NBR_RING = 256
 CLOCK_RING = 1024  # realtime controller: the ticks (and the stop) waiting for the next pose
 RING_POLL_S = 0.1  # ... drained at least this often when no pose comes (the stop, a dead plant)
+# A realtime controller acts on pose k with tick k computed from the scenario (tick_of, the
+# clock's own function: the same floats), so while its poses come it need not hear the
+# clock's ticks: one message, and one wake-up of its Zenoh thread, a tick fewer
+# (docs/runtime.md, "Controllers without the clock's ticks"). It listens to the clock key
+# before the start, over the run's last END_LISTEN_S (the stop), and once no pose has come
+# for POSE_GAP_S (a stopped or restarted clock, a dead world), then for LISTEN_HOLD_S at least.
+END_LISTEN_S = 0.5
+POSE_GAP_S = 0.2
+LISTEN_HOLD_S = 1.0
 # Recovery (docs/faults.md): realtime ignores a neighbour whose newest state is older than
 # STALE_S (a dead or cut-off robot must not hold the others back; longer than any delay we
 # test, 0.5 s). Lockstep, blocked for RESEND_S: re-send the newest state, and the one before
@@ -411,13 +422,17 @@ class _RobotLoop:
         # has tick k, so tick k is in before pose k (one router, and its link to this robot,
         # in order): the ticks wait in a ring drained when the pose wakes the loop -- one
         # wake-up of this thread a tick instead of two (each costs more than the decoding).
-        self.clock_ring = None
-        if mode == "realtime" and ctrl is not None:
-            ring = zenoh.handlers.RingChannel(CLOCK_RING)
-            self.clock_ring = session.declare_subscriber(self.clock_key, ring)
-            self.subs = [self.clock_ring]
+        self.clock_ring: zenoh.Subscriber | None = None
+        self.quiet = mode == "realtime" and ctrl is not None  # hears the ticks only when it must
+        self.last_pose = time.monotonic()
+        self.listen_until = 0.0
+        self.pose_gap_s = max(POSE_GAP_S, 4 * dt)
+        self.end_k = (ticks if ticks is not None else 2**62) - max(3, math.ceil(END_LISTEN_S / dt))
+        self.subs = []
+        if self.quiet:
+            self._listen(True)
         else:
-            self.subs = [session.declare_subscriber(self.clock_key, queued())]
+            self.subs.append(session.declare_subscriber(self.clock_key, queued()))
         if ctrl is not None:  # the plant's pose of this robot, and where its command goes
             self.subs.append(session.declare_subscriber(self.pose_key, queued()))
             ck = m.cmd_key(swarm, agent.id)
@@ -448,6 +463,33 @@ class _RobotLoop:
         )
         # Declared after the subscriptions: a robot that is alive is listening.
         self.token = session.liveliness().declare_token(m.alive_key(swarm, "robot", agent.id))
+
+    def _listen(self, on: bool) -> None:
+        """A realtime controller subscribes to the clock key, or leaves it."""
+        if on and self.clock_ring is None:
+            ring = zenoh.handlers.RingChannel(CLOCK_RING)
+            self.clock_ring = self.session.declare_subscriber(self.clock_key, ring)
+        elif not on and self.clock_ring is not None:
+            self.clock_ring.undeclare()
+            self.clock_ring = None
+
+    def _keep_listening(self) -> None:
+        """Realtime controller: hear the clock only before the start, near the end, while a
+        stop is pending, and when the poses stop (the clock's stop then comes unannounced)."""
+        now = time.monotonic()
+        gap = now - self.last_pose > self.pose_gap_s
+        if gap and (self.clock_ring is None or now >= self.listen_until):
+            self.listen_until = now + LISTEN_HOLD_S
+        want = (
+            not self.started
+            or now < self.listen_until
+            or self.stop_guard.pending is not None
+            or self.order.newest.get("world", 0) >= self.end_k
+        )
+        if not want and self.clock_ring is not None:
+            self._drain_clock()  # what came since the last drain: a stop keeps it listening
+            want = self.stop_guard.pending is not None
+        self._listen(want)
 
     # ------------------------------------------------------------ publishing
 
@@ -516,7 +558,8 @@ class _RobotLoop:
             try:
                 msg = m.decode_clock(payload, self.swarm)
                 if isinstance(msg, m.StopMsg):
-                    self.stop_guard.offer(msg, self.order.newest.get("clock"))
+                    posed = self.order.newest.get("world") if self.quiet else None
+                    self.stop_guard.offer(msg, self.order.newest.get("clock"), posed)
                     return True
                 fresh = self.order.accept("clock", msg.k)
                 for _ in range(self.stop_guard.ticked()):
@@ -530,8 +573,8 @@ class _RobotLoop:
             if self.mode == "lockstep":
                 if msg.k >= self.agent.k:
                     self.ticks[msg.k] = msg
-            else:
-                self.rt_ticks.append(msg)
+            elif self.ctrl is None:
+                self.rt_ticks.append(msg)  # (a controller takes its ticks from the scenario)
             if not self.started:
                 self.cpu_at_start = _cpu_s()
             self.started = True
@@ -550,6 +593,10 @@ class _RobotLoop:
                 self.c.rejected += 1
                 self.rejects.reject(key, e)
                 return False
+            if self.quiet:
+                self.last_pose = self.last_clock = time.monotonic()  # pose k: the clock ticked k
+                for _ in range(self.stop_guard.posed(pose.k)):
+                    self._stop_withdrawn(key, "the plant posed a later tick")
             if pose.k >= self.agent.k or self.mode == "realtime":
                 self.poses[pose.k] = pose
             if pose.k == 0 and not self.started:
@@ -651,21 +698,28 @@ class _RobotLoop:
                 self._act(tick, self._newest_at(tick.k))
 
     def _advance_controller(self) -> None:
-        """Realtime controller: act on the newest pose that has its tick (the plant publishes
-        pose k on tick k); a robot whose poses stop coming stops commanding."""
+        """Realtime controller: act on the newest pose k (the plant publishes pose k on the
+        clock's tick k) with tick k from the scenario; a robot whose poses stop coming stops
+        commanding. Pose K, the plant's last, has no tick: the run is over."""
         a = self.agent
         if self.ctrl.lead:
             self._advance_ahead()
             return
-        ticks = {t.k: t for t in self.rt_ticks if t.k >= a.k}
-        ready = [k for k in self.poses if k >= a.k and k in ticks]
+        if not self.started:
+            return  # before the clock's first tick the poses are the plant's pose 0 re-sent
+        last = (self.ticks_total if self.ticks_total is not None else 2**62) - 1
+        ready = [k for k in self.poses if a.k <= k <= last]
         if not ready:
-            self.rt_ticks = list(ticks.values())
+            self.poses = {}
             return
         k = max(ready)
-        self._act(ticks[k], self._newest_at(k), self.poses[k])
+        self._act(self._tick_at(k), self._newest_at(k), self.poses[k])
         self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
-        self.rt_ticks = [t for t in ticks.values() if t.k > k]
+
+    def _tick_at(self, k: int) -> m.TickMsg:
+        """The clock's tick k, as it computes it (``tick_of``)."""
+        tk = self.ctrl.tick_at(k)
+        return m.TickMsg(self.swarm, tk.k, tk.t, tk.dt, tk.U, tk.dU, 0.0, tk.U_next)
 
     def _advance_ahead(self) -> None:
         """Realtime with a command lead L: the newest pose k plans tick k + L (the plant applies
@@ -674,16 +728,13 @@ class _RobotLoop:
         a, lead = self.agent, self.ctrl.lead
         if not self.started:
             return  # tick k + L is only planned once the clock runs (its first tick heard)
-        self.rt_ticks = []  # the ticks heard only keep the robot alive (last_clock)
         last = (self.ticks_total if self.ticks_total is not None else 2**62) - 1
         ready = [k for k in self.poses if a.k <= k + lead <= last]
         if not ready:
             self.poses = {}  # each planned its tick already, or would plan one past the run
             return
         k = max(ready)
-        tk = self.ctrl.tick_at(k + lead)
-        tick = m.TickMsg(self.swarm, tk.k, tk.t, tk.dt, tk.U, tk.dU, 0.0, tk.U_next)
-        self._act(tick, self._newest_at(k + lead), self.poses[k])
+        self._act(self._tick_at(k + lead), self._newest_at(k + lead), self.poses[k])
         self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
 
     def _newest_at(self, k: int) -> dict[int, m.StateMsg]:
@@ -708,11 +759,7 @@ class _RobotLoop:
     def _drain(self, first: tuple | zenoh.Sample | None) -> bool:
         """Handle ``first`` and everything already queued behind it, so that a step uses the
         newest tick and the newest neighbour states. True if anything changed."""
-        changed = False
-        if self.clock_ring is not None:  # first: the ticks came before the poses queued
-            while (s := self.clock_ring.try_recv()) is not None:
-                self.last_clock = time.monotonic()
-                changed = self._handle((_CLOCK, self.clock_key, s.payload.to_bytes())) or changed
+        changed = self._drain_clock()  # first: the ticks came before the poses queued
         item = first
         while item is not None:
             if not isinstance(item, tuple):  # a Sample, as a subscriber's callback queued it
@@ -726,6 +773,16 @@ class _RobotLoop:
         for j, name, key, sub in self.rings:  # realtime: the neighbours' states that came meanwhile
             while (s := sub.try_recv()) is not None:
                 changed = self._on_state(j, name, key, s.payload.to_bytes()) or changed
+        return changed
+
+    def _drain_clock(self) -> bool:
+        """The clock's samples waiting in its ring (a realtime controller's); True if any
+        changed what the robot can do."""
+        changed = False
+        if self.clock_ring is not None:
+            while (s := self.clock_ring.try_recv()) is not None:
+                self.last_clock = time.monotonic()
+                changed = self._handle((_CLOCK, self.clock_key, s.payload.to_bytes())) or changed
         return changed
 
     def run(self, sig: StopSignals, start_timeout_s: float | None, stall_s: float) -> RoleResult:
@@ -750,12 +807,16 @@ class _RobotLoop:
             timeout = max(0.0, next_republish - now) if not self.started else 0.5
             if self.clock_ring is not None:
                 timeout = min(timeout, RING_POLL_S)
+            if self.quiet:
+                timeout = min(timeout, self.pose_gap_s)  # notice when the poses stop
             try:
                 first = self.q.get(timeout=timeout)
             except queue.Empty:
                 first = None
             if self._drain(first):
                 self._advance()
+            if self.quiet:
+                self._keep_listening()
             if self.mode == "lockstep" and self.started and time.monotonic() - self.last_put > RESEND_S:
                 self._resend()
             if sig.signum is not None:
@@ -771,10 +832,13 @@ class _RobotLoop:
                 deadline = time.monotonic() + self.clock_grace_s
                 while self.stop is None and self.clock_gone and (left := deadline - time.monotonic()) > 0:
                     try:
-                        if self._drain(self.q.get(timeout=min(left, 0.5))):
-                            self._advance()
+                        first = self.q.get(timeout=min(left, RING_POLL_S))
                     except queue.Empty:
-                        pass
+                        first = None  # still drained: the clock's ring (a stop, a restarted clock)
+                    if self._drain(first):
+                        self._advance()
+                    if self.quiet:
+                        self._keep_listening()
                     deadline = max(deadline, self.last_clock + self.clock_grace_s)
                     self.stop = self.stop_guard.due(self.clock_gone)
                     if sig.signum is not None:
@@ -804,10 +868,10 @@ class _RobotLoop:
                 self.pub.put(payload)
         self.last_put = time.monotonic()
 
-    def _stop_withdrawn(self, key: str) -> None:
+    def _stop_withdrawn(self, key: str, why: str = "the clock ticked on after it") -> None:
         """The clock ticked after a stop that was not final: that stop was forged (StopGuard)."""
         self.c.rejected += 1
-        self.rejects.reject(key, m.BadMessage("stop withdrawn: the clock ticked on after it"))
+        self.rejects.reject(key, m.BadMessage(f"stop withdrawn: {why}"))
 
     def _stopped(self) -> RoleResult:
         self.log.info("stop at tick %d: %s", self.stop.k, self.stop.reason)
@@ -817,6 +881,7 @@ class _RobotLoop:
         self._publish_stats()
         for s in self.subs:
             s.undeclare()
+        self._listen(False)
         self.token.undeclare()
         self.pub.undeclare()
         if self.ctrl is not None:
