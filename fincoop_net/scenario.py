@@ -47,7 +47,7 @@ from fincoop_net.core.params import (
     LawParams,
     validate_params,
 )
-from fincoop_net.core.trajectories import KIND_KEYS, KINDS, Trajectory, sample_path
+from fincoop_net.core.trajectories import KIND_KEYS, KINDS, Static, Trajectory, sample_path
 
 DEFAULT_SCENARIO = "paper-ring5"
 DEFAULT_DURATION = 40.0
@@ -1025,7 +1025,8 @@ def _build(d: Any, source: str) -> Scenario:
     if headings is None and initial is not None and target is not None:
         headings = _face_target(target, initial)
     if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
-        formation = _auto_formation(rv, radius, initial, headings, target, params, rate, world)
+        keep_out = (obstacles, workspace) if isinstance(target, Static) else None
+        formation = _auto_formation(rv, radius, initial, headings, target, params, rate, world, keep_out)
     if rv["body"] == "disk" and radius is not None and rate is not None and params is not None:
         _check_sensing_range(rv, radius, params.max_speed, rate, world, errs)
     lead = world["command_lead_ticks"] or 0
@@ -1114,10 +1115,13 @@ def _check_sensing_range(rv: dict, radius: float, vmax: float | None, rate: floa
         )
 
 
-def _auto_formation(rv: dict, radius: float, initial, headings, target, params, rate, world: dict) -> tuple:
+def _auto_formation(
+    rv: dict, radius: float, initial, headings, target, params, rate, world: dict, keep_out=None
+) -> tuple:
     """Offsets packed around the target for a disk swarm given none (docs/model.md §8): the
     radius the law protects (a unicycle's r + l + margin), room for the rows' realtime
-    buffers (controller.formation_margin), the control points at t = 0."""
+    buffers (controller.formation_margin), the control points at t = 0; ``keep_out``
+    (obstacles, workspace) for a static target: no slot on an obstacle or at a wall."""
     from types import SimpleNamespace
 
     from fincoop_net.core import bodies
@@ -1137,7 +1141,13 @@ def _auto_formation(rv: dict, radius: float, initial, headings, target, params, 
     U0, _ = target.at(0.0)
     hold, lag = (world["max_command_age_ticks"] or 0) / rate, (world["command_lead_ticks"] or 0) / rate
     margin = formation_margin(body, hold, lag, 1.0 / rate)
-    return auto_formation(len(initial), body.r_eff, starts, (float(U0[0]), float(U0[1])), margin)
+    disks, bounds = (), None
+    if keep_out is not None:
+        obstacles, ws = keep_out
+        disks = tuple((o.center[0], o.center[1], o.radius) for o in obstacles)
+        bounds = (ws.min, ws.max)
+    target0 = (float(U0[0]), float(U0[1]))
+    return auto_formation(len(initial), body.r_eff, starts, target0, margin, disks, bounds)
 
 
 def from_dict(d: dict, source: str = "<dict>") -> Scenario:

@@ -233,3 +233,88 @@ def test_the_access_rule_keeps_packings_compact():
         r_acc = np.linalg.norm(packing(n, 1.0), axis=1).max()
         r_plain = np.linalg.norm(packing(n, 1.0, accessible=False), axis=1).max()
         assert r_acc <= r_plain + 1.25, (n, r_acc, r_plain)
+
+
+# ---------------------------------------------------------------- slots clear of obstacles
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(2, 30), st.floats(0.05, 0.3), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(0.1, 0.6)
+)
+def test_static_slots_keep_clear_of_a_keep_out_disk(n, r, cx, cy, R):
+    """Every slot target0 + d_i is at least radius + margin from the disk's edge, and the
+    packing is still one: spacing kept, mean 0."""
+    margin = 0.5 * r
+    starts = [(3.0 + 2.5 * r * i, -3.0) for i in range(n)]
+    d = np.array(auto_formation(n, r, starts, (0.0, 0.0), margin, keep_out=((cx, cy, R),)))
+    gap = np.hypot(d[:, 0] - cx, d[:, 1] - cy) - R
+    assert gap.min() >= r + margin - 1e-9, gap.min()
+    assert min_pairwise(d) >= 2 * r + margin - 1e-9
+    assert np.abs(d.mean(axis=0)).max() <= 1e-9
+
+
+def test_keep_out_changes_nothing_where_no_slot_is_blocked():
+    starts = [(-2.0 + 0.5 * i, -2.0) for i in range(9)]
+    plain = auto_formation(9, 0.1, starts, (0.3, 0.2), 0.05)
+    far = auto_formation(
+        9, 0.1, starts, (0.3, 0.2), 0.05, keep_out=((5.0, 5.0, 0.5),), bounds=((-9, -9), (9, 9))
+    )
+    assert far == plain
+
+
+def test_static_slots_keep_off_the_walls():
+    starts = [(0.5 * i, 1.0) for i in range(7)]
+    lo, hi = (-0.35, -3.0), (3.0, 3.0)  # a wall just left of the target
+    d = np.array(auto_formation(7, 0.1, starts, (0.0, 0.0), 0.05, bounds=(lo, hi)))
+    assert (d[:, 0] - lo[0]).min() >= 0.15 - 1e-9, d
+    plain = np.array(auto_formation(7, 0.1, starts, (0.0, 0.0), 0.05))
+    assert (plain[:, 0] - lo[0]).min() < 0.15  # the plain packing would have put one there
+
+
+STATIC_BESIDE_AN_OBSTACLE = """
+name = "static-beside-an-obstacle"
+duration = 6.0
+rate = 20.0
+[robots]
+radius = 0.2
+initial = [[-2.401, -2.415], [-1.567, -2.424], [-0.84, -2.433], [0.006, -2.363], [0.804, -2.446],
+           [1.575, -2.44], [-2.419, -1.617], [-1.559, -1.602], [-0.768, -1.57], [-0.038, -1.637],
+           [0.844, -1.65]]
+graph = "complete"
+[target]
+kind = "static"
+point = [-0.21, 0.27]
+[workspace]
+min = [-3.0, -3.0]
+max = [3.0, 3.0]
+[[obstacles]]
+center = [1.95, -0.51]
+radius = 0.2
+[[obstacles]]
+center = [-1.20, -0.53]
+radius = 0.2
+"""
+
+
+def test_a_static_target_beside_an_obstacle_settles():
+    """Eleven robots of radius 0.2 around a static target 1.3 m from an obstacle: the plain
+    packing put a slot on the obstacle (its robot never got there: the run never settled);
+    with the obstacle kept out every robot reaches its slot, touching nothing."""
+    import tomllib
+
+    from fincoop_net.core.formation import packing as plain_packing
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    scn = from_dict(tomllib.loads(STATIC_BESIDE_AN_OBSTACLE), "static-beside-an-obstacle.toml")
+    assert scn.warnings == ()  # no slot within a radius of an obstacle
+    spacing = min_pairwise(np.array(scn.formation))
+    slots = plain_packing(scn.n, spacing) + np.array(scn.target.at(0.0)[0])
+    o = scn.obstacles[1]
+    assert (np.hypot(*(slots - o.center).T) < o.radius).any()  # the plain packing: one on it
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 4.0, sm["settling_time_s"]
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}

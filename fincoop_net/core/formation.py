@@ -17,7 +17,7 @@ which the robot processes rely on to agree on the offsets without exchanging the
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -65,7 +65,17 @@ def _accessible(taken: set[tuple[int, int]], k: int) -> bool:
     return bool(near[idx[:, 0], idx[:, 1]].all())
 
 
-def packing(n: int, spacing: float, accessible: bool = True) -> np.ndarray:
+# Rounds of "skip the slots that land on a keep-out" (packing's ``blocked``): each round
+# skips at least one more lattice point, and a few suffice for obstacles of a robot's size.
+KEEP_OUT_ROUNDS = 64
+
+
+def packing(
+    n: int,
+    spacing: float,
+    accessible: bool = True,
+    blocked: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> np.ndarray:
     """(n, 2) disk centres on the triangular (hexagonal) lattice of the given spacing,
     shifted so their mean is 0: the lattice points nearest to the origin lattice point (ties
     counter-clockwise from +x), skipping any that would leave a chosen point with no free
@@ -73,32 +83,55 @@ def packing(n: int, spacing: float, accessible: bool = True) -> np.ndarray:
     surrounded by six others can only be reached by a robot that arrives before all six
     neighbours, which robots converging together rarely do: its robot stays outside (a
     deadlock). Pairwise distances are >= spacing; n = 2 is a pair, n = 3 a triangle;
-    ``accessible=False``: the plain nearest points (n = 7, 19, 37 the centred hexagons)."""
+    ``accessible=False``: the plain nearest points (n = 7, 19, 37 the centred hexagons).
+
+    ``blocked``: (m, 2) centred slots -> (m,) mask of those no robot can sit on (an obstacle
+    at a static target). Such lattice points are skipped and the rest re-centred, until no
+    chosen slot is blocked (the centring moves the slots, so this repeats: at most
+    KEEP_OUT_ROUNDS rounds, after which the last packing is returned as it is)."""
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
     if not spacing >= 0.0:
         raise ValueError(f"spacing must be >= 0, got {spacing}")
     if n == 0:
         return np.zeros((0, 2))
+    skip: set[tuple[int, int]] = set()
+    for _ in range(KEEP_OUT_ROUNDS if blocked is not None else 1):
+        ij = _lattice_points(n, accessible, skip)
+        pts = np.empty((n, 2))
+        pts[:, 0] = spacing * (ij[:, 0] + 0.5 * ij[:, 1])
+        pts[:, 1] = spacing * (_SQRT3_2 * ij[:, 1])
+        # Two passes: the second removes the rounding of the first, leaving a mean of O(eps^2).
+        pts -= pts.mean(axis=0)
+        pts -= pts.mean(axis=0)
+        if blocked is None:
+            return pts
+        bad = np.asarray(blocked(pts), dtype=bool)
+        if not bad.any():
+            return pts
+        skip |= {(int(i), int(j)) for i, j in ij[bad]}
+    return pts
+
+
+def _lattice_points(n: int, accessible: bool, skip: set[tuple[int, int]]) -> np.ndarray:
+    """(n, 2) lattice coordinates (i, j) of packing's points, none of them in ``skip``."""
     check = accessible and n <= ACCESS_CHECK_MAX_N
     # The box |i|, |j| <= k holds every point of norm^2 < 3 (k + 1)^2 / 4, since
     # i^2 + i j + j^2 >= 3 max(i, j)^2 / 4; grow it until the n-th norm (and all its ties)
     # lies strictly inside that disk (with the access check: the n-th point chosen).
     k = math.isqrt(n) + 1
     while True:
-        keys = sorted((_lattice_key(i, j), i, j) for i in range(-k, k + 1) for j in range(-k, k + 1))
+        keys = sorted(
+            (_lattice_key(i, j), i, j)
+            for i in range(-k, k + 1)
+            for j in range(-k, k + 1)
+            if (i, j) not in skip
+        )
         chosen = keys[:n] if not check else _choose_accessible(keys, n, k)
         if chosen is not None and 4 * chosen[-1][0][0] < 3 * (k + 1) ** 2:
             break
         k *= 2
-    ij = np.array([(i, j) for _, i, j in chosen], dtype=float)
-    pts = np.empty((n, 2))
-    pts[:, 0] = spacing * (ij[:, 0] + 0.5 * ij[:, 1])
-    pts[:, 1] = spacing * (_SQRT3_2 * ij[:, 1])
-    # Two passes: the second removes the rounding of the first, leaving a mean of O(eps^2).
-    pts -= pts.mean(axis=0)
-    pts -= pts.mean(axis=0)
-    return pts
+    return np.array([(i, j) for _, i, j in chosen], dtype=float)
 
 
 def _choose_accessible(keys: list, n: int, k: int) -> list | None:
@@ -142,9 +175,15 @@ def auto_formation(
     starts: Sequence[Sequence[float]] | np.ndarray,
     target0: Sequence[float],
     margin: float | None = None,
+    keep_out: Sequence[tuple[float, float, float]] = (),
+    bounds: tuple[Sequence[float], Sequence[float]] | None = None,
 ) -> tuple[tuple[float, float], ...]:
     """Formation offsets d_i for n disk robots of the given radius (docs/model.md §8):
-    packing(n, 2 radius + margin) assigned to the robots' starts, as plain float tuples."""
+    packing(n, 2 radius + margin) assigned to the robots' starts, as plain float tuples.
+
+    For a target that stays where it is: ``keep_out`` disks (cx, cy, R) and the workspace
+    ``bounds`` (lo, hi), which no slot target0 + d_i may come within radius + margin of (a
+    slot on an obstacle is one its robot never reaches: the run never settles)."""
     if n == 1:
         return ((0.0, 0.0),)
     if margin is None:
@@ -160,5 +199,29 @@ def auto_formation(
     starts = np.asarray(starts, dtype=float).reshape(-1, 2)
     if len(starts) != n:
         raise ValueError(f"{len(starts)} starts for {n} robots")
-    slots = assign(packing(n, 2.0 * radius + margin), starts, target0)
+    blocked = _blocked_by(keep_out, bounds, target0, radius + margin) if keep_out or bounds else None
+    slots = assign(packing(n, 2.0 * radius + margin, blocked=blocked), starts, target0)
     return tuple((float(x), float(y)) for x, y in slots)
+
+
+def _blocked_by(
+    keep_out: Sequence[tuple[float, float, float]],
+    bounds: tuple[Sequence[float], Sequence[float]] | None,
+    target0: Sequence[float],
+    clearance: float,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """packing's ``blocked`` for slots around target0: closer than ``clearance`` to a disk's
+    edge or to a wall."""
+    disks = np.asarray(keep_out, dtype=float).reshape(-1, 3)
+    t0 = np.asarray(target0, dtype=float).reshape(2)
+
+    def blocked(slots: np.ndarray) -> np.ndarray:
+        g = slots + t0
+        gap = np.hypot(g[:, None, 0] - disks[None, :, 0], g[:, None, 1] - disks[None, :, 1]) - disks[:, 2]
+        bad = (gap < clearance).any(axis=1)
+        if bounds is not None:
+            lo, hi = np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
+            bad |= ((g - lo) < clearance).any(axis=1) | ((hi - g) < clearance).any(axis=1)
+        return bad
+
+    return blocked
