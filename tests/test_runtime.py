@@ -414,20 +414,27 @@ def _start_long_run(tmp_path, *extra: str) -> tuple[subprocess.Popen, Path, list
     return proc, out, kids
 
 
-def test_sigterm_stops_every_process(tmp_path):
-    proc, out, kids = _start_long_run(tmp_path)
+@contextlib.contextmanager
+def _long_run(tmp_path, *extra: str):
+    """_start_long_run's (proc, out, kids), each process killed on the way out."""
+    proc, out, kids = _start_long_run(tmp_path, *extra)
     try:
+        yield proc, out, kids
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        _kill_all(kids)
+
+
+def test_sigterm_stops_every_process(tmp_path):
+    with _long_run(tmp_path) as (proc, out, kids):
         time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)
         _, stderr = proc.communicate(timeout=20)
         assert proc.returncode == 128 + signal.SIGTERM
         assert "SIGTERM" in stderr.decode()
         assert _wait_gone(kids, 5) == []
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        _kill_all(kids)
     # the monitor shut down cleanly: an end record and a partial summary
     _, _, records = _recorded(out)
     assert records[-1]["kind"] == "end" and records[-1]["reason"] != "done"
@@ -436,8 +443,7 @@ def test_sigterm_stops_every_process(tmp_path):
 
 
 def test_sigkill_of_a_robot_is_detected_and_reported(tmp_path):
-    proc, out, kids = _start_long_run(tmp_path)
-    try:
+    with _long_run(tmp_path) as (proc, out, kids):
         victim = next(p for p in kids if _cmdline(p)[-2:] == ["--id", "2"])
         time.sleep(0.3)
         os.kill(victim, signal.SIGKILL)
@@ -447,11 +453,6 @@ def test_sigkill_of_a_robot_is_detected_and_reported(tmp_path):
         assert f"robot 2 (pid {victim}) died: killed by SIGKILL" in err
         assert len(err.strip().splitlines()) == 1  # one line, no traceback
         assert _wait_gone(kids, 5) == []
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        _kill_all(kids)
     _, _, records = _recorded(out)
     left = [r for r in records if r["kind"] == "event" and r["event"] == "left"]
     assert {"role": "robot", "id": "2"} in [r["detail"] for r in left]
@@ -461,19 +462,13 @@ def test_sigterm_of_the_clock_alone_stops_every_robot_cleanly(tmp_path):
     """The clock, stopped by a signal, publishes its stop: the world obeys it and poses no
     more, and the robots -- realtime controllers that do not hear the clock mid-run -- listen
     once their poses stop and obey it too (exit 0, the clock's reason in their logs)."""
-    proc, out, kids = _start_long_run(tmp_path)
-    try:
-        clock = next(p for p in kids if "clock" in _cmdline(p))
+    with _long_run(tmp_path) as (proc, out, kids):
+        clock = next(p for p in kids if "clock" in _cmdline(p)[:4])  # python -m fincoop_net clock
         time.sleep(1.0)
         os.kill(clock, signal.SIGTERM)
         _, stderr = proc.communicate(timeout=30)
         assert proc.returncode == 1 and "clock (pid" in stderr.decode()  # the clock's 143
         assert _wait_gone(kids, 5) == []
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        _kill_all(kids)
     procs = json.loads((out / "processes.json").read_text())
     ended = {k: v["exit"] for k, v in procs.items() if k.startswith(("robot/", "world"))}
     assert ended == {"world": 0, **{f"robot/{i}": 0 for i in range(5)}}, procs
@@ -483,13 +478,10 @@ def test_sigterm_of_the_clock_alone_stops_every_robot_cleanly(tmp_path):
 
 
 def test_sigkill_of_the_launcher_leaves_no_orphan(tmp_path):
-    proc, _, kids = _start_long_run(tmp_path)
-    try:
+    with _long_run(tmp_path) as (proc, _, kids):
         proc.kill()
         proc.wait()
         assert _wait_gone(kids, 10) == []  # PR_SET_PDEATHSIG took them with it
-    finally:
-        _kill_all(kids)
 
 
 # ---------------------------------------------------------------- bad input: one line, no network
@@ -615,8 +607,7 @@ def test_robot_refuses_a_start_it_could_not_move_from(start, word):
 def test_sigkill_of_the_world_is_detected_and_reported(tmp_path):
     """The world (the plant) dies mid-run: the launcher says so in one line, like for any
     role, and stops every other process."""
-    proc, out, kids = _start_long_run(tmp_path)
-    try:
+    with _long_run(tmp_path) as (proc, out, kids):
         victim = next(p for p in kids if "world" in _cmdline(p)[:4])  # python -m fincoop_net world
         time.sleep(0.5)
         os.kill(victim, signal.SIGKILL)
@@ -626,11 +617,6 @@ def test_sigkill_of_the_world_is_detected_and_reported(tmp_path):
         assert f"world (pid {victim}) died: killed by SIGKILL" in err, err
         assert len(err.strip().splitlines()) == 1  # one line, no traceback
         assert _wait_gone(kids, 5) == []  # no orphan
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        _kill_all(kids)
     _, _, records = _recorded(out)
     left = [r for r in records if r["kind"] == "event" and r["event"] == "left"]
     assert {"role": "world", "id": "0"} in [r["detail"] for r in left]
