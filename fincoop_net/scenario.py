@@ -54,6 +54,9 @@ DEFAULT_DURATION = 40.0
 DEFAULT_RATE = 100.0
 MAX_TICKS = 10**8  # a run longer than this is a typo, not a plan
 MAX_PATH_SAMPLES = 20001  # target-path check resolution cap (one sample per tick below it)
+# The automatic formation keeps its slots' paths clear of obstacles at this many points of
+# the run (a slot n x samples x obstacles array per packing round, at load).
+FORMATION_PATH_SAMPLES = 1001
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
@@ -1025,7 +1028,7 @@ def _build(d: Any, source: str) -> Scenario:
     if headings is None and initial is not None and target is not None:
         headings = _face_target(target, initial)
     if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
-        keep_out = (obstacles, workspace) if isinstance(target, Static) else None
+        keep_out = (obstacles, workspace, duration if ticks is not None else None)
         formation = _auto_formation(rv, radius, initial, headings, target, params, rate, world, keep_out)
     if rv["body"] == "disk" and radius is not None and rate is not None and params is not None:
         _check_sensing_range(rv, radius, params.max_speed, rate, world, errs)
@@ -1121,7 +1124,8 @@ def _auto_formation(
     """Offsets packed around the target for a disk swarm given none (docs/model.md §8): the
     radius the law protects (a unicycle's r + l + margin), room for the rows' realtime
     buffers (controller.formation_margin), the control points at t = 0; ``keep_out``
-    (obstacles, workspace) for a static target: no slot on an obstacle or at a wall."""
+    (obstacles, workspace, duration): no slot U(t) + d_i on an obstacle or at a wall over
+    the run, where a packing allows it."""
     from types import SimpleNamespace
 
     from fincoop_net.core import bodies
@@ -1141,13 +1145,18 @@ def _auto_formation(
     U0, _ = target.at(0.0)
     hold, lag = (world["max_command_age_ticks"] or 0) / rate, (world["command_lead_ticks"] or 0) / rate
     margin = formation_margin(body, hold, lag, 1.0 / rate)
-    disks, bounds = (), None
+    disks, bounds, path = (), None, None
     if keep_out is not None:
-        obstacles, ws = keep_out
+        obstacles, ws, duration = keep_out
         disks = tuple((o.center[0], o.center[1], o.radius) for o in obstacles)
         bounds = (ws.min, ws.max)
+        if duration is not None and not isinstance(target, Static):
+            with np.errstate(all="ignore"):
+                path = np.asarray(sample_path(target, duration, FORMATION_PATH_SAMPLES), dtype=float)
+            if not np.isfinite(path).all():
+                path = None  # _check_target_path reports it
     target0 = (float(U0[0]), float(U0[1]))
-    return auto_formation(len(initial), body.r_eff, starts, target0, margin, disks, bounds)
+    return auto_formation(len(initial), body.r_eff, starts, target0, margin, disks, bounds, path)
 
 
 def from_dict(d: dict, source: str = "<dict>") -> Scenario:

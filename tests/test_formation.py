@@ -318,3 +318,71 @@ def test_a_static_target_beside_an_obstacle_settles():
     sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
     assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 4.0, sm["settling_time_s"]
     assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+
+
+def test_moving_slots_keep_clear_of_a_disk_along_the_whole_path():
+    """A line target: every slot's path U(t) + d_i stays radius + margin from the disk's
+    edge at every sampled t, where the plain packing's path runs through it."""
+    r, margin = 0.1, 0.05
+    path = np.stack([np.linspace(-2.0, 2.0, 401), np.zeros(401)], axis=1)
+    disk = (0.0, 0.3, 0.15)
+    starts = [(-2.0 + 0.3 * i, -1.5) for i in range(9)]
+    plain = np.array(auto_formation(9, r, starts, path[0], margin))
+    d = np.array(auto_formation(9, r, starts, path[0], margin, keep_out=(disk,), path=path))
+
+    def gap(slots):
+        q = path[None, :, :] + slots[:, None, :]
+        return (np.hypot(q[..., 0] - disk[0], q[..., 1] - disk[1]) - disk[2]).min()
+
+    assert gap(plain) < r  # the plain packing's paths run through the disk
+    assert gap(d) >= r + margin - 1e-9, gap(d)
+    assert min_pairwise(d) >= 2 * r + margin - 1e-9 and np.abs(d.mean(axis=0)).max() <= 1e-9
+
+
+def test_no_clear_packing_falls_back_to_the_plain_one():
+    """A disk on the whole neighbourhood of the path: no packing keeps clear, so the plain one
+    (the loader then warns), not a half-skipped one."""
+    starts = [(-2.0 + 0.5 * i, -2.0) for i in range(5)]
+    plain = auto_formation(5, 0.1, starts, (0.0, 0.0), 0.05)
+    walled = auto_formation(5, 0.1, starts, (0.0, 0.0), 0.05, bounds=((-0.1, -0.1), (0.1, 0.1)))
+    assert walled == plain
+
+
+CIRCLE_PAST_AN_OBSTACLE = """
+name = "circle-past-an-obstacle"
+duration = 60.0
+rate = 20.0
+[robots]
+radius = 0.2
+initial = [[-3.449, -2.865], [-2.601, -2.893], [-1.813, -2.882], [-1.03, -2.933]]
+graph = "path"
+[target]
+kind = "circle"
+center = [-0.5, 0.16]
+radius = 1.0
+omega = 0.1
+[workspace]
+min = [-4.0, -4.0]
+max = [4.0, 4.0]
+[[obstacles]]
+center = [-1.16, -0.76]
+radius = 0.2
+"""
+
+
+def test_a_circle_target_whose_plain_slot_sweeps_an_obstacle_settles_early():
+    """Four robots on a circle target whose plain packing sends one slot through the obstacle
+    once a lap (the run settled only after it had passed, at 48.9 s): with the slots' paths
+    kept clear, it settles in seconds, touching nothing, and the loader has nothing to say."""
+    import tomllib
+
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    scn = from_dict(tomllib.loads(CIRCLE_PAST_AN_OBSTACLE), "circle-past-an-obstacle.toml")
+    assert scn.warnings == ()
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 10.0, sm["settling_time_s"]
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}

@@ -96,8 +96,12 @@ def packing(
     if n == 0:
         return np.zeros((0, 2))
     skip: set[tuple[int, int]] = set()
-    for _ in range(KEEP_OUT_ROUNDS if blocked is not None else 1):
-        ij = _lattice_points(n, accessible, skip)
+    # The skipped points are first sought on the plain lattice (a sort a round; the access
+    # rule's search costs ~n labellings), then the access rule is applied to what is left.
+    access = accessible if blocked is None else False
+    rounds = 0
+    while True:
+        ij = _lattice_points(n, access, skip)
         pts = np.empty((n, 2))
         pts[:, 0] = spacing * (ij[:, 0] + 0.5 * ij[:, 1])
         pts[:, 1] = spacing * (_SQRT3_2 * ij[:, 1])
@@ -107,10 +111,15 @@ def packing(
         if blocked is None:
             return pts
         bad = np.asarray(blocked(pts), dtype=bool)
+        rounds += 1
         if not bad.any():
+            if access == accessible:
+                return pts
+            access = accessible
+            continue
+        if rounds >= KEEP_OUT_ROUNDS:
             return pts
         skip |= {(int(i), int(j)) for i, j in ij[bad]}
-    return pts
 
 
 def _lattice_points(n: int, accessible: bool, skip: set[tuple[int, int]]) -> np.ndarray:
@@ -128,7 +137,7 @@ def _lattice_points(n: int, accessible: bool, skip: set[tuple[int, int]]) -> np.
             if (i, j) not in skip
         )
         chosen = keys[:n] if not check else _choose_accessible(keys, n, k)
-        if chosen is not None and 4 * chosen[-1][0][0] < 3 * (k + 1) ** 2:
+        if chosen is not None and len(chosen) == n and 4 * chosen[-1][0][0] < 3 * (k + 1) ** 2:
             break
         k *= 2
     return np.array([(i, j) for _, i, j in chosen], dtype=float)
@@ -177,13 +186,16 @@ def auto_formation(
     margin: float | None = None,
     keep_out: Sequence[tuple[float, float, float]] = (),
     bounds: tuple[Sequence[float], Sequence[float]] | None = None,
+    path: np.ndarray | None = None,
 ) -> tuple[tuple[float, float], ...]:
     """Formation offsets d_i for n disk robots of the given radius (docs/model.md §8):
     packing(n, 2 radius + margin) assigned to the robots' starts, as plain float tuples.
 
-    For a target that stays where it is: ``keep_out`` disks (cx, cy, R) and the workspace
-    ``bounds`` (lo, hi), which no slot target0 + d_i may come within radius + margin of (a
-    slot on an obstacle is one its robot never reaches: the run never settles)."""
+    ``keep_out`` disks (cx, cy, R) and the workspace ``bounds`` (lo, hi): no slot U(t) + d_i
+    comes within radius + margin of them at target0, nor at any point of ``path`` (the
+    target's U(t) sampled over the run; None: target0 only). A slot on an obstacle is one
+    its robot never reaches, and the run never settles. If no packing keeps every slot
+    clear (KEEP_OUT_ROUNDS), the plain one is used."""
     if n == 1:
         return ((0.0, 0.0),)
     if margin is None:
@@ -199,29 +211,42 @@ def auto_formation(
     starts = np.asarray(starts, dtype=float).reshape(-1, 2)
     if len(starts) != n:
         raise ValueError(f"{len(starts)} starts for {n} robots")
-    blocked = _blocked_by(keep_out, bounds, target0, radius + margin) if keep_out or bounds else None
-    slots = assign(packing(n, 2.0 * radius + margin, blocked=blocked), starts, target0)
+    spacing = 2.0 * radius + margin
+    pts = packing(n, spacing)
+    if keep_out or bounds:
+        at = np.asarray(target0, dtype=float).reshape(1, 2)
+        if path is not None:
+            at = np.concatenate([at, np.asarray(path, dtype=float).reshape(-1, 2)])
+        blocked = _blocked_by(keep_out, bounds, at, radius + margin)
+        clear = packing(n, spacing, blocked=blocked)
+        if not blocked(clear).any():
+            pts = clear
+    slots = assign(pts, starts, target0)
     return tuple((float(x), float(y)) for x, y in slots)
 
 
 def _blocked_by(
     keep_out: Sequence[tuple[float, float, float]],
     bounds: tuple[Sequence[float], Sequence[float]] | None,
-    target0: Sequence[float],
+    at: np.ndarray,
     clearance: float,
 ) -> Callable[[np.ndarray], np.ndarray]:
-    """packing's ``blocked`` for slots around target0: closer than ``clearance`` to a disk's
-    edge or to a wall."""
+    """packing's ``blocked`` for slots around the target points ``at`` (m, 2): closer than
+    ``clearance`` to a disk's edge or to a wall at any of them."""
     disks = np.asarray(keep_out, dtype=float).reshape(-1, 3)
-    t0 = np.asarray(target0, dtype=float).reshape(2)
+    lo = hi = None
+    if bounds is not None:  # lo <= slot <= hi keeps U(t) + slot off the walls at every t
+        lo = np.asarray(bounds[0], dtype=float) + clearance - np.min(at, axis=0)
+        hi = np.asarray(bounds[1], dtype=float) - clearance - np.max(at, axis=0)
 
     def blocked(slots: np.ndarray) -> np.ndarray:
-        g = slots + t0
-        gap = np.hypot(g[:, None, 0] - disks[None, :, 0], g[:, None, 1] - disks[None, :, 1]) - disks[:, 2]
-        bad = (gap < clearance).any(axis=1)
-        if bounds is not None:
-            lo, hi = np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
-            bad |= ((g - lo) < clearance).any(axis=1) | ((hi - g) < clearance).any(axis=1)
+        bad = np.zeros(len(slots), dtype=bool)
+        for cx, cy, R in disks:  # the nearest target point to each slot's obstacle
+            dx = at[None, :, 0] + slots[:, None, 0] - cx
+            dy = at[None, :, 1] + slots[:, None, 1] - cy
+            bad |= np.hypot(dx, dy).min(axis=1) - R < clearance
+        if lo is not None:
+            bad |= (slots < lo).any(axis=1) | (slots > hi).any(axis=1)
         return bad
 
     return blocked
