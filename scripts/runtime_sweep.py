@@ -9,7 +9,8 @@ For each seed: every run's return code, its summary.json against the keys script
 collisions (IR-SIM's, with ``world.engine=irsim``), the realtime run's missed ticks, and
 whether the lockstep run's final positions equal simulate's bit for bit. A last line tallies
 the seeds. Exit 1 if any seed failed a check (missed ticks in realtime are reported, not
-failed: they are the host's). Runs are sequential.
+failed: they are the host's). Runs are sequential, under a new OUT/<time>-<random>/ (a run directory
+must be new: a second sweep into the same --out runs afresh, never reads the first's).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import importlib.util
 import json
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -89,8 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     scenarios = _load(HERE / "random_scenarios.py", "random_scenarios")
     contract = _load(HERE.parent / "tests" / "contract.py", "contract")
-    root = Path(args.out)
-    root.mkdir(parents=True, exist_ok=True)
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    root = Path(tempfile.mkdtemp(prefix=time.strftime("%Y%m%dT%H%M%S-"), dir=args.out))
+    print(f"runs under {root}", flush=True)
     failed = []
     for seed in range(args.first, args.last + 1):
         line, ok = check_seed(seed, root, args.duration, args.set, scenarios, contract)
