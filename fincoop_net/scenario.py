@@ -1151,10 +1151,13 @@ def _auto_formation(
         disks = tuple((o.center[0], o.center[1], o.radius) for o in obstacles)
         bounds = (ws.min, ws.max)
         if duration is not None and not isinstance(target, Static):
-            with np.errstate(all="ignore"):
-                path = np.asarray(sample_path(target, duration, FORMATION_PATH_SAMPLES), dtype=float)
-            if not np.isfinite(path).all():
-                path = None  # _check_target_path reports it
+            try:
+                with np.errstate(all="ignore"):
+                    path = np.asarray(sample_path(target, duration, FORMATION_PATH_SAMPLES), dtype=float)
+            except (ValueError, OverflowError, ArithmeticError):
+                path = None  # _check_target_path reports it, naming the key
+            if path is not None and not np.isfinite(path).all():
+                path = None
     target0 = (float(U0[0]), float(U0[1]))
     return auto_formation(len(initial), body.r_eff, starts, target0, margin, disks, bounds, path)
 

@@ -386,3 +386,15 @@ def test_a_circle_target_whose_plain_slot_sweeps_an_obstacle_settles_early():
     sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
     assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 10.0, sm["settling_time_s"]
     assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+
+
+def test_a_target_path_that_cannot_be_evaluated_is_the_loaders_error_not_a_crash():
+    """The formation samples the target's path over the run; a path that cannot be evaluated
+    (cos of an overflowed angle) is reported by the loader, naming the key, as before."""
+    import tomllib
+
+    from fincoop_net.scenario import ScenarioError, from_dict
+
+    text = CIRCLE_PAST_AN_OBSTACLE.replace("omega = 0.1", "omega = 1e307")
+    with pytest.raises(ScenarioError, match="target: path cannot be evaluated"):
+        from_dict(tomllib.loads(text), "overflowing-circle.toml")
