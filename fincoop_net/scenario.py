@@ -1028,8 +1028,10 @@ def _build(d: Any, source: str) -> Scenario:
     if headings is None and initial is not None and target is not None:
         headings = _face_target(target, initial)
     if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
-        keep_out = (obstacles, workspace, duration if ticks is not None else None)
-        formation = _auto_formation(rv, radius, initial, headings, target, params, rate, world, keep_out)
+        span = duration if ticks is not None else None
+        formation = _auto_formation(
+            rv, radius, initial, headings, target, params, rate, world, obstacles, workspace, span
+        )
     if rv["body"] == "disk" and radius is not None and rate is not None and params is not None:
         _check_sensing_range(rv, radius, params.max_speed, rate, world, errs)
     lead = world["command_lead_ticks"] or 0
@@ -1119,13 +1121,13 @@ def _check_sensing_range(rv: dict, radius: float, vmax: float | None, rate: floa
 
 
 def _auto_formation(
-    rv: dict, radius: float, initial, headings, target, params, rate, world: dict, keep_out=None
+    rv: dict, radius: float, initial, headings, target, params, rate, world: dict, obstacles, ws, duration
 ) -> tuple:
     """Offsets packed around the target for a disk swarm given none (docs/model.md §8): the
     radius the law protects (a unicycle's r + l + margin), room for the rows' realtime
-    buffers (controller.formation_margin), the control points at t = 0; ``keep_out``
-    (obstacles, workspace, duration): no slot U(t) + d_i on an obstacle or at a wall over
-    the run, where a packing allows it."""
+    buffers (controller.formation_margin), the control points at t = 0; no slot U(t) + d_i
+    on an obstacle or at a wall over the run's ``duration`` (None: at t = 0 only), where a
+    packing allows it."""
     from types import SimpleNamespace
 
     from fincoop_net.core import bodies
@@ -1145,21 +1147,18 @@ def _auto_formation(
     U0, _ = target.at(0.0)
     hold, lag = (world["max_command_age_ticks"] or 0) / rate, (world["command_lead_ticks"] or 0) / rate
     margin = formation_margin(body, hold, lag, 1.0 / rate)
-    disks, bounds, path = (), None, None
-    if keep_out is not None:
-        obstacles, ws, duration = keep_out
-        disks = tuple((o.center[0], o.center[1], o.radius) for o in obstacles)
-        bounds = (ws.min, ws.max)
-        if duration is not None and not isinstance(target, Static):
-            try:
-                with np.errstate(all="ignore"):
-                    path = np.asarray(sample_path(target, duration, FORMATION_PATH_SAMPLES), dtype=float)
-            except (ValueError, OverflowError, ArithmeticError):
-                path = None  # _check_target_path reports it, naming the key
-            if path is not None and not np.isfinite(path).all():
-                path = None
+    disks = tuple((o.center[0], o.center[1], o.radius) for o in obstacles)
+    path = None
+    if duration is not None and not isinstance(target, Static):
+        try:
+            with np.errstate(all="ignore"):
+                path = np.asarray(sample_path(target, duration, FORMATION_PATH_SAMPLES), dtype=float)
+        except (ValueError, OverflowError, ArithmeticError):
+            path = None  # _check_target_path reports it, naming the key
+        if path is not None and not np.isfinite(path).all():
+            path = None
     target0 = (float(U0[0]), float(U0[1]))
-    return auto_formation(len(initial), body.r_eff, starts, target0, margin, disks, bounds, path)
+    return auto_formation(len(initial), body.r_eff, starts, target0, margin, disks, (ws.min, ws.max), path)
 
 
 def from_dict(d: dict, source: str = "<dict>") -> Scenario:

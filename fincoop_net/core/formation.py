@@ -192,8 +192,8 @@ def auto_formation(
     packing(n, 2 radius + margin) assigned to the robots' starts, as plain float tuples.
 
     ``keep_out`` disks (cx, cy, R) and the workspace ``bounds`` (lo, hi): no slot U(t) + d_i
-    comes within radius + margin of them at target0, nor at any point of ``path`` (the
-    target's U(t) sampled over the run; None: target0 only). A slot on an obstacle is one
+    comes within radius + margin of them at any point of ``path`` (the target's U(t) sampled
+    over the run, U(0) first; None: at target0). A slot on an obstacle is one
     its robot never reaches, and the run never settles. If no packing keeps every slot
     clear (KEEP_OUT_ROUNDS), the plain one is used."""
     if n == 1:
@@ -212,16 +212,14 @@ def auto_formation(
     if len(starts) != n:
         raise ValueError(f"{len(starts)} starts for {n} robots")
     spacing = 2.0 * radius + margin
-    pts = packing(n, spacing)
+    pts = None
     if keep_out or bounds:
-        at = np.asarray(target0, dtype=float).reshape(1, 2)
-        if path is not None:
-            at = np.concatenate([at, np.asarray(path, dtype=float).reshape(-1, 2)])
+        at = np.asarray(target0 if path is None else path, dtype=float).reshape(-1, 2)
         blocked = _blocked_by(keep_out, bounds, at, radius + margin)
         clear = packing(n, spacing, blocked=blocked)
         if not blocked(clear).any():
             pts = clear
-    slots = assign(pts, starts, target0)
+    slots = assign(packing(n, spacing) if pts is None else pts, starts, target0)
     return tuple((float(x), float(y)) for x, y in slots)
 
 

@@ -698,36 +698,15 @@ class _RobotLoop:
                 self._act(tick, self._newest_at(tick.k))
 
     def _advance_controller(self) -> None:
-        """Realtime controller: act on the newest pose k (the plant publishes pose k on the
-        clock's tick k) with tick k from the scenario; a robot whose poses stop coming stops
-        commanding. Pose K, the plant's last, has no tick: the run is over."""
-        a = self.agent
-        if self.ctrl.lead:
-            self._advance_ahead()
-            return
-        if not self.started:
-            return  # before the clock's first tick the poses are the plant's pose 0 re-sent
-        last = (self.ticks_total if self.ticks_total is not None else 2**62) - 1
-        ready = [k for k in self.poses if a.k <= k <= last]
-        if not ready:
-            self.poses = {}
-            return
-        k = max(ready)
-        self._act(self._tick_at(k), self._newest_at(k), self.poses[k])
-        self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
-
-    def _tick_at(self, k: int) -> m.TickMsg:
-        """The clock's tick k, as it computes it (``tick_of``)."""
-        tk = self.ctrl.tick_at(k)
-        return m.TickMsg(self.swarm, tk.k, tk.t, tk.dt, tk.U, tk.dU, 0.0, tk.U_next)
-
-    def _advance_ahead(self) -> None:
-        """Realtime with a command lead L: the newest pose k plans tick k + L (the plant applies
-        that command at its tick k + L; docs/model.md §10), with the clock's tick k + L computed
-        here from the scenario, as the clock computes it. Nothing is planned past tick K-1."""
+        """Realtime controller: the newest pose k (the plant publishes pose k on the clock's
+        tick k) plans tick k + L, L the command lead (0: act on pose k at once; with L > 0
+        the plant applies that command at its tick k + L, docs/model.md §10), with the
+        clock's tick computed here from the scenario, as the clock computes it. A robot whose
+        poses stop coming stops commanding; nothing is planned past tick K-1 (pose K, the
+        plant's last, has no tick: the run is over)."""
         a, lead = self.agent, self.ctrl.lead
         if not self.started:
-            return  # tick k + L is only planned once the clock runs (its first tick heard)
+            return  # before the clock's first tick the poses are the plant's pose 0 re-sent
         last = (self.ticks_total if self.ticks_total is not None else 2**62) - 1
         ready = [k for k in self.poses if a.k <= k + lead <= last]
         if not ready:
@@ -736,6 +715,11 @@ class _RobotLoop:
         k = max(ready)
         self._act(self._tick_at(k + lead), self._newest_at(k + lead), self.poses[k])
         self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
+
+    def _tick_at(self, k: int) -> m.TickMsg:
+        """The clock's tick k, as it computes it (``tick_of``)."""
+        tk = self.ctrl.tick_at(k)
+        return m.TickMsg(self.swarm, tk.k, tk.t, tk.dt, tk.U, tk.dU, 0.0, tk.U_next)
 
     def _newest_at(self, k: int) -> dict[int, m.StateMsg]:
         """Realtime: each neighbour's newest state of a tick <= k. A state of a later tick
