@@ -1,0 +1,193 @@
+"""The rmw_zenoh wire (fincoop_net/net/ros2.py) against references not written here: CDR bytes
+made by ROS 2 Jazzy's typesupport (tests/data/ros2_golden.json, scripts/ros2_golden.py), the
+type description JSON the ros-jazzy-* message wheels ship, and zenoh's own serializer."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from fincoop_net.net import ros2
+
+pytestmark = pytest.mark.ros2
+
+GOLDEN = json.loads((Path(__file__).parent / "data" / "ros2_golden.json").read_text())
+SHARE = Path(sys.prefix) / "share"  # where the ros-jazzy-* wheels put share/<pkg>/msg/*.json
+
+
+@pytest.fixture(scope="module")
+def wire() -> ros2.Ros2Wire:
+    return ros2.Ros2Wire("jazzy")
+
+
+def _ns(c: dict) -> int:
+    return c["sec"] * 1_000_000_000 + c["nanosec"]
+
+
+def _build(wire: ros2.Ros2Wire, c: dict):
+    b = wire.build
+    kind = c["type"].rsplit("/", 1)[1]
+    if kind == "Twist":
+        return b.twist(c["v"], c["w"])
+    if kind == "Odometry":
+        return b.odometry(_ns(c), c["frame"], c["child"], c["x"], c["y"], c["heading"], c["v"], c["w"])
+    if kind == "PoseStamped":
+        return b.pose_stamped(_ns(c), c["frame"], c["x"], c["y"], c["heading"])
+    header = b.header(_ns(c), c["frame"])
+    return b.marker_array(
+        [
+            b.marker(
+                header,
+                mk["ns"],
+                mk["id"],
+                mk["kind"],
+                b.pose(mk["x"], mk["y"], mk["heading"], mk["z"]),
+                mk["scale"],
+                mk["rgba"],
+                mk["points"],
+            )  # fmt: skip
+            for mk in c["markers"]
+        ]
+    )
+
+
+def _padding_only(ours: bytes, ref: bytes) -> list[tuple[int, int]]:
+    """The runs where the two differ that are not alignment padding. Fast-CDR leaves padding
+    as it found the buffer (not zeroed), so the reference may hold anything there; ours writes
+    zeros. Padding: fewer than 8 bytes, zero in ours, ending at an offset aligned (from the
+    byte after the 4-byte header) to 4 or 8."""
+    diff = [i for i in range(len(ours)) if ours[i] != ref[i]]
+    runs, bad = [], []
+    for i in diff:
+        if runs and runs[-1][1] == i:
+            runs[-1][1] = i + 1
+        else:
+            runs.append([i, i + 1])
+    for a, b in runs:
+        end = b
+        while end < len(ours) and (end - 4) % 4 and ours[end] == 0:
+            end += 1  # a run may stop short of the boundary where the garbage was a zero too
+        if end - a >= 8 or (end - 4) % 4 or any(ours[a:b]):
+            bad.append((a, b))
+    return bad
+
+
+@pytest.mark.parametrize("case", sorted(GOLDEN))
+def test_cdr_equals_the_real_typesupport(wire, case):
+    c = GOLDEN[case]
+    ref = bytes.fromhex(c["cdr"])
+    ours = wire.serialize(_build(wire, c), c["type"])
+    assert len(ours) == len(ref)
+    assert _padding_only(ours, ref) == []  # byte-equal but for the padding rclpy leaves unset
+    # and the reference, read with the same type, is our message again
+    assert wire.serialize(wire.deserialize(ref, c["type"]), c["type"]) == ours
+
+
+def test_padding_check_can_fail():
+    ref = bytes.fromhex(GOLDEN["twist"]["cdr"])
+    bent = bytearray(ref)
+    bent[12] ^= 1  # inside linear.x: data, not padding
+    assert _padding_only(bytes(bent), ref) == [(12, 13)]
+
+
+def test_golden_sizes_are_the_documented_ones():
+    # the sizes rmw_zenoh's wire notes give (with the 4-byte header): a check on the reference itself
+    assert len(bytes.fromhex(GOLDEN["twist"]["cdr"])) == 52
+    assert len(bytes.fromhex(GOLDEN["pose_stamped"]["cdr"])) == 76
+    assert bytes.fromhex(GOLDEN["odometry"]["cdr"])[:4] == b"\x00\x01\x00\x00"
+
+
+TYPES = [
+    "geometry_msgs/msg/Twist",
+    "geometry_msgs/msg/TwistStamped",
+    "geometry_msgs/msg/PoseStamped",
+    "nav_msgs/msg/Odometry",
+    "visualization_msgs/msg/MarkerArray",
+    "rosgraph_msgs/msg/Clock",
+]
+
+
+@pytest.mark.parametrize("typename", TYPES)
+def test_type_hash_equals_the_shipped_description(wire, typename):
+    pkg, _, name = typename.split("/")
+    path = SHARE / pkg / "msg" / f"{name}.json"
+    if not path.exists():
+        pytest.skip(f"{path} missing: pip install -e '.[test]' installs the ros-jazzy-*-msgs wheels")
+    hashes = {h["type_name"]: h["hash_string"] for h in json.loads(path.read_text())["type_hashes"]}
+    assert wire.type_hash(typename) == hashes[typename]
+    assert wire.type_hash(typename).startswith("RIHS01_")
+
+
+def test_keys_tokens_and_qos(wire):
+    h = wire.type_hash("geometry_msgs/msg/Twist")
+    assert wire.data_key("/robot0/cmd_vel", "geometry_msgs/msg/Twist") == (
+        f"0/robot0/cmd_vel/geometry_msgs::msg::dds_::Twist_/{h}"
+    )
+    assert (
+        ros2.Ros2Wire("humble", 7)
+        .data_key("/a/b", "geometry_msgs/msg/Twist")
+        .endswith("Twist_/TypeHashNotSupported")
+    )
+    assert ros2.Ros2Wire("humble", 7).data_key("/a/b", "geometry_msgs/msg/Twist").startswith("7/a/b/")
+    assert wire.node_token("abc", 3, "robot1", "/fincoop") == "@ros2_lv/0/abc/3/3/NN/%/%fincoop/robot1"
+    tok = wire.endpoint_token(
+        "abc", 3, 9, "MP", "robot1", "/fincoop", "/fincoop/robot1/odom", "nav_msgs/msg/Odometry"
+    )
+    assert tok.startswith(
+        "@ros2_lv/0/abc/3/9/MP/%/%fincoop/robot1/%fincoop%robot1%odom/nav_msgs::msg::dds_::Odometry_/RIHS01_"
+    )
+    assert tok.endswith("/::,10:,:,:,,")
+    assert all(tok.split("/"))  # no empty chunk: rmw_zenoh drops such a token
+    assert ros2.qos_string(reliability=ros2.BEST_EFFORT, depth=5) == "2::,5:,:,:,,"
+    assert ros2.QOS_LATCHED == ":1:,1:,:,:,,"
+    assert ros2.qos_string(depth=42) == "::,:,:,:,,"
+
+
+def test_names_and_bad_input():
+    assert ros2.qualify("odom", "/fincoop/robot1") == "/fincoop/robot1/odom"
+    assert ros2.qualify("/clock", "/fincoop") == "/clock"
+    assert ros2.check_namespace("fincoop/") == "/fincoop"
+    assert ros2.check_namespace("/") == "/"
+    for bad in ("/a//b", "/9a", "/a-b"):
+        with pytest.raises(ValueError, match="namespace"):
+            ros2.check_namespace(bad)
+    with pytest.raises(ValueError, match="topic"):
+        ros2.qualify("/robot 1/odom")
+    with pytest.raises(ValueError, match="ros-distro"):
+        ros2.Ros2Wire("iron")
+    with pytest.raises(ValueError, match="ros-domain"):
+        ros2.Ros2Wire("jazzy", 300)
+
+
+def test_attachment_is_zenoh_ext_serialization_of_the_triple():
+    from zenoh.ext import Int64, z_serialize
+
+    gid = ros2.gid_of("@ros2_lv/0/x")
+    ours = ros2.attachment(5, 1_766_640_000_123_456_789, gid)
+    assert len(ours) == ros2.ATTACHMENT_LEN
+    assert ours == z_serialize((Int64(5), Int64(1_766_640_000_123_456_789), gid)).to_bytes()
+    assert ros2.parse_attachment(ours) == (5, 1_766_640_000_123_456_789, gid)
+    with pytest.raises(ValueError):
+        ros2.parse_attachment(ours[:-1])
+
+
+@pytest.mark.parametrize("distro", ros2.DISTROS)
+def test_every_distro_serializes_the_project_types(distro):
+    w = ros2.Ros2Wire(distro)
+    b = w.build
+    assert len(w.serialize(b.twist(0.1, 0.2), "geometry_msgs/msg/Twist")) == 52
+    arr = b.marker_array(
+        [b.marker(b.header(1, "map"), "r", 0, ros2.CYLINDER, b.pose(0, 0, 0), (1, 1, 1), (1, 1, 1, 1))]
+    )
+    assert (
+        w.deserialize(
+            w.serialize(arr, "visualization_msgs/msg/MarkerArray"), "visualization_msgs/msg/MarkerArray"
+        )
+        .markers[0]
+        .ns
+        == "r"
+    )
+    assert (distro == "humble") != w.type_hash("nav_msgs/msg/Odometry").startswith("RIHS01_")
