@@ -508,6 +508,20 @@ def plot_errors(run: RunData, series: ErrorSeries | None = None) -> Figure:
                 ls="-.",
                 label=f"settled at {s.settling_time:.3g} s" if ax is ax1 else None,
             )
+    if s.settle_bound is not None:
+        ratio = (
+            f", settled at {s.settling_time / s.settle_bound:.2f}x"
+            if s.settling_time and s.settle_bound
+            else ""
+        )
+        lb = ax1.axvline(
+            s.settle_bound,
+            color="0.3",
+            lw=1.0,
+            ls=(0, (1, 3)),
+            label=f"settle bound {s.settle_bound:.3g} s (straight line at max speed{ratio})",
+        )
+        lb.set_gid("settle_bound")
     ax1.set_ylabel("error (m)")
     ax1.grid(True, which="major", lw=0.4, alpha=0.5)
 

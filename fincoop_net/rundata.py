@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from fincoop_net.core import metrics
+from fincoop_net.core import arrival, metrics
 from fincoop_net.runlog import LogRead, RunLogError, find_log, iter_log
 
 __all__ = [
@@ -407,6 +407,7 @@ class ErrorSeries:
     separation: np.ndarray
     clearance_of: str | None
     settling_time: float | None
+    settle_bound: float | None = None  # summary.json's settle_bound_s (core/arrival.py)
 
 
 def error_series(run: RunData) -> ErrorSeries:
@@ -450,4 +451,5 @@ def error_series(run: RunData) -> ErrorSeries:
         separation=separation,
         clearance_of=clearance_of,
         settling_time=float(run.times[idx]) if idx is not None else None,
+        settle_bound=None if scn is None else arrival.settle_figures(scn, None)["settle_bound_s"],
     )

@@ -183,6 +183,33 @@ def interruptible() -> Iterator[None]:
             signal.signal(s, h)
 
 
+def _settling_rows(summary: dict[str, Any], num) -> list[tuple[str, str]]:
+    """The run table's settling rows (docs/summary.md): the last entry into the band (the
+    settling time), the first one and the exits between, the physical bound and the ratio;
+    the paper's Lemma 2 bound named for what it is."""
+    band = summary.get("settling") or {}
+    exits = band.get("band_exits_s") or []
+    more = (band.get("band_exit_count") or 0) - len(exits)
+    left = ", ".join(f"{t:.2f}" for t in exits[:5]) + (" …" if len(exits) > 5 or more > 0 else "")
+    rows = [
+        ("settled at (last entry into the band)", num(summary.get("settling_time_s"), "{:.2f} s")),
+        (
+            "first in the band / left it at",
+            f"{num(band.get('first_in_band_s'), '{:.2f} s')} / {left + ' s' if exits else 'never'}",
+        ),
+    ]
+    if summary.get("settle_bound_s") is not None:
+        bound, ratio = num(summary["settle_bound_s"], "{:.2f} s"), num(summary.get("settle_ratio"), "{:.2f}x")
+        rows.append(("settle bound (straight line at max speed) / ratio", f"{bound} / {ratio}"))
+    rows.append(
+        (
+            "Lemma 2 bound (the paper's; no bodies, no limits)",
+            num(summary.get("lemma2_bound_s"), "{:.2f} s"),
+        )
+    )
+    return rows
+
+
 def summary_table(summary: dict[str, Any]):
     """A rich Table of the headline numbers of a summary."""
     from rich.table import Table
@@ -198,18 +225,17 @@ def summary_table(summary: dict[str, Any]):
         ("robots", str(summary.get("robots"))),
         ("simulated time", num(summary.get("duration_s"), "{:.2f} s")),
         ("ticks", str(summary.get("ticks"))),
-        ("settling time", num(summary.get("settling_time_s"), "{:.2f} s")),
-        ("Lemma 2 bound", num(summary.get("lemma2_bound_s"), "{:.2f} s")),
+        *_settling_rows(summary, num),
         (
             "tracking error final / max after settling",
-            f"{num(te.get('final'))} / {num(te.get('max_after_settling'))}",
+            f"{num(te.get('final'))} / {num(te.get('max_after_settling'))} m",
         ),
         (
             "consensus error final / max after settling",
-            f"{num(ce.get('final'))} / {num(ce.get('max_after_settling'))}",
+            f"{num(ce.get('final'))} / {num(ce.get('max_after_settling'))} m",
         ),
-        ("min clearance (robot-obstacle)", num(summary.get("min_clearance"), "{:.4f}")),
-        ("min separation (robot-robot)", num(summary.get("min_separation"), "{:.4f}")),
+        ("min clearance (robot-obstacle)", num(summary.get("min_clearance"), "{:.4f} m")),
+        ("min separation (robot-robot)", num(summary.get("min_separation"), "{:.4f} m")),
         # "collisions" counts robot-ticks inside an obstacle; robot contacts are counted apart
         ("obstacle contacts (robot-ticks)", str(summary.get("collisions"))),
     ]

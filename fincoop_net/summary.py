@@ -19,12 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from fincoop_net.core import metrics
+from fincoop_net.core import arrival, metrics
 from fincoop_net.core.barrier import initial_gradient_sum
 from fincoop_net.core.geometry import World
 from fincoop_net.plant import count_contacts
 
 SUMMARY_NAME = "summary.json"
+BAND_EXITS_LISTED = 20  # settling.band_exits_s lists at most this many; band_exit_count counts all
 
 
 # ---------------------------------------------------------------- from recorded arrays
@@ -60,6 +61,7 @@ def summarize(
     clear = _clearances(scn, World.from_scenario(scn), centres)
     sep = metrics.separation(centres, scn.radius)
     i0 = metrics.settling_index(e_t, e_c)
+    first, exits = metrics.band_crossings(e_t, e_c)
     after_t = e_t[i0:] if i0 is not None else None
     after_c = e_c[i0:] if i0 is not None else None
     after = None
@@ -69,6 +71,9 @@ def summarize(
         duration=float(times[-1] - times[0]) if len(times) else 0.0,
         ticks=int(len(times) - 1),
         settled_at=float(times[i0]) if i0 is not None else None,
+        band_first=float(times[first]) if first is not None else None,
+        band_exits=[float(times[k]) for k in exits[:BAND_EXITS_LISTED]],
+        band_exit_count=len(exits),
         track_final=float(e_t[-1]),
         cons_final=float(e_c[-1]),
         after=after,
@@ -90,6 +95,9 @@ class _Figures:
     duration: float
     ticks: int
     settled_at: float | None
+    band_first: float | None  # the first time in the settling band
+    band_exits: list[float]  # times it left the band after that (the first BAND_EXITS_LISTED)
+    band_exit_count: int
     track_final: float
     cons_final: float
     after: tuple[float, float, float] | None
@@ -112,6 +120,12 @@ def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] 
         "duration_s": f.duration,
         "ticks": f.ticks,
         "settling_time_s": f.settled_at,
+        "settling": {
+            "first_in_band_s": f.band_first,
+            "band_exits_s": f.band_exits,
+            "band_exit_count": f.band_exit_count,
+        },
+        **arrival.settle_figures(scn, f.settled_at),
         "lemma2_bound_s": metrics.lemma2_bound(initial_gradient_sum(scn), scn.params.xi2, scn.params.kappa),
         "tracking_error": {
             "final": f.track_final,
@@ -172,6 +186,10 @@ class SummaryStream:
         self._contacts = {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
         # from the row after the newest one over a settling threshold: its time, and the errors
         self._settled_at: float | None = None
+        self._band_first: float | None = None
+        self._band_exits: list[float] = []
+        self._band_exit_count = 0
+        self._band_prev = False  # the newest folded row was in the band
         self._after = [-math.inf, 0.0, 0, -math.inf]  # max e_track, sum e_track^2, rows, max e_cons
         self._peak = [-math.inf, -math.inf]  # speed (unicycle: |v|), |omega|
 
@@ -210,6 +228,14 @@ class SummaryStream:
         for key, v in count_contacts(centres, self.scn).items():
             self._contacts[key] += v
         ok = (e_t < metrics.SETTLE_TRACK) & (e_c < metrics.SETTLE_CONS)
+        prev = np.concatenate([[self._band_prev], ok[:-1]])
+        if self._band_first is None and ok.any():
+            self._band_first = float(times[int(np.argmax(ok))])
+        for k in np.flatnonzero(prev & ~ok):  # left the band (prev is False before the first entry)
+            self._band_exit_count += 1
+            if len(self._band_exits) < BAND_EXITS_LISTED:
+                self._band_exits.append(float(times[k]))
+        self._band_prev = bool(ok[-1])
         bad = np.flatnonzero(~ok)
         j = 0
         if len(bad):  # over a threshold: settling starts again after that row
@@ -248,6 +274,9 @@ class SummaryStream:
             duration=self._last_t - self._first_t,
             ticks=self.rows - 1,
             settled_at=self._settled_at,
+            band_first=self._band_first,
+            band_exits=list(self._band_exits),
+            band_exit_count=self._band_exit_count,
             track_final=self._last[1],
             cons_final=self._last[2],
             after=after,

@@ -84,6 +84,7 @@ def law_metrics(scn, run: LawRun) -> dict[str, Any]:
         "controller": run.controller,
         "K": run.K,
         "settling_time_s": s["settling_time_s"],
+        "settle_ratio": s["settle_ratio"],
         "steady_tracking": float(run.tracking_error[-tail:].mean()),
         "steady_consensus": float(run.consensus_error[-tail:].mean()),
         "mean_tracking": float(run.tracking_error.mean()),

@@ -197,6 +197,7 @@ def run_one(scn, method: str) -> dict[str, Any]:
         "robot_obstacle": c["robot_obstacle"] + c.get("wall", 0),
         "min_separation": sm["min_separation"],
         "settling_time_s": sm["settling_time_s"],
+        "settle_ratio": sm["settle_ratio"],  # settling / the straight-line bound (docs/summary.md)
         "steady_error": sm["tracking_error"]["rms_after_settling"],
         "final_error": sm["tracking_error"]["final"],
         "sim_us_per_robot_step": per * 1e6,
@@ -309,6 +310,7 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
         "robot-obstacle/wall",
         "min sep (m)",
         "settles (s)",
+        "settle ratio",
         "steady err (m)",
         "µs/robot-step (sim)",
     ]
@@ -320,6 +322,7 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
             str(r["robot_obstacle"]),
             _f(r["min_separation"]),
             _f(r["settling_time_s"]),
+            _f(r.get("settle_ratio")),
             _f(r["steady_error"]),
             _f(r["sim_us_per_robot_step"]),
         ]
@@ -329,7 +332,8 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
     cost = [[m, _f(st[m])] for m in METHODS if m in st]
     note = (
         f"ORCA and BC-QP steer to the formation slots (gain {s['goal_gain']} 1/s plus the target's "
-        f"velocity); contacts are robot-ticks in contact, judged as for ours."
+        f"velocity); contacts are robot-ticks in contact, judged as for ours. Settle ratio: settling time "
+        "over the straight-line settle bound at max speed (>= 1; 1 is the physical limit, lower is better)."
     )
     return [
         ("Inter-robot safety: ours vs ORCA vs barrier-certificate QP", head, body, note),

@@ -60,6 +60,64 @@ def settling_index(
     return 0 if len(bad) == 0 else int(bad[-1]) + 1
 
 
+def band_crossings(e_track: np.ndarray, e_cons: np.ndarray, eps_t=SETTLE_TRACK, eps_c=SETTLE_CONS):
+    """(first index in the band, indices where the swarm left it after that): the band is
+    e_track < eps_t and e_cons < eps_c (docs/model.md §6); an exit is an index k whose row
+    is outside the band while row k - 1 was inside. (None, []) if never in the band."""
+    ok = (e_track < eps_t) & (e_cons < eps_c)
+    inside = np.flatnonzero(ok)
+    if len(inside) == 0:
+        return None, []
+    first = int(inside[0])
+    exits = np.flatnonzero(ok[first:-1] & ~ok[first + 1 :]) + first + 1
+    return first, [int(k) for k in exits]
+
+
+def settle_bound(
+    times: np.ndarray,
+    targets: np.ndarray,
+    offsets: np.ndarray,
+    starts: np.ndarray,
+    max_speed: float | None,
+    headings: np.ndarray | None = None,
+    max_turn_rate: float | None = None,
+) -> np.ndarray | None:
+    """(N,) the physical settle bound of each robot (docs/model.md §6, "Settle bound"):
+
+        T_i = min { t_k : || U(t_k) + d_i - x_i(0) || <= v_max (t_k - turn_i(t_k)) }
+
+    the first sampled time at which robot i, driving a straight line at v_max from its start
+    x_i(0), could be on its slot U(t) + d_i (no obstacles, no other robots). Unicycles
+    (``headings`` and ``max_turn_rate`` given) first turn onto that line, forwards or
+    backwards, whichever is the smaller turn: turn_i(t) = min(|dth|, pi - |dth|) / w_max,
+    dth the angle from the start heading to U(t) + d_i - x_i(0); single integrators have
+    turn_i = 0. ``times`` (K,) from the run's start (times[0] is t = 0), ``targets`` (K, 2)
+    U at those times. inf for a robot whose slot is out of reach at every sample (a target
+    as fast as v_max, or a run too short); None without a speed limit. No method can settle
+    before max_i T_i, so settling time / max_i T_i compares methods on one scale."""
+    if max_speed is None or not max_speed > 0.0:
+        return None
+    t = np.asarray(times, dtype=float) - float(times[0])
+    goals = np.asarray(targets, dtype=float)[:, None, :] + np.asarray(offsets, dtype=float)[None, :, :]
+    gap = goals - np.asarray(starts, dtype=float)[None, :, :]  # (K, N, 2)
+    dist = np.hypot(gap[..., 0], gap[..., 1])
+    drive = np.broadcast_to(t[:, None], dist.shape)
+    if headings is not None and max_turn_rate is not None and max_turn_rate > 0.0:
+        dth = np.abs(
+            np.remainder(
+                np.arctan2(gap[..., 1], gap[..., 0]) - np.asarray(headings)[None, :] + np.pi, 2 * np.pi
+            )
+            - np.pi
+        )
+        turn = np.where(dist > 0.0, np.minimum(dth, np.pi - dth), 0.0) / max_turn_rate
+        drive = drive - turn
+    ok = dist <= max_speed * np.maximum(drive, 0.0)
+    first = np.argmax(ok, axis=0)
+    out = t[first].astype(float)
+    out[~ok.any(axis=0)] = np.inf
+    return out
+
+
 def lemma2_bound(grad_sum0: np.ndarray, xi2: float, kappa: float) -> float:
     """Theorem 1 + Lemma 2: T <= V(0)^(1-kappa) / (mu (1-kappa)), mu = xi2 2^kappa,
     V = 1/2 || sum_i grad L_i ||^2 at t = 0."""

@@ -1,0 +1,66 @@
+"""Arriving (docs/model.md §6, "Settle bound"): how soon a swarm could be on its slots.
+
+The settle bound is a property of the scenario alone (starts, headings, offsets, target,
+speed and turn limits), computed on the clock's tick grid t_k = k / rate, so every mode
+and every method is judged against the same number.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fincoop_net.core import bodies, metrics
+
+
+def tick_targets(scn) -> tuple[np.ndarray, np.ndarray]:
+    """(times, U(t_k)) on the scenario's tick grid t_k = k / rate, k = 0..ticks."""
+    k = np.arange(scn.ticks + 1)
+    times = k / scn.rate
+    targets = np.array([scn.target.at(float(t))[0] for t in times], dtype=float).reshape(-1, 2)
+    return times, targets
+
+
+def control_starts(scn) -> np.ndarray:
+    """(N, 2) the points the law steers at t = 0: a unicycle's control point l ahead of its
+    body centre (docs/model.md §9), a single integrator's centre."""
+    starts = np.asarray(scn.initial, dtype=float).reshape(-1, 2)
+    if getattr(scn, "kinematics", "single-integrator") != "unicycle":
+        return starts
+    return np.array(
+        [
+            bodies.control_point(tuple(c), float(th), float(scn.control_offset))
+            for c, th in zip(starts, scn.headings, strict=True)
+        ]
+    ).reshape(-1, 2)
+
+
+def settle_bounds(scn) -> np.ndarray | None:
+    """(N,) metrics.settle_bound of each robot of ``scn`` for its offsets d_i, over the run
+    (inf: out of reach within it); None without ``robots.max_speed``."""
+    unicycle = getattr(scn, "kinematics", "single-integrator") == "unicycle"
+    times, targets = tick_targets(scn)
+    return metrics.settle_bound(
+        times,
+        targets,
+        np.asarray(scn.formation, dtype=float).reshape(-1, 2),
+        control_starts(scn),
+        scn.params.max_speed,
+        np.asarray(scn.headings, dtype=float) if unicycle else None,
+        getattr(scn, "max_turn_rate", None) if unicycle else None,
+    )
+
+
+def settle_figures(scn, settling_time: float | None) -> dict[str, float | None]:
+    """summary.json's ``settle_bound_s`` (the swarm's bound, max_i T_i; null without a
+    speed limit or when a slot is out of reach within the run) and ``settle_ratio``
+    (settling time / bound; null when either is)."""
+    per = settle_bounds(scn)
+    bound = None if per is None or not len(per) else float(per.max())
+    if bound is not None and not math.isfinite(bound):
+        bound = None
+    ratio = None
+    if bound is not None and settling_time is not None:
+        ratio = settling_time / bound if bound > 0.0 else (1.0 if settling_time == 0.0 else math.inf)
+    return {"settle_bound_s": bound, "settle_ratio": ratio}
