@@ -255,7 +255,10 @@ def run(
         "each robot moves itself as a point.",
     ),  # fmt: skip
     force: bool = typer.Option(
-        False, "--force", help="Start even if this machine's memory or process limits look too small."
+        False,
+        "--force",
+        help="Start even if this machine's memory or process limits look too small, or its cores "
+        "cannot serve the clock's rate.",
     ),
 ) -> None:
     """Spawn the clock, monitor, world and N robot processes on this machine over Zenoh; supervise them."""

@@ -102,17 +102,29 @@ def role_main(name: str, opts, run: Callable[[object, object], RoleResult]) -> R
     return role_entry(name, body)
 
 
-def drain(q, handle: Callable[[object], None], timeout: float) -> None:
-    """Wait up to ``timeout`` s for the first queued item, then handle it and every item
-    already queued behind it (the roles' loops: zenoh callbacks only enqueue)."""
+# A role's loop checks its signals and deadlines between drains: a queue that fills as fast
+# as it is emptied (an overloaded machine, a flood) must not hold it longer than this.
+DRAIN_BUDGET_S = 0.1
+
+
+def drain(q, handle: Callable[[object], None], timeout: float, budget_s: float = DRAIN_BUDGET_S) -> None:
+    """Wait up to ``timeout`` s for the first queued item, then handle it and the items
+    queued behind it, for at most ``budget_s`` s (the roles' loops: zenoh callbacks only
+    enqueue; what is left is taken on the next call)."""
     import queue
+    import time
 
     try:
         item = q.get(timeout=max(0.0, timeout))
     except queue.Empty:
         return
+    until = time.monotonic() + budget_s
+    n = 0
     while True:
         handle(item)
+        n += 1
+        if n % 64 == 0 and time.monotonic() > until:  # a clock read every 64 items: cheap
+            return
         try:
             item = q.get_nowait()
         except queue.Empty:

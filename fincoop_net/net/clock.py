@@ -56,6 +56,9 @@ STOP_LINGER_S = 0.1  # keep the token up a little after the stop, so the stop us
 STOP_WAIT_S = 10.0
 STOP_RESEND_S = 0.25
 RESEND_S = 0.25  # lockstep: re-publish the newest tick after this long without progress
+# Realtime: a clock still this far behind its deadlines after the run's last one stops
+# (docs/runtime.md, "Supervision": every overload stops in bounded time).
+OVERRUN_S = 3.0
 
 
 def run_clock(
@@ -364,13 +367,28 @@ class _Clock:
         t0 = time.monotonic() if t0 is None else t0
         late = 0
         worst = 0.0
+        end = t0 + self.K * dt + OVERRUN_S
         for k in range(min(k_first, self.K), self.K + 1):
             deadline = t0 + k * dt  # absolute: lateness never accumulates
             while (now := time.monotonic()) < deadline:
                 self._wait(deadline - now)
                 if sig.signum is not None:
-                    self._stop(f"clock stopped by signal {sig.signum}", wait_s=1.0)
-                    return RoleResult(128 + sig.signum, f"clock: stopped by signal {sig.signum}")
+                    break
+            if sig.signum is not None:  # checked on every tick: a late clock never waits above
+                self._stop(f"clock stopped by signal {sig.signum}", wait_s=1.0)
+                return RoleResult(128 + sig.signum, f"clock: stopped by signal {sig.signum}")
+            if now > end:
+                # a rate this machine cannot serve: the run ends at its duration plus a grace,
+                # not once the backlog of ticks is out (at 100 kHz that is never)
+                why = (
+                    f"overrun: the clock had published {k} of {self.K} ticks at {now - t0:.1f} s, "
+                    f"past the run's {self.K * dt:g} s + {OVERRUN_S:g} s (the rate "
+                    f"{self.scn.rate:g} Hz is more than this machine can serve)"
+                )
+                self.log.warning("%s", why)
+                self.k_next = k
+                self._stop(why, wait_s=1.0)
+                return RoleResult(1, f"clock: {why}")
             lag = now - deadline
             worst = max(worst, lag)
             if lag > dt / 2:

@@ -70,6 +70,10 @@ POLL_S = 0.05
 FAULT_LEASE_MS = 2000  # with faults: a silent peer is declared gone after 2 s (docs/faults.md)
 # with faults the monitor and the world wait this long for a restarted clock (seconds on a loaded host)
 FAULT_CLOCK_GRACE_S = 30.0
+# Realtime: a run still going this long after its duration is stopped (SIGTERM, a partial
+# summary). It covers the clock's overrun (clock.OVERRUN_S) and the monitor's waits for late
+# states after the stop (at most a minute, monitor.LAG_WAIT_MAX_S): a bound, not a schedule.
+RUN_BACKSTOP_S = 90.0
 CLIENT_CONF = "zenoh-client.json5"
 PROCESSES_NAME = "processes.json"
 
@@ -207,6 +211,43 @@ def load_warning(n: int, rate: float, mode: str, cores: int | None) -> str | Non
         f"(~{1e3 * CPU_PER_ROBOT_TICK_S:.1f} ms per robot-tick, the project's estimate); this machine "
         f"has {cores} cores: expect missed ticks (a lower rate, fewer robots, or --mode lockstep)"
     )
+
+
+# A realtime run is refused (one line, exit 2; --force runs it anyway) when the machine cannot
+# serve its clock at all: one robot process alone needs more than a core (its robot-tick costs
+# more than the period), or the swarm needs more than this many times the cores. Beyond that
+# nearly every tick is missed, and the run only piles up backlogs until its overrun stops it.
+REFUSE_FACTOR = 10.0
+
+
+def rate_problem(n: int, rate: float, mode: str, cores: int | None) -> str | None:
+    """One line when a realtime run of ``n`` robots at ``rate`` Hz is beyond what ``cores``
+    cores can serve (``load_warning``'s estimate, far past its threshold); else None."""
+    if mode != "realtime":
+        return None
+    per_robot = rate * CPU_PER_ROBOT_TICK_S
+    need = n * rate * (CPU_PER_ROBOT_TICK_S + CPU_SHARED_PER_ROBOT_TICK_S)
+    if per_robot < 1.0 and (not cores or need <= REFUSE_FACTOR * cores):
+        return None
+    why = (
+        f"each robot process needs ~{per_robot:.3g} CPU-seconds per second "
+        f"(~{1e3 * CPU_PER_ROBOT_TICK_S:.1f} ms per tick, the project's estimate), more than one core"
+        if per_robot >= 1.0
+        else f"{n} robot processes need about {need:.1f} CPU-seconds per second, {need / cores:.0f}x this "
+        f"machine's {cores} cores"
+    )
+    return (
+        f"a realtime clock at {rate:g} Hz is more than this machine can serve: {why} "
+        "(a lower rate, fewer robots, --mode lockstep, or --force)"
+    )
+
+
+def machine_cores() -> int | None:
+    """The cores this process may run on (its affinity), or None when it cannot tell."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count()
 
 
 # Memory and tasks one process of a run needs, for the up-front check (``capacity_problem``).
@@ -413,11 +454,13 @@ def plan_run(
     forked = plan is None and run_args is not None and os.environ.get(spawner.PREFORK_ENV, "1").strip() != "0"
     if plant not in PLANTS:
         raise ValueError(f"--plant must be one of {', '.join(PLANTS)}, got {plant!r}")
-    problem = capacity_problem(scn.n, 3 if plant == "world" else 2, forked, measure_capacity())
+    problem = rate_problem(scn.n, scn.rate, mode, machine_cores()) or capacity_problem(
+        scn.n, 3 if plant == "world" else 2, forked, measure_capacity()
+    )
     if problem is not None:
         if not force:
             raise ValueError(problem)
-        shown = problem.rsplit(" (run fewer", 1)[0]
+        shown = problem.rsplit(" (", 1)[0]  # without the advice
         print(f"fincoop: warning: {shown} (--force: starting anyway)", file=sys.stderr)
     out_dir = prepare_out_dir(out if out else default_out_dir(scn.name))  # OutDirError: one line
     resolved = out_dir / SCENARIO_NAME
@@ -654,6 +697,7 @@ class _Supervisor:
         self.prefork: spawner.Prefork | None = None  # children forked before the router (run_swarm)
         self.client_conf: Path | None = None
         self.write_error: str | None = None  # processes.json could not be written (a full disk)
+        self.end_by_s = plan.scn.duration + RUN_BACKSTOP_S  # realtime: since the first tick
         fp = plan.faults
         keep_ticks = fp is not None and "clock-restart" in fp.kinds()
         self._clock_sub = router.declare_subscriber(m.clock_key(plan.swarm), self._on_tick)
@@ -809,6 +853,13 @@ class _Supervisor:
                 self._clock_sub = None
             if not started and now - t_launch > self.start_timeout_s:
                 return RoleResult(EXIT_FAILED, f"the swarm did not start within {self.start_timeout_s:g} s")
+            if started and self.plan.mode == "realtime" and now - self.t_first > self.end_by_s:
+                # a backstop: the clock's overrun and the monitor's waits end a run well before it
+                return RoleResult(
+                    EXIT_FAILED,
+                    f"the run did not end within its {self.plan.scn.duration:g} s + {RUN_BACKSTOP_S:g} s; "
+                    "stopped every process",
+                )
 
     def _finish(self, wait_s: float = 5.0) -> RoleResult:
         """The monitor is done: the others have had the stop message and should exit 0."""
