@@ -32,6 +32,12 @@ def test_a_target_moving_away_is_caught_later_and_one_as_fast_never():
     assert np.isinf(_bound(U, [(1.0, 0.0)], [(0.0, 0.0)], 0.25)).all()  # as fast as the robot
 
 
+def test_reach_counts_a_robot_arrived_that_near():
+    U = np.zeros((len(TIMES), 2))
+    got = metrics.settle_bound(TIMES, U, np.array([(1.0, 0.0)]), np.zeros((1, 2)), 0.5, reach=0.1)
+    assert got == pytest.approx([1.8], abs=DT)
+
+
 def test_no_speed_limit_has_no_bound():
     assert _bound(np.zeros((len(TIMES), 2)), [(1.0, 0.0)], [(0.0, 0.0)], None) is None
 
@@ -82,7 +88,7 @@ def _scenario(**robots) -> object:
 def test_scenario_bound_is_the_slowest_robot_and_the_ratio_divides_by_it():
     scn = _scenario()
     per = arrival.settle_bounds(scn)
-    far = math.hypot(0.8, 0.5) / 0.4
+    far = (math.hypot(0.8, 0.5) - arrival.SETTLED_REACH) / 0.4
     assert per == pytest.approx([far, far], abs=0.01)
     figs = arrival.settle_figures(scn, 2.0 * far)
     assert figs["settle_bound_s"] == pytest.approx(far, abs=0.01)
@@ -109,7 +115,7 @@ def test_unicycle_scenario_bound_starts_at_the_control_point_and_turns():
     gap = np.array([[-0.2, 0.5], [0.2, 0.5]]) - starts
     dist = np.hypot(gap[:, 0], gap[:, 1])
     dth = np.abs(np.arctan2(gap[:, 1], gap[:, 0]) - math.pi / 2)
-    want = dist / 0.4 + np.minimum(dth, math.pi - dth) / 1.0
+    want = (dist - arrival.SETTLED_REACH) / 0.4 + np.minimum(dth, math.pi - dth) / 1.0
     assert per == pytest.approx(want, abs=0.011)  # to the tick grid
 
 
@@ -162,7 +168,7 @@ def test_run_table_and_errors_figure_show_the_bound(tmp_path):
     scn = from_dict(raw)
     summary = simulate_to_dir(scn, tmp_path)
     bound = summary["settle_bound_s"]
-    assert bound == pytest.approx(math.hypot(0.8, 0.5) / 0.4, abs=0.01)
+    assert bound == pytest.approx((math.hypot(0.8, 0.5) - arrival.SETTLED_REACH) / 0.4, abs=0.01)
     assert summary["settling_time_s"] is not None and summary["settle_ratio"] >= 1.0
     fig = plot_errors(load_run(tmp_path))
     (line,) = [ln for ln in fig.axes[0].get_lines() if ln.get_gid() == "settle_bound"]

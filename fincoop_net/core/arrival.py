@@ -36,9 +36,16 @@ def control_starts(scn) -> np.ndarray:
     ).reshape(-1, 2)
 
 
+# How far from its slot a robot of a settled swarm can be: ||x_i - (U + d_i)|| <=
+# ||z_i - mean z|| + ||mean z - U|| < SETTLE_CONS + SETTLE_TRACK (docs/model.md §6).
+SETTLED_REACH = metrics.SETTLE_TRACK + metrics.SETTLE_CONS
+
+
 def settle_bounds(scn) -> np.ndarray | None:
     """(N,) metrics.settle_bound of each robot of ``scn`` for its offsets d_i, over the run
-    (inf: out of reach within it); None without ``robots.max_speed``."""
+    (inf: out of reach within it); None without ``robots.max_speed``. A robot counts as
+    arrived within SETTLED_REACH of its slot, as the settling thresholds allow: so no run
+    settles before the bound."""
     unicycle = getattr(scn, "kinematics", "single-integrator") == "unicycle"
     times, targets = tick_targets(scn)
     return metrics.settle_bound(
@@ -49,6 +56,7 @@ def settle_bounds(scn) -> np.ndarray | None:
         scn.params.max_speed,
         np.asarray(scn.headings, dtype=float) if unicycle else None,
         getattr(scn, "max_turn_rate", None) if unicycle else None,
+        SETTLED_REACH,
     )
 
 

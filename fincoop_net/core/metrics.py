@@ -81,13 +81,14 @@ def settle_bound(
     max_speed: float | None,
     headings: np.ndarray | None = None,
     max_turn_rate: float | None = None,
+    reach: float = 0.0,
 ) -> np.ndarray | None:
     """(N,) the physical settle bound of each robot (docs/model.md §6, "Settle bound"):
 
-        T_i = min { t_k : || U(t_k) + d_i - x_i(0) || <= v_max (t_k - turn_i(t_k)) }
+        T_i = min { t_k : || U(t_k) + d_i - x_i(0) || - reach <= v_max (t_k - turn_i(t_k)) }
 
     the first sampled time at which robot i, driving a straight line at v_max from its start
-    x_i(0), could be on its slot U(t) + d_i (no obstacles, no other robots). Unicycles
+    x_i(0), could be within ``reach`` of its slot U(t) + d_i (no obstacles, no other robots). Unicycles
     (``headings`` and ``max_turn_rate`` given) first turn onto that line, forwards or
     backwards, whichever is the smaller turn: turn_i(t) = min(|dth|, pi - |dth|) / w_max,
     dth the angle from the start heading to U(t) + d_i - x_i(0); single integrators have
@@ -111,7 +112,7 @@ def settle_bound(
         )
         turn = np.where(dist > 0.0, np.minimum(dth, np.pi - dth), 0.0) / max_turn_rate
         drive = drive - turn
-    ok = dist <= max_speed * np.maximum(drive, 0.0)
+    ok = dist - reach <= max_speed * np.maximum(drive, 0.0)
     first = np.argmax(ok, axis=0)
     out = t[first].astype(float)
     out[~ok.any(axis=0)] = np.inf
