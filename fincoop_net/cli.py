@@ -3,8 +3,38 @@
 from __future__ import annotations
 
 import typer
+import typer.core
 
-app = typer.Typer(
+
+class _PlainFlags:
+    """Help shows a plain flag (``--force``, ``--help``) with no value type: Typer 0.29
+    prints ``<bool>`` beside every flag, older ones nothing. An empty metavar is shown as
+    nothing by every Typer in the range pyproject allows; a flag takes no value to parse."""
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        for p in params:
+            if getattr(p, "is_flag", False) and p.metavar is None:
+                p.metavar = ""
+        return params
+
+
+class _Command(_PlainFlags, typer.core.TyperCommand):
+    pass
+
+
+class _Group(_PlainFlags, typer.core.TyperGroup):
+    pass
+
+
+class _App(typer.Typer):
+    def command(self, *args, **kwargs):
+        kwargs.setdefault("cls", _Command)
+        return super().command(*args, **kwargs)
+
+
+app = _App(
+    cls=_Group,
     add_completion=True,
     no_args_is_help=True,
     help="fincoop-net: cooperative target tracking by robot swarms over Eclipse Zenoh.",
@@ -217,7 +247,16 @@ _PROGRESS = typer.Option(None, "--progress/--no-progress", help="Live display (d
 _SCENARIO = typer.Option(None, "--scenario", "-s", help="Built-in name or .toml path (default paper-ring5).")
 
 
-_VIEW_HELP = "Serve the run live to Foxglove (WebSocket, default 127.0.0.1:8765): fincoop view beside it."
+_VIEW_HELP = "Serve the run live to Foxglove on ws://localhost:8765 (a fincoop view beside the run)."
+_VIEW_AT_HELP = "Serve the live view on this address instead (implies --view; port 0: any free port)."
+
+
+def _looks_like_address(text: str) -> bool:
+    """HOST:PORT or :PORT that is no file: the old ``--view HOST:PORT`` spelling."""
+    import os
+    import re
+
+    return not os.path.exists(text) and re.fullmatch(r"[\w.\-\[\]:]*:\d+", text) is not None
 
 
 def _role_exit(result) -> None:
@@ -244,9 +283,8 @@ def run(
     config: str = typer.Option(
         None, "--config", "-c", help="Zenoh JSON5 config (e.g. TLS) for every process of the run."
     ),
-    view: str = typer.Option(
-        None, "--view", is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]", help=_VIEW_HELP
-    ),
+    view: bool = typer.Option(False, "--view", help=_VIEW_HELP),
+    view_at: str = typer.Option(None, "--view-at", metavar="HOST:PORT", help=_VIEW_AT_HELP),
     plant: str = typer.Option(
         "world",
         "--plant",
@@ -273,14 +311,16 @@ def run(
     from fincoop_net.scenario import ScenarioError
 
     view_ep = None
-    if view is not None:  # live view beside the run, joined on an extra endpoint (fincoop_net/view.py)
+    if view or view_at is not None:  # a live view beside the run, on an extra endpoint (fincoop_net/view.py)
         from fincoop_net.net.session import free_port, loopback_endpoint
         from fincoop_net.view import parse_ws
 
         try:
-            parse_ws(view)
+            parse_ws(view_at, "--view-at")
         except ValueError as e:
             fail(str(e))
+        if scenario and not view_at and _looks_like_address(scenario):
+            fail(f"--view takes no address ({scenario!r} is not a scenario): give --view-at {scenario}")
         view_ep = loopback_endpoint(free_port())
         listen = [*listen, view_ep]
     try:
@@ -312,11 +352,18 @@ def run(
     if view_ep is None:
         result = run_swarm(plan)
     else:
-        from fincoop_net.view import view_beside, ws_url
+        from fincoop_net.view import ViewError, view_beside
 
-        with view_beside(plan, view_ep, view):
-            print(f"fincoop: live view at {ws_url(view)} (open https://app.foxglove.dev/)", file=sys.stderr)
-            result = run_swarm(plan)
+        try:
+            with view_beside(plan, view_ep, view_at) as live:
+                print(
+                    f"fincoop: live view at {live.url} (open it in Foxglove: docs/replay.md)", file=sys.stderr
+                )
+                result = run_swarm(plan)
+        except ViewError as e:
+            fail(str(e))
+        if live.closing_line:
+            print(f"fincoop: {live.closing_line}", file=sys.stderr)
     _role_exit(result)
     console = Console()
     console.print(summary_table(json.loads((plan.out_dir / SUMMARY_NAME).read_text())))
@@ -403,6 +450,9 @@ def view(
     fps: float = typer.Option(30.0, "--fps", help="At most this many frames a second."),
     backlog: int = typer.Option(64, "--backlog", help="Messages queued per client before the oldest drops."),
     ready_file: str = typer.Option(None, "--ready-file", hidden=True, help="Write the URL here when up."),
+    connect_timeout: float = typer.Option(
+        10.0, "--connect-timeout", hidden=True, help="Seconds to wait for the Zenoh router."
+    ),
 ) -> None:
     """Join a running swarm read-only and serve it live to Foxglove (docs/replay.md, "Live view")."""
     from fincoop_net.view import main
@@ -420,6 +470,7 @@ def view(
             fps=fps,
             backlog=backlog,
             ready_file=ready_file,
+            connect_timeout_s=connect_timeout,
         )
     )
 

@@ -2,7 +2,7 @@
 serves what it hears to Foxglove over the Foxglove WebSocket protocol (foxglove-sdk's server).
 
     fincoop view [-s SCENARIO] [-e tcp/HOST:7447] [--swarm NAME] [--ws HOST:PORT]
-    fincoop run --view [HOST:PORT]                 (the launcher starts one beside the monitor)
+    fincoop run --view [--view-at HOST:PORT]      (the launcher starts one beside the monitor)
 
 then open https://app.foxglove.dev/ -> "Open connection" -> ws://localhost:8765 (the default).
 The channels are those of the MCAP export's Foxglove side (fincoop_net/foxglove.py):
@@ -39,7 +39,7 @@ from fincoop_net.net import RoleResult, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.session import StopSignals, open_session
 
-__all__ = ["DEFAULT_WS", "ViewStats", "main", "parse_ws", "run_view"]
+__all__ = ["DEFAULT_WS", "LiveView", "ViewError", "ViewStats", "main", "parse_ws", "run_view", "view_beside"]
 
 DEFAULT_WS = "127.0.0.1:8765"
 WORLD_EVERY_S = 2.0  # the static scene again, for clients that joined since
@@ -48,8 +48,9 @@ _WAKE = ("wake", b"")
 _SUBSCRIBED = ("subscribed", b"")
 
 
-def parse_ws(text: str | None) -> tuple[str, int]:
-    """``HOST:PORT``, ``:PORT``, ``PORT`` or ``HOST`` -> (host, port); default 127.0.0.1:8765."""
+def parse_ws(text: str | None, flag: str = "--ws") -> tuple[str, int]:
+    """``HOST:PORT``, ``:PORT``, ``PORT`` or ``HOST`` -> (host, port); default 127.0.0.1:8765.
+    ``flag``: the option named in the error."""
     if not text:
         text = DEFAULT_WS
     host, sep, port = text.rpartition(":")
@@ -57,7 +58,7 @@ def parse_ws(text: str | None) -> tuple[str, int]:
         host, port = (text, "8765") if not text.isdigit() else ("127.0.0.1", text)
     host = host.strip("[]") or "127.0.0.1"
     if not port.isdigit() or not 0 <= int(port) < 65536:
-        raise ValueError(f"--ws {text!r}: want HOST:PORT with a port 0..65535")
+        raise ValueError(f"{flag} {text!r}: want HOST:PORT with a port 0..65535")
     return host, int(port)
 
 
@@ -226,8 +227,9 @@ def run_view(
     ready_file: str | None = None,
 ) -> RoleResult:
     """Serve the swarm of ``scn`` live until its clock stops or a signal comes.
-    ``ready_file``: written with the WebSocket URL once the server listens (for tests, scripts)."""
-    from fincoop_net import foxglove as fx
+    ``ready_file``: written with the WebSocket URL (its real port) once the server listens,
+    before the Zenoh session opens: ``fincoop run --view`` waits for it before the swarm starts."""
+    from fincoop_net.core.agent import tick_of
 
     swarm = m.check_swarm(swarm or scn.name)
     host, port = parse_ws(ws)
@@ -237,70 +239,18 @@ def run_view(
     q: queue.SimpleQueue = queue.SimpleQueue()
     stats = ViewStats()
     sw = _Swarm(scn.n)
-    radius = fx.disk_radius(scn)
-    colors = fx.robot_colors(scn.n)
-    from fincoop_net.core.agent import tick_of
-
     path = np.array([tick_of(scn, k).U for k in range(0, scn.ticks + 1, max(1, scn.ticks // 2000))])
-
-    def data(sample) -> None:  # Zenoh's thread: enqueue, nothing else
-        q.put((str(sample.key_expr), sample.payload.to_bytes()))
-
     with (
-        open_session(conf, connect_timeout_s) as session,
         StopSignals(q, _WAKE) as sig,
         foxglove_server(host, port, f"fincoop {swarm}", q, backlog) as (server, chans),
     ):
-        subs = [
-            session.declare_subscriber(m.clock_key(swarm), data),
-            session.declare_subscriber(m.states_pattern(swarm), data),
-            session.declare_subscriber(f"{m.PREFIX}/{swarm}/robot/*/pose", data),
-        ]
-        stats.url = f"ws://{'localhost' if host in ('127.0.0.1', '0.0.0.0') else host}:{server.port}"
+        stats.url = ws_url(f"{host}:{server.port}")  # the port it got, when asked for port 0
         log.info("serving swarm %s at %s (open it in Foxglove)", swarm, stats.url)
         if ready_file:
             with open(ready_file, "w") as fh:
                 fh.write(stats.url + "\n")
-        period = 1.0 / fps
-        next_frame = next_world = 0.0
-        try:
-            while sig.signum is None and sw.stopped is None:
-                try:
-                    item = q.get(timeout=min(0.1, period))
-                except queue.Empty:
-                    item = None
-                resend = False
-                while item is not None:
-                    if item is _SUBSCRIBED:
-                        resend = True
-                    elif item is not _WAKE:
-                        handle(sw, swarm, item[0], item[1], stats)
-                    try:
-                        item = q.get_nowait()
-                    except queue.Empty:
-                        item = None
-                now = time.monotonic()
-                ns = time.time_ns()
-                if resend or now >= next_world:
-                    chans[fx.TOPIC_WORLD].log(fx.world_update(scn, path, ns), log_time=ns)
-                    next_world = now + WORLD_EVERY_S
-                if now >= next_frame and sw.changed and (sw.robots or sw.poses):
-                    if chans[fx.TOPIC_SCENE].has_sinks() or chans[fx.TOPIC_TF].has_sinks():
-                        scene, poses, tfs = frame(sw, radius, colors, ns)
-                        chans[fx.TOPIC_SCENE].log(scene, log_time=ns)
-                        chans[fx.TOPIC_POSES].log(poses, log_time=ns)
-                        chans[fx.TOPIC_TF].log(tfs, log_time=ns)
-                        stats.frames += 1
-                    sw.changed = False
-                    next_frame = now + period
-            if sw.stopped is not None and sw.changed and (sw.robots or sw.poses):
-                ns = time.time_ns()  # the final states, after the stop message
-                scene, poses, tfs = frame(sw, radius, colors, ns)
-                chans[fx.TOPIC_SCENE].log(scene, log_time=ns)
-                stats.frames += 1
-        finally:
-            for s in subs:
-                s.undeclare()
+        with open_session(conf, connect_timeout_s) as session:
+            _serve(session, sig, swarm, scn, q, chans, sw, stats, fps, path)
     stats.reason = sw.stopped if sw.stopped is not None else f"stopped by signal {sig.signum}"
     line = (
         f"view: {stats.frames} frames, {stats.states} states heard "
@@ -309,6 +259,64 @@ def run_view(
     )
     print(line, flush=True)
     return RoleResult(0, line)
+
+
+def _serve(session, sig, swarm: str, scn, q, chans, sw: _Swarm, stats: ViewStats, fps: float, path) -> None:
+    """The view's loop: subscribe, then a frame at most ``fps`` times a second until the
+    clock's stop message or a signal; ``path``: the target path's samples for the static scene."""
+    from fincoop_net import foxglove as fx
+
+    radius = fx.disk_radius(scn)
+    colors = fx.robot_colors(scn.n)
+
+    def data(sample) -> None:  # Zenoh's thread: enqueue, nothing else
+        q.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    subs = [
+        session.declare_subscriber(m.clock_key(swarm), data),
+        session.declare_subscriber(m.states_pattern(swarm), data),
+        session.declare_subscriber(f"{m.PREFIX}/{swarm}/robot/*/pose", data),
+    ]
+    period = 1.0 / fps
+    next_frame = next_world = 0.0
+    try:
+        while sig.signum is None and sw.stopped is None:
+            try:
+                item = q.get(timeout=min(0.1, period))
+            except queue.Empty:
+                item = None
+            resend = False
+            while item is not None:
+                if item is _SUBSCRIBED:
+                    resend = True
+                elif item is not _WAKE:
+                    handle(sw, swarm, item[0], item[1], stats)
+                try:
+                    item = q.get_nowait()
+                except queue.Empty:
+                    item = None
+            now = time.monotonic()
+            ns = time.time_ns()
+            if resend or now >= next_world:
+                chans[fx.TOPIC_WORLD].log(fx.world_update(scn, path, ns), log_time=ns)
+                next_world = now + WORLD_EVERY_S
+            if now >= next_frame and sw.changed and (sw.robots or sw.poses):
+                if chans[fx.TOPIC_SCENE].has_sinks() or chans[fx.TOPIC_TF].has_sinks():
+                    scene, poses, tfs = frame(sw, radius, colors, ns)
+                    chans[fx.TOPIC_SCENE].log(scene, log_time=ns)
+                    chans[fx.TOPIC_POSES].log(poses, log_time=ns)
+                    chans[fx.TOPIC_TF].log(tfs, log_time=ns)
+                    stats.frames += 1
+                sw.changed = False
+                next_frame = now + period
+        if sw.stopped is not None and sw.changed and (sw.robots or sw.poses):
+            ns = time.time_ns()  # the final states, after the stop message
+            scene, poses, tfs = frame(sw, radius, colors, ns)
+            chans[fx.TOPIC_SCENE].log(scene, log_time=ns)
+            stats.frames += 1
+    finally:
+        for s in subs:
+            s.undeclare()
 
 
 def _scenario(scenario: str | None, robots: int | None, duration: float | None):
@@ -334,13 +342,23 @@ def main(
     fps: float = 30.0,
     backlog: int = BACKLOG,
     ready_file: str | None = None,
+    connect_timeout_s: float = 10.0,
 ) -> RoleResult:
     """``fincoop view``: load the scenario, build the Zenoh config, serve the swarm live."""
 
     def body() -> RoleResult:
         scn = _scenario(scenario, robots, duration)
         conf = role_config(connect, listen, config)
-        return run_view(scn, conf, swarm=swarm, ws=ws, fps=fps, backlog=backlog, ready_file=ready_file)
+        return run_view(
+            scn,
+            conf,
+            swarm=swarm,
+            ws=ws,
+            fps=fps,
+            backlog=backlog,
+            ready_file=ready_file,
+            connect_timeout_s=connect_timeout_s,
+        )
 
     return role_entry("view", body)
 
@@ -348,44 +366,134 @@ def main(
 # ---------------------------------------------------------------- fincoop run --view
 
 
+class ViewError(Exception):
+    """The live view beside a run could not start (one line: why)."""
+
+
+@dataclass
+class LiveView:
+    """The view process beside a run: the URL it serves; its closing line once it ended."""
+
+    proc: object
+    url: str
+    closing_line: str = ""
+
+
 @contextlib.contextmanager
-def view_beside(plan, endpoint: str, ws: str | None):
+def view_beside(plan, endpoint: str, ws: str | None, ready_s: float = 60.0):
     """``fincoop run --view``: a ``fincoop view`` process joined to the run's router at
     ``endpoint`` (an extra listen endpoint of the run), its output in processes/view.log.
-    It ends by itself at the clock's stop message; on exit it is waited for briefly, then
-    stopped (SIGTERM, then SIGKILL)."""
+
+    It is up before the swarm starts: this waits until its WebSocket server listens and
+    yields its real URL, or raises ViewError with the view's own error line (a host that
+    is no address, a port in use) after removing what the run directory holds so far.
+    The view ends by itself at the clock's stop message; on exit it is waited for
+    briefly, then stopped (SIGTERM, then SIGKILL), and its closing line is read."""
     import os
     import subprocess
     import sys
+    import tempfile
+    from pathlib import Path
 
     from fincoop_net.net.session import PARENT_ENV
 
+    tmp = Path(tempfile.mkdtemp(prefix="fincoop-view-"))
+    ready = tmp / "url"
     argv = [sys.executable, "-m", "fincoop_net", "view", "--scenario", plan.scenario_arg]
     argv += ["--swarm", plan.swarm, "--connect", endpoint, "--ws", ws or DEFAULT_WS]
+    # the run's router opens after its robots are forked, which takes longer with many robots
+    argv += ["--ready-file", str(ready), "--connect-timeout", "120"]
     if plan.robots is not None:
         argv += ["--robots", str(plan.robots)]
     if plan.duration is not None:
         argv += ["--duration", repr(float(plan.duration))]
     procs = plan.out_dir / "processes"
+    made_procs = not procs.exists()
     procs.mkdir(parents=True, exist_ok=True)
+    log_path = procs / "view.log"
     env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1"}
-    with open(procs / "view.log", "wb") as out:
+    with open(log_path, "wb") as out:
         proc = subprocess.Popen(
             argv, stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env, process_group=0, close_fds=True
         )
     try:
-        yield proc
+        url = _wait_ready(ready, proc, log_path, ready_s)
+    except ViewError:
+        _stop_view(proc)
+        log_path.unlink(missing_ok=True)  # nothing ran: leave the directory as it was made
+        if made_procs:
+            procs.rmdir()
+        _remove_unrun(plan.out_dir)
+        raise
     finally:
-        for sig_wait in ((None, 3.0), ("term", 3.0), ("kill", 3.0)):
-            if sig_wait[0] == "term":
-                proc.terminate()
-            elif sig_wait[0] == "kill":
-                proc.kill()
-            try:
-                proc.wait(timeout=sig_wait[1])
-                break
-            except subprocess.TimeoutExpired:
-                continue
+        ready.unlink(missing_ok=True)
+        tmp.rmdir()
+    live = LiveView(proc, url)
+    try:
+        yield live
+    finally:
+        _stop_view(proc)
+        live.closing_line = _closing_line(log_path)
+
+
+def _wait_ready(ready, proc, log_path, timeout_s: float) -> str:
+    """The URL the view wrote once it listens; ViewError with its last line if it exited."""
+    import time as _time
+
+    deadline = _time.monotonic() + timeout_s
+    while _time.monotonic() < deadline:
+        if ready.is_file() and (url := ready.read_text().strip()):
+            return url
+        if proc.poll() is not None:
+            raise ViewError(_error_line(log_path) or f"live view: exited with code {proc.returncode}")
+        _time.sleep(0.05)
+    raise ViewError(f"live view: not listening after {timeout_s:g} s (its log: {log_path})")
+
+
+def _error_line(log_path) -> str:
+    """The view's ``fincoop: error: view: ...`` line, as ``live view: ...``."""
+    lines = [ln for ln in log_path.read_text(errors="replace").splitlines() if ln.strip()]
+    for ln in reversed(lines):
+        if "error: view: " in ln:
+            return "live view: " + ln.split("error: view: ", 1)[1]
+    return lines[-1] if lines else ""
+
+
+def _closing_line(log_path) -> str:
+    """The view's last ``view: N frames ...`` line (or its error line), for the terminal."""
+    if not log_path.is_file():
+        return ""
+    lines = log_path.read_text(errors="replace").splitlines()
+    for ln in reversed(lines):
+        if ln.startswith("view: "):
+            return ln
+    return _error_line(log_path)
+
+
+def _stop_view(proc) -> None:
+    import subprocess
+
+    for action, wait_s in ((None, 3.0), ("term", 3.0), ("kill", 3.0)):
+        if action == "term":
+            proc.terminate()
+        elif action == "kill":
+            proc.kill()
+        try:
+            proc.wait(timeout=wait_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def _remove_unrun(out_dir) -> None:
+    """Remove a run directory in which nothing ran (only its scenario.toml): the same --out
+    works again once the view's address is fixed."""
+    from fincoop_net.net.launcher import SCENARIO_NAME
+
+    left = {p.name for p in out_dir.iterdir()}
+    if left <= {SCENARIO_NAME}:
+        (out_dir / SCENARIO_NAME).unlink(missing_ok=True)
+        out_dir.rmdir()
 
 
 def ws_url(ws: str | None) -> str:

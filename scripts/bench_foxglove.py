@@ -108,7 +108,7 @@ def bench_live(work: Path, pairs: int, robots: int, rate: float, duration: float
             cmd += ["--no-plot", "--no-progress"]
             port = free_port()
             if viewer:
-                cmd += ["--view", f"127.0.0.1:{port}"]
+                cmd += ["--view-at", f"127.0.0.1:{port}"]
             stop, counts = threading.Event(), {}
             th = threading.Thread(target=_viewer, args=(port, stop, counts), daemon=True) if viewer else None
             t0 = time.perf_counter()

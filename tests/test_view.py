@@ -308,7 +308,7 @@ def _run_realtime(
 def test_stuck_client_does_not_slow_the_swarm(tmp_path) -> None:
     port = free_port()
     base, _, _ = _run_realtime(tmp_path, "plain")
-    stuck, view_log, got = _run_realtime(tmp_path, "stuck", "--view", f"127.0.0.1:{port}", stuck_port=port)
+    stuck, view_log, got = _run_realtime(tmp_path, "stuck", "--view-at", f"127.0.0.1:{port}", stuck_port=port)
     robot_ticks = 5 * 800
     print("missed ticks: without view", base["missed_ticks"], "with a stuck client", stuck["missed_ticks"])
     # unchanged: both at the noise floor of this host (0 on a quiet one), 0.5 % of robot-ticks at most
