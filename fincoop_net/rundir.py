@@ -210,6 +210,25 @@ def _settling_rows(summary: dict[str, Any], num) -> list[tuple[str, str]]:
     return rows
 
 
+def _fault_rows(summary: dict[str, Any], faults: dict | None) -> list[tuple[str, str]]:
+    """What a fault did to the run: the command lead the run planned with, the world's
+    stopped and held commands, the late states; shown with --fault, or when not zero."""
+    rows = []
+    lead = faults.get("command_lead_ticks") if faults else None
+    if isinstance(lead, int) and lead > 0:
+        rate = summary.get("ticks", 0) / summary["duration_s"] if summary.get("duration_s") else None
+        secs = f" ({lead / rate:.2f} s)" if rate else ""
+        rows.append(("command lead (commands planned ahead)", f"{lead} ticks{secs}"))
+    world = summary.get("world") if isinstance(summary.get("world"), dict) else {}
+    stopped, held = world.get("stopped"), world.get("held")
+    if isinstance(stopped, int) and (faults or stopped or held):
+        rows.append(("world: commands stopped / held (robot-ticks)", f"{stopped} / {held}"))
+    late = summary.get("late_states")
+    if isinstance(late, int) and (faults or late):
+        rows.append(("late states (robot-ticks)", str(late)))
+    return rows
+
+
 def summary_table(summary: dict[str, Any]):
     """A rich Table of the headline numbers of a summary."""
     from rich.table import Table
@@ -218,7 +237,10 @@ def summary_table(summary: dict[str, Any]):
         return "—" if v is None else fmt.format(v)
 
     te, ce = summary.get("tracking_error", {}), summary.get("consensus_error", {})
-    table = Table(title=f"{summary.get('scenario')} ({summary.get('mode')})", show_header=False)
+    faults = summary.get("faults") if isinstance(summary.get("faults"), dict) else None
+    specs = [str(f) for f in faults.get("specs", [])] if faults else []
+    how = "; ".join([str(summary.get("mode")), *(f"fault {f}" for f in specs)])
+    table = Table(title=f"{summary.get('scenario')} ({how})", show_header=False)
     table.add_column("metric", style="bold")
     table.add_column("value", justify="right")
     rows = [
@@ -246,6 +268,7 @@ def summary_table(summary: dict[str, Any]):
         lat = summary["latency_ms"]
         rows.append(("latency p50 / p99", f"{num(lat.get('p50'))} / {num(lat.get('p99'))} ms"))
         rows.append(("missed ticks", str(summary.get("missed_ticks"))))
+    rows += _fault_rows(summary, faults)
     if "messages" in summary:
         m = summary["messages"]
         rows.append(

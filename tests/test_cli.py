@@ -156,3 +156,33 @@ def test_view_on_port_zero_prints_the_port_it_serves(tmp_path) -> None:
     assert f"ws://localhost:{port}" in log
     (closing,) = [ln for ln in r.stderr.splitlines() if ln.startswith("fincoop: view: ")]
     assert "states heard" in closing and closing.removeprefix("fincoop: ") in log
+
+
+def _table_text(summary: dict) -> str:
+    from rich.console import Console
+
+    from fincoop_net.rundir import summary_table
+
+    console = Console(width=120, record=True, file=open(os.devnull, "w"))  # noqa: SIM115
+    console.print(summary_table(summary))
+    return console.export_text()
+
+
+def test_run_table_names_the_fault_and_what_it_did() -> None:
+    base = {"scenario": "my8", "mode": "realtime", "robots": 8, "duration_s": 20.0, "ticks": 2000}
+    fault = {
+        **base,
+        "faults": {"specs": ["delay=100ms"], "events": [], "links": {}, "command_lead_ticks": 12},
+        "world": {"stopped": 56, "held": 3},
+        "late_states": 15904,
+    }
+    text = _table_text(fault)
+    assert "my8 (realtime; fault delay=100ms)" in text
+    rows = {
+        ln.split("│")[1].strip(): ln.split("│")[2].strip() for ln in text.splitlines() if ln.count("│") == 3
+    }
+    assert rows["command lead (commands planned ahead)"] == "12 ticks (0.12 s)"
+    assert rows["world: commands stopped / held (robot-ticks)"] == "56 / 3"
+    assert rows["late states (robot-ticks)"] == "15904"
+    clean = _table_text({**base, "world": {"stopped": 0, "held": 0}, "late_states": 0})
+    assert "my8 (realtime)" in clean and "fault" not in clean and "late states" not in clean

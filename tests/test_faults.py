@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import re
 import socket
 import statistics
 import struct
@@ -560,6 +561,9 @@ def test_lockstep_under_delay_and_jitter_equals_simulate(tmp_path):
     evs = _fault_events(records)
     assert sorted(e["target"] for e in evs) == [f"access/{i}" for i in range(5)]
     assert all(e["fault"] == "delay=30ms,jitter=10ms" and e["delay_s"] == 0.03 for e in evs)
+    # the run table names the fault (lockstep plans no command lead)
+    assert "(lockstep; fault delay=30ms,jitter=10ms)" in r.stdout, r.stdout
+    assert "command lead" not in r.stdout and s["faults"]["command_lead_ticks"] == 0
 
 
 @pytest.mark.net
@@ -679,6 +683,12 @@ def test_realtime_robust_law_under_100ms_delay_tracks_as_without(tmp_path):
     s = _summary(out)
     assert s["collisions"] == 0 and s["completed"]
     assert s["latency_ms"]["p50"] >= 95.0  # the delay was there
+    # the run table: the fault, the lead the launcher chose for it (ceil((2 D + 0.02 s) rate) + 1)
+    assert "(realtime; fault delay=100ms)" in r.stdout, r.stdout
+    assert s["faults"]["command_lead_ticks"] == 23
+    lead_row = r"command lead \(commands planned ahead\)\s*│\s*23 ticks \(0\.23 s\)"
+    assert re.search(lead_row, r.stdout), r.stdout
+    assert f"late states (robot-ticks) │ {s['late_states']}".replace(" ", "") in r.stdout.replace(" ", "")
     ks, pos = _positions(_records(out))
     ref = simulate(with_overrides(load("paper-points5"), duration=12.0))
     off = np.zeros((5, 2))
