@@ -290,7 +290,7 @@ def run(
         "--plant",
         help="world: spawn the world (the built-in plant); external: an outside plant "
         "(a bridge to real robots, another simulator) joins on --listen (docs/plant.md); self: no plant, "
-        "each robot moves itself as a point.",
+        "each robot moves itself as a point; ros2: ROS 2 robots over rmw_zenoh (docs/ros2.md).",
     ),  # fmt: skip
     force: bool = typer.Option(
         False,
@@ -298,7 +298,27 @@ def run(
         help="Start even if this machine's memory or process limits look too small, or its cores "
         "cannot serve the clock's rate.",
     ),
-) -> None:
+    ros2: bool = typer.Option(False, "--ros2", help="Every process is also a ROS 2 node (docs/ros2.md).",
+                              rich_help_panel="ROS 2"),
+    ros_distro: str = typer.Option("jazzy", "--ros-distro", help="humble, jazzy, kilted or rolling.",
+                                   rich_help_panel="ROS 2"),
+    ros_domain: int = typer.Option(0, "--ros-domain", help="ROS 2 domain id.", rich_help_panel="ROS 2"),
+    ros_namespace: str = typer.Option("/fincoop", "--ros-namespace", help="Namespace of the swarm's nodes.",
+                                      rich_help_panel="ROS 2"),
+    cmd_topic: str = typer.Option(None, "--cmd-topic", help="--plant ros2: velocity topic of robot {i} "
+                                  "(default /robot{i}/cmd_vel).", rich_help_panel="ROS 2"),
+    pose_topic: str = typer.Option(None, "--pose-topic", help="--plant ros2: pose topic of robot {i} "
+                                   "(default /robot{i}/odom).", rich_help_panel="ROS 2"),
+    pose_type: str = typer.Option(None, "--pose-type", help="--plant ros2: odom (Odometry, default) or "
+                                  "pose (PoseStamped).", rich_help_panel="ROS 2"),
+    twist: str = typer.Option(None, "--twist", help="--plant ros2: plain (Twist, default) or stamped "
+                              "(TwistStamped).", rich_help_panel="ROS 2"),
+    pose_timeout: float = typer.Option(None, "--pose-timeout", help="--plant ros2: a robot whose pose is "
+                                       "older than S s is stopped (default max(0.1 s, 1 + "
+                                       "max_command_age_ticks ticks)).", rich_help_panel="ROS 2"),
+    odom_origin: list[str] = typer.Option([], "--odom-origin", help="--plant ros2: I=X,Y[,TH], robot I's "
+                                          "odometry origin in the scenario frame.", rich_help_panel="ROS 2"),
+) -> None:  # fmt: skip
     """Spawn the clock, monitor, world and N robot processes on this machine over Zenoh; supervise them."""
     import json
     import os
@@ -307,6 +327,7 @@ def run(
     from rich.console import Console
 
     from fincoop_net.net.launcher import load_warning, plan_run, run_swarm
+    from fincoop_net.net.ros2_plant import ros_run_options
     from fincoop_net.rundir import SUMMARY_NAME, summary_table
     from fincoop_net.scenario import ScenarioError
 
@@ -340,7 +361,9 @@ def run(
             config=config,
             plant=plant,
             force=force,
-        )
+            **ros_run_options(ros2, ros_distro, ros_domain, ros_namespace, cmd_topic, pose_topic, pose_type,
+                              twist, odom_origin, pose_timeout),
+        )  # fmt: skip
     except ScenarioError as e:
         fail(scenario_error_line(e))
     except ValueError as e:

@@ -191,3 +191,57 @@ def test_every_distro_serializes_the_project_types(distro):
         == "r"
     )
     assert (distro == "humble") != w.type_hash("nav_msgs/msg/Odometry").startswith("RIHS01_")
+
+
+def test_plant_frames_limits_and_options():
+    import math
+
+    from fincoop_net.core.controller import Body
+    from fincoop_net.net import ros2_plant as rp
+
+    # an odometry origin at (1, 2) turned by 90 degrees: odom +x is scenario +y
+    x, y, th = rp.to_scenario((1.0, 2.0, math.pi / 2), 1.0, 0.0, 0.0)
+    assert (round(x, 12), round(y, 12), round(th, 12)) == (1.0, 3.0, round(math.pi / 2, 12))
+    assert rp.to_scenario(None, 1.0, 2.0, 0.5) == (1.0, 2.0, 0.5)
+    uni = Body("unicycle", 0.1, 0.05, 0.0, 0.5, 3.0, True)
+    v, vy, w = rp.limited_twist(uni, 2.0, 1.0, 0.0)  # twice too fast: scaled by one factor
+    assert (v, vy, w) == (0.5, 0.0, 0.25) and rp.exceeds(uni, 2.0, 1.0)
+    v, vy, w = rp.limited_twist(uni, 0.1, 12.0, 0.0)  # turning too fast
+    assert abs(w) <= 3.0 and math.isclose(v / w, 0.1 / 12.0) and rp.exceeds(uni, 0.1, 12.0)
+    si = Body("single-integrator", 0.1, 0.0, 0.0, 0.5, None, False)
+    v, vy, w = rp.limited_twist(si, 0.0, 1.0, math.pi / 2)  # +y in the world is forward when facing +y
+    assert math.isclose(v, 0.5) and abs(vy) < 1e-12 and w == 0.0
+    assert not rp.exceeds(si, 0.3, 0.3)
+    assert rp.parse_origin("3=1.5,-2") == (3, (1.5, -2.0, 0.0))
+    assert rp.parse_origin("0=0,0,1.57") == (0, (0.0, 0.0, 1.57))
+    for bad in ("x=1,2", "1=2", "1=a,b", "-1=0,0", "1=0,0,0,0", "1=nan,0"):
+        with pytest.raises(ValueError, match="--odom-origin"):
+            rp.parse_origin(bad)
+    with pytest.raises(ValueError, match="--cmd-topic"):
+        rp.Ros2PlantConfig(cmd_topic="/robot{j}/cmd_vel")
+    with pytest.raises(ValueError, match="--pose-type"):
+        rp.Ros2PlantConfig(pose_type="imu")
+
+
+def test_run_refuses_ros2_plant_settings_it_cannot_keep(tmp_path):
+    from fincoop_net.net.launcher import plan_run
+
+    def plan(**kw):
+        return plan_run("paper-ring5", out=str(tmp_path / f"r{len(list(tmp_path.iterdir()))}"), **kw)
+
+    with pytest.raises(ValueError, match="realtime"):
+        plan(plant="ros2", mode="lockstep")
+    with pytest.raises(ValueError, match="command_lead_ticks"):
+        plan(plant="ros2", settings=["world.command_lead_ticks=2"])
+    with pytest.raises(ValueError, match="outside 0..4"):
+        plan(plant="ros2", ros_plant={"odom_origin": ("7=0,0",)})
+    with pytest.raises(ValueError, match="is for --plant ros2"):
+        plan(plant="world", ros_plant={"cmd_topic": "/tb{i}/cmd_vel"})
+    with pytest.raises(ValueError, match="ros-distro"):
+        plan(ros={"ros2": True, "ros_distro": "iron"})
+    p = plan(plant="ros2", ros_plant={"cmd_topic": "/tb{i}/cmd_vel", "odom_origin": ("1=0.5,0.5",)})
+    from fincoop_net.net.options import WorldOptions
+
+    argv = p.options(WorldOptions, "tcp/127.0.0.1:1").to_argv()
+    assert "--ros2-plant" in argv and argv[argv.index("--cmd-topic") + 1] == "/tb{i}/cmd_vel"
+    assert argv[argv.index("--odom-origin") + 1] == "1=0.5,0.5"

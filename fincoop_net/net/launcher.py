@@ -126,10 +126,14 @@ class LaunchPlan:
     # outside plant -- a bridge to real robots, another simulator -- that joins on ``listen``;
     # "self": no plant, every robot moves itself as a point (the plant-less runtime)
     plant: str = "world"
+    # ROS 2 (docs/ros2.md): options every role gets (--ros2, --ros-distro, ...), and the
+    # bridge's (--cmd-topic, ...) when ROS 2 robots are the plant (plant "ros2")
+    ros: dict = field(default_factory=dict)
+    ros_plant: dict = field(default_factory=dict)
 
     @property
     def world(self) -> bool:
-        return self.plant == "world"
+        return self.plant in ("world", "ros2")  # the bridge to ROS 2 robots is the world role
 
     def options(self, cls: type[RoleOptions], endpoint: str, **kw) -> RoleOptions:
         """The options of a role process of this run (``cls``: RobotOptions, ...), joined to
@@ -139,6 +143,9 @@ class LaunchPlan:
             kw["config"] = self.config
         if cls is RobotOptions and self.plant == "self":
             kw["plant"] = "self"
+        kw = {**self.ros, **kw}
+        if cls is WorldOptions and self.plant == "ros2":
+            kw.update(self.ros_plant, ros2_plant=True)
         return cls(scenario=self.scenario_arg, mode=self.mode, swarm=self.swarm, connect=connect, **kw)
 
 
@@ -406,6 +413,8 @@ def plan_run(
     config: str | None = None,
     plant: str = "world",
     force: bool = False,
+    ros: dict | None = None,
+    ros_plant: dict | None = None,
 ) -> LaunchPlan:
     """Check the inputs (raises ValueError/ScenarioError/FaultError with a one-line message),
     resolve the scenario once (file, --set, --robots, --duration) and write it into the run
@@ -454,8 +463,13 @@ def plan_run(
     forked = plan is None and run_args is not None and os.environ.get(spawner.PREFORK_ENV, "1").strip() != "0"
     if plant not in PLANTS:
         raise ValueError(f"--plant must be one of {', '.join(PLANTS)}, got {plant!r}")
+    ros, ros_plant = ros or {}, ros_plant or {}
+    if plant == "ros2" or ros or ros_plant:
+        from fincoop_net.net.ros2_plant import check_plan
+
+        check_plan(scn, mode, plant, ros, ros_plant)  # one-line errors before anything starts
     problem = rate_problem(scn.n, scn.rate, mode, machine_cores()) or capacity_problem(
-        scn.n, 3 if plant == "world" else 2, forked, measure_capacity()
+        scn.n, 3 if plant in ("world", "ros2") else 2, forked, measure_capacity()
     )
     if problem is not None:
         if not force:
@@ -470,12 +484,12 @@ def plan_run(
         raise ValueError(write_error_line(e, SCENARIO_NAME)) from None
     return LaunchPlan(
         scn, str(resolved), None, None, mode, swarm, out_dir, tuple(listen), progress, faults=plan,
-        run_args=run_args, connect=tuple(connect), config=config, plant=plant,
+        run_args=run_args, connect=tuple(connect), config=config, plant=plant, ros=ros, ros_plant=ros_plant,
     )  # fmt: skip
 
 
 SCENARIO_NAME = "scenario.toml"
-PLANTS = ("world", "external", "self")
+PLANTS = ("world", "external", "self", "ros2")
 
 
 def exec_argv(opts: RoleOptions) -> list[str]:

@@ -48,6 +48,14 @@ class RoleOptions:
     listen: tuple[str, ...] = opt("--listen", "Zenoh endpoint to listen on (repeatable): be a router.",
                                   short="-l", factory=tuple)  # fmt: skip
     config: str | None = opt("--config", "Zenoh JSON5 config file (-e/-l still apply).", short="-c")
+    # ROS 2 over rmw_zenoh (net/ros2.py, docs/ros2.md)
+    ros2: bool = opt("--ros2", "Also be a ROS 2 node: publish this role's ROS 2 topics (docs/ros2.md).",
+                     neg="--no-ros2", default=False)  # fmt: skip
+    ros_distro: str = opt("--ros-distro", "ROS 2 distro of the peers: humble, jazzy, kilted, rolling.",
+                          default="jazzy")  # fmt: skip
+    ros_domain: int = opt("--ros-domain", "ROS 2 domain id (ROS_DOMAIN_ID).", default=0)
+    ros_namespace: str = opt("--ros-namespace", "ROS 2 namespace of the swarm's nodes and topics.",
+                             default="/fincoop")  # fmt: skip
 
     def to_argv(self) -> list[str]:
         """The ``fincoop <role> ...`` arguments that parse back into this object (defaults left out)."""
@@ -143,6 +151,21 @@ class WorldOptions(RoleOptions):
     clock_grace: float = opt(
         "--clock-grace", "Wait S s for a clock that vanished without a stop message.", default=2.0
     )
+    # --plant ros2: ROS 2 robots are the plant, this process their bridge (net/ros2_plant.py)
+    ros2_plant: bool = opt("--ros2-plant", "Bridge to ROS 2 robots instead of moving bodies.",
+                           neg="--no-ros2-plant", default=False)  # fmt: skip
+    cmd_topic: str = opt("--cmd-topic", "ROS 2 velocity topic of robot {i}.", default="/robot{i}/cmd_vel")
+    pose_topic: str = opt("--pose-topic", "ROS 2 pose topic of robot {i}.", default="/robot{i}/odom")
+    pose_type: str = opt("--pose-type", "odom (nav_msgs/Odometry) or pose (PoseStamped).", default="odom")
+    twist: str = opt("--twist", "plain (geometry_msgs/Twist) or stamped (TwistStamped).", default="plain")
+    pose_timeout: float | None = opt(
+        "--pose-timeout", "A robot whose pose is older than S s is stopped (default max(0.1 s, 1 + "
+        "max_command_age_ticks ticks)).",
+    )  # fmt: skip
+    odom_origin: tuple[str, ...] = opt(
+        "--odom-origin", "I=X,Y[,TH]: robot I's odometry origin in the scenario frame (repeatable).",
+        factory=tuple,
+    )  # fmt: skip
 
 
 # role -> (options class, "module:function" of its entry, which takes the options object).

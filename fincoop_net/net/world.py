@@ -81,6 +81,10 @@ def run_world(
 
 def main(opts: WorldOptions) -> RoleResult:
     """``fincoop world``: load the scenario, build the Zenoh config, run the plant."""
+    if opts.ros2_plant:  # ROS 2 robots are the plant: this process bridges to them
+        from fincoop_net.net.ros2_plant import main as ros2_plant_main
+
+        return ros2_plant_main(opts)
 
     def run(scn, conf: zenoh.Config) -> RoleResult:
         return run_world(scn, conf, mode=opts.mode, swarm=opts.swarm, clock_grace_s=opts.clock_grace)

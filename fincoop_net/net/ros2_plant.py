@@ -1,0 +1,568 @@
+"""ROS 2 robots as the plant (``fincoop run --plant ros2``, docs/ros2.md).
+
+This process takes the world role's place: it is the bridge between the swarm's keys
+(docs/plant.md) and ROS 2 robots over rmw_zenoh (net/ros2.py). Per robot i:
+
+- poses come in on ``pose_topic`` (nav_msgs/Odometry, or geometry_msgs/PoseStamped from
+  motion capture), are moved from the robot's odometry frame into the scenario's by its
+  origin (none: the poses are in the scenario frame, as a simulator's), and go out as the
+  robot's ``pose`` of the clock's tick k, with the robots it senses;
+- its commands come back on the ``cmd`` key, are limited to the scenario's speed and turn
+  rate (one common factor, core/bodies.py ``limit``) and go out at once on ``cmd_topic``
+  (geometry_msgs/Twist, or TwistStamped as Jazzy's diff_drive_controller takes it).
+
+Safety first -- a ROS robot keeps driving with its last cmd_vel until told otherwise (or its
+own cmd_vel timeout), so this process tells it:
+
+- a robot whose newest pose is older than ``--pose-timeout`` (default the larger of 0.1 s and
+  1 + ``max_command_age_ticks`` ticks) is sent a zero Twist each tick, and is not posed: its
+  controller stops commanding;
+- a robot whose controller has sent no command for its last 1 + ``max_command_age_ticks``
+  ticks (a dead or stalled robot process) is sent a zero Twist each tick;
+- every robot is sent zero Twists when the run ends, on SIGINT/SIGTERM, when this process
+  raises, and when the launcher dies (Linux sends this process SIGTERM then, not the SIGKILL
+  the other roles get, so it can stop the fleet).
+
+Only a SIGKILL of this very process leaves the fleet to its own cmd_vel timeout (every
+ROS 2 base driver has one; docs/ros2.md).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+import zenoh
+
+from fincoop_net.core import bodies
+from fincoop_net.core.controller import Body
+from fincoop_net.net import RoleResult, drain
+from fincoop_net.net import messages as m
+from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, yaw_of
+from fincoop_net.net.session import StopSignals, open_session
+from fincoop_net.plant import sensed_by
+
+POSE_TYPES = {"odom": "nav_msgs/msg/Odometry", "pose": "geometry_msgs/msg/PoseStamped"}
+TWIST_TYPES = {"plain": "geometry_msgs/msg/Twist", "stamped": "geometry_msgs/msg/TwistStamped"}
+ZERO_REPEATS = 3  # zero Twists sent at the end, 20 ms apart: one lost sample must not leave a robot driving
+RESEND_S = 0.05
+# A pose older than this stops its robot, by default: a real base publishes odometry at
+# 20-100 Hz with jitter, so a tick or two of a 100 Hz scenario would stop it between samples
+POSE_TIMEOUT_S = 0.1
+CLOCK_AGREE_S = 0.5  # a pose's stamp within this of our clock is taken as when it was measured
+PRESTART_MAX_S = 0.4
+_CLOCK, _ALIVE, _WAKE, _CMD = "clock", "alive", "wake", "cmd"
+
+
+@dataclass(frozen=True)
+class Ros2PlantConfig:
+    """How the swarm finds its ROS 2 robots (``{i}``: the robot's number)."""
+
+    cmd_topic: str = "/robot{i}/cmd_vel"
+    pose_topic: str = "/robot{i}/odom"
+    pose_type: str = "odom"  # odom: nav_msgs/Odometry; pose: geometry_msgs/PoseStamped
+    twist: str = "plain"  # plain: geometry_msgs/Twist; stamped: TwistStamped
+    origins: dict[int, tuple[float, float, float]] = field(default_factory=dict)  # robot -> odom origin
+    distro: str = DEFAULT_DISTRO
+    domain_id: int = 0
+    pose_timeout_s: float | None = None  # None: max(POSE_TIMEOUT_S, (1 + max_command_age_ticks) dt)
+    node: str = "fincoop_plant"
+    namespace: str = "/fincoop"
+
+    def __post_init__(self) -> None:
+        if self.pose_type not in POSE_TYPES:
+            raise ValueError(f"--pose-type must be one of {', '.join(POSE_TYPES)}, got {self.pose_type!r}")
+        if self.twist not in TWIST_TYPES:
+            raise ValueError(f"--twist must be one of {', '.join(TWIST_TYPES)}, got {self.twist!r}")
+        if self.pose_timeout_s is not None and not (0 < self.pose_timeout_s < math.inf):
+            raise ValueError(f"--pose-timeout must be a number of seconds > 0, got {self.pose_timeout_s!r}")
+        for flag, tpl in (("--cmd-topic", self.cmd_topic), ("--pose-topic", self.pose_topic)):
+            try:
+                tpl.format(i=0)
+            except (KeyError, IndexError, ValueError) as e:
+                raise ValueError(
+                    f"{flag} {tpl!r}: a template with {{i}} for the robot number ({e})"
+                ) from None
+
+    def topic(self, template: str, i: int) -> str:
+        return template.format(i=i)
+
+
+def parse_origin(text: str) -> tuple[int, tuple[float, float, float]]:
+    """``I=X,Y[,TH]``: robot I's odometry origin in the scenario frame (TH in rad)."""
+    ident, sep, rest = text.partition("=")
+    try:
+        parts = [float(p) for p in rest.split(",")]
+        i = int(ident)
+    except ValueError:
+        parts, i = [], -1
+    if not sep or i < 0 or len(parts) not in (2, 3) or not all(math.isfinite(p) for p in parts):
+        raise ValueError(f"--odom-origin {text!r}: use I=X,Y or I=X,Y,HEADING (robot number, metres, rad)")
+    return i, (parts[0], parts[1], parts[2] if len(parts) == 3 else 0.0)
+
+
+def to_scenario(
+    origin: tuple[float, float, float] | None, x: float, y: float, th: float
+) -> tuple[float, float, float]:
+    """A pose in a robot's odometry frame, in the scenario frame: the frame's origin pose
+    (ox, oy, oth) composed with it (a rotation by oth, then a shift)."""
+    if origin is None:
+        return x, y, th
+    ox, oy, oth = origin
+    c, s = math.cos(oth), math.sin(oth)
+    return ox + c * x - s * y, oy + s * x + c * y, math.remainder(th + oth, math.tau)
+
+
+def limited_twist(body: Body, a: float, b: float, heading: float) -> tuple[float, float, float]:
+    """The Twist (forward v, sideways vy, turn w) of a command, within the scenario's limits
+    whatever it asks: a unicycle's (v, omega) scaled by one common factor (bodies.limit); a
+    single integrator's (vx, vy), scaled to max_speed, turned into the body frame."""
+    if body.kinematics == "unicycle":
+        v, w = bodies.limit(a, b, body.max_speed, body.max_turn_rate)
+        return v, 0.0, w
+    speed = math.hypot(a, b)
+    if body.max_speed is not None and speed > body.max_speed:
+        a, b = a * body.max_speed / speed, b * body.max_speed / speed
+    c, s = math.cos(heading), math.sin(heading)
+    return c * a + s * b, -s * a + c * b, 0.0
+
+
+def exceeds(body: Body, a: float, b: float) -> bool:
+    """Whether a command asks for more than the scenario's limits (``limited_twist`` scales it)."""
+    if body.kinematics == "unicycle":
+        return (body.max_speed is not None and abs(a) > body.max_speed) or (
+            body.max_turn_rate is not None and abs(b) > body.max_turn_rate
+        )
+    return body.max_speed is not None and math.hypot(a, b) > body.max_speed
+
+
+def _percentiles(xs: list[float]) -> dict:
+    if not xs:
+        return {}
+    a = np.array(xs)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "samples": len(xs)}
+
+
+def sigterm_with_parent() -> None:
+    """Ask Linux for SIGTERM, not SIGKILL, when the launcher dies: this process must still
+    stop the fleet (the other roles are killed outright, net/session.py die_with_parent)."""
+    if not sys.platform.startswith("linux") or not os.environ.get("FINCOOP_PARENT_PID"):
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # 1: PR_SET_PDEATHSIG
+
+
+def run_ros2_plant(scn, conf: zenoh.Config, cfg: Ros2PlantConfig, *, mode: str = "realtime",
+                   swarm: str | None = None, connect_timeout_s: float = 10.0,
+                   clock_grace_s: float = 2.0) -> RoleResult:  # fmt: skip
+    """Bridge the swarm of ``scn`` to its ROS 2 robots until the clock's stop (or a signal)."""
+    if mode != "realtime":
+        raise ValueError("--plant ros2 runs in realtime (ROS robots move on the wall clock), not lockstep")
+    if int(getattr(scn, "command_lead_ticks", 0)):
+        raise ValueError("--plant ros2 applies each command at once: it needs world.command_lead_ticks = 0")
+    bad = sorted(i for i in cfg.origins if i >= scn.n)
+    if bad:
+        raise ValueError(f"--odom-origin {bad[0]}=...: robot {bad[0]} is outside 0..{scn.n - 1}")
+    swarm = m.check_swarm(swarm or scn.name)
+    sigterm_with_parent()
+    log = logging.getLogger("fincoop.ros2plant")
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
+        p = _Ros2Plant(session, scn, swarm, cfg, q, log)
+        try:
+            return p.run(sig, clock_grace_s)
+        finally:
+            p.close()  # zero Twists first: on any way out, exceptions included
+
+
+class _Ros2Plant:
+    def __init__(self, session, scn, swarm: str, cfg: Ros2PlantConfig, q, log) -> None:
+        self.session, self.scn, self.swarm, self.cfg, self.q, self.log = session, scn, swarm, cfg, q, log
+        self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
+        self.body = Body.from_scenario(scn)
+        self.disk = getattr(scn, "body", "point") == "disk"
+        self.max_age = int(getattr(scn, "max_command_age_ticks", 0))
+        self.stale_s = cfg.pose_timeout_s or max(POSE_TIMEOUT_S, (1 + self.max_age) * self.dt)
+        self.wire = Ros2Wire(cfg.distro, cfg.domain_id)
+        self.build = self.wire.build
+        self.twist_type = TWIST_TYPES[cfg.twist]
+        self.pose_type = POSE_TYPES[cfg.pose_type]
+        self.lock = threading.Lock()
+        # robot -> (x, y, heading) in the scenario frame, and when it came (monotonic)
+        self.pose: dict[int, tuple[float, float, float]] = {}
+        self.pose_at: dict[int, float] = {}
+        # ... when it came by the wall clock, and the velocity it was moving with (scenario frame)
+        self.pose_wall: dict[int, float] = {}
+        self.vel: dict[int, tuple[float, float, float]] = {}
+        self.t0_wall: float | None = None  # the clock's schedule: tick k is due at t0 + k dt
+        self.has_twist = self.pose_type.endswith("Odometry")
+        self.k = 0  # the clock's newest tick
+        self.ticked = False
+        self.last_cmd_k: dict[int, int] = {}
+        self.published = self.received = self.rejected = self.ros_rejected = 0
+        self.stale_stops = self.silent_stops = self.limited = 0
+        self.cmd_ms: list[float] = []  # pose k out -> its command out on cmd_vel
+        self.posed_at: dict[int, float] = {}
+        self.rejects = m.Rejects(log)
+        self.order = m.TickOrder(self.K, slack=10, dt=None)
+        self.stop: m.StopMsg | None = None
+        self.stop_guard = m.StopGuard(self.K, max(m.STOP_CONFIRM_S, 3 * self.dt))
+        self.clock_gone_at: float | None = None
+        self.last_put = 0.0
+        self.prestart_every = RESEND_S
+        cc = zenoh.CongestionControl.BLOCK
+        self.pubs = [
+            session.declare_publisher(m.pose_key(swarm, i), congestion_control=cc) for i in range(self.n)
+        ]
+        self.node = Ros2Node(session, self.wire, cfg.node, cfg.namespace)
+        self.cmd_vel = [
+            self.node.publisher(cfg.topic(cfg.cmd_topic, i), self.twist_type) for i in range(self.n)
+        ]
+        for i in range(self.n):
+            self.node.subscribe(cfg.topic(cfg.pose_topic, i), self.pose_type, self._on_ros_pose(i))
+        self.cmd_ids = {m.cmd_key(swarm, i): i for i in range(self.n)}
+        self.subs = [
+            session.declare_subscriber(
+                m.cmds_pattern(swarm), lambda s: q.put((_CMD, str(s.key_expr), s.payload.to_bytes()))
+            ),
+            session.declare_subscriber(
+                m.clock_key(swarm), lambda s: q.put((_CLOCK, str(s.key_expr), s.payload.to_bytes()))
+            ),
+            session.liveliness().declare_subscriber(
+                m.alive_key(swarm, "clock", "*"),
+                lambda s: q.put((_ALIVE, s.kind == zenoh.SampleKind.PUT)),
+                history=True,
+            ),
+        ]
+        self.token = session.liveliness().declare_token(m.alive_key(swarm, "world", 0))
+        self.closed = False
+
+    # ------------------------------------------------------------ ROS side
+
+    def _on_ros_pose(self, i: int):
+        origin = self.cfg.origins.get(i)
+        typename = self.pose_type
+
+        def cb(cdr: bytes, _attachment: bytes | None) -> None:
+            try:
+                msg = self.wire.deserialize(cdr, typename)
+                p = msg.pose.pose if typename.endswith("Odometry") else msg.pose
+                x, y, th = p.position.x, p.position.y, yaw_of(p.orientation)
+                tw = msg.twist.twist if typename.endswith("Odometry") else None
+                body = (tw.linear.x, tw.linear.y, tw.angular.z) if tw is not None else (0.0, 0.0, 0.0)
+                if not all(math.isfinite(v) for v in (x, y, th, *body)):
+                    raise ValueError("a pose that is not finite")
+            except Exception as e:  # noqa: BLE001 -- a malformed sample is counted, never fatal
+                self.ros_rejected += 1
+                self.rejects.reject(
+                    f"ROS {self.cfg.topic(self.cfg.pose_topic, i)}", m.BadMessage(str(e)[:120])
+                )
+                return
+            pose = to_scenario(origin, x, y, th)
+            c, s = math.cos(pose[2]), math.sin(pose[2])
+            now = time.time()
+            # when the pose was measured: its stamp, if this host's clock and the robot's agree
+            # (a callback may run well after the sample came on a loaded host), else now
+            st = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            measured = st if abs(now - st) < CLOCK_AGREE_S else now
+            with self.lock:
+                self.pose[i] = pose
+                self.pose_at[i], self.pose_wall[i] = time.monotonic() - (now - min(now, measured)), measured
+                if tw is not None:  # the twist is in the body frame: turned into the scenario's
+                    self.vel[i] = (c * body[0] - s * body[1], s * body[0] + c * body[1], body[2])
+
+        return cb
+
+    def _twist(self, i: int, v: float, vy: float, w: float) -> None:
+        if self.twist_type.endswith("Stamped"):
+            msg = self.build.twist_stamped(time.time_ns(), f"robot{i}/base_link", v, w, vy)
+        else:
+            msg = self.build.twist(v, w, vy)
+        self.cmd_vel[i].put(msg)
+        if not self.has_twist:  # a bare pose says nothing of the velocity: take the commanded one
+            with self.lock:
+                th = self.pose.get(i, (0.0, 0.0, 0.0))[2]
+                c, s = math.cos(th), math.sin(th)
+                self.vel[i] = (c * v - s * vy, s * v + c * vy, w)
+
+    def _zero(self, i: int) -> None:
+        self._twist(i, 0.0, 0.0, 0.0)
+
+    def zero_all(self) -> None:
+        for _ in range(ZERO_REPEATS):
+            for i in range(self.n):
+                with contextlib.suppress(Exception):  # a closing session: try every robot regardless
+                    self._zero(i)
+            time.sleep(0.02)
+
+    # ------------------------------------------------------------ swarm side
+
+    def _fresh(self, now: float) -> dict[int, tuple[float, float, float]]:
+        with self.lock:
+            return {i: p for i, p in self.pose.items() if now - self.pose_at[i] <= self.stale_s}
+
+    def _aligned(self) -> dict[int, tuple[float, float, float]]:
+        """Every robot's newest pose moved to the time its tick is due (t0 + k dt), along the
+        velocity it reported (at most max_speed, over at most the pose timeout): a robot's
+        odometry is sampled on its own clock, and without this two poses a tick apart could be
+        up to an odometry period more or less than a tick apart -- farther than the robot can
+        move in a tick, which the robots and the monitor refuse as unreachable."""
+        with self.lock:
+            known, wall, vel = dict(self.pose), dict(self.pose_wall), dict(self.vel)
+        due = time.time() if self.t0_wall is None else self.t0_wall + self.k * self.dt
+        vmax = self.body.max_speed
+        out = {}
+        for i, (x, y, th) in known.items():
+            vx, vy, w = vel.get(i, (0.0, 0.0, 0.0))
+            sp = math.hypot(vx, vy)
+            if vmax is not None and sp > vmax:
+                vx, vy = vx * vmax / sp, vy * vmax / sp
+            h = min(max(due - wall[i], -self.stale_s), self.stale_s)
+            out[i] = (x + vx * h, y + vy * h, math.remainder(th + w * h, math.tau))
+        return out
+
+    def _publish(self) -> None:
+        """Pose of the current tick of every robot with a fresh pose, with the robots it senses
+        (every robot's newest pose, stale or not: a stopped robot is still where it stopped)."""
+        now = time.monotonic()
+        fresh = self._fresh(now)
+        known = self._aligned()
+        if not known:
+            return
+        ids = sorted(known)
+        arr = np.array([known[i] for i in ids], dtype=float)
+        near = sensed_by(arr, self.scn.sensing_range) if self.disk else [[] for _ in ids]
+        t = self.k * self.dt
+        for row, i in enumerate(ids):
+            if i not in fresh:
+                continue
+            flat: list = []
+            for j in near[row][: m.MAX_SENSED]:
+                flat.append(ids[j])
+                flat += list(known[ids[j]])
+            self.pubs[i].put(m.pose_payload(self.swarm, i, self.k, t, list(known[i]), self.k, flat))
+            self.posed_at[i] = now
+            self.published += 1
+        self.last_put = now
+
+    def _safety(self) -> None:
+        """Each tick: a zero Twist to every robot whose pose is stale or whose controller fell silent."""
+        now = time.monotonic()
+        fresh = self._fresh(now)
+        for i in range(self.n):
+            last = self.last_cmd_k.get(i)
+            if i not in fresh and (i in self.pose or last is not None):
+                self.stale_stops += 1
+            elif last is not None and self.k - last > 1 + self.max_age:
+                self.silent_stops += 1
+            else:
+                continue
+            self._zero(i)
+
+    def _on_tick(self, k: int, sent: float) -> None:
+        self.ticked = True
+        if k <= self.k and k:
+            return
+        self.k = k
+        origin = sent - k * self.dt  # the least delayed tick tells the schedule best
+        self.t0_wall = origin if self.t0_wall is None else min(self.t0_wall, origin)
+        self._safety()
+        self._publish()
+
+    def _on_cmd(self, key: str, payload: bytes) -> None:
+        rid = self.cmd_ids.get(key)
+        if rid is None:
+            rid = m.parse_robot_key(key, self.swarm, "cmd")
+        if rid >= self.n:
+            raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
+        cmd = m.decode_cmd(payload, rid, self.swarm)
+        if cmd.k > self.k:
+            raise m.BadMessage(f"command for tick {cmd.k}, but the poses are of tick {self.k}")
+        old = self.last_cmd_k.get(rid)
+        if old is not None and cmd.k <= old:
+            return  # a repeat or an overtaken command
+        self.last_cmd_k[rid] = cmd.k
+        if self.k - cmd.k > 1 + self.max_age:
+            return  # too old to drive with (the world's rule: a command of tick k drives until
+            # tick k + 1 + max_command_age_ticks)
+        with self.lock:
+            heading = self.pose.get(rid, (0.0, 0.0, 0.0))[2]
+        v, vy, w = limited_twist(self.body, cmd.a, cmd.b, heading)
+        self.limited += exceeds(self.body, cmd.a, cmd.b)
+        self._twist(rid, v, vy, w)
+        at = self.posed_at.get(rid)
+        if at is not None and cmd.k == self.k:
+            self.cmd_ms.append((time.monotonic() - at) * 1e3)
+
+    def _handle(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == _WAKE:
+            return
+        if kind == _ALIVE:
+            self.clock_gone_at = None if item[1] else time.monotonic()
+            return
+        self.received += 1
+        key, payload = item[1], item[2]
+        try:
+            if kind == _CMD:
+                self._on_cmd(key, payload)
+                return
+            msg = m.decode_clock(payload, self.swarm)
+            if isinstance(msg, m.StopMsg):
+                self.stop_guard.offer(msg, self.order.newest.get("clock"))
+                return
+            fresh = self.order.accept("clock", msg.k)
+            for _ in range(self.stop_guard.ticked()):
+                self.rejected += 1
+                self.rejects.reject(key, m.BadMessage("stop withdrawn: the clock ticked on after it"))
+            if fresh:
+                self._on_tick(msg.k, msg.sent)
+        except m.BadMessage as e:
+            self.rejected += 1
+            self.rejects.reject(key, e)
+
+    def run(self, sig: StopSignals, clock_grace_s: float) -> RoleResult:
+        reason = ""
+        while True:
+            drain(self.q, self._handle, RESEND_S / 2)
+            if sig.signum is not None:
+                reason = f"ros2 plant stopped by signal {sig.signum}"
+                break
+            self.stop = self.stop_guard.due(self.clock_gone_at is not None)
+            if self.stop is not None:
+                reason = self.stop.reason
+                break
+            if self.clock_gone_at is not None and time.monotonic() - self.clock_gone_at > clock_grace_s:
+                reason = "the clock left without a stop message"
+                break
+            if not self.ticked and time.monotonic() - self.last_put > self.prestart_every:
+                self._publish()  # pose 0 until the first tick: robots are ready once they have it
+                self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
+        self.zero_all()
+        self.log.info(
+            "ros2 plant: %s at tick %d; %d stale-pose stops, %d silent-robot stops, %d limited, %d rejected",
+            reason, self.k, self.stale_stops, self.silent_stops, self.limited, self.rejected,
+        )  # fmt: skip
+        self._publish_stats(reason)
+        code = 0 if reason in ("done", "") or self.stop is not None else 1
+        return RoleResult(code, reason)
+
+    def _publish_stats(self, reason: str) -> None:
+        from fincoop_net.net.world import world_stats_key
+
+        stats = {
+            "v": m.SCHEMA_VERSION, "type": "world", "swarm": self.swarm, "k": self.k, "pid": os.getpid(),
+            "published": self.published, "received": self.received,
+            "rejected": self.rejected - self.order.withdrawn, "held": 0,
+            "stopped": self.stale_stops + self.silent_stops, "mispredicted": 0, "engine": "ros2",
+            "engine_collisions": 0, "all_commands_ms": {}, "reason": reason[:200],
+            "ros2": {
+                "stale_pose_stops": self.stale_stops, "silent_robot_stops": self.silent_stops,
+                "limited": self.limited, "ros_rejected": self.ros_rejected,
+                "pose_to_cmd_vel_ms": _percentiles(self.cmd_ms),
+            },
+        }  # fmt: skip
+        try:
+            self.session.put(
+                world_stats_key(self.swarm), msgpack.packb(stats, use_bin_type=True),
+                congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+            )  # fmt: skip
+            time.sleep(0.05)
+        except zenoh.ZError as e:
+            self.log.warning("could not publish the plant's stats: %s", e)
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.zero_all()  # again: a way out through an exception skipped run's
+        for s in self.subs:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+        for p in self.pubs:
+            with contextlib.suppress(Exception):
+                p.undeclare()
+        self.node.close()
+        with contextlib.suppress(Exception):
+            self.token.undeclare()
+
+
+def config_from_options(opts) -> Ros2PlantConfig:
+    """The bridge's settings from the world role's options (net/options.py WorldOptions)."""
+    origins: dict[int, tuple[float, float, float]] = {}
+    for text in opts.odom_origin:
+        i, pose = parse_origin(text)
+        if i in origins:
+            raise ValueError(f"--odom-origin {i}=... given twice")
+        origins[i] = pose
+    return Ros2PlantConfig(
+        cmd_topic=opts.cmd_topic, pose_topic=opts.pose_topic, pose_type=opts.pose_type, twist=opts.twist,
+        origins=origins, pose_timeout_s=opts.pose_timeout, distro=opts.ros_distro, domain_id=opts.ros_domain,
+        namespace=opts.ros_namespace,
+    )  # fmt: skip
+
+
+def main(opts) -> RoleResult:
+    """``fincoop world --ros2-plant``: the world role's place taken by the bridge to ROS 2 robots."""
+    from fincoop_net.net import role_main
+
+    def run(scn, conf: zenoh.Config) -> RoleResult:
+        cfg = config_from_options(opts)
+        return run_ros2_plant(
+            scn, conf, cfg, mode=opts.mode, swarm=opts.swarm, clock_grace_s=opts.clock_grace
+        )
+
+    return role_main("ros2 plant", opts, run)
+
+
+def check_plan(scn, mode: str, plant: str, ros: dict, ros_plant: dict) -> None:
+    """``fincoop run``'s ROS 2 options checked before any process starts (ValueError: one line)."""
+    from fincoop_net.net.options import WorldOptions
+    from fincoop_net.net.ros2 import check_namespace
+
+    opts = WorldOptions(**ros, **ros_plant)
+    Ros2Wire(opts.ros_distro, opts.ros_domain)
+    check_namespace(opts.ros_namespace)
+    if plant != "ros2":
+        if ros_plant:
+            raise ValueError(f"--{next(iter(ros_plant)).replace('_', '-')} is for --plant ros2")
+        return
+    cfg = config_from_options(opts)
+    if mode != "realtime":
+        raise ValueError("--plant ros2 runs in realtime (ROS robots move on the wall clock), not lockstep")
+    if int(getattr(scn, "command_lead_ticks", 0)):
+        raise ValueError("--plant ros2 applies each command at once: it needs world.command_lead_ticks = 0")
+    bad = sorted(i for i in cfg.origins if i >= scn.n)
+    if bad:
+        raise ValueError(f"--odom-origin {bad[0]}=...: robot {bad[0]} is outside 0..{scn.n - 1}")
+
+
+def ros_run_options(ros2: bool, distro: str, domain: int, namespace: str, cmd_topic: str | None,
+                    pose_topic: str | None, pose_type: str | None, twist: str | None,
+                    odom_origin: list[str], pose_timeout: float | None = None) -> dict:  # fmt: skip
+    """``plan_run``'s ``ros`` and ``ros_plant`` from ``fincoop run``'s ROS 2 options (only the
+    ones given, so a role's command line stays short)."""
+    ros: dict = {}
+    if ros2:
+        ros["ros2"] = True
+    for k, v, default in (("ros_distro", distro, "jazzy"), ("ros_domain", domain, 0),
+                          ("ros_namespace", namespace, "/fincoop")):  # fmt: skip
+        if v != default:
+            ros[k] = v
+    given = (("cmd_topic", cmd_topic), ("pose_topic", pose_topic), ("pose_type", pose_type), ("twist", twist),
+             ("pose_timeout", pose_timeout))  # fmt: skip
+    plant = {k: v for k, v in given if v is not None}
+    if odom_origin:
+        plant["odom_origin"] = tuple(odom_origin)
+    return {"ros": ros, "ros_plant": plant}
