@@ -326,7 +326,8 @@ def run(
 
     from rich.console import Console
 
-    from fincoop_net.net.launcher import load_warning, plan_run, run_swarm
+    from fincoop_net.net.host import load_warning
+    from fincoop_net.net.launcher import plan_run, run_swarm
     from fincoop_net.net.ros2_plant import ros_run_options
     from fincoop_net.rundir import SUMMARY_NAME, summary_table
     from fincoop_net.scenario import ScenarioError

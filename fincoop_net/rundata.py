@@ -40,7 +40,7 @@ __all__ = [
 
 SCENARIO_FILE = "scenario.toml"  # the resolved scenario the launcher writes beside the log
 _MAX_ROBOTS = 100_000  # a robot count beyond this in a record is damage, not a swarm
-_DEFAULT_CONTROL_OFFSET = 0.05  # m: scenario.py's robots.control_offset default
+_DEFAULT_CONTROL_OFFSET = 0.05  # m: the scenario's robots.control_offset default
 
 
 class ReplayError(ValueError):

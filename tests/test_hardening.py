@@ -154,7 +154,7 @@ max = [100.0, 100.0]
 
 def test_ten_thousand_robots_are_refused_up_front():
     """What the machine has now against what the run would take (both modes plan alike)."""
-    from fincoop_net.net.launcher import Capacity, capacity_problem, measure_capacity
+    from fincoop_net.net.host import Capacity, capacity_problem, measure_capacity
 
     cap = measure_capacity()
     assert cap.mem_available_kib and cap.own_private_kib > 0

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fincoop_net.net import messages as m
+from fincoop_net.net import plant_messages, wire
 
 SW = "paper-ring5"
 
@@ -288,8 +289,9 @@ def test_wrong_typed_maps_only_ever_raise_bad_message(fields):
         assert type(msg.k if hasattr(msg, "k") else 0) is int
 
 
-# The decoders' flat tests (messages._fast_*) must accept only what the field-by-field walk
-# accepts, and build the same message: maps near the common shape, each field perturbed.
+# The decoders' flat tests (wire._fast_*, plant_messages._fast_cmd) must accept only what the
+# field-by-field walk accepts, and build the same message: maps near the common shape, each
+# field perturbed.
 _near_float = st.floats() | st.integers(-3, 3) | st.booleans() | st.none() | st.just("x")
 _near_vec = st.lists(_near_float, min_size=0, max_size=3) | _near_float
 _FIELDS = {
@@ -336,9 +338,9 @@ def test_fast_paths_accept_a_subset_of_the_walk_and_agree(kind, data):
         else:
             d[name] = data.draw(_near_vec if isinstance(d.get(name), list) else _near_float)
     fast, walk = {
-        "state": (lambda: m._fast_state(d, 3, SW), lambda: m._walk_state(d, 3, SW)),
-        "tick": (lambda: m._fast_tick(d, SW), lambda: m._walk_clock(d, SW)),
-        "cmd": (lambda: m._fast_cmd(d, 3, SW), lambda: m._walk_cmd(d, 3, SW)),
+        "state": (lambda: wire._fast_state(d, 3, SW), lambda: wire._walk_state(d, 3, SW)),
+        "tick": (lambda: wire._fast_tick(d, SW), lambda: wire._walk_clock(d, SW)),
+        "cmd": (lambda: plant_messages._fast_cmd(d, 3, SW), lambda: plant_messages._walk_cmd(d, 3, SW)),
     }[kind]
     got = fast()
     if got is None:
@@ -349,12 +351,12 @@ def test_fast_paths_accept_a_subset_of_the_walk_and_agree(kind, data):
 def test_fast_paths_take_the_common_shape():
     """The messages robots and the world send every tick go through the flat tests."""
     state = msgpack.unpackb(m.encode_state(_state()))
-    assert m._fast_state(state, 3, SW) == m._walk_state(state, 3, SW)
+    assert wire._fast_state(state, 3, SW) == wire._walk_state(state, 3, SW)
     tick = msgpack.unpackb(m.encode_tick(_tick()))
-    assert m._fast_tick(tick, SW) == m._walk_clock(tick, SW)
+    assert wire._fast_tick(tick, SW) == wire._walk_clock(tick, SW)
     for at in (None, (0.1, 0.2, 0.3)):
         cmd = msgpack.unpackb(m.encode_cmd(m.CmdMsg(SW, 3, 7, 0.2, -0.1, at)))
-        assert m._fast_cmd(cmd, 3, SW) == m._walk_cmd(cmd, 3, SW) is not None
+        assert plant_messages._fast_cmd(cmd, 3, SW) == plant_messages._walk_cmd(cmd, 3, SW) is not None
 
 
 @settings(max_examples=100, deadline=None)

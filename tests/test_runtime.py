@@ -574,7 +574,7 @@ def test_robot_whose_clock_vanishes_without_a_stop(tmp_path, last_tick):
 
 
 def test_load_warning_names_the_cost_only_when_realtime_will_not_keep_up():
-    from fincoop_net.net.launcher import load_warning
+    from fincoop_net.net.host import load_warning
 
     assert load_warning(5, 100.0, "realtime", 2) is None  # the paper's swarm: ~0.4 of 2 cores
     assert load_warning(50, 20.0, "realtime", 2) is None

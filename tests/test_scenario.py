@@ -1,4 +1,4 @@
-"""Scenario loading and validation (fincoop_net/scenario.py, docs/scenarios.md)."""
+"""Scenario loading and validation (fincoop_net/scenario/, docs/scenarios.md)."""
 
 from __future__ import annotations
 
@@ -21,6 +21,8 @@ from fincoop_net import scenario as S
 from fincoop_net.core import graphs
 from fincoop_net.core.params import LawParams
 from fincoop_net.core.trajectories import KIND_KEYS, Circle, Lemniscate, Static, sample_path
+from fincoop_net.scenario.checks import _close_pairs
+from fincoop_net.scenario.io import _parse_text
 
 PAPER_STARTS = ((-0.4, -2.4), (-1.1, -2.4), (-1.1, -2.1), (-0.4, -2.1), (0.3, -2.1))
 
@@ -161,7 +163,7 @@ def test_raw_round_trips_through_json_and_msgpack(name: str) -> None:
 
 
 def test_load_by_path_and_builtin_prefix(tmp_path: Path) -> None:
-    text = (Path(S.__file__).parent / "scenarios" / "paper-ring5.toml").read_text()
+    text = (Path(S.__file__).parents[1] / "scenarios" / "paper-ring5.toml").read_text()
     p = tmp_path / "copy.toml"
     p.write_text(text)
     assert S.load(p) == S.load("paper-ring5") == S.load("builtin:paper-ring5") == S.load(str(p))
@@ -883,7 +885,7 @@ def test_every_complete_example_in_docs_scenarios_loads_clean() -> None:
     blocks = [b for b in re.findall(r"```toml\n(.*?)```", text, re.S) if b.startswith("name =")]
     kinds = set()
     for b in blocks:
-        s = S._parse_text(b, "docs/scenarios.md")
+        s = _parse_text(b, "docs/scenarios.md")
         assert s.warnings == (), s.warnings
         kinds.add(type(s.target).__name__.lower())
     assert kinds == set(KIND_KEYS)
@@ -1078,7 +1080,7 @@ def test_close_pairs_are_the_distance_matrix_pairs(pts, limit):
     """The grid search finds exactly the pairs (and distances) of the full matrix, in order:
     points on cell edges, a pair a rounding under the limit, huge and non-finite values, limits
     so small that a distance's square underflows."""
-    assert S._close_pairs(tuple(pts), limit) == _pairs_by_matrix(pts, limit)
+    assert _close_pairs(tuple(pts), limit) == _pairs_by_matrix(pts, limit)
 
 
 def test_thousands_of_robots_resolve_without_a_square_matrix(tmp_path):
@@ -1093,6 +1095,6 @@ def test_thousands_of_robots_resolve_without_a_square_matrix(tmp_path):
     s = S.with_overrides(S.load(tmp_path / "wide.toml"), robots=3000)
     xs = s.initial
     assert len(xs) == 3000 and len(set(xs)) == 3000
-    assert S._close_pairs(xs, 2.999 * s.radius) == []
+    assert _close_pairs(xs, 2.999 * s.radius) == []
     planted = (*xs[:-1], (xs[0][0] + 1.5 * s.radius, xs[0][1]))
-    assert [(i, j) for i, j, _ in S._close_pairs(planted, 2 * s.radius)] == [(0, 2999)]
+    assert [(i, j) for i, j, _ in _close_pairs(planted, 2 * s.radius)] == [(0, 2999)]

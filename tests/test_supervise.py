@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from fincoop_net.net.launcher import plan_run, rate_problem
+from fincoop_net.net.host import rate_problem
+from fincoop_net.net.launcher import plan_run
 
 SW = "paper-ring5"
 

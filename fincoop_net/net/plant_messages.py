@@ -1,0 +1,259 @@
+"""The plant boundary's messages (docs/plant.md): pose, cmd and the world's frame."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import msgpack
+
+from fincoop_net.net.wire import (
+    _LIMITS,
+    MAX_ID,
+    MAX_PAYLOAD,
+    MAX_TICK,
+    SCHEMA_VERSION,
+    BadMessage,
+    _flat_head,
+    _float,
+    _head,
+    _int,
+    _isfinite,
+    _num,
+    _pack,
+    _unpack,
+)
+
+# ---------------------------------------------------------------- the plant boundary (docs/plant.md)
+#
+#   fincoop/<swarm>/robot/<id>/pose   the plant's pose of robot <id>, with the robots it senses
+#   fincoop/<swarm>/robot/<id>/cmd    robot <id>'s body command
+#
+#   pose  id:int k:int t:float pose:[x, y, heading] ks:int sensed:[id, x, y, heading, id, ...]
+#         pose = the body centre and heading at t_k; sensed = the robots within sensing range,
+#         flat (4 numbers each), as sensed at tick ks (ks < k when the sensing is stale)
+#   cmd   id:int k:int a:float b:float
+#         computed from the pose of tick k; (a, b) = (vx, vy) m/s for a single integrator,
+#         (v m/s, omega rad/s) for a unicycle
+
+MAX_SENSED = 128  # nearest robots reported per pose: a bound on the message, not on the swarm
+_POSE_LIMITS = dict(_LIMITS, max_array_len=4 * MAX_SENSED)
+
+
+class PoseMsg(NamedTuple):
+    swarm: str
+    id: int
+    k: int
+    t: float
+    pose: tuple[float, float, float]
+    ks: int
+    sensed: tuple[tuple[int, float, float, float], ...] = ()
+
+
+class CmdMsg(NamedTuple):
+    swarm: str
+    id: int
+    k: int
+    a: float
+    b: float
+    at: tuple[float, float, float] | None = None  # the predicted pose of tick k it was planned for
+
+
+def encode_pose(m: PoseMsg) -> bytes:
+    flat: list = []
+    for j, x, y, th in m.sensed[:MAX_SENSED]:
+        flat += [int(j), float(x), float(y), float(th)]
+    pose = [float(m.pose[0]), float(m.pose[1]), float(m.pose[2])]
+    return pose_payload(m.swarm, int(m.id), int(m.k), float(m.t), pose, int(m.ks), flat)
+
+
+def pose_payload(swarm: str, ident: int, k: int, t: float, pose: list, ks: int, flat: list) -> bytes:
+    """The pose message from parts already of the wire's types: ints, floats, ``pose`` as
+    [x, y, heading] and the sensed robots as one flat [id, x, y, heading, ...] list of at
+    most MAX_SENSED groups. The world's per-tick path (N of these a tick), without the
+    ``PoseMsg`` and the conversions of ``encode_pose``."""
+    d = {
+        "v": SCHEMA_VERSION,
+        "type": "pose",
+        "swarm": swarm,
+        "id": ident,
+        "k": k,
+        "t": t,
+        "pose": pose,
+        "ks": ks,
+        "sensed": flat,
+    }
+    return _pack(d)
+
+
+def encode_cmd(m: CmdMsg) -> bytes:
+    d = {"v": SCHEMA_VERSION, "type": "cmd", "swarm": m.swarm, "id": int(m.id), "k": int(m.k)}
+    d["a"], d["b"] = float(m.a), float(m.b)
+    if m.at is not None:
+        d["at"] = [float(m.at[0]), float(m.at[1]), float(m.at[2])]
+    return _pack(d)
+
+
+def decode_pose(
+    payload, key_id: int, swarm: str | None = None, n: int | None = None, sensed: bool = True
+) -> PoseMsg:
+    """A message from a robot's pose key; its ``id`` must equal the key's, sensed ids < n.
+    ``sensed=False``: the sensed robots are not read (a recorder that only needs the pose)."""
+    if isinstance(payload, bytes | bytearray | memoryview) and 0 < len(payload) <= MAX_PAYLOAD:
+        try:
+            d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, **_POSE_LIMITS)
+        except Exception:  # noqa: BLE001 -- every msgpack failure means "not our message"
+            raise BadMessage("not msgpack") from None
+        if not isinstance(d, dict) or d.get("v") != SCHEMA_VERSION or type(d.get("v")) is not int:
+            raise BadMessage("not a version-1 map")
+    else:
+        d = _unpack(payload)
+    sw, k, ks, t, p = d.get("swarm"), d.get("k"), d.get("ks"), d.get("t"), d.get("pose")
+    if (
+        _flat_head(d, "pose", swarm, key_id)
+        and type(ks) is int
+        and 0 <= ks <= k
+        and type(t) is float
+        and _isfinite(t)
+        and type(p) is list
+        and len(p) == 3
+        and all(type(x) is float and _isfinite(x) for x in p)
+    ):  # the flat test of the header (see _fast_state)
+        ident, pose = key_id, (p[0], p[1], p[2])
+    else:
+        _head(d, ("pose",), swarm)
+        ident = _int(d, "id", 0, MAX_ID)
+        if ident != key_id:
+            raise BadMessage(f"sender id {ident} does not match key id {key_id}")
+        k = _int(d, "k", 0, MAX_TICK)
+        ks = _int(d, "ks", 0, k)
+        if not isinstance(p, list) or len(p) != 3:
+            raise BadMessage("pose: want [x, y, heading]")
+        pose = (_num(p[0], "pose"), _num(p[1], "pose"), _num(p[2], "pose"))
+        t = _float(d, "t")
+    if not sensed:
+        return PoseMsg(sw, ident, k, t, pose, ks, ())
+    flat = d.get("sensed")
+    if not isinstance(flat, list) or len(flat) % 4:
+        raise BadMessage("sensed: want a flat list of [id, x, y, heading] groups")
+    hi = MAX_ID if n is None else n - 1
+    # Every robot decodes one of these a tick: whole-list checks first (a few C loops, not
+    # four Python calls a sensed robot); only a list that fails them is walked for the reason.
+    ids, vals = flat[0::4], flat[1::4] + flat[2::4] + flat[3::4]
+    if not ids or (
+        set(map(type, ids)) == {int}
+        and min(ids) >= 0
+        and max(ids) <= hi
+        and ident not in ids
+        and set(map(type, vals)) <= {float, int}
+        and all(map(math.isfinite, vals))
+    ):
+        groups = zip(ids, *(map(float, flat[i::4]) for i in (1, 2, 3)), strict=True)
+        return PoseMsg(sw, ident, k, t, pose, ks, tuple(groups))
+    sensed = []
+    for g in range(0, len(flat), 4):
+        j = flat[g]
+        if type(j) is not int or not 0 <= j <= hi or j == ident:
+            raise BadMessage(f"sensed: bad robot id {j!r:.20}")
+        x, y, th = (_num(v, "sensed") for v in flat[g + 1 : g + 4])
+        sensed.append((j, x, y, th))
+    return PoseMsg(sw, ident, k, t, pose, ks, tuple(sensed))
+
+
+def decode_cmd(payload, key_id: int, swarm: str | None = None) -> CmdMsg:
+    """A message from a robot's cmd key; its ``id`` must equal the key's."""
+    d = _unpack(payload)
+    return _fast_cmd(d, key_id, swarm) or _walk_cmd(d, key_id, swarm)
+
+
+def _fast_cmd(d: dict, key_id: int, swarm: str | None) -> CmdMsg | None:
+    sw, k, a, b, at = d.get("swarm"), d.get("k"), d.get("a"), d.get("b"), d.get("at")
+    if (
+        _flat_head(d, "cmd", swarm, key_id)
+        and type(a) is float
+        and type(b) is float
+        and _isfinite(a)
+        and _isfinite(b)
+    ):  # the flat test (see _fast_state)
+        if at is None and "at" not in d:
+            return CmdMsg(sw, key_id, k, a, b, None)
+        if type(at) is list and len(at) == 3 and all(type(x) is float and _isfinite(x) for x in at):
+            return CmdMsg(sw, key_id, k, a, b, (at[0], at[1], at[2]))
+    return None
+
+
+def _walk_cmd(d: dict, key_id: int, swarm: str | None) -> CmdMsg:
+    _head(d, ("cmd",), swarm)
+    ident = _int(d, "id", 0, MAX_ID)
+    if ident != key_id:
+        raise BadMessage(f"sender id {ident} does not match key id {key_id}")
+    at = d.get("at")
+    if at is not None:
+        if not isinstance(at, list) or len(at) != 3:
+            raise BadMessage("at: want [x, y, heading]")
+        at = (_num(at[0], "at"), _num(at[1], "at"), _num(at[2], "at"))
+    return CmdMsg(d["swarm"], ident, _int(d, "k", 0, MAX_TICK), _float(d, "a"), _float(d, "b"), at)
+
+
+# A frame holds the robots i0 .. i0+m-1, m <= FRAME_ROBOTS (a larger swarm sends several per
+# tick): 5 floats a robot keeps one message under MAX_PAYLOAD.
+FRAME_ROBOTS = 256
+_FRAME_LIMITS = dict(_LIMITS, max_array_len=3 * FRAME_ROBOTS)
+
+
+@dataclass(frozen=True)
+class FrameMsg:
+    """The plant's view of robots i0 .. i0+len(poses)-1 at tick k: each body's pose (x, y,
+    heading of its centre, as in ``pose``) and the command it applied over [t_k-1, t_k]
+    (None at tick 0, or when the plant sends none: a zero-order hold or a stop shows as what it
+    applied, not as what the robot sent)."""
+
+    swarm: str
+    k: int
+    t: float
+    i0: int
+    poses: tuple[tuple[float, float, float], ...]
+    applied: tuple[tuple[float, float], ...] | None = None
+
+
+def encode_frames(swarm: str, k: int, t: float, poses: list, applied: list | None = None) -> list[bytes]:
+    """The frame messages of tick k for every robot: ``poses`` (x, y, heading) by robot and
+    ``applied`` (a, b) by robot, or None; FRAME_ROBOTS robots a message."""
+    out = []
+    for i0 in range(0, len(poses), FRAME_ROBOTS):
+        part = poses[i0 : i0 + FRAME_ROBOTS]
+        d = {"v": SCHEMA_VERSION, "type": "frame", "swarm": swarm, "k": int(k), "t": float(t), "i0": i0}
+        d["pose"] = [float(v) for p in part for v in p[:3]]
+        if applied is not None:
+            d["applied"] = [float(v) for c in applied[i0 : i0 + len(part)] for v in c[:2]]
+        out.append(_pack(d))
+    return out
+
+
+def _floats(d: dict, name: str, count: int) -> list[float]:
+    x = d.get(name)
+    if not isinstance(x, list) or len(x) != count:
+        raise BadMessage(f"{name}: want {count} numbers")
+    if not set(map(type, x)) <= {float, int} or not all(map(math.isfinite, x)):
+        raise BadMessage(f"{name}: want finite numbers")
+    return [float(v) for v in x]
+
+
+def decode_frame(payload, swarm: str | None = None, n: int | None = None) -> FrameMsg:
+    """A message from the frame key; its robots must lie in 0..n-1."""
+    d = _unpack(payload, _FRAME_LIMITS)
+    _head(d, ("frame",), swarm)
+    k = _int(d, "k", 0, MAX_TICK)
+    i0 = _int(d, "i0", 0, MAX_ID if n is None else n - 1)
+    flat = d.get("pose")
+    m = len(flat) // 3 if isinstance(flat, list) else 0
+    if not 1 <= m <= FRAME_ROBOTS or (n is not None and i0 + m > n):
+        raise BadMessage(f"pose: want 3 numbers a robot, for 1..{FRAME_ROBOTS} robots from i0 up to n")
+    p = _floats(d, "pose", 3 * m)
+    poses = tuple(zip(p[0::3], p[1::3], p[2::3], strict=True))
+    applied = None
+    if "applied" in d:
+        c = _floats(d, "applied", 2 * m)
+        applied = tuple(zip(c[0::2], c[1::2], strict=True))
+    return FrameMsg(d["swarm"], k, _float(d, "t"), i0, poses, applied)

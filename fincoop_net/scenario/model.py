@@ -1,0 +1,93 @@
+"""The scenario as data: Scenario, its workspace and obstacles, the error a bad one raises."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from fincoop_net.core.params import LawParams
+from fincoop_net.core.trajectories import Trajectory
+
+DEFAULT_SCENARIO = "paper-ring5"
+DEFAULT_DURATION = 40.0
+DEFAULT_RATE = 100.0
+MAX_TICKS = 10**8  # a run longer than this is a typo, not a plan
+MAX_PATH_SAMPLES = 20001  # target-path check resolution cap (one sample per tick below it)
+# The automatic formation keeps its slots' paths clear of obstacles at this many points of
+# the run (a slot n x samples x obstacles array per packing round, at load).
+FORMATION_PATH_SAMPLES = 1001
+
+Vec = tuple[float, float]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used. ``str(e)`` is one line per problem; ``e.errors`` lists them."""
+
+    def __init__(self, errors: list[str] | str) -> None:
+        self.errors = [errors] if isinstance(errors, str) else list(errors)
+        super().__init__("\n".join(self.errors))
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    center: Vec
+    radius: float
+
+
+@dataclass(frozen=True)
+class Workspace:
+    min: Vec
+    max: Vec
+
+    def halfplanes(self) -> list[tuple[Vec, float]]:
+        """The four walls as (n, h) with n^T x <= h and unit n (docs/model.md §2)."""
+        return [
+            ((1.0, 0.0), self.max[0]),
+            ((-1.0, 0.0), -self.min[0]),
+            ((0.0, 1.0), self.max[1]),
+            ((0.0, -1.0), -self.min[1]),
+        ]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration: float
+    rate: float
+    radius: float
+    initial: tuple[Vec, ...]
+    graph: tuple[tuple[int, ...], ...]
+    formation: tuple[Vec, ...]  # d_i, zeros when the file has none
+    params: LawParams
+    target: Trajectory
+    workspace: Workspace
+    obstacles: tuple[Obstacle, ...]
+    body: str  # "disk" (radius r) or "point"
+    kinematics: str  # "single-integrator" or "unicycle"
+    max_turn_rate: float | None  # rad/s; None: unlimited
+    control_offset: float  # m, the unicycle's look-ahead point
+    headings: tuple[float, ...]  # rad, one per robot
+    sensing_range: float  # m
+    formation_auto: bool  # a disk swarm whose file gives no formation: offsets to be packed
+    world_engine: str  # "builtin" or "irsim"
+    sensing_delay_ticks: int
+    max_command_age_ticks: int
+    command_lead_ticks: int
+    # Where it came from and the dict it was built from: not part of what the scenario *is*.
+    source: str = field(default="<dict>", compare=False)
+    raw: dict = field(default_factory=dict, compare=False, repr=False)
+    # What the loader noticed but let run (e.g. a target path through an obstacle): the
+    # law keeps every robot clear, so the swarm follows as closely as it safely can.
+    warnings: tuple[str, ...] = field(default=(), compare=False)
+
+    @property
+    def n(self) -> int:
+        return len(self.initial)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate
+
+    @property
+    def ticks(self) -> int:
+        return round(self.duration * self.rate)

@@ -1,0 +1,333 @@
+"""The scenario built from its TOML dict: every section read, then the cross-key checks."""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from fincoop_net.core import graphs
+from fincoop_net.core.params import LawParams, validate_params
+from fincoop_net.core.trajectories import KIND_KEYS, KINDS, Static, Trajectory, sample_path
+from fincoop_net.scenario.checks import (
+    _check_formation,
+    _check_obstacles,
+    _check_sensing_range,
+    _check_starts,
+    _check_target_path,
+    _check_target_speed,
+)
+from fincoop_net.scenario.model import FORMATION_PATH_SAMPLES, MAX_TICKS, Obstacle, Scenario, Workspace
+from fincoop_net.scenario.values import (
+    _default_name,
+    _Errors,
+    _face_target,
+    _fmt,
+    _kind,
+    _label,
+    _plain,
+    _read_table,
+    _show,
+    _table,
+)
+
+
+def _parse_params(alg: dict | None, max_speed: float | None, errs: _Errors) -> LawParams | None:
+    """[algorithm] onto LawParams fields, plus robots.max_speed; validate_params on the result."""
+    n_before = len(errs.items)
+    kw: dict[str, Any] = {}
+    if alg is not None:
+        alg = dict(alg)
+        if "max_speed" in alg:
+            errs.add("algorithm.max_speed", "belongs in [robots] (robots.max_speed), not [algorithm]")
+            del alg["max_speed"]
+        if alg.get("controller") == "centralised":
+            errs.add(
+                "algorithm.controller",
+                "'centralised' is a whole-swarm reference solver for `fincoop bench`, "
+                "not a law robots can run",
+            )
+            del alg["controller"]
+        values = _read_table(alg, "algorithm", errs)
+        kw = {k: v for k, v in values.items() if k in alg and v is not None}
+    if max_speed is not None:
+        kw["max_speed"] = max_speed
+    # validate_params only reads attributes: check a stand-in holding the well-typed values
+    # (defaults for the rest), so its "field: msg" lines map onto our keys one by one (its
+    # cross-field rules, and any rule SPEC would have missed).
+    trial = SimpleNamespace(**{f.name: f.default for f in fields(LawParams)} | kw)
+    for p in validate_params(trial):  # type: ignore[arg-type]
+        fname, _, msg = p.partition(": ")
+        key = "robots.max_speed" if fname == "max_speed" else f"algorithm.{fname}"
+        errs.add(key, msg or p)
+    if len(errs.items) > n_before:
+        return None
+    try:
+        return LawParams(**kw)
+    except (ValueError, TypeError) as e:  # a rule validate_params did not report
+        errs.add("algorithm", str(e))
+        return None
+
+
+def _parse_target(tgt: dict | None, errs: _Errors) -> Trajectory | None:
+    if tgt is None:
+        return None
+    kind = _read_table(tgt, "target", errs, only=("kind",), check=False) if "kind" in tgt else None
+    if kind is None:
+        errs.add("target.kind", f"missing (one of: {', '.join(KINDS)})")
+        return None
+    kind = kind["kind"]
+    if kind is None:
+        return None
+    required, optional = KIND_KEYS[kind]
+    n_before = len(errs.items)
+    kw = _read_table(tgt, "target", errs, only=("kind", *required, *optional))
+    del kw["kind"]
+    for k in required:
+        if k not in tgt:
+            errs.add(f"target.{k}", f"missing (a {kind} target needs: {', '.join(required)})")
+    if kind == "waypoints" and kw.get("points") is not None and kw.get("times") is not None:
+        pts, ts = kw["points"], kw["times"]
+        if len(pts) != len(ts):
+            errs.add("target.times", f"has {len(ts)} entries for {len(pts)} points (need one time per point)")
+        for i in range(1, len(ts)):
+            if not ts[i] > ts[i - 1]:
+                errs.add(
+                    f"target.times[{i}]",
+                    f"times must increase strictly, got {_fmt(ts[i - 1])} then {_fmt(ts[i])}",
+                )
+                break
+    if len(errs.items) > n_before:
+        return None
+    for k, default in optional.items():
+        if kw.get(k) is None:
+            kw[k] = default
+    return KINDS[kind](**kw)
+
+
+def _parse_workspace(ws: dict | None, errs: _Errors) -> Workspace | None:
+    if ws is None:
+        return None
+    v = _read_table(ws, "workspace", errs)
+    lo, hi = v["min"], v["max"]
+    if lo is None or hi is None:
+        return None
+    if not (lo[0] < hi[0] and lo[1] < hi[1]):
+        errs.add("workspace", f"min must be < max in both coordinates, got min {list(lo)} max {list(hi)}")
+        return None
+    return Workspace(lo, hi)
+
+
+def _parse_obstacles(d: dict, errs: _Errors) -> tuple[Obstacle, ...] | None:
+    if "obstacles" not in d:
+        return ()
+    obs = d["obstacles"]
+    if not isinstance(obs, list | tuple):
+        errs.add("obstacles", f"expected an array of tables [[obstacles]], got {_kind(obs)} {_show(obs)}")
+        return None
+    out: list[Obstacle | None] = []
+    for k, o in enumerate(obs):
+        key = f"obstacles[{k}]"
+        if not isinstance(o, dict):
+            errs.add(key, f"expected a table with center and radius, got {_kind(o)} {_show(o)}")
+            out.append(None)
+            continue
+        v = _read_table(o, "obstacles", errs, prefix=key)
+        c, r = v["center"], v["radius"]
+        out.append(Obstacle(c, r) if c is not None and r is not None else None)
+    if any(o is None for o in out):
+        return None
+    return tuple(out)  # type: ignore[arg-type]
+
+
+def _parse_graph(
+    robots: dict, v: dict[str, Any], n: int | None, errs: _Errors
+) -> tuple[tuple[int, ...], ...] | None:
+    if "graph" in robots and "edges" in robots:
+        errs.add(
+            "robots.graph", 'give either graph = "ring|path|complete" or edges = [[i, j], ...], not both'
+        )
+        return None
+    if "edges" in robots:
+        key = "robots.edges"
+        if v["edges"] is None or n is None:
+            return None
+        try:
+            g = graphs.from_edges(n, [list(e) for e in v["edges"]])
+        except ValueError as e:
+            errs.add(key, str(e))
+            return None
+    else:
+        key = "robots.graph"
+        if v["graph"] is None or n is None:
+            return None
+        g = graphs.NAMED[v["graph"]](n)
+    lost = graphs.unreachable(g)
+    if lost:
+        errs.add(key, f"the graph is not connected: robot(s) {lost[:10]} cannot be reached from robot 0")
+        return None
+    return g
+
+
+def _build(d: Any, source: str) -> Scenario:
+    errs = _Errors(_label(source))
+    if not isinstance(d, dict):
+        errs.add("(top level)", f"expected a table, got {_kind(d)}")
+        errs.raise_if_any()
+    raw = _plain(d)
+    if "name" not in raw:
+        raw = {"name": _default_name(source), **raw}  # raw must rebuild the same scenario
+    top = _read_table(raw, "", errs)
+    name, description, duration, rate = (top[k] for k in ("name", "description", "duration", "rate"))
+    ticks = None
+    if duration is not None and rate is not None:
+        prod = duration * rate
+        if not prod >= 0.5:
+            errs.add("duration", f"duration * rate = {_fmt(prod)} gives no clock tick")
+        elif not prod <= MAX_TICKS:
+            errs.add("duration", f"duration * rate = {_fmt(prod)} ticks, more than the limit {MAX_TICKS:.0e}")
+        else:
+            ticks = round(prod)
+
+    robots = _table(raw, "robots", errs, required=True)
+    rv = _read_table(robots, "robots", errs) if robots is not None else _read_table(None, "robots", errs)
+    radius, initial = rv["radius"], rv["initial"]
+    graph = formation = None
+    n = None if initial is None else len(initial)
+    if robots is not None:
+        graph = _parse_graph(robots, rv, n, errs)
+        formation = rv["formation"]
+        if formation is not None and n is not None and len(formation) != n:
+            errs.add("robots.formation", f"has {len(formation)} offsets for {n} robots (need one per robot)")
+            formation = None
+        elif formation is not None and radius is not None:
+            _check_formation(radius, formation, errs)
+        elif "formation" not in robots and n is not None:
+            formation = tuple((0.0, 0.0) for _ in range(n))
+    headings = rv["headings"]
+    if headings is not None and n is not None and len(headings) != n:
+        errs.add("robots.headings", f"has {len(headings)} headings for {n} robots (need one per robot)")
+    formation_auto = rv["body"] == "disk" and robots is not None and "formation" not in robots
+    world = _read_table(_table(raw, "world", errs, required=False), "world", errs)
+
+    params = _parse_params(_table(raw, "algorithm", errs, required=False), rv["max_speed"], errs)
+    target = _parse_target(_table(raw, "target", errs, required=True), errs)
+    workspace = _parse_workspace(_table(raw, "workspace", errs, required=True), errs)
+    obstacles = _parse_obstacles(raw, errs)
+    if headings is None and initial is not None and target is not None:
+        headings = _face_target(target, initial)
+    if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
+        span = duration if ticks is not None else None
+        formation = _auto_formation(
+            rv, radius, initial, headings, target, params, rate, world, obstacles, workspace, span
+        )
+    if rv["body"] == "disk" and radius is not None and rate is not None and params is not None:
+        _check_sensing_range(rv, radius, params.max_speed, rate, world, errs)
+    lead = world["command_lead_ticks"] or 0
+    if lead > 0 and rv["body"] == "disk" and params is not None and params.max_speed is None:
+        errs.warn(
+            "world.command_lead_ticks",
+            "robots.max_speed is not set: robots that plan ahead cannot bound how far the others "
+            "move in the meantime, so their rows do not cover it",
+        )
+    if (world["max_command_age_ticks"] or 0) > 0 and lead > 0:
+        errs.add(
+            "world.command_lead_ticks",
+            "cannot be combined with world.max_command_age_ticks > 0 (a held command is applied at a "
+            "pose it was not planned for; with a lead a late command stops the robot)",
+        )
+
+    if workspace is not None and obstacles is not None:
+        obs_ok = _check_obstacles(workspace, obstacles, errs, radius)
+        if radius is not None and initial is not None:
+            _check_starts(radius, initial, workspace, obstacles, errs)
+        if (
+            obs_ok
+            and radius is not None
+            and target is not None
+            and formation is not None
+            and ticks is not None
+        ):
+            _check_target_path(target, duration, ticks, radius, formation, workspace, obstacles, errs)
+    if target is not None and ticks is not None and params is not None and params.max_speed is not None:
+        _check_target_speed(target, duration, ticks, params.max_speed, errs)
+
+    if headings is None and initial is not None:
+        headings = _face_target(target, initial)
+    errs.raise_if_any()
+    return Scenario(
+        name=name,
+        description=description,
+        duration=duration,
+        rate=rate,
+        radius=radius,
+        initial=initial,
+        graph=graph,
+        formation=formation,
+        params=params,
+        target=target,
+        workspace=workspace,
+        obstacles=obstacles,
+        body=rv["body"],
+        kinematics=rv["kinematics"],
+        max_turn_rate=rv["max_turn_rate"],
+        control_offset=rv["control_offset"],
+        headings=headings,
+        sensing_range=rv["sensing_range"],
+        formation_auto=formation_auto,
+        world_engine=world["engine"],
+        sensing_delay_ticks=world["sensing_delay_ticks"],
+        max_command_age_ticks=world["max_command_age_ticks"],
+        command_lead_ticks=world["command_lead_ticks"],
+        source=source,
+        raw=raw,
+        warnings=tuple(errs.warnings),
+    )
+
+
+def _auto_formation(
+    rv: dict, radius: float, initial, headings, target, params, rate, world: dict, obstacles, ws, duration
+) -> tuple:
+    """Offsets packed around the target for a disk swarm given none (docs/model.md §8): the
+    radius the law protects (a unicycle's r + l + margin), room for the rows' realtime
+    buffers (controller.formation_margin), the control points at t = 0; no slot U(t) + d_i
+    on an obstacle or at a wall over the run's ``duration`` (None: at t = 0 only), where a
+    packing allows it."""
+    from types import SimpleNamespace
+
+    from fincoop_net.core import bodies
+    from fincoop_net.core.controller import Body, formation_margin
+    from fincoop_net.core.formation import auto_formation
+
+    vmax = params.max_speed if params is not None else None
+    shape = SimpleNamespace(
+        kinematics=rv["kinematics"], params=SimpleNamespace(max_speed=vmax),
+        max_turn_rate=rv["max_turn_rate"], body="disk", control_offset=rv["control_offset"],
+        radius=radius, dt=1.0 / rate,
+    )  # fmt: skip
+    body = Body.from_scenario(shape)
+    starts = list(initial)
+    if rv["kinematics"] == "unicycle":
+        starts = [bodies.control_point(c, th, body.l) for c, th in zip(initial, headings, strict=True)]
+    U0, _ = target.at(0.0)
+    hold, lag = (world["max_command_age_ticks"] or 0) / rate, (world["command_lead_ticks"] or 0) / rate
+    margin = formation_margin(body, hold, lag, 1.0 / rate)
+    disks = tuple((o.center[0], o.center[1], o.radius) for o in obstacles)
+    path = None
+    if duration is not None and not isinstance(target, Static):
+        try:
+            with np.errstate(all="ignore"):
+                path = np.asarray(sample_path(target, duration, FORMATION_PATH_SAMPLES), dtype=float)
+        except (ValueError, OverflowError, ArithmeticError):
+            path = None  # _check_target_path reports it, naming the key
+        if path is not None and not np.isfinite(path).all():
+            path = None
+    target0 = (float(U0[0]), float(U0[1]))
+    return auto_formation(len(initial), body.r_eff, starts, target0, margin, disks, (ws.min, ws.max), path)
+
+
+def from_dict(d: dict, source: str = "<dict>") -> Scenario:
+    """Validate a scenario given as the dict TOML would load (docs/scenarios.md)."""
+    return _build(d, source)
