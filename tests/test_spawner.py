@@ -257,7 +257,7 @@ def test_every_role_is_forked_unless_turned_off(tmp_path, prefork):
 def test_forked_robots_take_the_launchers_resolution_of_an_unchanged_file(tmp_path, monkeypatch):
     """load_role_scenario reuses a preloaded scenario only for the same path and the same
     text, without overrides; anything else is resolved again."""
-    import fincoop_net.net as net
+    import fincoop_net.net.role as net
     from fincoop_net.net.options import RobotOptions
     from fincoop_net.scenario import resolve, to_toml
 
