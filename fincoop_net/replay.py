@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import patheffects
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
@@ -311,7 +312,10 @@ def plot_paths(run: RunData) -> Figure:
     slots = _formation_slots(run)
     if slots is not None:
         for i, d in enumerate(slots):
-            (sl,) = ax.plot(*d, ls="", marker="x", ms=6, mew=1.0, color=colors[i], alpha=0.55, zorder=4)
+            # on top of the end disks (a settled robot sits on its slot), a white rim to show on them
+            (sl,) = ax.plot(
+                *d, ls="", marker="x", ms=7, mew=1.6, color=colors[i], zorder=8, path_effects=_SLOT_RIM
+            )
             sl.set_gid(f"slot-{i}")
     if n <= LEGEND_MAX_ROBOTS:
         handles += [Line2D([], [], color=colors[i], lw=lw, label=f"robot {i}") for i in range(n)]
@@ -342,10 +346,9 @@ def plot_paths(run: RunData) -> Figure:
                 [],
                 ls="",
                 marker="x",
-                ms=6,
-                mew=1.0,
+                ms=7,
+                mew=1.6,
                 color="0.35",
-                alpha=0.7,
                 label="auto formation slot U(t_end) + d_i",
             )  # fmt: skip
         )
@@ -406,23 +409,41 @@ def plot_coordinates(run: RunData) -> Figure:
     return fig
 
 
-def _event_subject(e: dict[str, Any]) -> tuple[str, str | None]:
-    """(event and role, id) of an event: ("joined robot", "3"), ("fault", None), ..."""
+_SLOT_RIM = [patheffects.withStroke(linewidth=3.2, foreground="white")]
+_SINGLE_ROLES = ("clock", "world", "monitor", "view")  # one of each in a run: no id to show
+
+
+def _event_subject(e: dict[str, Any]) -> tuple[str, str, str | None]:
+    """(what happened, to whom, id) of an event: ("joined", "robot", "3"), ("fault",
+    "delay=100ms", "2"), ("stop", "done", None)."""
     d = e["detail"]
-    head = e["event"]
-    role = d.get("role")
-    if isinstance(role, str) and role:
-        head = f"{head} {role}"
+    head = str(e["event"])
+    who = ""
+    if head == "fault" and isinstance(d.get("fault"), str):
+        who = d["fault"]  # the --fault spec, e.g. delay=100ms
+    elif isinstance(d.get("role"), str):
+        who = d["role"]
+    elif head == "stop" and isinstance(d.get("reason"), str):
+        who = f"({d['reason']})"
+    if who in _SINGLE_ROLES:
+        return head, who, None
     for key in ("robot", "id", "robot_id"):
         v = d.get(key)
         if isinstance(v, str | int) and not isinstance(v, bool) and str(v) != "":
-            return head, str(v)
-    return head, None
+            return head, who, str(v)
+    return head, who, None
+
+
+def _ids_text(ids: list[str]) -> str:
+    """Robot ids as shown beside an event: "0,1,3" (sorted), or "×8" for more than four."""
+    if len(ids) > 4:
+        return f"×{len(ids)}"
+    return ",".join(sorted(ids, key=lambda i: (not i.isdigit(), int(i) if i.isdigit() else 0, i)))
 
 
 def _event_groups(events: list[dict[str, Any]], span: float) -> list[tuple[float, str]]:
     """One mark per cluster of events closer than 0.5 % of the run, labelled by what happened:
-    "joined robot 0,1,3; joined clock" rather than six labels printed on top of each other."""
+    "joined clock, world, robot ×8; fault delay=100ms ×8" rather than a label per event."""
     tol = 0.005 * span if span > 0 else 0.0
     clusters: list[list[dict[str, Any]]] = []
     for e in events:  # sorted by t
@@ -432,25 +453,79 @@ def _event_groups(events: list[dict[str, Any]], span: float) -> list[tuple[float
             clusters.append([e])
     marks = []
     for cl in clusters:
-        subjects: dict[str, list[str]] = {}
+        what: dict[str, dict[str, list[str]]] = {}  # event -> subject -> ids
         for e in cl:
-            head, ident = _event_subject(e)
-            ids = subjects.setdefault(head, [])
+            head, who, ident = _event_subject(e)
+            ids = what.setdefault(head, {}).setdefault(who, [])
             if ident is not None and ident not in ids:
                 ids.append(ident)
         parts = []
-        for head, ids in subjects.items():
-            if len(ids) > 4:
-                parts.append(f"{head} ×{len(ids)}")
-            else:
-                parts.append(f"{head} {','.join(ids)}" if ids else head)
-        label = "; ".join(parts)
-        marks.append((cl[0]["t"], label if len(label) <= 60 else label[:59] + "…"))
+        for head, subjects in what.items():
+            items = [" ".join(x for x in (who, _ids_text(ids)) if x) for who, ids in subjects.items()]
+            parts.append(" ".join([head, ", ".join(i for i in items if i)]).strip())
+        marks.append((cl[0]["t"], "; ".join(parts)))
     return marks
 
 
 def _positive(a: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(a) & (a > 0), a, np.nan)
+
+
+def _draw_events(ax1, ax2, groups: list[tuple[float, str]], span: float) -> None:
+    """Events as purple lines on both panels, numbered at the top of the upper one; the
+    numbers' key (time and what happened) in the margin right of the lower panel."""
+    import textwrap
+
+    placed: list[list[float]] = []  # per row of numbers: the times already labelled there
+    key = []
+    for j, (te, label) in enumerate(groups):
+        for ax in (ax1, ax2):
+            first = j == 0 and ax is ax1
+            v = ax.axvline(te, color="purple", lw=0.8, alpha=0.6, label="recorded event" if first else None)
+            v.set_gid("event")
+        if j >= _MAX_EVENT_LABELS:
+            continue
+        # numbers closer than 3 % of the run go one row up, so none hides another
+        row = next(
+            (r for r, ts in enumerate(placed) if all(abs(te - x) > 0.03 * span for x in ts)), len(placed)
+        )
+        if row == len(placed):
+            placed.append([])
+        placed[row].append(te)
+        num = ax1.annotate(
+            str(j + 1),
+            xy=(te, 1.0),
+            xycoords=blended_transform_factory(ax1.transData, ax1.transAxes),
+            xytext=(0, 2 + 9 * row),
+            textcoords="offset points",
+            ha="center",
+            va="bottom",
+            fontsize=8,
+            fontweight="bold",
+            color="purple",
+            annotation_clip=False,
+        )
+        num.set_gid("event-number")
+        head = f"{j + 1:>2}  {te:.2f} s  "
+        lines: list[str] = []
+        for part in label.split("; "):  # one line per kind of event, wrapped if long
+            lines += textwrap.wrap(part, 46, break_on_hyphens=False) or [""]
+        key.append(head + ("\n" + " " * len(head)).join(lines))
+    if len(groups) > _MAX_EVENT_LABELS:
+        key.append(f"(+{len(groups) - _MAX_EVENT_LABELS} more, unnumbered)")
+    if key:
+        txt = ax2.text(
+            1.03,
+            0.6,
+            "events (numbered at the top):\n" + "\n".join(key),
+            transform=ax2.transAxes,
+            ha="left",
+            va="top",
+            fontsize=7,
+            color="purple",
+            family="monospace",
+        )
+        txt.set_gid("event-key")
 
 
 def plot_errors(run: RunData, series: ErrorSeries | None = None) -> Figure:
@@ -525,7 +600,7 @@ def plot_errors(run: RunData, series: ErrorSeries | None = None) -> Figure:
     ax1.set_ylabel("error (m)")
     ax1.grid(True, which="major", lw=0.4, alpha=0.5)
 
-    what = {"obstacles": "min clearance robot–obstacle", "walls": "min clearance robot–wall (no obstacles)"}
+    what = {"obstacles": "gap to the nearest obstacle", "walls": "gap to the nearest wall (no obstacles)"}
     if s.clearance_of is not None:
         (lcl,) = ax2.plot(
             t,
@@ -542,10 +617,10 @@ def plot_errors(run: RunData, series: ErrorSeries | None = None) -> Figure:
                 color="0.45",
                 lw=0.9,
                 ls="--",
-                label="min separation robot–robot (unconstrained)",
+                label="gap between the two closest robots",
             )
             ls.set_gid("separation")
-        ax2.axhline(0.0, color="firebrick", lw=1.0, label="0 = contact (below: collision)")
+        ax2.axhline(0.0, color="firebrick", lw=1.0, label="0: touching (below: overlapping)")
         ax2.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     else:
         ax2.text(
@@ -557,49 +632,13 @@ def plot_errors(run: RunData, series: ErrorSeries | None = None) -> Figure:
             va="center",
             color="0.4",
         )
-    ax2.set_ylabel("clearance (m)")
+    ax2.set_ylabel("gap, disk to disk (m)")
     ax2.set_xlabel("t (s)")
     ax2.grid(True, lw=0.4, alpha=0.5)
 
     span = float(t[-1] - t[0]) if len(t) else 0.0
     groups = _event_groups(run.events, span)
-    for j, (te, label) in enumerate(groups):
-        for ax in (ax1, ax2):
-            first = j == 0 and ax is ax1
-            v = ax.axvline(te, color="purple", lw=0.8, alpha=0.6, label="recorded event" if first else None)
-            v.set_gid("event")
-        if j < _MAX_EVENT_LABELS:
-            # right of its line, except near the right edge; a light box keeps it readable over curves
-            near_end = span > 0 and te > t[0] + 0.85 * span
-            ax1.text(
-                te,
-                0.97,
-                label,
-                transform=blended_transform_factory(ax1.transData, ax1.transAxes),
-                rotation=90,
-                va="top",
-                ha="right" if near_end else "left",
-                fontsize=7,
-                color="purple",
-                bbox={
-                    "boxstyle": "square,pad=0.15",
-                    "facecolor": "white",
-                    "edgecolor": "none",
-                    "alpha": 0.75,
-                },
-                zorder=8,
-            )
-    if len(groups) > _MAX_EVENT_LABELS:
-        ax1.text(
-            1.0,
-            1.01,
-            f"{len(groups) - _MAX_EVENT_LABELS} more event mark(s) unlabelled",
-            transform=ax1.transAxes,
-            ha="right",
-            va="bottom",
-            fontsize=7,
-            color="purple",
-        )
+    _draw_events(ax1, ax2, groups, span)
     ax1.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     if len(t):
         lo = min(t[0], *(te for te, _ in groups)) if groups else t[0]
@@ -750,7 +789,7 @@ def animate_run(
     slots = _formation_slots(run)
     if slots is not None:
         for i, d in enumerate(slots):
-            ax.plot(*d, ls="", marker="x", ms=5, mew=0.9, color=colors[i], alpha=0.55, zorder=4)
+            ax.plot(*d, ls="", marker="x", ms=6, mew=1.4, color=colors[i], zorder=8, path_effects=_SLOT_RIM)
     (target_trail,) = ax.plot([], [], color="black", ls="--", lw=1.0, zorder=6)
     (target_dot,) = ax.plot([], [], ls="", marker="*", ms=12, color="black", zorder=7)
     title = ax.set_title(f"{run.name} ({run.mode}, {n} robots)   t = 0000.00 s   playback ×0.00", fontsize=10)

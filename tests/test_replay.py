@@ -250,8 +250,29 @@ def test_missing_robots_are_nan_and_metrics_use_the_rest(tmp_path, scn) -> None:
     fig = plot_errors(run)
     marks = sorted({float(ln.get_xdata()[0]) for ln in gid_lines(fig.axes[0], "event")})
     assert marks == pytest.approx([0.0, sim.times[50], sim.times[81]])
-    labels = " | ".join(tx.get_text() for tx in fig.axes[0].texts)
-    assert "left robot 2" in labels and "joined robot 2" in labels
+    numbers = [tx.get_text() for tx in fig.axes[0].texts if tx.get_gid() == "event-number"]
+    assert numbers == ["1", "2", "3"]  # one per mark, at the top of the upper panel
+    (key,) = [tx.get_text() for tx in fig.axes[1].texts if tx.get_gid() == "event-key"]
+    assert f" 2  {sim.times[50]:.2f} s  left robot 2" in key and "joined robot 2" in key, key
+
+
+def test_event_key_names_the_fault_and_groups_the_roles() -> None:
+    """errors.png's key: a fault by its spec, the roles of one kind of event on one line,
+    robot ids sorted, single roles without their id 0, the stop with its reason."""
+    from fincoop_net.replay import _event_groups
+
+    ev = [{"t": 0.0, "event": "joined", "detail": {"role": r, "id": "0"}} for r in ("clock", "world")]
+    ev += [{"t": 0.0, "event": "joined", "detail": {"role": "robot", "id": str(i)}} for i in (2, 0, 1)]
+    ev += [
+        {"t": 0.01, "event": "fault", "detail": {"fault": "delay=100ms", "robot": i, "action": "shape"}}
+        for i in range(8)
+    ]
+    ev += [{"t": 20.0, "event": "stop", "detail": {"reason": "done"}}]
+    ev += [{"t": 20.0, "event": "left", "detail": {"role": "robot", "id": str(i)}} for i in (3, 1)]
+    assert _event_groups(ev, 20.0) == [
+        (0.0, "joined clock, world, robot 0,1,2; fault delay=100ms ×8"),
+        (20.0, "stop (done); left robot 1,3"),
+    ]
 
 
 # --------------------------------------------------------------------------- figures
@@ -319,6 +340,12 @@ def test_paths_figure_draws_unicycle_bodies_at_their_centres(uni_dir) -> None:
     for i, d in enumerate(summary["formation"]):
         (slot,) = gid_lines(ax, f"slot-{i}")
         np.testing.assert_allclose(slot.get_xydata()[0], end + d, atol=1e-12)
+        # drawn over the end disks and heading ticks: a robot that arrived sits on its slot
+        assert slot.get_zorder() > max(
+            a.get_zorder()
+            for a in [*ax.patches, *ax.get_lines()]
+            if not (a.get_gid() or "").startswith("slot-")
+        )
     legend_text = [t.get_text() for t in fig.legends[0].get_texts()]
     assert "auto formation slot U(t_end) + d_i" in legend_text
     assert any(t.startswith("control point (l = 0.1 m") for t in legend_text)
