@@ -123,6 +123,14 @@ def test_bench_quick_smoke(tmp_path):
     assert f"{res['machine']['cores']} cores" in text
     assert "| fincoop (ours) |" in text
     assert (tmp_path / "b-tracking.png").stat().st_size > 1000
+    # the terminal: no header cut short, our second row runs the other finite-time term (the
+    # scenario's is sign), ratios in their own table that says which way is better
+    assert "…" not in r.output and "ours/th" not in r.output
+    assert bl["laws"][1]["law"] == "fincoop (ours) with eta=tanh" and "eta=tanh" in r.output
+    assert "Ours over each law: paper-ring5" in r.output and "below 1 ours is lower (better" in r.output
+    rows = [{"p50_over_rtt": 5.31, "robots": 5, "rate_hz": 100.0}, {"p50_over_rtt": 5.34, "robots": 10}]
+    (line,) = [f for f in findings({**res, "runtime": {"rows": rows}}) if f.startswith("Runtime")]
+    assert "latency p50 is 5.3x the raw" in line, line
 
 
 @pytest.mark.parametrize(
@@ -191,14 +199,17 @@ def test_runtime_row_of_a_real_run(tmp_path):
     res = {"step": [], "batch": [], "batch_check": [], "baselines": []}
     res["runtime"] = {"rows": [row], "scenario": "paper-ring5", "duration_s": 2.5}
     (title, header, rows, note) = next(t for t in tables(res) if t[0].startswith("Runtime"))
-    assert header[-2:] == ["stalls >15 / >50 ms", "worst stall ms"]
-    mon = header.index("monitor RSS start / end MiB")
-    assert rows[0][mon] == f"{row['monitor_rss_start_mib']:.1f} / {row['monitor_rss_end_mib']:.1f}"
-    assert header[mon + 1] == "monitor KiB / 1000 ticks" and rows[0][mon + 1] != "—"
-    assert rows[0][4] == f"{row['missed_ticks']} / 1250"
+    assert header == ["measure", "5 robots, 100 Hz"]  # one row per measure, a column per run
+    names = [r[0] for r in rows]
+    cell = dict(rows)
+    assert names[-2:] == ["stalls >15 / >50 ms", "worst stall ms"]
+    mon = names.index("monitor RSS start / end MiB")
+    assert cell[names[mon]] == f"{row['monitor_rss_start_mib']:.1f} / {row['monitor_rss_end_mib']:.1f}"
+    assert names[mon + 1] == "monitor KiB / 1000 ticks" and cell[names[mon + 1]] != "—"
+    assert cell["missed ticks"] == f"{row['missed_ticks']} / 1250"
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert row["missed_ticks"] == summary["missed_ticks"]  # the same figure under the same name
     assert row["late_states"] == summary["late_states"] + summary["lost_states"]
-    assert header[5] == "late states" and rows[0][5] == f"{row['late_states']} / 1250"
+    assert cell["late states"] == f"{row['late_states']} / 1250"
     (line,) = [f for f in findings(res) if f.startswith("At 100 Hz")]
     assert ("zero missed ticks with 5 robot" in line) == (row["missed_ticks"] == 0), line

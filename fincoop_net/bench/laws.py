@@ -135,9 +135,10 @@ def bench_baselines(
             scn = with_overrides(scn, duration=duration)
         log(f"baselines: {name} ({scn.duration:g} s at {scn.rate:g} Hz)")
         K_best, k_scores = tune_k(scn, k_grid)
+        other_eta = "tanh" if scn.params.eta == "sign" else "sign"  # ours runs the scenario's eta
         runs = [
             run_law(scn, "fincoop", label=OURS),
-            run_law(scn, "fincoop", label=f"{OURS}, eta=sign", eta="sign"),
+            run_law(scn, "fincoop", label=f"{OURS} with eta={other_eta}", eta=other_eta),
             run_law(scn, "dgd"),
             run_law(scn, "rahili-ren", label=f"rahili-ren (gain xi2={scn.params.xi2:g})"),
             run_law(scn, "rahili-ren", label="rahili-ren (gain 1, as published)", xi2=1.0),

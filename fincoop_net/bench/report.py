@@ -46,6 +46,40 @@ def _ratio(v: float | None) -> str:
     return "—" if v is None else f"{v:.2g}"
 
 
+def _ours_eta(b: dict) -> str:
+    """The finite-time term our row ran with (the other one is the second row's)."""
+    second = b["laws"][1]["law"] if len(b["laws"]) > 1 else ""
+    return "sign" if second.endswith("eta=tanh") else "tanh"
+
+
+def _never_settled_note(b: dict) -> str:
+    """Why the centralised reference does not settle, where it stopped against an obstacle."""
+    for m in b["laws"]:
+        if m["controller"] == "centralised" and m["settling_time_s"] is None:
+            clear = m["min_clearance"]
+            if clear is not None and clear < 1e-3:
+                return (
+                    f" The centralised reference never settles here: it stops against an obstacle "
+                    f"(min clearance {clear:.1g} m) -- it solves over the intersection of the robots' "
+                    f"current cells, which an obstacle between them and the target keeps away from it, "
+                    f"and it has no dynamics to go round."
+                )
+    return ""
+
+
+def _transposed(header: list[str], rows: list[list[str]]) -> list[list[str]]:
+    """A wide table of few rows as one row per column, its name first."""
+    return [[h, *(r[j] for r in rows)] for j, h in enumerate(header)]
+
+
+def _runtime_transposed(
+    title: str, header: list[str], rows: list[list[str]], note: str
+) -> tuple[str, list[str], list[list[str]], str]:
+    """The runtime table has 19 columns and a row per size: one row per measure instead."""
+    head = ["measure", *(f"{r[0]} robots, {r[1]} Hz" for r in rows)]
+    return title, head, _transposed(header[2:], [r[2:] for r in rows]), note
+
+
 def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
     """(title, header, rows, note) of every table: one source for the terminal and markdown."""
     out = []
@@ -104,9 +138,8 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
         )
     )
     for b in res["baselines"]:
-        rows = []
+        rows, ratio_rows = [], []
         for m in b["laws"]:
-            r = m.get("ours_over_this") or {}
             rows.append(
                 [
                     m["law"],
@@ -117,37 +150,50 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                     str(m["collisions"]),
                     _f(m["min_clearance"], "{:.2g}"),
                     _f(m["peak_speed"], "{:.2g}"),
-                    *(("",) * len(RATIO_KEYS) if not r else (_ratio(r[k]) for k in RATIO_KEYS)),
                 ]
             )
+            r = m.get("ours_over_this")
+            if r:
+                ratio_rows.append([m["law"], *(_ratio(r[k]) for k in RATIO_KEYS)])
+        where = (
+            f"{b['scenario']} ({b['robots']} robots, {b['obstacles']} obstacles, "
+            f"{b['duration_s']:g} s at {b['rate']:g} Hz)"
+        )
         out.append(
             (
-                f"Baselines: {b['scenario']} ({b['robots']} robots, {b['obstacles']} obstacles, "
-                f"{b['duration_s']:g} s at {b['rate']:g} Hz)",
+                f"Baselines: {where}",
                 [
                     "law",
                     "settling s",
-                    "steady track",
-                    "steady cons",
-                    "mean track",
+                    "steady tracking m",
+                    "steady consensus m",
+                    "mean tracking m",
                     "collisions",
-                    "min clear",
-                    "peak m/s",
-                    "ours/this settling",
-                    "ours/this steady track",
-                    "ours/this steady cons",
-                    "ours/this mean track",
+                    "min clearance m",
+                    "peak speed m/s",
                 ],
                 rows,
                 f"Tuned K = {b['tuned_K']:g} (grid: "
                 + ", ".join(f"{k}: {v:.3f}" for k, v in b["k_scores"].items())
-                + " mean tracking error).",
+                + " mean tracking error). —: never settled."
+                + _never_settled_note(b),
+            )
+        )
+        out.append(
+            (
+                f"Ours over each law: {b['scenario']}",
+                ["law", "settling", "steady tracking", "steady consensus", "mean tracking"],
+                ratio_rows,
+                f"Our law's value divided by that law's: below 1 ours is lower (better: sooner, smaller "
+                f"error), above 1 that law's is. —: either never settled, or that law's error is at the "
+                f"rounding floor. The first row is our law with the other finite-time term "
+                f"(the scenario runs eta={_ours_eta(b)}).",
             )
         )
     rt = res.get("runtime") or {}
     if "rows" in rt:
         out.append(
-            (
+            _runtime_transposed(
                 f"Runtime: fincoop run {rt['scenario']} --mode realtime, {rt['duration_s']:g} s per run",
                 [
                     "robots",
@@ -255,12 +301,17 @@ def findings(res: dict) -> list[str]:
                 f"vs {label}: ours settles sooner on {faster} of {n} scenarios and has the lower steady "
                 f"tracking error on {lower} of {n}."
             )
+        out.append(
+            "In the 'ours over each law' tables a ratio below 1 is ours lower (better), above 1 the "
+            "other law's."
+        )
         coll = sum(m["collisions"] for b in bl for m in b["laws"])
         out.append(f"Collisions, every law on every scenario: {coll}.")
     rows = [r for r in (res.get("runtime") or {}).get("rows", []) if "p50_over_rtt" in r]
     if rows:
         lo, hi = min(r["p50_over_rtt"] for r in rows), max(r["p50_over_rtt"] for r in rows)
-        out.append(f"Runtime: tick-to-swarm latency p50 is {lo:.1f}-{hi:.1f}x the raw Zenoh round trip.")
+        span = f"{lo:.1f}x" if f"{lo:.1f}" == f"{hi:.1f}" else f"{lo:.1f}-{hi:.1f}x"
+        out.append(f"Runtime: tick-to-swarm latency p50 is {span} the raw Zenoh round trip.")
     rows = [r for r in (res.get("runtime") or {}).get("rows", []) if r.get("missed_ticks") is not None]
     for rate in sorted({r["rate_hz"] for r in rows}):
         clean = [r["robots"] for r in rows if r["rate_hz"] == rate and r["missed_ticks"] == 0]
@@ -302,12 +353,16 @@ def print_tables(res: dict, console=None) -> None:
     console.print(f"[bold]machine[/bold]: {m['cpu']}, {m['cores']} cores, load {m['load_avg']}, "
                   f"Python {m['python']}, numpy {m['numpy']}, zenoh {m['zenoh']}")  # fmt: skip
     for title, header, rows, note in tables(res):
-        t = Table(title=title, caption=note, caption_justify="left")
+        # the title and note as paragraphs at the console's width: a table narrower than its
+        # note would squeeze it into its own width
+        console.print(f"\n[bold]{title}[/bold]")
+        t = Table()
         for i, h in enumerate(header):
-            t.add_column(h, justify="left" if i == 0 else "right", no_wrap=i == 0)
+            t.add_column(h, justify="left" if i == 0 else "right", no_wrap=i == 0, overflow="fold")
         for r in rows:
             t.add_row(*r)
         console.print(t)
+        console.print(note, style="dim")
     rt = res.get("runtime") or {}
     if "skipped" in rt:
         console.print(f"[yellow]runtime section skipped: {rt['skipped']}[/yellow]")
@@ -406,9 +461,10 @@ Settling time: first time after which tracking error < 0.01 and consensus error 
 the rest of the run (docs/model.md §6). Steady tracking / consensus: mean over the last
 {steady}% of the run. Mean tracking: mean over the whole run (the integral of the error over
 the duration). Collisions: robot-ticks with obstacle clearance < 0. Peak speed: the largest
-speed any robot applied. "ours/this" is our law's value divided by that law's (< 1: ours is
-lower, i.e. better); "—" when either is missing (never settled) or the other law sits at the
-rounding floor.
+speed any robot applied. The "Ours over each law" tables give our law's value divided by
+that law's: below 1 ours is lower, i.e. better (sooner, smaller error), above 1 that law's
+is; "—" when either is missing (never settled) or the other law sits at the rounding floor.
+Their first row is our law with the other finite-time term (`eta`) than the scenario's.
 """
 
 
