@@ -12,6 +12,9 @@ driver's velocity call (e.g. a TurtleBot's cmd_vel, a GRITSbot's wheel speeds).
 Per clock tick k it publishes every robot's pose (with the robots within sensing range); each
 command is driven as it arrives (the robot's driver holds it), and at each tick a robot whose
 newest command was computed from a pose older than ``max_command_age_ticks`` is stopped.
+Whatever a command says, the bridge enforces the limits first (docs/plant.md, "The world is
+ground truth"): a non-finite one is refused, one beyond the speed or turn-rate limit is
+scaled to it, a second different command for a tick stops the robot; all of it is counted.
 """
 
 from __future__ import annotations
@@ -52,6 +55,19 @@ def sensed(poses: Sequence[Pose], i: int, sensing_range: float) -> list:
     return out
 
 
+def limit(
+    v: float, omega: float, max_speed: float | None, max_turn_rate: float | None
+) -> tuple[float, float]:
+    """(s v, s omega) with one factor s = min(1, max_speed / |v|, max_turn_rate / |omega|):
+    within both limits, the direction of motion kept (None: no limit)."""
+    s = 1.0
+    if max_speed is not None and abs(v) > max_speed:
+        s = max_speed / abs(v)
+    if max_turn_rate is not None and abs(omega) * s > max_turn_rate:
+        s = max_turn_rate / abs(omega)
+    return v * s, omega * s
+
+
 def run_bridge(
     conf: zenoh.Config,
     swarm: str,
@@ -62,11 +78,20 @@ def run_bridge(
     driver: Driver,
     stop: threading.Event | None = None,
     on_stop: Callable[[str], None] | None = None,
-) -> None:
-    """Serve the plant boundary of ``swarm`` until the clock's stop message (or ``stop``)."""
+    max_speed: float | None = None,
+    max_turn_rate: float | None = None,
+) -> dict[str, dict[str, int]]:
+    """Serve the plant boundary of ``swarm`` until the clock's stop message (or ``stop``).
+    Returns the commands it clamped and refused, by reason."""
     stop = stop or threading.Event()
+    counts: dict[str, dict[str, int]] = {"clamped": {}, "refused": {}}
+
+    def count(what: str, why: str) -> None:
+        counts[what][why] = counts[what].get(why, 0) + 1
+
     q: queue.SimpleQueue = queue.SimpleQueue()
-    newest: dict[int, tuple[int, float, float]] = {}  # robot -> (k, v, omega)
+    newest: dict[int, tuple[int, float, float]] = {}  # robot -> (k, v, omega) driven
+    sent: dict[int, tuple[int, float, float]] = {}  # robot -> its newest command as it came
     with zenoh.open(conf) as session:
         pubs = [session.declare_publisher(f"fincoop/{swarm}/robot/{i}/pose") for i in range(n)]
 
@@ -85,9 +110,25 @@ def run_bridge(
                 return
             if d.get("type") != "cmd" or not 0 <= i < n or not key.endswith(f"/{i}/cmd"):
                 return
-            if math.isfinite(a) and math.isfinite(b) and k >= newest.get(i, (-1,))[0]:
-                newest[i] = (k, a, b)
-                driver.drive(i, a, b)
+            if not (math.isfinite(a) and math.isfinite(b)):
+                return count("refused", "non_finite")
+            old = sent.get(i, (-1, 0.0, 0.0))
+            if k < old[0]:
+                return count("refused", "outside_window")
+            if k == old[0]:
+                # one command a robot and tick: a different second one is someone else on
+                # its key, and which is genuine is not known -- the robot stops for the tick
+                if (a, b) != old[1:]:
+                    count("refused", "conflict")
+                    newest[i] = (k, 0.0, 0.0)
+                    driver.drive(i, 0.0, 0.0)
+                return
+            sent[i] = (k, a, b)
+            la, lb = limit(a, b, max_speed, max_turn_rate)
+            if (la, lb) != (a, b):
+                count("clamped", "speed" if max_speed is not None and abs(a) > max_speed else "turn_rate")
+            newest[i] = (k, la, lb)
+            driver.drive(i, la, lb)
 
         subs = [
             session.declare_subscriber(f"fincoop/{swarm}/robot/*/cmd", on_cmd),
@@ -140,6 +181,7 @@ def run_bridge(
             for s in subs:
                 s.undeclare()
             token.undeclare()
+    return counts
 
 
 def main() -> None:
@@ -159,7 +201,8 @@ def main() -> None:
         conf.insert_json5("connect/endpoints", str(args.connect).replace("'", '"'))
     raise SystemExit(
         "connect Mocap and Driver to your system first: subclass them and call run_bridge("
-        f"conf, {scn.name!r}, {scn.n}, {scn.sensing_range}, {scn.max_command_age_ticks}, mocap, driver)"
+        f"conf, {scn.name!r}, {scn.n}, {scn.sensing_range}, {scn.max_command_age_ticks}, mocap, driver, "
+        f"max_speed={scn.params.max_speed}, max_turn_rate={scn.max_turn_rate})"
     )
 
 

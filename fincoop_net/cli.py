@@ -320,7 +320,6 @@ def run(
                                           "odometry origin in the scenario frame.", rich_help_panel="ROS 2"),
 ) -> None:  # fmt: skip
     """Spawn the clock, monitor, world and N robot processes on this machine over Zenoh; supervise them."""
-    import json
     import os
     import sys
 
@@ -329,8 +328,9 @@ def run(
     from fincoop_net.net.host import load_warning
     from fincoop_net.net.launcher import plan_run, run_swarm
     from fincoop_net.net.ros2_plant import ros_run_options
-    from fincoop_net.rundir import SUMMARY_NAME, summary_table
+    from fincoop_net.rundir import summary_table
     from fincoop_net.scenario import ScenarioError
+    from fincoop_net.summary import read_summary
 
     view_ep = None
     if view or view_at is not None:  # a live view beside the run, on an extra endpoint (fincoop_net/view.py)
@@ -390,7 +390,7 @@ def run(
             print(f"fincoop: {live.closing_line}", file=sys.stderr)
     _role_exit(result)
     console = Console()
-    console.print(summary_table(json.loads((plan.out_dir / SUMMARY_NAME).read_text())))
+    console.print(summary_table(read_summary(plan.out_dir) or {}))
     if plot:
         _draw(plan.out_dir, console)
     console.print(f"run directory: {plan.out_dir}")

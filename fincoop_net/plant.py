@@ -9,11 +9,17 @@ poses -- never from what the controllers believe.
     plant = make_plant(scn)
     poses = plant.poses()                 # (N, 3)
     plant.apply(cmds, scn.dt)             # (N, 2): (vx, vy) or (v, omega) per robot
+    plant.applied                         # (N, 2): what the bodies moved with (the Guard's)
     judge = contacts(poses, scn)          # per-robot contact flags
+
+Whatever a command says, the plant enforces the bodies' limits (``Guard``): a command is
+finite, within the speed and turn-rate limits, and moves its body into no contact it was not
+in; what the guard clamps or refuses it counts per robot and by reason (``CommandCounts``).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -32,8 +38,15 @@ class Plant(Protocol):
         """(N, 3) float64: x, y, heading (rad) of each body centre."""
         ...
 
+    guard: Guard
+
     def apply(self, cmds: np.ndarray, dt: float) -> None:
-        """Advance every body by dt under ``cmds`` (N, 2), already within the limits."""
+        """Advance every body by dt under ``cmds`` (N, 2), whatever they say: through ``guard``."""
+        ...
+
+    @property
+    def applied(self) -> np.ndarray:
+        """(N, 2): the commands the bodies moved with over the last ``apply`` (after the guard)."""
         ...
 
     def collisions(self) -> np.ndarray | None:
@@ -53,6 +66,8 @@ class BuiltinPlant:
         poses = [initial_pose(scn, i) for i in range(scn.n)]
         self._c = [(p[0], p[1]) for p in poses]
         self._th = [p[2] for p in poses]
+        self.guard = Guard(scn)
+        self.applied = np.zeros((self.n, 2))
 
     def poses(self) -> np.ndarray:
         return np.array([(c[0], c[1], th) for c, th in zip(self._c, self._th, strict=True)], dtype=float)
@@ -61,16 +76,146 @@ class BuiltinPlant:
         return (self._c[i][0], self._c[i][1], self._th[i])
 
     def apply(self, cmds, dt: float) -> None:
-        for i in range(self.n):
-            a, b = float(cmds[i][0]), float(cmds[i][1])
-            x, y, th = bodies.advance(self.pose(i), a, b, dt, self.unicycle)
+        before = [self.pose(i) for i in range(self.n)]
+        limited = self.guard.limit(cmds)
+        after = [
+            bodies.advance(p, a, b, dt, self.unicycle) for p, (a, b) in zip(before, limited, strict=True)
+        ]
+        for i in self.guard.unsafe(before, after):
+            after[i], limited[i] = before[i], (0.0, 0.0)  # stopped for the tick
+        for i, (x, y, th) in enumerate(after):
             self._c[i], self._th[i] = (x, y), th
+        self.applied = np.array(limited, dtype=float).reshape(self.n, 2)
 
     def collisions(self) -> np.ndarray | None:
         return None
 
     def close(self) -> None:
         pass
+
+
+# A command within this much of a limit (relative) is applied as it came: the law's own
+# saturation rounds to a few ulps either side of the limit, and is not a clamp.
+LIMIT_SLACK = 1e-9
+CLAMP_REASONS = ("speed", "turn_rate")
+# non_finite: NaN or inf; outside_window: for a tick outside the plan window (ahead of the
+# poses by more than the command lead, past the run, or older than the robot's newest);
+# conflict: a second, different command for one robot and tick (both refused: the body stops);
+# contact: it would move the body into a contact it was not in (the body stops for the tick)
+REFUSE_REASONS = ("non_finite", "outside_window", "conflict", "contact")
+
+
+class CommandCounts:
+    """What a plant clamped and refused, per robot and by reason (summary.json's
+    ``commands_clamped`` / ``commands_refused``, docs/summary.md)."""
+
+    def __init__(self) -> None:
+        self.clamped: dict[int, dict[str, int]] = {}
+        self.refused: dict[int, dict[str, int]] = {}
+
+    def clamp(self, i: int, reason: str) -> None:
+        by = self.clamped.setdefault(i, {})
+        by[reason] = by.get(reason, 0) + 1
+
+    def refuse(self, i: int, reason: str, n: int = 1) -> None:
+        by = self.refused.setdefault(i, {})
+        by[reason] = by.get(reason, 0) + n
+
+    def figures(self) -> dict[str, dict]:
+        return {"commands_clamped": tally(self.clamped), "commands_refused": tally(self.refused)}
+
+
+def tally(by_robot: dict[int, dict[str, int]]) -> dict:
+    """``{total, by_reason, by_robot}`` of counts by robot and reason."""
+    reasons: dict[str, int] = {}
+    for counts in by_robot.values():
+        for why, n in counts.items():
+            reasons[why] = reasons.get(why, 0) + n
+    robots = {str(i): sum(c.values()) for i, c in sorted(by_robot.items()) if sum(c.values())}
+    return {"total": sum(reasons.values()), "by_reason": dict(sorted(reasons.items())), "by_robot": robots}
+
+
+class Guard:
+    """Every body's limits, enforced by the plant whatever a command says (docs/plant.md):
+
+    - a command that is not finite is refused (the body stops for the tick);
+    - a single integrator's |(vx, vy)| above ``max_speed`` is scaled to it; a unicycle's
+      (v, omega) is scaled by one factor to |v| <= max_speed and |omega| <= max_turn_rate
+      (core/bodies.py ``limit``: the control point keeps its direction);
+    - a step that would move a body into a contact it was not in (an obstacle, the wall, or
+      for disk bodies another body, judged at the tick's end) is refused: the body stops.
+
+    Commands within the limits leave it bit for bit as they came."""
+
+    def __init__(self, scn) -> None:
+        self.n = scn.n
+        self.unicycle = getattr(scn, "kinematics", "single-integrator") == "unicycle"
+        vmax = scn.params.max_speed
+        wmax = getattr(scn, "max_turn_rate", None) if self.unicycle else None
+        self.vmax = None if vmax is None else float(vmax)
+        self.wmax = None if wmax is None else float(wmax)
+        self.scn = scn
+        self.disk = getattr(scn, "body", "point") == "disk"
+        self.r = float(scn.radius)
+        self.counts = CommandCounts()
+        self._last: tuple[np.ndarray, ContactFlags] | None = None  # the newest poses judged
+
+    def limit(self, cmds) -> list[tuple[float, float]]:
+        """Each robot's command within its limits (counted when clamped or refused)."""
+        out = []
+        vmax, wmax = self.vmax, self.wmax
+        for i in range(self.n):
+            a, b = float(cmds[i][0]), float(cmds[i][1])
+            if not (math.isfinite(a) and math.isfinite(b)):
+                self.counts.refuse(i, "non_finite")
+                out.append((0.0, 0.0))
+                continue
+            if self.unicycle:
+                over_v = vmax is not None and abs(a) > vmax * (1.0 + LIMIT_SLACK)
+                over_w = wmax is not None and abs(b) > wmax * (1.0 + LIMIT_SLACK)
+                if over_v or over_w:
+                    self.counts.clamp(i, "speed" if over_v else "turn_rate")
+                    a, b = bodies.limit(a, b, vmax, wmax)
+            elif vmax is not None:
+                sp = math.hypot(a, b)
+                if sp > vmax * (1.0 + LIMIT_SLACK):
+                    self.counts.clamp(i, "speed")
+                    a, b = a * vmax / sp, b * vmax / sp
+            out.append((a, b))
+        return out
+
+    def unsafe(self, before: list, after: list) -> list[int]:
+        """The robots whose step ``before`` -> ``after`` (poses of body centres) would bring
+        them into a contact they were not in; each is counted as refused ("contact") and
+        must stay at ``before``. Checked at once for every body; only when some pair would
+        touch, robot by robot against the others' poses as they stand (so the stops cannot
+        make a new contact)."""
+        b = np.asarray(before, dtype=float).reshape(self.n, 3)[:, :2]
+        a = np.asarray(after, dtype=float).reshape(self.n, 3)[:, :2]
+        last = self._last
+        # the poses before are, but for a stop, the last tick's after: judged once
+        fb = last[1] if last is not None and np.array_equal(last[0], b) else contacts_of(b, self.scn)
+        fa = contacts_of(a, self.scn)
+        bad = (fa.obstacle & ~fb.obstacle) | (fa.wall & ~fb.wall) | ~np.isfinite(a).all(axis=1)
+        out = [int(i) for i in np.flatnonzero(bad)]
+        if self.disk and self.n > 1 and fa.robot.any():
+            cur = b.copy()
+            stopped = set(out)
+            for i in range(self.n):
+                if i in stopped:
+                    continue
+                d_new = np.hypot(*(cur - a[i]).T)
+                d_old = np.hypot(*(cur - b[i]).T)
+                d_new[i] = d_old[i] = np.inf
+                if ((d_new < 2.0 * self.r) & (d_new < d_old)).any():
+                    stopped.add(i)
+                    out.append(i)
+                else:
+                    cur[i] = a[i]
+        for i in out:
+            self.counts.refuse(i, "contact")
+        self._last = None if out else (a, fa)
+        return sorted(out)
 
 
 def make_plant(scn) -> Plant:
@@ -135,7 +280,11 @@ class ContactFlags:
 
 def contacts(poses: np.ndarray, scn) -> ContactFlags:
     """Contacts of the body disks (radius r around each centre) at one instant."""
-    c = poses[:, :2]
+    return contacts_of(poses[:, :2], scn)
+
+
+def contacts_of(c: np.ndarray, scn) -> ContactFlags:
+    """``contacts`` of the body centres ``c`` (N, 2)."""
     r = scn.radius
     n = len(c)
     if scn.obstacles:
@@ -170,3 +319,13 @@ def count_contacts(centres: np.ndarray, scn) -> dict[str, int]:
         out["robot_robot"] += int(f.robot.sum())
         out["wall"] += int(f.wall.sum())
     return out
+
+
+def count_outside(centres: np.ndarray, scn) -> int:
+    """Robot-ticks whose body centre lies outside the workspace, from ``centres`` (K, N, 2)
+    (NaN: no pose, not counted). Each is also a ``wall`` contact."""
+    c = np.asarray(centres, dtype=float)
+    lo = np.array(scn.workspace.min, dtype=float)
+    hi = np.array(scn.workspace.max, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return int(((c < lo) | (c > hi)).any(axis=-1).sum())

@@ -62,6 +62,9 @@ import tempfile
 
 import numpy as np
 
+from fincoop_net.core import bodies
+from fincoop_net.plant import Guard
+
 _irsim = None
 
 
@@ -91,7 +94,9 @@ def _limit(x: float | None) -> float:
 class IrsimPlant:
     """The swarm's bodies in an IR-SIM environment. See the module docstring for its limits."""
 
-    def __init__(self, scn, *, walls: bool = True, collision_mode: str = "unobstructed") -> None:
+    def __init__(
+        self, scn, *, walls: bool = True, collision_mode: str = "unobstructed", guarded: bool = True
+    ) -> None:
         irsim = _import_irsim()
         import yaml
 
@@ -175,14 +180,31 @@ class IrsimPlant:
         for k, o in enumerate(obstacle_objs):
             self._kind[o.id] = f"obstacle {k}" if k < self.n_obstacles else "wall"
         self._closed = False
+        self.guard = Guard(scn)
+        # guarded=False: IR-SIM's own judge alone, a body driven into whatever it is told
+        # (tests of its collision flags); a plant of a run is always guarded
+        self.guarded = guarded
+        self.applied = np.zeros((self.n, 2))
 
     def poses(self) -> np.ndarray:
         return np.array([r.state[:3, 0] for r in self._robots], dtype=np.float64)
 
     def apply(self, cmds: np.ndarray, dt: float) -> None:
-        cmds = np.asarray(cmds, dtype=np.float64).reshape(self.n, 2)
         if abs(dt - self.dt) > 1e-9 * self.dt:
             raise ValueError(f"IrsimPlant steps by the scenario's dt {self.dt}, not {dt}")
+        # our limits first (plant.Guard): IR-SIM would clip a command beyond its own, and
+        # nothing in it stops a body driven into an obstacle; the guard predicts each step
+        # with our kinematics (the same arc IR-SIM integrates)
+        cmds = np.asarray(cmds, dtype=np.float64).reshape(self.n, 2)
+        if self.guarded:
+            before = [tuple(p) for p in self.poses().tolist()]
+            limited = self.guard.limit(cmds)
+            uni = self.kinematics == "unicycle"
+            after = [bodies.advance(p, a, b, dt, uni) for p, (a, b) in zip(before, limited, strict=True)]
+            for i in self.guard.unsafe(before, after):
+                limited[i] = (0.0, 0.0)
+            cmds = np.array(limited, dtype=np.float64).reshape(self.n, 2)
+        self.applied = cmds
         if self.kinematics == "single-integrator":
             th = np.array([r.state[2, 0] for r in self._robots])
             c, s = np.cos(th), np.sin(th)

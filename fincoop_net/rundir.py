@@ -21,9 +21,7 @@ from typing import Any
 
 from fincoop_net import __version__
 from fincoop_net.runlog import LOG_NAME, RunLogWriter
-
-# summary.json has one owner, fincoop_net.summary; these names stay importable from here
-from fincoop_net.summary import SUMMARY_NAME, write_summary  # noqa: F401
+from fincoop_net.summary import SUMMARY_NAME, summarize, update_summary
 
 
 def default_out_dir(name: str, root: str | Path = "logs") -> Path:
@@ -117,7 +115,7 @@ def tick_record(k: int, t: float, U, dU, pos, vel, **extra: Any) -> dict[str, An
 
 def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
     """Run ``scn`` in process, record every tick in ``out_dir``/run.fclog, write summary.json."""
-    from fincoop_net.sim import NonFiniteState, simulate, summarize
+    from fincoop_net.sim import NonFiniteState, Swarm, simulate
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -128,8 +126,9 @@ def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
             def record(k, tick, pos, vel, head):
                 log.write(tick_record(k, tick.t, tick.U, tick.dU, pos, vel, heading=head.tolist()))
 
+            swarm = Swarm(scn)
             try:
-                result = simulate(scn, on_tick=record)
+                result = simulate(scn, on_tick=record, swarm=swarm)
             except NonFiniteState as e:  # the log ends with the reason; the ticks before it replay
                 log.write({"kind": "end", "ticks": scn.ticks, "reason": f"failed: {e}"})
                 raise
@@ -148,13 +147,14 @@ def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
     )
     engine = getattr(scn, "world_engine", "builtin")
     summary["world"] = {"engine": engine, "engine_collisions": result.plant_collisions}
+    summary["judged_by"] = "plant"  # the in-process plant's own bodies, every tick
+    summary |= swarm.plant.guard.counts.figures()
     summary["wall_time_s"] = time.perf_counter() - t0
     summary["log"] = LOG_NAME
     try:
-        write_summary(out_dir, summary)
+        return update_summary(out_dir, **summary)
     except OSError as e:
         raise RunDirError(write_error_line(e, SUMMARY_NAME)) from None
-    return summary
 
 
 class Interrupted(BaseException):
@@ -243,7 +243,14 @@ def summary_table(summary: dict[str, Any]):
     table = Table(title=f"{summary.get('scenario')} ({how})", show_header=False)
     table.add_column("metric", style="bold")
     table.add_column("value", justify="right")
-    rows = [
+    verdict = summary.get("verdict")
+    rows = []
+    if verdict is not None:
+        style = {"clean": "green", "degraded": "yellow", "failed": "bold red"}.get(verdict, "")
+        rows.append(("verdict", f"[{style}]{verdict}[/]" if style else str(verdict)))
+        for why in summary.get("verdict_reasons", [])[:6]:
+            rows.append(("", why))
+    rows += [
         ("robots", str(summary.get("robots"))),
         ("simulated time", num(summary.get("duration_s"), "{:.2f} s")),
         ("ticks", str(summary.get("ticks"))),

@@ -4,7 +4,7 @@
     for _ in range(swarm.scenario.ticks):
         swarm.step()
 
-``simulate(scn)`` runs it to the end and returns arrays; ``summarize`` turns recorded
+``simulate(scn)`` runs it to the end and returns arrays; ``summary.summarize`` turns recorded
 arrays (from here or from the monitor of a distributed run) into summary.json's keys (docs/summary.md).
 Robots step synchronously from the same snapshot of states of tick k, exactly what each
 robot process does in lockstep mode.
@@ -74,11 +74,14 @@ class Swarm:
         # plain floats, as a robot process decodes them from the wire: numpy scalars can round
         # a power or a product differently, and one flipped branch is a different run
         pz, sz = poses.tolist(), seen.tolist()
+        sent = np.zeros((scn.n, 2))
         for i, c in enumerate(self.controllers):
             others = [(j, *sz[j]) for j in near[i]]
             cmd, _ = c.command(tick, snapshot, tuple(pz[i]), self.k, others, ks)
-            self.cmds[i] = (cmd.a, cmd.b)
-        self.plant.apply(self.cmds, tick.dt)
+            sent[i] = (cmd.a, cmd.b)
+        check_finite(self.k, sent, "command")  # the law itself broke: the run fails (the plant would stop it)
+        self.plant.apply(sent, tick.dt)
+        self.cmds = self.plant.applied  # what the bodies moved with (the plant's guard)
         flags = self.plant.collisions()
         if flags is not None:
             self.plant_collisions += int(np.count_nonzero(flags))
@@ -161,7 +164,9 @@ class DelayedSwarm(Swarm):
                 self.stopped += cmd is not None or k >= self.lead
                 self.mispredicted += cmd is not None
         tick = tick_of(scn, k)
+        check_finite(k, self.cmds, "command")
         self.plant.apply(self.cmds, tick.dt)
+        self.cmds = self.plant.applied
         self.k += 1
         return tick
 
@@ -222,7 +227,3 @@ def simulate(scn, on_tick: Callable[..., None] | None = None, swarm: Swarm | Non
         head,
         swarm.plant_collisions,
     )
-
-
-# summary.json's figures live in fincoop_net.summary; these names stay importable from here
-from fincoop_net.summary import body_centres, summarize  # noqa: E402, F401

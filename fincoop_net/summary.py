@@ -22,7 +22,7 @@ import numpy as np
 from fincoop_net.core import arrival, metrics
 from fincoop_net.core.barrier import initial_gradient_sum
 from fincoop_net.core.geometry import World
-from fincoop_net.plant import count_contacts
+from fincoop_net.plant import count_contacts, count_outside
 
 SUMMARY_NAME = "summary.json"
 BAND_EXITS_LISTED = 20  # settling.band_exits_s lists at most this many; band_exit_count counts all
@@ -83,6 +83,7 @@ def summarize(
         final_positions=positions[-1].tolist(),
         contacts=count_contacts(centres, scn),
         peaks=_peaks(scn, commands),
+        outside=count_outside(centres, scn),
     )
     return _summary_keys(scn, mode, int(N), figures, extra)
 
@@ -107,6 +108,7 @@ class _Figures:
     final_positions: list
     contacts: dict[str, int]
     peaks: dict[str, float]
+    outside: int = 0  # robot-ticks with the body centre outside the workspace
 
 
 def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] | None) -> dict:
@@ -119,6 +121,7 @@ def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] 
         "robots": n,
         "duration_s": f.duration,
         "ticks": f.ticks,
+        "planned_ticks": int(scn.ticks),
         "settling_time_s": f.settled_at,
         "settling": {
             "first_in_band_s": f.band_first,
@@ -144,6 +147,7 @@ def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] 
         "body": getattr(scn, "body", "point"),
         "kinematics": getattr(scn, "kinematics", "single-integrator"),
         "contacts": f.contacts,
+        "outside_workspace": f.outside,
         "formation": [[float(d[0]), float(d[1])] for d in scn.formation],
         "formation_auto": bool(getattr(scn, "formation_auto", False)),
         **f.peaks,
@@ -184,6 +188,7 @@ class SummaryStream:
         self._last: tuple | None = None  # (positions, e_track, e_cons) of the newest row
         self._clear, self._sep, self._collisions = math.inf, math.inf, 0
         self._contacts = {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+        self._outside = 0
         # from the row after the newest one over a settling threshold: its time, and the errors
         self._settled_at: float | None = None
         self._band_first: float | None = None
@@ -227,6 +232,7 @@ class SummaryStream:
             self._sep = min(self._sep, float(metrics.separation(centres, self.scn.radius).min()))
         for key, v in count_contacts(centres, self.scn).items():
             self._contacts[key] += v
+        self._outside += count_outside(centres, self.scn)
         ok = (e_t < metrics.SETTLE_TRACK) & (e_c < metrics.SETTLE_CONS)
         prev = np.concatenate([[self._band_prev], ok[:-1]])
         if self._band_first is None and ok.any():
@@ -286,8 +292,76 @@ class SummaryStream:
             final_positions=self._last[0].tolist(),
             contacts=dict(self._contacts),
             peaks=peaks,
+            outside=self._outside,
         )
         return _summary_keys(self.scn, self.mode, self.n, figures, extra)
+
+
+class Judge:
+    """The plant's figures of a run from its own bodies, tick by tick (docs/plant.md, "The
+    judge"): robot-ticks in contact (``contacts``) and with the body centre outside the
+    workspace, obstacle collisions, the smallest clearance and separation, and the fastest
+    command the bodies moved with -- the definitions ``summarize`` uses, on the body poses
+    the plant holds, not on what a recorder managed to hear. ``add`` takes the poses of
+    each tick; they are folded in blocks of CHUNK (memory flat over the run)."""
+
+    CHUNK = 64
+
+    def __init__(self, scn) -> None:
+        self.scn, self.n = scn, scn.n
+        self.world = World.from_scenario(scn)
+        self.k = -1  # the newest tick judged
+        self._centres: list[np.ndarray] = []
+        self._cmds: list[np.ndarray] = []
+        self._contacts = {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+        self._outside = self._collisions = 0
+        self._clear = self._sep = math.inf
+        self._peak = [-math.inf, -math.inf]  # speed (unicycle: |v|), |omega|
+
+    def add(self, k: int, poses, applied=None) -> None:
+        """The poses (N, 3: body centre, heading) of tick k, and the commands (N, 2) the
+        bodies moved with over [t_k-1, t_k] (None at tick 0)."""
+        self.k = int(k)
+        self._centres.append(np.array(poses, dtype=float)[:, :2])
+        if applied is not None:
+            self._cmds.append(np.array(applied, dtype=float))
+        if len(self._centres) >= self.CHUNK:
+            self._fold()
+
+    def _fold(self) -> None:
+        if self._centres:
+            c = np.stack(self._centres)
+            self._centres = []
+            clear = _clearances(self.scn, self.world, c)
+            self._clear = min(self._clear, float(clear.min()))
+            self._collisions += int((clear < 0).sum())
+            if self.n > 1:
+                self._sep = min(self._sep, float(metrics.separation(c, self.scn.radius).min()))
+            for key, v in count_contacts(c, self.scn).items():
+                self._contacts[key] += v
+            self._outside += count_outside(c, self.scn)
+        if self._cmds:
+            peaks = _peaks(self.scn, np.stack(self._cmds))
+            self._cmds = []
+            self._peak[0] = max(self._peak[0], peaks.get("peak_speed", -math.inf))
+            self._peak[1] = max(self._peak[1], peaks.get("peak_turn_rate", -math.inf))
+
+    def figures(self) -> dict[str, Any]:
+        """summary.json's keys of the ticks judged so far (docs/summary.md)."""
+        self._fold()
+        out: dict[str, Any] = {
+            "judged_ticks": self.k,
+            "contacts": dict(self._contacts),
+            "outside_workspace": self._outside,
+            "collisions": self._collisions,
+            "min_clearance": self._clear,
+            "min_separation": self._sep if self.n > 1 else _diagonal(self.scn),
+        }
+        if math.isfinite(self._peak[0]):
+            out["peak_speed"] = self._peak[0]
+            if getattr(self.scn, "kinematics", "single-integrator") == "unicycle":
+                out["peak_turn_rate"] = self._peak[1]
+        return out
 
 
 def _peaks(scn, commands: np.ndarray | None) -> dict:
@@ -365,14 +439,86 @@ def read_summary(out_dir: Path) -> dict[str, Any] | None:
         return None
 
 
-def update_summary(out_dir: Path, **keys: Any) -> dict[str, Any] | None:
-    """Add ``keys`` to the summary.json of ``out_dir`` (atomically); None if there is none."""
-    s = read_summary(out_dir)
-    if s is None:
-        return None
+def update_summary(out_dir: Path, **keys: Any) -> dict[str, Any]:
+    """The one composer of summary.json: ``simulate``, the monitor and the launcher each add
+    their keys through it. ``keys`` are merged into the summary.json of ``out_dir`` (a new
+    one when there is none), ``completed`` and the verdict are derived again from the whole
+    (``judge_run``), and the file is written atomically. Returns what was written."""
+    s = read_summary(out_dir) or {}
     s.update(keys)
+    s.update(judge_run(s))
     write_summary(out_dir, s)
     return s
+
+
+def judge_run(s: Mapping[str, Any]) -> dict[str, Any]:
+    """``completed``, ``verdict`` and ``verdict_reasons`` of a summary's keys (docs/summary.md,
+    "Verdict"). ``completed``: the run reached its end (``stop_reason`` "done"; ``simulate``
+    has none) and every planned tick is recorded (``recorded_ticks`` = ``planned_ticks`` + 1)
+    and, when a world judged it, judged. ``failed``: it did not reach its end, or a body
+    touched an obstacle, another body or the wall, or left the workspace. ``degraded``: it
+    did, but the record or the run is not what was planned (ticks unrecorded, robot-ticks
+    without their state, commands the plant clamped or refused, a role blind for a while).
+    ``clean``: none of these."""
+    failed: list[str] = []
+    degraded: list[str] = []
+    stop = s.get("stop_reason", "done")
+    if stop != "done":
+        failed.append(f"the run did not reach its end: {stop}")
+    planned = s.get("planned_ticks")
+    ticks = s.get("ticks")
+    recorded = s.get("recorded_ticks", None if ticks is None else ticks + 1)
+    all_recorded = True
+    if isinstance(planned, int) and isinstance(recorded, int):
+        if recorded < planned + 1 or (isinstance(ticks, int) and ticks < planned):
+            all_recorded = False
+            degraded.append(f"{planned + 1 - min(recorded, planned + 1)} of {planned + 1} ticks not recorded")
+        judged = s.get("judged_ticks")
+        if s.get("judged_by") == "world" and isinstance(judged, int) and judged < planned:
+            all_recorded = False
+            degraded.append(f"the world judged ticks 0..{judged} of 0..{planned}")
+    contacts = s.get("contacts")
+    touched = {}
+    if isinstance(contacts, Mapping):
+        touched = {k: v for k, v in sorted(contacts.items()) if isinstance(v, int) and v > 0}
+    if touched:
+        failed.append("contacts: " + ", ".join(f"{v} robot-ticks {k}" for k, v in touched.items()))
+    elif (s.get("collisions") or 0) > 0:
+        failed.append(f"{s['collisions']} robot-ticks with a clearance < 0")
+    if (s.get("outside_workspace") or 0) > 0:
+        failed.append(f"{s['outside_workspace']} robot-ticks with a body outside the workspace")
+    for key, what in (("commands_clamped", "clamped"), ("commands_refused", "refused")):
+        c = s.get(key)
+        if isinstance(c, Mapping) and c.get("total"):
+            why = ", ".join(f"{n} {r}" for r, n in c.get("by_reason", {}).items())
+            robots = ", ".join(f"robot {i}: {n}" for i, n in c.get("by_robot", {}).items())
+            degraded.append(f"{c['total']} commands {what} by the plant ({why}; {robots})")
+    if (s.get("missing_in_records") or 0) > 0:
+        degraded.append(f"{s['missing_in_records']} robot-ticks recorded without the robot's state")
+    blind = _blind(s)
+    degraded += blind
+    completed = stop == "done" and all_recorded
+    verdict = "failed" if failed else "degraded" if degraded else "clean"
+    return {"completed": completed, "verdict": verdict, "verdict_reasons": failed + degraded}
+
+
+def _blind(s: Mapping[str, Any]) -> list[str]:
+    """The roles that were blind for part of the run, as the summary's counters tell."""
+    out = []
+    if (s.get("missed_ticks") or 0) > 0:
+        out.append(f"{s['missed_ticks']} robot-ticks a robot did not act on")
+    w = s.get("world")
+    if isinstance(w, Mapping) and (w.get("stopped") or 0) > 0:
+        out.append(f"{w['stopped']} robot-ticks the world stopped a body (no command in time)")
+    msgs = s.get("messages")
+    robots = s.get("robots")
+    if isinstance(msgs, Mapping) and isinstance(robots, int):
+        reporting = msgs.get("robots_reporting")
+        if isinstance(reporting, int) and reporting < robots:
+            out.append(f"{robots - reporting} of {robots} robots sent no final counters")
+    if s.get("judged_by") == "records" and isinstance(w, Mapping) and "published" in w:
+        out.append("the world's judgement did not reach the monitor: judged from the records")
+    return out
 
 
 # ---------------------------------------------------------------- figures

@@ -1,5 +1,5 @@
 """The "Bodies on the built-ins" table of docs/model.md §8, measured with ``fincoop simulate``'s
-code path (sim.simulate + sim.summarize) on every built-in scenario:
+code path (sim.simulate + summary.summarize) on every built-in scenario:
 
 - as shipped (disk bodies, speed limit; a built-in's own formation or the automatic one),
 - with point bodies (``--set robots.body=point``: the paper's robots, d_i = 0 unless given),
@@ -15,7 +15,8 @@ from __future__ import annotations
 import sys
 
 from fincoop_net.scenario import builtin_names, load, with_settings
-from fincoop_net.sim import simulate, summarize
+from fincoop_net.sim import simulate
+from fincoop_net.summary import summarize
 
 VARIANTS = {
     "as shipped": [],

@@ -15,7 +15,8 @@ import argparse
 
 from fincoop_net.net.launcher import command_lead_ticks
 from fincoop_net.scenario import builtin_names, load, with_settings
-from fincoop_net.sim import DelayedSwarm, simulate, summarize
+from fincoop_net.sim import DelayedSwarm, simulate
+from fincoop_net.summary import summarize
 
 
 def row(name: str, delay_s: float) -> list[str]:

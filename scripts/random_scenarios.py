@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from fincoop_net.scenario import ScenarioError, from_dict
-from fincoop_net.sim import simulate, summarize
+from fincoop_net.sim import simulate
+from fincoop_net.summary import summarize
 
 
 def scenario_text(seed: int) -> str:

@@ -18,7 +18,8 @@ from collections import Counter
 import numpy as np
 
 from fincoop_net.scenario import ScenarioError, from_dict
-from fincoop_net.sim import simulate, summarize
+from fincoop_net.sim import simulate
+from fincoop_net.summary import summarize
 
 KINDS = ["static", "line", "circle", "lemniscate", "waypoints"]
 GRAPHS = ["ring", "path", "complete", "edges"]

@@ -13,7 +13,8 @@ import numpy as np
 from test_sim import random_scenario
 
 from fincoop_net.scenario import ScenarioError, from_dict
-from fincoop_net.sim import simulate, summarize
+from fincoop_net.sim import simulate
+from fincoop_net.summary import summarize
 
 cons = sys.argv[1] if len(sys.argv) > 1 else "sat"
 rows = []

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from fincoop_net.scenario import from_dict, load, with_settings
-from fincoop_net.sim import simulate, summarize
+from fincoop_net.sim import simulate
+from fincoop_net.summary import summarize
 
 # The shipped built-ins with a target to follow (the stress-* deadlock cases have their own).
 BUILTINS = (
@@ -119,7 +120,8 @@ def test_irsim_judges_the_built_ins_collision_free(name):
     """The same runs with IR-SIM moving the bodies: its own collision detection (robot-
     obstacle, robot-robot, walls) flags nothing, and neither does ours (first 8 s)."""
     from fincoop_net.scenario import with_overrides, with_settings
-    from fincoop_net.sim import simulate, summarize
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
 
     scn = with_overrides(with_settings(load(name), ["world.engine=irsim"]), duration=8.0)
     res = simulate(scn)

@@ -97,14 +97,17 @@ def test_the_example_bridge_drives_a_fake_fleet_to_the_target(tmp_path):
     bridge = _bridge_module()
     stop = threading.Event()
     reasons: list[str] = []
+    counts: dict = {}
     conf = make_config("client", connect=[ep])
 
     def serve() -> None:
         deadline = time.monotonic() + 20
         while not stop.is_set() and time.monotonic() < deadline:
             try:  # the run's router may not listen yet
-                bridge.run_bridge(conf, scn.name, scn.n, scn.sensing_range, scn.max_command_age_ticks,
-                                  fleet, fleet, stop, reasons.append)  # fmt: skip
+                limits = {"max_speed": scn.params.max_speed, "max_turn_rate": scn.max_turn_rate}
+                counts.update(bridge.run_bridge(conf, scn.name, scn.n, scn.sensing_range,
+                                                scn.max_command_age_ticks, fleet, fleet, stop, reasons.append,
+                                                **limits))  # fmt: skip
                 return
             except Exception:  # noqa: BLE001 -- not up yet: try again
                 time.sleep(0.2)
@@ -120,6 +123,7 @@ def test_the_example_bridge_drives_a_fake_fleet_to_the_target(tmp_path):
         th.join(10)
     assert run.returncode == 0, stderr[-2000:]
     assert reasons == ["done"]
+    assert counts == {"clamped": {}, "refused": {}}  # the law kept its limits: nothing to enforce
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["kinematics"] == "unicycle"
     assert s["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
@@ -132,3 +136,11 @@ def test_the_example_bridge_drives_a_fake_fleet_to_the_target(tmp_path):
     cx = sum(p[0] for p in final) / scn.n
     cy = sum(p[1] for p in final) / scn.n
     assert abs(cx - 0.5) < 0.15 and abs(cy - 0.5) < 0.15, (cx, cy, fleet.log[::25])
+
+
+def test_the_example_bridge_enforces_the_limits_by_one_factor():
+    limit = _bridge_module().limit
+    assert limit(5.0, 0.0, 0.5, 3.0) == (0.5, 0.0)
+    assert limit(0.2, 30.0, 0.5, 3.0) == pytest.approx((0.02, 3.0))
+    assert limit(0.3, -1.0, 0.5, 3.0) == (0.3, -1.0)  # within both: as it came
+    assert limit(-4.0, 1.0, None, None) == (-4.0, 1.0)

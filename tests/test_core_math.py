@@ -351,7 +351,8 @@ def test_mirror_symmetric_swarm_does_not_park_behind_the_obstacle(case):
     (exact mirror symmetry survives floating point) and the swarm stays: tracking error
     1.4-2.7 after 20-30 s (measured on the commit before it)."""
     from fincoop_net.scenario import from_dict
-    from fincoop_net.sim import simulate, summarize
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
 
     s = from_dict(_mirror_symmetric(duration=25.0, case=case))
     res = simulate(s)

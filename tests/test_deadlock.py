@@ -12,7 +12,8 @@ import pytest
 from fincoop_net.core import neurodynamics as nd
 from fincoop_net.core.params import LawParams
 from fincoop_net.scenario import load
-from fincoop_net.sim import simulate, summarize
+from fincoop_net.sim import simulate
+from fincoop_net.summary import summarize
 
 STRESS = ["stress-swap8", "stress-rotate6", "stress-ring12", "stress-gap3", "stress-dense30"]
 # Robots that are mirror images of each other: without the slide they stop at each

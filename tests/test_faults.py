@@ -587,11 +587,14 @@ def test_lockstep_survives_cuts_pauses_and_restarts_exactly(tmp_path):
     ref = simulate(with_overrides(load(SW), duration=2.0))
     assert np.abs(pos - ref.positions[ks]).max() <= 1e-9
     s = _summary(out)
-    assert s["completed"] and s["collisions"] == 0 and s["ticks"] == 200
+    assert s["stop_reason"] == "done" and s["collisions"] == 0 and s["ticks"] == 200
     assert s["messages"]["rejected"] == 0  # catch-up re-sends are not junk
     assert np.abs(np.array(s["final_positions"]) - ref.positions[-1]).max() <= 1e-9
     gap = [r["detail"] for r in records if r["kind"] == "event" and r["event"] == "monitor_gap"]
     assert len(gap) == 1 and len(ks) == 201 - gap[0]["lost_ticks"]
+    # the monitor's gap is ticks not recorded: not completed, and the verdict says so
+    assert s["completed"] is (gap[0]["lost_ticks"] == 0)
+    assert s["verdict"] == "degraded" or not gap[0]["lost_ticks"], s["verdict_reasons"]
     actions = {(e["action"], e["target"]) for e in _fault_events(records)}
     want = {("cut", "edge/2-3"), ("heal", "edge/2-3"), ("pause", "robot/1"), ("resume", "robot/1")}
     want |= {("reset", "access/4"), ("kill", "robot/0"), ("restart", "robot/0")}

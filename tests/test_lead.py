@@ -21,7 +21,8 @@ from fincoop_net.net import messages as m
 from fincoop_net.net.launcher import command_lead_ticks
 from fincoop_net.plant import BuiltinPlant, count_contacts
 from fincoop_net.scenario import ScenarioError, load, with_settings
-from fincoop_net.sim import DelayedSwarm, simulate, summarize
+from fincoop_net.sim import DelayedSwarm, simulate
+from fincoop_net.summary import summarize
 
 UNICYCLE = ("robots.kinematics=unicycle", "robots.max_turn_rate=3.0")
 

@@ -124,7 +124,7 @@ def test_driving_into_an_obstacle_is_flagged_by_irsim():
         max_speed=0.5,
     )
     first = None
-    with IrsimPlant(scn) as plant:
+    with IrsimPlant(scn, guarded=False) as plant:
         for k in range(100):
             plant.apply(np.array([[0.5, 0.0], [0.0, 0.0]]), scn.dt)
             flags = plant.collisions()
@@ -142,7 +142,7 @@ def test_driving_into_an_obstacle_is_flagged_by_irsim():
 
 def test_two_robots_driven_into_each_other_are_flagged():
     scn = _scn([(-1.0, 0.0), (1.0, 0.0)], headings=[0.0, math.pi], rate=50.0, max_speed=0.5)
-    with IrsimPlant(scn) as plant:
+    with IrsimPlant(scn, guarded=False) as plant:
         for _ in range(150):
             plant.apply(np.array([[0.5, 0.0], [0.5, 0.0]]), scn.dt)
             if plant.collisions().any():
@@ -155,7 +155,7 @@ def test_two_robots_driven_into_each_other_are_flagged():
 
 def test_a_body_past_the_wall_stays_flagged():
     scn = _scn([(0.0, 2.5)], kinematics="single-integrator", rate=50.0, max_speed=0.5)
-    with IrsimPlant(scn) as plant:
+    with IrsimPlant(scn, guarded=False) as plant:
         flags = []
         for _ in range(150):  # 3 s at 0.5 m/s: touches at y = 2.9 (0.8 s), fully out past y = 3.1 (1.2 s)
             plant.apply(np.array([[0.0, 0.5]]), scn.dt)
@@ -175,7 +175,7 @@ def test_point_bodies_judge_obstacles_with_r_and_ignore_each_other():
         max_speed=0.5,
     )
     scn.body = "point"
-    with IrsimPlant(scn) as plant:
+    with IrsimPlant(scn, guarded=False) as plant:
         for _ in range(50):  # t = 1 s: the two meet at the origin
             plant.apply(np.array([[0.5, 0.0], [-0.5, 0.0]]), scn.dt)
         assert not plant.collisions().any() and plant.partners() == [[], []]
@@ -189,7 +189,7 @@ def test_single_integrator_robots_collide_and_hit_the_wall():
     scn = _scn(
         [(-0.5, 0.0), (0.5, 0.0), (0.0, 2.6)], kinematics="single-integrator", rate=50.0, max_speed=0.5
     )
-    with IrsimPlant(scn) as plant:
+    with IrsimPlant(scn, guarded=False) as plant:
         cmds = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.5]])
         for _ in range(45):  # t = 0.9 s: the pair overlaps (gap 0.1 < 2r), robot 2 spans the wall
             plant.apply(cmds, scn.dt)
@@ -199,13 +199,17 @@ def test_single_integrator_robots_collide_and_hit_the_wall():
 
 def test_limits_never_clip_silently():
     scn = _scn([(0.0, 0.0)], headings=[0.0], max_speed=0.5, max_turn_rate=1.0)
-    with IrsimPlant(scn) as plant:
+    with IrsimPlant(scn, guarded=False) as plant:
         plant.apply(np.array([[0.5, 1.0]]), scn.dt)  # exactly at both limits: applied as given
         assert plant.poses()[0] == pytest.approx([0.5 * scn.dt, 0.0, 1.0 * scn.dt], abs=1e-12)
         with pytest.raises(ValueError, match="limits"):
             plant.apply(np.array([[0.51, 0.0]]), scn.dt)
         with pytest.raises(ValueError, match="dt"):
             plant.apply(np.array([[0.1, 0.0]]), scn.dt / 2)
+    with IrsimPlant(scn) as plant:  # a run's plant: our guard clamps first, and counts it
+        plant.apply(np.array([[0.51, 0.0]]), scn.dt)
+        assert plant.applied.tolist() == [[0.5, 0.0]]
+        assert plant.guard.counts.figures()["commands_clamped"]["by_reason"] == {"speed": 1}
     si = _scn([(0.0, 0.0)], kinematics="single-integrator", headings=[0.7], max_speed=0.5)
     with IrsimPlant(si) as plant:  # the norm bound, whatever the heading
         u = 0.5 * np.array([math.cos(2.0), math.sin(2.0)])

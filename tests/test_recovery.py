@@ -60,7 +60,10 @@ def _events(lg, name: str) -> list[dict]:
 
 def test_run_completes_without_collision_and_logs_every_fault(run):
     out, lg, s, rec = run
-    assert s["completed"] and s["collisions"] == 0 and s["ticks"] == int(DURATION * 100)
+    # ran to its end; the monitor's restart left ticks unrecorded: not completed, degraded
+    assert s["stop_reason"] == "done" and s["collisions"] == 0 and s["ticks"] == int(DURATION * 100)
+    lost = sum(g["detail"]["lost_ticks"] for g in _events(lg, "monitor_gap"))
+    assert s["completed"] is (lost == 0) and s["verdict"] != "failed", (lost, s["verdict_reasons"])
     faults = [e["detail"] for e in _events(lg, "fault")]
     assert sorted(e["fault"] for e in faults) == sorted(FAULTS)
     assert sorted(e["seq"] for e in faults) == list(range(len(FAULTS)))  # each once, none lost
@@ -278,5 +281,5 @@ def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path
     )
     assert back_jump < 0.15 and back_jump < 0.25 * from_start, (back_jump, from_start)
     s = json.loads((out / "summary.json").read_text())
-    assert s["collisions"] == 0 and s["completed"]
+    assert s["collisions"] == 0 and s["stop_reason"] == "done"
     assert s["consensus_error"]["final"] < 0.05

@@ -15,7 +15,8 @@ from fincoop_net.core.geometry import World
 from fincoop_net.rundir import simulate_to_dir
 from fincoop_net.runlog import RunLogError, read_log
 from fincoop_net.scenario import ScenarioError, from_dict, load, with_overrides
-from fincoop_net.sim import simulate, summarize
+from fincoop_net.sim import simulate
+from fincoop_net.summary import summarize
 
 
 def random_scenario(seed: int, dt_rate: float, n: int, m: int, kind: str) -> dict | None:

@@ -75,7 +75,7 @@ def run_law(scn, controller: str, K: float | None = None, label: str | None = No
 def law_metrics(scn, run: LawRun) -> dict[str, Any]:
     """Settling time (docs/model.md §6 thresholds), steady errors (mean over the last quarter),
     mean tracking error over the whole run, collisions and clearance, peak speed."""
-    from fincoop_net.sim import summarize
+    from fincoop_net.summary import summarize
 
     s = summarize(scn, run.times, run.positions, run.targets, "bench")
     tail = max(1, int(round(STEADY_FRACTION * len(run.times))))

@@ -1,7 +1,7 @@
 """Baselines for inter-robot safety in ``fincoop bench`` (docs/benchmarks.md).
 
 Two well-known ways to keep disk robots apart, run on the same scenarios as our law and
-judged with the same summary (sim.summarize: contacts, settling time, steady tracking error):
+judged with the same summary (summary.summarize: contacts, settling time, steady tracking error):
 
 - ``orca``: optimal reciprocal collision avoidance (the RVO2 library through ``pyrvo``).
   Each robot's preferred velocity goes to its formation slot U(t) + d_i (proportional gain
@@ -177,7 +177,8 @@ def simulate_baseline(scn, method: str) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 def run_one(scn, method: str) -> dict[str, Any]:
     """One scenario under one method: the summary's safety and tracking numbers."""
-    from fincoop_net.sim import simulate, summarize
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
 
     if method == "fincoop":
         t0 = time.perf_counter()

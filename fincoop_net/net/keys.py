@@ -84,6 +84,11 @@ def frame_key(swarm: str) -> str:
     return f"{PREFIX}/{swarm}/world/frame"
 
 
+def judge_key(swarm: str) -> str:
+    """``fincoop/<swarm>/world/judge``: the world's judgement of the run so far (docs/plant.md)."""
+    return f"{PREFIX}/{swarm}/world/judge"
+
+
 def parse_robot_key(key: str, swarm: str, leaf: str) -> int:
     """The robot id of ``fincoop/<swarm>/robot/<id>/<leaf>`` (BadMessage otherwise)."""
     prefix = f"{PREFIX}/{swarm}/robot/"

@@ -361,6 +361,18 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
         return RoleResult(EXIT_FAILED, sup.write_error)
     if result.code != 0:
         _name_first_failure(plan.out_dir, result.reason)
+        return result
+    return _judged(plan.out_dir, result)
+
+
+def _judged(out: Path, result: RoleResult) -> RoleResult:
+    """A run that ran to its end but the summary's verdict calls failed (a contact, a body
+    outside the workspace) exits non-zero, with the verdict's reasons as its line."""
+    from fincoop_net.summary import read_summary
+
+    s = read_summary(out) or {}
+    if s.get("verdict") == "failed":
+        return RoleResult(EXIT_FAILED, "run failed: " + "; ".join(s.get("verdict_reasons", [])))
     return result
 
 
@@ -373,7 +385,7 @@ def _name_first_failure(out: Path, reason: str) -> None:
     with contextlib.suppress(OSError, ValueError):
         s = read_summary(out)
         if s is not None and s.get("stop_reason") != reason:
-            update_summary(out, stop_reason=reason, completed=False, monitor_stop_reason=s.get("stop_reason"))
+            update_summary(out, stop_reason=reason, monitor_stop_reason=s.get("stop_reason"))
 
 
 def _undo_start(plan: LaunchPlan) -> None:

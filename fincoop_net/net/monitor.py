@@ -58,7 +58,7 @@ from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.rundata import load_run
 from fincoop_net.rundir import run_header, tick_record, write_error_line
 from fincoop_net.runlog import LOG_NAME, RunLogWriter
-from fincoop_net.summary import SUMMARY_NAME, Quantiles, SummaryStream, missed_ticks, write_summary
+from fincoop_net.summary import SUMMARY_NAME, Quantiles, SummaryStream, missed_ticks, update_summary
 
 _DATA, _ALIVE, _WAKE = "data", "alive", "wake"
 OVERLAP_S = 2.0  # after the subscriptions' swap: how long a sample may still come twice
@@ -144,7 +144,7 @@ def run_monitor(
                 return RoleResult(1, f"monitor: nothing recorded ({reason})")
             summary["log"] = LOG_NAME
             writing = SUMMARY_NAME
-            write_summary(out, summary)  # atomic: whole or absent
+            summary = update_summary(out, **summary)  # atomic: whole or absent
             mon.summary_dict = summary
     except OSError as e:  # the monitor exits 1 with it; the launcher stops the swarm
         return RoleResult(1, f"monitor: {write_error_line(e, writing)}")
@@ -254,11 +254,14 @@ class _Monitor:
         self.lost_by_robot: dict[int, int] = {}
         self.peak_held = {"arrival": 0, "sent": 0, "states": 0}  # summary.json: memory stays flat
         self.newest_k = -1
+        self.framed_k = -1  # the newest tick of the world's frames (every robot's pose)
         self.next_k = 0  # next record to write
         # the plant's side (docs/plant.md): poses and commands by tick, once a world is heard
         self.body = Body.from_scenario(scn)
         self.with_world = False
         self.world_key = f"{m.PREFIX}/{swarm}/world/stats"
+        self.judge_key = m.judge_key(swarm)
+        self.judge: m.JudgeMsg | None = None  # the world's newest judgement of its bodies
         self.clock_key = m.clock_key(swarm)
         self.state_ids = {m.state_key(swarm, i): i for i in range(self.n)}
         self.world_stats: dict | None = None
@@ -493,7 +496,7 @@ class _Monitor:
                     except ValueError as e:
                         raise m.BadMessage(str(e)) from None
                     return
-                if key.endswith(("/pose", "/cmd")) or key in (self.world_key, self.frame_key):
+                if key.endswith(("/pose", "/cmd")) or key in (self.world_key, self.frame_key, self.judge_key):
                     self._plant(key, payload)
                     return
                 rid = m.parse_state_key(key, self.swarm)  # anything else under the swarm is junk
@@ -560,6 +563,14 @@ class _Monitor:
         if key == self.frame_key:
             self._frame(m.decode_frame(payload, self.swarm, self.n))
             return
+        if key == self.judge_key:
+            j = m.decode_judge(payload, self.swarm, self.n)
+            if j.k > self.K:
+                raise m.BadMessage(f"judgement of tick {j.k} outside the run 0..{self.K}")
+            old = self.judge
+            if old is None or (j.k, j.final) >= (old.k, old.final):
+                self.judge = j  # the newest, the final one of a tick over a periodic one
+            return
         if self.framed:
             return  # the frames hold the same poses, and the commands as the world applied them
         if key.endswith("/pose"):
@@ -606,6 +617,8 @@ class _Monitor:
             self._narrow()
         if f.k >= self.next_k:
             self.poses.setdefault(f.k, {}).update(zip(ids, f.poses, strict=True))
+            if f.i0 + len(f.poses) == self.n:  # a tick's last part (the frames come in order)
+                self.framed_k = max(self.framed_k, f.k)
         if f.applied is not None and f.k >= 1 and f.k - 1 >= self.next_k:
             self.cmds.setdefault(f.k - 1, {}).update(zip(ids, f.applied, strict=True))
 
@@ -673,8 +686,10 @@ class _Monitor:
         if self.gap is not None and not self._gap_closes(final):
             return
         # never past the newest tick any state came for: a record of a tick nobody reached
-        # would be all held positions (a forged or early stop "done")
-        last = min(self.K, self.newest_k)
+        # would be all held positions (a forged or early stop "done"); at the end of a run,
+        # up to the world's newest frame too: its poses are the bodies', not held ones
+        newest = max(self.newest_k, self.framed_k) if final else self.newest_k
+        last = min(self.K, newest)
         while self.next_k <= last:
             k = self.next_k
             overdue = self.mode == "realtime" and self.newest_k - k > self.window
@@ -864,9 +879,12 @@ class _Monitor:
         # not leave before the stop, gone or not.
         if not all(i in self.stats for i in (self.have0 | self.seen) - self.died):
             return False
-        if self.with_world and self.world_stats is None and reason == "done":
-            return False  # the world's last poses and its counters come once it has stopped
+        if self.with_world and reason == "done" and (self.world_stats is None or not self._judged()):
+            return False  # the world's last poses, judgement and counters come once it has stopped
         return reason != "done" or self.next_k > self.K or len(self.states.get(self.K, ())) == self.n
+
+    def _judged(self) -> bool:
+        return self.judge is not None and self.judge.final
 
     def close(self) -> None:
         for ent in (*self.subs, self.queryable, self.alive_sub, self.pong_sub, self.ping, self.token):
@@ -909,8 +927,10 @@ class _Monitor:
         s["ticks"] = int(self.last_k)
         s["recorded_ticks"] = int(self.records)
         s["swarm"] = self.swarm
-        s["completed"] = reason == "done"
-        s["stop_reason"] = reason
+        s["stop_reason"] = reason  # ``completed`` and the verdict: summary.judge_run
+        s["judged_by"] = "records"  # unless the world's judgement came (below)
+        if self.judge is not None:
+            s |= judgement_keys(self.judge, self.scn)
         procs = dict(self.processes)
         if self.stop is not None and self.stop.pid is not None:
             procs["clock"] = self.stop.pid
@@ -978,6 +998,36 @@ class _Monitor:
         if launched_at is not None and self.sent0 is not None:
             s["startup_s"] = self.sent0 - launched_at
         return s
+
+
+def judgement_keys(j: m.JudgeMsg, scn) -> dict:
+    """summary.json's keys of the world's judgement: contacts, clearance, separation and
+    speeds of its own bodies (they replace the figures of the records), and the commands its
+    guard clamped and refused."""
+    out = {
+        "judged_by": "world",
+        "judged_ticks": j.k,
+        "contacts": dict(zip(("robot_obstacle", "robot_robot", "wall"), j.contacts, strict=True)),
+        "outside_workspace": j.outside,
+        "collisions": j.collisions,
+    }
+    if j.min_clearance is not None:
+        out["min_clearance"] = j.min_clearance
+    if j.min_separation is not None:
+        out["min_separation"] = j.min_separation
+    for name in ("peak_speed", "peak_turn_rate"):
+        if getattr(j, name) is not None:
+            out[name] = getattr(j, name)
+    for name, by_reason, by_robot in (
+        ("clamped", j.clamped, j.clamped_by),
+        ("refused", j.refused, j.refused_by),
+    ):
+        out[f"commands_{name}"] = {
+            "total": sum(by_reason.values()),
+            "by_reason": dict(sorted(by_reason.items())),
+            "by_robot": {str(i): n for i, n in sorted(by_robot.items())},
+        }
+    return out
 
 
 class _Progress:

@@ -1,9 +1,9 @@
-"""The plant boundary's messages (docs/plant.md): pose, cmd and the world's frame."""
+"""The plant boundary's messages (docs/plant.md): pose, cmd, the world's frame and judgement."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import msgpack
@@ -24,6 +24,7 @@ from fincoop_net.net.wire import (
     _pack,
     _unpack,
 )
+from fincoop_net.plant import CLAMP_REASONS, REFUSE_REASONS
 
 # ---------------------------------------------------------------- the plant boundary (docs/plant.md)
 #
@@ -257,3 +258,105 @@ def decode_frame(payload, swarm: str | None = None, n: int | None = None) -> Fra
         c = _floats(d, "applied", 2 * m)
         applied = tuple(zip(c[0::2], c[1::2], strict=True))
     return FrameMsg(d["swarm"], k, _float(d, "t"), i0, poses, applied)
+
+
+# ---------------------------------------------------------------- the world's judgement (docs/plant.md)
+#
+#   fincoop/<swarm>/world/judge   the world's figures of the run from its own bodies
+#
+#   judge  k:int final:bool contacts:[robot_obstacle, robot_robot, wall] outside:int
+#          collisions:int min_clearance:float|nil min_separation:float|nil
+#          peak_speed:float|nil peak_turn_rate:float|nil
+#          clamped:{reason: int} clamped_by:{"<id>": int} refused:{reason: int} refused_by:{"<id>": int}
+#          ticks 0..k judged; every count in robot-ticks (the commands: in commands)
+
+_JUDGE_FLOATS = ("min_clearance", "min_separation", "peak_speed", "peak_turn_rate")
+
+
+@dataclass(frozen=True)
+class JudgeMsg:
+    """The world's judgement of ticks 0..k from its own bodies (plant.Judge, plant.Guard):
+    robot-ticks in contact (``contacts``: obstacle, robot, wall), with the body centre
+    outside the workspace, with an obstacle clearance < 0; the smallest clearance and
+    separation; the fastest applied command; the commands it clamped and refused, by reason
+    and by robot. ``final``: sent once, when the world stops."""
+
+    swarm: str
+    k: int
+    final: bool
+    contacts: tuple[int, int, int]
+    outside: int
+    collisions: int
+    min_clearance: float | None = None
+    min_separation: float | None = None
+    peak_speed: float | None = None
+    peak_turn_rate: float | None = None
+    clamped: dict[str, int] = field(default_factory=dict)
+    clamped_by: dict[int, int] = field(default_factory=dict)
+    refused: dict[str, int] = field(default_factory=dict)
+    refused_by: dict[int, int] = field(default_factory=dict)
+
+
+def encode_judge(j: JudgeMsg) -> bytes:
+    d = {"v": SCHEMA_VERSION, "type": "judge", "swarm": j.swarm, "k": int(j.k), "final": bool(j.final)}
+    d["contacts"] = [int(c) for c in j.contacts]
+    d["outside"], d["collisions"] = int(j.outside), int(j.collisions)
+    for name in _JUDGE_FLOATS:
+        x = getattr(j, name)
+        d[name] = float(x) if x is not None and math.isfinite(x) else None
+    for name in ("clamped", "refused"):
+        d[name] = {str(r): int(n) for r, n in getattr(j, name).items()}
+        d[name + "_by"] = {str(i): int(n) for i, n in getattr(j, name + "_by").items()}
+    return _pack(d)
+
+
+def _counts(d: dict, name: str, keys: tuple[str, ...] | None, n: int | None) -> dict:
+    """A map of counts: by reason (one of ``keys``) or, ``keys`` None, by robot id < n."""
+    x = d.get(name, {})
+    if not isinstance(x, dict):
+        raise BadMessage(f"{name}: want a map of counts")
+    out: dict = {}
+    for key, v in x.items():
+        if keys is not None:
+            if key not in keys:
+                raise BadMessage(f"{name}: unknown reason {key!r:.30}")
+        else:
+            if not (isinstance(key, str) and key.isdigit() and len(key) <= 7):
+                raise BadMessage(f"{name}: bad robot id {key!r:.20}")
+            key = int(key)
+            if n is not None and key >= n:
+                raise BadMessage(f"{name}: robot id {key} outside 0..{n - 1}")
+        if type(v) is not int or not 0 <= v <= MAX_TICK * 1000:
+            raise BadMessage(f"{name}: want counts >= 0")
+        out[key] = v
+    return out
+
+
+def decode_judge(payload, swarm: str | None = None, n: int | None = None) -> JudgeMsg:
+    """A message from the judge key (its robot ids < n); BadMessage if malformed."""
+    d = _unpack(payload)
+    _head(d, ("judge",), swarm)
+    k = _int(d, "k", 0, MAX_TICK)
+    final = d.get("final")
+    if type(final) is not bool:
+        raise BadMessage("final: want a bool")
+    c = d.get("contacts")
+    if not isinstance(c, list) or len(c) != 3 or any(type(x) is not int or x < 0 for x in c):
+        raise BadMessage("contacts: want [robot_obstacle, robot_robot, wall] counts")
+    per_tick = (k + 1) * (MAX_ID if n is None else n)  # robot-ticks judged, at most
+    floats = {}
+    for name in _JUDGE_FLOATS:
+        floats[name] = None if d.get(name) is None else _float(d, name)
+    return JudgeMsg(
+        d["swarm"],
+        k,
+        final,
+        (c[0], c[1], c[2]),
+        _int(d, "outside", 0, per_tick),
+        _int(d, "collisions", 0, per_tick),
+        **floats,
+        clamped=_counts(d, "clamped", CLAMP_REASONS, n),
+        clamped_by=_counts(d, "clamped_by", None, n),
+        refused=_counts(d, "refused", REFUSE_REASONS, n),
+        refused_by=_counts(d, "refused_by", None, n),
+    )

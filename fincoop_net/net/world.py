@@ -42,6 +42,7 @@ from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
 from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.plant import make_plant, sensed_by, take_planned
+from fincoop_net.summary import Judge
 
 _CMD, _CLOCK, _ALIVE, _WAKE, _MONITOR = "cmd", "clock", "alive", "wake", "monitor"
 RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command
@@ -104,6 +105,12 @@ class _World:
         self.session, self.scn, self.swarm, self.mode, self.q, self.log = session, scn, swarm, mode, q, log
         self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
         self.plant = make_plant(scn)
+        # ground truth (docs/plant.md): what the plant's guard clamped and refused, and the
+        # judge of the bodies' contacts, clearance and speed at every tick
+        self.counts = self.plant.guard.counts
+        self.judge = Judge(scn)
+        self.judge_every = max(1, round(1.0 / self.dt))  # ticks between two judge messages
+        self.conflicted: dict[int, set[int]] = {i: set() for i in range(self.n)}  # robot -> ticks
         self.disk = getattr(scn, "body", "point") == "disk"
         self.delay = int(getattr(scn, "sensing_delay_ticks", 0))
         self.max_age = int(getattr(scn, "max_command_age_ticks", 0))
@@ -211,13 +218,21 @@ class _World:
             self.past.pop(0)
 
     def _apply(self, cmds: np.ndarray) -> None:
-        self.applied_cmds = np.array(cmds, dtype=float)  # over [t_k, t_k+1]: in frame k+1
         self.plant.apply(cmds, self.dt)
+        self.applied_cmds = self.plant.applied  # over [t_k, t_k+1], as the guard let it: in frame k+1
         flags = self.plant.collisions()
         if flags is not None:
             self.engine_collisions += int(np.count_nonzero(flags))
         self.k += 1
         self._remember()
+        self.judge.add(self.k, self.past[-1], self.applied_cmds)
+        if self.k % self.judge_every == 0:
+            self._publish_judge(final=False)
+
+    def _sent(self, i: int, c: m.CmdMsg) -> tuple[float, float]:
+        """What robot i's command ``c`` asks of its body: nothing when another command came
+        for the same tick (the body stops: which of the two is genuine is not known)."""
+        return (0.0, 0.0) if c.k in self.conflicted[i] else (c.a, c.b)
 
     def _realtime_cmds(self, kk: int) -> np.ndarray:
         """The commands applied over [t_kk, t_kk+1]: each robot's of tick kk, else a hold of
@@ -241,7 +256,7 @@ class _World:
                     continue
                 self.applied[i] = c
                 self.held += 1
-            out[i] = (c.a, c.b)
+            out[i] = self._sent(i, c)
         return out
 
     def _planned_cmds(self, kk: int, out: np.ndarray) -> np.ndarray:
@@ -256,7 +271,7 @@ class _World:
                 self.mispredicted += c is not None
                 continue
             self.applied[i] = c
-            out[i] = (c.a, c.b)
+            out[i] = self._sent(i, c)
         return out
 
     # ------------------------------------------------------------ receiving
@@ -295,10 +310,12 @@ class _World:
                 raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
             cmd = m.decode_cmd(payload, rid, self.swarm)
             if cmd.k > self.k + self.lead or cmd.k > self.K:
+                self.counts.refuse(rid, "outside_window")
                 raise m.BadMessage(f"command for tick {cmd.k}, but the poses are of tick {self.k}")
             old = self.cmds.get(rid)
             if old is not None and cmd.k <= old.k:
-                return  # a repeat or an overtaken command
+                self._not_newest(rid, cmd, old)
+                return
             self.cmds[rid] = cmd
             if self.lead:
                 self.ahead[rid][cmd.k] = cmd
@@ -316,6 +333,22 @@ class _World:
         except m.BadMessage as e:
             self.rejected += 1
             self.rejects.reject(key, e)
+
+    def _not_newest(self, rid: int, cmd: m.CmdMsg, old: m.CmdMsg) -> None:
+        """A command of robot ``rid`` for a tick it has commanded already (``old``: its newest).
+        The same message again is a repeat. A different one for that tick is a conflict --
+        a robot sends one command a tick: anyone else on its key is forging, and the body
+        stops for the tick, both refused. One for an older tick comes too late."""
+        if cmd.k < old.k:
+            self.counts.refuse(rid, "outside_window")
+            return
+        if cmd == old:
+            return
+        seen = self.conflicted[rid]
+        self.counts.refuse(rid, "conflict", 1 if cmd.k in seen else 2)  # first: both commands
+        seen.add(cmd.k)
+        for kk in [kk for kk in seen if kk < self.k - 2 * self.lead - 8]:
+            seen.discard(kk)  # applied long ago: bounded
 
     def _take_cmds(self) -> None:
         """Realtime: handle the commands queued since the loop last woke (in arrival order)."""
@@ -344,6 +377,7 @@ class _World:
 
     def run(self, sig: StopSignals, clock_grace_s: float) -> RoleResult:
         self._remember()
+        self.judge.add(0, self.past[-1])
         self._publish()  # pose 0: a robot is ready (and the clock starts) once it has it
         reason = ""
         while True:
@@ -400,7 +434,7 @@ class _World:
             return
         waiting = {i for i in range(self.n) if (c := self.cmds.get(i)) is None or c.k != self.k}
         if not waiting:
-            cmds = np.array([(self.cmds[i].a, self.cmds[i].b) for i in range(self.n)], dtype=float)
+            cmds = np.array([self._sent(i, self.cmds[i]) for i in range(self.n)], dtype=float)
             self._apply(cmds)
             self._publish()
         elif self.k == 0 and not self.cmds:  # before the start
@@ -413,6 +447,37 @@ class _World:
         if time.monotonic() - self.last_put > self.prestart_every:
             self._publish()
             self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
+
+    def _publish_judge(self, final: bool) -> None:
+        """The judge's figures of ticks 0..k on the judge key (periodic, and once at the end)."""
+        f = self.judge.figures()
+        c, cc = f["contacts"], self.counts.figures()
+        clamped, refused = cc["commands_clamped"], cc["commands_refused"]
+        msg = m.JudgeMsg(
+            self.swarm,
+            self.judge.k,
+            final,
+            (c["robot_obstacle"], c["robot_robot"], c["wall"]),
+            f["outside_workspace"],
+            f["collisions"],
+            f["min_clearance"],
+            f["min_separation"] if self.n > 1 else None,
+            f.get("peak_speed"),
+            f.get("peak_turn_rate"),
+            clamped["by_reason"],
+            {int(i): v for i, v in clamped["by_robot"].items()},
+            refused["by_reason"],
+            {int(i): v for i, v in refused["by_robot"].items()},
+        )
+        try:
+            self.session.put(
+                m.judge_key(self.swarm),
+                m.encode_judge(msg),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
+            )
+        except zenoh.ZError as e:
+            self.log.warning("could not publish the world's judgement: %s", e)
 
     def _publish_stats(self, reason: str) -> None:
         stats = {
@@ -432,6 +497,7 @@ class _World:
             "all_commands_ms": _percentiles(self.all_in_ms),
             "reason": reason[:200],
         }
+        self._publish_judge(final=True)  # before the counters: the monitor waits for those
         try:
             # BLOCK, not a put's default DROP: when the world stops, the monitor's link is full
             # of the robots' last states, and a dropped message loses the run's counters
