@@ -30,6 +30,7 @@ import numpy as np
 from fincoop_net.core import metrics
 from fincoop_net.runlog import read_log
 from fincoop_net.scenario import builtin_names, load
+from fincoop_net.summary import read_summary
 
 # name -> [algorithm] keys; "paper-sign" is the paper's law taken literally (sign term, no
 # boundary layer), "paper" keeps the default sat layer whose width follows the delay
@@ -91,7 +92,7 @@ def one_run(scenario_file: Path, delay_ms: float, duration: float, out: Path, t_
     if r.returncode != 0:
         row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
         return row
-    s = json.loads((out / "summary.json").read_text())
+    s = read_summary(out)
     # the run's own resolved scenario: --fault delay sets the command lead, which spreads an
     # automatic formation (its offsets are the ones to measure against)
     row |= errors_after(out, load(str(out / "scenario.toml")), t_from)

@@ -19,6 +19,8 @@ import threading
 import time
 from pathlib import Path
 
+from fincoop_net.summary import read_summary
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # test_view's Foxglove client
 
 
@@ -122,7 +124,7 @@ def bench_live(work: Path, pairs: int, robots: int, rate: float, duration: float
             if proc.returncode:
                 print(json.dumps({"error": err.strip().splitlines()[-1:], "out": str(out)}), flush=True)
                 continue
-            s = json.loads((out / "summary.json").read_text())
+            s = read_summary(out)
             view_line = ""
             if viewer and (out / "processes" / "view.log").is_file():
                 view_line = next(

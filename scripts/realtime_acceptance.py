@@ -11,12 +11,12 @@ Prints a markdown table and writes it (and the per-run summaries) under --out.
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 from fincoop_net.scenario import builtin_names
+from fincoop_net.summary import read_summary
 
 
 def run(name: str, delay_ms: float, duration: float | None, out: Path) -> dict:
@@ -27,7 +27,7 @@ def run(name: str, delay_ms: float, duration: float | None, out: Path) -> dict:
         cmd += ["--duration", f"{duration:g}"]
     p = subprocess.run(cmd, capture_output=True, text=True)
     try:
-        s = json.loads((out / "summary.json").read_text())
+        s = read_summary(out)
     except (OSError, ValueError):
         return {"rc": p.returncode, "error": p.stderr.strip().splitlines()[-1:] or ["no summary"]}
     s["rc"] = p.returncode

@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from fincoop_net.summary import read_summary
 
 HERE = Path(__file__).resolve().parent
 MODES = ("simulate", "lockstep", "realtime")
@@ -60,7 +61,7 @@ def check_seed(
         out = root / f"s{seed}-{mode}"
         p = subprocess.run(command(mode, scn, out, duration, sets), capture_output=True, text=True)
         try:
-            s = json.loads((out / "summary.json").read_text())
+            s = read_summary(out)
         except (OSError, ValueError):
             tail = (p.stderr.strip().splitlines() or ["no summary"])[-1]
             parts.append(f"{mode} rc {p.returncode}: {tail[:80]}")

@@ -32,6 +32,8 @@ import sys
 import time
 from pathlib import Path
 
+from fincoop_net.summary import read_summary
+
 PROBE_LOOP = 100_000
 PROBE_EVERY_S = 0.5
 
@@ -117,7 +119,7 @@ def thread_split(a: dict, b: dict, seconds: float) -> dict[tuple[str, str], floa
 
 def row(run_dir: Path) -> dict:
     """The figures of one finished run, from its summary.json and processes.json."""
-    s = json.loads((run_dir / "summary.json").read_text())
+    s = read_summary(run_dir)
     procs = json.loads((run_dir / "processes.json").read_text())
     stats = s.get("robot_stats") or {}
     robot_ticks = s["robots"] * s["ticks"]
