@@ -14,12 +14,19 @@ import numpy as np
 from fincoop_net.core import bodies, metrics
 
 
-def tick_targets(scn) -> tuple[np.ndarray, np.ndarray]:
-    """(times, U(t_k)) on the scenario's tick grid t_k = k / rate, k = 0..ticks."""
-    k = np.arange(scn.ticks + 1)
+def tick_targets(scn, first: int = 0, last: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(times, U(t_k)) on the scenario's tick grid t_k = k / rate, k = first..last (default
+    0..ticks)."""
+    k = np.arange(first, (scn.ticks if last is None else last) + 1)
     times = k / scn.rate
     targets = np.array([scn.target.at(float(t))[0] for t in times], dtype=float).reshape(-1, 2)
     return times, targets
+
+
+# settle_bounds scans the tick grid from t = 0 in blocks that double: T_i is the first tick
+# that qualifies, so a block that has every robot's is the last needed. The cost follows the
+# bound, not the run's length (a summary of a 100 kHz run must not evaluate millions of ticks).
+FIRST_BLOCK_TICKS = 1024
 
 
 def control_starts(scn) -> np.ndarray:
@@ -47,17 +54,28 @@ def settle_bounds(scn) -> np.ndarray | None:
     arrived within SETTLED_REACH of its slot, as the settling thresholds allow: so no run
     settles before the bound."""
     unicycle = getattr(scn, "kinematics", "single-integrator") == "unicycle"
-    times, targets = tick_targets(scn)
-    return metrics.settle_bound(
-        times,
-        targets,
-        np.asarray(scn.formation, dtype=float).reshape(-1, 2),
-        control_starts(scn),
-        scn.params.max_speed,
-        np.asarray(scn.headings, dtype=float) if unicycle else None,
-        getattr(scn, "max_turn_rate", None) if unicycle else None,
-        SETTLED_REACH,
-    )
+    offsets = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
+    starts = control_starts(scn)
+    headings = np.asarray(scn.headings, dtype=float) if unicycle else None
+    turn = getattr(scn, "max_turn_rate", None) if unicycle else None
+    out = None
+    t0, u0 = tick_targets(scn, 0, 0)
+    first, size = 0, FIRST_BLOCK_TICKS
+    while first <= scn.ticks:
+        last = min(scn.ticks, first + size - 1)
+        times, targets = tick_targets(scn, first, last)
+        if first > 0:  # t = 0 leads every block: settle_bound's times are from the start
+            times, targets = np.concatenate([t0, times]), np.concatenate([u0, targets])
+        block = metrics.settle_bound(
+            times, targets, offsets, starts, scn.params.max_speed, headings, turn, SETTLED_REACH
+        )
+        if block is None:
+            return None
+        out = block if out is None else np.where(np.isfinite(out), out, block)
+        if np.isfinite(out).all():
+            break
+        first, size = last + 1, 2 * size
+    return out
 
 
 def settle_figures(scn, settling_time: float | None) -> dict[str, float | None]:
