@@ -318,6 +318,12 @@ def run(
                                        "max_command_age_ticks ticks)).", rich_help_panel="ROS 2"),
     odom_origin: list[str] = typer.Option([], "--odom-origin", help="--plant ros2: I=X,Y[,TH], robot I's "
                                           "odometry origin in the scenario frame.", rich_help_panel="ROS 2"),
+    restart: list[str] = typer.Option(
+        [],
+        "--restart",
+        help="robots: start a robot that dies again; it rejoins the running swarm "
+        "(docs/runtime.md, Restarts).",
+    ),
 ) -> None:  # fmt: skip
     """Spawn the clock, monitor, world and N robot processes on this machine over Zenoh; supervise them."""
     import os
@@ -364,6 +370,7 @@ def run(
             force=force,
             **ros_run_options(ros2, ros_distro, ros_domain, ros_namespace, cmd_topic, pose_topic, pose_type,
                               twist, odom_origin, pose_timeout),
+            restart=restart,
         )  # fmt: skip
     except ScenarioError as e:
         fail(scenario_error_line(e))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -122,3 +123,56 @@ def test_sigterm_of_an_overloaded_run_leaves_a_partial_summary(tmp_path):
     procs = json.loads((out / "processes.json").read_text())
     killed = [k for k, v in procs.items() if k != "router" and v["exit"] == -signal.SIGKILL]
     assert killed == [], procs  # every role shut down on SIGTERM, none needed SIGKILL
+
+
+# ---------------------------------------------------------------- --restart robots
+
+
+def _robot_pid(launcher: int, i: int) -> int:
+    """The pid of robot ``i`` among the launcher's children (its command line ends ``--id i``)."""
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            argv = (d / "cmdline").read_bytes().decode().rstrip("\0").split("\0")
+        except OSError:
+            continue
+        ppid = int(stat[stat.rindex(")") + 2 :].split()[1])
+        if ppid == launcher and "robot" in argv[:4] and argv[-2:] == ["--id", str(i)]:
+            return int(d.name)
+    raise AssertionError(f"no robot {i} under pid {launcher}")
+
+
+@pytest.mark.net
+def test_a_killed_robot_is_restarted_and_rejoins_while_the_swarm_goes_on(tmp_path):
+    """--restart robots: SIGKILL robot 2 mid-run. The run completes (rc 0, where without the
+    flag it fails), summary.json lists the restart and its time to rejoin, the world held the
+    dead robot's body still, and the others kept moving."""
+    from fincoop_net.runlog import read_log
+
+    out = tmp_path / "run"
+    with _launched(SW, "--duration", "8", "--restart", "robots", "--no-plot", "--no-progress",
+                   "--out", str(out)) as proc:  # fmt: skip
+        _wait_started(out, proc)
+        time.sleep(2.0)
+        victim = _robot_pid(proc.pid, 2)
+        os.kill(victim, signal.SIGKILL)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err.decode()[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    [r] = s["restarts"]
+    assert r["robot"] == 2 and r["old_pid"] == victim and "SIGKILL" in r["died"]
+    assert r["rejoined_s"] is not None and 0 < r["rejoined_s"] < 3.0, r  # target 2 s; a loaded host
+    procs = json.loads((out / "processes.json").read_text())
+    assert procs["robot/2#0"]["exit"] == -signal.SIGKILL and procs["robot/2"]["exit"] == 0
+    assert procs["robot/2"]["pid"] == r["pid"]
+    ticks = [x for x in read_log(out / "run.fclog").records if x["kind"] == "tick"]
+    pos = [x["pos"] for x in ticks]
+    k_dead = int(r["at_s"] * 100) + 5  # 100 Hz; a few ticks for what was in flight
+    k_back = r["rejoin_tick"] - 2
+    assert k_back - k_dead > 10, r
+    still = max(abs(pos[k][2][c] - pos[k_dead][2][c]) for k in range(k_dead, k_back) for c in (0, 1))
+    assert still < 1e-12  # no command, no motion: the world stopped the body
+    moved = [math.dist(pos[k_dead][i], pos[k_back][i]) for i in (0, 1, 3, 4)]
+    assert min(moved) > 1e-3, moved  # the rest tracked the moving target meanwhile

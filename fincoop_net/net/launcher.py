@@ -116,6 +116,7 @@ class LaunchPlan:
     progress: bool | None = None
     extra_env: dict[str, str] = field(default_factory=dict)
     faults: FaultPlan | None = None
+    restart: tuple[str, ...] = ()  # roles restarted when they die (``--restart robots``)
     # ``fincoop ARGS`` run in this process (the CLI's entry): lets robots be pre-forked
     # (net/spawner.py); None: every robot is exec'd
     run_args: Callable[[list[str]], int] | None = None
@@ -202,6 +203,7 @@ def plan_run(
     force: bool = False,
     ros: dict | None = None,
     ros_plant: dict | None = None,
+    restart: tuple[str, ...] | list[str] = (),
 ) -> LaunchPlan:
     """Check the inputs (raises ValueError/ScenarioError/FaultError with a one-line message),
     resolve the scenario once (file, --set, --robots, --duration) and write it into the run
@@ -212,6 +214,9 @@ def plan_run(
 
     if mode not in MODES:
         raise ValueError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    for what in restart:
+        if what not in RESTARTABLE:
+            raise ValueError(f"--restart must be one of {', '.join(RESTARTABLE)}, got {what!r}")
     scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
     swarm = m.check_swarm(swarm or scn.name)
     plan = FaultPlan.for_scenario(list(faults), scn) if faults else None
@@ -272,11 +277,18 @@ def plan_run(
     return LaunchPlan(
         scn, str(resolved), None, None, mode, swarm, out_dir, tuple(listen), progress, faults=plan,
         run_args=run_args, connect=tuple(connect), config=config, plant=plant, ros=ros, ros_plant=ros_plant,
+        restart=tuple(restart),
     )  # fmt: skip
 
 
 SCENARIO_NAME = "scenario.toml"
 PLANTS = ("world", "external", "self", "ros2")
+RESTARTABLE = ("robots",)
+# --restart robots: a robot that dies is started again, at most this many times per robot
+# (a robot that cannot live -- a bad host, a law that overflows -- fails the run as before)
+MAX_RESTARTS = 20
+# lockstep cannot go on without a robot: the clock waits this long for a restarted one
+RESTART_REJOIN_WAIT_S = 15.0
 
 
 def exec_argv(opts: RoleOptions) -> list[str]:
@@ -361,6 +373,11 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
         return RoleResult(EXIT_FAILED, sup.write_error)
     if result.code != 0:
         _name_first_failure(plan.out_dir, result.reason)
+        if plan.restart:
+            from fincoop_net.summary import update_summary
+
+            with contextlib.suppress(OSError, ValueError):
+                update_summary(plan.out_dir, restarts=sup.restarts)
         return result
     return _judged(plan.out_dir, result)
 
@@ -429,6 +446,9 @@ def _prefork(plan: LaunchPlan, launched_at: float) -> spawner.Prefork | None:
         for role, opts in roles:
             log = plan.out_dir / "processes" / f"{role}.log"
             pre.fork(None, exec_argv(opts), log, env, role=role, keep_stdout=role == "monitor")
+        if plan.restart:  # restarted robots are forked later, when this process may not fork
+            role = "zygote"
+            pre.zygote = spawner.Zygote(plan.run_args)
     except OSError as e:
         pre.abort()
         raise spawner.SpawnError(
@@ -465,6 +485,8 @@ def _clock_options(plan: LaunchPlan, endpoint: str, config: str | None, **kw) ->
     fp = plan.faults
     if fp is not None and plan.mode == "lockstep":
         kw["rejoin_wait"] = min(1e5, max(10.0, fp.longest_outage_s() + 10.0))
+    if "robots" in plan.restart and plan.mode == "lockstep":
+        kw["rejoin_wait"] = max(kw.get("rejoin_wait", 0.0), RESTART_REJOIN_WAIT_S)
     return plan.options(ClockOptions, endpoint, config=config, **kw)
 
 
@@ -511,6 +533,8 @@ class _Supervisor:
         self.client_conf: Path | None = None
         self.write_error: str | None = None  # processes.json could not be written (a full disk)
         self.end_by_s = plan.scn.duration + RUN_BACKSTOP_S  # realtime: since the first tick
+        self.restarts: list[dict] = []  # --restart: one record per restart (summary.json)
+        self._rejoining: dict[int, _Rejoin] = {}  # robot -> its restarted process, until it acts
         fp = plan.faults
         keep_ticks = fp is not None and "clock-restart" in fp.kinds()
         self._clock_sub = router.declare_subscriber(m.clock_key(plan.swarm), self._on_tick)
@@ -651,6 +675,9 @@ class _Supervisor:
                     reason = f"{c.name} (pid {c.proc.pid}) died: {describe_exit(rc)}"
                     if rc > 0 and why:
                         reason += f": {why}"
+                    if self._may_restart(c):
+                        self._restart(c, reason)
+                        continue
                     _let_monitor_record(monitor)
                     return RoleResult(EXIT_FAILED, reason)
             rc = monitor.proc.poll()
@@ -661,6 +688,8 @@ class _Supervisor:
                         EXIT_FAILED, f"monitor (pid {monitor.proc.pid}) {describe_exit(rc)}: {why}"
                     )
                 return self._finish()
+            if self._rejoining:
+                self._rejoined()
             if started and self._clock_sub is not None and not self._keep_ticks:
                 self._clock_sub.undeclare()  # only the start was wanted: no Python callback per tick
                 self._clock_sub = None
@@ -685,9 +714,58 @@ class _Supervisor:
                 return RoleResult(
                     EXIT_FAILED, f"{c.name} (pid {c.proc.pid}) {describe_exit(rc)}: {last_line(c.log_path)}"
                 )
-        if self.plan.faults is not None:
+        if self.plan.faults is not None or self.plan.restart:
             self._add_to_summary()
         return RoleResult(0, f"run complete: {self.plan.out_dir}")
+
+    # ---- --restart robots
+
+    def _may_restart(self, c: Child) -> bool:
+        """A robot that died on its own is restarted while the run goes on (its clock is up)."""
+        if c.role != "robot" or "robots" not in self.plan.restart or c.expected_exit:
+            return False
+        clock = self._child("clock")
+        if clock.proc.poll() is not None or self.sig.signum is not None:
+            return False  # the run is ending: its robots end too
+        return sum(r["robot"] == c.ident for r in self.restarts) < MAX_RESTARTS
+
+    def _restart(self, c: Child, reason: str) -> None:
+        """Start robot ``c.ident`` again (exec'd: forking a process with Zenoh threads is not
+        safe). It asks the swarm for its newest state and goes on from there (robot.py,
+        ``last_state_in_swarm``; docs/runtime.md, "Restarts"); the world holds its body still
+        meanwhile (no command: stopped)."""
+        now = time.monotonic()
+        t_run = None if self.t_first is None else round(now - self.t_first, 3)
+        rec = {"robot": c.ident, "old_pid": c.proc.pid, "died": reason, "at_s": t_run}
+        old = self._rejoining.pop(c.ident, None)
+        if old is not None:  # it died again before it rejoined
+            old.close()
+        zygote = self.prefork.zygote if self.prefork is not None else None
+        new = None
+        if zygote is not None:
+            log_path = self.plan.out_dir / "processes" / f"robot-{c.ident}.{c.life + 1}.log"
+            env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **self.plan.extra_env}
+            try:
+                proc = zygote.spawn(self._robot_argv(c.ident), log_path, env, f"robot-{c.ident}")
+                new = Child("robot", c.ident, proc, log_path, life=c.life + 1)
+            except OSError as e:  # exec'd instead: slower, but the run goes on
+                print(f"fincoop: warning: {e}; robot {c.ident} exec'd instead", file=sys.stderr)
+        if new is None:
+            new = _spawn(self.plan, "robot", c.ident, self._robot_argv(c.ident), False, life=c.life + 1)
+        self.retired.append(c)
+        self.children[self.children.index(c)] = new
+        rec |= {"pid": new.proc.pid, "life": new.life, "rejoined_s": None, "rejoin_tick": None}
+        self.restarts.append(rec)
+        self._rejoining[c.ident] = _Rejoin(self.router, self.plan.swarm, c.ident, rec, now)
+        print(f"fincoop: warning: {reason}; restarted it (pid {new.proc.pid})", file=sys.stderr)
+
+    def _rejoined(self) -> None:
+        for i, rj in list(self._rejoining.items()):
+            if rj.acted_at is not None:
+                rj.rec["rejoined_s"] = round(rj.acted_at - rj.died_at, 3)
+                rj.rec["rejoin_tick"] = rj.acted_k
+                rj.close()
+                del self._rejoining[i]
 
     # ---- faults
 
@@ -797,8 +875,11 @@ class _Supervisor:
         """summary.json += ``faults`` (records, link counters) and ``recovery`` (from the log)."""
         from fincoop_net.summary import update_summary
 
-        extra = {
-            "faults": {
+        extra: dict = {}
+        if self.plan.restart:
+            extra["restarts"] = self.restarts
+        if self.plan.faults is not None:
+            extra["faults"] = {
                 "specs": [f.spec for f in self.plan.faults.faults],
                 # the lead the robots planned with: the launcher's choice for a delay (docs/faults.md)
                 "command_lead_ticks": int(self.plan.scn.command_lead_ticks)
@@ -807,15 +888,18 @@ class _Supervisor:
                 "events": self.events,
                 "links": self.net.stats() if self.net is not None else {},
             }
-        }
-        with contextlib.suppress(Exception):  # noqa: BLE001 -- a measurement must not fail the run
-            extra["recovery"] = recovery_report(self.plan.out_dir, self.plan.scn)
+            with contextlib.suppress(Exception):  # noqa: BLE001 -- a measurement must not fail the run
+                extra["recovery"] = recovery_report(self.plan.out_dir, self.plan.scn)
         with contextlib.suppress(OSError):  # atomic: the monitor's summary stays whole if this fails
             update_summary(self.plan.out_dir, **extra)
 
     # ---- the end
 
     def shutdown(self, grace_s: float) -> None:
+        for rj in self._rejoining.values():
+            rj.close()
+        if self.prefork is not None and self.prefork.zygote is not None:
+            self.prefork.zygote.close()  # no restart from now on
         for sub in [*self.subs, self._clock_sub]:
             if sub is not None:
                 with contextlib.suppress(Exception):
@@ -832,6 +916,38 @@ class _Supervisor:
         self.write_error = _write_processes(self.plan.out_dir, self.children, self.retired, self.endpoint)
 
 
+class _Rejoin:
+    """A restarted robot, until it acts again: its state key heard on the launcher's router
+    (only for this long). Its first state is the one it resumed from; the first state of a
+    later tick is the rejoin."""
+
+    def __init__(self, router, swarm: str, i: int, rec: dict, died_at: float) -> None:
+        self.rec, self.died_at = rec, died_at
+        self.first_k: int | None = None
+        self.acted_at: float | None = None
+        self.acted_k: int | None = None
+        self.swarm, self.i = swarm, i
+        self.sub = router.declare_subscriber(m.state_key(swarm, i), self._on_state)
+
+    def _on_state(self, sample) -> None:
+        if self.acted_at is not None:
+            return
+        try:
+            msg = m.decode_state(sample.payload.to_bytes(), self.i, self.swarm)
+        except m.BadMessage:
+            return
+        if not isinstance(msg, m.StateMsg):
+            return
+        if self.first_k is None:
+            self.first_k = msg.k
+        elif msg.k > self.first_k:
+            self.acted_k, self.acted_at = msg.k, time.monotonic()
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.sub.undeclare()
+
+
 def _group_signal(c: Child, signum: int) -> None:
     """Signal a child's process group (its pgid is its pid: ``process_group=0``)."""
     if c.proc.poll() is not None:
@@ -846,9 +962,15 @@ def _let_monitor_record(monitor: Child, wait_s: float = 0.5) -> None:
         time.sleep(POLL_S)
 
 
+# After its SIGTERM the monitor may take longer than the others: it writes the records it
+# holds and summary.json (an overloaded run's backlog, on a starved core), and that file is
+# the run's result. Still bounded: SIGKILL after this.
+MONITOR_GRACE_S = 10.0
+
+
 def _stop_all(children: list[Child], grace_s: float) -> None:
     """SIGTERM the clock first (its stop message ends everyone cleanly), then the rest, then
-    SIGKILL whatever is left after ``grace_s``; reap every child."""
+    SIGKILL whatever is left after ``grace_s`` (the monitor: MONITOR_GRACE_S); reap every child."""
     live = [c for c in children if c.proc.poll() is None]
     if not live:
         return
@@ -858,9 +980,13 @@ def _stop_all(children: list[Child], grace_s: float) -> None:
             _signal(c, signal.SIGTERM)
     _wait(live, min(1.0, grace_s))
     for c in order:
-        if c.proc.poll() is None:
+        if c.proc.poll() is None and c.role != "clock":  # the clock has had its SIGTERM
             _signal(c, signal.SIGTERM)
     _wait(live, grace_s)
+    for c in live:
+        if c.proc.poll() is None and c.role != "monitor":
+            _signal(c, signal.SIGKILL)
+    _wait(live, max(0.0, MONITOR_GRACE_S - grace_s))
     for c in live:
         if c.proc.poll() is None:
             _signal(c, signal.SIGKILL)

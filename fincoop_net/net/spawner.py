@@ -115,6 +115,7 @@ class Prefork:
         # (role, ident) -> the child and its log: ("robot", i), or (role, None) for the others
         self.children: dict[tuple[str, int | None], tuple[ForkedProcess, Path]] = {}
         self._pipes: list[int] = []  # the write ends of the children's pipes
+        self.zygote: Zygote | None = None  # forks restarted robots later (--restart robots)
 
     def fork(
         self,
@@ -164,12 +165,38 @@ class Prefork:
     def abort(self) -> None:
         """No router after all: the waiting children read end-of-file and exit 1."""
         self.cancel()
+        if self.zygote is not None:
+            self.zygote.close()
         for proc, _ in self.children.values():
             try:
                 proc.wait(timeout=2.0)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+
+
+def _become_role(log_fd: int, keep: int, env: dict[str, str], name: str, keep_stdout: bool) -> None:
+    """In a freshly forked child: its own process group, default signal handlers, stdin (and
+    stdout unless ``keep_stdout``) on /dev/null, stderr on ``log_fd``, no other descriptor of
+    the launcher but ``keep`` (-1: none), ``env``, and ``name`` for ``top``."""
+    with contextlib.suppress(OSError):
+        os.setpgid(0, 0)  # its own process group, as Popen(process_group=0) gives
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGPIPE):
+        signal.signal(s, signal.SIG_DFL)  # the launcher's handlers are not ours
+    null = os.open(os.devnull, os.O_RDWR)
+    os.dup2(null, 0)
+    if not keep_stdout:
+        os.dup2(null, 1)
+    os.dup2(log_fd, 2)
+    if keep < 0:
+        os.closerange(3, _max_fd())
+    else:
+        os.closerange(3, keep)  # the launcher's other descriptors (pipes of other robots, ...)
+        os.closerange(keep + 1, _max_fd())
+    os.environ.clear()
+    os.environ.update(env)
+    gc.freeze()  # the launcher's objects: never scanned here, so their pages stay shared
+    _set_name(name)
 
 
 def _child(
@@ -185,22 +212,8 @@ def _child(
     code = 1
     try:
         os.close(wfd)
-        with contextlib.suppress(OSError):
-            os.setpgid(0, 0)  # its own process group, as Popen(process_group=0) gives
-        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGPIPE):
-            signal.signal(s, signal.SIG_DFL)  # the launcher's handlers are not ours
-        null = os.open(os.devnull, os.O_RDWR)
-        os.dup2(null, 0)
-        if not keep_stdout:
-            os.dup2(null, 1)
-        os.dup2(log_fd, 2)
-        os.closerange(3, rfd)  # the launcher's other descriptors (pipes of other robots, ...)
-        os.closerange(rfd + 1, _max_fd())
-        os.environ.clear()
-        os.environ.update(env)
-        gc.freeze()  # the launcher's objects: never scanned here, so their pages stay shared
+        _become_role(log_fd, rfd, env, name, keep_stdout)
         set_cmdline(["fincoop", *("?" if a == ENDPOINT_SLOT else a for a in argv[3:])])
-        _set_name(name)
         endpoint = _read_line(rfd)
         os.close(rfd)
         if not endpoint:
@@ -307,6 +320,165 @@ def prefork_robots(
             f"cannot start robot {i}: {e.strerror or e} ({i} of {n} robot processes were forked; all stopped)"
         ) from None
     return pre
+
+
+# ---------------------------------------------------------------- restarts after the router is up
+
+_PR_SET_CHILD_SUBREAPER = 36
+REPARENT_WAIT_S = 5.0  # a grandchild waits this long to become the launcher's child
+
+
+class Zygote:
+    """A process forked before the router (no thread yet) that forks role processes on request
+    later, when the launcher runs Zenoh threads and may not fork itself (``--restart robots``):
+    a restarted robot then starts in milliseconds, imported, instead of the seconds an exec'd
+    interpreter takes on a loaded host.
+
+    Each request is served by a double fork: the zygote forks, that child forks the role
+    process and exits, and the role process -- an orphan -- is adopted by the launcher, a
+    child subreaper (``PR_SET_CHILD_SUBREAPER``), so the launcher waits for it as for any
+    child of its own (``ForkedProcess``). The role process starts only once adopted (its
+    parent is the launcher), so its PR_SET_PDEATHSIG is tied to the launcher."""
+
+    def __init__(self, run: Callable[[list[str]], int]) -> None:
+        """Fork the zygote (``can_prefork()`` must hold). ``run(args)``: ``fincoop ARGS``."""
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "PR_SET_CHILD_SUBREAPER failed")
+        req_r, self._req = os.pipe()
+        self._resp, resp_w = os.pipe()
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        pid = os.fork()
+        if pid == 0:
+            code = 0
+            try:
+                os.close(self._req)
+                os.close(self._resp)
+                _zygote(req_r, resp_w, run, os.getppid())
+            except BaseException:  # noqa: BLE001 -- never back into the launcher's code
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(req_r)
+        os.close(resp_w)
+        self.pid = pid
+        with contextlib.suppress(OSError):
+            os.setpgid(pid, pid)
+        self._buf = b""
+
+    def spawn(self, argv: Sequence[str], log_path: Path, env: dict[str, str], name: str) -> ForkedProcess:
+        """A role process running ``argv`` (``[python, -m, fincoop_net, ROLE, ...]``), stderr to
+        ``log_path``; raises OSError if the zygote cannot make one."""
+        import json
+        import select
+
+        req = {"args": list(argv[3:]), "log": str(log_path), "env": env, "name": name}
+        os.write(self._req, (json.dumps(req) + "\n").encode())
+        deadline = time.monotonic() + 10.0
+        while b"\n" not in self._buf:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([self._resp], [], [], left)[0]:
+                raise OSError(f"the zygote (pid {self.pid}) did not answer")
+            chunk = os.read(self._resp, 4096)
+            if not chunk:
+                raise OSError(f"the zygote (pid {self.pid}) is gone")
+            self._buf += chunk
+        line, _, self._buf = self._buf.partition(b"\n")
+        answer = json.loads(line)
+        if "error" in answer:
+            raise OSError(answer["error"])
+        return ForkedProcess(int(answer["pid"]))
+
+    def close(self) -> None:
+        """The zygote reads end-of-file and exits; reaped here."""
+        for fd in (self._req, self._resp):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        with contextlib.suppress(ChildProcessError, OSError):
+            os.waitpid(self.pid, 0)
+
+
+def _zygote(req_r: int, resp_w: int, run: Callable, launcher: int) -> None:
+    import json
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(15, b"fincoop-zygote", 0, 0, 0)
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    if os.getppid() != launcher:
+        return
+    lo, hi = sorted((req_r, resp_w))
+    os.closerange(3, lo)  # the launcher's other descriptors: the forked robots' pipes above all
+    os.closerange(lo + 1, hi)
+    os.closerange(hi + 1, _max_fd())
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)  # the launcher ends it (its pipe closes, or PDEATHSIG)
+    gc.freeze()
+    buf = b""
+    while True:
+        chunk = os.read(req_r, 65536)
+        if not chunk:
+            return
+        buf += chunk
+        while b"\n" in buf:
+            line, _, buf = buf.partition(b"\n")
+            req = json.loads(line)
+            try:
+                pid = _double_fork(req, run, launcher, (req_r, resp_w))
+                answer = {"pid": pid}
+            except OSError as e:
+                answer = {"error": f"cannot start {req['name']}: {e.strerror or e}"}
+            os.write(resp_w, (json.dumps(answer) + "\n").encode())
+
+
+def _double_fork(req: dict, run: Callable, launcher: int, pipes: tuple[int, int]) -> int:
+    """Fork the role process of ``req`` as an orphan the launcher adopts; its pid."""
+    r, w = os.pipe()
+    log_fd = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    middle = os.fork()
+    if middle == 0:  # the intermediate child: fork the role process, report its pid, exit
+        try:
+            os.close(r)
+            pid = os.fork()
+            if pid == 0:
+                os.close(w)
+                _adopted(req, run, launcher, log_fd, pipes)
+            os.write(w, f"{pid}\n".encode())
+        finally:
+            os._exit(0)
+    os.close(w)
+    os.close(log_fd)
+    line = _read_line(r)
+    os.close(r)
+    os.waitpid(middle, 0)  # once it is reaped, its child is the launcher's
+    if not line:
+        raise OSError("the intermediate process died")
+    return int(line)
+
+
+def _adopted(req: dict, run: Callable, launcher: int, log_fd: int, pipes: tuple[int, int]) -> None:
+    code = 1
+    try:
+        for fd in pipes:
+            os.close(fd)
+        deadline = time.monotonic() + REPARENT_WAIT_S
+        while os.getppid() != launcher:  # the intermediate process has not exited yet
+            if time.monotonic() > deadline:
+                raise RuntimeError("not adopted by the launcher")
+            time.sleep(0.001)
+        _become_role(log_fd, -1, req["env"], req["name"], False)
+        set_cmdline(["fincoop", *req["args"]])
+        code = run(req["args"])
+    except BaseException as e:  # noqa: BLE001 -- report it like a dying process would, then exit
+        with contextlib.suppress(OSError):
+            label = req["name"].replace("-", " ")
+            os.write(2, f"fincoop: error: {label}: {type(e).__name__}: {e}\n".encode())
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
 
 
 class SpawnError(RuntimeError):
