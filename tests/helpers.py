@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import os
 import socket
 import subprocess
 import threading
@@ -12,6 +13,17 @@ from pathlib import Path
 from types import ModuleType
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# Hypothesis profiles (loaded in conftest.py): "quick", the default, sized for the quick tier's
+# budget; "deep" runs every property test on ten times its examples (HYPOTHESIS_PROFILE=deep).
+HYPOTHESIS_PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "quick")
+EXAMPLES_SCALE = {"quick": 1, "deep": 10}
+
+
+def examples(n: int) -> int:
+    """``max_examples`` of a property test: ``n`` in the quick profile, more in the deep one.
+    Give every ``@settings`` its count through this, so the deep profile reaches it."""
+    return n * EXAMPLES_SCALE.get(HYPOTHESIS_PROFILE, 1)
 
 
 def load_file(relpath: str) -> ModuleType:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from helpers import examples
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -63,7 +64,7 @@ def test_control_point():
     assert px == pytest.approx(1.0, abs=1e-15) and py == pytest.approx(2.1, abs=1e-15)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(coord, coord, angle, lengths)
 def test_si_to_unicycle_inverts_the_near_identity_map(ux, uy, theta, l):
     """(9.2) then (9.1) gives u back: p' = R(theta) diag(1, l) (v, omega) = u."""
@@ -77,7 +78,7 @@ def test_si_to_unicycle_inverts_the_near_identity_map(ux, uy, theta, l):
     assert w2 == pytest.approx(omega, abs=1e-12 * (1 + abs(v) / l + abs(omega)))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(coord, coord, angle, lengths)
 def test_si_to_unicycle_matches_finite_differences_of_the_pose(ux, uy, theta, l):
     """Following (v, omega) for a tiny h moves the control point by h u (to O(h^2))."""
@@ -101,7 +102,7 @@ def test_si_to_unicycle_forward_and_sideways():
 optional_limit = st.none() | limits
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(speed, st.floats(-20.0, 20.0), optional_limit, optional_limit)
 def test_limit_keeps_direction_and_respects_both_limits(v, omega, vmax, wmax):
     lv, lw = limit(v, omega, vmax, wmax)
@@ -131,7 +132,7 @@ def test_limit_examples():
     assert limit(0.0, 0.0, 1.0, 1.0) == (0.0, 0.0)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(coord, coord, angle, speed, st.floats(-6.0, 6.0), st.floats(1e-3, 1.0))
 def test_integrate_unicycle_matches_rk4(cx, cy, theta, v, omega, dt):
     (x, y), th = integrate_unicycle((cx, cy), theta, v, omega, dt)
@@ -190,7 +191,7 @@ def test_integrate_single():
     assert integrate_single((1.0, 2.0), (0.5, -1.0), 0.2) == (1.1, 1.8)
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(coord, coord, angle, lengths, dts, limits, limits)
 def test_arc_margin_bounds_the_deviation_from_the_euler_step(ux, uy, theta, l, dt, vmax, wmax):
     """A desired u, mapped by (9.2) and limited, then followed exactly over dt: the control
@@ -207,7 +208,7 @@ def test_arc_margin_bounds_the_deviation_from_the_euler_step(ux, uy, theta, l, d
     assert dev <= (abs(v) + l * abs(omega)) * abs(omega) * dt * dt / 2 + 1e-12
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(angle, lengths, st.floats(1e-3, 5.0), limits, limits, st.floats(0.0, 2 * math.pi))
 def test_arc_margin_holds_for_large_turns(theta, l, dt, vmax, wmax, direction):
     """Also when omega dt is large (the 2 |u| dt cap of the bound applies)."""
@@ -257,7 +258,7 @@ def test_heading_of():
     assert heading_of(2e-9, 0.0, 3.0) == 0.0
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(coord, coord, angle)
 def test_heading_of_is_the_direction_of_motion(vx, vy, prev):
     assume(math.hypot(vx, vy) >= 1e-6)

@@ -34,8 +34,13 @@ OBSTACLE_BUILTINS = (
 UNICYCLE = ("robots.kinematics=unicycle", "robots.max_turn_rate=3.0")
 
 
-@functools.cache
 def run(name: str, settings: tuple[str, ...] = ()) -> tuple[object, object, dict]:
+    """The run of a built-in with settings: simulated once per process, shared by the tests."""
+    return _run(name, tuple(settings))
+
+
+@functools.cache
+def _run(name: str, settings: tuple[str, ...]) -> tuple[object, object, dict]:
     scn = with_settings(load(name), list(settings))
     res = simulate(scn)
     s = summarize(

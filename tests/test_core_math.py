@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -47,7 +48,7 @@ def free_point(rng: np.random.Generator, world: World) -> np.ndarray:
 seeds = st.integers(0, 2**32 - 1)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(seeds, st.integers(1, 8))
 def test_cell_rows_match_the_paper_theta_form(seed, m):
     rng = np.random.default_rng(seed)
@@ -59,7 +60,7 @@ def test_cell_rows_match_the_paper_theta_form(seed, m):
     np.testing.assert_allclose(b[:m], bp, rtol=1e-9, atol=1e-9)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(seeds, st.integers(1, 8))
 def test_slack_identity_at_the_robot(seed, m):
     """b_k - a_k^T p = ((||o_k - p|| - r)^2 - rho_k^2) / 2, > 0 exactly when clear (docs/model.md §2)."""
@@ -73,7 +74,7 @@ def test_slack_identity_at_the_robot(seed, m):
     assert np.all((s_direct > 0) == (touching > 0))
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(seeds, st.integers(1, 10))
 def test_every_point_of_the_cell_is_collision_free(seed, m):
     rng = np.random.default_rng(seed)
@@ -103,7 +104,7 @@ def fd_setup(seed, m=4):
     return rng, world, p, A, b, x, d, U
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(seeds, st.floats(1.0, 1e3))
 def test_gradient_and_hessian_against_finite_differences(seed, c):
     _, world, p, A, b, x, d, U = fd_setup(seed)
@@ -122,7 +123,7 @@ def test_gradient_and_hessian_against_finite_differences(seed, c):
         np.testing.assert_allclose(fd_H, H[:, i], rtol=1e-5, atol=1e-5)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(seeds)
 def test_time_derivative_against_finite_differences(seed):
     """d/dt grad L at fixed x, with the target moving, c(t) growing and the cell moving
@@ -150,7 +151,7 @@ def test_time_derivative_against_finite_differences(seed):
     np.testing.assert_allclose(got, fd, rtol=1e-4, atol=1e-5)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(seeds, st.integers(0, 6), st.sampled_from([0.0, 0.05]))
 def test_fused_step_equals_the_reference_formulas(seed, m, phi):
     """The per-tick step (plain floats, one pass) computes eq. (5) from barrier.py's forms."""
@@ -193,7 +194,7 @@ def test_finite_time_term_is_zero_at_zero_and_odd():
     assert a[0] > 0 > a[1]
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=examples(50), deadline=None)
 @given(
     st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5)), min_size=2, max_size=8),
     st.sampled_from([0.0, 0.3]),

@@ -13,7 +13,7 @@ import textwrap
 import time
 
 import pytest
-from helpers import LoopbackServer, world_stops
+from helpers import LoopbackServer, examples, world_stops
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -372,7 +372,7 @@ def test_bad_specs_say_what_is_wrong(spec, says):
     assert "\n" not in msg
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(
     st.text(alphabet=st.sampled_from(list("delay=jitr,@+-0123456789.mskB/cuopkMbwnh ")), max_size=40)
     | st.text()

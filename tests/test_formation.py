@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -23,7 +24,7 @@ def min_pairwise(p: np.ndarray) -> float:
     return float(d.min())
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(st.integers(2, 80), spacings)
 def test_packing_keeps_spacing(n, s):
     p = packing(n, s)
@@ -31,7 +32,7 @@ def test_packing_keeps_spacing(n, s):
     assert min_pairwise(p) >= s * (1.0 - 1e-12)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(st.integers(1, 120), spacings)
 def test_packing_mean_is_zero(n, s):
     p = packing(n, s)
@@ -108,7 +109,7 @@ def total_cost(assigned: np.ndarray, starts: np.ndarray, target0) -> float:
     return float(np.sum((starts - (np.asarray(target0) + assigned)) ** 2))
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(st.integers(1, 6), st.integers(0, 2**32 - 1))
 def test_assign_is_optimal_against_brute_force(n, seed):
     rng = np.random.default_rng(seed)
@@ -150,7 +151,7 @@ def test_auto_formation_single_robot():
     assert auto_formation(1, 0.1, [(5.0, 5.0)], (0.0, 0.0)) == ((0.0, 0.0),)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(st.integers(2, 12), st.floats(0.01, 1.0), st.integers(0, 2**32 - 1))
 def test_auto_formation_spacing_mean_and_types(n, r, seed):
     rng = np.random.default_rng(seed)
@@ -238,7 +239,7 @@ def test_the_access_rule_keeps_packings_compact():
 # ---------------------------------------------------------------- slots clear of obstacles
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(
     st.integers(2, 30), st.floats(0.05, 0.3), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(0.1, 0.6)
 )

@@ -10,6 +10,7 @@ import queue
 import msgpack
 import pytest
 import zenoh
+from helpers import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -71,7 +72,7 @@ def test_bad_frames_are_rejected(change):
         m.decode_frame(_frame(**change), SW, 2)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(st.binary(max_size=300))
 def test_junk_frames_only_ever_raise_bad_message(data):
     with contextlib.suppress(m.BadMessage):
@@ -144,7 +145,7 @@ _value = st.one_of(
 )
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(st.lists(st.tuples(st.integers(-2, 12), _value, _value, _value), max_size=6))
 def test_pose_sensed_lists_are_checked_value_by_value(groups):
     n, ident = 10, 3

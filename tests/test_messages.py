@@ -8,6 +8,7 @@ import time
 
 import msgpack
 import pytest
+from helpers import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -226,7 +227,7 @@ def test_rejects_are_counted_and_rate_limited(caplog):
     assert len([rec for rec in caplog.records if rec.name == "t"]) == 1
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=examples(400), deadline=None)
 @given(st.binary(max_size=300), st.integers(0, 10))
 def test_junk_bytes_only_ever_raise_bad_message(data, key_id):
     for decode in (lambda: m.decode_state(data, key_id, SW), lambda: m.decode_clock(data, SW)):
@@ -247,7 +248,7 @@ _junk_values = st.recursive(
 )
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(
     st.dictionaries(
         st.sampled_from(
@@ -323,7 +324,7 @@ _PERTURB = {
 }
 
 
-@settings(max_examples=600, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(
     st.sampled_from(sorted(_FIELDS)),
     st.data(),
@@ -359,7 +360,7 @@ def test_fast_paths_take_the_common_shape():
         assert plant_messages._fast_cmd(cmd, 3, SW) == plant_messages._walk_cmd(cmd, 3, SW) is not None
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(
     st.lists(
         st.tuples(
@@ -384,7 +385,7 @@ def _number(x) -> bool:
     return type(x) in (int, float) and math.isfinite(x)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(
     st.sampled_from(["swarm", "id", "k", "ks", "t", "pose", "type"]),
     st.sampled_from(

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from helpers import examples
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from matplotlib.patches import Circle, Rectangle
 from typer.testing import CliRunner
@@ -511,8 +512,11 @@ def build_figures(run) -> None:
         assert fig.axes
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+# Each example draws the three figures (most of its time): a few, with both ends explicit.
+@settings(max_examples=examples(15), suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(frac=st.floats(0.0, 1.0))
+@example(frac=0.0)
+@example(frac=1.0)
 def test_truncated_log_replays_its_prefix(log_bytes, tmp_path, frac) -> None:
     start = header_end(log_bytes)
     cut = start + int(frac * (len(log_bytes) - start))
@@ -531,7 +535,7 @@ def test_truncated_log_replays_its_prefix(log_bytes, tmp_path, frac) -> None:
         build_figures(run)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(15), suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_flipped_bytes_lose_only_the_frames_they_hit(log_bytes, tmp_path, data) -> None:
     start = header_end(log_bytes)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from helpers import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -16,7 +17,7 @@ from fincoop_net.core.geometry import sensed_rows
 coord = st.floats(-2.0, 2.0)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(coord, coord, coord, coord, st.floats(0.02, 0.3), st.integers(0, 2**31))
 def test_two_robots_in_their_own_rows_never_come_closer_than_two_buffers(px, py, qx, qy, beta, seed):
     """Robot i at p keeps a_j^T x <= b_j of robot j at q; robot j the same from its side:
@@ -47,7 +48,7 @@ def test_the_slack_at_the_robot_is_positive_exactly_outside_the_buffer():
     assert s < 0
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(
     st.floats(-2, 2), st.floats(-2, 2),
     st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(0.0, 0.05)), min_size=1, max_size=4),

@@ -16,6 +16,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from helpers import examples
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -276,7 +277,7 @@ def fresh(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.getbasetemp() / f"h-{uuid.uuid4().hex}.fclog"
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(60), suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(records=records_st, data=st.data())
 def test_single_byte_damage_loses_exactly_that_record(
     tmp_path_factory: pytest.TempPathFactory, records: list[dict], data: st.DataObject
@@ -301,7 +302,7 @@ def test_single_byte_damage_loses_exactly_that_record(
         assert got.skipped_bytes + got.tail_bytes == ends[hit] - starts[hit]
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(60), suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(records=records_st, data=st.data())
 def test_random_damage_never_raises_nor_invents_records(
     tmp_path_factory: pytest.TempPathFactory, records: list[dict], data: st.DataObject

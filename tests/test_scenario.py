@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
+import functools
 import json
 import math
 import tempfile
@@ -14,6 +16,7 @@ from types import SimpleNamespace
 import msgpack
 import numpy as np
 import pytest
+from helpers import examples
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -645,6 +648,13 @@ def scenario_dicts(draw: st.DrawFn) -> dict:
     }
 
 
+@functools.cache
+def builtin(name: str) -> S.Scenario:
+    """A built-in, loaded once per process: the property tests below start from one on
+    every example (a Scenario is frozen; copy its ``raw`` before changing it)."""
+    return S.load(name)
+
+
 def check_loaded(s: S.Scenario) -> None:
     assert starts_ok(s) == []
     assert graphs.is_connected(s.graph)
@@ -654,7 +664,7 @@ def check_loaded(s: S.Scenario) -> None:
     assert S.from_dict(json.loads(json.dumps(s.raw, allow_nan=False))) == s
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(scenario_dicts())
 def test_random_scenarios_load_or_raise_scenario_error(d: dict) -> None:
     try:
@@ -685,10 +695,10 @@ PATHS = [
 ]  # fmt: skip
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(st.sampled_from(S.builtin_names()), st.sampled_from(PATHS), json_values)
 def test_garbage_values_raise_scenario_error_only(name: str, path: tuple, value: object) -> None:
-    d = S.load(name).raw
+    d = copy.deepcopy(builtin(name).raw)
     node = d
     for k in path[:-1]:
         node = node.setdefault(k, {})
@@ -697,7 +707,7 @@ def test_garbage_values_raise_scenario_error_only(name: str, path: tuple, value:
         check_loaded(S.from_dict(d))
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(st.binary(max_size=200))
 def test_garbage_files_raise_scenario_error_only(data: bytes) -> None:
     with tempfile.TemporaryDirectory() as tmp:
@@ -707,11 +717,11 @@ def test_garbage_files_raise_scenario_error_only(data: bytes) -> None:
             S.load(p)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(20), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(S.builtin_names()), st.integers(1, 60))
 def test_random_robot_counts(name: str, n: int) -> None:
     try:
-        s = S.with_overrides(S.load(name), robots=n)
+        s = S.with_overrides(builtin(name), robots=n)
     except S.ScenarioError as e:
         assert "--robots" in str(e)
         return
@@ -1073,7 +1083,7 @@ coord = st.one_of(
 )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(st.lists(st.tuples(coord, coord), max_size=40), st.sampled_from([0.2, 0.1, 1e-3, 1e-140, 1e-310, 5.0]))
 @example([(0.0, 0.0), (0.0, 2.646742974873951e-245)], 1e-310)  # far apart in cells, 0.0 as computed
 def test_close_pairs_are_the_distance_matrix_pairs(pts, limit):

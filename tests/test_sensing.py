@@ -4,6 +4,7 @@ robot number, in robot order -- checked against the rule written out one robot a
 from __future__ import annotations
 
 import numpy as np
+from helpers import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -22,7 +23,7 @@ def _by_hand(poses: np.ndarray, sensing_range: float, most: int) -> list[list[in
     return out
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(
     st.integers(0, 40),
     st.integers(1, 30),
