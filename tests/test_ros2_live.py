@@ -167,3 +167,112 @@ def test_kill_9_of_the_launcher_stops_every_robot(loop_factory):
     for i, r in enumerate(robots):
         last = r["commands"][-1]
         assert last[1:] == [0.0, 0.0, 0.0] and last[0] >= killed_at, f"robot {i}: last command {last}"
+
+
+def _wait_port(port: int, timeout: float = 40.0) -> None:
+    import socket
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    pytest.fail(f"nothing listens on {port}")
+
+
+def _message_dir(tmp: Path) -> Path:
+    """The wheels' .msg tree, plus tf2_msgs/TFMessage (no wheel ships it): its definition is
+    this one line."""
+    d = tmp / "msgs"
+    d.mkdir()
+    share = Path(sys.prefix) / "share"
+    for pkg in share.iterdir():
+        if (pkg / "msg").is_dir():
+            (d / pkg.name).symlink_to(pkg)
+    (d / "tf2_msgs" / "msg").mkdir(parents=True)
+    (d / "tf2_msgs" / "msg" / "TFMessage.msg").write_text("geometry_msgs/TransformStamped[] transforms\n")
+    return d
+
+
+def test_an_independent_ros2_peer_lists_and_decodes_the_swarm(tmp_path):
+    import zenoh
+    import zenoh.ext
+    from zenoh_ros2_sdk import ROS2Subscriber, ZenohSession, get_registry, get_topic_names_and_types
+
+    from fincoop_net.net.ros2 import Ros2Wire
+
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    with open(tmp_path / "run.log", "wb") as log:
+        run = subprocess.Popen(
+            [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--ros2", "--set", RATE, "--duration",
+             "8", "-l", f"tcp/127.0.0.1:{port}", "--no-plot", "--no-progress", "-o", str(tmp_path / "run")],
+            stdout=subprocess.DEVNULL, stderr=log, env=env,
+        )  # fmt: skip
+    got: dict[str, list] = {}
+    subs = []
+    try:
+        _wait_port(port)
+        get_registry(str(_message_dir(tmp_path)))
+        wanted = {
+            "/fincoop/robot3/odom": "nav_msgs/msg/Odometry",
+            "/fincoop/target": "geometry_msgs/msg/PoseStamped",
+            "/fincoop/markers": "visualization_msgs/msg/MarkerArray",
+            "/clock": "rosgraph_msgs/msg/Clock",
+            "/tf": "tf2_msgs/msg/TFMessage",
+        }
+        for topic, typename in wanted.items():
+            subs.append(
+                ROS2Subscriber(
+                    topic,
+                    typename,
+                    lambda msg, t=topic: got.setdefault(t, []).append(msg),
+                    router_ip="127.0.0.1",
+                    router_port=port,
+                )  # fmt: skip
+            )
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (all(len(got.get(t, [])) > 5 for t in wanted)):
+            time.sleep(0.1)
+        assert set(got) == set(wanted), (
+            f"heard only {sorted(got)}: {(tmp_path / 'run.log').read_text()[-1500:]}"
+        )
+        odom = got["/fincoop/robot3/odom"][-1]
+        assert (odom.header.frame_id, odom.child_frame_id) == ("map", "robot3/base_link")
+        assert abs(odom.pose.pose.orientation.w) <= 1.0 and odom.header.stamp.sec > 1_700_000_000
+        assert {t.child_frame_id for m in got["/tf"] for t in m.transforms} == {
+            f"robot{i}/base_link" for i in range(5)
+        }
+        spaces = {mk.ns for m in got["/fincoop/markers"] for mk in m.markers}
+        assert {"robots", "headings", "obstacles", "workspace", "target"} <= spaces
+        listed = dict(get_topic_names_and_types(router_ip="127.0.0.1", router_port=port, timeout=2.0))
+        for topic, typename in wanted.items():
+            assert typename in listed.get(topic, []), (topic, listed.get(topic))
+        assert {f"/fincoop/robot{i}/odom" for i in range(5)} <= set(listed)
+
+        # a late joiner (rmw_zenoh's transient-local subscription is a Zenoh AdvancedSubscriber
+        # with history) gets the obstacles from the publisher's cache at once
+        session = ZenohSession.get_instance("127.0.0.1", port).session
+        key = Ros2Wire("jazzy").data_key("/fincoop/markers", "visualization_msgs/msg/MarkerArray")
+        late: list = []
+        t0 = time.monotonic()
+        adv = zenoh.ext.declare_advanced_subscriber(
+            session, key, lambda s: late.append((time.monotonic() - t0, s.payload.to_bytes())),
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+        )  # fmt: skip
+        time.sleep(0.5)
+        adv.undeclare()
+        wire = Ros2Wire("jazzy")
+        first = [wire.deserialize(p, "visualization_msgs/msg/MarkerArray") for at, p in late if at < 0.5]
+        assert any(mk.ns == "obstacles" for m in first for mk in m.markers)
+        assert run.wait(timeout=60) == 0, (tmp_path / "run.log").read_text()[-1500:]
+    finally:
+        for s in subs:
+            s.close()
+        if ZenohSession._instance is not None:
+            ZenohSession._instance.close()
+            ZenohSession._instance = None
+        if run.poll() is None:
+            run.kill()
+            run.wait()

@@ -40,6 +40,7 @@ from fincoop_net.core.agent import tick_of
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import ClockOptions
+from fincoop_net.net.ros2_live import Ros2Settings
 from fincoop_net.net.session import StopSignals, open_session
 
 _STATE, _ALIVE, _WAKE = "state", "alive", "wake"
@@ -74,12 +75,14 @@ def run_clock(
     resume_tick: int | None = None,
     t0_wall: float | None = None,
     rejoin_wait_s: float = 0.0,
+    ros2=None,
 ) -> RoleResult:
     """Pace ``scn.ticks`` ticks for ``scn.n`` robots; return how it ended.
 
     ``resume_tick``/``t0_wall``: take over from a clock that died after publishing tick
     ``resume_tick`` of a run whose tick 0 was published at wall time ``t0_wall``.
-    ``rejoin_wait_s``: lockstep waits that long for a robot that left to come back."""
+    ``rejoin_wait_s``: lockstep waits that long for a robot that left to come back.
+    ``ros2``: a net/ros2_live.Ros2Settings -- also be the ROS 2 node clock (docs/ros2.md)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if resume_tick is not None and not 0 <= resume_tick < scn.ticks:
@@ -92,6 +95,10 @@ def run_clock(
     with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
         c = _Clock(session, scn, swarm, mode, q, log, wait_monitor)
         c.rejoin_wait_s = rejoin_wait_s
+        if ros2 is not None:
+            from fincoop_net.net.ros2_live import ClockTopics
+
+            c.ros = ClockTopics(session, scn, ros2)
         try:
             return c.run(sig, start_timeout_s, max(stall_s, rejoin_wait_s), resume_tick, t0_wall)
         finally:
@@ -105,7 +112,7 @@ def main(opts: ClockOptions) -> RoleResult:
         "clock", o, lambda scn, conf: run_clock(
             scn, conf, mode=o.mode, swarm=o.swarm, wait_monitor=o.wait_monitor,
             start_timeout_s=o.start_timeout, resume_tick=o.resume_tick, t0_wall=o.t0_wall,
-            rejoin_wait_s=o.rejoin_wait,
+            rejoin_wait_s=o.rejoin_wait, ros2=Ros2Settings.from_options(o),
         ),
     )  # fmt: skip
 
@@ -116,6 +123,7 @@ class _Clock:
         self.session = session
         self.wait_monitor = wait_monitor
         self.n, self.K = scn.n, scn.ticks
+        self.ros = None  # net/ros2_live.ClockTopics with --ros2
         self.published = self.received = self.rejected = 0
         self.rejects = m.Rejects(log)
         # a forged far-future state is refused before it counts (TickOrder): states run one tick
@@ -222,6 +230,8 @@ class _Clock:
         msg = m.TickMsg(self.swarm, k, tk.t, tk.dt, tk.U, tk.dU, time.time(), tk.U_next)
         self.last_tick = m.encode_tick(msg)
         self.pub.put(self.last_tick)
+        if self.ros is not None:  # after the swarm's tick: ROS 2 never delays it
+            self.ros.tick(k, tk.U, tk.dU)
         self.last_put = time.monotonic()
         self.published += 1
         self.k_next = k + 1
@@ -409,3 +419,5 @@ class _Clock:
         for ent in (self.state_sub, self.alive_sub, self.probe_sub, self.token, self.pong, self.pub):
             with contextlib.suppress(Exception):  # realtime's state_sub is already undeclared
                 ent.undeclare()
+        if self.ros is not None:
+            self.ros.close()

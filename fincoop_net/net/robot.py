@@ -40,6 +40,7 @@ from fincoop_net.core.controller import Controller
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import RobotOptions
+from fincoop_net.net.ros2_live import Ros2Settings
 from fincoop_net.net.session import StopSignals, open_session, use_lean_runtime
 from fincoop_net.scenario import position_problems
 
@@ -125,6 +126,7 @@ def run_robot(
     start_vel: tuple[float, float] | None = None,
     rejoin: bool = True,
     plant: str = "world",
+    ros2=None,
 ) -> RoleResult:
     """Run robot ``robot_id`` of ``scn`` until the clock's stop message (or a signal).
 
@@ -140,7 +142,8 @@ def run_robot(
     ``start_vel``: the velocity of that state (lockstep continues bit for bit with it).
     ``clock_grace_s``: how long a clock that vanished without a stop message is waited for.
     ``rejoin``: with no ``start``, resume from the newest state of this robot that the swarm
-    holds (``last_state_in_swarm``), if the swarm is past tick 0."""
+    holds (``last_state_in_swarm``), if the swarm is past tick 0. ``ros2``: a
+    net/ros2_live.Ros2Settings -- also be the ROS 2 node robot<i> (docs/ros2.md)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if not 0 <= robot_id < scn.n:
@@ -197,6 +200,10 @@ def run_robot(
         loop.bounds = m.StateBounds.for_scenario(scn)
         loop.reach = m.Reach.for_scenario(scn, realtime=mode == "realtime")
         loop.pose_reach = m.Reach.for_scenario(scn, pose=True)
+        if ros2 is not None:
+            from fincoop_net.net.ros2_live import RobotTopics
+
+            loop.ros = RobotTopics(session, scn, robot_id, ros2)
         try:
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
@@ -317,6 +324,7 @@ def main(opts: RobotOptions) -> RoleResult:
             start_vel=None if opts.start_vel is None else _parse_point(opts.start_vel, "--start-vel"),
             rejoin=opts.rejoin,
             plant=opts.plant,
+            ros2=Ros2Settings.from_options(opts),
         )
 
     return role_entry(f"robot {opts.robot_id}", body)
@@ -366,6 +374,7 @@ class _RobotLoop:
         self.bounds: m.StateBounds | None = None  # where a neighbour's state can be (run_robot sets it)
         self.reach: m.Reach | None = None  # how far it can move in a tick (None: no speed limit)
         self.pose_reach: m.Reach | None = None  # the same for this robot's body, from the world
+        self.ros = None  # net/ros2_live.RobotTopics with --ros2
         self.poses: dict[int, m.PoseMsg] = {}  # the plant's poses of this robot, by tick
         self.pose_key = m.pose_key(swarm, agent.id)
         self.ticks_total = ticks  # K: the run is over once the robot has acted on tick K-1
@@ -652,6 +661,7 @@ class _RobotLoop:
 
     def _act(self, tick: m.TickMsg, nbrs: dict[int, m.StateMsg], pose: m.PoseMsg | None = None) -> None:
         a = self.agent
+        x0 = self.x
         if tick.k > a.k and not (a.k == 0 and self.ctrl is not None and tick.k <= self.ctrl.lead):
             # (with a command lead L the first command is for tick L: ticks 0..L-1 cannot be had)
             self.c.skipped += tick.k - a.k
@@ -672,6 +682,9 @@ class _RobotLoop:
             self.cmd_pub.put(m.encode_cmd(m.CmdMsg(self.swarm, a.id, cmd.k, cmd.a, cmd.b, cmd.at)))
             self.c.published += 1
         self._publish_state()
+        if self.ros is not None:  # after the swarm's own messages: ROS 2 never delays them
+            at = pose.pose if pose is not None else (x0[0], x0[1], 0.0)
+            self.ros.tick(tick.k, at, (cmd.a, cmd.b) if cmd is not None else self.vel)
 
     def _advance(self) -> None:
         a = self.agent
@@ -870,3 +883,5 @@ class _RobotLoop:
         self.pub.undeclare()
         if self.ctrl is not None:
             self.cmd_pub.undeclare()
+        if self.ros is not None:
+            self.ros.close()

@@ -422,6 +422,8 @@ class Ros2Publisher:
                 self.key,
                 congestion_control=cc,
                 cache=zenoh.ext.CacheConfig(max_samples=1),
+                # sequence numbers, not timestamps: the sessions need no timestamping then
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(),
                 publisher_detection=True,
             )
         else:
