@@ -1,23 +1,27 @@
 """Export a recorded run as a rosbag2 directory (metadata.yaml + MCAP storage) for ROS 2 tools.
 
-Written with ``rosbags`` (pure Python; messages are CDR of the standard ROS 2 Jazzy types of its
-type store; bag format version 9). Topics, frame ``world`` (docs/replay.md):
+The bag carries the topics and types of the live stream (``fincoop run --ros2``,
+net/ros2_live.py, docs/ros2.md), built by the same functions, so a recorded bag and a live run
+are interchangeable in RViz and Foxglove. Frame ``map``, namespace ``/fincoop``:
 
-    /fincoop/robots         geometry_msgs/msg/PoseArray          the robots that reported, in id
-                                                                 order, at their body centres
-                                                                 (oriented when the log has
-                                                                 headings), one per tick
-    /fincoop/target         geometry_msgs/msg/PointStamped       the target U(t_k), one per tick
-    /fincoop/obstacles      visualization_msgs/msg/MarkerArray   obstacles (cylinders of their
-                                                                 radius), workspace box, target
-                                                                 path; once, at the first tick
-    /fincoop/robot_markers  visualization_msgs/msg/MarkerArray   a disk per robot (ns "robots",
-                                                                 id = robot id), one per tick
+    /fincoop/robot<i>/odom  nav_msgs/msg/Odometry          robot i's body centre (oriented when
+                                                           the log has headings), child
+                                                           robot<i>/base_link, its velocity as a
+                                                           body-frame twist; each tick it reported
+    /tf                     tf2_msgs/msg/TFMessage         map -> robot<i>/base_link of every
+                                                           robot that reported; one per tick
+    /fincoop/markers        visualization_msgs/MarkerArray obstacles and workspace once; each
+                                                           tick the robots' disks and headings,
+                                                           the target and the formation slots
+    /fincoop/target         geometry_msgs/msg/PoseStamped  U(t_k), heading along U'; one per tick
+    /clock                  rosgraph_msgs/msg/Clock        the tick's stamp; one per tick
 
-Robots are placed at their body centres (rundata.RunData.centres: a unicycle's is l =
-control_offset behind the control point the law steers; a single integrator's is the point).
-Every stamp (header and bag timestamp) is the run clock's: the log header's ``started_unix`` plus
-t_k, in nanoseconds, as in the MCAP export. The directory is written aside and renamed into place.
+Written with ``rosbags`` (pure Python; CDR of the chosen distro's types, default Jazzy; bag
+format version 9); metadata.yaml names that distro. Every stamp (header and bag timestamp) is
+the run clock's: the log header's ``started_unix`` plus t_k, in nanoseconds, as in the MCAP
+export. Robots are at their body centres (rundata.RunData.centres: a unicycle's is l =
+control_offset behind the control point the law steers). The directory is written aside and
+renamed into place.
 """
 
 from __future__ import annotations
@@ -33,16 +37,18 @@ import numpy as np
 from fincoop_net.export import log_time_ns, run_headings
 from fincoop_net.rundata import ReplayError, RunData, load_run
 
-__all__ = ["BAG_DIR", "FRAME", "TOPICS", "RosbagResult", "export_rosbag2"]
+__all__ = ["BAG_DIR", "FRAME", "RosbagResult", "bag_topics", "export_rosbag2"]
 
 BAG_DIR = "rosbag2"
-FRAME = "world"
-TOPICS = {
-    "/fincoop/robots": "geometry_msgs/msg/PoseArray",
-    "/fincoop/target": "geometry_msgs/msg/PointStamped",
-    "/fincoop/obstacles": "visualization_msgs/msg/MarkerArray",
-    "/fincoop/robot_markers": "visualization_msgs/msg/MarkerArray",
-}
+FRAME = "map"
+NAMESPACE = "/fincoop"
+
+
+def bag_topics(n: int, namespace: str = NAMESPACE) -> dict[str, str]:
+    """Topic -> type of a bag of n robots: the live stream's (net/ros2_live.py ``topics``)."""
+    from fincoop_net.net.ros2_live import topics
+
+    return topics(namespace, n)
 
 
 @dataclass
@@ -52,128 +58,48 @@ class RosbagResult:
     run: RunData
 
 
-class _Types:
-    """The message classes of the type store, with the constructors this export needs."""
-
-    def __init__(self) -> None:
-        from rosbags.typesys import Stores, get_typestore
-
-        self.store = get_typestore(Stores.ROS2_JAZZY)
-        t = self.store.types
-        self.Time = t["builtin_interfaces/msg/Time"]
-        self.Duration = t["builtin_interfaces/msg/Duration"]
-        self.Header = t["std_msgs/msg/Header"]
-        self.ColorRGBA = t["std_msgs/msg/ColorRGBA"]
-        self.Point = t["geometry_msgs/msg/Point"]
-        self.PointStamped = t["geometry_msgs/msg/PointStamped"]
-        self.Pose = t["geometry_msgs/msg/Pose"]
-        self.PoseArray = t["geometry_msgs/msg/PoseArray"]
-        self.Quaternion = t["geometry_msgs/msg/Quaternion"]
-        self.Vector3 = t["geometry_msgs/msg/Vector3"]
-        self.Marker = t["visualization_msgs/msg/Marker"]
-        self.MarkerArray = t["visualization_msgs/msg/MarkerArray"]
-        self.MeshFile = t["visualization_msgs/msg/MeshFile"]
-        self.CompressedImage = t["sensor_msgs/msg/CompressedImage"]
-        self.identity = self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-
-    def header(self, ns: int) -> object:
-        return self.Header(
-            stamp=self.Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=FRAME
-        )
-
-    def quat(self, heading: float | None) -> object:
-        if heading is None or not math.isfinite(heading):
-            return self.identity
-        return self.Quaternion(x=0.0, y=0.0, z=math.sin(heading / 2), w=math.cos(heading / 2))
-
-    def pose(self, x: float, y: float, z: float = 0.0, heading: float | None = None) -> object:
-        return self.Pose(
-            position=self.Point(x=float(x), y=float(y), z=float(z)), orientation=self.quat(heading)
-        )
-
-    def color(self, r: float, g: float, b: float, a: float = 1.0) -> object:
-        return self.ColorRGBA(r=float(r), g=float(g), b=float(b), a=float(a))
-
-    def marker(self, header, ns: str, ident: int, kind: int, pose, scale, color, points=()) -> object:
-        return self.Marker(
-            header=header,
-            ns=ns,
-            id=int(ident),
-            type=kind,
-            action=self.Marker.ADD,
-            pose=pose,
-            scale=self.Vector3(x=float(scale[0]), y=float(scale[1]), z=float(scale[2])),
-            color=color,
-            lifetime=self.Duration(sec=0, nanosec=0),  # for ever
-            frame_locked=False,
-            points=list(points),
-            colors=[],
-            texture_resource="",
-            texture=self.CompressedImage(header=header, format="", data=np.zeros(0, dtype=np.uint8)),
-            uv_coordinates=[],
-            text="",
-            mesh_resource="",
-            mesh_file=self.MeshFile(filename="", data=np.zeros(0, dtype=np.uint8)),
-            mesh_use_embedded_materials=False,
-        )
+def _twist(kinematics: str, l: float, vel, heading: float) -> tuple[float, float, float]:
+    """The body-frame twist (forward, sideways, turn) of a recorded control-point velocity:
+    for a single integrator the velocity turned into the body frame; for a unicycle (v, omega)
+    by eq. (9.2) (docs/model.md §9), the control point's velocity being R(theta) (v, l omega)."""
+    if not (np.isfinite(vel).all() and math.isfinite(heading)):
+        return 0.0, 0.0, 0.0
+    c, s = math.cos(heading), math.sin(heading)
+    bx, by = c * vel[0] + s * vel[1], -s * vel[0] + c * vel[1]
+    if kinematics == "unicycle" and l > 0:
+        return bx, 0.0, by / l
+    return bx, by, 0.0
 
 
-def _world_markers(ty: _Types, run: RunData, ns: int) -> object:
-    from fincoop_net.foxglove import disk_radius
+def _distro_metadata(w, distro: str) -> None:
+    """rosbags writes ``ros_distro: rosbags`` into the bag's metadata (the MCAP's copy and
+    metadata.yaml): name the distro whose types the bag holds instead."""
+    storage = w.storage
+    close = storage.close
 
-    header = ty.header(ns)
-    markers = []
-    scn = run.scenario
-    if scn is not None:
-        h = 0.2 * disk_radius(scn)
-        grey = ty.color(0.45, 0.45, 0.45, 0.9)
-        for j, o in enumerate(scn.obstacles):
-            d = 2 * o.radius
-            markers.append(
-                ty.marker(
-                    header, "obstacles", j, ty.Marker.CYLINDER, ty.pose(*o.center, h / 2), (d, d, h), grey
-                )
-            )
-        (x0, y0), (x1, y1) = scn.workspace.min, scn.workspace.max
-        corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)]
-        markers.append(
-            ty.marker(
-                header,
-                "workspace",
-                0,
-                ty.Marker.LINE_STRIP,
-                ty.pose(0.0, 0.0),
-                (0.02, 0.0, 0.0),
-                ty.color(0.1, 0.1, 0.1),
-                [ty.Point(x=float(x), y=float(y), z=0.0) for x, y in corners],
-            )
-        )
-    pts = run.targets[np.isfinite(run.targets).all(axis=1)]
-    if len(pts) > 2000:
-        pts = pts[np.linspace(0, len(pts) - 1, 2000).round().astype(int)]
-    if len(pts) >= 2:
-        markers.append(
-            ty.marker(
-                header,
-                "target_path",
-                0,
-                ty.Marker.LINE_STRIP,
-                ty.pose(0.0, 0.0),
-                (0.01, 0.0, 0.0),
-                ty.color(0.85, 0.1, 0.1, 0.5),
-                [ty.Point(x=float(x), y=float(y), z=0.0) for x, y in pts],
-            )
-        )
-    return ty.MarkerArray(markers=markers)
+    def named(version: int, metadata: str) -> None:
+        close(version, metadata.replace("ros_distro: rosbags", f"ros_distro: {distro}"))
+
+    storage.close = named
 
 
-def export_rosbag2(path: str | Path | RunData, out: str | Path | None = None) -> RosbagResult:
+def export_rosbag2(
+    path: str | Path | RunData, out: str | Path | None = None, distro: str = "jazzy"
+) -> RosbagResult:
     """Write the run at ``path`` (run dir, log, or RunData) as a rosbag2 directory ``out``
     (default <run dir>/rosbag2). ``out`` must not exist yet (rosbag2's own rule)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.rosbag2.errors import WriterError
 
-    from fincoop_net.foxglove import disk_radius, robot_rgb
+    from fincoop_net.foxglove import disk_radius
+    from fincoop_net.net.ros2 import Ros2Wire
+    from fincoop_net.net.ros2_live import (
+        child_frame,
+        robot_markers,
+        static_markers,
+        target_heading,
+        target_markers,
+    )
 
     run = path if isinstance(path, RunData) else load_run(path)
     if run.k_count == 0:
@@ -181,72 +107,58 @@ def export_rosbag2(path: str | Path | RunData, out: str | Path | None = None) ->
     dest = Path(out) if out is not None else run.run_dir / BAG_DIR
     if dest.exists():
         raise ReplayError(f"{dest}: already exists; rosbag2 writes a new directory (remove it or give --out)")
-    ty = _Types()
-    ser = ty.store.serialize_cdr
+    wire = Ros2Wire(distro)
+    b = wire.build
     start = run.header.get("started_unix")
     headings = run_headings(run)
     radius = disk_radius(run.scenario)
-    colors = [ty.color(*c, 0.9) for c in robot_rgb(max(1, run.n))]
-    h = 0.2 * radius
+    scn = run.scenario
+    formation = [tuple(d) for d in run.offsets] if scn is not None else []
+    l = run.control_offset if run.kinematics == "unicycle" else 0.0
     centres = run.centres  # the bodies: a unicycle's disk is l = control_offset behind its control point
     reported = np.isfinite(centres).all(axis=2)
-    # rosbags names the storage file after the directory: write <stage>/<dest.name>, then move it
+    topics = bag_topics(run.n)
+    odom_topic = [f"{NAMESPACE}/robot{i}/odom" for i in range(run.n)]
     stage = dest.with_name(f".{dest.name}.tmp{os.getpid()}")
     shutil.rmtree(stage, ignore_errors=True)
     count = 0
     try:
         stage.mkdir(parents=True)
         with Writer(stage / dest.name, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-            conns = {
-                topic: w.add_connection(topic, msgtype, typestore=ty.store)
-                for topic, msgtype in TOPICS.items()
-            }
+            _distro_metadata(w, distro)
+            conns = {t: w.add_connection(t, typ, typestore=wire.store) for t, typ in topics.items()}
 
             def put(topic: str, ns: int, msg) -> None:
                 nonlocal count
-                w.write(conns[topic], ns, ser(msg, TOPICS[topic]))
+                w.write(conns[topic], ns, wire.serialize(msg, topics[topic]))
                 count += 1
 
-            put("/fincoop/obstacles", log_time_ns(start, float(run.times[0])), _world_markers(ty, run, 0))
+            ns0 = log_time_ns(start, float(run.times[0]))
+            if scn is not None:
+                put(f"{NAMESPACE}/markers", ns0, b.marker_array(static_markers(b, b.header(ns0, FRAME), scn)))
             for row in range(run.k_count):
                 ns = log_time_ns(start, float(run.times[row]))
-                header = ty.header(ns)
-                ids = np.flatnonzero(reported[row])
-                head = [None] * len(ids) if headings is None else headings[row, ids].tolist()
-                xy = centres[row, ids].tolist()
-                put(
-                    "/fincoop/robots",
-                    ns,
-                    ty.PoseArray(
-                        header=header,
-                        poses=[ty.pose(x, y, 0.0, hd) for (x, y), hd in zip(xy, head, strict=True)],
-                    ),
-                )
-                U = run.targets[row]
-                put(
-                    "/fincoop/target",
-                    ns,
-                    ty.PointStamped(header=header, point=ty.Point(x=float(U[0]), y=float(U[1]), z=0.0)),
-                )
-                d = 2 * radius
-                put(
-                    "/fincoop/robot_markers",
-                    ns,
-                    ty.MarkerArray(
-                        markers=[
-                            ty.marker(
-                                header,
-                                "robots",
-                                i,
-                                ty.Marker.CYLINDER,
-                                ty.pose(x, y, h / 2, hd),
-                                (d, d, h),
-                                colors[i],
-                            )
-                            for i, (x, y), hd in zip(ids.tolist(), xy, head, strict=True)
-                        ]
-                    ),
-                )
+                header = b.header(ns, FRAME)
+                put("/clock", ns, b.clock(ns))
+                transforms, markers = [], []
+                for i in np.flatnonzero(reported[row]).tolist():
+                    x, y = centres[row, i].tolist()
+                    hd = float(headings[row, i]) if headings is not None else math.nan
+                    th = hd if math.isfinite(hd) else 0.0
+                    v, vy, wz = _twist(run.kinematics, l, run.velocities[row, i], hd)
+                    put(odom_topic[i], ns, b.odometry(ns, FRAME, child_frame(i), x, y, th, v, wz, vy))
+                    transforms.append(b.transform(ns, FRAME, child_frame(i), x, y, th))
+                    markers += robot_markers(b, header, i, run.n, (x, y, th), radius)
+                put("/tf", ns, b.tf(transforms))
+                U, dU = run.targets[row].tolist(), run.target_vel[row].tolist()
+                if all(map(math.isfinite, U)):
+                    th_u = target_heading(dU) if all(map(math.isfinite, dU)) else 0.0
+                    put(f"{NAMESPACE}/target", ns, b.pose_stamped(ns, FRAME, U[0], U[1], th_u))
+                    slots = [(U[0] + d[0], U[1] + d[1]) for d in formation]
+                    markers += target_markers(b, header, U, slots, radius)
+                put(f"{NAMESPACE}/markers", ns, b.marker_array(markers))
+        meta = stage / dest.name / "metadata.yaml"
+        meta.write_text(meta.read_text().replace("ros_distro: rosbags", f"ros_distro: {distro}"))
         (stage / dest.name).replace(dest)
         stage.rmdir()
     except (OSError, WriterError) as e:

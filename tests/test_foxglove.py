@@ -183,10 +183,23 @@ def test_export_cli_foxglove(run_dir, tmp_path) -> None:
 # --------------------------------------------------------------------------- rosbag2
 
 
-def test_rosbag2_read_back(run_dir, scn, tmp_path) -> None:
-    from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
+def _read_bag(bag: Path) -> dict[str, list]:
+    """topic -> [(bag time, message, type)], by rosbags' own reader and type store."""
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    by: dict[str, list] = {}
+    with Reader(bag) as reader:
+        for conn, ts, raw in reader.messages():
+            by.setdefault(conn.topic, []).append((ts, store.deserialize_cdr(raw, conn.msgtype), conn.msgtype))
+    return by
+
+
+def test_rosbag2_read_back(run_dir, scn, tmp_path) -> None:
+    from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
+
+    from fincoop_net.net.ros2_live import topics
 
     run = load_run(run_dir)
     result = runner.invoke(app, ["export", str(run_dir), "--rosbag2", "--out", str(tmp_path / "bag")])
@@ -194,49 +207,54 @@ def test_rosbag2_read_back(run_dir, scn, tmp_path) -> None:
     bag = tmp_path / "bag"
     assert (bag / "metadata.yaml").is_file() and (bag / "bag.mcap").is_file()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
+    assert "ros_distro: jazzy" in (bag / "metadata.yaml").read_text()  # a real distro, not "rosbags"
     start = run.header["started_unix"]
 
-    # rosbags: the bag's own reader, its own type store
-    store = get_typestore(Stores.ROS2_JAZZY)
-    by: dict[str, list] = {}
-    with Reader(bag) as reader:
-        for conn, ts, raw in reader.messages():
-            by.setdefault(conn.topic, []).append((ts, store.deserialize_cdr(raw, conn.msgtype), conn.msgtype))
-    assert {t: v[0][2] for t, v in by.items()} == {
-        "/fincoop/robots": "geometry_msgs/msg/PoseArray",
-        "/fincoop/target": "geometry_msgs/msg/PointStamped",
-        "/fincoop/obstacles": "visualization_msgs/msg/MarkerArray",
-        "/fincoop/robot_markers": "visualization_msgs/msg/MarkerArray",
-    }
-    robots = by["/fincoop/robots"]
-    assert len(robots) == run.k_count
-    for row, (ts, msg, _) in enumerate(robots):
-        ns = log_time_ns(start, run.times[row])
-        assert ts == ns == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        assert msg.header.frame_id == "world"
-        np.testing.assert_array_equal([(p.position.x, p.position.y) for p in msg.poses], run.positions[row])
-    np.testing.assert_array_equal([(m.point.x, m.point.y) for _, m, _ in by["/fincoop/target"]], run.targets)
-    ((_, world, _),) = by["/fincoop/obstacles"]
-    obstacles = [mk for mk in world.markers if mk.ns == "obstacles"]
+    by = _read_bag(bag)
+    # the live stream's topics and types (fincoop run --ros2): one set of names
+    assert {t: v[0][2] for t, v in by.items()} == topics("/fincoop", run.n)
+    assert by["/fincoop/robot0/odom"][0][2] == "nav_msgs/msg/Odometry"
+    for i in range(run.n):
+        odom = by[f"/fincoop/robot{i}/odom"]
+        assert len(odom) == run.k_count
+        for row, (ts, msg, _) in enumerate(odom):
+            ns = log_time_ns(start, run.times[row])
+            assert ts == ns == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            assert (msg.header.frame_id, msg.child_frame_id) == ("map", f"robot{i}/base_link")
+            assert (msg.pose.pose.position.x, msg.pose.pose.position.y) == tuple(run.positions[row, i])
+        # the twist is the recorded velocity in the body frame: turned back by the heading, the world's
+        yaw = np.array([_yaw(m.pose.pose.orientation) for _, m, _ in odom])
+        tx, ty = np.array([(m.twist.twist.linear.x, m.twist.twist.linear.y) for _, m, _ in odom]).T
+        world = np.stack([np.cos(yaw) * tx - np.sin(yaw) * ty, np.sin(yaw) * tx + np.cos(yaw) * ty], axis=1)
+        np.testing.assert_allclose(world, run.velocities[:, i], atol=1e-12)
+    tf = by["/tf"]
+    assert len(tf) == run.k_count
+    assert [t.child_frame_id for t in tf[-1][1].transforms] == [f"robot{i}/base_link" for i in range(run.n)]
+    target = [(m.pose.position.x, m.pose.position.y) for _, m, _ in by["/fincoop/target"]]
+    np.testing.assert_array_equal(target, run.targets)
+    assert len(by["/clock"]) == run.k_count
+    markers = by["/fincoop/markers"]
+    assert len(markers) == 1 + run.k_count  # the static ones first, then one array a tick
+    obstacles = [mk for mk in markers[0][1].markers if mk.ns == "obstacles"]
     assert [(mk.pose.position.x, mk.pose.position.y, mk.scale.x / 2) for mk in obstacles] == [
         (*o.center, o.radius) for o in scn.obstacles
     ]
-    for row, (_, arr, _) in enumerate(by["/fincoop/robot_markers"]):
-        assert [mk.id for mk in arr.markers] == list(range(run.n))
-        assert arr.markers[0].scale.x == 2 * scn.radius
+    for row, (_, arr, _) in enumerate(markers[1:]):
+        disks = [mk for mk in arr.markers if mk.ns == "robots"]
+        assert [mk.id for mk in disks] == list(range(run.n))
+        assert disks[0].scale.x == 2 * scn.radius
         np.testing.assert_array_equal(
-            [(m.pose.position.x, m.pose.position.y) for m in arr.markers], run.positions[row]
+            [(m.pose.position.x, m.pose.position.y) for m in disks], run.positions[row]
         )
 
     # the MCAP storage file, decoded by mcap + mcap-ros2-support: every message
     with open(bag / "bag.mcap", "rb") as f:
         reader = make_reader(f, decoder_factories=[Ros2Decoders()])
         decoded = list(reader.iter_decoded_messages(log_time_order=True))
-    assert len(decoded) == sum(len(v) for v in by.values()) == 1 + 3 * run.k_count
-    poses = [d for _, ch, _, d in decoded if ch.topic == "/fincoop/robots"]
-    np.testing.assert_array_equal(
-        [[(p.position.x, p.position.y) for p in d.poses] for d in poses], run.positions
-    )
+    assert len(decoded) == sum(len(v) for v in by.values()) == 1 + (4 + run.n) * run.k_count
+    poses = [d for _, ch, _, d in decoded if ch.topic == "/fincoop/robot2/odom"]
+    xy = [(d.pose.pose.position.x, d.pose.pose.position.y) for d in poses]
+    np.testing.assert_array_equal(xy, run.positions[:, 2])
 
 
 def test_rosbag2_refuses_existing_dir(run_dir, tmp_path) -> None:
@@ -312,23 +330,19 @@ def test_mcap_unicycle_bodies_at_their_centres(uni_dir, tmp_path) -> None:
 
 
 def test_rosbag2_unicycle_poses_at_their_centres(uni_dir, tmp_path) -> None:
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
     pos, head, centre = _log_centres(uni_dir)
     result = runner.invoke(app, ["export", str(uni_dir), "--rosbag2", "--out", str(tmp_path / "bag")])
     assert result.exit_code == 0, result.output
-    store = get_typestore(Stores.ROS2_JAZZY)
-    by: dict[str, list] = {}
-    with Reader(tmp_path / "bag") as reader:
-        for conn, _, raw in reader.messages():
-            by.setdefault(conn.topic, []).append(store.deserialize_cdr(raw, conn.msgtype))
-    arrays = by["/fincoop/robots"]
-    assert len(arrays) == len(pos)
-    for row, msg in enumerate(arrays):
-        np.testing.assert_allclose([(p.position.x, p.position.y) for p in msg.poses], centre[row], atol=1e-12)
-        assert all(_same_angle(_yaw(p.orientation), head[row, i]) for i, p in enumerate(msg.poses))
-    for row, arr in enumerate(by["/fincoop/robot_markers"]):
+    by = _read_bag(tmp_path / "bag")
+    for i in range(pos.shape[1]):
+        odom = [m for _, m, _ in by[f"/fincoop/robot{i}/odom"]]
+        assert len(odom) == len(pos)
+        xy = [(m.pose.pose.position.x, m.pose.pose.position.y) for m in odom]
+        np.testing.assert_allclose(xy, centre[:, i], atol=1e-12)
+        assert all(_same_angle(_yaw(m.pose.pose.orientation), head[row, i]) for row, m in enumerate(odom))
+        assert all(m.twist.twist.linear.y == 0.0 for m in odom)  # a unicycle never slides sideways
+    for row, (_, arr, _) in enumerate(by["/fincoop/markers"][1:]):
+        disks = [mk for mk in arr.markers if mk.ns == "robots"]
         np.testing.assert_allclose(
-            [(m.pose.position.x, m.pose.position.y) for m in arr.markers], centre[row], atol=1e-12
+            [(m.pose.position.x, m.pose.position.y) for m in disks], centre[row], atol=1e-12
         )
