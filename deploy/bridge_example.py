@@ -8,6 +8,7 @@ driver's velocity call (e.g. a TurtleBot's cmd_vel, a GRITSbot's wheel speeds).
 
     fincoop run my.toml --plant external -l tcp/0.0.0.0:7448        # the swarm, waiting for a plant
     python deploy/bridge_example.py my.toml -e tcp/HOST:7448   # this bridge
+    python deploy/bridge_example.py my.toml -c /etc/fincoop/world.json5   # ... under the ACL
 
 Per clock tick k it publishes every robot's pose (with the robots within sensing range); each
 command is driven as it arrives (the robot's driver holds it), and at each tick a robot whose
@@ -15,6 +16,8 @@ newest command was computed from a pose older than ``max_command_age_ticks`` is 
 Whatever a command says, the bridge enforces the limits first (docs/plant.md, "The world is
 ground truth"): a non-finite one is refused, one beyond the speed or turn-rate limit is
 scaled to it, a second different command for a tick stops the robot; all of it is counted.
+At the clock's stop (tick K) it drives the last commands and publishes pose K, the run's
+last record, then stops every robot.
 """
 
 from __future__ import annotations
@@ -23,12 +26,14 @@ import argparse
 import math
 import queue
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 import msgpack
 import zenoh
 
 Pose = tuple[float, float, float]  # body centre x, y (m) and heading (rad)
+FINAL_CMDS_S = 0.5  # after the clock's stop, how long the last commands are waited for
 
 
 class Mocap:
@@ -146,7 +151,20 @@ def run_bridge(
                 }  # fmt: skip
                 pubs[i].put(msgpack.packb(msg, use_bin_type=True))
 
-        started = False
+        def finish(last: int, t: float) -> None:
+            """After the clock's stop at tick K: drive the commands of tick K-1 still in
+            flight (up to FINAL_CMDS_S for them), then publish pose K, the run's last record."""
+            deadline = time.monotonic() + FINAL_CMDS_S
+            while time.monotonic() < deadline and any(newest.get(i, (-1,))[0] < last - 1 for i in range(n)):
+                try:
+                    kind, key, payload = q.get(timeout=0.01)
+                except queue.Empty:
+                    continue
+                if kind == "cmd":
+                    command(key, payload)
+            publish(last, t)
+
+        started, k = False, -1
         try:
             while not stop.is_set():
                 try:
@@ -163,6 +181,9 @@ def run_bridge(
                 except Exception:  # noqa: BLE001 -- not a clock message
                     continue
                 if d.get("type") == "stop":
+                    last = int(d.get("k", -1))
+                    if started and last > k:  # the run's last pose, K (docs/plant.md)
+                        finish(last, float(d.get("t", 0.0)))
                     if on_stop:
                         on_stop(str(d.get("reason")))
                     break
@@ -188,6 +209,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("scenario", help="the run's scenario (for N, the swarm name, sensing range)")
     p.add_argument("-e", "--connect", action="append", default=[], help="Zenoh endpoint")
+    p.add_argument("-c", "--config", help="Zenoh JSON5 config, e.g. the world's under the ACL (world.json5)")
     args = p.parse_args()
     from fincoop_net.scenario import load
 
@@ -196,7 +218,8 @@ def main() -> None:
         # commands planned for a later tick must wait for it (docs/plant.md); this bridge
         # drives each one as it arrives
         raise SystemExit(f"{args.scenario}: this bridge needs world.command_lead_ticks = 0")
-    conf = zenoh.Config()
+    # under the ACL a bridge holds the world's credentials: it is the plant (docs/plant.md)
+    conf = zenoh.Config.from_file(args.config) if args.config else zenoh.Config()
     if args.connect:
         conf.insert_json5("connect/endpoints", str(args.connect).replace("'", '"'))
     raise SystemExit(

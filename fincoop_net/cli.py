@@ -339,6 +339,7 @@ def run(
     from fincoop_net.summary import read_summary
 
     view_ep = None
+    own_listen = list(listen)  # the user's endpoints (the view gets one more of its own)
     if view or view_at is not None:  # a live view beside the run, on an extra endpoint (fincoop_net/view.py)
         from fincoop_net.net.session import free_port, loopback_endpoint
         from fincoop_net.view import parse_ws
@@ -381,6 +382,7 @@ def run(
     if warning:
         print(f"fincoop: warning: {warning}", file=sys.stderr)
     if view_ep is None:
+        _say_started(plan, own_listen)
         result = run_swarm(plan)
     else:
         from fincoop_net.view import ViewError, view_beside
@@ -390,6 +392,7 @@ def run(
                 print(
                     f"fincoop: live view at {live.url} (open it in Foxglove: docs/replay.md)", file=sys.stderr
                 )
+                _say_started(plan, own_listen)
                 result = run_swarm(plan)
         except ViewError as e:
             fail(str(e))
@@ -401,6 +404,27 @@ def run(
     if plot:
         _draw(plan.out_dir, console)
     console.print(f"run directory: {plan.out_dir}")
+
+
+def _say_started(plan, listen: list[str]) -> None:
+    """What the run is doing until its table comes, on stdout: without a terminal there is
+    no live display, and a run of 20 s would say nothing for as long."""
+    scn = plan.scn
+    print(
+        f"fincoop: running {scn.name}: {scn.n} robots, {plan.mode}, {scn.duration:g} s at "
+        f"{scn.rate:g} Hz, into {plan.out_dir} (its table at the end; Ctrl-C stops the swarm)",
+        flush=True,
+    )
+    if plan.plant == "external":
+        where = (
+            ", ".join(listen) if listen else "this run's router (-l tcp/0.0.0.0:7447 lets another host in)"
+        )
+        print(
+            f"fincoop: --plant external: waiting for a plant to join on {where} and publish "
+            f"fincoop/{plan.swarm}/robot/<id>/pose (docs/plant.md); the run starts when every "
+            f"robot has its first pose",
+            flush=True,
+        )
 
 
 def _role_command(role: str, cls, entry: str) -> None:

@@ -124,8 +124,14 @@ def test_the_example_bridge_drives_a_fake_fleet_to_the_target(tmp_path):
     assert run.returncode == 0, stderr[-2000:]
     assert reasons == ["done"]
     assert counts == {"clamped": {}, "refused": {}}  # the law kept its limits: nothing to enforce
+    # the launcher said it waits for a plant, where, before the table
+    wait = (
+        f"fincoop: --plant external: waiting for a plant to join on {ep} and publish fincoop/bridge3/robot/"
+    )
+    assert wait in stdout and stdout.index(wait) < stdout.index("bridge3 (realtime)"), stdout
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["kinematics"] == "unicycle"
+    assert s["ticks"] == scn.ticks and s["duration_s"] == pytest.approx(scn.duration), (s["ticks"], scn.ticks)
     assert s["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
     per_robot = [[c for c in fleet.log if c[0] == i] for i in range(scn.n)]
     assert all(len(c) > scn.ticks // 2 for c in per_robot), [len(c) for c in per_robot]

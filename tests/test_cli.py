@@ -156,6 +156,9 @@ def test_view_on_port_zero_prints_the_port_it_serves(tmp_path) -> None:
     assert f"ws://localhost:{port}" in log
     (closing,) = [ln for ln in r.stderr.splitlines() if ln.startswith("fincoop: view: ")]
     assert "states heard" in closing and closing.removeprefix("fincoop: ") in log
+    # without a terminal the run says what it is doing before its table (issue 27.8)
+    start = f"fincoop: running paper-ring5: 5 robots, lockstep, 1 s at 100 Hz, into {out}"
+    assert r.stdout.startswith(start) and "paper-ring5 (lockstep)" in r.stdout, r.stdout[:500]
 
 
 def _table_text(summary: dict) -> str:
