@@ -343,6 +343,7 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
     with _Signals() as sig:
         try:
             pre = _prefork(plan, launched_at)  # before the router: no Zenoh thread may exist at a fork
+            zygote = _zygote(plan)
         except spawner.SpawnError as e:
             _undo_start(plan)
             return RoleResult(EXIT_FAILED, str(e))
@@ -356,11 +357,14 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
         except (SessionError, ValueError) as e:  # ValueError: a bad -c config (session.ConfigError)
             if pre is not None:
                 pre.abort()
+            if zygote is not None:
+                zygote.close()
             _undo_start(plan)
             return RoleResult(EXIT_FAILED, str(e))
         with router:
             sup = _Supervisor(plan, router, endpoint, launched_at, sig, start_timeout_s)
             sup.prefork = pre  # released by sup.run once the other roles are spawned
+            sup.zygote = zygote
             try:
                 result = sup.run()
             finally:
@@ -446,15 +450,25 @@ def _prefork(plan: LaunchPlan, launched_at: float) -> spawner.Prefork | None:
         for role, opts in roles:
             log = plan.out_dir / "processes" / f"{role}.log"
             pre.fork(None, exec_argv(opts), log, env, role=role, keep_stdout=role == "monitor")
-        if plan.restart:  # restarted robots are forked later, when this process may not fork
-            role = "zygote"
-            pre.zygote = spawner.Zygote(plan.run_args)
     except OSError as e:
         pre.abort()
         raise spawner.SpawnError(
             f"cannot start the {role}: {e.strerror or e} (every forked process stopped)"
         ) from None
     return pre
+
+
+def _zygote(plan: LaunchPlan) -> spawner.Zygote | None:
+    """With --restart robots, the zygote that forks restarted robots once this process runs
+    Zenoh threads (net/spawner.py), made before the router; None where forking is not safe
+    (they are exec'd then)."""
+    if not plan.restart or plan.run_args is None or not spawner.can_prefork():
+        return None
+    preload_role_scenario(plan.scenario_arg)  # resolved once, here, for every restarted robot
+    try:
+        return spawner.Zygote(plan.run_args)
+    except OSError as e:
+        raise spawner.SpawnError(f"cannot start the zygote: {e.strerror or e}") from None
 
 
 def _monitor_options(
@@ -530,6 +544,7 @@ class _Supervisor:
         self.injector: FaultInjector | None = None
         self.subs: list = []
         self.prefork: spawner.Prefork | None = None  # children forked before the router (run_swarm)
+        self.zygote: spawner.Zygote | None = None  # forks restarted robots (--restart robots)
         self.client_conf: Path | None = None
         self.write_error: str | None = None  # processes.json could not be written (a full disk)
         self.end_by_s = plan.scn.duration + RUN_BACKSTOP_S  # realtime: since the first tick
@@ -740,7 +755,7 @@ class _Supervisor:
         old = self._rejoining.pop(c.ident, None)
         if old is not None:  # it died again before it rejoined
             old.close()
-        zygote = self.prefork.zygote if self.prefork is not None else None
+        zygote = self.zygote
         new = None
         if zygote is not None:
             log_path = self.plan.out_dir / "processes" / f"robot-{c.ident}.{c.life + 1}.log"
@@ -898,8 +913,8 @@ class _Supervisor:
     def shutdown(self, grace_s: float) -> None:
         for rj in self._rejoining.values():
             rj.close()
-        if self.prefork is not None and self.prefork.zygote is not None:
-            self.prefork.zygote.close()  # no restart from now on
+        if self.zygote is not None:
+            self.zygote.close()  # no restart from now on
         for sub in [*self.subs, self._clock_sub]:
             if sub is not None:
                 with contextlib.suppress(Exception):

@@ -115,7 +115,6 @@ class Prefork:
         # (role, ident) -> the child and its log: ("robot", i), or (role, None) for the others
         self.children: dict[tuple[str, int | None], tuple[ForkedProcess, Path]] = {}
         self._pipes: list[int] = []  # the write ends of the children's pipes
-        self.zygote: Zygote | None = None  # forks restarted robots later (--restart robots)
 
     def fork(
         self,
@@ -165,8 +164,6 @@ class Prefork:
     def abort(self) -> None:
         """No router after all: the waiting children read end-of-file and exit 1."""
         self.cancel()
-        if self.zygote is not None:
-            self.zygote.close()
         for proc, _ in self.children.values():
             try:
                 proc.wait(timeout=2.0)
