@@ -210,6 +210,7 @@ def validate(
     """Check scenario files without running them: one "ok" line each, or the errors (exit 2)."""
     import json
 
+    from fincoop_net.core.arrival import formation_line
     from fincoop_net.scenario import ScenarioError, load
     from fincoop_net.scenario import schema as scenario_schema
 
@@ -228,6 +229,7 @@ def validate(
             continue
         warn_scenario(scn)
         typer.echo(f"{f}: ok")
+        typer.echo(f"  {formation_line(scn)}")
     if bad:
         raise typer.Exit(2)
 

@@ -15,7 +15,8 @@ the runs that settle, the never-settled count and the contacts. A scenario the l
 refuses is counted apart; one it warns about is marked ``W``.
 ``--builtins``: the same line for every built-in scenario as shipped. ``--set``: scenario
 overrides for every run (as ``fincoop simulate --set``). ``--write DIR``: each layout as
-DIR/aSEED.toml (replay one with ``fincoop simulate DIR/aSEED.toml``).
+DIR/aSEED.toml (replay one with ``fincoop simulate DIR/aSEED.toml``). ``--assign bottleneck``:
+the automatic formations assigned by bottleneck instead of least squares.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fincoop_net.core import formation
 from fincoop_net.scenario import ScenarioError, builtin_names, from_dict, load, to_toml, with_settings
 from fincoop_net.sim import simulate, summarize
 
@@ -141,6 +143,8 @@ def main(argv: list[str]) -> int:
             settings.append(next(it))
         elif a == "--write":
             write = Path(next(it))
+        elif a == "--assign":  # the automatic formation's assignment (core/formation.py)
+            formation.ASSIGNMENT = next(it)
         else:
             rest.append(a)
     rows, refused = [], 0

@@ -399,3 +399,137 @@ def test_a_target_path_that_cannot_be_evaluated_is_the_loaders_error_not_a_crash
     text = CIRCLE_PAST_AN_OBSTACLE.replace("omega = 0.1", "omega = 1e307")
     with pytest.raises(ScenarioError, match="target: path cannot be evaluated"):
         from_dict(tomllib.loads(text), "overflowing-circle.toml")
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_bottleneck_assignment_is_optimal_against_brute_force(seed):
+    """Least max_i T[i, pi(i)] over every permutation; among those, the least sum of squares."""
+    from fincoop_net.core.formation import bottleneck_assignment
+
+    rng = np.random.default_rng(seed)
+    n = 5
+    t = np.round(rng.uniform(0, 4, (n, n)), 1)  # rounded: ties at the bottleneck
+    sq = rng.uniform(0, 1, (n, n))
+    perms = list(itertools.permutations(range(n)))
+    best_t = min(max(t[i, p[i]] for i in range(n)) for p in perms)
+    best_sq = min(
+        sum(sq[i, p[i]] for i in range(n)) for p in perms if max(t[i, p[i]] for i in range(n)) == best_t
+    )
+    cols = bottleneck_assignment(t, sq)
+    assert sorted(cols) == list(range(n))
+    assert t[np.arange(n), cols].max() == best_t
+    assert sq[np.arange(n), cols].sum() == pytest.approx(best_sq, rel=1e-12)
+
+
+def test_bottleneck_assignment_shortens_the_longest_trip():
+    """Three robots, three slots where least squares makes one trip 2.98 m long and the
+    bottleneck assignment none longer than 2.58 m."""
+    starts = [(0.5, 1.3), (1.7, -1.4), (1.3, 1.1)]
+    slots = [(-1.0, -0.8), (1.8, -0.6), (-0.8, 0.9)]
+
+    def longest(d):
+        return max(math.dist(s, g) for s, g in zip(starts, d, strict=True))
+
+    packed = np.array(slots)
+    import fincoop_net.core.formation as f
+
+    sq = f.assign(packed, starts, (0.0, 0.0))
+    cost = f._Cost(np.array(starts), np.zeros((1, 2)), None, 1.0, None, None)
+    t, cols = cost.bottleneck(packed, "bottleneck")
+    assert longest(sq) == pytest.approx(2.983, abs=1e-3)
+    assert longest(packed[cols]) == pytest.approx(2.581, abs=1e-3) == pytest.approx(t, abs=1e-3)
+    with pytest.raises(ValueError, match="assignment"):
+        auto_formation(2, 0.1, starts[:2], (0.0, 0.0), assignment="nearest")
+
+
+def test_packing_turned_and_moved_into_a_box_keeps_its_spacing():
+    box = (np.array([-0.2, -5.0]), np.array([5.0, 5.0]))
+    for rot in (0.0, math.pi / 6, 0.3):
+        p = packing(12, 0.4, rotation=rot, box=box)
+        assert min_pairwise(p) >= 0.4 * (1 - 1e-12)
+        assert (p >= box[0] - 1e-12).all() and (p <= box[1] + 1e-12).all()
+        assert p[:, 0].min() == pytest.approx(-0.2)  # the least shift: against the wall
+
+
+UNI9_BESIDE_A_WALL = """
+name = "uni9-beside-a-wall"
+duration = 12.0
+rate = 20.0
+[robots]
+radius = 0.055
+initial = [[-0.906, -0.019], [-0.018, -0.036], [-0.125, -0.424], [-0.739, 0.345], [-0.527, 0.315],
+           [0.862, 0.659], [1.332, -0.478], [0.227, -0.537], [0.533, 0.672]]
+graph = "ring"
+max_speed = 0.15
+kinematics = "unicycle"
+max_turn_rate = 0.9
+[target]
+kind = "static"
+point = [1.143, -0.281]
+[workspace]
+min = [-1.6, -1.0]
+max = [1.6, 1.0]
+"""
+
+
+def test_a_swarm_beside_a_wall_gets_a_mean_offset_and_settles():
+    """Nine GRITSbot-sized unicycles (r_eff 0.105 m, spacing 0.4 m) onto a static target
+    0.46 m from a wall of the Robotarium's arena (scripts/robotarium_stress.py seed 18): no
+    mean-zero packing fits (two slots were outside the workspace and the run never settled
+    in 60 s); moved off the wall, every slot is clear and the swarm settles near its bound."""
+    import tomllib
+
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    scn = from_dict(tomllib.loads(UNI9_BESIDE_A_WALL), "uni9-beside-a-wall.toml")
+    assert scn.warnings == ()
+    d = np.array(scn.formation)
+    assert np.abs(d.mean(axis=0)).max() > 0.05  # the centroid is off the target, away from the wall
+    assert (d[:, 0] + 1.143).max() < 1.6 - 0.105
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    assert sm["settling_time_s"] is not None and sm["settle_ratio"] < 1.2, (
+        sm["settling_time_s"],
+        sm["settle_bound_s"],
+    )
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+
+
+def test_automatic_slots_go_around_an_obstacle_on_the_targets_path():
+    """A circle target through an obstacle (tests/test_scenario.py's "through"): no mean-zero
+    packing keeps clear of it, a turned one with a mean offset does, so the loader has
+    nothing to warn about and validate reports a positive least clearance."""
+    import tomllib
+
+    from fincoop_net.core.arrival import formation_line, slot_clearance
+    from fincoop_net.scenario import from_dict
+
+    text = """
+name = "through"
+duration = 14.0
+rate = 50.0
+[robots]
+radius = 0.1
+initial = [[0.0, -2.0], [0.5, -2.0], [1.0, -2.0]]
+[target]
+kind = "circle"
+center = [0.0, 0.0]
+radius = 1.5
+omega = 0.5
+[workspace]
+min = [-3.0, -3.0]
+max = [3.0, 3.0]
+[[obstacles]]
+center = [0.0, 1.5]
+radius = 0.3
+"""
+    scn = from_dict(tomllib.loads(text), "through.toml")
+    assert scn.warnings == ()
+    c, near, _ = slot_clearance(scn)
+    assert c > 0.0  # from the obstacle and the walls
+    assert np.abs(np.array(scn.formation).mean(axis=0)).max() > 0.01  # a mean offset
+    assert "automatic, rigid, mean offset" in formation_line(
+        scn
+    ) and "least slot clearance" in formation_line(scn)

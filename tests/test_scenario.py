@@ -749,14 +749,17 @@ def test_valid_builtins_have_no_warnings() -> None:
 
 
 def test_target_through_an_obstacle_runs_without_collision_and_is_said(tmp_path: Path) -> None:
-    """The circle passes through obstacle 0 (a warning, not an error): robots stay clear,
-    lag while its centre is out of reach, and the warning reaches summary.json."""
+    """The circle passes through obstacle 0 and so do the given formation's slots (a warning,
+    not an error): robots stay clear, lag while their slots are out of reach, and the warning
+    reaches summary.json. (An automatic formation steers its slots around it:
+    tests/test_formation.py.)"""
     from fincoop_net.rundir import simulate_to_dir
 
     p = tmp_path / "through.toml"
     p.write_text(
         toml(
             top='name = "through"\nduration = 14.0\nrate = 50.0\n',
+            robots=BASE["robots"] + "formation = [[0.0, 0.35], [0.3, -0.17], [-0.3, -0.17]]\n",
             target=target("circle", center="[0.0, 0.0]", radius="1.5", omega="0.5"),
             obstacles="[[obstacles]]\ncenter = [0.0, 1.5]\nradius = 0.3\n",
         )
@@ -982,10 +985,14 @@ def test_fincoop_validate(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text(toml(robots=ROB + 'body = "box"\n'))
     r = CliRunner().invoke(app, ["validate", str(good), "paper-ring5"])
-    assert r.exit_code == 0 and r.stdout.splitlines() == [f"{good}: ok", "paper-ring5: ok"], r.output
+    lines = r.stdout.splitlines()
+    assert r.exit_code == 0 and lines[::2] == [f"{good}: ok", "paper-ring5: ok"], r.output
+    # each followed by its formation: kind, mean offset, least clearance of the slot paths
+    assert lines[3].startswith("  formation: automatic, rigid, mean offset (0.000, 0.000) m"), lines
+    assert "least slot clearance over the run 0.072 m (obstacle 1" in lines[3], lines
     r = CliRunner().invoke(app, ["validate", str(good), str(bad)])
     assert r.exit_code == 2
-    assert r.stdout.splitlines() == [f"{good}: ok"]
+    assert r.stdout.splitlines()[:1] == [f"{good}: ok"] and len(r.stdout.splitlines()) == 2
     assert r.stderr.splitlines() == [
         "fincoop: error: bad.toml: robots.body: must be one of disk, point, got 'box'"
     ]

@@ -90,3 +90,46 @@ def settle_figures(scn, settling_time: float | None) -> dict[str, float | None]:
     if bound is not None and settling_time is not None:
         ratio = settling_time / bound if bound > 0.0 else (1.0 if settling_time == 0.0 else math.inf)
     return {"settle_bound_s": bound, "settle_ratio": ratio}
+
+
+def slot_clearance(scn, samples: int = 1001) -> tuple[float, str, float] | None:
+    """The least clearance of the slot paths U(t) + d_i over the run (docs/model.md §8,
+    "Slots clear of obstacles"): min over sampled t, robots i and obstacles k of
+    ||U(t) + d_i - o_k|| - rho_k - r_eff, and of the walls' distance - r_eff, with r_eff the
+    radius the law protects (a unicycle's r + l + margin). (clearance m, what it is nearest
+    to, t s); < 0: a slot its robot cannot hold there. None with no obstacles and no walls."""
+    from fincoop_net.core.controller import Body
+
+    r_eff = Body.from_scenario(scn).r_eff
+    times = np.linspace(0.0, float(scn.duration), samples)
+    U = np.array([scn.target.at(float(t))[0] for t in times], dtype=float)
+    slots = U[:, None, :] + np.asarray(scn.formation, dtype=float)[None, :, :]  # (K, N, 2)
+    best: tuple[float, str, float] | None = None
+    for k, o in enumerate(scn.obstacles):
+        g = np.hypot(slots[..., 0] - o.center[0], slots[..., 1] - o.center[1]) - o.radius - r_eff
+        j = np.unravel_index(int(np.argmin(g)), g.shape)
+        if best is None or g[j] < best[0]:
+            best = (float(g[j]), f"obstacle {k}", float(times[j[0]]))
+    (x0, y0), (x1, y1) = scn.workspace.min, scn.workspace.max
+    walls = np.stack([slots[..., 0] - x0, x1 - slots[..., 0], slots[..., 1] - y0, y1 - slots[..., 1]]) - r_eff
+    j = np.unravel_index(int(np.argmin(walls)), walls.shape)
+    if best is None or walls[j] < best[0]:
+        best = (float(walls[j]), "a wall", float(times[j[1]]))
+    return best
+
+
+def formation_line(scn) -> str:
+    """``fincoop validate``'s line on the formation: who chose it, its mean offset (the
+    swarm's centroid is U(t) plus this), the least clearance of its slot paths."""
+    d = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
+    kind = (
+        "automatic" if getattr(scn, "formation_auto", False) else ("given" if d.any() else "none (d_i = 0)")
+    )
+    mean = d.mean(axis=0) if len(d) else np.zeros(2)
+    mx, my = (0.0 if abs(v) < 5e-7 else float(v) for v in mean)  # no "-0.000" for a rounding
+    line = f"formation: {kind}, rigid, mean offset ({mx:.3f}, {my:.3f}) m"
+    clear = slot_clearance(scn) if getattr(scn, "body", "point") == "disk" else None
+    if clear is not None:
+        c, near, t = clear
+        line += f", least slot clearance over the run {c:.3f} m ({near}, t = {t:.1f} s)"
+    return line

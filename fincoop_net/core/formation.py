@@ -75,6 +75,8 @@ def packing(
     spacing: float,
     accessible: bool = True,
     blocked: Callable[[np.ndarray], np.ndarray] | None = None,
+    rotation: float = 0.0,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """(n, 2) disk centres on the triangular (hexagonal) lattice of the given spacing,
     shifted so their mean is 0: the lattice points nearest to the origin lattice point (ties
@@ -88,7 +90,12 @@ def packing(
     ``blocked``: (m, 2) centred slots -> (m,) mask of those no robot can sit on (an obstacle
     at a static target). Such lattice points are skipped and the rest re-centred, until no
     chosen slot is blocked (the centring moves the slots, so this repeats: at most
-    KEEP_OUT_ROUNDS rounds, after which the last packing is returned as it is)."""
+    KEEP_OUT_ROUNDS rounds, after which the last packing is returned as it is).
+
+    ``rotation``: the lattice turned by this angle (rad) about the origin lattice point.
+    ``box`` (lo, hi): the packing is moved by the smallest shift that puts every point inside
+    lo <= p <= hi (per axis; where it is wider than the box, centred on it), before
+    ``blocked`` judges it: its mean is then that shift, not 0 (a swarm beside a wall)."""
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
     if not spacing >= 0.0:
@@ -105,9 +112,14 @@ def packing(
         pts = np.empty((n, 2))
         pts[:, 0] = spacing * (ij[:, 0] + 0.5 * ij[:, 1])
         pts[:, 1] = spacing * (_SQRT3_2 * ij[:, 1])
+        if rotation:
+            c, s_ = math.cos(rotation), math.sin(rotation)
+            pts = pts @ np.array([[c, s_], [-s_, c]])
         # Two passes: the second removes the rounding of the first, leaving a mean of O(eps^2).
         pts -= pts.mean(axis=0)
         pts -= pts.mean(axis=0)
+        if box is not None:
+            pts += box_shift(pts, box)
         if blocked is None:
             return pts
         bad = np.asarray(blocked(pts), dtype=bool)
@@ -120,6 +132,16 @@ def packing(
         if rounds >= KEEP_OUT_ROUNDS:
             return pts
         skip |= {(int(i), int(j)) for i, j in ij[bad]}
+
+
+def box_shift(pts: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The smallest shift c (per axis) with lo <= pts + c <= hi; on an axis where the points
+    span more than the box, the shift that centres them on it."""
+    lo, hi = np.asarray(box[0], dtype=float), np.asarray(box[1], dtype=float)
+    a, b = pts.min(axis=0), pts.max(axis=0)
+    fits = (b - a) <= (hi - lo)
+    c = np.where(fits, np.clip(0.0, lo - a, hi - b), 0.5 * (lo + hi) - 0.5 * (a + b))
+    return np.where(np.isfinite(c), c, 0.0)
 
 
 def _lattice_points(n: int, accessible: bool, skip: set[tuple[int, int]]) -> np.ndarray:
@@ -178,6 +200,58 @@ def assign(slots: np.ndarray, starts: np.ndarray, target0: Sequence[float]) -> n
     return out
 
 
+def bottleneck_assignment(times: np.ndarray, sq: np.ndarray) -> np.ndarray:
+    """cols with robot i on slot cols[i], minimising max_i times[i, cols[i]] (the bottleneck,
+    T* of docs/model.md §6), ties broken by the least sum_i sq[i, cols[i]] (the paths of a
+    least-squares assignment do not cross). The smallest threshold with a perfect matching
+    among the pairs at or under it (bisection over the sorted times), then a linear
+    assignment of sq with the pairs over it forbidden. Deterministic, as ``assign``."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_bipartite_matching
+
+    n = len(times)
+    levels = np.unique(times)
+    lo, hi = 0, len(levels) - 1
+    while lo < hi:  # the smallest level with a perfect matching (the largest always has one)
+        mid = (lo + hi) // 2
+        m = maximum_bipartite_matching(csr_matrix(times <= levels[mid]), perm_type="column")
+        if (m >= 0).all():
+            hi = mid
+        else:
+            lo = mid + 1
+    allowed = times <= levels[lo]
+    big = (float(sq.max()) + 1.0) * (n + 1)
+    rows, cols = linear_sum_assignment(np.where(allowed, sq, big))
+    out = np.empty(n, dtype=int)
+    out[rows] = cols
+    return out
+
+
+def _pair_times(
+    slots: np.ndarray,
+    starts: np.ndarray,
+    path: np.ndarray,
+    times: np.ndarray,
+    max_speed: float,
+    headings: np.ndarray | None,
+    max_turn_rate: float | None,
+) -> np.ndarray:
+    """(n, n): robot i's settle bound on slot j (metrics.settle_bound of every pair)."""
+    from fincoop_net.core.metrics import settle_bound
+
+    n = len(slots)
+    offsets = np.tile(slots, (n, 1))  # pair (i, j) at i n + j
+    st = np.repeat(starts, n, axis=0)
+    hd = None if headings is None else np.repeat(np.asarray(headings, dtype=float), n)
+    t = settle_bound(times, path, offsets, st, max_speed, hd, max_turn_rate)
+    return np.asarray(t, dtype=float).reshape(n, n)
+
+
+# Orientations of the lattice tried when the plain one has a blocked slot (it repeats every
+# 60 degrees): rows along x, then turned.
+ROTATIONS = (0.0, math.pi / 6, math.pi / 12, math.pi / 4)
+
+
 def auto_formation(
     n: int,
     radius: float,
@@ -187,15 +261,27 @@ def auto_formation(
     keep_out: Sequence[tuple[float, float, float]] = (),
     bounds: tuple[Sequence[float], Sequence[float]] | None = None,
     path: np.ndarray | None = None,
+    duration: float | None = None,
+    max_speed: float | None = None,
+    headings: Sequence[float] | None = None,
+    max_turn_rate: float | None = None,
+    assignment: str | None = None,
 ) -> tuple[tuple[float, float], ...]:
     """Formation offsets d_i for n disk robots of the given radius (docs/model.md §8):
     packing(n, 2 radius + margin) assigned to the robots' starts, as plain float tuples.
 
     ``keep_out`` disks (cx, cy, R) and the workspace ``bounds`` (lo, hi): no slot U(t) + d_i
     comes within radius + margin of them at any point of ``path`` (the target's U(t) sampled
-    over the run, U(0) first; None: at target0). A slot on an obstacle is one
-    its robot never reaches, and the run never settles. If no packing keeps every slot
-    clear (KEEP_OUT_ROUNDS), the plain one is used."""
+    evenly over ``duration``, U(0) first; None: at target0). A slot on an obstacle is one
+    its robot never reaches, and the run never settles. Where the mean-zero packing cannot
+    keep every slot clear, the lattice is also turned (ROTATIONS) and moved away from the
+    walls (packing's ``box``: a mean offset, the swarm's centroid then is not U); of those
+    that keep every slot clear, the one with the least settle bound T* (with
+    ``max_speed``: the straight line of docs/model.md §6, ``headings`` and ``max_turn_rate``
+    adding a unicycle's turn; without, the longest distance). ``assignment``: "squares"
+    (least total squared distance, ``assign``) or "bottleneck" (least T*, ties by squares,
+    ``bottleneck_assignment``); None: ASSIGNMENT. If none keeps every slot clear, the plain
+    packing (a half-skipped one can be spread far wider than the swarm needs)."""
     if n == 1:
         return ((0.0, 0.0),)
     if margin is None:
@@ -212,15 +298,85 @@ def auto_formation(
     if len(starts) != n:
         raise ValueError(f"{len(starts)} starts for {n} robots")
     spacing = 2.0 * radius + margin
+    at = np.asarray(target0 if path is None else path, dtype=float).reshape(-1, 2)
+    how = ASSIGNMENT if assignment is None else assignment
+    if how not in ("squares", "bottleneck"):
+        raise ValueError(f"assignment must be 'squares' or 'bottleneck', got {how!r}")
+    times = None
+    if path is not None and duration is not None and len(at) > 1:
+        times = np.linspace(0.0, float(duration), len(at))
+    cost = _Cost(starts, at, times, max_speed, headings, max_turn_rate)
     pts = None
     if keep_out or bounds:
-        at = np.asarray(target0 if path is None else path, dtype=float).reshape(-1, 2)
         blocked = _blocked_by(keep_out, bounds, at, radius + margin)
         clear = packing(n, spacing, blocked=blocked)
         if not blocked(clear).any():
             pts = clear
-    slots = assign(packing(n, spacing) if pts is None else pts, starts, target0)
+        else:
+            box = _slot_box(bounds, at, radius + margin)
+            best = None
+            for rot in ROTATIONS:
+                cand = packing(n, spacing, blocked=blocked, rotation=rot, box=box)
+                key = (int(blocked(cand).sum()), cost.bottleneck(cand, how)[0])
+                if best is None or key < best[0]:
+                    best = (key, cand)
+            if best is not None and best[0][0] == 0:
+                pts = best[1]
+    pts = packing(n, spacing) if pts is None else pts
+    slots = assign(pts, starts, target0) if how == "squares" else pts[cost.bottleneck(pts, how)[1]]
     return tuple((float(x), float(y)) for x, y in slots)
+
+
+# The automatic formation's assignment (auto_formation's ``assignment``).
+ASSIGNMENT = "squares"
+
+
+class _Cost:
+    """The settle bound of robot-slot pairs, for choosing a formation and its assignment."""
+
+    def __init__(self, starts, at, times, max_speed, headings, max_turn_rate) -> None:
+        self.starts, self.at, self.times = starts, at, times
+        self.vmax = max_speed if max_speed is not None and max_speed > 0.0 else 1.0
+        self.headings = None if headings is None else np.asarray(headings, dtype=float)
+        self.wmax = max_turn_rate
+
+    def pair_times(self, slots: np.ndarray) -> np.ndarray:
+        if self.times is not None:  # a moving target: the bound along its sampled path
+            t = _pair_times(slots, self.starts, self.at, self.times, self.vmax, self.headings, self.wmax)
+            if np.isfinite(t).all():
+                return t
+        gap = (self.at[0][None, None, :] + slots[None, :, :]) - self.starts[:, None, :]
+        t = np.hypot(gap[..., 0], gap[..., 1]) / self.vmax
+        if self.headings is not None and self.wmax:
+            dth = np.abs(
+                np.remainder(np.arctan2(gap[..., 1], gap[..., 0]) - self.headings[:, None] + np.pi, 2 * np.pi)
+                - np.pi
+            )
+            t = t + np.minimum(dth, np.pi - dth) / self.wmax
+        return t
+
+    def bottleneck(self, slots: np.ndarray, how: str) -> tuple[float, np.ndarray]:
+        """(T* of the assignment ``how``, cols: robot i on slots[cols[i]])."""
+        t = self.pair_times(slots)
+        goals = self.at[0][None, :] + slots
+        diff = self.starts[:, None, :] - goals[None, :, :]
+        sq = np.einsum("ijk,ijk->ij", diff, diff)
+        if how == "bottleneck":
+            cols = bottleneck_assignment(t, sq)
+        else:
+            rows, c = linear_sum_assignment(sq)
+            cols = np.empty(len(slots), dtype=int)
+            cols[rows] = c
+        return float(t[np.arange(len(slots)), cols].max()), cols
+
+
+def _slot_box(bounds, at: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """(lo, hi): the offsets d with U(t) + d at least ``clearance`` inside the walls at every t."""
+    if bounds is None:
+        return None
+    lo = np.asarray(bounds[0], dtype=float) + clearance - np.min(at, axis=0)
+    hi = np.asarray(bounds[1], dtype=float) - clearance - np.max(at, axis=0)
+    return lo, hi
 
 
 def _blocked_by(

@@ -325,7 +325,11 @@ def _auto_formation(
         if path is not None and not np.isfinite(path).all():
             path = None
     target0 = (float(U0[0]), float(U0[1]))
-    return auto_formation(len(initial), body.r_eff, starts, target0, margin, disks, (ws.min, ws.max), path)
+    uni = rv["kinematics"] == "unicycle"
+    return auto_formation(
+        len(initial), body.r_eff, starts, target0, margin, disks, (ws.min, ws.max), path, duration, vmax,
+        headings if uni else None, rv["max_turn_rate"] if uni else None,
+    )  # fmt: skip
 
 
 def from_dict(d: dict, source: str = "<dict>") -> Scenario:
