@@ -21,7 +21,7 @@ from typing import Any
 
 from fincoop_net import __version__
 from fincoop_net.runlog import LOG_NAME, RunLogWriter
-from fincoop_net.summary import SUMMARY_NAME, summarize, update_summary
+from fincoop_net.summary import SUMMARY_NAME, summarize, update_summary, write_atomic
 
 
 def default_out_dir(name: str, root: str | Path = "logs") -> Path:
@@ -115,11 +115,17 @@ def tick_record(k: int, t: float, U, dU, pos, vel, **extra: Any) -> dict[str, An
 
 def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
     """Run ``scn`` in process, record every tick in ``out_dir``/run.fclog, write summary.json."""
+    from fincoop_net.rundata import SCENARIO_FILE
+    from fincoop_net.scenario import to_toml
     from fincoop_net.sim import NonFiniteState, Swarm, simulate
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    try:  # the resolved scenario beside the log, as fincoop run writes it
+        write_atomic(out_dir / SCENARIO_FILE, to_toml(scn.raw))
+    except OSError as e:
+        raise RunDirError(write_error_line(e, SCENARIO_FILE)) from None
     try:
         with RunLogWriter(out_dir / LOG_NAME, run_header(scn, "simulate")) as log:
 

@@ -189,3 +189,22 @@ def test_run_table_names_the_fault_and_what_it_did() -> None:
     assert rows["late states (robot-ticks)"] == "15904"
     clean = _table_text({**base, "world": {"stopped": 0, "held": 0}, "late_states": 0})
     assert "my8 (realtime)" in clean and "fault" not in clean and "late states" not in clean
+
+
+def test_simulate_writes_the_resolved_scenario_beside_its_log(tmp_path) -> None:
+    """simulate's run directory has scenario.toml as run's has (issue 27.10): the scenario as
+    run, --robots, --duration and --set applied; simulating that file gives the same ticks."""
+    import numpy as np
+
+    from fincoop_net.rundata import load_run
+    from fincoop_net.scenario import load
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    args = ["--robots", "7", "--duration", "1.5", "--set", "algorithm.eta=tanh", "--no-plot"]
+    r = CliRunner().invoke(app, ["simulate", "paper-ring5", *args, "-o", str(a)])
+    assert r.exit_code == 0, r.output
+    scn = load(a / "scenario.toml")
+    assert (scn.n, scn.duration, scn.params.eta) == (7, 1.5, "tanh")
+    r = CliRunner().invoke(app, ["simulate", str(a / "scenario.toml"), "--no-plot", "-o", str(b)])
+    assert r.exit_code == 0, r.output
+    np.testing.assert_array_equal(load_run(a).positions, load_run(b).positions)
