@@ -176,3 +176,29 @@ def test_a_killed_robot_is_restarted_and_rejoins_while_the_swarm_goes_on(tmp_pat
     assert still < 1e-12  # no command, no motion: the world stopped the body
     moved = [math.dist(pos[k_dead][i], pos[k_back][i]) for i in (0, 1, 3, 4)]
     assert min(moved) > 1e-3, moved  # the rest tracked the moving target meanwhile
+
+
+@pytest.mark.net
+def test_lockstep_with_a_robot_killed_and_restarted_still_equals_simulate(tmp_path):
+    """The restarted robot resumes from the monitor's record of its newest state, v_prev
+    included, and the lockstep clock waits for it: the run is simulate's, bit for bit."""
+    import numpy as np
+
+    from fincoop_net.runlog import read_log
+    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.sim import simulate
+
+    out = tmp_path / "run"
+    with _launched(SW, "--mode", "lockstep", "--duration", "2", "--restart", "robots", "--no-plot",
+                   "--no-progress", "--out", str(out)) as proc:  # fmt: skip
+        _wait_started(out, proc)
+        time.sleep(0.5)
+        os.kill(_robot_pid(proc.pid, 2), signal.SIGKILL)
+        _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 0, err.decode()[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    [r] = s["restarts"]
+    assert r["rejoined_s"] is not None and s["completed"] is True
+    pos = np.array([x["pos"] for x in read_log(out / "run.fclog").records if x["kind"] == "tick"])
+    ref = simulate(with_overrides(load(SW), duration=2.0))
+    np.testing.assert_array_equal(pos, ref.positions)
