@@ -4,6 +4,7 @@ signal always leaves a partial summary (docs/runtime.md, "Supervision")."""
 from __future__ import annotations
 
 import contextlib
+import datetime
 import json
 import math
 import os
@@ -89,17 +90,18 @@ def test_an_overloaded_clock_stops_at_its_duration_plus_a_grace_with_a_summary(t
     """rate=100000 with --force: the clock cannot publish its ticks in time; the run ends
     within duration + 15 s, with a summary that says why and is not complete."""
     out = tmp_path / "run"
-    t0 = time.monotonic()
     with _launched(SW, "--set", "rate=100000", "--duration", "2", "--force", "--no-plot", "--no-progress",
                    "--out", str(out)) as proc:  # fmt: skip
         try:
-            _, err = proc.communicate(timeout=2 + 15 + 10)  # +10: start-up on a loaded host
+            _, err = proc.communicate(timeout=2 + 15 + 30)  # +30: imports and start-up on a loaded host
         except subprocess.TimeoutExpired:
             pytest.fail("the run did not stop")
-    wall = time.monotonic() - t0
+    ended = time.time()
+    # from tick 0 (the clock's "starting" line; logging's local time, as time.time() reads it)
+    line = next(ln for ln in (out / "processes" / "clock.log").read_text().splitlines() if "starting" in ln)
+    started = datetime.datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+    assert ended - started < 2 + 15, ended - started
     s = json.loads((out / "summary.json").read_text())
-    startup = s.get("startup_s") or 0.0
-    assert wall - startup < 2 + 15, (wall, startup)
     assert proc.returncode == 1
     assert s["completed"] is False and "overrun" in s["stop_reason"], s["stop_reason"]
     assert "overrun" in err.decode().strip().splitlines()[-1]
