@@ -260,9 +260,10 @@ def plan_run(
         from fincoop_net.net.ros2_plant import check_plan
 
         check_plan(scn, mode, plant, ros, ros_plant)  # one-line errors before anything starts
-    problem = host.rate_problem(scn.n, scn.rate, mode, host.machine_cores()) or host.capacity_problem(
+    # what the machine cannot hold at all (memory, tasks) before what it cannot serve in time
+    problem = host.capacity_problem(
         scn.n, 3 if plant in ("world", "ros2") else 2, forked, host.measure_capacity()
-    )
+    ) or host.rate_problem(scn.n, scn.rate, mode, host.machine_cores())
     if problem is not None:
         if not force:
             raise ValueError(problem)
