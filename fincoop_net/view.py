@@ -321,12 +321,9 @@ def _serve(session, sig, swarm: str, scn, q, chans, sw: _Swarm, stats: ViewStats
 
 def _scenario(scenario: str | None, robots: int | None, duration: float | None):
     """The scenario as every role of the run loads it (raises ScenarioError)."""
-    from fincoop_net import scenario as sc
+    from fincoop_net.scenario import resolve
 
-    if hasattr(sc, "resolve"):
-        return sc.resolve(scenario, robots=robots, duration=duration)
-    scn = sc.load(scenario)
-    return sc.with_overrides(scn, robots=robots, duration=duration) if robots or duration else scn
+    return resolve(scenario, robots=robots, duration=duration)
 
 
 def main(
