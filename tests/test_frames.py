@@ -99,7 +99,7 @@ def test_monitor_records_the_commands_the_world_applied_from_its_frames(tmp_path
     with zenoh.open(conf) as session, RunLogWriter(log_path, run_header(scn, "lockstep", SW)) as writer:
         mo = mon._Monitor(session, scn, SW, "lockstep", q, logging.getLogger("t"), writer)
         try:
-            assert not mo.framed
+            assert not mo.rec.framed
             for k in (0, 1, 2):
                 for i in range(n):
                     mo._handle((mon._DATA, m.state_key(SW, i), _state(i, k, pos[i]), 0.0))
@@ -107,15 +107,15 @@ def test_monitor_records_the_commands_the_world_applied_from_its_frames(tmp_path
                     mo._handle((mon._DATA, m.cmd_key(SW, i), cmd, 0.0))
                 for part in m.encode_frames(SW, k, k * 0.01, heads, applied.get(k)):
                     mo._handle((mon._DATA, m.frame_key(SW), part, 0.0))
-                assert mo.framed  # narrowed at the first frame
+                assert mo.rec.framed  # narrowed at the first frame
                 mo._flush()
-            assert mo.next_k == 2  # record 2 waits for its states 3 and its frame 3
+            assert mo.rec.next_k == 2  # record 2 waits for its states 3 and its frame 3
             assert mo.rejected == 0
             # a frame whose bodies jumped farther than max_speed allows: refused whole
             far = [(x + 1.0, y, th) for x, y, th in heads]
             for part in m.encode_frames(SW, 3, 0.03, far, applied[2]):
                 mo._handle((mon._DATA, m.frame_key(SW), part, 0.0))
-            assert mo.rejected == 1 and 3 not in mo.poses and 2 not in mo.cmds
+            assert mo.rejected == 1 and 3 not in mo.rec.poses and 2 not in mo.rec.cmds
         finally:
             mo.close()
     run = load_run(log_path)
