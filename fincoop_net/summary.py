@@ -462,9 +462,11 @@ def judge_run(s: Mapping[str, Any]) -> dict[str, Any]:
     ``clean``: none of these."""
     failed: list[str] = []
     degraded: list[str] = []
-    stop = s.get("stop_reason", "done")
+    # simulate has no stop reason (it ran every tick or wrote no summary); a run without one
+    # was never summarised by its monitor (a partial summary)
+    stop = s.get("stop_reason", "done" if s.get("mode") == "simulate" else None)
     if stop != "done":
-        failed.append(f"the run did not reach its end: {stop}")
+        failed.append(f"the run did not reach its end: {stop or 'its monitor wrote no summary'}")
     planned = s.get("planned_ticks")
     ticks = s.get("ticks")
     recorded = s.get("recorded_ticks", None if ticks is None else ticks + 1)

@@ -201,6 +201,7 @@ def _clean_run() -> dict:
         ({"missed_ticks": 2}, "degraded", True, "did not act on"),
         ({"world": {"stopped": 5, "published": 1}}, "degraded", True, "stopped a body"),
         ({"messages": {"robots_reporting": 4}}, "degraded", True, "1 of 5 robots"),
+        ({"stop_reason": None}, "failed", False, "its monitor wrote no summary"),
         ({"judged_by": "records"}, "degraded", True, "judgement did not reach"),
     ],
 )
