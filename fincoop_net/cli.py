@@ -141,8 +141,6 @@ def simulate(
     """Run the whole swarm in one process, deterministically, and write a run directory."""
     from pathlib import Path
 
-    from rich.console import Console
-
     from fincoop_net.rundir import (
         Interrupted,
         OutDirError,
@@ -171,11 +169,20 @@ def simulate(
         fail(str(e), 1)
     except NonFiniteState as e:
         fail(f"run stopped: {e}; the ticks before it are in {out_dir}/run.fclog", 1)
-    console = Console()
+    console = _console()
     console.print(summary_table(summary))
     if plot:
         _draw(out_dir, console)
     console.print(f"run directory: {out_dir}")
+
+
+def _console():
+    """The run table's console: a pipe or a file gets 120 columns, not rich's 80 (the
+    table's long rows would wrap into two lines each)."""
+    from rich.console import Console
+
+    console = Console()
+    return console if console.is_terminal else Console(width=120)
 
 
 def _draw(run_dir, console) -> None:
@@ -331,8 +338,6 @@ def run(
     import os
     import sys
 
-    from rich.console import Console
-
     from fincoop_net.net.host import load_warning
     from fincoop_net.net.launcher import plan_run, run_swarm
     from fincoop_net.net.ros2_plant import ros_run_options
@@ -401,7 +406,7 @@ def run(
         if live.closing_line:
             print(f"fincoop: {live.closing_line}", file=sys.stderr)
     _role_exit(result)
-    console = Console()
+    console = _console()
     console.print(summary_table(read_summary(plan.out_dir) or {}))
     if plot:
         _draw(plan.out_dir, console)
