@@ -204,3 +204,9 @@ def test_lockstep_with_a_robot_killed_and_restarted_still_equals_simulate(tmp_pa
     pos = np.array([x["pos"] for x in read_log(out / "run.fclog").records if x["kind"] == "tick"])
     ref = simulate(with_overrides(load(SW), duration=2.0))
     np.testing.assert_array_equal(pos, ref.positions)
+
+
+def test_restart_takes_only_robots(tmp_path):
+    with pytest.raises(ValueError, match="--restart must be one of robots, got 'world'"):
+        plan_run(SW, restart=["world"], out=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
