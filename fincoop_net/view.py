@@ -257,6 +257,8 @@ def run_view(
         f"(first tick {stats.first_tick}, newest tick {stats.newest_tick}), "
         f"{stats.rejected} rejected; {stats.reason}"
     )
+    if stats.frames == 0:  # frames are built only for a subscribed client
+        line += "; no client subscribed"
     print(line, flush=True)
     return RoleResult(0, line)
 
