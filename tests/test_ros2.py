@@ -205,13 +205,15 @@ def test_plant_frames_limits_and_options():
     assert rp.to_scenario(None, 1.0, 2.0, 0.5) == (1.0, 2.0, 0.5)
     uni = Body("unicycle", 0.1, 0.05, 0.0, 0.5, 3.0, True)
     v, vy, w = rp.limited_twist(uni, 2.0, 1.0, 0.0)  # twice too fast: scaled by one factor
-    assert (v, vy, w) == (0.5, 0.0, 0.25) and rp.exceeds(uni, 2.0, 1.0)
+    assert (v, vy, w) == (0.5, 0.0, 0.25) and rp.clamp_reason(uni, 2.0, 1.0) == "speed"
     v, vy, w = rp.limited_twist(uni, 0.1, 12.0, 0.0)  # turning too fast
-    assert abs(w) <= 3.0 and math.isclose(v / w, 0.1 / 12.0) and rp.exceeds(uni, 0.1, 12.0)
+    assert (
+        abs(w) <= 3.0 and math.isclose(v / w, 0.1 / 12.0) and rp.clamp_reason(uni, 0.1, 12.0) == "turn_rate"
+    )
     si = Body("single-integrator", 0.1, 0.0, 0.0, 0.5, None, False)
     v, vy, w = rp.limited_twist(si, 0.0, 1.0, math.pi / 2)  # +y in the world is forward when facing +y
     assert math.isclose(v, 0.5) and abs(vy) < 1e-12 and w == 0.0
-    assert not rp.exceeds(si, 0.3, 0.3)
+    assert rp.clamp_reason(si, 0.3, 0.3) is None and rp.clamp_reason(si, 0.4, 0.4) == "speed"
     assert rp.parse_origin("3=1.5,-2") == (3, (1.5, -2.0, 0.0))
     assert rp.parse_origin("0=0,0,1.57") == (0, (0.0, 0.0, 1.57))
     for bad in ("x=1,2", "1=2", "1=a,b", "-1=0,0", "1=0,0,0,0", "1=nan,0"):

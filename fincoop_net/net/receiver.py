@@ -153,6 +153,10 @@ class Receiver:
             names = ("held", "stopped", "mispredicted", "rejected", "published", "received", "engine",
                      "engine_collisions", "all_commands_ms")  # fmt: skip
             self.world_stats = {k: d[k] for k in names if k in d}
+            if "ros2" in d:  # the ROS 2 bridge's own counters (--plant ros2, net/ros2_plant.py)
+                from fincoop_net.net.ros2_plant import checked_stats
+
+                self.world_stats["ros2"] = checked_stats(d["ros2"])
             pid = d.get("pid")
             self.world_pid = pid if type(pid) is int and 0 < pid < 2**31 else None
             return

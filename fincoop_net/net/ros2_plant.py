@@ -51,7 +51,8 @@ from fincoop_net.net import RoleResult, drain
 from fincoop_net.net import messages as m
 from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, yaw_of
 from fincoop_net.net.session import StopSignals, open_session
-from fincoop_net.plant import sensed_by
+from fincoop_net.plant import CommandCounts, sensed_by
+from fincoop_net.summary import Judge
 
 POSE_TYPES = {"odom": "nav_msgs/msg/Odometry", "pose": "geometry_msgs/msg/PoseStamped"}
 TWIST_TYPES = {"plain": "geometry_msgs/msg/Twist", "stamped": "geometry_msgs/msg/TwistStamped"}
@@ -138,13 +139,16 @@ def limited_twist(body: Body, a: float, b: float, heading: float) -> tuple[float
     return c * a + s * b, -s * a + c * b, 0.0
 
 
-def exceeds(body: Body, a: float, b: float) -> bool:
-    """Whether a command asks for more than the scenario's limits (``limited_twist`` scales it)."""
+def clamp_reason(body: Body, a: float, b: float) -> str | None:
+    """Why a command asks for more than the scenario's limits ("speed", "turn_rate"), or None
+    (``limited_twist`` then scales it)."""
     if body.kinematics == "unicycle":
-        return (body.max_speed is not None and abs(a) > body.max_speed) or (
-            body.max_turn_rate is not None and abs(b) > body.max_turn_rate
-        )
-    return body.max_speed is not None and math.hypot(a, b) > body.max_speed
+        if body.max_speed is not None and abs(a) > body.max_speed:
+            return "speed"
+        if body.max_turn_rate is not None and abs(b) > body.max_turn_rate:
+            return "turn_rate"
+        return None
+    return "speed" if body.max_speed is not None and math.hypot(a, b) > body.max_speed else None
 
 
 def _percentiles(xs: list[float]) -> dict:
@@ -152,6 +156,11 @@ def _percentiles(xs: list[float]) -> dict:
         return {}
     a = np.array(xs)
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "samples": len(xs)}
+
+
+def _scaled(a: float, b: float, vmax: float | None) -> tuple[float, float]:
+    sp = math.hypot(a, b)
+    return (a, b) if vmax is None or sp <= vmax else (a * vmax / sp, b * vmax / sp)
 
 
 def sigterm_with_parent() -> None:
@@ -212,7 +221,16 @@ class _Ros2Plant:
         self.last_cmd_k: dict[int, int] = {}
         self.published = self.received = self.rejected = self.ros_rejected = 0
         self.stale_stops = self.silent_stops = self.limited = 0
-        self.cmd_ms: list[float] = []  # pose k out -> its command out on cmd_vel
+        # the plant's judgement of the run from the robots' own poses (summary.Judge, as the
+        # built-in world's), with the commands as the robots were told to move
+        self.judge = Judge(scn)
+        self.judge_every = max(1, round(1.0 / self.dt))
+        self.counts = CommandCounts()
+        self.applied = np.zeros((self.n, 2))  # each robot's command now, limited (a, b)
+        # pose k out -> its command in (the swarm's own round trip, as with the built-in world),
+        # and -> its Twist out on cmd_vel (the same plus this bridge's part of the ROS 2 path)
+        self.native_ms: list[float] = []
+        self.cmd_ms: list[float] = []
         self.posed_at: dict[int, float] = {}
         self.rejects = m.Rejects(log)
         self.order = m.TickOrder(self.K, slack=10, dt=None)
@@ -234,7 +252,8 @@ class _Ros2Plant:
         self.cmd_ids = {m.cmd_key(swarm, i): i for i in range(self.n)}
         self.subs = [
             session.declare_subscriber(
-                m.cmds_pattern(swarm), lambda s: q.put((_CMD, str(s.key_expr), s.payload.to_bytes()))
+                m.cmds_pattern(swarm),
+                lambda s: q.put((_CMD, str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
             ),
             session.declare_subscriber(
                 m.clock_key(swarm), lambda s: q.put((_CLOCK, str(s.key_expr), s.payload.to_bytes()))
@@ -284,7 +303,10 @@ class _Ros2Plant:
 
         return cb
 
-    def _twist(self, i: int, v: float, vy: float, w: float) -> None:
+    def _twist(
+        self, i: int, v: float, vy: float, w: float, applied: tuple[float, float] = (0.0, 0.0)
+    ) -> None:
+        self.applied[i] = applied
         if self.twist_type.endswith("Stamped"):
             msg = self.build.twist_stamped(time.time_ns(), f"robot{i}/base_link", v, w, vy)
         else:
@@ -355,6 +377,11 @@ class _Ros2Plant:
             self.posed_at[i] = now
             self.published += 1
         self.last_put = now
+        if self.ticked and len(known) == self.n and self.k > self.judge.k:
+            poses = np.array([known[i] for i in range(self.n)], dtype=float)
+            self.judge.add(self.k, poses, self.applied.copy() if self.k else None)
+            if self.k % self.judge_every == 0:
+                self._publish_judge(final=False)
 
     def _safety(self) -> None:
         """Each tick: a zero Twist to every robot whose pose is stale or whose controller fell silent."""
@@ -380,7 +407,7 @@ class _Ros2Plant:
         self._safety()
         self._publish()
 
-    def _on_cmd(self, key: str, payload: bytes) -> None:
+    def _on_cmd(self, key: str, payload: bytes, came: float) -> None:
         rid = self.cmd_ids.get(key)
         if rid is None:
             rid = m.parse_robot_key(key, self.swarm, "cmd")
@@ -399,10 +426,16 @@ class _Ros2Plant:
         with self.lock:
             heading = self.pose.get(rid, (0.0, 0.0, 0.0))[2]
         v, vy, w = limited_twist(self.body, cmd.a, cmd.b, heading)
-        self.limited += exceeds(self.body, cmd.a, cmd.b)
-        self._twist(rid, v, vy, w)
+        a, b = cmd.a, cmd.b
+        why = clamp_reason(self.body, a, b)
+        if why is not None:
+            self.limited += 1
+            self.counts.clamp(rid, why)
+            a, b = (v, w) if self.body.kinematics == "unicycle" else _scaled(a, b, self.body.max_speed)
+        self._twist(rid, v, vy, w, (a, b))
         at = self.posed_at.get(rid)
         if at is not None and cmd.k == self.k:
+            self.native_ms.append((came - at) * 1e3)
             self.cmd_ms.append((time.monotonic() - at) * 1e3)
 
     def _handle(self, item: tuple) -> None:
@@ -416,7 +449,7 @@ class _Ros2Plant:
         key, payload = item[1], item[2]
         try:
             if kind == _CMD:
-                self._on_cmd(key, payload)
+                self._on_cmd(key, payload, item[3])
                 return
             msg = m.decode_clock(payload, self.swarm)
             if isinstance(msg, m.StopMsg):
@@ -442,6 +475,10 @@ class _Ros2Plant:
             self.stop = self.stop_guard.due(self.clock_gone_at is not None)
             if self.stop is not None:
                 reason = self.stop.reason
+                last = min(self.stop.k, self.K)
+                if self.ticked and last > self.k:  # pose K, the run's last record (as the world's)
+                    self.k = last
+                    self._publish()
                 break
             if self.clock_gone_at is not None and time.monotonic() - self.clock_gone_at > clock_grace_s:
                 reason = "the clock left without a stop message"
@@ -454,9 +491,31 @@ class _Ros2Plant:
             "ros2 plant: %s at tick %d; %d stale-pose stops, %d silent-robot stops, %d limited, %d rejected",
             reason, self.k, self.stale_stops, self.silent_stops, self.limited, self.rejected,
         )  # fmt: skip
+        self._publish_judge(final=True)  # before the counters: the monitor waits for those
         self._publish_stats(reason)
         code = 0 if reason in ("done", "") or self.stop is not None else 1
         return RoleResult(code, reason)
+
+    def _publish_judge(self, final: bool) -> None:
+        """The judge's figures of ticks 0..k on the judge key (docs/plant.md, "The judge")."""
+        if self.judge.k < 0:
+            return  # no tick judged: the robots never all had a pose
+        f, cc = self.judge.figures(), self.counts.figures()
+        c, clamped, refused = f["contacts"], cc["commands_clamped"], cc["commands_refused"]
+        msg = m.JudgeMsg(
+            self.swarm, self.judge.k, final, (c["robot_obstacle"], c["robot_robot"], c["wall"]),
+            f["outside_workspace"], f["collisions"], f["min_clearance"],
+            f["min_separation"] if self.n > 1 else None, f.get("peak_speed"), f.get("peak_turn_rate"),
+            clamped["by_reason"], {int(i): v for i, v in clamped["by_robot"].items()},
+            refused["by_reason"], {int(i): v for i, v in refused["by_robot"].items()},
+        )  # fmt: skip
+        try:
+            self.session.put(
+                m.judge_key(self.swarm), m.encode_judge(msg),
+                congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+            )  # fmt: skip
+        except zenoh.ZError as e:
+            self.log.warning("could not publish the plant's judgement: %s", e)
 
     def _publish_stats(self, reason: str) -> None:
         from fincoop_net.net.world import world_stats_key
@@ -470,6 +529,7 @@ class _Ros2Plant:
             "ros2": {
                 "stale_pose_stops": self.stale_stops, "silent_robot_stops": self.silent_stops,
                 "limited": self.limited, "ros_rejected": self.ros_rejected,
+                "pose_to_cmd_ms": _percentiles(self.native_ms),
                 "pose_to_cmd_vel_ms": _percentiles(self.cmd_ms),
             },
         }  # fmt: skip
@@ -566,3 +626,29 @@ def ros_run_options(ros2: bool, distro: str, domain: int, namespace: str, cmd_to
     if odom_origin:
         plant["odom_origin"] = tuple(odom_origin)
     return {"ros": ros, "ros_plant": plant}
+
+
+_STAT_COUNTS = ("stale_pose_stops", "silent_robot_stops", "limited", "ros_rejected")
+_STAT_LATENCIES = ("pose_to_cmd_ms", "pose_to_cmd_vel_ms")
+
+
+def checked_stats(d) -> dict:
+    """The bridge's ``ros2`` counters as the monitor takes them into summary.json's ``world``:
+    known keys only, counts as ints, latencies as {p50, p99, samples}; BadMessage otherwise."""
+    if not isinstance(d, dict):
+        raise m.BadMessage("world stats: ros2 is not a map")
+    out: dict = {}
+    for k in _STAT_COUNTS:
+        v = d.get(k, 0)
+        if type(v) is not int or not 0 <= v < 2**62:
+            raise m.BadMessage(f"world stats: ros2.{k} is not a count")
+        out[k] = v
+    for k in _STAT_LATENCIES:
+        p = d.get(k, {})
+        if not isinstance(p, dict) or any(
+            not isinstance(p.get(q, 0), int | float) or not math.isfinite(p.get(q, 0))
+            for q in ("p50", "p99", "samples")
+        ):
+            raise m.BadMessage(f"world stats: ros2.{k} is not percentiles")
+        out[k] = {q: p[q] for q in ("p50", "p99", "samples") if q in p}
+    return out
