@@ -103,6 +103,7 @@ CLAMP_REASONS = ("speed", "turn_rate")
 # conflict: a second, different command for one robot and tick (both refused: the body stops);
 # contact: it would move the body into a contact it was not in (the body stops for the tick)
 REFUSE_REASONS = ("non_finite", "outside_window", "conflict", "contact")
+SMALL_N = 16  # up to this many bodies the guard judges in plain floats (fewer calls than numpy)
 
 
 class CommandCounts:
@@ -158,6 +159,9 @@ class Guard:
         self.disk = getattr(scn, "body", "point") == "disk"
         self.r = float(scn.radius)
         self.counts = CommandCounts()
+        self.bodies = _Bodies(scn)
+        self._obs = [(float(o.center[0]), float(o.center[1]), float(o.radius)) for o in scn.obstacles]
+        self._box = (tuple(map(float, scn.workspace.min)), tuple(map(float, scn.workspace.max)))
         self._last: tuple[np.ndarray, ContactFlags] | None = None  # the newest poses judged
 
     def limit(self, cmds) -> list[tuple[float, float]]:
@@ -184,38 +188,99 @@ class Guard:
             out.append((a, b))
         return out
 
+    def _flags(self, c: np.ndarray) -> ContactFlags:
+        ob, rb, wa = self.bodies.flags(c[None])
+        return ContactFlags(ob[0], rb[0], wa[0])
+
     def unsafe(self, before: list, after: list) -> list[int]:
         """The robots whose step ``before`` -> ``after`` (poses of body centres) would bring
         them into a contact they were not in; each is counted as refused ("contact") and
-        must stay at ``before``. Checked at once for every body; only when some pair would
-        touch, robot by robot against the others' poses as they stand (so the stops cannot
-        make a new contact)."""
+        must stay at ``before``. Checked at once for every body (a few bodies: in plain
+        floats, fewer calls than numpy's); only when some pair would touch, robot by robot
+        against the others' poses as they stand (so the stops cannot make a new contact).
+        Every distance is sqrt(dx dx + dy dy), the floats the judge compares."""
+        bad, pair = self._small(before, after) if self.n <= SMALL_N else self._many(before, after)
+        if self.disk and self.n > 1 and pair:
+            bad = self._one_by_one(before, after, bad)
+        for i in bad:
+            self.counts.refuse(i, "contact")
+        return sorted(bad)
+
+    def _hits(self, x: float, y: float) -> tuple[bool, bool]:
+        """(obstacle, wall) contact of a body centred at (x, y)."""
+        r = self.r
+        ob = False
+        for ox, oy, rho in self._obs:
+            dx, dy = x - ox, y - oy
+            if math.sqrt(dx * dx + dy * dy) - rho - r < 0.0:
+                ob = True
+                break
+        (lx, ly), (hx, hy) = self._box
+        return ob, x - r < lx or y - r < ly or x + r > hx or y + r > hy
+
+    def _small(self, before: list, after: list) -> tuple[list[int], bool]:
+        bad = []
+        for i in range(self.n):
+            ax, ay = after[i][0], after[i][1]
+            if not (math.isfinite(ax) and math.isfinite(ay)):
+                bad.append(i)
+                continue
+            oa, wa = self._hits(ax, ay)
+            if oa or wa:
+                ob, wb = self._hits(before[i][0], before[i][1])
+                if (oa and not ob) or (wa and not wb):
+                    bad.append(i)
+        pair = False
+        if self.disk:
+            lim = 2.0 * self.r
+            pts = [(p[0], p[1]) for p in after]
+            for i, (xi, yi) in enumerate(pts):
+                for xj, yj in pts[i + 1 :]:
+                    dx, dy = xi - xj, yi - yj
+                    if math.sqrt(dx * dx + dy * dy) < lim:
+                        pair = True
+                        break
+                if pair:
+                    break
+        return bad, pair
+
+    def _many(self, before: list, after: list) -> tuple[list[int], bool]:
         b = np.asarray(before, dtype=float).reshape(self.n, 3)[:, :2]
         a = np.asarray(after, dtype=float).reshape(self.n, 3)[:, :2]
         last = self._last
         # the poses before are, but for a stop, the last tick's after: judged once
-        fb = last[1] if last is not None and np.array_equal(last[0], b) else contacts_of(b, self.scn)
-        fa = contacts_of(a, self.scn)
+        fb = last[1] if last is not None and np.array_equal(last[0], b) else self._flags(b)
+        fa = self._flags(a)
         bad = (fa.obstacle & ~fb.obstacle) | (fa.wall & ~fb.wall) | ~np.isfinite(a).all(axis=1)
         out = [int(i) for i in np.flatnonzero(bad)]
-        if self.disk and self.n > 1 and fa.robot.any():
-            cur = b.copy()
-            stopped = set(out)
-            for i in range(self.n):
-                if i in stopped:
+        self._last = None if out or fa.robot.any() else (a, fa)
+        return out, bool(fa.robot.any())
+
+    def _one_by_one(self, before: list, after: list, bad: list[int]) -> list[int]:
+        """Robot by robot: a step that ends closer than 2r to another body (at its pose as it
+        stands: moved already, or not yet) and closer than it started is refused."""
+        lim = 2.0 * self.r
+        cur = [(p[0], p[1]) for p in before]
+        out = list(bad)
+        stopped = set(bad)
+        for i in range(self.n):
+            if i in stopped:
+                continue
+            (ax, ay), (bx, by) = after[i][:2], before[i][:2]
+            for j, (cx, cy) in enumerate(cur):
+                if j == i:
                     continue
-                d_new = np.hypot(*(cur - a[i]).T)
-                d_old = np.hypot(*(cur - b[i]).T)
-                d_new[i] = d_old[i] = np.inf
-                if ((d_new < 2.0 * self.r) & (d_new < d_old)).any():
-                    stopped.add(i)
-                    out.append(i)
-                else:
-                    cur[i] = a[i]
-        for i in out:
-            self.counts.refuse(i, "contact")
-        self._last = None if out else (a, fa)
-        return sorted(out)
+                dx, dy = ax - cx, ay - cy
+                d_new = math.sqrt(dx * dx + dy * dy)
+                if d_new < lim:
+                    ex, ey = bx - cx, by - cy
+                    if d_new < math.sqrt(ex * ex + ey * ey):
+                        stopped.add(i)
+                        out.append(i)
+                        break
+            else:
+                cur[i] = (ax, ay)
+        return out
 
 
 def make_plant(scn) -> Plant:
@@ -285,40 +350,65 @@ def contacts(poses: np.ndarray, scn) -> ContactFlags:
 
 def contacts_of(c: np.ndarray, scn) -> ContactFlags:
     """``contacts`` of the body centres ``c`` (N, 2)."""
-    r = scn.radius
-    n = len(c)
-    if scn.obstacles:
-        oc = np.array([o.center for o in scn.obstacles], dtype=float)
-        orad = np.array([o.radius for o in scn.obstacles], dtype=float)
-        dist = np.linalg.norm(c[:, None, :] - oc[None, :, :], axis=2)
-        obstacle = (dist - orad[None, :] - r < 0.0).any(axis=1)
-    else:
-        obstacle = np.zeros(n, dtype=bool)
-    if getattr(scn, "body", "point") == "disk" and n > 1:
-        d = np.linalg.norm(c[:, None, :] - c[None, :, :], axis=2)
-        np.fill_diagonal(d, np.inf)
-        robot = (d < 2.0 * r).any(axis=1)
-    else:
-        robot = np.zeros(n, dtype=bool)
-    lo = np.array(scn.workspace.min, dtype=float)
-    hi = np.array(scn.workspace.max, dtype=float)
-    wall = ((c - r < lo) | (c + r > hi)).any(axis=1)
-    return ContactFlags(obstacle, robot, wall)
+    ob, rb, wa = contact_flags(np.asarray(c, dtype=float)[None], scn)
+    return ContactFlags(ob[0], rb[0], wa[0])
+
+
+def contact_flags(centres: np.ndarray, scn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K, N) bool each, of the body centres ``centres`` (K, N, 2) at K instants: the body
+    overlaps an obstacle (distance - rho - r < 0), another body (disk bodies: distance < 2r),
+    crosses the workspace boundary. A NaN centre (no pose) is in no contact and no pair."""
+    return _Bodies(scn).flags(centres)
+
+
+class _Bodies:
+    """What contacts are judged against, from the scenario once (the world judges every tick).
+    Pairs by their squared distances (no (K, N, N, 2) copies); the roots are taken as
+    ``norm`` takes them, so every comparison is of the same floats."""
+
+    def __init__(self, scn) -> None:
+        self.r = float(scn.radius)
+        self.oc = np.array([o.center for o in scn.obstacles], dtype=float).reshape(-1, 2)
+        self.orad = np.array([o.radius for o in scn.obstacles], dtype=float)
+        self.lo = np.array(scn.workspace.min, dtype=float)
+        self.hi = np.array(scn.workspace.max, dtype=float)
+        self.disk = getattr(scn, "body", "point") == "disk"
+        self.pairs: tuple[np.ndarray, np.ndarray] | None = None
+
+    def flags(self, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        c = np.asarray(centres, dtype=float)
+        k, n = c.shape[:2]
+        r = self.r
+        ok = np.isfinite(c).all(axis=2)
+        x, y = c[..., 0], c[..., 1]
+        with np.errstate(invalid="ignore"):
+            if len(self.orad):
+                dx, dy = x[..., None] - self.oc[:, 0], y[..., None] - self.oc[:, 1]
+                obstacle = (np.sqrt(dx * dx + dy * dy) - self.orad - r < 0.0).any(axis=2)
+            else:
+                obstacle = np.zeros((k, n), dtype=bool)
+            robot = np.zeros((k, n), dtype=bool)
+            if self.disk and n > 1:
+                if self.pairs is None or len(self.pairs[0]) != n * (n - 1) // 2:
+                    self.pairs = np.triu_indices(n, 1)
+                iu, ju = self.pairs
+                step = max(1, 2**20 // len(iu))  # instants at a time: ~1M pairs in memory at most
+                for k0 in range(0, k, step):
+                    xs, ys = x[k0 : k0 + step], y[k0 : k0 + step]
+                    dx, dy = xs[:, iu] - xs[:, ju], ys[:, iu] - ys[:, ju]
+                    hit = np.sqrt(dx * dx + dy * dy) < 2.0 * r  # NaN pairs compare False
+                    kk, pp = np.nonzero(hit)
+                    robot[k0 + kk, iu[pp]] = True
+                    robot[k0 + kk, ju[pp]] = True
+            wall = ((c - r < self.lo) | (c + r > self.hi)).any(axis=2)
+        return obstacle & ok, robot, wall & ok
 
 
 def count_contacts(centres: np.ndarray, scn) -> dict[str, int]:
     """summary.json's ``contacts``: robot-ticks in contact over a run, from the body centres
     ``centres`` (K+1, N, 2) the plant recorded; NaN rows (no pose) are skipped."""
-    out = {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
-    for frame in centres:
-        ok = np.isfinite(frame).all(axis=1)
-        if not ok.any():
-            continue
-        f = contacts(np.asarray(frame)[ok], scn)
-        out["robot_obstacle"] += int(f.obstacle.sum())
-        out["robot_robot"] += int(f.robot.sum())
-        out["wall"] += int(f.wall.sum())
-    return out
+    ob, rb, wa = contact_flags(np.asarray(centres, dtype=float).reshape(-1, *np.shape(centres)[-2:]), scn)
+    return {"robot_obstacle": int(ob.sum()), "robot_robot": int(rb.sum()), "wall": int(wa.sum())}
 
 
 def count_outside(centres: np.ndarray, scn) -> int:

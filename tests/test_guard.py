@@ -233,3 +233,54 @@ def test_fincoop_run_fails_on_a_failed_verdict(tmp_path):
     update_summary(tmp_path, outside_workspace=92)
     r = _judged(tmp_path, ok)
     assert r.code != 0 and r.reason.startswith("run failed: 92 robot-ticks with a body outside")
+
+
+def _contacts_by_hand(c: np.ndarray, scn) -> tuple[int, int, int]:
+    """One instant's contacts as a plain loop over bodies judges them."""
+    r, ob, rb, wa = scn.radius, 0, 0, 0
+    lo, hi = scn.workspace.min, scn.workspace.max
+    for i, (x, y) in enumerate(c):
+        ob += any(math.hypot(x - o.center[0], y - o.center[1]) - o.radius - r < 0 for o in scn.obstacles)
+        rb += scn.body == "disk" and any(
+            j != i and math.hypot(x - c[j][0], y - c[j][1]) < 2 * r for j in range(len(c))
+        )
+        wa += x - r < lo[0] or y - r < lo[1] or x + r > hi[0] or y + r > hi[1]
+    return ob, rb, wa
+
+
+@pytest.mark.parametrize("name", ["paper-ring5", "stress-dense30", "paper-points5"])
+def test_the_vectorised_contact_judge_is_the_plain_one(name):
+    from fincoop_net.plant import count_contacts
+
+    scn = load(name)
+    rng = np.random.default_rng(7)
+    lo, hi = np.array(scn.workspace.min) - 0.3, np.array(scn.workspace.max) + 0.3
+    frames = rng.uniform(lo, hi, size=(60, scn.n, 2))
+    frames[rng.uniform(size=frames.shape[:2]) < 0.05] = np.nan  # no pose: skipped
+    want = np.zeros(3, dtype=int)
+    for f in frames:
+        want += _contacts_by_hand(f[np.isfinite(f).all(axis=1)], scn)
+    got = count_contacts(frames, scn)
+    assert (got["robot_obstacle"], got["robot_robot"], got["wall"]) == tuple(want)
+    assert want[2] > 0 and (want[0] > 0 or not scn.obstacles) and (want[1] > 0 or scn.body != "disk")
+
+
+def test_the_guard_judges_a_few_bodies_in_floats_as_it_judges_many_in_arrays(monkeypatch):
+    import fincoop_net.plant as plant_mod
+    from fincoop_net.plant import Guard
+
+    scn = load("paper-ring5")
+    rng = np.random.default_rng(3)
+    lo, hi = np.array(scn.workspace.min) - 0.2, np.array(scn.workspace.max) + 0.2
+    results = {}
+    for small in (True, False):
+        monkeypatch.setattr(plant_mod, "SMALL_N", 10**6 if small else 0)
+        guard, got = Guard(scn), []
+        rng = np.random.default_rng(3)
+        for _ in range(300):
+            before = np.concatenate([rng.uniform(lo, hi, (scn.n, 2)), np.zeros((scn.n, 1))], axis=1)
+            after = before + np.concatenate([rng.normal(0, 0.15, (scn.n, 2)), np.zeros((scn.n, 1))], axis=1)
+            got.append(guard.unsafe(before.tolist(), after.tolist()))
+        results[small] = got
+    assert results[True] == results[False]
+    assert sum(map(len, results[True])) > 50  # the trials did refuse steps
