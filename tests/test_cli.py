@@ -130,37 +130,6 @@ def test_view_that_cannot_listen_fails_before_the_run(tmp_path) -> None:
             assert not out.exists(), list(out.iterdir())
 
 
-@pytest.mark.net
-@pytest.mark.timeout(120)
-def test_view_on_port_zero_prints_the_port_it_serves(tmp_path) -> None:
-    """``--view-at 127.0.0.1:0`` last: the URL printed has the port the view got, and the view's
-    closing line is on the terminal, not only in processes/view.log."""
-    out = tmp_path / "run"
-    r = _run(
-        "paper-ring5",
-        "--mode",
-        "lockstep",
-        "--duration",
-        "1",
-        "--out",
-        str(out),
-        "--no-plot",
-        "--view-at",
-        ":0",
-    )
-    assert r.returncode == 0, r.stderr[-2000:]
-    (url,) = [ln for ln in r.stderr.splitlines() if ln.startswith("fincoop: live view at ")]
-    port = int(url.split("ws://localhost:")[1].split()[0])
-    assert 0 < port < 65536
-    log = (out / "processes" / "view.log").read_text()
-    assert f"ws://localhost:{port}" in log
-    (closing,) = [ln for ln in r.stderr.splitlines() if ln.startswith("fincoop: view: ")]
-    assert "states heard" in closing and closing.removeprefix("fincoop: ") in log
-    # without a terminal the run says what it is doing before its table (issue 27.8)
-    start = f"fincoop: running paper-ring5: 5 robots, lockstep, 1 s at 100 Hz, into {out}"
-    assert r.stdout.startswith(start) and "paper-ring5 (lockstep)" in r.stdout, r.stdout[:500]
-
-
 def _table_text(summary: dict) -> str:
     from rich.console import Console
 

@@ -366,3 +366,46 @@ def test_stuck_client_drops_frames_without_blocking() -> None:
     print(f"{frames} frames of {size} B: slowest log() {slowest * 1e3:.2f} ms, client got {got} of {sent} B")
     assert slowest < 0.05  # never waits for the client (a blocked send would stall for ever)
     assert got < sent / 2  # most frames were dropped for it
+
+
+@pytest.mark.timeout(120)
+def test_run_view_at_port_zero_serves_where_it_says(tmp_path) -> None:
+    """``fincoop run --view-at 127.0.0.1:0``: the URL printed (before the swarm starts) is where
+    the view serves -- a client connects there and gets every robot's frames to the run's end."""
+    out = tmp_path / "run"
+    argv = _cmd("run", "paper-ring5", "--mode", "lockstep", "--duration", "3", "--out", str(out))
+    argv += ["--no-plot", "--no-progress", "--view-at", "127.0.0.1:0"]
+    with open(tmp_path / "run.out", "wb") as o:
+        run = subprocess.Popen(argv, stdout=o, stderr=subprocess.PIPE, text=True)
+    client = None
+    try:
+        lines = []
+        while not (lines and lines[-1].startswith("fincoop: live view at ")):
+            line = run.stderr.readline()
+            assert line, f"no URL printed: {lines}"
+            lines.append(line)
+        port = int(lines[-1].split("ws://localhost:")[1].split()[0])
+        assert port > 0
+        client = FoxgloveClient(f"ws://127.0.0.1:{port}")
+        client.subscribe("/fincoop/scene")
+        got = [m for t, _, m in client.messages(timeout=90) if t == "/fincoop/scene"]
+        rest = run.stderr.read()
+        assert run.wait(timeout=60) == 0, rest
+    finally:
+        if client is not None:
+            client.close()
+        _stop(run)
+    stdout = (tmp_path / "run.out").read_text()
+    start = f"fincoop: running paper-ring5: 5 robots, lockstep, 3 s at 100 Hz, into {out}"
+    assert stdout.startswith(start) and "paper-ring5 (lockstep)" in stdout, stdout[:500]  # issue 27.8
+    assert f"ws://localhost:{port}" in (out / "processes" / "view.log").read_text()
+    robots = {e.id for s in got for e in s.entities if e.id.startswith("robot/")}
+    assert robots == {f"robot/{i}" for i in range(5)} and len(got) >= 5, (len(got), robots)
+    ticks = [int({kv.key: kv.value for kv in e.metadata}["k"]) for e in got[-1].entities if e.id == "robot/0"]
+    assert ticks and ticks[0] >= 250, ticks  # it followed the run to (near) its end, tick 300
+    # the view's closing line on the terminal, not only in processes/view.log
+    (closing,) = [ln for ln in rest.splitlines() if ln.startswith("fincoop: view: ")]
+    assert (
+        "no client subscribed" not in closing
+        and closing.removeprefix("fincoop: ") in (out / "processes" / "view.log").read_text()
+    )
