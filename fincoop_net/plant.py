@@ -98,11 +98,13 @@ class BuiltinPlant:
 # saturation rounds to a few ulps either side of the limit, and is not a clamp.
 LIMIT_SLACK = 1e-9
 CLAMP_REASONS = ("speed", "turn_rate")
-# non_finite: NaN or inf; outside_window: for a tick outside the plan window (ahead of the
-# poses by more than the command lead, past the run, or older than the robot's newest);
-# conflict: a second, different command for one robot and tick (both refused: the body stops);
-# contact: it would move the body into a contact it was not in (the body stops for the tick)
-REFUSE_REASONS = ("non_finite", "outside_window", "conflict", "contact")
+# non_finite: NaN or inf; malformed: a message on a robot's cmd key that is no valid command
+# (the world; counted with the messages rejected too); outside_window: for a tick outside the
+# plan window (ahead of the poses by more than the command lead, past the run, or older than
+# the robot's newest); conflict: a second, different command for one robot and tick (both
+# refused: the body stops); contact: it would move the body into a contact it was not in
+# (the body stops for the tick)
+REFUSE_REASONS = ("non_finite", "malformed", "outside_window", "conflict", "contact")
 SMALL_N = 16  # up to this many bodies the guard judges in plain floats (fewer calls than numpy)
 
 

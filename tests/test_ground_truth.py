@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import subprocess
 import sys
 import time
@@ -71,10 +72,21 @@ class _Live:
 
 
 def _burst(live: _Live, seconds: float) -> int:
-    """The issue's forged commands on robot 3's cmd key, every millisecond: the message as
-    a hand-written msgpack map (ints for the velocity, as a plain script would send it)."""
+    """The issue's forged commands on robot 3's cmd key, every millisecond, after one NaN
+    command: the message as a hand-written msgpack map (ints for the velocity, as a plain
+    script would send it)."""
     key = m.cmd_key(SW, 3)
-    end, sent = time.monotonic() + seconds, 0
+    nan = {
+        "v": m.SCHEMA_VERSION,
+        "type": "cmd",
+        "swarm": SW,
+        "id": 3,
+        "k": live.newest,
+        "a": math.nan,
+        "b": 0.0,
+    }
+    live.session.put(key, msgpack.packb(nan), congestion_control=zenoh.CongestionControl.BLOCK)
+    end, sent = time.monotonic() + seconds, 1
     while time.monotonic() < end:
         d = {"v": m.SCHEMA_VERSION, "type": "cmd", "swarm": SW, "id": 3, "k": live.newest, "a": 0, "b": -5}
         live.session.put(key, msgpack.packb(d), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -102,6 +114,7 @@ def test_a_forged_command_burst_is_clamped_refused_and_judged_by_the_world(tmp_p
     assert clamped["total"] + refused["total"] > 0, (clamped, refused)
     assert set(clamped["by_robot"]) | set(refused["by_robot"]) == {"3"}
     assert sum(refused["by_reason"].values()) == refused["total"]
+    assert refused["by_reason"].get("non_finite") == 1  # the one NaN command
     assert sum(clamped["by_reason"].values()) == clamped["total"]
     # the run ran every tick; the verdict names the forged commands
     assert s["completed"] is True and s["recorded_ticks"] == 601

@@ -308,7 +308,11 @@ class _World:
                 rid = m.parse_robot_key(key, self.swarm, "cmd")  # raises: not one of ours
             if rid >= self.n:
                 raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
-            cmd = m.decode_cmd(payload, rid, self.swarm)
+            try:
+                cmd = m.decode_cmd(payload, rid, self.swarm)
+            except m.BadMessage as e:  # on one of our robots' keys: a command refused
+                self.counts.refuse(rid, "non_finite" if "not finite" in e.reason else "malformed")
+                raise
             if cmd.k > self.k + self.lead or cmd.k > self.K:
                 self.counts.refuse(rid, "outside_window")
                 raise m.BadMessage(f"command for tick {cmd.k}, but the poses are of tick {self.k}")
