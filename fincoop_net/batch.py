@@ -52,8 +52,7 @@ class BatchSwarm:
         p = scn.params
         if p.controller != "fincoop":
             raise ValueError(f"BatchSwarm runs the fincoop law only, not {p.controller!r}")
-        body = getattr(scn, "body", "point")
-        kin = getattr(scn, "kinematics", "single-integrator")
+        body, kin = scn.body, scn.kinematics
         if body != "point" or kin != "single-integrator":
             # No sensing here: disk bodies need the sensed robots' rows, a unicycle its body.
             raise ValueError(
@@ -226,9 +225,7 @@ def point_variant(scn):
     scenario BatchSwarm can run, for comparisons of a disk or unicycle built-in."""
     from fincoop_net.scenario import with_settings
 
-    if getattr(scn, "body", "point") == "point" and getattr(scn, "kinematics", "single-integrator") == (
-        "single-integrator"
-    ):
+    if scn.body == "point" and scn.kinematics == "single-integrator":
         return scn
     return with_settings(scn, ["robots.body=point", "robots.kinematics=single-integrator"])
 

@@ -96,34 +96,34 @@ def _load_scenario(
     duration: float | None = None,
     settings: list[str] | None = None,
 ):
-    """Load, override, validate; a bad scenario is one error line (the first problems)."""
-    from fincoop_net.scenario import ScenarioError, load, with_overrides, with_settings
+    """The scenario as ``resolve`` makes it; a bad one is every problem, one line each (exit 2)."""
+    from fincoop_net.scenario import ScenarioError, resolve
 
     try:
-        scn = with_settings(load(scenario), settings or [])
-        if robots is not None or duration is not None:
-            scn = with_overrides(scn, robots=robots, duration=duration)
+        scn = resolve(scenario, robots=robots, duration=duration, settings=settings or ())
     except ScenarioError as e:
-        fail(scenario_error_line(e))
+        fail_scenario(e)
     warn_scenario(scn)
     return scn
 
 
-def scenario_error_line(e) -> str:
-    """A ScenarioError as the one line every command prints: its first three problems."""
-    shown = "; ".join(e.errors[:3])
-    more = f" (+{len(e.errors) - 3} more)" if len(e.errors) > 3 else ""
-    return shown + more
+def fail_scenario(e) -> None:
+    """A ScenarioError as every command reports it: each problem its own line, exit 2."""
+    for problem in e.errors:
+        typer.echo(f"fincoop: error: {problem}", err=True)
+    raise typer.Exit(2)
 
 
-def warn_scenario(scn) -> None:
-    """One stderr line per loader warning (the first three), e.g. a target path through an obstacle."""
+def warn_scenario(scn, rest: str | None = "summary.json") -> None:
+    """One stderr line per loader warning, e.g. a target path through an obstacle: the first
+    three and where the others are (``rest``), or all of them (``rest`` None)."""
     import sys
 
-    for w in scn.warnings[:3]:
+    shown = scn.warnings if rest is None else scn.warnings[:3]
+    for w in shown:
         print(f"fincoop: warning: {w}", file=sys.stderr)
-    if len(scn.warnings) > 3:
-        print(f"fincoop: warning: (+{len(scn.warnings) - 3} more in summary.json)", file=sys.stderr)
+    if len(scn.warnings) > len(shown):
+        print(f"fincoop: warning: (+{len(scn.warnings) - len(shown)} more in {rest})", file=sys.stderr)
 
 
 SET_HELP = "Set a scenario key, e.g. --set algorithm.consensus=sign (repeatable)."
@@ -231,10 +231,11 @@ def validate(
         try:
             scn = load(f)
         except ScenarioError as e:
-            typer.echo(f"fincoop: error: {scenario_error_line(e)}", err=True)
+            for problem in e.errors:  # every problem at once, one line each (docs/scenarios.md)
+                typer.echo(f"fincoop: error: {problem}", err=True)
             bad += 1
             continue
-        warn_scenario(scn)
+        warn_scenario(scn, rest=None)  # validate writes no summary: every warning here
         typer.echo(f"{f}: ok")
         typer.echo(f"  {formation_line(scn)}")
     if bad:
@@ -381,7 +382,7 @@ def run(
             restart=restart,
         )  # fmt: skip
     except ScenarioError as e:
-        fail(scenario_error_line(e))
+        fail_scenario(e)
     except ValueError as e:
         fail(str(e))
     warn_scenario(plan.scn)

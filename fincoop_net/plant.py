@@ -62,7 +62,7 @@ class BuiltinPlant:
 
     def __init__(self, scn) -> None:
         self.n = scn.n
-        self.unicycle = getattr(scn, "kinematics", "single-integrator") == "unicycle"
+        self.unicycle = scn.kinematics == "unicycle"
         poses = [initial_pose(scn, i) for i in range(scn.n)]
         self._c = [(p[0], p[1]) for p in poses]
         self._th = [p[2] for p in poses]
@@ -152,13 +152,13 @@ class Guard:
 
     def __init__(self, scn) -> None:
         self.n = scn.n
-        self.unicycle = getattr(scn, "kinematics", "single-integrator") == "unicycle"
+        self.unicycle = scn.kinematics == "unicycle"
         vmax = scn.params.max_speed
-        wmax = getattr(scn, "max_turn_rate", None) if self.unicycle else None
+        wmax = scn.max_turn_rate if self.unicycle else None
         self.vmax = None if vmax is None else float(vmax)
         self.wmax = None if wmax is None else float(wmax)
         self.scn = scn
-        self.disk = getattr(scn, "body", "point") == "disk"
+        self.disk = scn.body == "disk"
         self.r = float(scn.radius)
         self.counts = CommandCounts()
         self.bodies = _Bodies(scn)
@@ -287,7 +287,7 @@ class Guard:
 
 def make_plant(scn) -> Plant:
     """The plant of ``[world] engine``: ours, or IR-SIM as an independent judge."""
-    engine = getattr(scn, "world_engine", "builtin")
+    engine = scn.world_engine
     if engine == "irsim":
         from fincoop_net.plant_irsim import IrsimPlant
 
@@ -374,7 +374,7 @@ class _Bodies:
         self.orad = np.array([o.radius for o in scn.obstacles], dtype=float)
         self.lo = np.array(scn.workspace.min, dtype=float)
         self.hi = np.array(scn.workspace.max, dtype=float)
-        self.disk = getattr(scn, "body", "point") == "disk"
+        self.disk = scn.body == "disk"
         self.pairs: tuple[np.ndarray, np.ndarray] | None = None
 
     def flags(self, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

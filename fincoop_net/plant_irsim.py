@@ -1,55 +1,9 @@
 """The bodies run by IR-SIM (``[world] engine = "irsim"``): an independent judge of the plant.
 
-Same interface as the builtin plant (``fincoop_net.plant``): ``poses()``, ``apply(cmds, dt)``,
-``collisions()``, ``close()``. The swarm's bodies live in an IR-SIM 2.x environment built from
-the scenario: world = the workspace box, one static circle per disk obstacle, four static slabs
-just outside the box as its walls, and one robot per body with a circle of radius r at its
-initial pose (x, y, heading: ``initial`` and ``headings``, the builtin plant's start).
-IR-SIM integrates the bodies with its own kinematics and flags collisions with its own
-geometry (shapely intersection of the shapes, robot-obstacle, robot-robot and robot-wall
-alike); nothing of ours decides a pose or a contact here.
-
-Kinematics
-    ``"unicycle"``: an IR-SIM ``diff`` robot, command (v, omega) as given.
-    ``"single-integrator"``: an IR-SIM ``omni`` robot. Its command is body-frame
-    (forward, lateral) and its heading never changes, so a world-frame (vx, vy) is rotated
-    into the robot's (constant) frame: forward = cos th vx + sin th vy,
-    lateral = -sin th vx + cos th vy. That is exact: the body moves by (vx, vy) dt. The
-    heading stays the initial one (the builtin plant shows the direction of travel instead;
-    a single integrator's heading is for display only).
-
-Integration (what the tests hold it to)
-    IR-SIM steps with explicit Euler at the scenario's dt (its ``step_time`` is set to
-    1 / rate; ``apply`` refuses another dt). For the single integrator that is the exact
-    solution (constant velocity over the tick). For the unicycle Euler moves along the heading
-    at the start of the tick, where the exact arc moves along the chord at th + omega dt / 2:
-    the heading is exact, and for constant (v, omega) the position stays within |v| dt of the
-    exact arc however many ticks pass (Euler's polygon is the arc's chord polygon turned by
-    omega dt / 2 and stretched by (omega dt / 2) / sin(omega dt / 2); the error does not
-    accumulate). With varying commands the two drift apart by O(dt) per unit of time, as any
-    first-order integrator does: the builtin plant integrates the arc exactly.
-
-Limits
-    IR-SIM clips commands to each robot's ``vel_min``/``vel_max``. They are set just above the
-    scenario's limits (``max_speed``, ``max_turn_rate``; infinite where the scenario has none),
-    and ``apply`` raises ``ValueError`` for a command IR-SIM would clip, so it never alters a
-    command silently. Commands arrive already within the scenario's limits.
-
-Collisions
-    ``collision_mode = "unobstructed"`` by default: IR-SIM flags a colliding robot but keeps
-    driving it, so the judge reports and does not intervene (``"stop"`` halts colliding robots,
-    as IR-SIM does by default). IR-SIM's circle is a 64-gon inscribed in the disk (shapely's
-    buffer), so an overlap shallower than r (1 - cos(pi / 64)) ~ 0.0012 r between two shapes
-    can go unflagged. ``collisions()`` gives the flags of the last ``apply`` (all False before
-    the first); ``partners()`` names what each robot touches. For ``body = "point"`` the
-    circles still have radius r (obstacles and walls are judged as the builtin judge does),
-    and robot-robot overlaps are left out of both.
-
-Headless
-    No figure, window, keyboard or log file: IR-SIM runs with ``headless=True`` and logs only
-    errors to stdout. IR-SIM tries interactive matplotlib backends when it is first imported;
-    that import is done quietly and the process's backend is put back as it was. The world
-    YAML lives in a temporary directory that is removed before the constructor returns.
+The builtin plant's interface (``poses``, ``apply``, ``collisions``, ``close``) over an IR-SIM
+2.x environment built from the scenario: IR-SIM integrates the bodies and flags contacts with
+its own geometry. Kinematics, integration error, limits, collisions and the headless set-up:
+docs/plant.md, "The IR-SIM plant".
 """
 
 from __future__ import annotations
@@ -101,25 +55,21 @@ class IrsimPlant:
         import yaml
 
         self.n = int(scn.n)
-        self.kinematics = getattr(scn, "kinematics", "single-integrator")
+        self.kinematics = scn.kinematics
         if self.kinematics not in ("single-integrator", "unicycle"):
             raise ValueError(f"IrsimPlant: unknown kinematics {self.kinematics!r}")
         self.dt = 1.0 / float(scn.rate)
         initial = np.asarray(scn.initial, dtype=float).reshape(self.n, 2)
-        headings = getattr(scn, "headings", None)
-        if headings is None:
-            (ux, uy), _ = scn.target.at(0.0)
-            headings = [math.atan2(uy - y, ux - x) if (x, y) != (ux, uy) else 0.0 for x, y in initial]
-        headings = np.asarray(headings, dtype=float).reshape(self.n)
+        headings = np.asarray(scn.headings, dtype=float).reshape(self.n)
         # A point body is judged against obstacles and walls with radius r, as the builtin
         # judge does; its overlaps with other robots are not contacts (partners() drops them).
-        self.point = getattr(scn, "body", "disk") == "point"
+        self.point = scn.body == "point"
         self.radius = radius = float(scn.radius)
 
-        max_speed = getattr(scn.params, "max_speed", None)
+        max_speed = scn.params.max_speed
         if self.kinematics == "unicycle":
             model = "diff"
-            hi = np.array([_limit(max_speed), _limit(getattr(scn, "max_turn_rate", None))])
+            hi = np.array([_limit(max_speed), _limit(scn.max_turn_rate)])
         else:
             model = "omni"
             hi = np.array([_limit(max_speed), _limit(max_speed)])

@@ -151,7 +151,7 @@ def simulate_to_dir(scn, out_dir: Path) -> dict[str, Any]:
         result.headings,
         result.velocities[:-1],
     )
-    engine = getattr(scn, "world_engine", "builtin")
+    engine = scn.world_engine
     summary["world"] = {"engine": engine, "engine_collisions": result.plant_collisions}
     summary["judged_by"] = "plant"  # the in-process plant's own bodies, every tick
     summary |= swarm.plant.guard.counts.figures()

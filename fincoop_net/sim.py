@@ -48,7 +48,7 @@ class Swarm:
         self.body = self.controllers[0].body
         self.plant = make_plant(scn)
         self.k = 0
-        self.delay = int(getattr(scn, "sensing_delay_ticks", 0))
+        self.delay = scn.sensing_delay_ticks
         self._past: list[np.ndarray] = []  # poses of the last ``delay`` ticks (stale sensing)
         self.cmds = np.zeros((scn.n, 2))
         self.plant_collisions = 0  # robot-ticks the plant's own engine flagged (IR-SIM)

@@ -33,7 +33,7 @@ BAND_EXITS_LISTED = 20  # settling.band_exits_s lists at most this many; band_ex
 
 def body_centres(scn, positions: np.ndarray, headings: np.ndarray | None) -> np.ndarray:
     """The body centres of recorded control points (a unicycle's point is l ahead)."""
-    if getattr(scn, "kinematics", "single-integrator") != "unicycle" or headings is None:
+    if scn.kinematics != "unicycle" or headings is None:
         return positions
     return metrics.body_centres(positions, headings, scn.control_offset)
 
@@ -144,12 +144,12 @@ def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] 
         "min_separation": f.min_separation if n > 1 else _diagonal(scn),
         "collisions": f.collisions,
         "final_positions": f.final_positions,
-        "body": getattr(scn, "body", "point"),
-        "kinematics": getattr(scn, "kinematics", "single-integrator"),
+        "body": scn.body,
+        "kinematics": scn.kinematics,
         "contacts": f.contacts,
         "outside_workspace": f.outside,
         "formation": [[float(d[0]), float(d[1])] for d in scn.formation],
-        "formation_auto": bool(getattr(scn, "formation_auto", False)),
+        "formation_auto": scn.formation_auto,
         **f.peaks,
         **dict(extra or {}),
     }
@@ -274,7 +274,7 @@ class SummaryStream:
         peaks: dict[str, float] = {}
         if not self._no_cmds and math.isfinite(self._peak[0]):
             peaks["peak_speed"] = self._peak[0]
-            if getattr(self.scn, "kinematics", "single-integrator") == "unicycle":
+            if self.scn.kinematics == "unicycle":
                 peaks["peak_turn_rate"] = self._peak[1]
         figures = _Figures(
             duration=self._last_t - self._first_t,
@@ -359,7 +359,7 @@ class Judge:
         }
         if math.isfinite(self._peak[0]):
             out["peak_speed"] = self._peak[0]
-            if getattr(self.scn, "kinematics", "single-integrator") == "unicycle":
+            if self.scn.kinematics == "unicycle":
                 out["peak_turn_rate"] = self._peak[1]
         return out
 
@@ -372,7 +372,7 @@ def _peaks(scn, commands: np.ndarray | None) -> dict:
     c = c[np.isfinite(c).all(axis=1)]
     if not len(c):
         return {}
-    if getattr(scn, "kinematics", "single-integrator") == "unicycle":
+    if scn.kinematics == "unicycle":
         return {"peak_speed": float(np.abs(c[:, 0]).max()), "peak_turn_rate": float(np.abs(c[:, 1]).max())}
     return {"peak_speed": float(np.hypot(c[:, 0], c[:, 1]).max())}
 

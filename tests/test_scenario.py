@@ -406,7 +406,7 @@ WARNING_CASES = [
             "obstacles": "[[obstacles]]\ncenter = [0.0, 1.0]\nradius = 0.2\n",
         },
         "target",
-        "path + formation[0] comes within 0.05 of obstacle 0",
+        "path + formation[0] comes within 0.05 m of obstacle 0",
     ),
     # The two "path" cases give d_i = 0 (point bodies): a disk swarm gets offsets, and its
     # warnings name "path + formation[i]" (the formation-path case above).
@@ -417,7 +417,7 @@ WARNING_CASES = [
             "obstacles": "[[obstacles]]\ncenter = [0.0, 1.25]\nradius = 0.2\n",
         },
         "target",
-        "path comes within 0.05 of obstacle 0",
+        "path comes within 0.05 m of obstacle 0",
     ),
     (
         "path-outside",
@@ -674,7 +674,7 @@ def test_random_scenarios_load_or_raise_scenario_error(d: dict) -> None:
         return
     check_loaded(s)
     # a path through an obstacle loads, but never silently
-    warned = any("comes within" in w for w in s.warnings)
+    warned = any("comes within" in w or "goes through" in w for w in s.warnings)
     assert path_gap(s, 401) > s.radius - 1e-9 or not s.obstacles or warned
 
 
@@ -765,7 +765,7 @@ def test_target_through_an_obstacle_runs_without_collision_and_is_said(tmp_path:
         )
     )
     s = S.load(p)
-    assert any("comes within" in w and "obstacle 0" in w for w in s.warnings), s.warnings
+    assert any("goes through obstacle 0" in w for w in s.warnings), s.warnings
     summary = simulate_to_dir(s, tmp_path / "run")
     assert summary["collisions"] == 0 and summary["min_clearance"] > 0
     assert summary["warnings"] == list(s.warnings)
@@ -1045,7 +1045,9 @@ def test_run_and_simulate_print_the_same_error_line(tmp_path: Path) -> None:
         assert r.exit_code == 2, r.output
         lines.append(r.stderr.splitlines())
     assert lines[0] == lines[1] == lines[2]
-    assert len(lines[0]) == 1 and lines[0][0].startswith("fincoop: error: bad.toml: robots.max_turn_rate: ")
+    assert len(lines[0]) == 2  # every problem, one line each
+    assert lines[0][0].startswith("fincoop: error: bad.toml: robots.max_turn_rate: ")
+    assert lines[0][1].startswith("fincoop: error: bad.toml: world.engine: ")
     assert not (tmp_path / "run").exists()  # nothing was started or written
 
 
@@ -1115,3 +1117,118 @@ def test_thousands_of_robots_resolve_without_a_square_matrix(tmp_path):
     assert _close_pairs(xs, 2.999 * s.radius) == []
     planted = (*xs[:-1], (xs[0][0] + 1.5 * s.radius, xs[0][1]))
     assert [(i, j) for i, j, _ in _close_pairs(planted, 2 * s.radius)] == [(0, 2999)]
+
+
+def _cli(*args: str):
+    from typer.testing import CliRunner
+
+    from fincoop_net.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+def test_validate_lists_every_problem_of_three_one_per_line(tmp_path: Path) -> None:
+    """Three mistakes (an unknown key, a bad value, a start inside an obstacle): validate,
+    simulate and run name all three at once, one line each, and exit 2."""
+    bad = tmp_path / "three.toml"
+    bad.write_text(
+        toml(
+            robots=ROB + "radus = 3\nmax_speed = -1.0\n",
+            obstacles="[[obstacles]]\ncenter = [0.5, -2.0]\nradius = 0.2\n",
+        )
+    )
+    want = [
+        "fincoop: error: three.toml: robots.radus: unknown key",
+        "fincoop: error: three.toml: robots.max_speed: must be > 0, got -1",
+        "fincoop: error: three.toml: robots.initial[1]: starts inside obstacle 0",
+    ]
+    for cmd in (
+        ["validate"],
+        ["simulate", "--no-plot", "-o", str(tmp_path / "s")],
+        ["run", "-o", str(tmp_path / "r")],
+    ):
+        r = _cli(cmd[0], str(bad), *cmd[1:])
+        lines = r.stderr.splitlines()
+        assert r.exit_code == 2 and len(lines) == 3, r.output
+        assert all(line.startswith(w) for line, w in zip(lines, want, strict=True)), lines
+    assert not (tmp_path / "s").exists() and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "x = " + "[" * 100_000 + "]" * 100_000,  # deeper than tomllib can recurse
+        "[" + ".".join(["a"] * 3000) + "]\n",  # a dotted header tomllib reads without recursing
+    ],
+    ids=["arrays", "dotted-table"],
+)
+def test_nesting_deeper_than_any_key_is_one_line_exit_2(tmp_path: Path, text: str) -> None:
+    deep = tmp_path / "deep.toml"
+    deep.write_text(text)
+    for cmd in ("validate", "run"):
+        r = _cli(cmd, str(deep))
+        assert r.exit_code == 2, r.output
+        assert len(r.stderr.splitlines()) == 1, r.stderr[:500]
+        assert r.stderr.startswith("fincoop: error: deep.toml: (top level): ") and "nest" in r.stderr
+    r = _cli("simulate", "--set", "x=" + "[" * 5000 + "]" * 5000, "--no-plot", "-o", str(tmp_path / "s"))
+    assert r.exit_code == 2 and len(r.stderr.splitlines()) == 1 and "--set x" in r.stderr, r.stderr[:500]
+
+
+def test_a_command_lead_beyond_the_run_is_refused(tmp_path: Path) -> None:
+    """A lead of at least the run's ticks would apply no command: one line, exit 2, from
+    validate and run (the run starts nothing)."""
+    f = tmp_path / "lead.toml"
+    f.write_text(toml(robots=ROB + "max_speed = 0.5\n", world="[world]\ncommand_lead_ticks = 1000000\n"))
+    for cmd in ("validate", "run"):
+        r = _cli(cmd, str(f), *(["-o", str(tmp_path / "r")] if cmd == "run" else []))
+        assert r.exit_code == 2 and r.stderr.splitlines() == [
+            "fincoop: error: lead.toml: world.command_lead_ticks: 1000000 ticks is not shorter than the run "
+            "(500 ticks): no command would ever be applied"
+        ], r.stderr
+    assert not (tmp_path / "r").exists()
+    ok = S.with_lead(S.load("paper-ring5"), 3999)  # one tick short of the run: allowed
+    assert ok.command_lead_ticks == 3999
+    with pytest.raises(S.ScenarioError, match="not shorter than the run"):
+        S.with_lead(S.load("paper-ring5"), 4000)
+
+
+def test_a_path_through_an_obstacle_says_so_and_validate_prints_every_warning(tmp_path: Path) -> None:
+    """A path inside an obstacle is 'goes through', with how deep, never a negative
+    'comes within'; validate prints every warning and points at no summary.json."""
+    f = tmp_path / "through.toml"
+    f.write_text(
+        toml(
+            robots=ROB + 'body = "point"\n',
+            target=target("line", start="[-1.8, 0.0]", velocity="[0.25, 0.0]"),
+            obstacles="".join(
+                f"[[obstacles]]\ncenter = [{x}, 0.0]\nradius = 0.1\n" for x in (-1.5, -1.0, -0.5, 0.0, 0.5)
+            ),
+        )
+    )
+    s = S.load(f)
+    through = [w for w in s.warnings if "goes through obstacle" in w]
+    assert len(through) == 5 and len(s.warnings) > 3, s.warnings
+    assert not any("within -" in w for w in s.warnings)
+    assert "(at t = " in through[0] and "m inside it" in through[0]
+    r = _cli("validate", str(f))
+    assert r.exit_code == 0, r.output
+    assert r.stderr.splitlines() == [f"fincoop: warning: {w}" for w in s.warnings]
+    assert "summary.json" not in r.stderr
+
+
+def test_a_run_directory_copy_names_the_users_file(tmp_path: Path) -> None:
+    """The launcher's scenario.toml carries the user's file name, so its warnings (in every
+    process and in summary.json) name my8.toml, not scenario.toml; it loads the same scenario."""
+    f = tmp_path / "my8.toml"
+    f.write_text(
+        toml(
+            robots=ROB + 'body = "point"\n', target=target("line", start="[-3.0, 0.0]", velocity="[1.0, 0.0]")
+        )
+    )
+    s = S.resolve(str(f), duration=5.0)
+    assert s.warnings and all(w.startswith("my8.toml: ") for w in s.warnings)
+    copy = tmp_path / "run" / "scenario.toml"
+    copy.parent.mkdir()
+    copy.write_text(S.to_toml(s.raw, origin=s.label))
+    again = S.load(copy)
+    assert again == s and again.warnings == s.warnings and again.label == "my8.toml"

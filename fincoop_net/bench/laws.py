@@ -126,13 +126,11 @@ def bench_baselines(
 ) -> list[dict]:
     """Every law on every scenario; each entry has the metrics, ratios and (for the plot,
     not written to JSON) the tracking error series."""
-    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.scenario import resolve
 
     out = []
     for name in names:
-        scn = load(name)
-        if duration is not None:
-            scn = with_overrides(scn, duration=duration)
+        scn = resolve(name, duration=duration)
         log(f"baselines: {name} ({scn.duration:g} s at {scn.rate:g} Hz)")
         K_best, k_scores = tune_k(scn, k_grid)
         other_eta = "tanh" if scn.params.eta == "sign" else "sign"  # ours runs the scenario's eta

@@ -282,11 +282,11 @@ def bench_safety(
     log: Callable[[str], None] = lambda s: None,
 ) -> dict[str, Any]:
     """Every scenario under every method, and the per-robot-step cost of each."""
-    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.scenario import resolve, with_overrides
 
     rows = []
     for name in scenarios:
-        scn = load(name)
+        scn = resolve(name)
         if duration is not None:
             scn = with_overrides(scn, duration=min(duration, scn.duration))
         for m in methods:

@@ -169,12 +169,12 @@ def check_batch(names: list[str], ticks: int) -> list[dict]:
     difference with numpy's rounding, and whether exact mode is bit-identical. Both run the
     point-body variant of each built-in (batch.point_variant: the batch senses no robots)."""
     from fincoop_net.batch import batch_simulate, point_variant
-    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.scenario import resolve, with_overrides
     from fincoop_net.sim import simulate
 
     out = []
     for name in names:
-        scn = point_variant(load(name))
+        scn = point_variant(resolve(name))
         ticks_n = min(ticks, scn.ticks)
         ref = simulate(with_overrides(scn, duration=ticks_n / scn.rate))
         fast = batch_simulate(scn, ticks=ticks_n)

@@ -33,7 +33,7 @@ def control_starts(scn) -> np.ndarray:
     """(N, 2) the points the law steers at t = 0: a unicycle's control point l ahead of its
     body centre (docs/model.md §9), a single integrator's centre."""
     starts = np.asarray(scn.initial, dtype=float).reshape(-1, 2)
-    if getattr(scn, "kinematics", "single-integrator") != "unicycle":
+    if scn.kinematics != "unicycle":
         return starts
     return np.array(
         [
@@ -53,11 +53,11 @@ def settle_bounds(scn) -> np.ndarray | None:
     (inf: out of reach within it); None without ``robots.max_speed``. A robot counts as
     arrived within SETTLED_REACH of its slot, as the settling thresholds allow: so no run
     settles before the bound."""
-    unicycle = getattr(scn, "kinematics", "single-integrator") == "unicycle"
+    unicycle = scn.kinematics == "unicycle"
     offsets = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
     starts = control_starts(scn)
     headings = np.asarray(scn.headings, dtype=float) if unicycle else None
-    turn = getattr(scn, "max_turn_rate", None) if unicycle else None
+    turn = scn.max_turn_rate if unicycle else None
     out = None
     t0, u0 = tick_targets(scn, 0, 0)
     first, size = 0, FIRST_BLOCK_TICKS

@@ -80,16 +80,24 @@ class Body:
         return self.radius + self.l + self.margin
 
     @classmethod
+    def of(
+        cls, kinematics: str, radius: float, control_offset: float, max_speed: float | None,
+        max_turn_rate: float | None, dt: float, disk: bool,
+    ) -> Body:  # fmt: skip
+        """The body of these scenario values (a unicycle's arc margin from its limits and dt)."""
+        if kinematics == "unicycle":
+            l = float(control_offset)
+            margin = min(bodies.arc_margin(max_speed, max_turn_rate, l, dt), MAX_MARGIN_OF_R * radius)
+            return cls(kinematics, float(radius), l, margin, max_speed, max_turn_rate, disk)
+        return cls(kinematics, float(radius), 0.0, 0.0, max_speed, max_turn_rate, disk)
+
+    @classmethod
     def from_scenario(cls, scn) -> Body:
-        kin = getattr(scn, "kinematics", "single-integrator")
-        vmax = scn.params.max_speed
-        wmax = getattr(scn, "max_turn_rate", None)
-        disk = getattr(scn, "body", "point") == "disk"
-        if kin == "unicycle":
-            l = float(scn.control_offset)
-            margin = min(bodies.arc_margin(vmax, wmax, l, scn.dt), MAX_MARGIN_OF_R * scn.radius)
-            return cls(kin, float(scn.radius), l, margin, vmax, wmax, disk)
-        return cls(kin, float(scn.radius), 0.0, 0.0, vmax, wmax, disk)
+        """The body of a scenario (``Scenario.body_model`` holds it, made once)."""
+        return cls.of(
+            scn.kinematics, scn.radius, scn.control_offset, scn.params.max_speed, scn.max_turn_rate, scn.dt,
+            scn.body == "disk",
+        )  # fmt: skip
 
     def point(self, pose: Pose) -> Vec:
         """The control point of a body at ``pose``."""
@@ -356,6 +364,5 @@ def formation_margin(body: Body, hold: float, lag: float = 0.0, dt: float = 0.0)
 def initial_pose(scn, i: int) -> Pose:
     """Robot i's body pose at t = 0: its start and its heading (``robots.headings``)."""
     x, y = scn.initial[i]
-    headings = getattr(scn, "headings", ())
-    th = float(headings[i]) if i < len(headings) else 0.0
+    th = float(scn.headings[i])
     return (float(x), float(y), th)

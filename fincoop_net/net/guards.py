@@ -132,11 +132,9 @@ class StateBounds:
 
     @classmethod
     def for_scenario(cls, scn) -> StateBounds:
-        from fincoop_net.core.controller import Body
-
         ws = scn.workspace
         diag = math.hypot(ws.max[0] - ws.min[0], ws.max[1] - ws.min[1])
-        lead = float(getattr(Body.from_scenario(scn), "l", 0.0) or 0.0)
+        lead = scn.body_model.l
         margin = max(float(scn.radius) + lead, 0.05 * diag)
         obstacles = [(o.center[0], o.center[1], max(0.0, 0.5 * o.radius - lead)) for o in scn.obstacles]
         return cls(ws.min, ws.max, [ob for ob in obstacles if ob[2] > 0], margin)
@@ -177,17 +175,12 @@ class Reach:
     def for_scenario(cls, scn, pose: bool = False, realtime: bool = False) -> Reach | None:
         """The bound for a robot's published state (``pose=False``: its control point) or
         the plant's pose of its body centre; None when the scenario has no speed limit."""
-        params = getattr(scn, "params", None)
-        vmax = getattr(params, "max_speed", None)
+        vmax = scn.params.max_speed
         if vmax is None:
             return None
-        from fincoop_net.core.controller import Body
-
-        body = Body.from_scenario(scn)
-        lead = float(getattr(body, "l", 0.0) or 0.0)
-        margin = float(getattr(body, "margin", 0.0) or 0.0)
-        slack = 1e-6 + (margin if pose else 2.0 * lead + margin)
-        ahead = int(getattr(scn, "command_lead_ticks", 0) or 0)
+        body = scn.body_model
+        slack = 1e-6 + (body.margin if pose else 2.0 * body.l + body.margin)
+        ahead = scn.command_lead("realtime" if realtime else "lockstep")
         if not pose and ahead:
             # with a command lead a state is a plan from a predicted pose: two plans from
             # different poses may differ by what the body could do over both leads

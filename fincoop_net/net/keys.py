@@ -89,6 +89,11 @@ def judge_key(swarm: str) -> str:
     return f"{PREFIX}/{swarm}/world/judge"
 
 
+def world_stats_key(swarm: str) -> str:
+    """``fincoop/<swarm>/world/stats``: the world role's (or a bridge's) counters, sent at its end."""
+    return f"{PREFIX}/{swarm}/world/stats"
+
+
 def parse_robot_key(key: str, swarm: str, leaf: str) -> int:
     """The robot id of ``fincoop/<swarm>/robot/<id>/<leaf>`` (BadMessage otherwise)."""
     prefix = f"{PREFIX}/{swarm}/robot/"

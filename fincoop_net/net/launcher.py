@@ -1,36 +1,10 @@
 """``fincoop run``: the whole swarm on this machine, one OS process per role, supervised.
 
-The launcher holds the Zenoh **router** (a Python session in router mode on a free
-loopback port, plus any ``--listen`` endpoint for outside sessions) and starts, as
-children, ``python -m fincoop_net monitor``, ``... clock`` and N ``... robot`` processes
-that connect to it as clients. Supervision rules (docs/runtime.md):
-
-- the run succeeds when the monitor exits 0 (it has written summary.json) and every
-  other child exits 0 after the clock's stop message;
-- any child that dies (non-zero exit or a signal) fails the run: the launcher names it
-  ("robot 3 (pid 1234) died: killed by SIGKILL"), lets the monitor record what it can,
-  and stops the others;
-- SIGINT/SIGTERM to the launcher stop every child: SIGTERM first (each role shuts down
-  cleanly: the monitor writes its log end and a partial summary), SIGKILL after
-  ``grace_s``;
-- children ask Linux for SIGKILL when the launcher dies (PR_SET_PDEATHSIG), so even a
-  SIGKILLed launcher leaves no orphan. Each child has its own process group, so a
-  terminal's Ctrl-C reaches only the launcher, which then stops them in order.
-
-Each child's stderr goes to ``<run dir>/processes/<role>.log``; ``processes.json`` records
-pid, exit status and peak RSS of every child.
-
-Faults (``--fault SPEC``, docs/faults.md): the router gets a 2 s lease, every child a client
-config with the same lease (``zenoh-client.json5`` in the run directory), and each robot
-connects through the link shapers of ``faults.shaped_network`` (``--via`` for shaped graph
-edges). A ``FaultInjector`` is polled from the supervision loop with the run time (s since
-the first tick); process actions land in ``_Supervisor.on_process``: a child the launcher
-kills is expected (it does not fail the run), a restarted robot gets its last published
-state (``--start X,Y --start-tick K``, the launcher listens to the state keys of robots
-that a plan restarts), a restarted clock the last tick and tick 0's wall time, a
-restarted monitor ``--resume``. Every action is published on ``fincoop/<swarm>/fault`` for
-the monitor's run log and appended to ``faults.jsonl``; ``summary.json`` gets ``faults``
-(the records and the shapers' counters) and ``recovery`` (times measured from the log).
+The launcher plans the run (the scenario resolved once into the run directory's
+scenario.toml), holds the Zenoh router, starts the monitor, clock, world and N robots as its
+clients (forked, net/spawner.py, or exec'd), supervises them and wires in ``--fault``. What
+ends a run, how a signal stops every child and why none is left behind: docs/runtime.md,
+"Supervision"; faults: docs/faults.md, "How `fincoop run` wires them".
 """
 
 from __future__ import annotations
@@ -209,7 +183,7 @@ def plan_run(
     resolve the scenario once (file, --set, --robots, --duration) and write it into the run
     directory as ``scenario.toml``, the file every process of the run loads."""
     from fincoop_net.rundir import default_out_dir, prepare_out_dir, write_error_line
-    from fincoop_net.scenario import resolve, to_toml
+    from fincoop_net.scenario import ScenarioError, resolve, to_toml, with_lead
     from fincoop_net.summary import write_atomic
 
     if mode not in MODES:
@@ -231,8 +205,12 @@ def plan_run(
         # Commands cross a shaped link twice (pose out, command back): the robots plan each
         # one for the tick it will reach the plant by, from their predicted pose (docs/plant.md).
         lead = command_lead_ticks(plan.max_added_delay_s(), scn.rate)
-        settings = [*settings, f"world.command_lead_ticks={lead}"]
-        scn = resolve(scenario, robots=robots, duration=duration, settings=settings)
+        try:
+            scn = with_lead(scn, lead)
+        except ScenarioError as e:
+            delay = plan.max_added_delay_s()
+            why = f"{scn.label}: --fault: links of {delay:g} s need a command lead of {lead} ticks"
+            raise ScenarioError([*e.errors, why]) from None
         plan = FaultPlan.for_scenario(list(faults), scn)
     if plan is not None:
         plan.check_mode(mode)
@@ -272,7 +250,7 @@ def plan_run(
     out_dir = prepare_out_dir(out if out else default_out_dir(scn.name))  # OutDirError: one line
     resolved = out_dir / SCENARIO_NAME
     try:
-        write_atomic(resolved, to_toml(scn.raw))
+        write_atomic(resolved, to_toml(scn.raw, origin=scn.label))
     except OSError as e:
         raise ValueError(write_error_line(e, SCENARIO_NAME)) from None
     return LaunchPlan(
@@ -424,8 +402,8 @@ def _undo_start(plan: LaunchPlan) -> None:
 
 def _prefork(plan: LaunchPlan, launched_at: float) -> spawner.Prefork | None:
     """The monitor, clock, world and robots forked from this process, already imported
-    (net/spawner.py: start-up in ~2 s instead of ~0.25 s per robot, and no interpreter start
-    for the other roles), or None: then they are exec'd. Not with faults: their endpoints
+    (net/spawner.py: no interpreter start and no imports per child, docs/runtime.md
+    "Performance"), or None: then they are exec'd. Not with faults: their endpoints
     are the shapers', known only later. Their argvs are the exec'd ones without faults."""
     if plan.faults is not None or plan.run_args is None:
         return None

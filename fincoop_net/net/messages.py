@@ -29,6 +29,7 @@ from fincoop_net.net.keys import (
     state_key,
     states_pattern,
     swarm_pattern,
+    world_stats_key,
 )
 from fincoop_net.net.plant_messages import (
     FRAME_ROBOTS,
@@ -125,4 +126,5 @@ __all__ = [
     "state_key",
     "states_pattern",
     "swarm_pattern",
+    "world_stats_key",
 ]

@@ -215,7 +215,7 @@ class _Monitor(Receiver):
         self.session = session
         self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
         # with a command lead L a robot's state of tick k comes from the pose of tick k-1-L
-        self.lead = int(getattr(scn, "command_lead_ticks", 0)) if mode == "realtime" else 0
+        self.lead = scn.command_lead(mode)
         # the records (net/recorder.py) and a resumed monitor's gap (net/gaps.py)
         self.rec = Recorder(scn, mode, writer, max(3, int(round(window_s / self.dt))), self.lead)
         self.gaps = Gaps(self.rec, log)
@@ -242,7 +242,7 @@ class _Monitor(Receiver):
             slack=2 if mode == "lockstep" else 10 + self.lead,
             dt=self.dt if mode == "realtime" else None,
         )
-        self.world_key = f"{m.PREFIX}/{swarm}/world/stats"
+        self.world_key = m.world_stats_key(swarm)
         self.judge_key = m.judge_key(swarm)
         self.judge: m.JudgeMsg | None = None  # the world's newest judgement of its bodies
         self.clock_key = m.clock_key(swarm)

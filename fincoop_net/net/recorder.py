@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from fincoop_net.core.agent import tick_of
-from fincoop_net.core.controller import Body, initial_pose
+from fincoop_net.core.controller import initial_pose
 from fincoop_net.net import messages as m
 from fincoop_net.rundir import tick_record
 from fincoop_net.runlog import RunLogWriter
@@ -50,7 +50,7 @@ class Recorder:
         self.framed_k = -1  # the newest tick of the world's frames (every robot's pose)
         self.next_k = 0  # next record to write
         # the plant's side (docs/plant.md): poses and commands by tick, once a world is heard
-        self.body = Body.from_scenario(scn)
+        self.body = scn.body_model
         self.with_world = False
         self.framed = False  # the world's frames come (and replace the pose and cmd keys)
         self.poses: dict[int, dict[int, tuple[float, float, float]]] = {}

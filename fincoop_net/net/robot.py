@@ -162,8 +162,7 @@ def run_robot(
         raise ValueError(f"--plant must be one of {', '.join(PLANTS)}, got {plant!r}")
     ctrl = None
     if plant == "world":
-        hold = int(getattr(scn, "max_command_age_ticks", 0)) if mode == "realtime" else 0
-        lead = int(getattr(scn, "command_lead_ticks", 0)) if mode == "realtime" else 0
+        hold, lead = scn.command_hold(mode), scn.command_lead(mode)
         ctrl = Controller.from_scenario(scn, robot_id, hold_ticks=hold, lead_ticks=lead)
         agent = ctrl.agent
     else:

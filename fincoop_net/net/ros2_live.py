@@ -135,7 +135,7 @@ class RobotTopics:
     def __init__(self, session, scn, i: int, settings: Ros2Settings) -> None:
         wire = settings.wire()
         self.b, self.i, self.n = wire.build, i, scn.n
-        self.kin = getattr(scn, "kinematics", "single-integrator")
+        self.kin = scn.kinematics
         self.radius = max(float(scn.radius), 0.05)
         self.node = Ros2Node(session, wire, f"robot{i}", settings.namespace)
         self.odom = self.node.publisher(f"robot{i}/odom", ODOM)
@@ -173,7 +173,7 @@ class ClockTopics:
         self.static = self.node.publisher("markers", MARKERS, latched=True)  # late joiners get it
         self.markers = self.node.publisher("markers", MARKERS)
         self.every = max(1, round(scn.rate / MARKER_HZ))
-        self.formation = list(getattr(scn, "formation", ()) or ())
+        self.formation = list(scn.formation)
         self.static_at = -math.inf
         self.publish_static()
 

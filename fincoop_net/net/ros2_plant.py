@@ -178,7 +178,7 @@ def run_ros2_plant(scn, conf: zenoh.Config, cfg: Ros2PlantConfig, *, mode: str =
     """Bridge the swarm of ``scn`` to its ROS 2 robots until the clock's stop (or a signal)."""
     if mode != "realtime":
         raise ValueError("--plant ros2 runs in realtime (ROS robots move on the wall clock), not lockstep")
-    if int(getattr(scn, "command_lead_ticks", 0)):
+    if scn.command_lead_ticks:
         raise ValueError("--plant ros2 applies each command at once: it needs world.command_lead_ticks = 0")
     bad = sorted(i for i in cfg.origins if i >= scn.n)
     if bad:
@@ -199,9 +199,9 @@ class _Ros2Plant:
     def __init__(self, session, scn, swarm: str, cfg: Ros2PlantConfig, q, log) -> None:
         self.session, self.scn, self.swarm, self.cfg, self.q, self.log = session, scn, swarm, cfg, q, log
         self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
-        self.body = Body.from_scenario(scn)
-        self.disk = getattr(scn, "body", "point") == "disk"
-        self.max_age = int(getattr(scn, "max_command_age_ticks", 0))
+        self.body = scn.body_model
+        self.disk = scn.body == "disk"
+        self.max_age = scn.max_command_age_ticks
         self.stale_s = cfg.pose_timeout_s or max(POSE_TIMEOUT_S, (1 + self.max_age) * self.dt)
         self.wire = Ros2Wire(cfg.distro, cfg.domain_id)
         self.build = self.wire.build
@@ -518,8 +518,6 @@ class _Ros2Plant:
             self.log.warning("could not publish the plant's judgement: %s", e)
 
     def _publish_stats(self, reason: str) -> None:
-        from fincoop_net.net.world import world_stats_key
-
         stats = {
             "v": m.SCHEMA_VERSION, "type": "world", "swarm": self.swarm, "k": self.k, "pid": os.getpid(),
             "published": self.published, "received": self.received,
@@ -535,7 +533,7 @@ class _Ros2Plant:
         }  # fmt: skip
         try:
             self.session.put(
-                world_stats_key(self.swarm), msgpack.packb(stats, use_bin_type=True),
+                m.world_stats_key(self.swarm), msgpack.packb(stats, use_bin_type=True),
                 congestion_control=zenoh.CongestionControl.BLOCK, express=True,
             )  # fmt: skip
             time.sleep(0.05)
@@ -601,7 +599,7 @@ def check_plan(scn, mode: str, plant: str, ros: dict, ros_plant: dict) -> None:
     cfg = config_from_options(opts)
     if mode != "realtime":
         raise ValueError("--plant ros2 runs in realtime (ROS robots move on the wall clock), not lockstep")
-    if int(getattr(scn, "command_lead_ticks", 0)):
+    if scn.command_lead_ticks:
         raise ValueError("--plant ros2 applies each command at once: it needs world.command_lead_ticks = 0")
     bad = sorted(i for i in cfg.origins if i >= scn.n)
     if bad:

@@ -36,7 +36,6 @@ import msgpack
 import numpy as np
 import zenoh
 
-from fincoop_net.core.controller import Body
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
@@ -51,10 +50,6 @@ RESEND_S = 0.05  # lockstep: re-publish the current poses after this long withou
 PRESTART_MAX_S = 0.4
 CLOCK_GONE_GRACE_S: float = WorldOptions.clock_grace  # the --clock-grace default
 FINAL_CMDS_S = 0.5  # how long the last commands are waited for after the stop
-
-
-def world_stats_key(swarm: str) -> str:
-    return f"{m.PREFIX}/{swarm}/world/stats"
 
 
 def run_world(
@@ -111,11 +106,11 @@ class _World:
         self.judge = Judge(scn)
         self.judge_every = max(1, round(1.0 / self.dt))  # ticks between two judge messages
         self.conflicted: dict[int, set[int]] = {i: set() for i in range(self.n)}  # robot -> ticks
-        self.disk = getattr(scn, "body", "point") == "disk"
-        self.delay = int(getattr(scn, "sensing_delay_ticks", 0))
-        self.max_age = int(getattr(scn, "max_command_age_ticks", 0))
-        self.lead = int(getattr(scn, "command_lead_ticks", 0)) if mode == "realtime" else 0
-        self.body = Body.from_scenario(scn)
+        self.disk = scn.body == "disk"
+        self.delay = scn.sensing_delay_ticks
+        self.max_age = scn.max_command_age_ticks
+        self.lead = scn.command_lead(mode)
+        self.body = scn.body_model
         self.ahead: dict[int, dict[int, m.CmdMsg]] = {i: {} for i in range(self.n)}  # lead: by tick
         self.mispredicted = 0
         self.k = 0  # tick of the current poses
@@ -496,7 +491,7 @@ class _World:
             "held": self.held,
             "stopped": self.stopped,
             "mispredicted": self.mispredicted,
-            "engine": getattr(self.scn, "world_engine", "builtin"),
+            "engine": self.scn.world_engine,
             "engine_collisions": self.engine_collisions,
             "all_commands_ms": _percentiles(self.all_in_ms),
             "reason": reason[:200],
@@ -506,7 +501,7 @@ class _World:
             # BLOCK, not a put's default DROP: when the world stops, the monitor's link is full
             # of the robots' last states, and a dropped message loses the run's counters
             self.session.put(
-                world_stats_key(self.swarm),
+                m.world_stats_key(self.swarm),
                 msgpack.packb(stats, use_bin_type=True),
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 express=True,

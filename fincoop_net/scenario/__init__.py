@@ -9,7 +9,15 @@ model (the data), spec (every key, and the JSON Schema), values (typed readers),
 """
 
 from fincoop_net.scenario.checks import position_problems
-from fincoop_net.scenario.io import builtin_names, describe_builtins, load, resolve, to_toml, with_settings
+from fincoop_net.scenario.io import (
+    builtin_names,
+    describe_builtins,
+    load,
+    resolve,
+    to_toml,
+    with_lead,
+    with_settings,
+)
 from fincoop_net.scenario.model import (
     DEFAULT_DURATION,
     DEFAULT_RATE,
@@ -53,6 +61,7 @@ __all__ = [
     "schema",
     "table_keys",
     "to_toml",
+    "with_lead",
     "with_overrides",
     "with_settings",
 ]

@@ -178,11 +178,17 @@ def _check_target_path(
             for k, o in enumerate(obs):
                 gap = np.hypot(q[:, 0] - o.center[0], q[:, 1] - o.center[1]) - o.radius
                 i = int(np.argmin(gap))
-                if gap[i] <= r:
+                if gap[i] < 0:
                     errs.warn(
                         "target",
-                        f"{what} comes within {_fmt(gap[i])} of obstacle {k} (at t = {_fmt(ts[i])} s); "
-                        f"a robot of radius {_fmt(r)} needs more than {_fmt(r)}: it stays clear and "
+                        f"{what} goes through obstacle {k} (at t = {_fmt(ts[i])} s it is {_fmt(-gap[i])} m "
+                        f"inside it); a robot of radius {_fmt(r)} stays clear and lags there",
+                    )
+                elif gap[i] <= r:
+                    errs.warn(
+                        "target",
+                        f"{what} comes within {_fmt(gap[i])} m of obstacle {k} (at t = {_fmt(ts[i])} s); "
+                        f"a robot of radius {_fmt(r)} needs more than {_fmt(r)} m: it stays clear and "
                         "lags there",
                     )
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from fincoop_net.scenario.model import DEFAULT_SCENARIO, Scenario, ScenarioError
-from fincoop_net.scenario.parse import _build, from_dict
+from fincoop_net.scenario.parse import _build
 from fincoop_net.scenario.resize import with_overrides
 from fincoop_net.scenario.values import _label, _plain
 
@@ -34,14 +34,26 @@ def describe_builtins() -> list[tuple[str, str]]:
     return out
 
 
+# The first line ``to_toml`` writes when it is given the scenario's origin: a run directory's
+# scenario.toml then reports problems under the name of the file the user gave.
+ORIGIN = "# fincoop-net: resolved from "
+
+
 def _parse_text(text: str, source: str) -> Scenario:
+    first = text.split("\n", 1)[0]
+    label = first[len(ORIGIN) :].strip() or None if first.startswith(ORIGIN) else None
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         m = re.search(r"at line (\d+)", str(e))
         where = f"line {m.group(1)}" if m else "(syntax)"
         raise ScenarioError(f"{_label(source)}: {where}: invalid TOML: {e}") from None
-    return _build(d, source)
+    except RecursionError:  # tomllib recurses once per nested array or inline table
+        raise ScenarioError(
+            f"{_label(source)}: (top level): invalid TOML: nested deeper than the TOML parser can read "
+            "(no scenario key nests deeper than 4)"
+        ) from None
+    return _build(d, source, label)
 
 
 def load(name_or_path: str | Path | None = None) -> Scenario:
@@ -83,7 +95,7 @@ def with_settings(s: Scenario, settings: list[str] | tuple[str, ...]) -> Scenari
     (``2.5``, ``"sign"``, ``[1, 2]``), or taken as a bare string when it is not one."""
     if not settings:
         return s
-    label = _label(s.source)
+    label = s.label
     raw = _plain(s.raw)
     for item in settings:
         key, eq, text = item.partition("=")
@@ -92,6 +104,8 @@ def with_settings(s: Scenario, settings: list[str] | tuple[str, ...]) -> Scenari
             raise ScenarioError(f"{label}: --set {item}: expected KEY=VALUE, e.g. algorithm.xi1=2.5")
         try:
             value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except RecursionError:
+            raise ScenarioError(f"{label}: --set {key}: the value nests deeper than TOML can read") from None
         except tomllib.TOMLDecodeError:
             value = text.strip()
         *tables, leaf = key.split(".")
@@ -102,7 +116,15 @@ def with_settings(s: Scenario, settings: list[str] | tuple[str, ...]) -> Scenari
                 raise ScenarioError(f"{label}: --set {item}: {t} is not a table")
             node = child
         node[leaf] = value
-    return from_dict(raw, s.source)
+    return _build(raw, s.source, s.label)
+
+
+def with_lead(s: Scenario, ticks: int) -> Scenario:
+    """The scenario with ``world.command_lead_ticks`` = ``ticks``, re-validated: the typed
+    override for the lead ``fincoop run`` chooses for delayed links (docs/plant.md)."""
+    raw = _plain(s.raw)
+    raw.setdefault("world", {})["command_lead_ticks"] = int(ticks)
+    return _build(raw, s.source, s.label)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -138,10 +160,12 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
 
-def to_toml(raw: dict) -> str:
+def to_toml(raw: dict, origin: str | None = None) -> str:
     """A scenario dict (``Scenario.raw``) as TOML: top-level keys, tables, [[obstacles]].
-    ``load`` of the text gives back the same scenario, bit for bit."""
-    out = [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, dict) and k != "obstacles"]
+    ``load`` of the text gives back the same scenario, bit for bit; with ``origin`` (the
+    scenario's ``label``) its messages keep naming the file the user gave."""
+    out = [f"{ORIGIN}{origin}"] if origin else []
+    out += [f"{k} = {_toml_value(v)}" for k, v in raw.items() if not isinstance(v, dict) and k != "obstacles"]
     for k, v in raw.items():
         if isinstance(v, dict):
             out.append(f"\n[{k}]")

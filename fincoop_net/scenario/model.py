@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
+from fincoop_net.core.controller import Body
 from fincoop_net.core.params import LawParams
 from fincoop_net.core.trajectories import Trajectory
 
@@ -15,6 +17,9 @@ MAX_PATH_SAMPLES = 20001  # target-path check resolution cap (one sample per tic
 # The automatic formation keeps its slots' paths clear of obstacles at this many points of
 # the run (a slot n x samples x obstacles array per packing round, at load).
 FORMATION_PATH_SAMPLES = 1001
+# No scenario key nests deeper than 4 (a table, an array of pairs, a pair); a file nested far
+# deeper is refused before anything recurses into it.
+MAX_NESTING = 16
 
 Vec = tuple[float, float]
 
@@ -79,6 +84,9 @@ class Scenario:
     # What the loader noticed but let run (e.g. a target path through an obstacle): the
     # law keeps every robot clear, so the swarm follows as closely as it safely can.
     warnings: tuple[str, ...] = field(default=(), compare=False)
+    # What messages call the scenario: the file the user gave (``my8.toml``), also where a
+    # run's processes load the run directory's copy of it (``to_toml``'s ``origin``).
+    label: str = field(default="<dict>", compare=False)
 
     @property
     def n(self) -> int:
@@ -91,3 +99,18 @@ class Scenario:
     @property
     def ticks(self) -> int:
         return round(self.duration * self.rate)
+
+    def command_lead(self, mode: str) -> int:
+        """The lead a run of ``mode`` plans its commands with (docs/plant.md): the scenario's
+        ``command_lead_ticks`` in realtime; lockstep waits for every command, so 0."""
+        return self.command_lead_ticks if mode == "realtime" else 0
+
+    def command_hold(self, mode: str) -> int:
+        """The ticks a late command is held for (``max_command_age_ticks``) in realtime; 0 in
+        lockstep, where no command is late."""
+        return self.max_command_age_ticks if mode == "realtime" else 0
+
+    @cached_property
+    def body_model(self) -> Body:
+        """What a controller must know of its body (the same for every robot), made once."""
+        return Body.from_scenario(self)

@@ -19,7 +19,14 @@ from fincoop_net.scenario.checks import (
     _check_target_path,
     _check_target_speed,
 )
-from fincoop_net.scenario.model import FORMATION_PATH_SAMPLES, MAX_TICKS, Obstacle, Scenario, Workspace
+from fincoop_net.scenario.model import (
+    FORMATION_PATH_SAMPLES,
+    MAX_NESTING,
+    MAX_TICKS,
+    Obstacle,
+    Scenario,
+    Workspace,
+)
 from fincoop_net.scenario.values import (
     _default_name,
     _Errors,
@@ -171,10 +178,29 @@ def _parse_graph(
     return g
 
 
-def _build(d: Any, source: str) -> Scenario:
-    errs = _Errors(_label(source))
+def _depth(d: Any) -> int:
+    """How deep tables and arrays nest in ``d`` (a scalar: 0), without recursion."""
+    deepest, stack = 0, [(d, 1)]
+    while stack:
+        v, level = stack.pop()
+        items = v.values() if isinstance(v, dict) else v if isinstance(v, list | tuple) else None
+        if items is None:
+            continue
+        deepest = max(deepest, level)
+        if level <= MAX_NESTING:  # past the limit the answer is "too deep" already
+            stack.extend((x, level + 1) for x in items)
+    return deepest
+
+
+def _build(d: Any, source: str, label: str | None = None) -> Scenario:
+    label = label or _label(source)
+    errs = _Errors(label)
     if not isinstance(d, dict):
         errs.add("(top level)", f"expected a table, got {_kind(d)}")
+        errs.raise_if_any()
+    depth = _depth(d)
+    if depth > MAX_NESTING:
+        errs.add("(top level)", f"nested more than {MAX_NESTING} levels deep; no key nests deeper than 4")
         errs.raise_if_any()
     raw = _plain(d)
     if "name" not in raw:
@@ -226,6 +252,11 @@ def _build(d: Any, source: str) -> Scenario:
     if rv["body"] == "disk" and radius is not None and rate is not None and params is not None:
         _check_sensing_range(rv, radius, params.max_speed, rate, world, errs)
     lead = world["command_lead_ticks"] or 0
+    if ticks is not None and lead >= ticks:
+        errs.add(
+            "world.command_lead_ticks",
+            f"{lead} ticks is not shorter than the run ({ticks} ticks): no command would ever be applied",
+        )
     if lead > 0 and rv["body"] == "disk" and params is not None and params.max_speed is None:
         errs.warn(
             "world.command_lead_ticks",
@@ -282,6 +313,7 @@ def _build(d: Any, source: str) -> Scenario:
         max_command_age_ticks=world["max_command_age_ticks"],
         command_lead_ticks=world["command_lead_ticks"],
         source=source,
+        label=label,
         raw=raw,
         warnings=tuple(errs.warnings),
     )
@@ -295,19 +327,13 @@ def _auto_formation(
     buffers (controller.formation_margin), the control points at t = 0; no slot U(t) + d_i
     on an obstacle or at a wall over the run's ``duration`` (None: at t = 0 only), where a
     packing allows it."""
-    from types import SimpleNamespace
-
     from fincoop_net.core import bodies
     from fincoop_net.core.controller import Body, formation_margin
     from fincoop_net.core.formation import auto_formation
 
     vmax = params.max_speed if params is not None else None
-    shape = SimpleNamespace(
-        kinematics=rv["kinematics"], params=SimpleNamespace(max_speed=vmax),
-        max_turn_rate=rv["max_turn_rate"], body="disk", control_offset=rv["control_offset"],
-        radius=radius, dt=1.0 / rate,
-    )  # fmt: skip
-    body = Body.from_scenario(shape)
+    kin, l, wmax = rv["kinematics"], rv["control_offset"], rv["max_turn_rate"]
+    body = Body.of(kin, radius, l, vmax, wmax, 1.0 / rate, disk=True)
     starts = list(initial)
     if rv["kinematics"] == "unicycle":
         starts = [bodies.control_point(c, th, body.l) for c, th in zip(initial, headings, strict=True)]

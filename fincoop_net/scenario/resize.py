@@ -11,7 +11,7 @@ from fincoop_net.core.trajectories import sample_path
 from fincoop_net.scenario.checks import _PointGrid
 from fincoop_net.scenario.model import MAX_PATH_SAMPLES, Scenario, ScenarioError, Vec
 from fincoop_net.scenario.parse import _build
-from fincoop_net.scenario.values import _face_target, _fmt, _label, _plain, _show
+from fincoop_net.scenario.values import _face_target, _fmt, _plain, _show
 
 _MAX_CANDIDATES = 200_000
 
@@ -111,7 +111,7 @@ def with_overrides(s: Scenario, *, robots: int | None = None, duration: float | 
     free spots of a grid of spacing 3r, searched outwards); an explicit edge
     list grows as a chain (new robot i links to i - 1) so the graph stays connected.
     """
-    label = _label(s.source)
+    label = s.label
     if robots is None and duration is None:
         return s
     raw = _plain(s.raw)
@@ -156,7 +156,7 @@ def with_overrides(s: Scenario, *, robots: int | None = None, duration: float | 
             if "headings" in rob:  # the new robots face the target, as by default
                 rob["headings"] = list(rob["headings"]) + list(_face_target(s.target, tuple(extra)) or ())
     try:
-        return _build(raw, s.source)
+        return _build(raw, s.source, s.label)
     except ScenarioError as e:
         raise ScenarioError(
             [*e.errors, f"{label}: overrides: the problems above appear after {', '.join(notes)}"]
