@@ -21,8 +21,6 @@ from pathlib import Path
 
 from fincoop_net.summary import read_summary
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # test_view's Foxglove client
-
 
 def _size(path: Path) -> int:
     return (
@@ -74,7 +72,7 @@ def bench_export(work: Path) -> None:
 
 def _viewer(port: int, stop: threading.Event, counts: dict) -> None:
     """A live Foxglove client: subscribes to every channel and reads everything until ``stop``."""
-    from test_view import FoxgloveClient
+    from foxglove_client import FoxgloveClient  # beside this script
 
     deadline = time.monotonic() + 60
     client = None

@@ -15,8 +15,6 @@ DIR/sSEED.toml (to replay one with ``fincoop simulate``).
 
 from __future__ import annotations
 
-import math
-import random
 import sys
 import tomllib
 from pathlib import Path
@@ -24,63 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from fincoop_net.scenario import ScenarioError, from_dict
+from fincoop_net.scenario.generate import user_text as scenario_text
 from fincoop_net.sim import simulate
 from fincoop_net.summary import summarize
-
-
-def scenario_text(seed: int) -> str:
-    rng = random.Random(seed)
-    n = rng.randint(2, 12)
-    r = rng.choice([0.05, 0.1, 0.15, 0.2])
-    w = rng.choice([3.0, 4.0, 6.0])
-    sp = max(4 * r, 0.35)
-    cols = max(1, int((2 * w - 1) // sp))
-    starts = [
-        (round(-w + 0.6 + (i % cols) * sp + rng.uniform(-0.05, 0.05), 3),
-         round(-w / 2 - 0.9 + (i // cols) * sp + rng.uniform(-0.05, 0.05), 3))
-        for i in range(n)
-    ]  # fmt: skip
-    kind = rng.choice(["circle", "line", "lemniscate", "static", "waypoints"])
-    out = [f'name = "random{seed}"', f"duration = {rng.choice([40.0, 60.0])}"]
-    out += [f"rate = {rng.choice([20.0, 50.0, 100.0])}", "", "[robots]", f"radius = {r}"]
-    out.append("initial = [" + ", ".join(f"[{x}, {y}]" for x, y in starts) + "]")
-    graph = rng.choice(["ring", "path", "complete", "edges"])
-    if graph == "edges":
-        out.append("edges = [" + ", ".join(f"[{i}, {i + 1}]" for i in range(n - 1)) + "]")
-    else:
-        out.append(f'graph = "{graph}"')
-    limited = rng.random() < 0.7
-    if limited:
-        out.append(f"max_speed = {rng.choice([0.3, 0.5, 1.0])}")
-    if limited and rng.random() < 0.4:
-        out += ['kinematics = "unicycle"', f"max_turn_rate = {rng.choice([1.5, 2.0, 3.0])}"]
-    if rng.random() < 0.2:
-        out.append('body = "point"')
-    out += ["", "[target]", f'kind = "{kind}"']
-    cx, cy = round(rng.uniform(-0.5, 0.5), 2), round(rng.uniform(0.0, 1.0), 2)
-    if kind in ("circle", "lemniscate"):
-        out += [f"center = [{cx}, {cy}]", f"radius = {rng.choice([1.0, 1.5])}"]
-        out.append(f"omega = {rng.choice([0.05, 0.1, 0.2])}")
-    elif kind == "line":
-        out += [f"start = [{-w / 2}, 0.0]", f"velocity = [{rng.choice([0.02, 0.05])}, 0.0]"]
-    elif kind == "static":
-        out.append(f"point = [{cx}, {cy}]")
-    else:
-        out.append(f"points = [[{cx}, {cy}], [{cx + 1}, {cy}], [{cx + 1}, {cy + 1}]]")
-        out.append("times = [0.0, 10.0, 20.0]")
-    out += ["", "[workspace]", f"min = [{-w}, {-w}]", f"max = [{w}, {w}]"]
-    obstacles: list[tuple[float, float, float]] = []
-    for _ in range(rng.randint(0, 3)):
-        for _ in range(50):
-            ox, oy = rng.uniform(-w + 0.8, w - 0.8), rng.uniform(-w / 2, -0.5)
-            rho = rng.choice([0.2, 0.3])
-            clear = all(math.hypot(ox - x, oy - y) > rho + r + 0.3 for x, y in starts)
-            apart = all(math.hypot(ox - a, oy - b) > rho + rb + 4 * r + 0.1 for a, b, rb in obstacles)
-            if clear and apart:
-                obstacles.append((ox, oy, rho))
-                out += ["", "[[obstacles]]", f"center = [{ox:.2f}, {oy:.2f}]", f"radius = {rho}"]
-                break
-    return "\n".join(out) + "\n"
 
 
 def why(scn, res, sm: dict) -> str:

@@ -5,7 +5,7 @@
     python scripts/runtime_sweep.py 25 60 --duration 4 --set world.engine=irsim
 
 For each seed: every run's return code, its summary.json against the keys scripts rely on
-(tests/contract.py, docs/summary.md), the contacts the world judged and the engine's own
+(scripts/contract.py, docs/summary.md), the contacts the world judged and the engine's own
 collisions (IR-SIM's, with ``world.engine=irsim``), the realtime run's missed ticks, and
 whether the lockstep run's final positions equal simulate's bit for bit. A last line tallies
 the seeds. Exit 1 if any seed failed a check (missed ticks in realtime are reported, not
@@ -52,7 +52,7 @@ def check_seed(
     seed: int, root: Path, duration: float, sets: list[str], scenarios, contract
 ) -> tuple[str, bool]:
     """One line for the seed, and whether every check held (``scenarios``: random_scenarios.py,
-    ``contract``: tests/contract.py, as modules)."""
+    ``contract``: scripts/contract.py, as modules)."""
     text = scenarios.scenario_text(seed)
     scn = root / f"s{seed}.toml"
     scn.write_text(text)
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="/tmp/fincoop-sweep")
     args = ap.parse_args(argv)
     scenarios = _load(HERE / "random_scenarios.py", "random_scenarios")
-    contract = _load(HERE.parent / "tests" / "contract.py", "contract")
+    contract = _load(HERE / "contract.py", "contract")
     Path(args.out).mkdir(parents=True, exist_ok=True)
     root = Path(tempfile.mkdtemp(prefix=time.strftime("%Y%m%dT%H%M%S-"), dir=args.out))
     print(f"runs under {root}", flush=True)

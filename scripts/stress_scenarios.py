@@ -1,4 +1,5 @@
-"""Random scenarios like the hidden ones, through ``simulate`` (not a test: prints numbers).
+"""Random scenarios (``stress`` of fincoop_net/scenario/generate.py) through ``simulate``
+(not a test: prints numbers).
 
     python scripts/stress_scenarios.py 0 120        # seeds [0, 120)
 
@@ -11,88 +12,19 @@ Prints one line per seed, then the tally by (clean | warned) x (sat | sign).
 
 from __future__ import annotations
 
-import math
 import sys
 from collections import Counter
 
-import numpy as np
-
 from fincoop_net.scenario import ScenarioError, from_dict
+from fincoop_net.scenario.generate import stress
 from fincoop_net.sim import simulate
 from fincoop_net.summary import summarize
-
-KINDS = ["static", "line", "circle", "lemniscate", "waypoints"]
-GRAPHS = ["ring", "path", "complete", "edges"]
-
-
-def scenario(seed: int) -> dict | None:
-    rng = np.random.default_rng(seed)
-    n, m = int(rng.integers(2, 13)), int(rng.integers(0, 9))
-    r = float(rng.choice([0.05, 0.1, 0.15]))
-    half = float(rng.choice([3.0, 4.0, 5.0]))
-    obs: list[tuple[np.ndarray, float]] = []
-    for _ in range(300):
-        if len(obs) == m:
-            break
-        c, rho = rng.uniform(-half + 0.6, half - 0.6, 2), float(rng.uniform(0.1, 0.5))
-        if all(np.linalg.norm(c - o) > rho + ro + 4 * r for o, ro in obs):
-            obs.append((c, rho))
-    starts: list[np.ndarray] = []
-    for _ in range(5000):
-        if len(starts) == n:
-            break
-        x = rng.uniform(-half + 0.3, half - 0.3, 2)
-        if all(np.linalg.norm(x - o) > ro + 2 * r for o, ro in obs) and all(
-            np.linalg.norm(x - y) > 3 * r for y in starts
-        ):
-            starts.append(x)
-    if len(starts) < n:
-        return None
-    R = float(rng.uniform(0.8, half - 1.0))
-    kind = KINDS[seed % 5]
-    target = {
-        "static": {"point": rng.uniform(-half + 1, half - 1, 2).tolist()},
-        "line": {"start": rng.uniform(-1, 1, 2).tolist(), "velocity": rng.uniform(-0.05, 0.05, 2).tolist()},
-        "circle": {"center": [0.0, 0.0], "radius": R, "omega": float(rng.uniform(0.05, 0.3))},
-        "lemniscate": {"center": [0.0, 0.0], "radius": R, "omega": float(rng.uniform(0.05, 0.25))},
-        "waypoints": {
-            "points": rng.uniform(-half + 1, half - 1, (4, 2)).tolist(),
-            "times": [0.0, 8.0, 16.0, 24.0],
-        },
-    }[kind]
-    if kind in ("circle", "lemniscate"):
-        target["phase"] = float(rng.uniform(0, 6))
-    robots: dict = {"radius": r, "initial": [s.tolist() for s in starts]}
-    graph = GRAPHS[seed % 4]
-    if graph == "edges":
-        robots["edges"] = [[i, i + 1] for i in range(n - 1)] + ([[0, n - 1]] if n > 2 else [])
-    else:
-        robots["graph"] = graph
-    if rng.random() < 0.35:
-        ring = max(0.3, 1.6 * r * n / (2 * np.pi) + 2 * r)
-        robots["formation"] = [
-            [ring * math.cos(a), ring * math.sin(a)] for a in np.linspace(0, 2 * np.pi, n, endpoint=False)
-        ]
-    if rng.random() < 0.3:
-        robots["max_speed"] = float(rng.uniform(0.5, 2.0))
-    d = {
-        "name": f"stress-{seed}",
-        "duration": 40.0,
-        "rate": float(rng.choice([20.0, 50.0, 100.0])),
-        "robots": robots,
-        "target": {"kind": kind, **target},
-        "workspace": {"min": [-half, -half], "max": [half, half]},
-        "obstacles": [{"center": c.tolist(), "radius": rho} for c, rho in obs],
-    }
-    if rng.random() < 0.3:
-        d["algorithm"] = {"consensus": "sign"}
-    return d
 
 
 def main(lo: int, hi: int) -> None:
     tally: Counter = Counter()
     for seed in range(lo, hi):
-        d = scenario(seed)
+        d = stress(seed)
         if d is None:
             continue
         try:

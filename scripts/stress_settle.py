@@ -3,16 +3,16 @@
     python scripts/stress_settle.py sat     # or: sign
 
 60 seeds x (5 robots, 4 obstacles) and (8 robots, 8 obstacles), 40 s runs at 20/50/100 Hz,
-ring / complete / path graphs, static / line / circle targets, from test_sim's generator.
+ring / complete / path graphs, static / line / circle targets, from the
+property tests' generator (``sampled`` of fincoop_net/scenario/generate.py).
 """
 
 import sys
 
-sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))
 import numpy as np
-from test_sim import random_scenario
 
 from fincoop_net.scenario import ScenarioError, from_dict
+from fincoop_net.scenario.generate import sampled
 from fincoop_net.sim import simulate
 from fincoop_net.summary import summarize
 
@@ -21,9 +21,7 @@ rows = []
 fails = []
 for seed in range(60):
     for n, m in [(5, 4), (8, 8)]:
-        raw = random_scenario(
-            seed, [20.0, 50.0, 100.0][seed % 3], n, m, ["static", "line", "circle"][seed % 3]
-        )
+        raw = sampled(seed, [20.0, 50.0, 100.0][seed % 3], n, m, ["static", "line", "circle"][seed % 3])
         if raw is None:
             continue
         raw["duration"] = 40.0

@@ -1,4 +1,4 @@
-"""tests/contract.py, the summary.json checker the runtime tests use (docs/summary.md)."""
+"""scripts/contract.py, the summary.json checker the runtime tests use (docs/summary.md)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,13 @@ import json
 from pathlib import Path
 
 import pytest
-from contract import check_summary, problems
+from helpers import load_file
 
 from fincoop_net.rundir import simulate_to_dir
 from fincoop_net.scenario import load, with_overrides
+
+_contract = load_file("scripts/contract.py")
+check_summary, problems = _contract.check_summary, _contract.problems
 
 
 @pytest.fixture(scope="module")

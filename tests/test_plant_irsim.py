@@ -253,6 +253,9 @@ def test_time_per_step(kinematics, capsys):
                 plant.apply(cmds, scn.dt)
             per = (time.perf_counter() - t0) / steps
             assert not plant.collisions().any()
+            # every step applied the command: each body moved 301 steps of 0.05 m/s along x
+            moved = plant.poses()[:, 0] - np.array([p[0] for p in starts])
+            assert moved == pytest.approx(np.full(n, 301 * 0.05 * scn.dt), rel=1e-6)
         with capsys.disabled():
             print(
                 f"\nIrsimPlant {kinematics}: {n} robots, {len(obstacles)} obstacles + walls: "

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 from helpers import examples
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from fincoop_net.core import neurodynamics as nd
@@ -23,8 +23,7 @@ def test_two_robots_in_their_own_rows_never_come_closer_than_two_buffers(px, py,
     """Robot i at p keeps a_j^T x <= b_j of robot j at q; robot j the same from its side:
     any two such points are >= 2 beta apart (checked on random samples of both half-planes)."""
     d = math.hypot(qx - px, qy - py)
-    if d <= 2.0 * beta + 1e-6:
-        return  # inside the buffer already: no row to check (the step rule stops the approach)
+    assume(d > 2.0 * beta + 1e-6)  # inside the buffer: no row to check (the step rule stops it)
     ri = sensed_rows((px, py), [(qx, qy, beta)])[0]
     rj = sensed_rows((qx, qy), [(px, py, beta)])[0]
     bi_s, bj_s = ri[2], rj[2]
@@ -36,9 +35,9 @@ def test_two_robots_in_their_own_rows_never_come_closer_than_two_buffers(px, py,
     b_j = a_j @ (qx, qy) + bj_s
     xi = xi[xi @ a_i <= b_i]
     xj = xj[xj @ a_j <= b_j]
-    if len(xi) and len(xj):
-        gaps = np.linalg.norm(xi[:, None, :] - xj[None, :, :], axis=2)
-        assert gaps.min() >= 2.0 * beta - 1e-9
+    assume(len(xi) and len(xj))  # both half-planes sampled
+    gaps = np.linalg.norm(xi[:, None, :] - xj[None, :, :], axis=2)
+    assert gaps.min() >= 2.0 * beta - 1e-9
 
 
 def test_the_slack_at_the_robot_is_positive_exactly_outside_the_buffer():
@@ -55,8 +54,7 @@ def test_the_slack_at_the_robot_is_positive_exactly_outside_the_buffer():
 )  # fmt: skip
 def test_project_on_rows_is_feasible_and_closest(xdx, xdy, rows):
     rows = [(ax, ay, s) for ax, ay, s in rows if math.hypot(ax, ay) > 1e-3]
-    if not rows:
-        return
+    assume(rows)
     step, tau = 0.01, 0.95
     vx, vy = nd.project_on_rows(xdx, xdy, rows, step, tau)
     limit = [tau * s / step for _, _, s in rows]
@@ -68,9 +66,9 @@ def test_project_on_rows_is_feasible_and_closest(xdx, xdy, rows):
     ok = np.ones_like(X, dtype=bool)
     for (ax, ay, _), c in zip(rows, limit, strict=True):
         ok &= ax * X + ay * Y <= c
-    if ok.any():
-        best = ((X[ok] - xdx) ** 2 + (Y[ok] - xdy) ** 2).min()
-        assert (vx - xdx) ** 2 + (vy - xdy) ** 2 <= best + 1e-9
+    assert ok[120, 120]  # v = 0 keeps within every row (each slack s >= 0): the grid is feasible
+    best = ((X[ok] - xdx) ** 2 + (Y[ok] - xdy) ** 2).min()
+    assert (vx - xdx) ** 2 + (vy - xdy) ** 2 <= best + 1e-9
 
 
 def test_slide_past_turns_right_when_head_on():

@@ -20,7 +20,6 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from contract import assert_contract
 from helpers import load_file, world_stops
 
 from fincoop_net.net import messages as m
@@ -28,7 +27,10 @@ from fincoop_net.net import robot as robot_mod
 from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
 from fincoop_net.runlog import read_log
 from fincoop_net.scenario import load, with_overrides
+from fincoop_net.scenario.generate import user_text
 from fincoop_net.sim import simulate
+
+assert_contract = load_file("scripts/contract.py").assert_contract
 
 pytestmark = pytest.mark.net
 
@@ -105,7 +107,7 @@ def _run(args: list[str], timeout: float = 90) -> subprocess.CompletedProcess:
 
 
 def _contract_ok(run_dir: Path) -> None:
-    """summary.json has every key of its mode, with the right types (tests/contract.py)."""
+    """summary.json has every key of its mode, with the right types (scripts/contract.py)."""
     assert_contract(run_dir)
 
 
@@ -155,8 +157,8 @@ def test_lockstep_equals_simulate(tmp_path, name, kinematics):
 
 
 def _random_scenario(seed: int, path: Path) -> Path:
-    """The scenario of ``seed`` that scripts/random_scenarios.py writes (the kind a user writes)."""
-    path.write_text(load_file("scripts/random_scenarios.py").scenario_text(seed))
+    """The scenario of ``seed`` that scripts/random_scenarios.py sweeps (the kind a user writes)."""
+    path.write_text(user_text(seed))
     return path
 
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 from helpers import examples
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from fincoop_net.core import metrics
@@ -16,50 +16,9 @@ from fincoop_net.core.geometry import World
 from fincoop_net.rundir import simulate_to_dir
 from fincoop_net.runlog import RunLogError, read_log
 from fincoop_net.scenario import ScenarioError, from_dict, load, with_overrides
+from fincoop_net.scenario.generate import sampled
 from fincoop_net.sim import simulate
 from fincoop_net.summary import summarize
-
-
-def random_scenario(seed: int, dt_rate: float, n: int, m: int, kind: str) -> dict | None:
-    """A random valid-looking scenario dict; None when rejection sampling gives up."""
-    rng = np.random.default_rng(seed)
-    r = 0.1
-    obstacles: list[tuple[np.ndarray, float]] = []
-    for _ in range(200):
-        if len(obstacles) == m:
-            break
-        c, rho = rng.uniform(-2.3, 2.3, 2), float(rng.uniform(0.1, 0.45))
-        if all(np.linalg.norm(c - o) > rho + ro + 4 * r for o, ro in obstacles):
-            obstacles.append((c, rho))
-    starts: list[np.ndarray] = []
-    for _ in range(2000):
-        if len(starts) == n:
-            break
-        x = rng.uniform(-2.8, 2.8, 2)
-        if all(np.linalg.norm(x - o) > ro + 2 * r for o, ro in obstacles) and all(
-            np.linalg.norm(x - y) > 3 * r for y in starts
-        ):
-            starts.append(x)
-    if len(starts) < n:
-        return None
-    target = {
-        "static": {"kind": "static", "point": rng.uniform(-2.5, 2.5, 2).tolist()},
-        "line": {
-            "kind": "line",
-            "start": rng.uniform(-1, 1, 2).tolist(),
-            "velocity": rng.uniform(-0.1, 0.1, 2).tolist(),
-        },
-        "circle": {"kind": "circle", "center": [0.0, 0.0], "radius": 1.5, "omega": 0.3},
-    }[kind]
-    return {
-        "name": f"random-{seed}",
-        "duration": 3.0,
-        "rate": dt_rate,
-        "robots": {"radius": r, "initial": [s.tolist() for s in starts], "graph": "ring"},
-        "target": target,
-        "workspace": {"min": [-3.0, -3.0], "max": [3.0, 3.0]},
-        "obstacles": [{"center": c.tolist(), "radius": rho} for c, rho in obstacles],
-    }
 
 
 @settings(max_examples=examples(25), deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -72,14 +31,14 @@ def random_scenario(seed: int, dt_rate: float, n: int, m: int, kind: str) -> dic
     st.sampled_from(["sat", "sign"]),
 )
 def test_no_step_ever_ends_in_collision(seed, rate, n, m, kind, consensus):
-    raw = random_scenario(seed, rate, n, m, kind)
-    if raw is None:
-        return
+    raw = sampled(seed, rate, n, m, kind)
+    assume(raw is not None)  # rejection sampling gave up: no scenario (hypothesis draws another)
     raw["algorithm"] = {"consensus": consensus}
     try:
         scn = from_dict(raw, "random")
     except ScenarioError:
-        return  # e.g. the random target path grazes an obstacle: not a scenario to run
+        scn = None  # e.g. the random target path grazes an obstacle: not a scenario to run
+    assume(scn is not None)
     res = simulate(scn)
     world = World.from_scenario(scn)
     clear = metrics.clearances(res.positions, world.obs_c, world.obs_r, scn.radius)

@@ -29,9 +29,13 @@ def _close(a, b) -> None:
         assert a == b
 
 
-@pytest.mark.parametrize("name", ["paper-ring5", "unicycle-ring5", "paper-points5"])
-def test_stream_gives_the_summary_of_summarize(name):
-    scn = resolve(name, duration=3.0)
+@pytest.mark.parametrize(
+    ("name", "duration", "settles"),
+    [("paper-ring5", 3.0, False), ("unicycle-ring5", 3.0, False), ("paper-points5", 3.0, False),
+     ("formation-square4", 7.0, True)],  # settles at 5.2 s: the settling figures are compared too
+)  # fmt: skip
+def test_stream_gives_the_summary_of_summarize(name, duration, settles):
+    scn = resolve(name, duration=duration)
     r = simulate(scn)
     keep = np.arange(len(r.times))
     keep = keep[keep % 7 != 3]  # rows left out (incomplete records): the stream never sees them
@@ -44,7 +48,9 @@ def test_stream_gives_the_summary_of_summarize(name):
         stream.add(times[i], pos[i], targets[i], heads[i], cmds[i])
     got = stream.result()
     _close(got, want)
-    assert want["settling_time_s"] is None or want["settling_time_s"] > times[0]
+    assert (want["settling_time_s"] is not None) == settles
+    if settles:
+        assert times[0] < want["settling_time_s"] < times[-1]
 
 
 def test_stream_without_headings_has_no_command_figures():

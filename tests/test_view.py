@@ -1,8 +1,5 @@
-"""The live view (fincoop_net/view.py) against a real swarm, read by a Foxglove WebSocket client.
-
-The client is the ``websockets`` package speaking the Foxglove WebSocket protocol by hand
-(advertise / subscribe / binary message data); messages are decoded with Google's protobuf
-runtime from the schema the server advertises, not with foxglove-sdk. The robots it receives
+"""The live view (fincoop_net/view.py) against a real swarm, read by a Foxglove WebSocket client
+(scripts/foxglove_client.py: the protocol by hand, not foxglove-sdk). The robots it receives
 must be where the monitor's log says they were at the tick each robot entity names.
 """
 
@@ -20,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from websockets.sync.client import connect
+from helpers import load_file
 
 from fincoop_net.net.session import free_port, loopback_endpoint
 
@@ -30,81 +27,12 @@ except ImportError:
     from fincoop_net.replay import load_run
 
 pytestmark = pytest.mark.net
-# foxglove-sdk 0.30 speaks foxglove.sdk.v1 (the successor of foxglove.websocket.v1, same messages);
-# a client offers both, as Foxglove's app does
-SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
+_client = load_file("scripts/foxglove_client.py")
+FoxgloveClient, SUBPROTOCOLS = _client.FoxgloveClient, _client.SUBPROTOCOLS
 
 
 def _cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "fincoop_net", *args]
-
-
-def _decoder(channel: dict):
-    """A protobuf message class from an advertised channel's schema (a FileDescriptorSet)."""
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-
-    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
-    pool = descriptor_pool.DescriptorPool()
-    pending = list(fds.file)
-    while pending:  # add each file once its dependencies are in
-        added = [fd for fd in pending if all(_has(pool, d) for d in fd.dependency)]
-        assert added, "schema files with unresolved dependencies"
-        for fd in added:
-            pool.Add(fd)
-            pending.remove(fd)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
-
-
-def _has(pool, name: str) -> bool:
-    try:
-        pool.FindFileByName(name)
-        return True
-    except KeyError:
-        return False
-
-
-class FoxgloveClient:
-    """The client side of the protocol: channels from ``advertise``, ``subscribe``, and the binary
-    message-data frames (opcode 1, uint32 subscription id, uint64 log time, payload)."""
-
-    def __init__(self, url: str, sock: socket.socket | None = None, max_queue: int | None = 64) -> None:
-        self.ws = connect(url, subprotocols=SUBPROTOCOLS, sock=sock, max_queue=max_queue, open_timeout=10)
-        self.channels: dict[str, dict] = {}
-        self.subs: dict[int, str] = {}
-        deadline = time.monotonic() + 10
-        while not self.channels and time.monotonic() < deadline:
-            msg = self.ws.recv(timeout=10)
-            if isinstance(msg, str):
-                d = json.loads(msg)
-                if d.get("op") == "advertise":
-                    self.channels = {c["topic"]: c for c in d["channels"]}
-        assert self.channels, "no advertise message"
-        self.classes = {t: _decoder(c) for t, c in self.channels.items()}
-
-    def subscribe(self, *topics: str) -> None:
-        subs = []
-        for j, topic in enumerate(topics, start=len(self.subs) + 1):
-            self.subs[j] = topic
-            subs.append({"id": j, "channelId": self.channels[topic]["id"]})
-        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-
-    def messages(self, timeout: float):
-        """(topic, log_time, decoded) until the server closes the connection or ``timeout`` s."""
-        from websockets.exceptions import ConnectionClosed
-
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                msg = self.ws.recv(timeout=max(0.01, deadline - time.monotonic()))
-            except (TimeoutError, ConnectionClosed):
-                return
-            if isinstance(msg, bytes) and msg[0] == 1:
-                _, sid, log_time = struct.unpack_from("<BIQ", msg)
-                topic = self.subs[sid]
-                yield topic, log_time, self.classes[topic].FromString(msg[13:])
-
-    def close(self) -> None:
-        self.ws.close()
 
 
 def _popen(argv: list[str], out: Path | None, err: Path) -> subprocess.Popen:

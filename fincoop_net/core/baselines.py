@@ -1,37 +1,9 @@
-"""The comparison laws of docs/benchmarks.md: each takes what neurodynamics.step takes,
-``law(inp: LawInput, params: LawParams) -> StepResult``.
-
-Per-robot laws (selected by ``LawParams.controller``; ``Agent.act`` dispatches here):
-
-- ``dgd``: distributed gradient descent with linear consensus,
-      x_dot = -alpha grad L_i - beta sum_j (z_i - z_j),   alpha = xi2 / (2q),  beta = xi1.
-  alpha gives the gradient flow the rate xi2 of our Newton-scaled correction near the optimum
-  (-H^-1 xi2 g ~ -xi2 (x - U) away from walls); beta is the paper's consensus gain used as a
-  linear gain (1/s). No prediction: it lags a moving target by about |U'| / (2q alpha).
-- ``rahili-ren``: sign consensus plus Newton prediction (Rahili and Ren, IEEE TAC 2017),
-      x_dot = -H^-1 [ xi1 sum_j sign(z_i - z_j) + xi2 grad L_i + d/dt grad L_i ],
-  eq. (5) with the finite-time term eta replaced by the linear (exponential) correction.
-  Rahili and Ren put the sign term outside H^-1 and use gain 1 on grad L; we keep the sign
-  term where eq. (5) has it, realised the same way (``consensus``/``phi``), and give the
-  correction the gain xi2 (ours by default), so the only difference from our law is
-  eta -> xi2 grad L; set xi2 = 1 for their gain (docs/benchmarks.md runs both).
-- ``projected-goal``: independent move-to-projected-goal (the paper's single-robot reference),
-      x_dot = -K (x - Pi_LF(x)(U + d_i)),   K = ``params.K`` (0.05 /s is the paper's),
-  Pi the Euclidean projection onto the robot's own cell (``project``), shrunk by 1 µm so that
-  rounding can never bring the slack to zero. No communication.
-
-Every law here ends with the same speed limit and fraction-to-boundary rule as eq. (5), so
-every step stays strictly inside the current cell and the laws are compared on equal terms;
-the buffered Voronoi rows of sensed robots join that rule as in eq. (5) with
-``robot_rows = "step"`` (disk bodies, docs/model.md §8).
-
-Whole-swarm reference (``centralised``, not a per-robot law; run by fincoop_net.batch): at
-each tick the barrier problem of the whole swarm is solved for the common centre,
-      z* = argmin_z sum_i L_i(z + d_i, t_{k+1})   over  { z : z + d_i in LF(p_i) for all i },
-by damped Newton (``barrier_argmin``), cells at the current positions p_i, the target and
-c of the next tick; every robot then moves towards z* + d_i under the fraction-to-boundary
-rule. When the cells have no common point (robots on both sides of an obstacle), each robot
-moves towards its own cell optimum argmin_{x in LF(p_i)} L_i(x, t_{k+1}) instead.
+"""The comparison laws of docs/benchmarks.md ("The laws compared": each law's x_dot and why
+its gains are what they are): each takes what neurodynamics.step takes,
+``law(inp: LawInput, params: LawParams) -> StepResult``, and ends with eq. (5)'s speed limit
+and fraction-to-boundary rule, so every law is collision-free and they differ only in the
+velocity they ask for. ``dgd``, ``rahili-ren`` and ``projected-goal`` are per-robot laws
+(``LawParams.controller``); ``centralised`` is the whole-swarm reference fincoop_net.batch runs.
 """
 
 from __future__ import annotations
@@ -285,7 +257,7 @@ def centralised_goals(
     params: LawParams,
     z_prev: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Goal of every robot for this tick (module docstring): z* + d_i when the cells have a
+    """Goal of every robot for this tick (docs/benchmarks.md, "centralised"): z* + d_i when the cells have a
     common point (returns z* too), else each robot's own cell optimum (returns None for z*).
     U and t are those of the problem solved (the next tick's)."""
     c, _ = barrier_c(t, params)

@@ -1,10 +1,11 @@
 """Pre-forked role processes: the interpreter and its imports, paid once (docs/runtime.md).
 
 A robot started as ``python -m fincoop_net robot ...`` spends ~0.4 s of CPU starting Python
-and importing numpy, Zenoh and the project before it does anything; 100 robots took 25 s to
-start on two cores. ``fincoop run`` has imported all of that already. So, before it opens
-its router, the launcher forks one child per robot (``prefork_robots``), and one for each
-of the monitor, the clock and the world (``Prefork.fork`` with their role). Each child is an
+and importing numpy, Zenoh and the project before it does anything (the figures for 100
+robots: docs/runtime.md, "Performance", item 5). ``fincoop run`` has imported all of that
+already. So, before it opens its router, the launcher forks one child per robot
+(``prefork_robots``), and one for each of the monitor, the clock and the world
+(``Prefork.fork`` with their role). Each child is an
 ordinary OS process of its own, with its own Zenoh session -- opened after the fork, as a
 fork copies only the calling thread and a Zenoh session runs threads. A child waits on a
 pipe for the router's endpoint, then runs the very command line an exec'd robot gets

@@ -1,27 +1,10 @@
-"""The wire codecs (schema version 1): msgpack maps on the keys of docs/runtime.md, validated on receipt.
+"""The wire codecs (schema version 1): msgpack maps, validated on receipt (docs/runtime.md,
+"Wire schema, version 1", lists every message and field).
 
-Keys (``<swarm>`` defaults to the scenario name):
-
-    fincoop/<swarm>/clock              tick and stop messages from the clock
-    fincoop/<swarm>/robot/<id>/state   state and stats messages from robot <id>
-    fincoop/<swarm>/alive/<role>/<id>  liveliness tokens (no payload)
-    fincoop/<swarm>/probe/ping|pong    round-trip probe: monitor -> clock -> monitor
-
-Messages (every map has ``v`` = SCHEMA_VERSION, ``type`` and ``swarm``; unknown extra keys
-are ignored so that version 1 can grow):
-
-    state  id:int k:int t:float pos:[x,y] vel:[vx,vy] z:[zx,zy] [ready:bool pid:int host:str]
-           pos = x_i(t_k); z = x_i(t_k) - d_i; vel = velocity applied over [t_{k-1}, t_k]
-           (zeros at k = 0). ``ready`` (tick 0 only): the robot holds every neighbour's
-           state 0, so the clock may start.
-    stats  id:int pid:int published:int received:int rejected:int skipped:int
-           per_sender:{"<id>"|"clock": int} [cpu_s:float]  -- a robot's counters, sent once at exit
-    tick   k:int t:float dt:float U:[x,y] dU:[vx,vy] sent:float (wall clock, s since epoch)
-           [U_next:[x,y]]  U(t_{k+1}), for the step's secant feed-forward (core/agent.py)
-    stop   k:int t:float reason:str [pid:int published:int received:int rejected:int]
-
-Floats travel as msgpack float64, so a receiver gets the sender's numbers bit for bit.
-Every decoder raises ``BadMessage`` and nothing else, whatever bytes it is given.
+Every map has ``v`` = SCHEMA_VERSION, ``type`` and ``swarm``; unknown extra keys are ignored
+so that version 1 can grow. Floats travel as msgpack float64, so a receiver gets the
+sender's numbers bit for bit. Every decoder raises ``BadMessage`` and nothing else, whatever
+bytes it is given.
 """
 
 from __future__ import annotations

@@ -1,8 +1,7 @@
 """Checks a run directory's summary.json against the keys scripts rely on (docs/summary.md).
 
-A helper module for the tests, not a test file:
+A module for the tests (tests/helpers.load_file) and scripts/runtime_sweep.py:
 
-    from contract import problems, assert_contract
     assert_contract(run_dir)            # AssertionError listing every problem
     problems(run_dir)                   # [] when the run directory is fine
 
