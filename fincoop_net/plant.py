@@ -6,7 +6,7 @@ of the body centre), applies the robots' commands over a tick with the body's ki
 (core/bodies.py), tells each robot which others it senses, and judges contacts from its own
 poses -- never from what the controllers believe.
 
-    plant = make_plant(scn)
+    plant = engine.make_plant(scn)        # fincoop_net/engine.py: ours or IR-SIM's
     poses = plant.poses()                 # (N, 3)
     plant.apply(cmds, scn.dt)             # (N, 2): (vx, vy) or (v, omega) per robot
     plant.applied                         # (N, 2): what the bodies moved with (the Guard's)
@@ -283,16 +283,6 @@ class Guard:
             else:
                 cur[i] = (ax, ay)
         return out
-
-
-def make_plant(scn) -> Plant:
-    """The plant of ``[world] engine``: ours, or IR-SIM as an independent judge."""
-    engine = scn.world_engine
-    if engine == "irsim":
-        from fincoop_net.plant_irsim import IrsimPlant
-
-        return IrsimPlant(scn)
-    return BuiltinPlant(scn)
 
 
 def take_planned(ahead: dict, k: int, pose: tuple[float, float, float], body: Body) -> tuple[object, bool]:

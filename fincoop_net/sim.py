@@ -20,7 +20,8 @@ import numpy as np
 from fincoop_net.core import metrics
 from fincoop_net.core.agent import Neighbour, NonFiniteState, Tick, tick_of
 from fincoop_net.core.controller import Controller
-from fincoop_net.plant import make_plant, sensed_by, take_planned
+from fincoop_net.engine import make_plant
+from fincoop_net.plant import sensed_by, take_planned
 
 
 @dataclass

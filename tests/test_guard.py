@@ -12,8 +12,9 @@ import msgpack
 import numpy as np
 import pytest
 
+from fincoop_net.engine import make_plant
 from fincoop_net.net import messages as m
-from fincoop_net.plant import BuiltinPlant, make_plant
+from fincoop_net.plant import BuiltinPlant
 from fincoop_net.scenario import load
 from fincoop_net.summary import Judge, judge_run, read_summary, update_summary
 

@@ -1,4 +1,4 @@
-"""Wire schema (fincoop_net/net/messages.py): round trips, validation, junk never crashes."""
+"""Wire schema (net/wire.py, plant_messages.py, guards.py): round trips, validation, junk never crashes."""
 
 from __future__ import annotations
 

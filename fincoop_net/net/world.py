@@ -36,11 +36,12 @@ import msgpack
 import numpy as np
 import zenoh
 
+from fincoop_net.engine import make_plant
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
 from fincoop_net.net.session import StopSignals, open_session
-from fincoop_net.plant import make_plant, sensed_by, take_planned
+from fincoop_net.plant import sensed_by, take_planned
 from fincoop_net.summary import Judge
 
 _CMD, _CLOCK, _ALIVE, _WAKE, _MONITOR = "cmd", "clock", "alive", "wake", "monitor"
