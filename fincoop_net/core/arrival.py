@@ -122,13 +122,11 @@ def formation_line(scn) -> str:
     """``fincoop validate``'s line on the formation: who chose it, its mean offset (the
     swarm's centroid is U(t) plus this), the least clearance of its slot paths."""
     d = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
-    kind = (
-        "automatic" if getattr(scn, "formation_auto", False) else ("given" if d.any() else "none (d_i = 0)")
-    )
+    kind = "automatic" if scn.formation_auto else ("given" if d.any() else "none (d_i = 0)")
     mean = d.mean(axis=0) if len(d) else np.zeros(2)
     mx, my = (0.0 if abs(v) < 5e-7 else float(v) for v in mean)  # no "-0.000" for a rounding
     line = f"formation: {kind}, rigid, mean offset ({mx:.3f}, {my:.3f}) m"
-    clear = slot_clearance(scn) if getattr(scn, "body", "point") == "disk" else None
+    clear = slot_clearance(scn) if scn.body == "disk" else None
     if clear is not None:
         c, near, t = clear
         line += f", least slot clearance over the run {c:.3f} m ({near}, t = {t:.1f} s)"
