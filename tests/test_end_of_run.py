@@ -27,20 +27,27 @@ def _reset_close(c: socket.socket) -> None:
 
 @pytest.mark.parametrize("how", ["reset", "close"])
 def test_shaper_delivers_its_delay_queue_when_the_sender_resets_or_the_shaper_closes(how, sink):
-    sh = LinkShaper(upstream=("127.0.0.1", sink.port), up=Shape(delay_s=0.2), name="t")
+    delay = 1.0  # long enough that the bytes are still held when the reset or the close comes
+    sh = LinkShaper(upstream=("127.0.0.1", sink.port), up=Shape(delay_s=delay), name="t")
     try:
         c = socket.create_connection(sh.address, timeout=2)
         data = bytes(range(256)) * 40
         c.sendall(data)
-        time.sleep(0.05)  # in the shaper's queue, not yet due
+        # Wait until the shaper has read every byte: bytes still in the kernel's buffer are
+        # not in its queue (a reset discards them; a close right after the send raced them).
+        deadline = time.monotonic() + 10
+        while sh.stats()["up"]["bytes_in"] < len(data) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert sh.stats()["up"]["bytes_in"] == len(data)
+        assert sink.received() == b"", "delivered before its delay: the test thread stalled"
         if how == "reset":
             _reset_close(c)
-            deadline = time.monotonic() + 2
-            while len(sink.received()) < len(data) and time.monotonic() < deadline:
-                time.sleep(0.01)
         else:
-            sh.close()
+            sh.close()  # returns once the shaper is done: nothing it did not send comes later
             c.close()
+        deadline = time.monotonic() + delay + 5  # for the sink's thread to read what was sent
+        while len(sink.received()) < len(data) and time.monotonic() < deadline:
+            time.sleep(0.01)
     finally:
         sh.close()
     assert sink.received() == data
