@@ -409,6 +409,10 @@ def _prefork(plan: LaunchPlan, launched_at: float) -> spawner.Prefork | None:
         return None
     env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **plan.extra_env}
     preload_role_scenario(plan.scenario_arg)  # once here, not once in every forked process
+    if plan.ros.get("ros2") or plan.plant == "ros2":  # the ROS 2 types too (net/ros2_live.py)
+        from fincoop_net.net.ros2_live import warm
+
+        warm(plan.ros.get("ros_distro", "jazzy"), plan.ros.get("ros_domain", 0))
     slot = spawner.ENDPOINT_SLOT
     pre = spawner.prefork_robots(
         plan.scn.n,

@@ -21,6 +21,7 @@ session-specific (ids, tokens, sequence numbers) in ``Ros2Node``.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import math
 import struct
@@ -220,6 +221,13 @@ class Ros2Wire:
         return Messages(self)
 
 
+@functools.lru_cache(maxsize=8)
+def wire_of(distro: str = DEFAULT_DISTRO, domain_id: int = 0) -> Ros2Wire:
+    """One shared Ros2Wire per distro and domain: its type store, hashes and rosbags' generated
+    serializers are built once per process (or once before a fork, ros2_live.warm)."""
+    return Ros2Wire(distro, domain_id)
+
+
 class Messages:
     """Builders of the messages this project sends, from the distro's type store."""
 
@@ -282,8 +290,11 @@ class Messages:
 
         return np.zeros(36, dtype=np.float64)
 
-    def marker(self, header, ns: str, ident: int, kind: int, pose, scale, rgba, points=()):
-        """visualization_msgs/Marker (ADD, for ever); ``points``: (x, y) pairs of a line strip."""
+    def marker(
+        self, header, ns: str, ident: int, kind: int, pose, scale, rgba, points=(), locked: bool = False
+    ):
+        """visualization_msgs/Marker (ADD, for ever); ``points``: (x, y) pairs of a line strip;
+        ``locked``: frame_locked, the marker moves with its frame's transform."""
         import numpy as np
 
         t = self.t
@@ -292,7 +303,7 @@ class Messages:
             "header": header, "ns": ns, "id": int(ident), "type": int(kind), "action": 0, "pose": pose,
             "scale": self.Vec(x=float(scale[0]), y=float(scale[1]), z=float(scale[2])),
             "color": self.Color(r=float(rgba[0]), g=float(rgba[1]), b=float(rgba[2]), a=float(rgba[3])),
-            "lifetime": t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), "frame_locked": False,
+            "lifetime": t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), "frame_locked": bool(locked),
             "points": [self.Point(x=float(x), y=float(y), z=0.0) for x, y in points], "colors": [],
             "texture_resource": "", "uv_coordinates": [], "text": "", "mesh_resource": "",
             "mesh_use_embedded_materials": False,

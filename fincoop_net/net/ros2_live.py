@@ -8,15 +8,17 @@ unless ``--ros-namespace`` says otherwise) and the clock process the node ``cloc
                                                            commanded twist (body frame); a tick
     /tf                     tf2_msgs/msg/TFMessage         map -> robot<i>/base_link; a tick
     /fincoop/markers        visualization_msgs/MarkerArray robot i's disk (ns "robots", id i)
-                                                           and heading (ns "headings"); the
-                                                           clock's target and formation slots;
-                                                           obstacles and workspace (latched)
+                                                           and heading (ns "headings") in its
+                                                           own frame, frame-locked, once a
+                                                           second; the clock's target and
+                                                           formation slots; obstacles and
+                                                           workspace (latched)
     /fincoop/target         geometry_msgs/msg/PoseStamped  U(t_k), heading along U'; a tick
     /clock                  rosgraph_msgs/msg/Clock        each tick's wall time
 
 Stamps are the wall clock when the tick's message goes out (so RViz needs no sim time; /clock
-carries the same times for nodes that use it). Markers go out at most MARKER_HZ times a second:
-RViz keeps a marker until it is replaced. ``fincoop export --rosbag2`` writes the same topics
+carries the same times for nodes that use it). The clock's markers go out at most MARKER_HZ
+times a second: RViz keeps a marker until it is replaced. ``fincoop export --rosbag2`` writes the same topics
 (fincoop_net/rosbag.py), built by the same functions below.
 """
 
@@ -27,7 +29,15 @@ import math
 import time
 from dataclasses import dataclass
 
-from fincoop_net.net.ros2 import CYLINDER, LINE_STRIP, SPHERE_LIST, Ros2Node, Ros2Wire, check_namespace
+from fincoop_net.net.ros2 import (
+    CYLINDER,
+    LINE_STRIP,
+    SPHERE_LIST,
+    Ros2Node,
+    Ros2Wire,
+    check_namespace,
+    wire_of,
+)
 
 FRAME = "map"
 MARKER_HZ = 10.0
@@ -73,6 +83,16 @@ def robot_markers(build, header, i: int, n: int, pose, radius: float) -> list:
     disk = build.marker(header, "robots", i, CYLINDER, build.pose(x, y, 0.0, h / 2), (d, d, h), rgba)
     arrow = build.marker(header, "headings", i, ARROW, build.pose(x, y, th, h), (d, h, h), rgba)
     return [disk, arrow]
+
+
+def body_markers(build, header, i: int, n: int, radius: float) -> list:
+    """Robot i's disk and heading arrow in its own frame ``header`` (robot<i>/base_link),
+    frame-locked: they move with /tf, so they need not be sent every tick."""
+    return [
+        build.marker(m.header, m.ns, m.id, m.type, m.pose, (m.scale.x, m.scale.y, m.scale.z),
+                     (m.color.r, m.color.g, m.color.b, m.color.a), locked=True)
+        for m in robot_markers(build, header, i, n, (0.0, 0.0, 0.0), radius)
+    ]  # fmt: skip
 
 
 def static_markers(build, header, scn) -> list:
@@ -126,7 +146,25 @@ class Ros2Settings:
         return s
 
     def wire(self) -> Ros2Wire:
-        return Ros2Wire(self.distro, self.domain_id)
+        return wire_of(self.distro, self.domain_id)
+
+
+def warm(distro: str = "jazzy", domain_id: int = 0) -> None:
+    """Build the distro's type store, the type hashes and rosbags' serializers of every topic
+    here, once, before ``fincoop run`` forks its roles (net/spawner.py): each forked process
+    would otherwise spend ~0.1 s of CPU on them."""
+    w = wire_of(distro, domain_id)
+    b = w.build
+    h = b.header(0, FRAME)
+    samples = {
+        ODOM: b.odometry(0, FRAME, "a", 0.0, 0.0, 0.0), TF: b.tf([b.transform(0, FRAME, "a", 0.0, 0.0, 0.0)]),
+        MARKERS: b.marker_array(robot_markers(b, h, 0, 1, (0.0, 0.0, 0.0), 0.1)),
+        POSE: b.pose_stamped(0, FRAME, 0.0, 0.0, 0.0), CLOCK: b.clock(0),
+        "geometry_msgs/msg/Twist": b.twist(), "geometry_msgs/msg/TwistStamped": b.twist_stamped(0, FRAME),
+    }  # fmt: skip
+    for typename, msg in samples.items():
+        w.type_hash(typename)
+        w.deserialize(w.serialize(msg, typename), typename)
 
 
 class RobotTopics:
@@ -141,8 +179,8 @@ class RobotTopics:
         self.odom = self.node.publisher(f"robot{i}/odom", ODOM)
         self.tf = self.node.publisher("/tf", TF)
         self.markers = self.node.publisher("markers", MARKERS)
-        self.every = max(1, round(scn.rate / MARKER_HZ))
         self.child = child_frame(i)
+        self.markers_at = -math.inf
 
     def tick(self, k: int, pose, cmd: tuple[float, float]) -> None:
         """Tick k: the body at ``pose`` (x, y, heading), moving with command ``cmd``."""
@@ -152,9 +190,10 @@ class RobotTopics:
         v, vy, w = body_twist(self.kin, cmd[0], cmd[1], th)
         self.odom.put(b.odometry(ns, FRAME, self.child, x, y, th, v, w, vy), ns)
         self.tf.put(b.tf([b.transform(ns, FRAME, self.child, x, y, th)]), ns)
-        if k % self.every == 0:
-            header = b.header(ns, FRAME)
-            self.markers.put(b.marker_array(robot_markers(b, header, self.i, self.n, pose, self.radius)), ns)
+        if time.monotonic() - self.markers_at > STATIC_EVERY_S:  # frame-locked: /tf moves them
+            self.markers_at = time.monotonic()
+            header = b.header(ns, self.child)
+            self.markers.put(b.marker_array(body_markers(b, header, self.i, self.n, self.radius)), ns)
 
     def close(self) -> None:
         self.node.close()

@@ -49,7 +49,7 @@ from fincoop_net.core import bodies
 from fincoop_net.core.controller import Body
 from fincoop_net.net import RoleResult, drain
 from fincoop_net.net import messages as m
-from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, yaw_of
+from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, wire_of, yaw_of
 from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.plant import CommandCounts, sensed_by
 from fincoop_net.summary import Judge
@@ -203,7 +203,7 @@ class _Ros2Plant:
         self.disk = scn.body == "disk"
         self.max_age = scn.max_command_age_ticks
         self.stale_s = cfg.pose_timeout_s or max(POSE_TIMEOUT_S, (1 + self.max_age) * self.dt)
-        self.wire = Ros2Wire(cfg.distro, cfg.domain_id)
+        self.wire = wire_of(cfg.distro, cfg.domain_id)
         self.build = self.wire.build
         self.twist_type = TWIST_TYPES[cfg.twist]
         self.pose_type = POSE_TYPES[cfg.pose_type]
