@@ -1,7 +1,7 @@
 """Measure ROS 2 against the built-in world (docs/ros2.md): prints one table of numbers.
 
     python scripts/ros2_acceptance.py settle  [--rate 20] [SCENARIO ...]   # paper-ring5 unicycle-ring5
-    python scripts/ros2_acceptance.py cpu     [--rate 20] [-n 20] [--duration 20] [--repeat 2]
+    python scripts/ros2_acceptance.py cpu     [--rate 20] [-n 20] [--duration 20] [--repeat 2] [--mode M]
 
 ``settle``: each scenario run twice in realtime at the same rate -- with the built-in world, and
 with ``--plant ros2`` and scripts/ros2_fake_fleet.py (zenoh-ros2-sdk) as the robots -- and for
@@ -116,13 +116,23 @@ def settle(scenarios: list[str], rate: float, tmp: Path) -> None:
         )
 
 
-def cpu(n: int, rate: float, duration: float, repeat: int, tmp: Path) -> None:
+def cpu(n: int, rate: float, duration: float, repeat: int, tmp: Path, mode: str = "realtime") -> None:
     _row("run", "--ros2", "CPU s (tree)", "missed ticks", "completed")
     _row(*["---"] * 5)
     for r in range(repeat):
         for ros in (False, True):
             out = tmp / f"cpu-{r}-{int(ros)}"
-            args = ["paper-ring5", "-n", str(n), "--set", f"rate={rate:g}", "--duration", str(duration)]
+            args = [
+                "paper-ring5",
+                "-n",
+                str(n),
+                "--set",
+                f"rate={rate:g}",
+                "--duration",
+                str(duration),
+                "-m",
+                mode,
+            ]
             _, cpu_s = _run(args + (["--ros2"] if ros else []), out)
             s = _summary(out)
             _row(r, "yes" if ros else "no", f"{cpu_s:.1f}", s.get("missed_ticks"), s.get("completed"))
@@ -136,13 +146,16 @@ def main() -> int:
     ap.add_argument("-n", type=int, default=20)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument(
+        "--mode", default="realtime", help="cpu: lockstep acts on every tick (no misses to skew it)"
+    )
     args = ap.parse_args()
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="ros2-acceptance-") as d:
         if args.what == "settle":
             settle(args.scenarios, args.rate, Path(d))
         else:
-            cpu(args.n, args.rate, args.duration, args.repeat, Path(d))
+            cpu(args.n, args.rate, args.duration, args.repeat, Path(d), args.mode)
     print(f"({time.monotonic() - t0:.0f} s wall; load average {os.getloadavg()[0]:.1f})")
     return 0
 
