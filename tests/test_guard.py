@@ -11,6 +11,8 @@ import math
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fincoop_net.engine import make_plant
 from fincoop_net.net import messages as m
@@ -163,6 +165,11 @@ def test_the_judge_message_round_trips_and_junk_is_rejected():
         m.decode_judge(b"\x00junk", "sw", 5)
 
 
+_GOOD_JUDGE = msgpack.unpackb(
+    m.encode_judge(m.JudgeMsg("sw", 9, False, (0, 0, 0), 0, 0, 0.1, 0.2, 0.5, None, {"speed": 1}, {3: 1}))
+)
+
+
 def _clean_run() -> dict:
     return {
         "mode": "lockstep",
@@ -285,3 +292,21 @@ def test_the_guard_judges_a_few_bodies_in_floats_as_it_judges_many_in_arrays(mon
         results[small] = got
     assert results[True] == results[False]
     assert sum(map(len, results[True])) > 50  # the trials did refuse steps
+
+
+_ANY = st.one_of(
+    st.none(), st.booleans(), st.integers(-(2**63), 2**64 - 1), st.floats(), st.text(max_size=20),
+    st.lists(st.integers(-5, 5), max_size=5),
+    st.dictionaries(st.text(max_size=5), st.integers(-(2**63), 2**64 - 1), max_size=3),
+)  # fmt: skip
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.binary(max_size=200), st.dictionaries(st.sampled_from(sorted(_GOOD_JUDGE)), _ANY, max_size=4))
+def test_the_judge_decoder_raises_bad_message_and_nothing_else(junk, change):
+    for payload in (junk, msgpack.packb(_GOOD_JUDGE | change)):
+        try:
+            j = m.decode_judge(payload, "sw", 5)
+        except m.BadMessage:
+            continue
+        assert j.k >= 0 and all(c >= 0 for c in j.contacts)
