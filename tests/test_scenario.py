@@ -1154,6 +1154,18 @@ def test_validate_lists_every_problem_of_three_one_per_line(tmp_path: Path) -> N
     assert not (tmp_path / "s").exists() and not (tmp_path / "r").exists()
 
 
+def test_a_malformed_obstacle_does_not_hide_a_start_inside_another():
+    """Obstacle 0 has no radius; robot 1 starts inside obstacle 1: both are reported at once,
+    the start's line naming obstacle 1 by its own index."""
+    obstacles = "[[obstacles]]\ncenter = [2.0, 2.0]\n[[obstacles]]\ncenter = [0.5, -2.0]\nradius = 0.2\n"
+    with pytest.raises(S.ScenarioError) as e:
+        _parse_text(toml(obstacles=obstacles), "two.toml")
+    assert e.value.errors == [
+        "two.toml: obstacles[0].radius: missing (an obstacle needs center = [x, y] and radius)",
+        "two.toml: robots.initial[1]: starts inside obstacle 1 (clearance -0.3)",
+    ]
+
+
 @pytest.mark.parametrize(
     "text",
     [

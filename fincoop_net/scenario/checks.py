@@ -41,7 +41,7 @@ def _check_obstacles(ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors, r:
     return ok
 
 
-def position_problems(r: float, p: Vec, ws: Workspace, obs: tuple[Obstacle, ...]) -> list[str]:
+def position_problems(r: float, p: Vec, ws: Workspace, obs: tuple[Obstacle | None, ...]) -> list[str]:
     """Why a robot of radius ``r`` cannot be at ``p``: outside the workspace shrunk by r, or
     inside / touching an obstacle (the barrier needs a positive slack). Empty if it can."""
     (x, y), out = p, []
@@ -53,6 +53,8 @@ def position_problems(r: float, p: Vec, ws: Workspace, obs: tuple[Obstacle, ...]
             f"(x in ({_fmt(lo[0])}, {_fmt(hi[0])}), y in ({_fmt(lo[1])}, {_fmt(hi[1])}))"
         )
     for k, o in enumerate(obs):
+        if o is None:  # a malformed obstacle (its own error is reported)
+            continue
         c = math.dist((x, y), o.center) - o.radius - r
         if c < 0:
             out.append(f"starts inside obstacle {k} (clearance {_fmt(c)})")
@@ -115,7 +117,7 @@ def _close_pairs(pts: tuple[Vec, ...], limit: float) -> list[tuple[int, int, flo
 
 
 def _check_starts(
-    r: float, xs: tuple[Vec, ...], ws: Workspace, obs: tuple[Obstacle, ...], errs: _Errors
+    r: float, xs: tuple[Vec, ...], ws: Workspace, obs: tuple[Obstacle | None, ...], errs: _Errors
 ) -> None:
     for i, x in enumerate(xs):
         for what in position_problems(r, x, ws, obs):

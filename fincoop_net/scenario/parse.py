@@ -127,7 +127,9 @@ def _parse_workspace(ws: dict | None, errs: _Errors) -> Workspace | None:
     return Workspace(lo, hi)
 
 
-def _parse_obstacles(d: dict, errs: _Errors) -> tuple[Obstacle, ...] | None:
+def _parse_obstacles(d: dict, errs: _Errors) -> tuple[Obstacle | None, ...] | None:
+    """The obstacles, None for each one that is malformed (its error recorded); None when
+    ``obstacles`` is no array."""
     if "obstacles" not in d:
         return ()
     obs = d["obstacles"]
@@ -144,9 +146,7 @@ def _parse_obstacles(d: dict, errs: _Errors) -> tuple[Obstacle, ...] | None:
         v = _read_table(o, "obstacles", errs, prefix=key)
         c, r = v["center"], v["radius"]
         out.append(Obstacle(c, r) if c is not None and r is not None else None)
-    if any(o is None for o in out):
-        return None
-    return tuple(out)  # type: ignore[arg-type]
+    return tuple(out)
 
 
 def _parse_graph(
@@ -241,7 +241,8 @@ def _build(d: Any, source: str, label: str | None = None) -> Scenario:
     params = _parse_params(_table(raw, "algorithm", errs, required=False), rv["max_speed"], errs)
     target = _parse_target(_table(raw, "target", errs, required=True), errs)
     workspace = _parse_workspace(_table(raw, "workspace", errs, required=True), errs)
-    obstacles = _parse_obstacles(raw, errs)
+    parsed = _parse_obstacles(raw, errs)
+    obstacles = None if parsed is None or None in parsed else parsed
     if headings is None and initial is not None and target is not None:
         headings = _face_target(target, initial)
     if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
@@ -270,6 +271,9 @@ def _build(d: Any, source: str, label: str | None = None) -> Scenario:
             "pose it was not planned for; with a lead a late command stops the robot)",
         )
 
+    partial = obstacles is None and parsed is not None  # some obstacle is malformed
+    if partial and workspace is not None and radius is not None and initial is not None:
+        _check_starts(radius, initial, workspace, parsed, errs)  # every problem at once
     if workspace is not None and obstacles is not None:
         obs_ok = _check_obstacles(workspace, obstacles, errs, radius)
         if radius is not None and initial is not None:
