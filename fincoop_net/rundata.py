@@ -1,18 +1,11 @@
 """One reader from a run log to arrays: what replay, the exports, the recovery analysis and a
 resumed monitor all read a run through.
 
-``load_run(path)`` reads ``run.fclog`` (docs/runlog.md) with runlog's resyncing reader and
-returns a ``RunData``: ticks sorted by k, robots in id order, NaN where a robot did not report,
-the scenario rebuilt from the log header (or, when the header's is lost or does not validate,
-from the run directory's ``scenario.toml``), events, the end record and what the reader skipped.
-
-Bodies (docs/plant.md, docs/model.md §8-§9): tick records carry ``pos``, the control point the
-law steers, and (simulate, or a run with a world role) ``heading`` per robot. For a unicycle
-the body centre is ``pos - l (cos heading, sin heading)`` with l the scenario's
-``robots.control_offset``; for a single integrator the centre is ``pos``. ``RunData.centres``
-gives the centres, ``RunData.headings`` the headings (None when the log has none).
-
-No plotting library is imported here: exports and monitors read logs without matplotlib.
+``load_run(path)`` reads ``run.fclog`` (docs/runlog.md) with runlog's resyncing reader into a
+``RunData``: ticks sorted by k, robots in id order, NaN where a robot did not report, the
+scenario from the log header (else the run directory's scenario.toml), events, the end record
+and what the reader skipped; control points and body centres as docs/replay.md describes.
+No plotting library is imported here.
 """
 
 from __future__ import annotations
