@@ -76,13 +76,14 @@ def test_a_failed_run_is_an_error_row_and_exit_1(tmp_path, capsys):
 def test_thread_split_finds_a_child_process_that_burns_cpu():
     mod = _script()
     # a child that burns ~0.4 s of CPU on its main thread once told to, then waits to be read
-    code = "import sys, time\nsys.stdin.readline()\nt = time.process_time()\n"
+    code = "import sys, time\nprint('ready', flush=True)\nsys.stdin.readline()\nt = time.process_time()\n"
     code += "while time.process_time() - t < 0.4: pass\nprint('done', flush=True)\nsys.stdin.readline()\n"
     p = subprocess.Popen(
         [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
     )
     try:
-        time.sleep(0.2)
+        # the child is running: its interpreter start-up falls before the first snapshot
+        assert p.stdout.readline().strip() == "ready"
         a = mod.thread_cpu(p.pid)
         t0 = time.monotonic()
         p.stdin.write("go\n")
@@ -105,14 +106,15 @@ def test_thread_seconds_are_the_threads_own_cpu_time_not_whole_clock_ticks():
     seconds of it would be mostly rounding. The scheduler's own count agrees with the
     thread's clock to well under a tick."""
     mod = _script()
-    code = "import sys, time\nsys.stdin.readline()\nt = time.thread_time()\n"
+    code = "import sys, time\nprint('ready', flush=True)\nsys.stdin.readline()\nt = time.thread_time()\n"
     code += "while time.thread_time() - t < 0.0137: pass\n"
     code += "print(time.thread_time() - t, flush=True)\nsys.stdin.readline()\n"
     p = subprocess.Popen(
         [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
     )
     try:
-        time.sleep(0.2)
+        # the child is running: its interpreter start-up falls before the first snapshot
+        assert p.stdout.readline().strip() == "ready"
         a = mod.thread_cpu(p.pid)[(p.pid, p.pid)][2]
         p.stdin.write("go\n")
         p.stdin.flush()
