@@ -111,8 +111,9 @@ def _moved(cmds: list) -> list:
     return [c for c in cmds if any(c[1:])]
 
 
-def test_fake_fleet_closes_the_loop_and_is_stopped_at_the_end(loop_factory):
-    lp = loop_factory("unicycle-ring5", 3.0)
+def test_fake_fleet_closes_the_loop_is_stopped_at_the_end_and_a_peer_sees_the_swarm(loop_factory):
+    lp = loop_factory("unicycle-ring5", 8.0, "--ros2")
+    _peer_sees_the_swarm(lp.tmp, lp.port, lp.tmp / "run.log")  # while the run goes on
     assert lp.run.wait(timeout=90) == 0, (lp.tmp / "run.log").read_text()[-2000:]
     robots = lp.fleet_record()
     s = json.loads((lp.out / "summary.json").read_text())
@@ -195,26 +196,21 @@ def _message_dir(tmp: Path) -> Path:
     return d
 
 
-def test_an_independent_ros2_peer_lists_and_decodes_the_swarm(tmp_path):
+def _peer_sees_the_swarm(tmp: Path, port: int, run_log: Path) -> None:
+    """zenoh-ros2-sdk, in this process, as the ROS 2 side: its subscribers decode the --ros2
+    topics, its discovery lists them with their types, and a Zenoh advanced subscriber with
+    history (rmw_zenoh's transient-local subscription) gets the latched markers at once."""
     import zenoh
     import zenoh.ext
     from zenoh_ros2_sdk import ROS2Subscriber, ZenohSession, get_registry, get_topic_names_and_types
 
     from fincoop_net.net.ros2 import Ros2Wire
 
-    port = free_port()
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    with open(tmp_path / "run.log", "wb") as log:
-        run = subprocess.Popen(
-            [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--ros2", "--set", RATE, "--duration",
-             "8", "-l", f"tcp/127.0.0.1:{port}", "--no-plot", "--no-progress", "-o", str(tmp_path / "run")],
-            stdout=subprocess.DEVNULL, stderr=log, env=env,
-        )  # fmt: skip
     got: dict[str, list] = {}
     subs = []
     try:
         _wait_port(port)
-        get_registry(str(_message_dir(tmp_path)))
+        get_registry(str(_message_dir(tmp)))
         wanted = {
             "/fincoop/robot3/odom": "nav_msgs/msg/Odometry",
             "/fincoop/target": "geometry_msgs/msg/PoseStamped",
@@ -235,15 +231,12 @@ def test_an_independent_ros2_peer_lists_and_decodes_the_swarm(tmp_path):
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not (all(len(got.get(t, [])) > 5 for t in wanted)):
             time.sleep(0.1)
-        assert set(got) == set(wanted), (
-            f"heard only {sorted(got)}: {(tmp_path / 'run.log').read_text()[-1500:]}"
-        )
+        assert set(got) == set(wanted), f"heard only {sorted(got)}: {run_log.read_text()[-1500:]}"
         odom = got["/fincoop/robot3/odom"][-1]
         assert (odom.header.frame_id, odom.child_frame_id) == ("map", "robot3/base_link")
         assert abs(odom.pose.pose.orientation.w) <= 1.0 and odom.header.stamp.sec > 1_700_000_000
-        assert {t.child_frame_id for m in got["/tf"] for t in m.transforms} == {
-            f"robot{i}/base_link" for i in range(5)
-        }
+        frames = {t.child_frame_id for m in got["/tf"] for t in m.transforms}
+        assert frames == {f"robot{i}/base_link" for i in range(5)}
         spaces = {mk.ns for m in got["/fincoop/markers"] for mk in m.markers}
         assert {"robots", "headings", "obstacles", "workspace", "target"} <= spaces
         listed = dict(get_topic_names_and_types(router_ip="127.0.0.1", router_port=port, timeout=2.0))
@@ -251,10 +244,9 @@ def test_an_independent_ros2_peer_lists_and_decodes_the_swarm(tmp_path):
             assert typename in listed.get(topic, []), (topic, listed.get(topic))
         assert {f"/fincoop/robot{i}/odom" for i in range(5)} <= set(listed)
 
-        # a late joiner (rmw_zenoh's transient-local subscription is a Zenoh AdvancedSubscriber
-        # with history) gets the obstacles from the publisher's cache at once
         session = ZenohSession.get_instance("127.0.0.1", port).session
-        key = Ros2Wire("jazzy").data_key("/fincoop/markers", "visualization_msgs/msg/MarkerArray")
+        wire = Ros2Wire("jazzy")
+        key = wire.data_key("/fincoop/markers", "visualization_msgs/msg/MarkerArray")
         late: list = []
         t0 = time.monotonic()
         adv = zenoh.ext.declare_advanced_subscriber(
@@ -263,16 +255,11 @@ def test_an_independent_ros2_peer_lists_and_decodes_the_swarm(tmp_path):
         )  # fmt: skip
         time.sleep(0.5)
         adv.undeclare()
-        wire = Ros2Wire("jazzy")
         first = [wire.deserialize(p, "visualization_msgs/msg/MarkerArray") for at, p in late if at < 0.5]
         assert any(mk.ns == "obstacles" for m in first for mk in m.markers)
-        assert run.wait(timeout=60) == 0, (tmp_path / "run.log").read_text()[-1500:]
     finally:
         for s in subs:
             s.close()
         if ZenohSession._instance is not None:
             ZenohSession._instance.close()
             ZenohSession._instance = None
-        if run.poll() is None:
-            run.kill()
-            run.wait()
