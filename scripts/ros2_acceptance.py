@@ -133,7 +133,10 @@ def cpu(n: int, rate: float, duration: float, repeat: int, tmp: Path, mode: str 
                 "-m",
                 mode,
             ]
-            _, cpu_s = _run(args + (["--ros2"] if ros else []), out)
+            rc, cpu_s = _run(args + (["--ros2"] if ros else []), out)
+            if not (out / "summary.json").exists():
+                _row(r, "yes" if ros else "no", f"failed (exit {rc})", "-", "-")
+                continue
             s = _summary(out)
             _row(r, "yes" if ros else "no", f"{cpu_s:.1f}", s.get("missed_ticks"), s.get("completed"))
 
