@@ -880,9 +880,7 @@ class _Supervisor:
             extra["faults"] = {
                 "specs": [f.spec for f in self.plan.faults.faults],
                 # the lead the robots planned with: the launcher's choice for a delay (docs/faults.md)
-                "command_lead_ticks": int(self.plan.scn.command_lead_ticks)
-                if self.plan.mode == "realtime"
-                else 0,
+                "command_lead_ticks": self.plan.scn.command_lead(self.plan.mode),
                 "events": self.events,
                 "links": self.net.stats() if self.net is not None else {},
             }
