@@ -247,3 +247,90 @@ def test_run_refuses_ros2_plant_settings_it_cannot_keep(tmp_path):
     argv = p.options(WorldOptions, "tcp/127.0.0.1:1").to_argv()
     assert "--ros2-plant" in argv and argv[argv.index("--cmd-topic") + 1] == "/tb{i}/cmd_vel"
     assert argv[argv.index("--odom-origin") + 1] == "1=0.5,0.5"
+
+
+def test_bridge_safety_rules_on_a_real_session():
+    """The bridge's rules, driven by hand on one real Zenoh session (no network): a stale pose
+    and a silent controller each get a zero Twist at the tick, a command over the limits goes
+    out limited, a late command is not driven with, and closing sends every robot zeros."""
+    import logging
+    import queue
+    import time
+
+    import zenoh
+
+    from fincoop_net.net import messages as m
+    from fincoop_net.net import ros2_plant as rp
+    from fincoop_net.net.ros2 import Ros2Wire
+    from fincoop_net.net.session import make_config
+    from fincoop_net.scenario import resolve
+
+    scn = resolve("unicycle-ring5", settings=["rate=20"])
+    wire = Ros2Wire("jazzy")
+    got: dict[int, list] = {i: [] for i in range(scn.n)}
+    with zenoh.open(make_config("peer")) as session:
+        subs = [
+            session.declare_subscriber(
+                wire.data_key(f"/robot{i}/cmd_vel", "geometry_msgs/msg/Twist"),
+                lambda s, i=i: got[i].append(
+                    wire.deserialize(s.payload.to_bytes(), "geometry_msgs/msg/Twist")
+                ),
+            )
+            for i in range(scn.n)
+        ]
+        p = rp._Ros2Plant(
+            session, scn, "s", rp.Ros2PlantConfig(), queue.SimpleQueue(), logging.getLogger("t")
+        )
+        now = time.monotonic()
+        for i in range(scn.n):
+            p.pose[i], p.pose_at[i], p.pose_wall[i] = (0.5 * i, 0.0, 0.0), now, time.time()
+        p.pose_at[4] = now - 1.0  # robot 4's odometry stopped a second ago
+        p._on_tick(1, time.time())
+
+        def cmd(i: int, k: int, a: float, b: float) -> None:
+            p._on_cmd(m.cmd_key("s", i), m.encode_cmd(m.CmdMsg("s", i, k, a, b, None)), time.monotonic())
+
+        cmd(0, 1, 2.0, 1.0)  # twice max_speed: scaled by one factor
+        cmd(1, 1, 0.2, 0.1)
+        for i in (2, 3):
+            cmd(i, 1, 0.1, 0.0)
+        p.pose_at = {i: time.monotonic() for i in range(scn.n - 1)} | {4: now - 1.0}
+        p._on_tick(2, time.time())
+        cmd(1, 2, 0.2, 0.1)  # robots 0, 2 and 3 fall silent after tick 1
+        p._on_tick(3, time.time())
+        cmd(3, 0, 0.3, 0.0)  # a command three ticks late: not driven with
+        time.sleep(0.3)
+        seen = {i: list(v) for i, v in got.items()}
+        p.close()
+        time.sleep(0.3)
+        for s in subs:
+            s.undeclare()
+
+    def vw(t) -> tuple[float, float]:
+        return t.linear.x, t.angular.z
+
+    assert seen[4] and all(vw(t) == (0.0, 0.0) for t in seen[4])  # stale: zeros each tick, no more
+    assert vw(seen[0][0]) == (0.5, 0.25)
+    assert [vw(t) for t in seen[1]] == [(0.2, 0.1), (0.2, 0.1)]
+    assert vw(seen[2][-1]) == (0.0, 0.0) and vw(seen[2][0]) == (0.1, 0.0)  # silent at tick 3: stopped
+    assert (0.3, 0.0) not in [vw(t) for t in seen[3]]
+    assert p.stale_stops >= 2 and p.silent_stops == 3 and p.limited == 1  # 0, 2 and 3 at tick 3
+    for i, msgs in got.items():
+        assert [vw(t) for t in msgs[-rp.ZERO_REPEATS :]] == [(0.0, 0.0)] * rp.ZERO_REPEATS, i
+
+
+def test_bridge_stats_are_checked():
+    from fincoop_net.net import messages as m
+    from fincoop_net.net.ros2_plant import checked_stats
+
+    ok = {"stale_pose_stops": 1, "limited": 2, "pose_to_cmd_ms": {"p50": 1.0, "p99": 2.0, "samples": 3}}
+    assert checked_stats(ok)["limited"] == 2 and checked_stats(ok)["silent_robot_stops"] == 0
+    for bad in (
+        [],
+        {"limited": -1},
+        {"limited": 1.5},
+        {"pose_to_cmd_ms": {"p99": float("nan")}},
+        {"pose_to_cmd_ms": 3},
+    ):
+        with pytest.raises(m.BadMessage):
+            checked_stats(bad)
