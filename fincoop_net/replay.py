@@ -171,7 +171,14 @@ def _formation_slots(run: RunData) -> np.ndarray | None:
     if not run.formation_auto or run.k_count == 0:
         return None
     end = _last_finite(run.targets)
-    return None if end is None else end[None, :] + run.offsets
+    if end is None:
+        return None
+    scn = run.scenario
+    if scn is not None and scn.formation_kind == "trail":  # d_i(t_end)
+        from fincoop_net.core.arrival import offsets_at
+
+        return end[None, :] + offsets_at(scn, run.times[-1:])[0]
+    return end[None, :] + run.offsets
 
 
 def _draw_world(ax: Any, run: RunData) -> list[Any]:

@@ -408,6 +408,8 @@ def error_series(run: RunData) -> ErrorSeries:
     tracking, consensus = np.full(K, np.nan), np.full(K, np.nan)
     clearance, separation = np.full(K, np.nan), np.full(K, np.nan)
     scn, offsets = run.scenario, run.offsets
+    if scn is not None and scn.formation_kind == "trail" and len(run.times):
+        offsets = arrival.offsets_at(scn, run.times)  # (K, N, 2): turned with the target
     world = None
     if scn is not None:
         from fincoop_net.core.geometry import World
@@ -424,8 +426,9 @@ def error_series(run: RunData) -> ErrorSeries:
                 continue
             rows = np.flatnonzero(inverse == j)
             P = run.positions[rows][:, mask]
-            tracking[rows] = metrics.tracking_error(P, offsets[mask], run.targets[rows])
-            consensus[rows] = metrics.consensus_error(P, offsets[mask])
+            d = offsets[mask] if offsets.ndim == 2 else offsets[rows][:, mask]
+            tracking[rows] = metrics.tracking_error(P, d, run.targets[rows])
+            consensus[rows] = metrics.consensus_error(P, d)
             if world is not None:
                 C = centres[rows][:, mask]
                 if world.m:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fincoop_net.core import metrics
+from fincoop_net.core import arrival, metrics
 from fincoop_net.core.agent import Neighbour, NonFiniteState, Tick, tick_of
 from fincoop_net.core.controller import Controller
 from fincoop_net.engine import make_plant
@@ -215,8 +215,8 @@ def simulate(scn, on_tick: Callable[..., None] | None = None, swarm: Swarm | Non
     if on_tick:
         on_tick(K, last, pos[K], vel[K], head[K])
     swarm.plant.close()
-    offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
     times = np.arange(K + 1) / scn.rate
+    offsets = arrival.offsets_at(scn, times)
     return SimResult(
         times,
         pos,

@@ -54,7 +54,7 @@ def summarize(
     contacts are judged on the bodies (radius r around each centre). ``extra``: keys computed
     elsewhere (a caller's own figures), added last."""
     N = positions.shape[1]
-    offsets = np.array(scn.formation, dtype=float).reshape(N, 2)
+    offsets = arrival.offsets_at(scn, times)  # (N, 2), or (K, N, 2) for a trail
     e_t = metrics.tracking_error(positions, offsets, targets)
     e_c = metrics.consensus_error(positions, offsets)
     centres = body_centres(scn, positions, headings)
@@ -150,6 +150,8 @@ def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] 
         "outside_workspace": f.outside,
         "formation": [[float(d[0]), float(d[1])] for d in scn.formation],
         "formation_auto": scn.formation_auto,
+        "formation_kind": scn.formation_kind,
+        "formation_lags_s": list(scn.formation_lags),
         **f.peaks,
         **dict(extra or {}),
     }
@@ -222,8 +224,9 @@ class SummaryStream:
         targets = np.stack([b[2] for b in self._block])
         heads = None if any(b[3] is None for b in self._block) else np.stack([b[3] for b in self._block])
         self._block = []
-        e_t = metrics.tracking_error(pos, self.offsets, targets)
-        e_c = metrics.consensus_error(pos, self.offsets)
+        offsets = arrival.offsets_at(self.scn, times)
+        e_t = metrics.tracking_error(pos, offsets, targets)
+        e_c = metrics.consensus_error(pos, offsets)
         centres = body_centres(self.scn, pos, heads)
         clear = _clearances(self.scn, self.world, centres)
         self._clear = min(self._clear, float(clear.min()))

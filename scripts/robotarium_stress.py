@@ -30,7 +30,8 @@ import numpy as np
 
 from fincoop_net.core import formation
 from fincoop_net.scenario import ScenarioError, builtin_names, from_dict, load, to_toml, with_settings
-from fincoop_net.sim import simulate, summarize
+from fincoop_net.sim import simulate
+from fincoop_net.summary import summarize
 
 HALF = (1.6, 1.0)  # the arena's half widths, m
 R = 0.055  # GRITSbot body radius, m

@@ -3,6 +3,7 @@ entry and exits in summary.json (docs/model.md §6, docs/summary.md). No network
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -180,3 +181,27 @@ def test_run_table_and_errors_figure_show_the_bound(tmp_path):
         f"{bound:.2f} s / {summary['settle_ratio']:.2f}x"
     )
     assert rows["first in the band / left it at"].endswith("/ never")
+
+
+def test_a_trails_errors_use_its_offsets_of_each_tick(tmp_path):
+    """A trail's d_i(t) (unicycle-ring5): the simulator's errors, summary.json's and the
+    replay's error series are computed with d_i(t_k) at every tick, and agree."""
+    from fincoop_net.replay import load_run
+    from fincoop_net.rundata import error_series
+    from fincoop_net.rundir import simulate_to_dir
+    from fincoop_net.scenario import load
+    from fincoop_net.sim import simulate
+
+    full = load("unicycle-ring5")  # its trail is chosen for the 60 s run: keep it, run 1 s
+    scn = dataclasses.replace(full, duration=1.0)
+    assert scn.formation_kind == "trail"
+    res = simulate(scn)
+    d = arrival.offsets_at(scn, res.times)
+    assert d.shape == (len(res.times), scn.n, 2) and not np.allclose(d[0], d[-1])
+    want = np.linalg.norm((res.positions - d).mean(axis=1) - res.targets, axis=1)
+    np.testing.assert_allclose(res.tracking_error, want, rtol=1e-12)
+    summary = simulate_to_dir(scn, tmp_path)
+    assert summary["formation_kind"] == "trail" and len(summary["formation_lags_s"]) == scn.n
+    assert summary["tracking_error"]["final"] == pytest.approx(want[-1], rel=1e-12)
+    series = error_series(load_run(tmp_path))
+    np.testing.assert_allclose(series.tracking, want, rtol=1e-9)

@@ -533,3 +533,52 @@ radius = 0.3
     assert "automatic, rigid, mean offset" in formation_line(
         scn
     ) and "least slot clearance" in formation_line(scn)
+
+
+def test_unicycle_ring5_trails_along_the_targets_path():
+    """unicycle-ring5: every rigid formation's slot path comes within r_eff of an obstacle at
+    the bottom of the circle (the swarm left the settling band there, each lap), so the
+    automatic formation is a trail: d_i(t) = U(t + tau_i) - U(t), the slots on the target's
+    own path, lags centred on 0, spaced, clear of every obstacle."""
+    from fincoop_net.core import arrival
+    from fincoop_net.core.agent import offset_schedule
+    from fincoop_net.core.formation import trail_offset
+    from fincoop_net.scenario import load
+
+    scn = load("unicycle-ring5")
+    assert scn.formation_kind == "trail" and scn.warnings == ()
+    lags = np.array(scn.formation_lags)
+    assert sorted(lags) == pytest.approx(sorted(-lags)) and len(set(lags)) == scn.n
+
+    def U(t):
+        return scn.target.at(t)[0]
+
+    assert scn.formation == tuple(trail_offset(U, lag, 0.0) for lag in lags)
+    times = np.array([0.0, 7.3, 29.8])
+    d = arrival.offsets_at(scn, times)
+    for k, t in enumerate(times):
+        want = np.array([np.array(U(t + lag)) - np.array(U(t)) for lag in lags])
+        assert d[k] == pytest.approx(want, abs=1e-12)
+        assert [offset_schedule(scn, i)(t) for i in range(scn.n)] == [tuple(x) for x in d[k]]
+    c, _, _ = arrival.slot_clearance(scn)
+    assert c > 0.2
+    q = arrival.tick_targets(scn, 0, scn.ticks)[1][:, None, :] + arrival.offsets_at(
+        scn, np.arange(scn.ticks + 1) / scn.rate
+    )
+    gaps = np.hypot(*(q[:, :, None, :] - q[:, None, :, :]).transpose(3, 0, 1, 2)) + 9 * np.eye(scn.n)
+    assert gaps.min() >= 2 * 0.2  # two robots' r_eff apart at every tick
+
+
+def test_a_trail_settles_where_the_rigid_formation_lagged_each_lap():
+    """unicycle-ring5 settled at 32.6 s (ratio 4.6) with its rigid formation; trailing along
+    the path it settles in 12.4 s, touching nothing."""
+    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    scn = with_overrides(load("unicycle-ring5"), duration=14.0)
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    assert sm["formation_kind"] == "trail"
+    assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 13.0, sm["settling_time_s"]
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}

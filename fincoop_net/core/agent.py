@@ -16,7 +16,7 @@ discrete-time layer itself chatters.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -59,6 +59,19 @@ class Neighbour(NamedTuple):
     z: tuple[float, float]  # z_j = x_j - d_j at t
 
 
+def offset_schedule(scn, i: int) -> Callable[[float], Vec] | None:
+    """Robot i's d_i(t) = U(t + tau_i) - U(t) of a formation trailing along the target's
+    path (``scn.formation_kind == "trail"``, formation.trail_offset), or None: the constant
+    offset scn.formation[i]."""
+    if scn.formation_kind != "trail":
+        return None
+    from functools import partial
+
+    from fincoop_net.core.formation import trail_offset
+
+    return partial(trail_offset, lambda t: scn.target.at(t)[0], scn.formation_lags[i])
+
+
 def tick_of(scn, k: int) -> Tick:
     """The clock's tick k: t_k = k dt (multiplied, never accumulated, so every process
     computes the same t_k), target and velocity from the scenario's trajectory."""
@@ -85,11 +98,18 @@ class Agent:
         params: LawParams,
         world: World,
         rate: float,
+        schedule: Callable[[float], Vec] | None = None,
     ) -> None:
         self.id = i
         self._x: Vec = (float(x0[0]), float(x0[1]))
         self._v: Vec = (0.0, 0.0)
         self.d: Vec = (float(offset[0]), float(offset[1]))
+        # A time-varying formation (formation.trail_offset): d_i(t) at t = k / rate. self.d is always
+        # d_i of the tick of self.x, so z_i = x_i - d_i(t_k) in every message.
+        self._schedule = schedule
+        self._dt = 1.0 / rate
+        if schedule is not None:
+            self.d = schedule(0.0)
         self.neighbours = tuple(sorted(neighbours))
         self.params = params
         self.world = world
@@ -111,8 +131,13 @@ class Agent:
     @classmethod
     def from_scenario(cls, scn, i: int) -> Agent:
         return cls(
-            i, scn.initial[i], scn.formation[i], scn.graph[i], scn.params, World.from_scenario(scn), scn.rate
-        )
+            i, scn.initial[i], scn.formation[i], scn.graph[i], scn.params, World.from_scenario(scn), scn.rate,
+            offset_schedule(scn, i),
+        )  # fmt: skip
+
+    def _offset_at(self, k: int) -> None:
+        if self._schedule is not None:
+            self.d = self._schedule(k * self._dt)
 
     def resume(self, x, k: int, v=(0.0, 0.0)) -> None:
         """Restart from a known state (a robot rejoining after a crash): position x(t_k), the
@@ -120,6 +145,7 @@ class Agent:
         self._x = (float(x[0]), float(x[1]))
         self._v = (float(v[0]), float(v[1]))
         self.k = int(k)
+        self._offset_at(self.k)
         self.last = None
         self._hist.clear()
         self._hist.append((self.k, self.z_tuple))
@@ -131,6 +157,7 @@ class Agent:
         if k == self.k and x == self._x:
             return  # what the step predicted (a single integrator, in lockstep): nothing to do
         self._x, self.k = x, int(k)
+        self._offset_at(self.k)
         while self._hist and self._hist[-1][0] >= self.k:
             self._hist.pop()
         self._hist.append((self.k, self.z_tuple))
@@ -207,8 +234,13 @@ class Agent:
         if heard:
             age = max(tick.t - n.t for n in heard)
             self.delay_s += 0.1 * (max(age, 0.0) - self.delay_s)
+        ff = tick.feedforward()
+        d_next = None
+        if self._schedule is not None:  # the slot's velocity U' + d_i', d_i' as a secant like U's
+            d_next = self._schedule((tick.k + 1) * self._dt)
+            ff = (ff[0] + (d_next[0] - self.d[0]) / tick.dt, ff[1] + (d_next[1] - self.d[1]) / tick.dt)
         inp = LawInput(
-            self._x, self._v, self.d, ref, nbr_z, tick.U, tick.feedforward(), tick.t, tick.dt,
+            self._x, self._v, self.d, ref, nbr_z, tick.U, ff, tick.t, tick.dt,
             self.world, self.phi(), sensed, horizon,
         )  # fmt: skip
         if self.params.controller == "fincoop":
@@ -216,5 +248,7 @@ class Agent:
         else:  # a comparison law of core/baselines.py, same input (docs/benchmarks.md)
             res = baseline_step(self.params.controller, inp, self.params)
         self._x, self._v, self.k, self.last, self.last_dt = res.x, res.v, tick.k + 1, res, tick.dt
+        if d_next is not None:
+            self.d = d_next
         self._hist.append((self.k, self.z_tuple))
         return res

@@ -48,6 +48,23 @@ def control_starts(scn) -> np.ndarray:
 SETTLED_REACH = metrics.SETTLE_TRACK + metrics.SETTLE_CONS
 
 
+def offsets_at(scn, times: np.ndarray) -> np.ndarray:
+    """The offsets d_i in use at ``times``: (N, 2) for a rigid formation, (K, N, 2) for one
+    trailing along the target's path (d_i(t) = U(t + tau_i) - U(t), core/formation.py)."""
+    D = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
+    if scn.formation_kind != "trail":
+        return D
+    from fincoop_net.core.formation import trail_offset
+
+    def U(t: float):
+        return scn.target.at(t)[0]
+
+    t = np.asarray(times, dtype=float).reshape(-1)
+    return np.array(
+        [[trail_offset(U, lag, float(x)) for lag in scn.formation_lags] for x in t], dtype=float
+    ).reshape(len(t), len(D), 2)
+
+
 def settle_bounds(scn) -> np.ndarray | None:
     """(N,) metrics.settle_bound of each robot of ``scn`` for its offsets d_i, over the run
     (inf: out of reach within it); None without ``robots.max_speed``. A robot counts as
@@ -55,6 +72,7 @@ def settle_bounds(scn) -> np.ndarray | None:
     settles before the bound."""
     unicycle = scn.kinematics == "unicycle"
     offsets = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
+    trail = scn.formation_kind == "trail"
     starts = control_starts(scn)
     headings = np.asarray(scn.headings, dtype=float) if unicycle else None
     turn = scn.max_turn_rate if unicycle else None
@@ -66,8 +84,9 @@ def settle_bounds(scn) -> np.ndarray | None:
         times, targets = tick_targets(scn, first, last)
         if first > 0:  # t = 0 leads every block: settle_bound's times are from the start
             times, targets = np.concatenate([t0, times]), np.concatenate([u0, targets])
+        d = offsets_at(scn, times) if trail else offsets
         block = metrics.settle_bound(
-            times, targets, offsets, starts, scn.params.max_speed, headings, turn, SETTLED_REACH
+            times, targets, d, starts, scn.params.max_speed, headings, turn, SETTLED_REACH
         )
         if block is None:
             return None
@@ -103,7 +122,8 @@ def slot_clearance(scn, samples: int = 1001) -> tuple[float, str, float] | None:
     r_eff = Body.from_scenario(scn).r_eff
     times = np.linspace(0.0, float(scn.duration), samples)
     U = np.array([scn.target.at(float(t))[0] for t in times], dtype=float)
-    slots = U[:, None, :] + np.asarray(scn.formation, dtype=float)[None, :, :]  # (K, N, 2)
+    d = offsets_at(scn, times)
+    slots = U[:, None, :] + (d if d.ndim == 3 else d[None, :, :])  # (K, N, 2)
     best: tuple[float, str, float] | None = None
     for k, o in enumerate(scn.obstacles):
         g = np.hypot(slots[..., 0] - o.center[0], slots[..., 1] - o.center[1]) - o.radius - r_eff
@@ -125,7 +145,9 @@ def formation_line(scn) -> str:
     kind = "automatic" if scn.formation_auto else ("given" if d.any() else "none (d_i = 0)")
     mean = d.mean(axis=0) if len(d) else np.zeros(2)
     mx, my = (0.0 if abs(v) < 5e-7 else float(v) for v in mean)  # no "-0.000" for a rounding
-    line = f"formation: {kind}, rigid, mean offset ({mx:.3f}, {my:.3f}) m"
+    trail = scn.formation_kind == "trail"
+    shape = "a trail along the target's path (d_i(t) = U(t + tau_i) - U(t))" if trail else "rigid"
+    line = f"formation: {kind}, {shape}, mean offset ({mx:.3f}, {my:.3f}) m"
     clear = slot_clearance(scn) if scn.body == "disk" else None
     if clear is not None:
         c, near, t = clear

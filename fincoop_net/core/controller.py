@@ -36,7 +36,7 @@ from functools import partial
 from typing import NamedTuple
 
 from fincoop_net.core import bodies
-from fincoop_net.core.agent import Agent, Neighbour, Tick, tick_of
+from fincoop_net.core.agent import Agent, Neighbour, Tick, offset_schedule, tick_of
 from fincoop_net.core.geometry import World
 from fincoop_net.core.neurodynamics import StepResult
 
@@ -161,8 +161,9 @@ class Controller:
         body = Body.from_scenario(scn)
         pose = initial_pose(scn, i)
         agent = Agent(
-            i, body.point(pose), scn.formation[i], scn.graph[i], scn.params, agent_world(scn, body), scn.rate
-        )
+            i, body.point(pose), scn.formation[i], scn.graph[i], scn.params, agent_world(scn, body), scn.rate,
+            offset_schedule(scn, i),
+        )  # fmt: skip
         return cls(agent, body, scn.dt, hold_ticks, lead_ticks, partial(tick_of, scn))
 
     def predict(self, pose: Pose, k: int) -> Pose:

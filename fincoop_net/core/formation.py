@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -252,7 +253,21 @@ def _pair_times(
 ROTATIONS = (0.0, math.pi / 6, math.pi / 12, math.pi / 4)
 
 
-def auto_formation(
+class Fit(NamedTuple):
+    """fit_formation's result: the offsets (d_i(0) of a trail), "rigid" or "trail", and a
+    trail's lags tau_i (s; () for a rigid formation)."""
+
+    offsets: tuple[tuple[float, float], ...]
+    kind: str
+    lags: tuple[float, ...]
+
+
+def auto_formation(*args, **kw) -> tuple[tuple[float, float], ...]:
+    """fit_formation's offsets alone."""
+    return fit_formation(*args, **kw).offsets
+
+
+def fit_formation(
     n: int,
     radius: float,
     starts: Sequence[Sequence[float]] | np.ndarray,
@@ -266,7 +281,8 @@ def auto_formation(
     headings: Sequence[float] | None = None,
     max_turn_rate: float | None = None,
     assignment: str | None = None,
-) -> tuple[tuple[float, float], ...]:
+    target_at: Callable[[float], Sequence[float]] | None = None,
+) -> Fit:
     """Formation offsets d_i for n disk robots of the given radius (docs/model.md §8):
     packing(n, 2 radius + margin) assigned to the robots' starts, as plain float tuples.
 
@@ -280,10 +296,14 @@ def auto_formation(
     ``max_speed``: the straight line of docs/model.md §6, ``headings`` and ``max_turn_rate``
     adding a unicycle's turn; without, the longest distance). ``assignment``: "squares"
     (least total squared distance, ``assign``) or "bottleneck" (least T*, ties by squares,
-    ``bottleneck_assignment``); None: ASSIGNMENT. If none keeps every slot clear, the plain
-    packing (a half-skipped one can be spread far wider than the swarm needs)."""
+    ``bottleneck_assignment``); None: ASSIGNMENT. If none keeps every slot clear and
+    ``target_at`` (t -> U(t)) is given for a moving target, a formation that *trails* along
+    the target's path (kind "trail", ``trail_offset``: d_i(t) = U(t + tau_i) - U(t), the
+    slots one behind the other on the path itself, ``_fit_trail``), assigned by least
+    squares at t = 0; the offsets returned are d_i(0). Else the plain packing (a
+    half-skipped one can be spread far wider than the swarm needs)."""
     if n == 1:
-        return ((0.0, 0.0),)
+        return Fit(((0.0, 0.0),), "rigid", ())
     if margin is None:
         # Between two robots on their slots the gap is `margin`, and the buffered Voronoi
         # row (bisector pushed back by r) lies margin / 2 from each slot: slack
@@ -322,9 +342,83 @@ def auto_formation(
                     best = (key, cand)
             if best is not None and best[0][0] == 0:
                 pts = best[1]
+            elif (
+                target_at is not None
+                and times is not None
+                and _least_gap(packing(n, spacing), at, keep_out, bounds) < TRAIL_CLEARANCE_OF_R * radius
+            ):  # a trail only where the plain packing's slots come closer than its own would
+                # a slot on the target's path needs its robot's radius and some slack, not
+                # the room to pass that lies between slots of a packing
+                lags = _fit_trail(
+                    n, spacing, target_at, times, keep_out, bounds, TRAIL_CLEARANCE_OF_R * radius
+                )
+                if lags is not None:  # robot i on lag cols[i]: least total squared distance
+                    d0 = np.array([trail_offset(target_at, float(lag), 0.0) for lag in lags])
+                    diff = starts[:, None, :] - (np.asarray(target0, dtype=float) + d0)[None, :, :]
+                    rows, cols = linear_sum_assignment(np.einsum("ijk,ijk->ij", diff, diff))
+                    lag = np.empty(n)
+                    lag[rows] = lags[cols]
+                    offs = tuple(trail_offset(target_at, float(x), 0.0) for x in lag)
+                    return Fit(offs, "trail", tuple(float(x) for x in lag))
     pts = packing(n, spacing) if pts is None else pts
     slots = assign(pts, starts, target0) if how == "squares" else pts[cost.bottleneck(pts, how)[1]]
-    return tuple((float(x), float(y)) for x, y in slots)
+    return Fit(tuple((float(x), float(y)) for x, y in slots), "rigid", ())
+
+
+def trail_offset(target_at: Callable[[float], Sequence[float]], lag: float, t: float) -> tuple[float, float]:
+    """d_i(t) = U(t + lag_i) - U(t) of a formation that trails along the target's path
+    (``target_at``: t -> U(t)), as plain floats (every process computes the same)."""
+    a, b = target_at(t + lag), target_at(t)
+    return (float(a[0]) - float(b[0]), float(a[1]) - float(b[1]))
+
+
+# A trail's slots keep this many radii (r_eff) from obstacles and walls.
+TRAIL_CLEARANCE_OF_R = 1.25
+# Tries of a trail's spacing in time, each TRAIL_STRETCH times the last, before giving up.
+TRAIL_TRIES, TRAIL_STRETCH = 4, 1.3
+
+
+def _least_gap(slots: np.ndarray, at: np.ndarray, keep_out, bounds) -> float:
+    """min over the samples ``at`` of the slots' distance to a disk's edge or a wall."""
+    q = at[:, None, :] + slots[None, :, :]
+    gap = math.inf
+    for cx, cy, R in np.asarray(keep_out, dtype=float).reshape(-1, 3):
+        gap = min(gap, float((np.hypot(q[..., 0] - cx, q[..., 1] - cy) - R).min()))
+    if bounds is not None:
+        gap = min(gap, float((q - np.asarray(bounds[0])).min()), float((np.asarray(bounds[1]) - q).min()))
+    return gap
+
+
+def _fit_trail(n, spacing, target_at, times, keep_out, bounds, clearance) -> np.ndarray | None:
+    """Lags tau_i (centred on 0: slots ahead of the target and behind it) whose slots
+    U(t + tau_i) all lie on the target's own path, at least ``spacing`` apart and
+    ``clearance`` from every disk and wall at every sampled t; None if none (a target that
+    stands still, or a path that crosses itself where two slots meet)."""
+    at = np.array([target_at(float(t)) for t in times], dtype=float)
+    step = np.hypot(*np.diff(at, axis=0).T) / np.diff(times)
+    if not len(step) or not step.min() > 1e-9:
+        return None
+    dtau = 1.05 * spacing / float(step.min())
+    disks = np.asarray(keep_out, dtype=float).reshape(-1, 3)
+    for _ in range(TRAIL_TRIES):
+        lags = (np.arange(n) - 0.5 * (n - 1)) * dtau
+        q = np.array([[target_at(float(t + lag)) for lag in lags] for t in times], dtype=float)  # (K, N, 2)
+        diff = q[:, :, None, :] - q[:, None, :, :]
+        dist = np.hypot(diff[..., 0], diff[..., 1]) + np.eye(n)[None] * 1e300
+        if dist.min() < spacing:
+            dtau *= TRAIL_STRETCH
+            continue
+        if bounds is not None:
+            lo, hi = (
+                np.asarray(bounds[0], dtype=float) + clearance,
+                np.asarray(bounds[1], dtype=float) - clearance,
+            )
+            if (q < lo).any() or (q > hi).any():
+                return None
+        if any((np.hypot(q[..., 0] - cx, q[..., 1] - cy) - R < clearance).any() for cx, cy, R in disks):
+            return None
+        return lags
+    return None
 
 
 # The automatic formation's assignment (auto_formation's ``assignment``).

@@ -1,6 +1,7 @@
 """What we measure (docs/model.md §6), as pure functions of recorded arrays.
 
-Shapes: positions (K, N, 2), offsets (N, 2), targets (K, 2), times (K,).
+Shapes: positions (K, N, 2), offsets (N, 2) -- or (K, N, 2) for a formation that changes
+with time (d_i(t_k) at each row) --, targets (K, 2), times (K,).
 """
 
 from __future__ import annotations
@@ -15,13 +16,13 @@ SETTLE_CONS = 0.05  # ... and consensus error < 0.05 for the rest of the run
 
 def tracking_error(positions: np.ndarray, offsets: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """e_track(t) = || mean_i(z_i) - U(t) ||, z_i = x_i - d_i."""
-    z = positions - offsets[None, :, :]
+    z = positions - (offsets if offsets.ndim == 3 else offsets[None, :, :])
     return np.linalg.norm(z.mean(axis=1) - targets, axis=1)
 
 
 def consensus_error(positions: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """e_cons(t) = max_i || z_i - mean_j(z_j) ||."""
-    z = positions - offsets[None, :, :]
+    z = positions - (offsets if offsets.ndim == 3 else offsets[None, :, :])
     return np.linalg.norm(z - z.mean(axis=1, keepdims=True), axis=2).max(axis=1)
 
 
@@ -99,7 +100,8 @@ def settle_bound(
     if max_speed is None or not max_speed > 0.0:
         return None
     t = np.asarray(times, dtype=float) - float(times[0])
-    goals = np.asarray(targets, dtype=float)[:, None, :] + np.asarray(offsets, dtype=float)[None, :, :]
+    d = np.asarray(offsets, dtype=float)
+    goals = np.asarray(targets, dtype=float)[:, None, :] + (d if d.ndim == 3 else d[None, :, :])
     gap = goals - np.asarray(starts, dtype=float)[None, :, :]  # (K, N, 2)
     dist = np.hypot(gap[..., 0], gap[..., 1])
     drive = np.broadcast_to(t[:, None], dist.shape)

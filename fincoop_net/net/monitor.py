@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from fincoop_net.core import metrics
+from fincoop_net.core import arrival, metrics
 from fincoop_net.core.agent import tick_of
 from fincoop_net.core.geometry import World
 from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
@@ -519,8 +519,9 @@ class _Progress:
         if mon.rec.records:
             p = mon.rec.last_pos[None]
             tgt = np.array([tick_of(mon.scn, k).U])
-            t.add_row("tracking error", f"{metrics.tracking_error(p, mon.offsets, tgt)[0]:.4f}")
-            t.add_row("consensus error", f"{metrics.consensus_error(p, mon.offsets)[0]:.4f}")
+            d = arrival.offsets_at(mon.scn, np.array([max(k, 0) / mon.scn.rate]))
+            t.add_row("tracking error", f"{metrics.tracking_error(p, d, tgt)[0]:.4f}")
+            t.add_row("consensus error", f"{metrics.consensus_error(p, d)[0]:.4f}")
             if mon.world.m:
                 clr = metrics.clearances(p, mon.world.obs_c, mon.world.obs_r, mon.scn.radius).min()
                 t.add_row("min clearance", f"{clr:.4f}")

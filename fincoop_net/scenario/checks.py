@@ -147,8 +147,10 @@ def _check_target_path(
     ws: Workspace,
     obs: tuple[Obstacle, ...],
     errs: _Errors,
+    lags: tuple[float, ...] = (),
 ) -> None:
-    """Warn where a spot U(t) + d_i a robot is sent to is not collision-free for radius r.
+    """Warn where a spot U(t) + d_i a robot is sent to is not collision-free for radius r
+    (``lags``: a trail, d_i(t) = U(t + lags_i) - U(t), core/formation.py).
 
     Not an error: the barrier keeps the robot clear whatever the target does, so such a
     run is safe; the swarm only lags while the spot is out of reach (and may settle after)."""
@@ -166,6 +168,9 @@ def _check_target_path(
         for d in uniq:
             what = "path" if d == (0.0, 0.0) else f"path + formation[{offsets.index(d)}]"
             q = path + np.asarray(d)
+            if lags:
+                lag = lags[offsets.index(d)]
+                q = np.array([traj.at(float(t) + lag)[0] for t in ts], dtype=float)
             if not np.isfinite(q).all():
                 errs.add("target", f"{what} leaves the range of finite numbers during the run")
                 continue

@@ -78,6 +78,11 @@ class Scenario:
     sensing_delay_ticks: int
     max_command_age_ticks: int
     command_lead_ticks: int
+    # "rigid": constant offsets; "trail": d_i(t) = U(t + tau_i) - U(t), the slots on the
+    # target's own path, tau_i = formation_lags[i] (an automatic formation where no rigid
+    # one fits, core/formation.py); formation holds d_i(0)
+    formation_kind: str = "rigid"
+    formation_lags: tuple[float, ...] = ()
     # Where it came from and the dict it was built from: not part of what the scenario *is*.
     source: str = field(default="<dict>", compare=False)
     raw: dict = field(default_factory=dict, compare=False, repr=False)

@@ -24,16 +24,16 @@ def on_track_series(run, scn) -> np.ndarray:
     """Per record of a loaded run (``rundata.load_run(..., held=True)``): is the swarm on the
     no-fault run there -- tracking error within REJOIN_TRACK of ``simulate``'s at the same
     tick and consensus error below REJOIN_CONS (a held state counts, as recorded)."""
-    from fincoop_net.core import metrics
+    from fincoop_net.core import arrival, metrics
     from fincoop_net.sim import simulate
 
     pos = run.held_positions.reshape(run.k_count, scn.n, 2)
-    offsets = np.array(scn.formation, dtype=float).reshape(scn.n, 2)
+    offsets = arrival.offsets_at(scn, run.ks.astype(float) / scn.rate)
     e_t = metrics.tracking_error(pos, offsets, run.targets)
     e_c = metrics.consensus_error(pos, offsets)
     ref = simulate(scn)
     ks = np.clip(run.ks.astype(int), 0, len(ref.targets) - 1)
-    e_ref = metrics.tracking_error(ref.positions, offsets, ref.targets)[ks]
+    e_ref = ref.tracking_error[ks]
     return (np.abs(e_t - e_ref) <= REJOIN_TRACK) & (e_c < REJOIN_CONS)
 
 
