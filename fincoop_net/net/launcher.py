@@ -449,9 +449,21 @@ def _zygote(plan: LaunchPlan) -> spawner.Zygote | None:
         return None
     preload_role_scenario(plan.scenario_arg)  # resolved once, here, for every restarted robot
     try:
-        return spawner.Zygote(plan.run_args)
+        return spawner.Zygote(plan.run_args, lambda: _warm_robot(plan.scn))
     except OSError as e:
         raise spawner.SpawnError(f"cannot start the zygote: {e.strerror or e}") from None
+
+
+def _warm_robot(scn) -> None:
+    """In the zygote: the robot role's modules imported and one throw-away step taken, as
+    every robot process does at its start (robot.run_robot), so the robots it forks skip it."""
+    import copy
+
+    from fincoop_net.core.agent import tick_of
+    from fincoop_net.core.controller import Controller
+    from fincoop_net.net import robot  # noqa: F401 -- imported for the forked robots
+
+    copy.deepcopy(Controller.from_scenario(scn, 0).agent).act(tick_of(scn, 0), {})
 
 
 def _monitor_options(

@@ -338,8 +338,12 @@ class Zygote:
     child of its own (``ForkedProcess``). The role process starts only once adopted (its
     parent is the launcher), so its PR_SET_PDEATHSIG is tied to the launcher."""
 
-    def __init__(self, run: Callable[[list[str]], int]) -> None:
-        """Fork the zygote (``can_prefork()`` must hold). ``run(args)``: ``fincoop ARGS``."""
+    def __init__(self, run: Callable[[list[str]], int], warm: Callable[[], None] | None = None) -> None:
+        """Fork the zygote (``can_prefork()`` must hold). ``run(args)``: ``fincoop ARGS``.
+        ``warm()``: run once in the zygote before it serves anyone (imports, a first step):
+        every process it forks then starts with that work done. On a loaded host each
+        CPU-millisecond of a start costs many in wall time (the new process waits its turn
+        among all runnable tasks), so what is done once here shortens every restart."""
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) != 0:
             raise OSError(ctypes.get_errno(), "PR_SET_CHILD_SUBREAPER failed")
@@ -353,7 +357,7 @@ class Zygote:
             try:
                 os.close(self._req)
                 os.close(self._resp)
-                _zygote(req_r, resp_w, run, os.getppid())
+                _zygote(req_r, resp_w, run, os.getppid(), warm)
             except BaseException:  # noqa: BLE001 -- never back into the launcher's code
                 code = 1
             finally:
@@ -389,15 +393,35 @@ class Zygote:
         return ForkedProcess(int(answer["pid"]))
 
     def close(self) -> None:
-        """The zygote reads end-of-file and exits; reaped here."""
-        for fd in (self._req, self._resp):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+        """The zygote reads end-of-file and exits, its spare too; both reaped here (the spare
+        is this process's child: adopted)."""
+        import json
+        import select
+
+        with contextlib.suppress(OSError):
+            os.close(self._req)
+        spare = None
+        with contextlib.suppress(OSError, ValueError):
+            deadline = time.monotonic() + 2.0
+            while b"\n" not in self._buf and (left := deadline - time.monotonic()) > 0:
+                if not select.select([self._resp], [], [], left)[0]:
+                    break
+                chunk = os.read(self._resp, 4096)
+                if not chunk:
+                    break
+                self._buf += chunk
+            line = self._buf.partition(b"\n")[0]
+            spare = json.loads(line).get("spare") if line else None
+        with contextlib.suppress(OSError):
+            os.close(self._resp)
         with contextlib.suppress(ChildProcessError, OSError):
             os.waitpid(self.pid, 0)
+        if spare is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                ForkedProcess(int(spare)).wait(timeout=2.0)
 
 
-def _zygote(req_r: int, resp_w: int, run: Callable, launcher: int) -> None:
+def _zygote(req_r: int, resp_w: int, run: Callable, launcher: int, warm: Callable[[], None] | None) -> None:
     import json
 
     with contextlib.suppress(OSError, AttributeError):
@@ -405,71 +429,114 @@ def _zygote(req_r: int, resp_w: int, run: Callable, launcher: int) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
     if os.getppid() != launcher:
         return
+    set_cmdline(["fincoop", "zygote"])
     lo, hi = sorted((req_r, resp_w))
     os.closerange(3, lo)  # the launcher's other descriptors: the forked robots' pipes above all
     os.closerange(lo + 1, hi)
     os.closerange(hi + 1, _max_fd())
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, signal.SIG_IGN)  # the launcher ends it (its pipe closes, or PDEATHSIG)
+    signal.signal(signal.SIGPIPE, signal.SIG_IGN)  # a spare that died: EPIPE, not death
+    if warm is not None:
+        with contextlib.suppress(Exception):  # a cold start is slower, not wrong
+            warm()
     gc.freeze()
+    pipes = (req_r, resp_w)
+    spare = _spare(run, launcher, pipes)
     buf = b""
     while True:
         chunk = os.read(req_r, 65536)
-        if not chunk:
+        if not chunk:  # the launcher is done: the spare reads end-of-file and exits
+            if spare is not None:
+                os.close(spare[1])
+                with contextlib.suppress(OSError):
+                    os.write(resp_w, (json.dumps({"spare": spare[0]}) + "\n").encode())
             return
         buf += chunk
         while b"\n" in buf:
             line, _, buf = buf.partition(b"\n")
             req = json.loads(line)
-            try:
-                pid = _double_fork(req, run, launcher, (req_r, resp_w))
-                answer = {"pid": pid}
-            except OSError as e:
-                answer = {"error": f"cannot start {req['name']}: {e.strerror or e}"}
+            answer = None
+            for _ in range(2):  # the spare, or if it is gone a new one
+                try:
+                    pid, qw = spare if spare is not None else _fork_waiting(run, launcher, pipes)
+                    spare = None
+                    try:
+                        os.write(qw, (json.dumps(req) + "\n").encode())
+                    finally:
+                        os.close(qw)
+                    answer = {"pid": pid}
+                    break
+                except OSError as e:
+                    spare = None
+                    answer = {"error": f"cannot start {req['name']}: {e.strerror or e}"}
             os.write(resp_w, (json.dumps(answer) + "\n").encode())
+            spare = _spare(run, launcher, pipes)  # the next one, off the restart's path
 
 
-def _double_fork(req: dict, run: Callable, launcher: int, pipes: tuple[int, int]) -> int:
-    """Fork the role process of ``req`` as an orphan the launcher adopts; its pid."""
-    r, w = os.pipe()
-    log_fd = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+def _spare(run: Callable, launcher: int, pipes: tuple[int, int]) -> tuple[int, int] | None:
+    with contextlib.suppress(OSError):
+        return _fork_waiting(run, launcher, pipes)
+    return None
+
+
+def _fork_waiting(run: Callable, launcher: int, pipes: tuple[int, int]) -> tuple[int, int]:
+    """A process the launcher adopts (a double fork: the intermediate exits at once), waiting
+    on a pipe for the request it is to run: (its pid, the pipe's write end). The zygote keeps
+    one such spare ready, so a restart costs one wake-up, not two forks and their scheduling."""
+    r, w = os.pipe()  # the intermediate reports the pid on it
+    qr, qw = os.pipe()  # the request
     middle = os.fork()
-    if middle == 0:  # the intermediate child: fork the role process, report its pid, exit
+    if middle == 0:
         try:
             os.close(r)
+            os.close(qw)
             pid = os.fork()
             if pid == 0:
                 os.close(w)
-                _adopted(req, run, launcher, log_fd, pipes)
+                _adopted(qr, run, launcher, pipes)
             os.write(w, f"{pid}\n".encode())
         finally:
             os._exit(0)
     os.close(w)
-    os.close(log_fd)
+    os.close(qr)
     line = _read_line(r)
     os.close(r)
     os.waitpid(middle, 0)  # once it is reaped, its child is the launcher's
     if not line:
+        os.close(qw)
         raise OSError("the intermediate process died")
-    return int(line)
+    return int(line), qw
 
 
-def _adopted(req: dict, run: Callable, launcher: int, log_fd: int, pipes: tuple[int, int]) -> None:
+def _adopted(qr: int, run: Callable, launcher: int, pipes: tuple[int, int]) -> None:
+    import json
+
     code = 1
+    name = "robot"
     try:
         for fd in pipes:
             os.close(fd)
+        set_cmdline(["fincoop", "spare"])  # until it is told which role to be
         deadline = time.monotonic() + REPARENT_WAIT_S
         while os.getppid() != launcher:  # the intermediate process has not exited yet
             if time.monotonic() > deadline:
                 raise RuntimeError("not adopted by the launcher")
             time.sleep(0.001)
-        _become_role(log_fd, -1, req["env"], req["name"], False)
+        line = _read_line(qr)
+        os.close(qr)
+        if not line:  # no request came: the zygote is done
+            code = 0
+            return
+        req = json.loads(line)
+        name = req["name"]
+        log_fd = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        _become_role(log_fd, -1, req["env"], name, False)
         set_cmdline(["fincoop", *req["args"]])
         code = run(req["args"])
     except BaseException as e:  # noqa: BLE001 -- report it like a dying process would, then exit
         with contextlib.suppress(OSError):
-            label = req["name"].replace("-", " ")
+            label = name.replace("-", " ")
             os.write(2, f"fincoop: error: {label}: {type(e).__name__}: {e}\n".encode())
     finally:
         try:
