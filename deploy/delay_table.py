@@ -92,7 +92,7 @@ def one_run(scenario_file: Path, delay_ms: float, duration: float, out: Path, t_
     if r.returncode != 0:
         row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
         return row
-    s = read_summary(out)
+    s = read_summary(out) or {}
     # the run's own resolved scenario: --fault delay sets the command lead, which spreads an
     # automatic formation (its offsets are the ones to measure against)
     row |= errors_after(out, load(str(out / "scenario.toml")), t_from)

@@ -122,7 +122,7 @@ def bench_live(work: Path, pairs: int, robots: int, rate: float, duration: float
             if proc.returncode:
                 print(json.dumps({"error": err.strip().splitlines()[-1:], "out": str(out)}), flush=True)
                 continue
-            s = read_summary(out)
+            s = read_summary(out) or {}
             view_line = ""
             if viewer and (out / "processes" / "view.log").is_file():
                 view_line = next(

@@ -26,9 +26,8 @@ def run(name: str, delay_ms: float, duration: float | None, out: Path) -> dict:
     if duration:
         cmd += ["--duration", f"{duration:g}"]
     p = subprocess.run(cmd, capture_output=True, text=True)
-    try:
-        s = read_summary(out)
-    except (OSError, ValueError):
+    s = read_summary(out)
+    if s is None:
         return {"rc": p.returncode, "error": p.stderr.strip().splitlines()[-1:] or ["no summary"]}
     s["rc"] = p.returncode
     return s

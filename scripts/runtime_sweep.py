@@ -60,9 +60,8 @@ def check_seed(
     for mode in MODES:
         out = root / f"s{seed}-{mode}"
         p = subprocess.run(command(mode, scn, out, duration, sets), capture_output=True, text=True)
-        try:
-            s = read_summary(out)
-        except (OSError, ValueError):
+        s = read_summary(out)
+        if s is None:
             tail = (p.stderr.strip().splitlines() or ["no summary"])[-1]
             parts.append(f"{mode} rc {p.returncode}: {tail[:80]}")
             ok = False

@@ -119,7 +119,7 @@ def thread_split(a: dict, b: dict, seconds: float) -> dict[tuple[str, str], floa
 
 def row(run_dir: Path) -> dict:
     """The figures of one finished run, from its summary.json and processes.json."""
-    s = read_summary(run_dir)
+    s = read_summary(run_dir) or {}
     procs = json.loads((run_dir / "processes.json").read_text())
     stats = s.get("robot_stats") or {}
     robot_ticks = s["robots"] * s["ticks"]

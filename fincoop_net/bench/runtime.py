@@ -242,7 +242,7 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
         tail = (stderr or stdout or "").strip().splitlines()[-1:] or [""]
         row["error"] = f"exit {proc.returncode}: {tail[0][:200]}"
         return row
-    s = read_summary(out_dir)
+    s = read_summary(out_dir) or {}
     pids = {int(v) for k, v in (s.get("processes") or {}).items() if k.startswith("robot")}
     if not pids:  # no process table: recognise robots by their command line
         pids = {p for p, c in cmdline.items() if " robot " in f" {c} "}
