@@ -227,23 +227,30 @@ def test_plant_frames_limits_and_options():
 
 def test_run_refuses_ros2_plant_settings_it_cannot_keep(tmp_path):
     from fincoop_net.net.launcher import plan_run
-
-    def plan(**kw):
-        return plan_run("paper-ring5", out=str(tmp_path / f"r{len(list(tmp_path.iterdir()))}"), **kw)
-
-    with pytest.raises(ValueError, match="realtime"):
-        plan(plant="ros2", mode="lockstep")
-    with pytest.raises(ValueError, match="command_lead_ticks"):
-        plan(plant="ros2", settings=["world.command_lead_ticks=2"])
-    with pytest.raises(ValueError, match="outside 0..4"):
-        plan(plant="ros2", ros_plant={"odom_origin": ("7=0,0",)})
-    with pytest.raises(ValueError, match="is for --plant ros2"):
-        plan(plant="world", ros_plant={"cmd_topic": "/tb{i}/cmd_vel"})
-    with pytest.raises(ValueError, match="ros-distro"):
-        plan(ros={"ros2": True, "ros_distro": "iron"})
-    p = plan(plant="ros2", ros_plant={"cmd_topic": "/tb{i}/cmd_vel", "odom_origin": ("1=0.5,0.5",)})
     from fincoop_net.net.options import WorldOptions
+    from fincoop_net.net.ros2_plant import check_plan
+    from fincoop_net.scenario import resolve
 
+    scn = resolve("paper-ring5")
+    with pytest.raises(ValueError, match="realtime"):
+        check_plan(scn, "lockstep", "ros2", {}, {})
+    with pytest.raises(ValueError, match="command_lead_ticks"):
+        check_plan(
+            resolve("paper-ring5", settings=["world.command_lead_ticks=2"]), "realtime", "ros2", {}, {}
+        )
+    with pytest.raises(ValueError, match="outside 0..4"):
+        check_plan(scn, "realtime", "ros2", {}, {"odom_origin": ("7=0,0",)})
+    with pytest.raises(ValueError, match="is for --plant ros2"):
+        check_plan(scn, "realtime", "world", {}, {"cmd_topic": "/tb{i}/cmd_vel"})
+    with pytest.raises(ValueError, match="ros-distro"):
+        check_plan(scn, "realtime", "world", {"ros2": True, "ros_distro": "iron"}, {})
+    # and fincoop run's plan checks them (one-line errors), then hands them to the bridge
+    with pytest.raises(ValueError, match="realtime"):
+        plan_run("paper-ring5", out=str(tmp_path / "a"), plant="ros2", mode="lockstep")
+    p = plan_run(
+        "paper-ring5", out=str(tmp_path / "b"), plant="ros2",
+        ros_plant={"cmd_topic": "/tb{i}/cmd_vel", "odom_origin": ("1=0.5,0.5",)},
+    )  # fmt: skip
     argv = p.options(WorldOptions, "tcp/127.0.0.1:1").to_argv()
     assert "--ros2-plant" in argv and argv[argv.index("--cmd-topic") + 1] == "/tb{i}/cmd_vel"
     assert argv[argv.index("--odom-origin") + 1] == "1=0.5,0.5"
