@@ -341,3 +341,22 @@ def test_bridge_stats_are_checked():
     ):
         with pytest.raises(m.BadMessage):
             checked_stats(bad)
+
+
+def test_ros2_topics_never_stop_a_robot():
+    """A ROS 2 side failure (here: a pose rosbags cannot serialize) is counted, not raised."""
+    import zenoh
+
+    from fincoop_net.net.ros2_live import RobotTopics, Ros2Settings
+    from fincoop_net.net.session import make_config
+    from fincoop_net.scenario import resolve
+
+    scn = resolve("paper-ring5")
+    with zenoh.open(make_config("peer")) as session:
+        rt = RobotTopics(session, scn, 0, Ros2Settings())
+        rt.tick(1, (0.0, 0.0, 0.0), (0.1, 0.0))
+        assert rt.failed == 0
+        rt.tick(2, ("x", 0.0, 0.0), (0.1, 0.0))
+        rt.tick(3, ("x", 0.0, 0.0), (0.1, 0.0))
+        assert rt.failed == 2
+        rt.close()

@@ -25,6 +25,7 @@ times a second: RViz keeps a marker until it is replaced. ``fincoop export --ros
 from __future__ import annotations
 
 import colorsys
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -181,9 +182,21 @@ class RobotTopics:
         self.markers = self.node.publisher("markers", MARKERS)
         self.child = child_frame(i)
         self.markers_at = -math.inf
+        self.failed = 0
 
     def tick(self, k: int, pose, cmd: tuple[float, float]) -> None:
-        """Tick k: the body at ``pose`` (x, y, heading), moving with command ``cmd``."""
+        """Tick k: the body at ``pose`` (x, y, heading), moving with command ``cmd``. The ROS 2
+        side never stops the swarm: a failure is logged (once) and counted."""
+        try:
+            self._tick(k, pose, cmd)
+        except Exception as e:  # noqa: BLE001 -- a closing session, a value rosbags refuses
+            self.failed += 1
+            if self.failed == 1:
+                logging.getLogger("fincoop.ros2").warning(
+                    "robot%d: ROS 2 topics not published: %s", self.i, e
+                )
+
+    def _tick(self, k: int, pose, cmd: tuple[float, float]) -> None:
         b = self.b
         ns = time.time_ns()
         x, y, th = pose
@@ -214,6 +227,7 @@ class ClockTopics:
         self.every = max(1, round(scn.rate / MARKER_HZ))
         self.formation = list(scn.formation)
         self.static_at = -math.inf
+        self.failed = 0
         self.publish_static()
 
     def publish_static(self) -> None:
@@ -222,6 +236,15 @@ class ClockTopics:
         self.static_at = time.monotonic()
 
     def tick(self, k: int, U, dU) -> None:
+        """Tick k's /clock, target and markers; a failure is logged (once) and counted."""
+        try:
+            self._tick(k, U, dU)
+        except Exception as e:  # noqa: BLE001 -- a closing session, a value rosbags refuses
+            self.failed += 1
+            if self.failed == 1:
+                logging.getLogger("fincoop.ros2").warning("clock: ROS 2 topics not published: %s", e)
+
+    def _tick(self, k: int, U, dU) -> None:
         b = self.b
         ns = time.time_ns()
         self.clock.put(b.clock(ns), ns)
