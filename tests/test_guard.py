@@ -18,7 +18,8 @@ from fincoop_net.engine import make_plant
 from fincoop_net.net import messages as m
 from fincoop_net.plant import BuiltinPlant
 from fincoop_net.scenario import load
-from fincoop_net.summary import Judge, judge_run, read_summary, update_summary
+from fincoop_net.summary import Judge, read_summary, update_summary
+from fincoop_net.verdict import judge_run
 
 
 def _poses(plant) -> np.ndarray:

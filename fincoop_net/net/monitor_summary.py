@@ -26,7 +26,7 @@ def run_summary(mon: Any, reason: str, launched_at: float | None) -> dict | None
     s["ticks"] = int(rec.last_k)
     s["recorded_ticks"] = int(rec.records)
     s["swarm"] = mon.swarm
-    s["stop_reason"] = reason  # ``completed`` and the verdict: summary.judge_run
+    s["stop_reason"] = reason  # ``completed`` and the verdict: verdict.judge_run
     s["judged_by"] = "records"  # unless the world's judgement came (below)
     if mon.judge is not None:
         s |= judgement_keys(mon.judge)
