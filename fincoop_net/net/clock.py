@@ -31,7 +31,6 @@ import contextlib
 import logging
 import math
 import os
-import queue
 import time
 
 import zenoh
@@ -40,8 +39,9 @@ from fincoop_net.core.agent import tick_of
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import ClockOptions
+from fincoop_net.net.role import role_session
 from fincoop_net.net.ros2_live import Ros2Settings
-from fincoop_net.net.session import StopSignals, open_session
+from fincoop_net.net.session import StopSignals
 
 _STATE, _ALIVE, _WAKE = "state", "alive", "wake"
 PROBE_BYTES = 8  # the monitor's probe payload: its perf_counter() as a float64
@@ -91,8 +91,7 @@ def run_clock(
         raise ValueError(f"--rejoin-wait must be a number of seconds >= 0, got {rejoin_wait_s!r}")
     swarm = m.check_swarm(swarm or scn.name)
     log = logging.getLogger("fincoop.clock")
-    q: queue.SimpleQueue = queue.SimpleQueue()
-    with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
+    with role_session(conf, connect_timeout_s) as (session, q, sig):
         c = _Clock(session, scn, swarm, mode, q, log, wait_monitor)
         c.rejoin_wait_s = rejoin_wait_s
         if ros2 is not None:

@@ -40,7 +40,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import queue
 import struct
 import sys
 import time
@@ -59,9 +58,9 @@ from fincoop_net.net.faults import events as fl
 from fincoop_net.net.gaps import Gaps
 from fincoop_net.net.monitor_summary import run_summary
 from fincoop_net.net.options import MonitorOptions
-from fincoop_net.net.receiver import _ALIVE, _DATA, _WAKE, Receiver
+from fincoop_net.net.receiver import _ALIVE, _DATA, Receiver
 from fincoop_net.net.recorder import Recorder
-from fincoop_net.net.session import StopSignals, open_session
+from fincoop_net.net.role import Follower, role_session
 from fincoop_net.rundata import load_run
 from fincoop_net.rundir import run_header, write_error_line
 from fincoop_net.runlog import LOG_NAME, RunLogWriter
@@ -117,15 +116,13 @@ def run_monitor(
     log = logging.getLogger("fincoop.monitor")
     if progress is None:
         progress = sys.stdout.isatty()
-    q: queue.SimpleQueue = queue.SimpleQueue()
     log_path = out / LOG_NAME
     resumed = resume and log_path.is_file()
     last_write = log_path.stat().st_mtime if resumed else None  # ~ when the old monitor died
     writing = LOG_NAME  # the file a failed write (a full disk) was for: the one line names it
     try:
         with (
-            open_session(conf, connect_timeout_s) as session,
-            StopSignals(q, (_WAKE,)) as sig,
+            role_session(conf, connect_timeout_s) as (session, q, sig),
             RunLogWriter(log_path, append=True)
             if resumed
             else RunLogWriter(log_path, run_header(scn, mode, swarm)) as writer,
@@ -198,7 +195,9 @@ def main(opts: MonitorOptions) -> RoleResult:
     return role_entry("monitor", body)
 
 
-class _Monitor(Receiver):
+class _Monitor(Receiver, Follower):
+    role = "monitor"
+
     def __init__(
         self,
         session,
@@ -226,7 +225,7 @@ class _Monitor(Receiver):
         self.planned = fl.PlannedFaults()  # no --fault: no fault record is genuine
         self.offsets = np.array(scn.formation, dtype=float).reshape(self.n, 2)
         self.clock_grace_s = clock_grace_s
-        self.clock_gone_at: float | None = None
+        self.view: _Progress | None = None  # the live panel (run's ``progress``)
         self.clock_gone_wall: float | None = None  # when its token went, as received (wall)
         self.fault_key = fl.fault_key(swarm)
         self.fault_seqs: set[int] = set()
@@ -234,7 +233,6 @@ class _Monitor(Receiver):
         self.seen: set[int] = set()  # robots whose state arrived (a resumed monitor has no state 0)
         self.received = 0
         self.rejected = 0
-        self.rejects = m.Rejects(log)
         # a forged far-future tick or state is refused before it counts (TickOrder)
         # (with a command lead the robots' states are plans that many ticks ahead of the clock)
         self.order = m.TickOrder(
@@ -255,9 +253,7 @@ class _Monitor(Receiver):
         self.died: set[int] = set()
         self.clock_alive = False
         self.clock_seen = False
-        self.stop: m.StopMsg | None = None
-        # a stop is obeyed only when plausible, or when no tick of the clock follows it (StopGuard)
-        self.stop_guard = m.StopGuard(self.K, max(m.STOP_CONFIRM_S, 3 * self.dt))
+        self._follow_clock(self.K, self.dt)
         self.processes: dict[str, int] = {}
         self.have0: set[int] = set()
         self.token = None
@@ -374,38 +370,28 @@ class _Monitor(Receiver):
     def _pump(self, timeout: float) -> None:
         drain(self.q, self._handle, timeout)
 
-    def run(self, sig: StopSignals, progress: bool, stop_grace_s: float) -> str:
-        view = _Progress(self) if progress else None
-        reason = ""
+    def _woken(self) -> None:
+        if self.token is None and len(self.have0) == self.n:
+            # every state 0 is here: now the clock may start
+            self.token = self.session.liveliness().declare_token(m.alive_key(self.swarm, "monitor", 0))
+            self.log.info("all %d robots seen; monitor ready", self.n)
+        self._flush()
+        self._probe()
+        if self.view:
+            self.view.update()
+
+    def _clock_left(self) -> str:
+        # The clock's token went without a stop message: the stop may still be queued behind
+        # the token, or a restarted clock may take over. Give either one more drain.
+        self._pump(0.05)
+        self.stop = self.stop_guard.due(clock_gone=True)
+        reason = self.stop.reason if self.stop else "the clock left without a stop message"
+        return reason + self._lag_note()
+
+    def run(self, sig, progress: bool, stop_grace_s: float) -> str:
+        view = self.view = _Progress(self) if progress else None
         try:
-            while True:
-                self._pump(0.25)
-                if self.token is None and len(self.have0) == self.n:
-                    # every state 0 is here: now the clock may start
-                    self.token = self.session.liveliness().declare_token(
-                        m.alive_key(self.swarm, "monitor", 0)
-                    )
-                    self.log.info("all %d robots seen; monitor ready", self.n)
-                self._flush()
-                self._probe()
-                if view:
-                    view.update()
-                if sig.signum is not None:
-                    reason = f"monitor stopped by signal {sig.signum}"
-                    break
-                self.stop = self.stop_guard.due(self.clock_gone_at is not None)
-                if self.stop is not None:
-                    reason = self.stop.reason
-                    break
-                # The clock's token went without a stop message: the stop may still be queued
-                # behind the token, or a restarted clock may take over. Wait for either.
-                gone = self.clock_gone_at
-                if gone is not None and time.monotonic() - gone > max(0.3, self.clock_grace_s):
-                    self._pump(0.05)
-                    self.stop = self.stop_guard.due(clock_gone=True)
-                    reason = self.stop.reason if self.stop else "the clock left without a stop message"
-                    reason += self._lag_note()
-                    break
+            reason = self.follow(sig, 0.25, max(0.3, self.clock_grace_s))
             self.rec.event("stop", reason=reason)
             # Stragglers: late states and every live robot's final stats.
             # States still in flight take the run's own latency to arrive: wait that long too

@@ -238,15 +238,7 @@ class Receiver:
             s.undeclare()
 
     def _clock(self, msg: m.TickMsg | m.StopMsg) -> None:
-        if isinstance(msg, m.StopMsg):
-            self.stop_guard.offer(msg, self.order.newest.get("clock"))
-            return
-        fresh = self.order.accept("clock", msg.k)
-        for _ in range(self.stop_guard.ticked()):
-            self.rejected += 1
-            why = m.BadMessage("stop withdrawn: the clock ticked on after it")
-            self.rejects.reject(self.clock_key, why)
-        if not fresh:
+        if not self._clock_msg(self.clock_key, msg):  # net/role.Follower: a stop, or no new tick
             return
         if msg.k >= self.rec.acct_k - 1:
             self.rec.sent[msg.k] = msg.sent

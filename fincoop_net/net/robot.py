@@ -40,6 +40,7 @@ from fincoop_net.core.controller import Controller
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import RobotOptions
+from fincoop_net.net.role import Follower, role_session
 from fincoop_net.net.ros2_live import Ros2Settings
 from fincoop_net.net.session import StopSignals, open_session, use_lean_runtime
 from fincoop_net.scenario import position_problems
@@ -173,11 +174,9 @@ def run_robot(
     # One throw-away step first: the first call of every code path is slow, and it must
     # not be paid on the clock's first realtime tick.
     copy.deepcopy(agent).act(tick_of(scn, 0), {})
-    q: queue.SimpleQueue = queue.SimpleQueue()
     use_lean_runtime(conf)  # one Zenoh thread, not six: before the first session (session.py)
     with (
-        open_session(conf, connect_timeout_s) as session,
-        StopSignals(q, (_WAKE,)) as sig,
+        role_session(conf, connect_timeout_s) as (session, q, sig),
         contextlib.ExitStack() as extra,
     ):
         via_sessions = {j: extra.enter_context(open_session(c, connect_timeout_s)) for j, c in via.items()}
@@ -352,7 +351,9 @@ def _parse_point(text: str, what: str = "--start") -> tuple[float, float]:
     return (x, y)
 
 
-class _RobotLoop:
+class _RobotLoop(Follower):
+    role = "robot"
+
     def __init__(
         self,
         session: zenoh.Session,
@@ -384,7 +385,6 @@ class _RobotLoop:
         self._dt = dt  # replaced by the tick's own dt (the same float) once ticks arrive
         self.last_clock = 0.0
         self.c = _Counters()
-        self.rejects = m.Rejects(log)
         # a forged far-future tick or state is refused before it counts (TickOrder)
         # with a command lead the neighbours' states are that many ticks ahead of the clock's
         lead = ctrl.lead if ctrl is not None else 0
@@ -396,10 +396,8 @@ class _RobotLoop:
         self.buf: dict[int, dict[int, m.StateMsg]] = {j: {} for j in self.nbr_ids}
         self.ticks: dict[int, m.TickMsg] = {}
         self.rt_ticks: list[m.TickMsg] = []  # realtime: ticks not acted on yet, in order
-        self.stop: m.StopMsg | None = None
-        # a stop is obeyed only when plausible, or when no tick of the clock follows it (StopGuard)
-        self.stop_guard = m.StopGuard(ticks, max(m.STOP_CONFIRM_S, 3 * dt))
-        self.clock_gone = False
+        self._follow_clock(ticks, dt)
+        self.clock_gone = False  # its token went after the start (the grace runs from last_clock)
         self.started = False  # tick 0 seen
         self.cpu_at_start: float | None = None
         self.vel = (0.0, 0.0)
@@ -565,15 +563,9 @@ class _RobotLoop:
             self.c.heard("clock")
             try:
                 msg = m.decode_clock(payload, self.swarm)
-                if isinstance(msg, m.StopMsg):
-                    posed = self.order.newest.get("world") if self.quiet else None
-                    self.stop_guard.offer(msg, self.order.newest.get("clock"), posed)
-                    return True
-                fresh = self.order.accept("clock", msg.k)
-                for _ in range(self.stop_guard.ticked()):
-                    self._stop_withdrawn(key)
-                if not fresh:
-                    return False
+                posed = self.order.newest.get("world") if self.quiet else None
+                if not self._clock_msg(key, msg, posed):
+                    return isinstance(msg, m.StopMsg)  # a stop changes what it can do
             except m.BadMessage as e:
                 self.c.rejected += 1
                 self.rejects.reject(key, e)
@@ -865,7 +857,7 @@ class _RobotLoop:
         self.last_put = time.monotonic()
 
     def _stop_withdrawn(self, key: str, why: str = "the clock ticked on after it") -> None:
-        """The clock ticked after a stop that was not final: that stop was forged (StopGuard)."""
+        """As Follower's, counted with the robot's other rejects."""
         self.c.rejected += 1
         self.rejects.reject(key, m.BadMessage(f"stop withdrawn: {why}"))
 

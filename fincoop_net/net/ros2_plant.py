@@ -34,7 +34,6 @@ import ctypes
 import logging
 import math
 import os
-import queue
 import signal
 import sys
 import threading
@@ -47,10 +46,10 @@ import zenoh
 
 from fincoop_net.core import bodies
 from fincoop_net.core.controller import Body
-from fincoop_net.net import RoleResult, drain
+from fincoop_net.net import RoleResult
 from fincoop_net.net import messages as m
+from fincoop_net.net.role import Follower, role_session
 from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, wire_of, yaw_of
-from fincoop_net.net.session import StopSignals, open_session
 from fincoop_net.plant import CommandCounts, sensed_by
 from fincoop_net.summary import Judge
 
@@ -186,8 +185,7 @@ def run_ros2_plant(scn, conf: zenoh.Config, cfg: Ros2PlantConfig, *, mode: str =
     swarm = m.check_swarm(swarm or scn.name)
     sigterm_with_parent()
     log = logging.getLogger("fincoop.ros2plant")
-    q: queue.SimpleQueue = queue.SimpleQueue()
-    with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
+    with role_session(conf, connect_timeout_s) as (session, q, sig):
         p = _Ros2Plant(session, scn, swarm, cfg, q, log)
         try:
             return p.run(sig, clock_grace_s)
@@ -195,7 +193,9 @@ def run_ros2_plant(scn, conf: zenoh.Config, cfg: Ros2PlantConfig, *, mode: str =
             p.close()  # zero Twists first: on any way out, exceptions included
 
 
-class _Ros2Plant:
+class _Ros2Plant(Follower):
+    role = "ros2 plant"
+
     def __init__(self, session, scn, swarm: str, cfg: Ros2PlantConfig, q, log) -> None:
         self.session, self.scn, self.swarm, self.cfg, self.q, self.log = session, scn, swarm, cfg, q, log
         self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
@@ -232,11 +232,8 @@ class _Ros2Plant:
         self.native_ms: list[float] = []
         self.cmd_ms: list[float] = []
         self.posed_at: dict[int, float] = {}
-        self.rejects = m.Rejects(log)
         self.order = m.TickOrder(self.K, slack=10, dt=None)
-        self.stop: m.StopMsg | None = None
-        self.stop_guard = m.StopGuard(self.K, max(m.STOP_CONFIRM_S, 3 * self.dt))
-        self.clock_gone_at: float | None = None
+        self._follow_clock(self.K, self.dt)
         self.last_put = 0.0
         self.prestart_every = RESEND_S
         cc = zenoh.CongestionControl.BLOCK
@@ -443,7 +440,7 @@ class _Ros2Plant:
         if kind == _WAKE:
             return
         if kind == _ALIVE:
-            self.clock_gone_at = None if item[1] else time.monotonic()
+            self._clock_alive(item[1])
             return
         self.received += 1
         key, payload = item[1], item[2]
@@ -452,40 +449,14 @@ class _Ros2Plant:
                 self._on_cmd(key, payload, item[3])
                 return
             msg = m.decode_clock(payload, self.swarm)
-            if isinstance(msg, m.StopMsg):
-                self.stop_guard.offer(msg, self.order.newest.get("clock"))
-                return
-            fresh = self.order.accept("clock", msg.k)
-            for _ in range(self.stop_guard.ticked()):
-                self.rejected += 1
-                self.rejects.reject(key, m.BadMessage("stop withdrawn: the clock ticked on after it"))
-            if fresh:
+            if self._clock_msg(key, msg):
                 self._on_tick(msg.k, msg.sent)
         except m.BadMessage as e:
             self.rejected += 1
             self.rejects.reject(key, e)
 
-    def run(self, sig: StopSignals, clock_grace_s: float) -> RoleResult:
-        reason = ""
-        while True:
-            drain(self.q, self._handle, RESEND_S / 2)
-            if sig.signum is not None:
-                reason = f"ros2 plant stopped by signal {sig.signum}"
-                break
-            self.stop = self.stop_guard.due(self.clock_gone_at is not None)
-            if self.stop is not None:
-                reason = self.stop.reason
-                last = min(self.stop.k, self.K)
-                if self.ticked and last > self.k:  # pose K, the run's last record (as the world's)
-                    self.k = last
-                    self._publish()
-                break
-            if self.clock_gone_at is not None and time.monotonic() - self.clock_gone_at > clock_grace_s:
-                reason = "the clock left without a stop message"
-                break
-            if not self.ticked and time.monotonic() - self.last_put > self.prestart_every:
-                self._publish()  # pose 0 until the first tick: robots are ready once they have it
-                self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
+    def run(self, sig, clock_grace_s: float) -> RoleResult:
+        reason = self.follow(sig, RESEND_S / 2, clock_grace_s)
         self.zero_all()
         self.log.info(
             "ros2 plant: %s at tick %d; %d stale-pose stops, %d silent-robot stops, %d limited, %d rejected",
@@ -495,6 +466,17 @@ class _Ros2Plant:
         self._publish_stats(reason)
         code = 0 if reason in ("done", "") or self.stop is not None else 1
         return RoleResult(code, reason)
+
+    def _stopped(self) -> None:
+        last = min(self.stop.k, self.K)
+        if self.ticked and last > self.k:  # pose K, the run's last record (as the world's)
+            self.k = last
+            self._publish()
+
+    def _idle(self) -> None:
+        if not self.ticked and time.monotonic() - self.last_put > self.prestart_every:
+            self._publish()  # pose 0 until the first tick: robots are ready once they have it
+            self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
 
     def _publish_judge(self, final: bool) -> None:
         """The judge's figures of ticks 0..k on the judge key (docs/plant.md, "The judge")."""

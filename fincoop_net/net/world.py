@@ -40,7 +40,7 @@ from fincoop_net.engine import make_plant
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
-from fincoop_net.net.session import StopSignals, open_session
+from fincoop_net.net.role import Follower, role_session
 from fincoop_net.plant import sensed_by, take_planned
 from fincoop_net.summary import Judge
 
@@ -67,8 +67,7 @@ def run_world(
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     swarm = m.check_swarm(swarm or scn.name)
     log = logging.getLogger("fincoop.world")
-    q: queue.SimpleQueue = queue.SimpleQueue()
-    with open_session(conf, connect_timeout_s) as session, StopSignals(q, (_WAKE,)) as sig:
+    with role_session(conf, connect_timeout_s) as (session, q, sig):
         w = _World(session, scn, swarm, mode, q, log)
         try:
             return w.run(sig, clock_grace_s)
@@ -96,7 +95,9 @@ def _percentiles(xs: list[float]) -> dict:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "samples": int(len(a))}
 
 
-class _World:
+class _World(Follower):
+    role = "world"
+
     def __init__(self, session, scn, swarm: str, mode: str, q, log) -> None:
         self.session, self.scn, self.swarm, self.mode, self.q, self.log = session, scn, swarm, mode, q, log
         self.n, self.K, self.dt = scn.n, scn.ticks, scn.dt
@@ -120,12 +121,8 @@ class _World:
         self.applied: dict[int, m.CmdMsg] = {}  # robot -> command applied last
         self.published = self.received = self.rejected = 0
         self.held = self.stopped = 0
-        self.rejects = m.Rejects(log)
         self.order = m.TickOrder(self.K, slack=2 if mode == "lockstep" else 10, dt=None)
-        self.stop: m.StopMsg | None = None
-        # a stop is obeyed only when plausible, or when no tick of the clock follows it (StopGuard)
-        self.stop_guard = m.StopGuard(self.K, max(m.STOP_CONFIRM_S, 3 * self.dt))
-        self.clock_gone_at: float | None = None
+        self._follow_clock(self.K, self.dt)
         self.last_put = 0.0
         self.prestart_every = RESEND_S  # the pose-0 re-send interval before the first command
         self.engine_collisions = 0
@@ -280,23 +277,14 @@ class _World:
             self._publish()
             return
         if kind == _ALIVE:
-            self.clock_gone_at = None if item[2] else time.monotonic()
+            self._clock_alive(item[2])
             return
         self.received += 1
         key, payload = item[1], item[2]
         try:
             if kind == _CLOCK:
                 msg = m.decode_clock(payload, self.swarm)
-                if isinstance(msg, m.StopMsg):
-                    self.stop_guard.offer(msg, self.order.newest.get("clock"))
-                    return
-                fresh = self.order.accept("clock", msg.k)
-                for _ in range(self.stop_guard.ticked()):
-                    self.rejected += 1
-                    self.rejects.reject(key, m.BadMessage("stop withdrawn: the clock ticked on after it"))
-                if not fresh:
-                    return
-                if self.mode == "realtime":
+                if self._clock_msg(key, msg) and self.mode == "realtime":
                     self._on_tick(msg.k)
                 return
             rid = self.cmd_ids.get(key)
@@ -375,29 +363,11 @@ class _World:
 
     # ------------------------------------------------------------ main loop
 
-    def run(self, sig: StopSignals, clock_grace_s: float) -> RoleResult:
+    def run(self, sig, clock_grace_s: float) -> RoleResult:
         self._remember()
         self.judge.add(0, self.past[-1])
         self._publish()  # pose 0: a robot is ready (and the clock starts) once it has it
-        reason = ""
-        while True:
-            drain(self.q, self._handle_woken, RESEND_S / 2)
-            self._take_cmds()
-            if sig.signum is not None:
-                reason = f"world stopped by signal {sig.signum}"
-                break
-            self.stop = self.stop_guard.due(self.clock_gone_at is not None)
-            if self.stop is not None:
-                reason = self.stop.reason
-                self._finish()
-                break
-            if self.clock_gone_at is not None and time.monotonic() - self.clock_gone_at > clock_grace_s:
-                reason = "the clock left without a stop message"
-                break
-            if self.mode == "lockstep":
-                self._lockstep()
-            elif not self.ticked:
-                self._prestart_publish()  # until the first tick: robots that joined late need pose 0
+        reason = self.follow(sig, RESEND_S / 2, clock_grace_s, self._handle_woken)
         self.log.info(
             "world: %s at tick %d; %d held, %d stopped commands, %d rejected",
             reason, self.k, self.held, self.stopped, self.rejected,
@@ -406,7 +376,16 @@ class _World:
         code = 0 if reason in ("done", "") or self.stop is not None else 1
         return RoleResult(code, reason)
 
-    def _finish(self) -> None:
+    def _woken(self) -> None:
+        self._take_cmds()
+
+    def _idle(self) -> None:
+        if self.mode == "lockstep":
+            self._lockstep()
+        elif not self.ticked:
+            self._prestart_publish()  # until the first tick: robots that joined late need pose 0
+
+    def _stopped(self) -> None:
         """The clock stopped at tick K: the last commands (of tick K-1) may still be in flight
         -- the router keeps each sender's messages in order, not one sender's against another's,
         so on a loaded host a command can come after the clock's stop. Wait for them a little,
