@@ -124,8 +124,9 @@ def test_a_forged_command_burst_is_clamped_refused_and_judged_by_the_world(tmp_p
 
 
 def test_a_lockstep_run_is_clean_judged_by_the_world_and_keeps_the_contract(tmp_path):
-    from contract import problems
+    from helpers import load_file
 
+    problems = load_file("scripts/contract.py").problems
     out = tmp_path / "run"
     args = [SW, "--mode", "lockstep", "--duration", "2", "--out", str(out), "--no-plot", "--no-progress"]
     p = subprocess.run([sys.executable, "-m", "fincoop_net", "run", *args], capture_output=True, timeout=120)

@@ -311,3 +311,19 @@ def test_the_judge_decoder_raises_bad_message_and_nothing_else(junk, change):
         except m.BadMessage:
             continue
         assert j.k >= 0 and all(c >= 0 for c in j.contacts)
+
+
+def test_a_plants_judge_message_carries_its_figures_and_counts():
+    scn = load("paper-ring5")
+    plant = BuiltinPlant(scn)
+    judge = Judge(scn)
+    judge.add(0, plant.poses())
+    cmds = np.zeros((scn.n, 2))
+    cmds[2] = (0.0, -5.0)
+    plant.apply(cmds, scn.dt)
+    judge.add(1, plant.poses(), plant.applied)
+    j = m.judge_message("sw", 1, True, judge.figures(), plant.guard.counts.figures(), scn.n)
+    assert m.decode_judge(m.encode_judge(j), "sw", scn.n) == j
+    assert (j.k, j.final, j.contacts, j.outside) == (1, True, (0, 0, 0), 0)
+    assert j.peak_speed == pytest.approx(scn.params.max_speed)
+    assert (j.clamped, j.clamped_by, j.refused) == ({"speed": 1}, {2: 1}, {})

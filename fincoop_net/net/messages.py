@@ -46,6 +46,7 @@ from fincoop_net.net.plant_messages import (
     encode_frames,
     encode_judge,
     encode_pose,
+    judge_message,
     pose_payload,
 )
 from fincoop_net.net.wire import (
@@ -117,6 +118,7 @@ __all__ = [
     "encode_tick",
     "frame_key",
     "judge_key",
+    "judge_message",
     "parse_alive_key",
     "parse_robot_key",
     "parse_state_key",

@@ -297,6 +297,20 @@ class JudgeMsg:
     refused_by: dict[int, int] = field(default_factory=dict)
 
 
+def judge_message(swarm: str, k: int, final: bool, figures: dict, counts: dict, n: int) -> JudgeMsg:
+    """The judge message of a plant's figures (``summary.Judge.figures``) and command counts
+    (``plant.CommandCounts.figures``) of ticks 0..k: every plant that judges sends this one."""
+    c, clamped, refused = figures["contacts"], counts["commands_clamped"], counts["commands_refused"]
+    return JudgeMsg(
+        swarm, k, final, (c["robot_obstacle"], c["robot_robot"], c["wall"]),
+        figures["outside_workspace"], figures["collisions"], figures["min_clearance"],
+        figures["min_separation"] if n > 1 else None,
+        figures.get("peak_speed"), figures.get("peak_turn_rate"),
+        clamped["by_reason"], {int(i): v for i, v in clamped["by_robot"].items()},
+        refused["by_reason"], {int(i): v for i, v in refused["by_robot"].items()},
+    )  # fmt: skip
+
+
 def encode_judge(j: JudgeMsg) -> bytes:
     d = {"v": SCHEMA_VERSION, "type": "judge", "swarm": j.swarm, "k": int(j.k), "final": bool(j.final)}
     d["contacts"] = [int(c) for c in j.contacts]

@@ -429,24 +429,8 @@ class _World(Follower):
 
     def _publish_judge(self, final: bool) -> None:
         """The judge's figures of ticks 0..k on the judge key (periodic, and once at the end)."""
-        f = self.judge.figures()
-        c, cc = f["contacts"], self.counts.figures()
-        clamped, refused = cc["commands_clamped"], cc["commands_refused"]
-        msg = m.JudgeMsg(
-            self.swarm,
-            self.judge.k,
-            final,
-            (c["robot_obstacle"], c["robot_robot"], c["wall"]),
-            f["outside_workspace"],
-            f["collisions"],
-            f["min_clearance"],
-            f["min_separation"] if self.n > 1 else None,
-            f.get("peak_speed"),
-            f.get("peak_turn_rate"),
-            clamped["by_reason"],
-            {int(i): v for i, v in clamped["by_robot"].items()},
-            refused["by_reason"],
-            {int(i): v for i, v in refused["by_robot"].items()},
+        msg = m.judge_message(
+            self.swarm, self.judge.k, final, self.judge.figures(), self.counts.figures(), self.n
         )
         try:
             self.session.put(
