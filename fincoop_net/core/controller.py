@@ -202,6 +202,8 @@ class Controller:
         b = self.body
         vmax = b.max_speed or 0.0
         beta = row_buffer(b, vmax, max(0, tick.k - sensed_k) * self.dt, self.hold_ticks * self.dt)
+        if b.l == 0.0 and snapshot is None:  # the control points are the centres (point())
+            return [(x, y, beta) for _, x, y, _th in sensed]
         o = None
         if snapshot is not None and p is not None and sensed_k == snapshot[0]:
             o = b.point(snapshot[1])

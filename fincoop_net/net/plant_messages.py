@@ -119,7 +119,10 @@ def decode_pose(
         and _isfinite(t)
         and type(p) is list
         and len(p) == 3
-        and all(type(x) is float and _isfinite(x) for x in p)
+        and type(p[0]) is float
+        and type(p[1]) is float
+        and type(p[2]) is float
+        and _isfinite(p[0] + p[1] + p[2])  # inf or nan in any makes the sum so
     ):  # the flat test of the header (see _fast_state)
         ident, pose = key_id, (p[0], p[1], p[2])
     else:
@@ -141,8 +144,23 @@ def decode_pose(
     hi = MAX_ID if n is None else n - 1
     # Every robot decodes one of these a tick: whole-list checks first (a few C loops, not
     # four Python calls a sensed robot); only a list that fails them is walked for the reason.
-    ids, vals = flat[0::4], flat[1::4] + flat[2::4] + flat[3::4]
-    if not ids or (
+    ids = flat[0::4]
+    if not ids:
+        return PoseMsg(sw, ident, k, t, pose, ks, ())
+    xs, ys, ths = flat[1::4], flat[2::4], flat[3::4]
+    if (
+        set(map(type, ids)) == {int}
+        and min(ids) >= 0
+        and max(ids) <= hi
+        and ident not in ids
+        and set(map(type, xs)) | set(map(type, ys)) | set(map(type, ths)) == {float}
+        # one C loop: an inf or a nan anywhere makes the sum so (a finite list whose sum
+        # overflows takes the walk below, which accepts it)
+        and _isfinite(sum(xs) + sum(ys) + sum(ths))
+    ):  # the world's shape (floats already): no conversion
+        return PoseMsg(sw, ident, k, t, pose, ks, tuple(zip(ids, xs, ys, ths)))
+    vals = xs + ys + ths
+    if (
         set(map(type, ids)) == {int}
         and min(ids) >= 0
         and max(ids) <= hi

@@ -35,7 +35,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from fincoop_net.core.agent import Agent, Neighbour, NonFiniteState, Tick, tick_of
+from fincoop_net.core.agent import Agent, NonFiniteState, Tick, tick_of
 from fincoop_net.core.controller import Controller
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
@@ -650,20 +650,20 @@ class _RobotLoop(Follower):
 
     # ------------------------------------------------------------ acting
 
-    def _act(self, tick: m.TickMsg, nbrs: dict[int, m.StateMsg], pose: m.PoseMsg | None = None) -> None:
+    def _act(self, tick: m.TickMsg | Tick, nbrs: dict[int, m.StateMsg], pose: m.PoseMsg | None = None) -> None:
         a = self.agent
         x0 = self.x
         if tick.k > a.k and not (a.k == 0 and self.ctrl is not None and tick.k <= self.ctrl.lead):
             # (with a command lead L the first command is for tick L: ticks 0..L-1 cannot be had)
             self.c.skipped += tick.k - a.k
         self._dt = tick.dt
-        heard = {j: Neighbour(j, s.k, s.t, s.z) for j, s in nbrs.items()}
-        tk = Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next)
+        # A state message is a Neighbour as the law reads one (its k, t and z): no copy a tick
+        tk = tick if type(tick) is Tick else Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next)
         cmd = None
         if pose is None:
-            a.act(tk, heard)
+            a.act(tk, nbrs)
         else:  # a controller: from the plant's pose, a command for the body
-            cmd, _ = self.ctrl.command(tk, heard, pose.pose, pose.k, pose.sensed, pose.ks)
+            cmd, _ = self.ctrl.command(tk, nbrs, pose.pose, pose.k, pose.sensed, pose.ks)
             _refuse_non_finite(tick.k, a.id, "command", (cmd.a, cmd.b))
         self.x, self.vel = a.x_tuple, a.v_tuple
         _refuse_non_finite(tick.k, a.id, "velocity", self.vel)
@@ -717,13 +717,8 @@ class _RobotLoop(Follower):
             self.poses = {}  # each planned its tick already, or would plan one past the run
             return
         k = max(ready)
-        self._act(self._tick_at(k + lead), self._newest_at(k + lead), self.poses[k])
+        self._act(self.ctrl.tick_at(k + lead), self._newest_at(k + lead), self.poses[k])
         self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
-
-    def _tick_at(self, k: int) -> m.TickMsg:
-        """The clock's tick k, as it computes it (``tick_of``)."""
-        tk = self.ctrl.tick_at(k)
-        return m.TickMsg(self.swarm, tk.k, tk.t, tk.dt, tk.U, tk.dU, 0.0, tk.U_next)
 
     def _newest_at(self, k: int) -> dict[int, m.StateMsg]:
         """Realtime: each neighbour's newest state of a tick <= k. A state of a later tick
@@ -734,9 +729,12 @@ class _RobotLoop(Follower):
             b = self.buf[j]
             if not b:
                 continue
-            usable = [kk for kk in b if kk <= k]
-            kk = max(usable) if usable else min(b)
-            self.buf[j] = {q: v for q, v in b.items() if q >= kk}
+            if len(b) == 1:  # the common case: one state, the one to use (nothing to drop)
+                kk = next(iter(b))
+            else:
+                usable = [kk for kk in b if kk <= k]
+                kk = max(usable) if usable else min(b)
+                self.buf[j] = {q: v for q, v in b.items() if q >= kk}
             if (k - kk) * self._dt > STALE_S:
                 continue  # dead, paused or cut off: do not follow where it was (STALE_S)
             out[j] = b[kk]

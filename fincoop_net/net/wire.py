@@ -10,6 +10,7 @@ bytes it is given.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -100,8 +101,16 @@ def _vec(v) -> list[float]:
     return [float(v[0]), float(v[1])]
 
 
+# One Packer per thread, reused: msgpack.packb builds a Packer (and its buffer) for every
+# message, and every robot packs two a tick. Per thread: a role's Zenoh callbacks may pack too.
+_packers = threading.local()
+
+
 def _pack(obj: dict) -> bytes:
-    out = msgpack.packb(obj, use_bin_type=True)
+    packer = getattr(_packers, "p", None)
+    if packer is None:
+        packer = _packers.p = msgpack.Packer(use_bin_type=True)
+    out = packer.pack(obj)
     if len(out) > MAX_PAYLOAD:  # never send what a receiver must reject
         raise ValueError(f"message of {len(out)} bytes exceeds MAX_PAYLOAD ({MAX_PAYLOAD})")
     return out
