@@ -601,10 +601,25 @@ def bench(
     ),
     duration: float = typer.Option(None, "--duration", help="Override the baseline scenarios' duration (s)."),
     runtime: bool = typer.Option(True, "--runtime/--no-runtime", help="Also time fincoop run subprocesses."),
+    profile: bool = typer.Option(
+        False,
+        "--profile",
+        help="Only the cost of one robot-tick: in process, then one live run (docs/scaling.md).",
+    ),
+    robots: int = typer.Option(100, "--robots", "-n", help="--profile: robots (the scenario grown to N)."),
+    rate: float = typer.Option(20.0, "--rate", help="--profile: the live run's clock rate (Hz)."),
 ) -> None:
     """Benchmarks and baselines: step cost, batch throughput, baseline laws, runtime latency."""
     from fincoop_net.bench.cli import BenchError, bench_command
 
+    if profile:
+        from fincoop_net.bench.profile import format_profile, profile_command
+
+        name = scenario[0] if scenario else "lemniscate-ring8"
+        res = profile_command(name, robots, rate, duration or 10.0, live=runtime, json_path=json_out)
+        for line in format_profile(res):
+            typer.echo(line)
+        return
     try:
         files = bench_command(quick, json_out, markdown, scenario or None, duration, runtime)
     except BenchError as e:

@@ -172,20 +172,17 @@ class Bus:
 # Categories of a cProfile run
 
 # (category, predicate on (file, function)); the first that matches takes a function's own time
+_CODEC_FILES = ("wire.py", "plant_messages.py", "messages.py")
 _CATEGORIES: list[tuple[str, Callable[[str, str], bool]]] = [
-    ("sensing", lambda f, fn: f.endswith("plant.py") and fn in ("sensed_by",)),
-    ("rows", lambda f, fn: fn in ("sensed_rows", "row_buffer", "snapshot_buffer") or "geometry" in f and "row" in fn),
-    (
-        "decode/encode",
-        lambda f, fn: ("msgpack" in f or "messages" in f)
-        and (fn.startswith(("decode", "encode", "_fast", "_walk", "_unpack", "_pack", "_fin2", "_flat")) or fn in ("pose_payload", "unpackb", "packb"))
-        or fn in ("<built-in method msgpack._cmsgpack.unpackb>", "<built-in method msgpack._cmsgpack.packb>"),
-    ),
-    ("validation", lambda f, fn: "messages" in f),
+    ("bus (not in a run)", lambda f, fn: f.endswith("bench/profile.py")),
+    ("sensing", lambda f, fn: f.endswith("plant.py") and fn == "sensed_by"),
+    ("rows", lambda f, fn: fn in ("sensed_rows", "row_buffer", "snapshot_buffer", "with_robot_rows")),
+    ("decode/encode", lambda f, fn: f.endswith(_CODEC_FILES) or "msgpack" in f),
+    ("validation", lambda f, fn: f.endswith(("guards.py", "keys.py"))),
     ("law", lambda f, fn: "/core/" in f),
     ("plant", lambda f, fn: f.endswith(("plant.py", "bodies.py"))),
-    ("robot loop", lambda f, fn: f.endswith("robot.py")),
-    ("world loop", lambda f, fn: f.endswith("world.py")),
+    ("robot loop", lambda f, fn: f.endswith("net/robot.py")),
+    ("world loop", lambda f, fn: f.endswith("net/world.py")),
     ("logging", lambda f, fn: "logging" in f or "runlog" in f),
 ]
 
@@ -209,7 +206,7 @@ def _categorise(stats: pstats.Stats) -> dict[str, float]:
         c = cat(key)
         if c == "builtin":
             fn = key[2]
-            if "msgpack" in fn:
+            if "msgpack" in fn or "Packer" in fn:
                 out["decode/encode"] += tt
                 continue
             # share it out among its callers by their time in it
@@ -232,7 +229,9 @@ def _quiet_logging() -> None:
     logging.getLogger("fincoop").setLevel(logging.ERROR)
 
 
-def tick_profile(scn, ticks: int = 60, warm: int = 10, mode: str = "realtime", profile: bool = True) -> dict[str, Any]:
+def tick_profile(
+    scn, ticks: int = 60, warm: int = 10, mode: str = "realtime", profile: bool = True
+) -> dict[str, Any]:
     """The Python cost of ``ticks`` robot-ticks of ``scn`` (after ``warm`` ticks) through the
     real ``_RobotLoop`` and ``_World`` on an in-process bus (module docstring).
 
@@ -292,7 +291,9 @@ def tick_profile(scn, ticks: int = 60, warm: int = 10, mode: str = "realtime", p
 
     def tick(k: int) -> None:
         tk = tick_of(scn, k)
-        bus.put(clock_key, m.encode_tick(m.TickMsg(swarm, k, tk.t, tk.dt, tk.U, tk.dU, time.time(), tk.U_next)))
+        bus.put(
+            clock_key, m.encode_tick(m.TickMsg(swarm, k, tk.t, tk.dt, tk.U, tk.dU, time.time(), tk.U_next))
+        )
         for _ in range(10):  # lockstep may need a few passes (states of robots later in the order)
             if measuring:
                 operator.call(timed, "world", prof_w, world_turn)
@@ -306,7 +307,9 @@ def tick_profile(scn, ticks: int = 60, warm: int = 10, mode: str = "realtime", p
             if all(lp.agent.k > k for lp in loops) and (mode == "realtime" or world.k > k):
                 break
         else:
-            raise RuntimeError(f"profile: tick {k} did not complete (robots at {[lp.agent.k for lp in loops][:5]}...)")
+            raise RuntimeError(
+                f"profile: tick {k} did not complete (robots at {[lp.agent.k for lp in loops][:5]}...)"
+            )
 
     for loop in loops:
         loop.pose_gap_s = 1e9  # the profile's own ticks are slow: no robot may take it for a dead plant
@@ -344,17 +347,39 @@ def tick_profile(scn, ticks: int = 60, warm: int = 10, mode: str = "realtime", p
             for k in sorted(bus.count)
         },
         "profiled": profile,
+        "world_k": world.k,  # the plant's tick after the run, and its poses then (for tests)
+        "poses": world.plant.poses().tolist(),
     }
     if profile:
         for side, prof in (("robot", prof_r), ("world", prof_w)):
             st = pstats.Stats(prof)
             cats = _categorise(st)
-            tot = sum(cats.values()) or 1.0
-            # cProfile's own overhead inflates every call alike: scale its split to the
-            # unprofiled-equivalent time measured around the same calls
-            out[f"{side}_categories_us"] = {c: spent[side] * v / tot / rt * 1e6 for c, v in sorted(cats.items())}
+            out[f"{side}_categories_s"] = {c: v / rt for c, v in sorted(cats.items())}  # profiled seconds
             out[f"{side}_top"] = _top(st, rt)
     return out
+
+
+def split_profile(scn, ticks: int = 30, warm: int = 10, mode: str = "realtime") -> dict[str, Any]:
+    """``tick_profile`` twice: unprofiled for the totals, under cProfile for the split. The
+    profiler's overhead grows with the calls a category makes, so its split is scaled to the
+    unprofiled total (less the bus's own share, which a real run does not have): the split
+    is a guide to where the time goes, the totals are the measurement."""
+    res = tick_profile(scn, ticks, warm, mode, profile=False)
+    prof = tick_profile(scn, ticks, warm, mode, profile=True)
+    bus = "bus (not in a run)"
+    for side in ("robot", "world"):
+        cats = prof[f"{side}_categories_s"]
+        total = sum(cats.values()) or 1.0
+        # the bus's share of the profiled time, taken out of the unprofiled total too
+        own = res["us_per_robot_tick"][side] * (1.0 - cats.get(bus, 0.0) / total)
+        rest = total - cats.get(bus, 0.0) or 1.0
+        res[f"{side}_categories_us"] = {c: own * v / rest for c, v in cats.items() if c != bus}
+        res["us_per_robot_tick"][side] = own
+        res[f"{side}_top"] = prof[f"{side}_top"]
+    u = res["us_per_robot_tick"]
+    u["total"] = u["robot"] + u["world"]
+    res["profiled"] = True
+    return res
 
 
 def _top(st: pstats.Stats, rt: int, count: int = 40) -> list[tuple[str, float, float]]:
@@ -484,7 +509,17 @@ def live_profile(
     the ticks the run made over it (from the monitor's records)."""
     from fincoop_net.bench.runtime import _fincoop_cmd
 
-    cmd = [*_fincoop_cmd(), "run", scenario, "--robots", str(robots), "--mode", mode, "--set", f"rate={rate:g}"]
+    cmd = [
+        *_fincoop_cmd(),
+        "run",
+        scenario,
+        "--robots",
+        str(robots),
+        "--mode",
+        mode,
+        "--set",
+        f"rate={rate:g}",
+    ]
     cmd += ["--duration", f"{duration:g}", "--out", str(out_dir), "--no-progress", "--no-plot", *extra]
     row: dict[str, Any] = {"scenario": scenario, "robots": robots, "rate_hz": rate, "mode": mode,
                            "duration_s": duration, "load_before": os.getloadavg()[0]}  # fmt: skip
@@ -564,6 +599,14 @@ def live_profile(
     total = sum(d["cpu_us"] for d in by_role.values())
     lat = s.get("latency_ms") or {}
     rtt = s.get("zenoh_rtt_ms") or {}
+    # On a loaded host robots skip ticks (realtime catches up to the newest): the CPU of the
+    # ticks a robot did act on, from its own stats (tick 0 to the stop), is the robust figure
+    acted = [
+        st["cpu_s"] / (s["ticks"] - st.get("skipped_ticks", 0))
+        for st in (s.get("robot_stats") or {}).values()
+        if st.get("cpu_s") and s.get("ticks", 0) > st.get("skipped_ticks", 0)
+    ]
+    row["robot_cpu_us_per_acted_tick"] = sum(acted) / len(acted) * 1e6 if acted else None
     row.update(
         {
             "window_s": window,
@@ -581,3 +624,80 @@ def live_profile(
         }
     )
     return row
+
+
+# ---------------------------------------------------------------------------------------------
+# fincoop bench --profile
+
+
+def format_profile(res: dict[str, Any]) -> list[str]:
+    """The two profiles as text lines (what ``fincoop bench --profile`` prints)."""
+    lines = []
+    tp = res.get("in_process")
+    if tp:
+        u = tp["us_per_robot_tick"]
+        what = f"{tp['scenario']}, {tp['robots']} robots, {tp['mode']}, {tp['ticks']} ticks"
+        lines.append(
+            f"In process, no Zenoh ({what}): CPU per robot-tick {u['total']:.1f} us"
+            f" = robot {u['robot']:.1f} + world's share {u['world']:.1f}"
+        )
+        for side in ("robot", "world"):
+            cats = tp.get(f"{side}_categories_us")
+            if cats:
+                parts = ", ".join(f"{k} {v:.1f}" for k, v in sorted(cats.items(), key=lambda kv: -kv[1]))
+                lines.append(f"  {side} (cProfile split, us): {parts}")
+        lines.append("  messages published per robot-tick (mean bytes):")
+        for kind, d in tp["messages"].items():
+            lines.append(f"    {kind:6s} {d['per_robot_tick']:.3f}  ({d['mean_bytes']:.0f} B)")
+    live = res.get("live")
+    if live:
+        if "error" in live:
+            lines.append(f"Live run: {live['error']}")
+        else:
+            what = f"{live['scenario']}, {live['robots']} robots at {live['rate_hz']:g} Hz, {live['mode']}"
+            load = f"load {live['load_before']:.1f} -> {live['load_after']:.1f}"
+            lines.append(
+                f"Live ({what}, {live['window_s']:.1f} s window, {load}): CPU per robot-tick"
+                f" {live['cpu_us_per_robot_tick']:.0f} us; missed {live['missed_ticks']} of"
+                f" {live['robot_ticks_run']} robot-ticks"
+            )
+            if acted := live.get("robot_cpu_us_per_acted_tick"):
+                lines.append(f"  a robot's CPU per tick it acted on (its stats): {acted:.0f} us")
+            lines.append(
+                "  role      CPU us  python us  zenoh us  python wake-ups  zenoh wake-ups  preempted"
+            )
+            for role, d in live["per_robot_tick"].items():
+                py, zn = d.get("python_us", 0), d.get("zenoh_us", 0)
+                pw, zw, pre = d.get("python_wakeups", 0), d.get("zenoh_wakeups", 0), d.get("preempted", 0)
+                lines.append(
+                    f"  {role:8s} {d['cpu_us']:7.1f} {py:9.1f} {zn:9.1f} {pw:16.2f} {zw:15.2f} {pre:10.2f}"
+                )
+            lines.append(
+                "  (robot: one robot's; the others: their share per robot-tick; per robot-tick, /proc)"
+            )
+    return lines
+
+
+def profile_command(
+    scenario: str = "lemniscate-ring8",
+    robots: int = 100,
+    rate: float = 20.0,
+    duration: float = 10.0,
+    mode: str = "realtime",
+    live: bool = True,
+    json_path: str | None = None,
+) -> dict[str, Any]:
+    """``fincoop bench --profile``: the in-process profile of ``scenario`` grown to ``robots``,
+    then (``live``) one ``fincoop run`` of it at ``rate`` Hz for ``duration`` s."""
+    import tempfile
+
+    from fincoop_net.scenario import load, with_overrides
+
+    scn = with_overrides(load(scenario), robots=robots)
+    res: dict[str, Any] = {"in_process": split_profile(scn, ticks=30, warm=10, mode=mode)}
+    if live:
+        with tempfile.TemporaryDirectory(prefix="fincoop-profile-") as tmp:
+            res["live"] = live_profile(scenario, robots, rate, duration, Path(tmp) / "run", mode=mode)
+    if json_path:
+        Path(json_path).write_text(json.dumps(res, indent=1, default=str))
+    return res

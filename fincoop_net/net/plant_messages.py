@@ -158,7 +158,7 @@ def decode_pose(
         # overflows takes the walk below, which accepts it)
         and _isfinite(sum(xs) + sum(ys) + sum(ths))
     ):  # the world's shape (floats already): no conversion
-        return PoseMsg(sw, ident, k, t, pose, ks, tuple(zip(ids, xs, ys, ths)))
+        return PoseMsg(sw, ident, k, t, pose, ks, tuple(zip(ids, xs, ys, ths, strict=True)))
     vals = xs + ys + ths
     if (
         set(map(type, ids)) == {int}

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import gc
 import logging
 import math
 import os
@@ -203,6 +204,10 @@ def run_robot(
 
             loop.ros = RobotTopics(session, scn, robot_id, ros2)
         try:
+            # Everything built so far lives for the whole run: out of the collector's sight,
+            # so a full collection scans only what the ticks allocate, not the scenario,
+            # the law's tables and the session (a tick allocates a few hundred objects)
+            gc.freeze()
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
             loop.close()
@@ -650,7 +655,9 @@ class _RobotLoop(Follower):
 
     # ------------------------------------------------------------ acting
 
-    def _act(self, tick: m.TickMsg | Tick, nbrs: dict[int, m.StateMsg], pose: m.PoseMsg | None = None) -> None:
+    def _act(
+        self, tick: m.TickMsg | Tick, nbrs: dict[int, m.StateMsg], pose: m.PoseMsg | None = None
+    ) -> None:
         a = self.agent
         x0 = self.x
         if tick.k > a.k and not (a.k == 0 and self.ctrl is not None and tick.k <= self.ctrl.lead):
