@@ -717,9 +717,19 @@ def test_garbage_files_raise_scenario_error_only(data: bytes) -> None:
             S.load(p)
 
 
+def _names_and_counts() -> st.SearchStrategy[tuple[str, int]]:
+    """A built-in and a robot count: up to 60, or up to 12 where the built-in packs an automatic
+    formation (its cost grows steeply with n: seconds per load at 60 robots, and check_loaded loads
+    it twice); test_more_robots_are_valid_and_deterministic covers n + 30 of every built-in."""
+    return st.sampled_from(S.builtin_names()).flatmap(
+        lambda name: st.tuples(st.just(name), st.integers(1, 12 if builtin(name).formation_auto else 60))
+    )
+
+
 @settings(max_examples=examples(20), deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(S.builtin_names()), st.integers(1, 60))
-def test_random_robot_counts(name: str, n: int) -> None:
+@given(_names_and_counts())
+def test_random_robot_counts(name_and_n: tuple[str, int]) -> None:
+    name, n = name_and_n
     try:
         s = S.with_overrides(builtin(name), robots=n)
     except S.ScenarioError as e:
