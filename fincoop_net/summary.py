@@ -153,9 +153,19 @@ def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] 
         "formation_auto": scn.formation_auto,
         "formation_kind": scn.formation_kind,
         "formation_lags_s": list(scn.formation_lags),
+        # the swarm's centroid rides this far from U(t) (t = 0 for a trail): an automatic
+        # formation beside a wall may need it (docs/model.md §8)
+        "formation_mean_offset": _mean_offset(scn.formation),
         **f.peaks,
         **dict(extra or {}),
     }
+
+
+def _mean_offset(formation) -> list[float]:
+    """mean_i d_i as [x, y], a rounding of the mean-zero packings' centring written as 0."""
+    d = np.asarray(formation, dtype=float).reshape(-1, 2)
+    m = d.mean(axis=0) if len(d) else np.zeros(2)
+    return [0.0 if abs(float(v)) < 1e-12 else float(v) for v in m]
 
 
 def _clearances(scn, world: World, centres: np.ndarray) -> np.ndarray:

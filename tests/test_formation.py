@@ -495,6 +495,7 @@ def test_a_swarm_beside_a_wall_gets_a_mean_offset_and_settles():
         sm["settle_bound_s"],
     )
     assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+    assert sm["formation_mean_offset"] == pytest.approx(d.mean(axis=0).tolist(), abs=1e-12)
 
 
 def test_automatic_slots_go_around_an_obstacle_on_the_targets_path():
