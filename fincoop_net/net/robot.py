@@ -28,7 +28,6 @@ import logging
 import math
 import os
 import queue
-import resource
 import socket
 import time
 from collections import deque
@@ -36,12 +35,14 @@ from collections.abc import Callable
 
 import zenoh
 
-from fincoop_net.core.agent import Agent, NonFiniteState, Tick, tick_of
+from fincoop_net.core.agent import Agent, NonFiniteState, tick_of
 from fincoop_net.core.controller import Controller
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import RobotOptions
-from fincoop_net.net.role import Follower, role_session
+from fincoop_net.net.robot_inbox import _ALIVE, END_LISTEN_S, POSE_GAP_S, RobotInbox, _cpu_s
+from fincoop_net.net.robot_step import RobotStep
+from fincoop_net.net.role import role_session
 from fincoop_net.net.ros2_live import Ros2Settings
 from fincoop_net.net.session import StopSignals, open_session, use_lean_runtime
 from fincoop_net.scenario import position_problems
@@ -52,37 +53,23 @@ from fincoop_net.scenario import position_problems
 # came up after it, and 20 a second from every robot of a large swarm slowed their start.
 REPUBLISH_S = 0.05
 REPUBLISH_MAX_S = 0.4
-MAX_CATCHUP = 100  # realtime: a backlog up to this many ticks is stepped through (steps are cheap)
 # wait this long for a stop message after the clock's token goes (the --clock-grace default)
 CLOCK_GONE_GRACE_S: float = RobotOptions.clock_grace
 # realtime: a neighbour's states wait in a ring of this many until the loop drains it (every
 # tick); more than MAX_CATCHUP, so only a robot stalled for longer loses (the oldest) states
 NBR_RING = 256
-CLOCK_RING = 1024  # realtime controller: the ticks (and the stop) waiting for the next pose
 RING_POLL_S = 0.1  # ... drained at least this often when no pose comes (the stop, a dead plant)
-# A realtime controller acts on pose k with tick k computed from the scenario (tick_of, the
-# clock's own function: the same floats), so while its poses come it need not hear the
-# clock's ticks: one message, and one wake-up of its Zenoh thread, a tick fewer
-# (docs/runtime.md, "Controllers without the clock's ticks"). It listens to the clock key
-# before the start, over the run's last END_LISTEN_S (the stop), and once no pose has come
-# for POSE_GAP_S (a stopped or restarted clock, a dead world), then for LISTEN_HOLD_S at least.
-END_LISTEN_S = 0.5
-POSE_GAP_S = 0.2
-LISTEN_HOLD_S = 1.0
 # Recovery (docs/faults.md): realtime ignores a neighbour whose newest state is older than
-# STALE_S (a dead or cut-off robot must not hold the others back; longer than any delay we
-# test, 0.5 s). Lockstep, blocked for RESEND_S: re-send the newest state, and the one before
+# STALE_S (net/robot_step.py). Lockstep, blocked for RESEND_S: re-send the newest state, and the one before
 # it when a neighbour is still at that tick (a state lost with a dropped session -- a cut or
 # pause beyond the lease, a restart -- would otherwise block the swarm for good). Receivers
 # ignore an exact repeat, and a state one tick older than their newest unless they need it.
-STALE_S = 1.0
 RESEND_S = 0.25
 # A robot started without --start first asks the swarm for its own newest state (the monitor
 # answers queries on the state keys): a robot restarted by systemd or by hand rejoins from
 # where it was, not from its scenario start. No queryable: Zenoh ends the query at once.
 REJOIN_QUERY_S = 1.0
 
-_CLOCK, _STATE, _ALIVE, _WAKE, _POSE = "clock", "state", "alive", "wake", "pose"
 PLANTS = ("world", "self")
 
 
@@ -91,11 +78,6 @@ def _slack(mode: str) -> int:
     (TickOrder). Lockstep: nobody is ever more than one tick ahead of anyone. Realtime: the
     same ticks, heard over links of different delays; wall time since adds its own allowance."""
     return 2 if mode == "lockstep" else 10
-
-
-def _cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
 
 
 class _Counters:
@@ -211,13 +193,6 @@ def run_robot(
             return loop.run(sig, start_timeout_s, max(stall_s, clock_grace_s))
         finally:
             loop.close()
-
-
-def _refuse_non_finite(k: int, i: int, what: str, values: tuple[float, float]) -> None:
-    """A NaN or infinite command or state (an overflowing law) is never published: every
-    receiver would reject it and the swarm would stall on the missing robot."""
-    if not (math.isfinite(values[0]) and math.isfinite(values[1])):  # pairs, every tick: no generator
-        raise NonFiniteState(f"tick {k}: robot {i}'s {what} is not finite ({', '.join(map(repr, values))})")
 
 
 def start_problem(scn, x: tuple[float, float]) -> str | None:
@@ -356,7 +331,11 @@ def _parse_point(text: str, what: str = "--start") -> tuple[float, float]:
     return (x, y)
 
 
-class _RobotLoop(Follower):
+class _RobotLoop(RobotInbox, RobotStep):
+    """One robot's loop: its subscriptions and publishers, what it sends, and its run until
+    the clock's stop; what it hears is RobotInbox's (net/robot_inbox.py), how it steps on a
+    tick RobotStep's (net/robot_step.py)."""
+
     role = "robot"
 
     def __init__(
@@ -475,33 +454,6 @@ class _RobotLoop(Follower):
         # Declared after the subscriptions: a robot that is alive is listening.
         self.token = session.liveliness().declare_token(m.alive_key(swarm, "robot", agent.id))
 
-    def _listen(self, on: bool) -> None:
-        """A realtime controller subscribes to the clock key, or leaves it."""
-        if on and self.clock_ring is None:
-            ring = zenoh.handlers.RingChannel(CLOCK_RING)
-            self.clock_ring = self.session.declare_subscriber(self.clock_key, ring)
-        elif not on and self.clock_ring is not None:
-            self.clock_ring.undeclare()
-            self.clock_ring = None
-
-    def _keep_listening(self) -> None:
-        """Realtime controller: hear the clock only before the start, near the end, while a
-        stop is pending, and when the poses stop (the clock's stop then comes unannounced)."""
-        now = time.monotonic()
-        gap = now - self.last_pose > self.pose_gap_s
-        if gap and (self.clock_ring is None or now >= self.listen_until):
-            self.listen_until = now + LISTEN_HOLD_S
-        want = (
-            not self.started
-            or now < self.listen_until
-            or self.stop_guard.pending is not None
-            or self.order.newest.get("world", 0) >= self.end_k
-        )
-        if not want and self.clock_ring is not None:
-            self._drain_clock()  # what came since the last drain: a stop keeps it listening
-            want = self.stop_guard.pending is not None
-        self._listen(want)
-
     # ------------------------------------------------------------ publishing
 
     def _publish_state(self) -> None:
@@ -550,233 +502,7 @@ class _RobotLoop(Follower):
             self.log.warning("could not publish final stats: %s", e)
         time.sleep(0.05)  # let the stats leave before the token goes (the monitor waits for them)
 
-    # ------------------------------------------------------------ receiving
-
-    def _handle(self, item: tuple) -> bool:
-        """Process one queue item; True when it changed what the robot can do."""
-        kind = item[0]
-        if kind == _WAKE:
-            return False
-        if kind == _ALIVE:
-            if not item[2] and self.started:
-                self.clock_gone = True
-            elif item[2]:
-                self.clock_gone = False  # back: restarted, or our link healed
-            return True
-        key, payload = item[1], item[2]
-        if kind == _CLOCK:
-            self.c.heard("clock")
-            try:
-                msg = m.decode_clock(payload, self.swarm)
-                posed = self.order.newest.get("world") if self.quiet else None
-                if not self._clock_msg(key, msg, posed):
-                    return isinstance(msg, m.StopMsg)  # a stop changes what it can do
-            except m.BadMessage as e:
-                self.c.rejected += 1
-                self.rejects.reject(key, e)
-                return False
-            if self.mode == "lockstep":
-                if msg.k >= self.agent.k:
-                    self.ticks[msg.k] = msg
-            elif self.ctrl is None:
-                self.rt_ticks.append(msg)  # (a controller takes its ticks from the scenario)
-            if not self.started:
-                self.cpu_at_start = _cpu_s()
-            self.started = True
-            return True
-        if kind == _POSE:
-            self.c.heard("world")
-            try:
-                pose = m.decode_pose(payload, self.agent.id, self.swarm, self.n)
-                if self.pose_reach is not None:
-                    self.pose_reach.check("world", pose.k, pose.pose[:2])
-                if not self.order.accept("world", pose.k):
-                    return False
-                if self.pose_reach is not None:
-                    self.pose_reach.accept("world", pose.k, pose.pose[:2])
-            except m.BadMessage as e:
-                self.c.rejected += 1
-                self.rejects.reject(key, e)
-                return False
-            if self.quiet:
-                self.last_pose = self.last_clock = time.monotonic()  # pose k: the clock ticked k
-                for _ in range(self.stop_guard.posed(pose.k)):
-                    self._stop_withdrawn(key, "the plant posed a later tick")
-            if pose.k >= self.agent.k or self.mode == "realtime":
-                self.poses[pose.k] = pose
-            if pose.k == 0 and not self.started:
-                self._publish_state()  # now ready, if every neighbour's state 0 is here too
-            return True
-        # a neighbour's state key
-        try:
-            sender = m.parse_state_key(key, self.swarm)
-        except m.BadMessage as e:
-            self.c.heard("other")
-            self.c.rejected += 1
-            self.rejects.reject(key, e)
-            return False
-        return self._on_state(sender, str(sender), key, payload)
-
-    def _on_state(self, sender: int, name: str, key: str, payload: bytes) -> bool:
-        """A message on robot ``sender``'s state key (``name``: its counter's name)."""
-        self.c.heard(name)
-        try:
-            msg = m.decode_state(payload, sender, self.swarm)
-            if isinstance(msg, m.StatsMsg):
-                return False
-            if sender not in self.buf:
-                raise m.BadMessage(f"robot {sender} is not a neighbour")
-            if self.bounds is not None:
-                self.bounds.check(msg.pos)  # before it changes anything (TickOrder included)
-            if self.reach is not None:
-                self.reach.check(sender, msg.k, msg.pos)
-            if msg.k == self.order.newest.get(sender, -2) - 1:
-                # a lockstep catch-up re-send (see RESEND_S): use it if it is the tick we
-                # wait for, else it was meant for another robot
-                if self.mode == "lockstep" and msg.k == self.agent.k:
-                    self.buf[sender][msg.k] = msg
-                    return True
-                return False
-            fresh = self.order.accept(sender, msg.k)
-        except m.BadMessage as e:
-            self.c.rejected += 1
-            self.rejects.reject(key, e)
-            return False
-        if not fresh:
-            return False
-        if self.reach is not None:
-            self.reach.accept(sender, msg.k, msg.pos)
-        if msg.k >= self.agent.k or self.mode == "realtime":
-            self.buf[sender][msg.k] = msg
-        if msg.k == 0 and not self.started:
-            # A neighbour just joined: make sure it hears our state 0 soon (ready if now complete).
-            self._publish_state()
-        return True
-
-    # ------------------------------------------------------------ acting
-
-    def _act(
-        self, tick: m.TickMsg | Tick, nbrs: dict[int, m.StateMsg], pose: m.PoseMsg | None = None
-    ) -> None:
-        a = self.agent
-        x0 = self.x
-        if tick.k > a.k and not (a.k == 0 and self.ctrl is not None and tick.k <= self.ctrl.lead):
-            # (with a command lead L the first command is for tick L: ticks 0..L-1 cannot be had)
-            self.c.skipped += tick.k - a.k
-        self._dt = tick.dt
-        # A state message is a Neighbour as the law reads one (its k, t and z): no copy a tick
-        tk = tick if type(tick) is Tick else Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next)
-        cmd = None
-        if pose is None:
-            a.act(tk, nbrs)
-        else:  # a controller: from the plant's pose, a command for the body
-            cmd, _ = self.ctrl.command(tk, nbrs, pose.pose, pose.k, pose.sensed, pose.ks)
-            _refuse_non_finite(tick.k, a.id, "command", (cmd.a, cmd.b))
-        self.x, self.vel = a.x_tuple, a.v_tuple
-        _refuse_non_finite(tick.k, a.id, "velocity", self.vel)
-        _refuse_non_finite(tick.k + 1, a.id, "position", self.x)
-        self.order.advance(a.k)
-        if cmd is not None:  # first: the plant waits for it (it is checked finite with the state)
-            self.cmd_pub.put(m.encode_cmd(m.CmdMsg(self.swarm, a.id, cmd.k, cmd.a, cmd.b, cmd.at)))
-            self.c.published += 1
-        self._publish_state()
-        if self.ros is not None:  # after the swarm's own messages: ROS 2 never delays them
-            at = pose.pose if pose is not None else (x0[0], x0[1], 0.0)
-            self.ros.tick(tick.k, at, (cmd.a, cmd.b) if cmd is not None else self.vel)
-
-    def _advance(self) -> None:
-        a = self.agent
-        if self.mode == "lockstep":
-            while (
-                a.k in self.ticks
-                and all(a.k in self.buf[j] for j in self.nbr_ids)
-                and (self.ctrl is None or a.k in self.poses)
-            ):
-                k = a.k
-                tick = self.ticks.pop(k)
-                self._act(tick, {j: self.buf[j][k] for j in self.nbr_ids}, self.poses.pop(k, None))
-                self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
-                for j in self.nbr_ids:  # drop states no longer needed
-                    self.buf[j] = {kk: s for kk, s in self.buf[j].items() if kk > k}
-        elif self.ctrl is not None:
-            self._advance_controller()
-        else:
-            pending = [t for t in self.rt_ticks if t.k >= a.k]
-            self.rt_ticks = []
-            if len(pending) > MAX_CATCHUP:  # too far behind: jump to the newest tick
-                pending = pending[-1:]
-            for tick in pending:  # a short backlog is caught up, so x stays x(t_{k+1})
-                self._act(tick, self._newest_at(tick.k))
-
-    def _advance_controller(self) -> None:
-        """Realtime controller: the newest pose k (the plant publishes pose k on the clock's
-        tick k) plans tick k + L, L the command lead (0: act on pose k at once; with L > 0
-        the plant applies that command at its tick k + L, docs/model.md §10), with the
-        clock's tick computed here from the scenario, as the clock computes it. A robot whose
-        poses stop coming stops commanding; nothing is planned past tick K-1 (pose K, the
-        plant's last, has no tick: the run is over)."""
-        a, lead = self.agent, self.ctrl.lead
-        if not self.started:
-            return  # before the clock's first tick the poses are the plant's pose 0 re-sent
-        last = (self.ticks_total if self.ticks_total is not None else 2**62) - 1
-        ready = [k for k in self.poses if a.k <= k + lead <= last]
-        if not ready:
-            self.poses = {}  # each planned its tick already, or would plan one past the run
-            return
-        k = max(ready)
-        self._act(self.ctrl.tick_at(k + lead), self._newest_at(k + lead), self.poses[k])
-        self.poses = {kk: p for kk, p in self.poses.items() if kk > k}
-
-    def _newest_at(self, k: int) -> dict[int, m.StateMsg]:
-        """Realtime: each neighbour's newest state of a tick <= k. A state of a later tick
-        (the neighbour is ahead of this robot) would compare z_j(t_k+1) with z_i(t_k): a
-        bias that drags the swarm, so it waits in the buffer for its own tick."""
-        out = {}
-        for j in self.nbr_ids:
-            b = self.buf[j]
-            if not b:
-                continue
-            if len(b) == 1:  # the common case: one state, the one to use (nothing to drop)
-                kk = next(iter(b))
-            else:
-                usable = [kk for kk in b if kk <= k]
-                kk = max(usable) if usable else min(b)
-                self.buf[j] = {q: v for q, v in b.items() if q >= kk}
-            if (k - kk) * self._dt > STALE_S:
-                continue  # dead, paused or cut off: do not follow where it was (STALE_S)
-            out[j] = b[kk]
-        return out
-
     # ------------------------------------------------------------ main loop
-
-    def _drain(self, first: tuple | zenoh.Sample | None) -> bool:
-        """Handle ``first`` and everything already queued behind it, so that a step uses the
-        newest tick and the newest neighbour states. True if anything changed."""
-        changed = self._drain_clock()  # first: the ticks came before the poses queued
-        item = first
-        while item is not None:
-            if not isinstance(item, tuple):  # a Sample, as a subscriber's callback queued it
-                key = str(item.key_expr)
-                kind = _CLOCK if key == self.clock_key else (_POSE if key == self.pose_key else _STATE)
-                item = (kind, key, item.payload.to_bytes())
-            if item[0] == _CLOCK:
-                self.last_clock = time.monotonic()
-            changed = self._handle(item) or changed
-            item = None if self.q.empty() else self.q.get_nowait()  # one consumer: no race
-        for j, name, key, sub in self.rings:  # realtime: the neighbours' states that came meanwhile
-            while (s := sub.try_recv()) is not None:
-                changed = self._on_state(j, name, key, s.payload.to_bytes()) or changed
-        return changed
-
-    def _drain_clock(self) -> bool:
-        """The clock's samples waiting in its ring (a realtime controller's); True if any
-        changed what the robot can do."""
-        changed = False
-        if self.clock_ring is not None:
-            while (s := self.clock_ring.try_recv()) is not None:
-                self.last_clock = time.monotonic()
-                changed = self._handle((_CLOCK, self.clock_key, s.payload.to_bytes())) or changed
-        return changed
 
     def run(self, sig: StopSignals, start_timeout_s: float | None, stall_s: float) -> RoleResult:
         try:
@@ -860,11 +586,6 @@ class _RobotLoop(Follower):
             if kk == k or (lag and kk == k - 1):
                 self.pub.put(payload)
         self.last_put = time.monotonic()
-
-    def _stop_withdrawn(self, key: str, why: str = "the clock ticked on after it") -> None:
-        """As Follower's, counted with the robot's other rejects."""
-        self.c.rejected += 1
-        self.rejects.reject(key, m.BadMessage(f"stop withdrawn: {why}"))
 
     def _stopped(self) -> RoleResult:
         self.log.info("stop at tick %d: %s", self.stop.k, self.stop.reason)
