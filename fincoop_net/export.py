@@ -1,30 +1,9 @@
 """Export a recorded run to MCAP (https://mcap.dev), the container Foxglove and ROS tools open.
 
-Every message is JSON (message encoding "json") with a JSON-Schema schema (schema encoding
-"jsonschema"). Channels (docs/replay.md):
-
-    /fincoop/clock              {k, t}                                   one per tick
-    /fincoop/target             {k, t, x, y, vx, vy}                     one per tick
-    /fincoop/robot/<i>/state    {robot, k, t, x, y, vx, vy}              one per tick the robot reported
-                                (x, y: the control point the law steers, as logged)
-    /fincoop/metrics            {k, t, tracking_error, consensus_error, min_clearance, min_separation}
-    /fincoop/events             {t, event, detail}                       one per recorded event
-
-Beside them, Foxglove's own message types (protobuf, the schemas foxglove-sdk ships; built in
-fincoop_net/foxglove.py), so that Foxglove's 3D panel shows the run as it opens:
-
-    /fincoop/scene/world        foxglove.SceneUpdate      workspace, obstacles, target path (once)
-    /fincoop/scene              foxglove.SceneUpdate      robot disks and the target, one per tick
-    /fincoop/robots/poses       foxglove.PosesInFrame     one per tick
-    /tf                         foxglove.FrameTransforms  world -> robot_<i>, one per tick
-
-The three per-robot Foxglove channels place each robot at its body centre, oriented by its
-heading (rundata.RunData.centres: for a unicycle l = control_offset behind the control point).
-
-log_time = publish_time = (header started_unix + t) in integer nanoseconds (t alone when the
-header has no start time); a tick's sequence number is its k. The log header (scenario,
-parameters, mode) is stored as MCAP metadata "fincoop.header", each value a JSON string.
-Values that JSON cannot hold (NaN, inf) are written as null.
+JSON messages with JSON-Schema schemas (clock, target, each robot's state, metrics, events)
+beside Foxglove's own protobuf types (scene, poses, /tf; built in fincoop_net/foxglove.py);
+stamps are the header's ``started_unix`` plus t, in ns; the log header is the MCAP metadata
+"fincoop.header". docs/replay.md, "MCAP export", lists every channel and field.
 """
 
 from __future__ import annotations

@@ -2,23 +2,11 @@
 
 Built with foxglove-sdk's well-known message classes (``foxglove.messages``), encoded as
 protobuf with the schemas the SDK ships. The same builders serve the MCAP export
-(fincoop_net/export.py, one message per tick) and the live view (fincoop_net/view.py,
-over the Foxglove WebSocket protocol). Topics, all in frame ``world`` (x, y of the
-scenario, z up, metres):
-
-    /fincoop/scene/world   foxglove.SceneUpdate     workspace box, obstacles to scale (cylinders
-                                                    of their radius), the target's whole path
-    /fincoop/scene         foxglove.SceneUpdate     one entity ``robot/<i>`` per robot that reported
-                                                    (a disk of radius r; an arrow along its heading
-                                                    when the run has headings), entity ``target``;
-                                                    each robot entity's metadata holds its ``k``, ``t``
-    /fincoop/robots/poses  foxglove.PosesInFrame    the reported robots' poses, in robot-id order
-    /tf                    foxglove.FrameTransforms world -> robot_<i>, one transform per reported robot
-
-Every robot position given to these builders is its **body centre** (docs/plant.md): a
-unicycle's disk sits l = control_offset behind the control point the law steers
-(``fincoop_net.rundata.RunData.centres``; the world role's poses are centres already). A robot
-without a heading gets the identity orientation and no arrow (an unoriented disk).
+(fincoop_net/export.py, one message per tick) and the live view (fincoop_net/view.py, over
+the Foxglove WebSocket protocol); docs/replay.md, "Foxglove, rosbag2 and the live view",
+lists the topics (frame ``world``, metres). Every robot position given to these builders is
+its **body centre** (docs/plant.md, ``rundata.RunData.centres``); a robot without a heading
+is an unoriented disk.
 """
 
 from __future__ import annotations

@@ -4,17 +4,10 @@ The world role (net/world.py) and ``fincoop simulate`` (sim.py) run this same co
 lockstep run equals a simulation bit for bit. A plant owns each body's pose (x, y, heading
 of the body centre), applies the robots' commands over a tick with the body's kinematics
 (core/bodies.py), tells each robot which others it senses, and judges contacts from its own
-poses -- never from what the controllers believe.
-
-    plant = engine.make_plant(scn)        # fincoop_net/engine.py: ours or IR-SIM's
-    poses = plant.poses()                 # (N, 3)
-    plant.apply(cmds, scn.dt)             # (N, 2): (vx, vy) or (v, omega) per robot
-    plant.applied                         # (N, 2): what the bodies moved with (the Guard's)
-    judge = contacts(poses, scn)          # per-robot contact flags
-
-Whatever a command says, the plant enforces the bodies' limits (``Guard``): a command is
-finite, within the speed and turn-rate limits, and moves its body into no contact it was not
-in; what the guard clamps or refuses it counts per robot and by reason (``CommandCounts``).
+poses -- never from what the controllers believe. Whatever a command says, the plant
+enforces the bodies' limits (``Guard``) and counts what it clamps or refuses per robot and
+by reason (``CommandCounts``). ``engine.make_plant(scn)`` builds one (ours or IR-SIM's):
+``poses()`` (N, 3), ``apply(cmds, dt)`` with (N, 2) commands, ``applied`` what the bodies moved with.
 """
 
 from __future__ import annotations

@@ -1,27 +1,9 @@
 """Export a recorded run as a rosbag2 directory (metadata.yaml + MCAP storage) for ROS 2 tools.
 
-The bag carries the topics and types of the live stream (``fincoop run --ros2``,
-net/ros2_live.py, docs/ros2.md), built by the same functions, so a recorded bag and a live run
-are interchangeable in RViz and Foxglove. Frame ``map``, namespace ``/fincoop``:
-
-    /fincoop/robot<i>/odom  nav_msgs/msg/Odometry          robot i's body centre (oriented when
-                                                           the log has headings), child
-                                                           robot<i>/base_link, its velocity as a
-                                                           body-frame twist; each tick it reported
-    /tf                     tf2_msgs/msg/TFMessage         map -> robot<i>/base_link of every
-                                                           robot that reported; one per tick
-    /fincoop/markers        visualization_msgs/MarkerArray obstacles and workspace once; each
-                                                           tick the robots' disks and headings,
-                                                           the target and the formation slots
-    /fincoop/target         geometry_msgs/msg/PoseStamped  U(t_k), heading along U'; one per tick
-    /clock                  rosgraph_msgs/msg/Clock        the tick's stamp; one per tick
-
-Written with ``rosbags`` (pure Python; CDR of the chosen distro's types, default Jazzy; bag
-format version 9); metadata.yaml names that distro. Every stamp (header and bag timestamp) is
-the run clock's: the log header's ``started_unix`` plus t_k, in nanoseconds, as in the MCAP
-export. Robots are at their body centres (rundata.RunData.centres: a unicycle's is l =
-control_offset behind the control point the law steers). The directory is written aside and
-renamed into place.
+The topics and types of the live stream (``fincoop run --ros2``, net/ros2_live.py), built by
+the same functions, in frame ``map`` under ``/fincoop``; written with ``rosbags`` (default
+Jazzy, bag format 9), stamped with the run clock, aside and renamed into place.
+docs/replay.md, "Foxglove, rosbag2 and the live view", lists the topics; docs/ros2.md the wire.
 """
 
 from __future__ import annotations

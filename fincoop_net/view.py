@@ -4,23 +4,9 @@ serves what it hears to Foxglove over the Foxglove WebSocket protocol (foxglove-
     fincoop view [-s SCENARIO] [-e tcp/HOST:7447] [--swarm NAME] [--ws HOST:PORT]
     fincoop run --view [--view-at HOST:PORT]      (the launcher starts one beside the monitor)
 
-then open https://app.foxglove.dev/ -> "Open connection" -> ws://localhost:8765 (the default).
-The channels are those of the MCAP export's Foxglove side (fincoop_net/foxglove.py):
-``/fincoop/scene/world`` (workspace, obstacles, target path; sent again every WORLD_EVERY_S
-and whenever a client subscribes), ``/fincoop/scene`` (robot disks, the target),
-``/fincoop/robots/poses``, ``/tf``.
-
-It subscribes to ``fincoop/<swarm>/clock`` and ``fincoop/<swarm>/robot/*/state`` (and, when a
-world role publishes them, ``fincoop/<swarm>/robot/*/pose`` with x, y, heading); it declares no
-liveliness token and publishes nothing on Zenoh, so the swarm neither waits for it nor hears it.
-
-A viewer never slows the swarm: the Zenoh callbacks only put (key, bytes) on a queue; one loop
-decodes, keeps the newest state per robot and, at most ``fps`` times a second, builds one frame
-from the newest states and logs it on the SDK's channels. The SDK hands each message to every
-client's bounded queue (``backlog`` messages) and drops the oldest when a client does not read:
-a slow or stuck client loses frames, the loop and the Zenoh callbacks never wait for it.
-Frames are built only while a client is subscribed. The view ends at the clock's stop message
-(or SIGTERM/SIGINT) and prints one line: frames sent, states heard, rejected messages.
+It has no liveliness token and publishes nothing on Zenoh, and never slows the swarm (the
+callbacks only queue; a slow client loses frames). docs/replay.md, "Live view", says what it
+subscribes to, serves and prints.
 """
 
 from __future__ import annotations
