@@ -135,6 +135,7 @@ def drain(q, handle: Callable[[object], None], timeout: float, budget_s: float =
 
 
 WAKE = "wake"  # what a signal puts on a role's queue: its loop wakes and sees ``sig.signum``
+CLOCK, ALIVE = "clock", "alive"  # the queue items of the clock's key and its token (``_hear_clock``)
 
 
 @contextlib.contextmanager
@@ -170,6 +171,26 @@ class Follower:
         # a stop is obeyed only when plausible, or when no tick of the clock follows it (StopGuard)
         self.stop_guard = StopGuard(ticks, max(STOP_CONFIRM_S, 3 * dt))
         self.clock_gone_at: float | None = None  # monotonic time the clock's token went
+
+    def _hear_clock(self, session) -> list:
+        """Subscribe to the clock's key and its liveliness token (history: one already up
+        counts), queued as ``(CLOCK, key, payload)`` and ``(ALIVE, key, up)`` for ``_handle``
+        (``_clock_msg``, ``_clock_alive``). Returns the two subscribers."""
+        import zenoh
+
+        from fincoop_net.net.keys import alive_key, clock_key
+
+        q = self.q
+        return [
+            session.declare_subscriber(
+                clock_key(self.swarm), lambda s: q.put((CLOCK, str(s.key_expr), s.payload.to_bytes()))
+            ),
+            session.liveliness().declare_subscriber(
+                alive_key(self.swarm, "clock", "*"),
+                lambda s: q.put((ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+                history=True,
+            ),
+        ]
 
     def _clock_msg(self, key: str, msg: TickMsg | StopMsg, posed_k: int | None = None) -> bool:
         """A decoded message on the clock's key: a stop is offered to the StopGuard (False);

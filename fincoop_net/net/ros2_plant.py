@@ -48,7 +48,7 @@ from fincoop_net.core import bodies
 from fincoop_net.core.controller import Body
 from fincoop_net.net import RoleResult
 from fincoop_net.net import messages as m
-from fincoop_net.net.role import Follower, role_session
+from fincoop_net.net.role import ALIVE, CLOCK, WAKE, Follower, role_session
 from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, wire_of, yaw_of
 from fincoop_net.plant import CommandCounts, sensed_by
 from fincoop_net.summary import Judge
@@ -62,7 +62,7 @@ RESEND_S = 0.05
 POSE_TIMEOUT_S = 0.1
 CLOCK_AGREE_S = 0.5  # a pose's stamp within this of our clock is taken as when it was measured
 PRESTART_MAX_S = 0.4
-_CLOCK, _ALIVE, _WAKE, _CMD = "clock", "alive", "wake", "cmd"
+_CLOCK, _ALIVE, _WAKE, _CMD = CLOCK, ALIVE, WAKE, "cmd"
 
 
 @dataclass(frozen=True)
@@ -252,14 +252,7 @@ class _Ros2Plant(Follower):
                 m.cmds_pattern(swarm),
                 lambda s: q.put((_CMD, str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
             ),
-            session.declare_subscriber(
-                m.clock_key(swarm), lambda s: q.put((_CLOCK, str(s.key_expr), s.payload.to_bytes()))
-            ),
-            session.liveliness().declare_subscriber(
-                m.alive_key(swarm, "clock", "*"),
-                lambda s: q.put((_ALIVE, s.kind == zenoh.SampleKind.PUT)),
-                history=True,
-            ),
+            *self._hear_clock(session),
         ]
         self.token = session.liveliness().declare_token(m.alive_key(swarm, "world", 0))
         self.closed = False
@@ -440,7 +433,7 @@ class _Ros2Plant(Follower):
         if kind == _WAKE:
             return
         if kind == _ALIVE:
-            self._clock_alive(item[1])
+            self._clock_alive(item[2])
             return
         self.received += 1
         key, payload = item[1], item[2]

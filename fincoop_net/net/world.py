@@ -40,11 +40,12 @@ from fincoop_net.engine import make_plant
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
-from fincoop_net.net.role import Follower, role_session
+from fincoop_net.net.role import ALIVE, CLOCK, WAKE, Follower, role_session
 from fincoop_net.plant import sensed_by, take_planned
 from fincoop_net.summary import Judge
 
-_CMD, _CLOCK, _ALIVE, _WAKE, _MONITOR = "cmd", "clock", "alive", "wake", "monitor"
+_CMD, _MONITOR = "cmd", "monitor"
+_CLOCK, _ALIVE, _WAKE = CLOCK, ALIVE, WAKE
 RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command
 # Before any command, pose 0 is re-published at twice the previous interval up to this (as
 # robots re-send their state 0): a robot that comes up asks for nothing, it waits for one
@@ -157,14 +158,7 @@ class _World(Follower):
                 m.cmds_pattern(swarm),
                 lambda s: cq.put((_CMD, str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
             ),
-            session.declare_subscriber(
-                m.clock_key(swarm), lambda s: q.put((_CLOCK, str(s.key_expr), s.payload.to_bytes()))
-            ),
-            session.liveliness().declare_subscriber(
-                m.alive_key(swarm, "clock", "*"),
-                lambda s: q.put((_ALIVE, str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
-                history=True,
-            ),
+            *self._hear_clock(session),
             # A monitor that comes up records the poses of the current tick: it may have
             # subscribed after the last re-send of pose 0 (or be a restarted one)
             session.liveliness().declare_subscriber(
