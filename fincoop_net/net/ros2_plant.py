@@ -40,7 +40,6 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-import msgpack
 import numpy as np
 import zenoh
 
@@ -48,7 +47,8 @@ from fincoop_net.core import bodies
 from fincoop_net.core.controller import Body
 from fincoop_net.net import RoleResult
 from fincoop_net.net import messages as m
-from fincoop_net.net.role import ALIVE, CLOCK, WAKE, Follower, role_session
+from fincoop_net.net.plant_role import RESEND_S, PlantRole, percentiles
+from fincoop_net.net.role import ALIVE, CLOCK, WAKE, role_session
 from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, wire_of, yaw_of
 from fincoop_net.plant import CommandCounts, sensed_by
 from fincoop_net.summary import Judge
@@ -56,12 +56,10 @@ from fincoop_net.summary import Judge
 POSE_TYPES = {"odom": "nav_msgs/msg/Odometry", "pose": "geometry_msgs/msg/PoseStamped"}
 TWIST_TYPES = {"plain": "geometry_msgs/msg/Twist", "stamped": "geometry_msgs/msg/TwistStamped"}
 ZERO_REPEATS = 3  # zero Twists sent at the end, 20 ms apart: one lost sample must not leave a robot driving
-RESEND_S = 0.05
 # A pose older than this stops its robot, by default: a real base publishes odometry at
 # 20-100 Hz with jitter, so a tick or two of a 100 Hz scenario would stop it between samples
 POSE_TIMEOUT_S = 0.1
 CLOCK_AGREE_S = 0.5  # a pose's stamp within this of our clock is taken as when it was measured
-PRESTART_MAX_S = 0.4
 _CLOCK, _ALIVE, _WAKE, _CMD = CLOCK, ALIVE, WAKE, "cmd"
 
 
@@ -150,13 +148,6 @@ def clamp_reason(body: Body, a: float, b: float) -> str | None:
     return "speed" if body.max_speed is not None and math.hypot(a, b) > body.max_speed else None
 
 
-def _percentiles(xs: list[float]) -> dict:
-    if not xs:
-        return {}
-    a = np.array(xs)
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "samples": len(xs)}
-
-
 def _scaled(a: float, b: float, vmax: float | None) -> tuple[float, float]:
     sp = math.hypot(a, b)
     return (a, b) if vmax is None or sp <= vmax else (a * vmax / sp, b * vmax / sp)
@@ -193,7 +184,7 @@ def run_ros2_plant(scn, conf: zenoh.Config, cfg: Ros2PlantConfig, *, mode: str =
             p.close()  # zero Twists first: on any way out, exceptions included
 
 
-class _Ros2Plant(Follower):
+class _Ros2Plant(PlantRole):
     role = "ros2 plant"
 
     def __init__(self, session, scn, swarm: str, cfg: Ros2PlantConfig, q, log) -> None:
@@ -467,30 +458,8 @@ class _Ros2Plant(Follower):
             self._publish()
 
     def _idle(self) -> None:
-        if not self.ticked and time.monotonic() - self.last_put > self.prestart_every:
-            self._publish()  # pose 0 until the first tick: robots are ready once they have it
-            self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
-
-    def _publish_judge(self, final: bool) -> None:
-        """The judge's figures of ticks 0..k on the judge key (docs/plant.md, "The judge")."""
-        if self.judge.k < 0:
-            return  # no tick judged: the robots never all had a pose
-        f, cc = self.judge.figures(), self.counts.figures()
-        c, clamped, refused = f["contacts"], cc["commands_clamped"], cc["commands_refused"]
-        msg = m.JudgeMsg(
-            self.swarm, self.judge.k, final, (c["robot_obstacle"], c["robot_robot"], c["wall"]),
-            f["outside_workspace"], f["collisions"], f["min_clearance"],
-            f["min_separation"] if self.n > 1 else None, f.get("peak_speed"), f.get("peak_turn_rate"),
-            clamped["by_reason"], {int(i): v for i, v in clamped["by_robot"].items()},
-            refused["by_reason"], {int(i): v for i, v in refused["by_robot"].items()},
-        )  # fmt: skip
-        try:
-            self.session.put(
-                m.judge_key(self.swarm), m.encode_judge(msg),
-                congestion_control=zenoh.CongestionControl.BLOCK, express=True,
-            )  # fmt: skip
-        except zenoh.ZError as e:
-            self.log.warning("could not publish the plant's judgement: %s", e)
+        if not self.ticked:
+            self._prestart_publish()  # pose 0 until the first tick: robots are ready once they have it
 
     def _publish_stats(self, reason: str) -> None:
         stats = {
@@ -502,18 +471,11 @@ class _Ros2Plant(Follower):
             "ros2": {
                 "stale_pose_stops": self.stale_stops, "silent_robot_stops": self.silent_stops,
                 "limited": self.limited, "ros_rejected": self.ros_rejected,
-                "pose_to_cmd_ms": _percentiles(self.native_ms),
-                "pose_to_cmd_vel_ms": _percentiles(self.cmd_ms),
+                "pose_to_cmd_ms": percentiles(self.native_ms),
+                "pose_to_cmd_vel_ms": percentiles(self.cmd_ms),
             },
         }  # fmt: skip
-        try:
-            self.session.put(
-                m.world_stats_key(self.swarm), msgpack.packb(stats, use_bin_type=True),
-                congestion_control=zenoh.CongestionControl.BLOCK, express=True,
-            )  # fmt: skip
-            time.sleep(0.05)
-        except zenoh.ZError as e:
-            self.log.warning("could not publish the plant's stats: %s", e)
+        self._put_stats(stats)
 
     def close(self) -> None:
         if self.closed:

@@ -32,7 +32,6 @@ import os
 import queue
 import time
 
-import msgpack
 import numpy as np
 import zenoh
 
@@ -40,16 +39,13 @@ from fincoop_net.engine import make_plant
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
-from fincoop_net.net.role import ALIVE, CLOCK, WAKE, Follower, role_session
+from fincoop_net.net.plant_role import RESEND_S, PlantRole, percentiles
+from fincoop_net.net.role import ALIVE, CLOCK, WAKE, role_session
 from fincoop_net.plant import sensed_by, take_planned
 from fincoop_net.summary import Judge
 
 _CMD, _MONITOR = "cmd", "monitor"
 _CLOCK, _ALIVE, _WAKE = CLOCK, ALIVE, WAKE
-RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command
-# Before any command, pose 0 is re-published at twice the previous interval up to this (as
-# robots re-send their state 0): a robot that comes up asks for nothing, it waits for one
-PRESTART_MAX_S = 0.4
 CLOCK_GONE_GRACE_S: float = WorldOptions.clock_grace  # the --clock-grace default
 FINAL_CMDS_S = 0.5  # how long the last commands are waited for after the stop
 
@@ -89,14 +85,7 @@ def main(opts: WorldOptions) -> RoleResult:
     return role_main("world", opts, run)
 
 
-def _percentiles(xs: list[float]) -> dict:
-    if not xs:
-        return {}
-    a = np.array(xs)
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "samples": int(len(a))}
-
-
-class _World(Follower):
+class _World(PlantRole):
     role = "world"
 
     def __init__(self, session, scn, swarm: str, mode: str, q, log) -> None:
@@ -415,27 +404,6 @@ class _World(Follower):
         elif time.monotonic() - self.last_put > RESEND_S:
             self._publish(waiting)
 
-    def _prestart_publish(self) -> None:
-        """Before the start: pose 0 again, at doubling intervals up to PRESTART_MAX_S."""
-        if time.monotonic() - self.last_put > self.prestart_every:
-            self._publish()
-            self.prestart_every = min(PRESTART_MAX_S, 2 * self.prestart_every)
-
-    def _publish_judge(self, final: bool) -> None:
-        """The judge's figures of ticks 0..k on the judge key (periodic, and once at the end)."""
-        msg = m.judge_message(
-            self.swarm, self.judge.k, final, self.judge.figures(), self.counts.figures(), self.n
-        )
-        try:
-            self.session.put(
-                m.judge_key(self.swarm),
-                m.encode_judge(msg),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                express=True,
-            )
-        except zenoh.ZError as e:
-            self.log.warning("could not publish the world's judgement: %s", e)
-
     def _publish_stats(self, reason: str) -> None:
         stats = {
             "v": m.SCHEMA_VERSION,
@@ -451,22 +419,11 @@ class _World(Follower):
             "mispredicted": self.mispredicted,
             "engine": self.scn.world_engine,
             "engine_collisions": self.engine_collisions,
-            "all_commands_ms": _percentiles(self.all_in_ms),
+            "all_commands_ms": percentiles(self.all_in_ms),
             "reason": reason[:200],
         }
         self._publish_judge(final=True)  # before the counters: the monitor waits for those
-        try:
-            # BLOCK, not a put's default DROP: when the world stops, the monitor's link is full
-            # of the robots' last states, and a dropped message loses the run's counters
-            self.session.put(
-                m.world_stats_key(self.swarm),
-                msgpack.packb(stats, use_bin_type=True),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                express=True,
-            )
-            time.sleep(0.05)
-        except zenoh.ZError as e:
-            self.log.warning("could not publish the world's stats: %s", e)
+        self._put_stats(stats)
 
     def close(self) -> None:
         self.plant.close()
