@@ -1,26 +1,15 @@
 """Robot bodies: single integrators and unicycles through the near-identity map
-(docs/model.md §9).
+(docs/model.md §9 derives it and says why safety carries over).
 
-A unicycle (differential drive) has pose (c, theta) and inputs v (forward speed, m/s) and
-omega (turn rate, rad/s):
-
-    c' = v (cos theta, sin theta),    theta' = omega
-
-The law runs on the control point p = c + l (cos theta, sin theta), a distance l ahead of
-the axle, for which
+A unicycle has pose (c, theta), inputs v (m/s) and omega (rad/s): c' = v (cos theta,
+sin theta), theta' = omega. The law runs on the control point p = c + l (cos theta, sin theta):
 
     p' = R(theta) diag(1, l) (v, omega)                                          (9.1)
-
-is invertible (l > 0), so a single-integrator velocity u for p maps exactly to
-
     v = cos theta u_x + sin theta u_y,    omega = (-sin theta u_x + cos theta u_y) / l.  (9.2)
 
-The body disk of radius r around c lies in the disk of radius r + l around p; over one
-tick the exact arc of p departs from the Euler step p + dt u by at most arc_margin, so a
-law run on p with radius r + l + arc_margin keeps the body clear.
-
-Plain floats in and out: for 2-vectors numpy's per-call overhead costs more than the
-arithmetic (docs/benchmarks.md), and these run once per robot per tick.
+The body disk (radius r around c) lies in the disk of radius r + l around p; over a tick the
+exact arc of p departs from the Euler step by at most ``arc_margin``. Plain floats in and out:
+for 2-vectors numpy's per-call overhead costs more than the arithmetic (docs/benchmarks.md).
 """
 
 from __future__ import annotations

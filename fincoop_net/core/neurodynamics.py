@@ -2,22 +2,14 @@
 
     x_dot = -H^{-1} [ xi1 sum_j a_ij sign(z_i - z_j) + eta_i + d/dt grad L_i ]
     eta_i = xi2 tanh(g) * |g|^kappa / ||g||^(1 - kappa),   g = grad L_i   (0 where g = 0)
-
-discretised by explicit Euler with a fraction-to-boundary rule, so that every step ends
-strictly inside the current cell LF(p), hence collision-free:
-
     x+ = x + alpha dt x_dot,  alpha = min(1, tau min_{k: a_k^T x_dot > 0} s_k / (dt a_k^T x_dot))
 
-All quantities are evaluated at x = p (the robot's own position is its decision
-variable), where the slacks have the closed form of geometry.slack_at_robot. The moving
-half-planes enter d/dt grad L_i through the robot's previous applied velocity (the cell
-moves with the robot; see docs/model.md for why it is lagged by one tick).
-
-This function is the only implementation of the law: the in-process simulator and the
-robot process both call it, so their results agree bit for bit. It works on plain floats:
-in 2-D, numpy's per-call overhead costs more than the arithmetic (docs/benchmarks.md).
-Its per-tick inputs are one ``LawInput``, the type every comparison law of baselines.py
-takes too: ``step(inp, params)``.
+explicit Euler with a fraction-to-boundary rule: every step ends strictly inside the cell
+LF(p), hence collision-free. Evaluated at x = p with the closed-form slacks of
+geometry.slack_at_robot; the moving half-planes enter d/dt grad L_i through the previous
+applied velocity (docs/model.md: why it lags one tick). The only implementation of the law
+(simulator and robot process both call it: bit for bit), on plain floats; its per-tick
+input is one ``LawInput``, as every comparison law of baselines.py: ``step(inp, params)``.
 """
 
 from __future__ import annotations
