@@ -1,28 +1,14 @@
-"""The clock process: owns the target trajectory and paces the swarm.
+"""The clock process: owns the target trajectory and paces the swarm (docs/runtime.md,
+"Protocol" and "Modes").
 
-It waits until every robot has published a *ready* state 0 (it holds its neighbours'
-states 0) and, unless told otherwise, until the monitor's liveliness token is up (the
-monitor declares it once it holds every state 0). Then:
-
-- ``lockstep``: publish tick k+1 as soon as every robot has published its state k+1
-  (tick 0 once all are ready); after the last tick, wait for every state K, then stop.
-- ``realtime``: publish tick k at ``t0 + k dt`` on absolute deadlines (a late tick does not
-  delay the next ones: no drift), then stop at ``t0 + K dt``.
-
-Ticks come from ``tick_of(scn, k)``, the same function the simulator uses. The stop
-message carries the clock's own message counters and the reason.
-
-Recovery (docs/faults.md):
-- A **restarted clock** (``resume_tick``: the last tick the old clock published) skips the
-  start-up handshake. In lockstep it publishes that tick again (an exact repeat is ignored
-  by whoever has it) and goes on waiting for the states of the next one, which blocked
-  robots re-send; in realtime it keeps the old clock's time origin (``t0_wall``, the wall
-  time of tick 0) and resumes at the tick that is due now, so ticks stay on their absolute
-  deadlines (the ticks of the outage are lost; robots jump over them).
-- Lockstep, blocked for ``RESEND_S``: the newest tick is published again, so a robot whose
-  link lost it (a cut longer than the lease, a reconnect) still gets it.
-- Lockstep, a robot's token goes: with ``rejoin_wait_s`` > 0 the clock waits that long for
-  it to come back (a paused robot, a cut link) instead of stopping the run at once.
+It starts once every robot has published a *ready* state 0 and, unless told otherwise, the
+monitor's liveliness token is up. Then ``lockstep`` publishes tick k+1 as soon as every
+state k+1 is in, ``realtime`` tick k at ``t0 + k dt`` on absolute deadlines (no drift). Ticks
+come from ``tick_of(scn, k)``, the simulator's own function; the stop message carries the
+clock's counters and the reason. Recovery (docs/faults.md): a restarted clock
+(``resume_tick``, ``t0_wall``) resumes at the current tick; a blocked lockstep clock
+re-publishes its newest tick every ``RESEND_S``; with ``rejoin_wait_s`` it waits for a robot
+whose token went instead of stopping the run.
 """
 
 from __future__ import annotations
