@@ -542,7 +542,7 @@ class _RobotLoop(RobotInbox, RobotStep):
                 return RoleResult(128 + sig.signum, f"robot {a.id}: stopped by signal {sig.signum}")
             self.stop = self.stop_guard.due(self.clock_gone)
             if self.stop is not None:
-                return self._stopped()
+                return self._stop_result()
             if self.clock_gone:
                 # The token's DELETE can overtake the stop message, and a restarted clock
                 # (or a healed link) brings the token back: give either a moment.
@@ -563,7 +563,7 @@ class _RobotLoop(RobotInbox, RobotStep):
                     if sig.signum is not None:
                         break
                 if self.stop is not None:
-                    return self._stopped()
+                    return self._stop_result()
                 if self.clock_gone and sig.signum is None:
                     if self.ticks_total is not None and a.k >= self.ticks_total:
                         # every tick done: the run ended, only its stop message was lost
@@ -587,7 +587,7 @@ class _RobotLoop(RobotInbox, RobotStep):
                 self.pub.put(payload)
         self.last_put = time.monotonic()
 
-    def _stopped(self) -> RoleResult:
+    def _stop_result(self) -> RoleResult:
         self.log.info("stop at tick %d: %s", self.stop.k, self.stop.reason)
         return RoleResult(0, f"robot {self.agent.id}: stopped by the clock ({self.stop.reason})")
 
