@@ -241,7 +241,13 @@ def test_realtime_completes_settles_without_collision(realtime_run):
         stalls = [t for t, idle in world_stops(records) if t >= 8.0 and len(idle) == 5]
         assert stalls, "did not settle, and no host stall explains it"
     else:
-        assert s["settling_time_s"] < 11.0, s["settling_time_s"]
+        # A quiet run settles at ~8.2 s. Ticks on which the world stopped robots (host stalls,
+        # as above) hold the swarm back by about as long: the bound moves by the mean time each
+        # robot was stopped before it settled, so a slow law on a quiet host still fails.
+        settle = s["settling_time_s"]
+        _, _, records = _recorded(out)
+        stopped = sum(len(idle) for t, idle in world_stops(records) if t < settle) / s["robots"]
+        assert settle < 11.0 + stopped * load(SW).dt, (settle, stopped)
     assert 12.0 <= wall < 40.0  # realtime: paced by the wall clock
     lat = s["latency_ms"]
     assert 0 < lat["p50"] <= lat["p99"]
