@@ -171,12 +171,12 @@ def test_a_killed_robot_is_restarted_and_rejoins_while_the_swarm_goes_on(tmp_pat
     assert procs["robot/2"]["pid"] == r["pid"]
     ticks = [x for x in read_log(out / "run.fclog").records if x["kind"] == "tick"]
     pos = [x["pos"] for x in ticks]
-    k_dead = int(r["at_s"] * 100) + 5  # 100 Hz; a few ticks for what was in flight
-    k_back = r["rejoin_tick"] - 2
-    assert k_back - k_dead > 10, r
-    still = max(abs(pos[k][2][c] - pos[k_dead][2][c]) for k in range(k_dead, k_back) for c in (0, 1))
+    k_seen = int(r["at_s"] * 100)  # 100 Hz: the tick the launcher saw it dead at
+    k_dead, k_back = k_seen + 2, r["rejoin_tick"] - 1  # a tick either side for what was in flight
+    assert k_back > k_dead, r  # ~0.1 s on a quiet host, seconds on a loaded one
+    still = max(abs(pos[k][2][c] - pos[k_dead][2][c]) for k in range(k_dead, k_back + 1) for c in (0, 1))
     assert still < 1e-12  # no command, no motion: the world stopped the body
-    moved = [math.dist(pos[k_dead][i], pos[k_back][i]) for i in (0, 1, 3, 4)]
+    moved = [math.dist(pos[k_seen][i], pos[k_seen + 50][i]) for i in (0, 1, 3, 4)]
     assert min(moved) > 1e-3, moved  # the rest tracked the moving target meanwhile
 
 
@@ -191,10 +191,13 @@ def test_lockstep_with_a_robot_killed_and_restarted_still_equals_simulate(tmp_pa
     from fincoop_net.sim import simulate
 
     out = tmp_path / "run"
-    with _launched(SW, "--mode", "lockstep", "--duration", "2", "--restart", "robots", "--no-plot",
+    with _launched(SW, "--mode", "lockstep", "--duration", "3", "--restart", "robots", "--no-plot",
                    "--no-progress", "--out", str(out)) as proc:  # fmt: skip
         _wait_started(out, proc)
-        time.sleep(0.5)
+        log = out / "run.fclog"
+        while not log.is_file() or log.stat().st_size < 10_000:  # a few ticks recorded: mid-run
+            assert proc.poll() is None, "the run ended before the kill"
+            time.sleep(0.01)
         os.kill(_robot_pid(proc.pid, 2), signal.SIGKILL)
         _, err = proc.communicate(timeout=90)
     assert proc.returncode == 0, err.decode()[-2000:]
@@ -202,7 +205,7 @@ def test_lockstep_with_a_robot_killed_and_restarted_still_equals_simulate(tmp_pa
     [r] = s["restarts"]
     assert r["rejoined_s"] is not None and s["completed"] is True
     pos = np.array([x["pos"] for x in read_log(out / "run.fclog").records if x["kind"] == "tick"])
-    ref = simulate(with_overrides(load(SW), duration=2.0))
+    ref = simulate(with_overrides(load(SW), duration=3.0))
     np.testing.assert_array_equal(pos, ref.positions)
 
 
