@@ -12,8 +12,9 @@ import numpy as np
 import zenoh
 
 from fincoop_net.net import messages as m
-from fincoop_net.net.role import Follower
+from fincoop_net.net.role import ALIVE, CLOCK, WAKE, Follower
 
+CMD, MONITOR = "cmd", "monitor"  # queue items: a robot's command; a monitor came up
 RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command
 # Before any command, pose 0 is re-published at twice the previous interval up to this (as
 # robots re-send their state 0): a robot that comes up asks for nothing, it waits for one
@@ -31,10 +32,43 @@ def percentiles(xs: list[float]) -> dict:
 class PlantRole(Follower):
     """A plant that follows the clock. A subclass sets ``session``, ``judge``
     (summary.Judge), ``counts`` (plant.CommandCounts), ``n``, ``last_put``,
-    ``prestart_every`` (start: RESEND_S) and gives ``_publish`` (the current poses)."""
+    ``prestart_every`` (start: RESEND_S) and gives ``_publish`` (the current poses),
+    ``_on_clock_tick`` (a new tick of the clock) and ``_on_cmd`` (a message on a command key)."""
 
     def _publish(self) -> None:
         raise NotImplementedError
+
+    def _on_clock_tick(self, msg: m.TickMsg) -> None:
+        raise NotImplementedError
+
+    def _on_cmd(self, key: str, payload: bytes, came: float) -> None:
+        """``came``: when it was received (monotonic). Raises BadMessage to reject it."""
+        raise NotImplementedError
+
+    def _handle(self, item: tuple) -> None:
+        """One queue item: the clock's tick or stop, its token, a monitor up, a command; a
+        message that fails a check is rejected and counted."""
+        kind = item[0]
+        if kind == WAKE:
+            return
+        if kind == MONITOR:
+            self._publish()  # a monitor came up: it records the poses of the current tick
+            return
+        if kind == ALIVE:
+            self._clock_alive(item[2])
+            return
+        self.received += 1
+        key, payload = item[1], item[2]
+        try:
+            if kind == CLOCK:
+                msg = m.decode_clock(payload, self.swarm)
+                if self._clock_msg(key, msg):
+                    self._on_clock_tick(msg)
+            else:
+                self._on_cmd(key, payload, item[3])
+        except m.BadMessage as e:
+            self.rejected += 1
+            self.rejects.reject(key, e)
 
     def _prestart_publish(self) -> None:
         """Before the start: pose 0 again, at doubling intervals up to PRESTART_MAX_S."""

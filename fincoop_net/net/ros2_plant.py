@@ -47,8 +47,8 @@ from fincoop_net.core import bodies
 from fincoop_net.core.controller import Body
 from fincoop_net.net import RoleResult
 from fincoop_net.net import messages as m
-from fincoop_net.net.plant_role import RESEND_S, PlantRole, percentiles
-from fincoop_net.net.role import ALIVE, CLOCK, WAKE, role_session
+from fincoop_net.net.plant_role import CMD, RESEND_S, PlantRole, percentiles
+from fincoop_net.net.role import role_session
 from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, wire_of, yaw_of
 from fincoop_net.plant import CommandCounts, sensed_by
 from fincoop_net.summary import Judge
@@ -60,7 +60,6 @@ ZERO_REPEATS = 3  # zero Twists sent at the end, 20 ms apart: one lost sample mu
 # 20-100 Hz with jitter, so a tick or two of a 100 Hz scenario would stop it between samples
 POSE_TIMEOUT_S = 0.1
 CLOCK_AGREE_S = 0.5  # a pose's stamp within this of our clock is taken as when it was measured
-_CLOCK, _ALIVE, _WAKE, _CMD = CLOCK, ALIVE, WAKE, "cmd"
 
 
 @dataclass(frozen=True)
@@ -241,7 +240,7 @@ class _Ros2Plant(PlantRole):
         self.subs = [
             session.declare_subscriber(
                 m.cmds_pattern(swarm),
-                lambda s: q.put((_CMD, str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
+                lambda s: q.put((CMD, str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
             ),
             *self._hear_clock(session),
         ]
@@ -419,25 +418,8 @@ class _Ros2Plant(PlantRole):
             self.native_ms.append((came - at) * 1e3)
             self.cmd_ms.append((time.monotonic() - at) * 1e3)
 
-    def _handle(self, item: tuple) -> None:
-        kind = item[0]
-        if kind == _WAKE:
-            return
-        if kind == _ALIVE:
-            self._clock_alive(item[2])
-            return
-        self.received += 1
-        key, payload = item[1], item[2]
-        try:
-            if kind == _CMD:
-                self._on_cmd(key, payload, item[3])
-                return
-            msg = m.decode_clock(payload, self.swarm)
-            if self._clock_msg(key, msg):
-                self._on_tick(msg.k, msg.sent)
-        except m.BadMessage as e:
-            self.rejected += 1
-            self.rejects.reject(key, e)
+    def _on_clock_tick(self, msg: m.TickMsg) -> None:
+        self._on_tick(msg.k, msg.sent)
 
     def run(self, sig, clock_grace_s: float) -> RoleResult:
         reason = self.follow(sig, RESEND_S / 2, clock_grace_s)

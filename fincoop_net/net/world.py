@@ -39,13 +39,11 @@ from fincoop_net.engine import make_plant
 from fincoop_net.net import MODES, RoleResult, drain, role_main
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
-from fincoop_net.net.plant_role import RESEND_S, PlantRole, percentiles
-from fincoop_net.net.role import ALIVE, CLOCK, WAKE, role_session
+from fincoop_net.net.plant_role import CMD, MONITOR, RESEND_S, PlantRole, percentiles
+from fincoop_net.net.role import role_session
 from fincoop_net.plant import sensed_by, take_planned
 from fincoop_net.summary import Judge
 
-_CMD, _MONITOR = "cmd", "monitor"
-_CLOCK, _ALIVE, _WAKE = CLOCK, ALIVE, WAKE
 CLOCK_GONE_GRACE_S: float = WorldOptions.clock_grace  # the --clock-grace default
 FINAL_CMDS_S = 0.5  # how long the last commands are waited for after the stop
 
@@ -145,14 +143,14 @@ class _World(PlantRole):
         self.subs = [
             session.declare_subscriber(
                 m.cmds_pattern(swarm),
-                lambda s: cq.put((_CMD, str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
+                lambda s: cq.put((CMD, str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
             ),
             *self._hear_clock(session),
             # A monitor that comes up records the poses of the current tick: it may have
             # subscribed after the last re-send of pose 0 (or be a restarted one)
             session.liveliness().declare_subscriber(
                 m.alive_key(swarm, "monitor", "*"),
-                lambda s: q.put((_MONITOR,)) if s.kind == zenoh.SampleKind.PUT else None,
+                lambda s: q.put((MONITOR,)) if s.kind == zenoh.SampleKind.PUT else None,
                 history=True,
             ),
         ]
@@ -252,58 +250,42 @@ class _World(PlantRole):
 
     # ------------------------------------------------------------ receiving
 
-    def _handle(self, item: tuple) -> None:
-        kind = item[0]
-        if kind == _WAKE:
-            return
-        if kind == _MONITOR:
-            self._publish()
-            return
-        if kind == _ALIVE:
-            self._clock_alive(item[2])
-            return
-        self.received += 1
-        key, payload = item[1], item[2]
+    def _on_clock_tick(self, msg: m.TickMsg) -> None:
+        if self.mode == "realtime":  # lockstep moves on the commands, not on the ticks
+            self._on_tick(msg.k)
+
+    def _on_cmd(self, key: str, payload: bytes, came: float) -> None:
+        rid = self.cmd_ids.get(key)
+        if rid is None:
+            rid = m.parse_robot_key(key, self.swarm, "cmd")  # raises: not one of ours
+        if rid >= self.n:
+            raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
         try:
-            if kind == _CLOCK:
-                msg = m.decode_clock(payload, self.swarm)
-                if self._clock_msg(key, msg) and self.mode == "realtime":
-                    self._on_tick(msg.k)
-                return
-            rid = self.cmd_ids.get(key)
-            if rid is None:
-                rid = m.parse_robot_key(key, self.swarm, "cmd")  # raises: not one of ours
-            if rid >= self.n:
-                raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
-            try:
-                cmd = m.decode_cmd(payload, rid, self.swarm)
-            except m.BadMessage as e:  # on one of our robots' keys: a command refused
-                self.counts.refuse(rid, "non_finite" if "not finite" in e.reason else "malformed")
-                raise
-            if cmd.k > self.k + self.lead or cmd.k > self.K:
-                self.counts.refuse(rid, "outside_window")
-                raise m.BadMessage(f"command for tick {cmd.k}, but the poses are of tick {self.k}")
-            old = self.cmds.get(rid)
-            if old is not None and cmd.k <= old.k:
-                self._not_newest(rid, cmd, old)
-                return
-            self.cmds[rid] = cmd
-            if self.lead:
-                self.ahead[rid][cmd.k] = cmd
-            # every robot's newest command is of tick >= cmd.k once the robots counted at the
-            # ticks >= cmd.k are all N: counted per tick, not by a scan of N a command
-            if old is not None:
-                self.cmds_in[old.k] -= 1
-                if not self.cmds_in[old.k]:
-                    del self.cmds_in[old.k]
-            self.cmds_in[cmd.k] = self.cmds_in.get(cmd.k, 0) + 1
-            at = self.tick_at.get(cmd.k - self.lead)  # the tick of the pose it was computed from
-            if at is not None and sum(c for kk, c in self.cmds_in.items() if kk >= cmd.k) == self.n:
-                self.all_in_ms.append((item[3] - at) * 1e3)  # item[3]: when it came
-                del self.tick_at[cmd.k - self.lead]
-        except m.BadMessage as e:
-            self.rejected += 1
-            self.rejects.reject(key, e)
+            cmd = m.decode_cmd(payload, rid, self.swarm)
+        except m.BadMessage as e:  # on one of our robots' keys: a command refused
+            self.counts.refuse(rid, "non_finite" if "not finite" in e.reason else "malformed")
+            raise
+        if cmd.k > self.k + self.lead or cmd.k > self.K:
+            self.counts.refuse(rid, "outside_window")
+            raise m.BadMessage(f"command for tick {cmd.k}, but the poses are of tick {self.k}")
+        old = self.cmds.get(rid)
+        if old is not None and cmd.k <= old.k:
+            self._not_newest(rid, cmd, old)
+            return
+        self.cmds[rid] = cmd
+        if self.lead:
+            self.ahead[rid][cmd.k] = cmd
+        # every robot's newest command is of tick >= cmd.k once the robots counted at the
+        # ticks >= cmd.k are all N: counted per tick, not by a scan of N a command
+        if old is not None:
+            self.cmds_in[old.k] -= 1
+            if not self.cmds_in[old.k]:
+                del self.cmds_in[old.k]
+        self.cmds_in[cmd.k] = self.cmds_in.get(cmd.k, 0) + 1
+        at = self.tick_at.get(cmd.k - self.lead)  # the tick of the pose it was computed from
+        if at is not None and sum(c for kk, c in self.cmds_in.items() if kk >= cmd.k) == self.n:
+            self.all_in_ms.append((came - at) * 1e3)
+            del self.tick_at[cmd.k - self.lead]
 
     def _not_newest(self, rid: int, cmd: m.CmdMsg, old: m.CmdMsg) -> None:
         """A command of robot ``rid`` for a tick it has commanded already (``old``: its newest).
