@@ -7,7 +7,7 @@ import logging
 import queue
 
 from fincoop_net.net import messages as m
-from fincoop_net.net.role import Follower
+from fincoop_net.net.follower import Follower
 
 K = 10
 SW = "loop"

@@ -55,12 +55,13 @@ from fincoop_net.core.geometry import World
 from fincoop_net.net import MODES, RoleResult, drain, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.faults import events as fl
+from fincoop_net.net.follower import Follower
 from fincoop_net.net.gaps import Gaps
 from fincoop_net.net.monitor_summary import run_summary
 from fincoop_net.net.options import MonitorOptions
 from fincoop_net.net.receiver import _ALIVE, _DATA, Receiver
 from fincoop_net.net.recorder import Recorder
-from fincoop_net.net.role import Follower, role_session
+from fincoop_net.net.role import role_session
 from fincoop_net.rundata import load_run
 from fincoop_net.rundir import run_header, write_error_line
 from fincoop_net.runlog import LOG_NAME, RunLogWriter

@@ -12,7 +12,8 @@ import numpy as np
 import zenoh
 
 from fincoop_net.net import messages as m
-from fincoop_net.net.role import ALIVE, CLOCK, WAKE, Follower
+from fincoop_net.net.follower import Follower
+from fincoop_net.net.role import ALIVE, CLOCK, WAKE
 
 CMD, MONITOR = "cmd", "monitor"  # queue items: a robot's command; a monitor came up
 RESEND_S = 0.05  # lockstep: re-publish the current poses after this long without every command

@@ -13,7 +13,7 @@ import time
 import zenoh
 
 from fincoop_net.net import messages as m
-from fincoop_net.net.role import Follower
+from fincoop_net.net.follower import Follower
 
 _CLOCK, _STATE, _ALIVE, _WAKE, _POSE = "clock", "state", "alive", "wake", "pose"
 CLOCK_RING = 1024  # realtime controller: the ticks (and the stop) waiting for the next pose
