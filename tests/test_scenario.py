@@ -675,7 +675,24 @@ def test_random_scenarios_load_or_raise_scenario_error(d: dict) -> None:
     check_loaded(s)
     # a path through an obstacle loads, but never silently
     warned = any("comes within" in w or "goes through" in w for w in s.warnings)
-    assert path_gap(s, 401) > s.radius - 1e-9 or not s.obstacles or warned
+    assert spot_gap(s) > s.radius - 1e-9 or not s.obstacles or warned
+
+
+def spot_gap(s: S.Scenario) -> float:
+    """Smallest distance from a spot a robot is sent to -- U(t_k) + d_i, or U(t_k + tau_i) for a
+    trail formation -- to any obstacle surface, at the instants the loader samples (every tick,
+    up to MAX_PATH_SAMPLES): between ticks the law is never given a spot."""
+    n = max(2, min(s.ticks + 1, S.MAX_PATH_SAMPLES))
+    ts = np.linspace(0.0, s.duration, n)
+    u = np.asarray(sample_path(s.target, s.duration, n), dtype=float)
+    gaps = [math.inf]
+    for i, d in enumerate(s.formation or ((0.0, 0.0),)):
+        if s.formation_lags:
+            q = np.array([s.target.at(float(t) + s.formation_lags[i])[0] for t in ts], dtype=float)
+        else:
+            q = u + np.asarray(d)
+        gaps += [float((np.hypot(*(q - o.center).T) - o.radius).min()) for o in s.obstacles]
+    return min(gaps)
 
 
 json_values = st.recursive(
