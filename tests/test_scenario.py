@@ -525,8 +525,16 @@ def test_fewer_robots_takes_the_first() -> None:
     assert S.from_dict(s.raw) == s
 
 
-@pytest.mark.parametrize("name", S.builtin_names())
-@pytest.mark.parametrize("extra", [1, 7, 30])
+# Growing by 30 re-runs the automatic formation's search three times (build, again, round
+# trip) at seconds each; paper-ring5 keeps that case for the automatic formations, whose
+# resize code is the same, and these three are grown by 1 and 7 only.
+_GROWN_SLOWLY = {"unicycle-ring5", "lemniscate-ring8", "waypoints-path5"}
+
+
+@pytest.mark.parametrize(
+    ("extra", "name"),
+    [(e, n) for e in (1, 7, 30) for n in S.builtin_names() if e < 30 or n not in _GROWN_SLOWLY],
+)
 def test_more_robots_are_valid_and_deterministic(name: str, extra: int) -> None:
     base = S.load(name)
     n = base.n + extra
