@@ -161,10 +161,8 @@ def sigterm_with_parent() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # 1: PR_SET_PDEATHSIG
 
 
-def run_ros2_plant(scn, conf: zenoh.Config, cfg: Ros2PlantConfig, *, mode: str = "realtime",
-                   swarm: str | None = None, connect_timeout_s: float = 10.0,
-                   clock_grace_s: float = 2.0) -> RoleResult:  # fmt: skip
-    """Bridge the swarm of ``scn`` to its ROS 2 robots until the clock's stop (or a signal)."""
+def _check_bridge(scn, mode: str, cfg: Ros2PlantConfig) -> None:
+    """What a ROS 2 plant needs of the run: realtime, no command lead, origins of real robots."""
     if mode != "realtime":
         raise ValueError("--plant ros2 runs in realtime (ROS robots move on the wall clock), not lockstep")
     if scn.command_lead_ticks:
@@ -172,6 +170,13 @@ def run_ros2_plant(scn, conf: zenoh.Config, cfg: Ros2PlantConfig, *, mode: str =
     bad = sorted(i for i in cfg.origins if i >= scn.n)
     if bad:
         raise ValueError(f"--odom-origin {bad[0]}=...: robot {bad[0]} is outside 0..{scn.n - 1}")
+
+
+def run_ros2_plant(scn, conf: zenoh.Config, cfg: Ros2PlantConfig, *, mode: str = "realtime",
+                   swarm: str | None = None, connect_timeout_s: float = 10.0,
+                   clock_grace_s: float = 2.0) -> RoleResult:  # fmt: skip
+    """Bridge the swarm of ``scn`` to its ROS 2 robots until the clock's stop (or a signal)."""
+    _check_bridge(scn, mode, cfg)
     swarm = m.check_swarm(swarm or scn.name)
     sigterm_with_parent()
     log = logging.getLogger("fincoop.ros2plant")
@@ -516,13 +521,7 @@ def check_plan(scn, mode: str, plant: str, ros: dict, ros_plant: dict) -> None:
             raise ValueError(f"--{next(iter(ros_plant)).replace('_', '-')} is for --plant ros2")
         return
     cfg = config_from_options(opts)
-    if mode != "realtime":
-        raise ValueError("--plant ros2 runs in realtime (ROS robots move on the wall clock), not lockstep")
-    if scn.command_lead_ticks:
-        raise ValueError("--plant ros2 applies each command at once: it needs world.command_lead_ticks = 0")
-    bad = sorted(i for i in cfg.origins if i >= scn.n)
-    if bad:
-        raise ValueError(f"--odom-origin {bad[0]}=...: robot {bad[0]} is outside 0..{scn.n - 1}")
+    _check_bridge(scn, mode, cfg)
 
 
 def ros_run_options(ros2: bool, distro: str, domain: int, namespace: str, cmd_topic: str | None,
