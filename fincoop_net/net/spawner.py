@@ -35,6 +35,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from fincoop_net.net.session import zenoh_opened
 
@@ -197,6 +198,22 @@ def _become_role(log_fd: int, keep: int, env: dict[str, str], name: str, keep_st
     _set_name(name)
 
 
+def _report_death(name: str, e: BaseException) -> None:
+    """A forked child's last word on stderr, as a dying process would say it."""
+    with contextlib.suppress(OSError):
+        label = name.replace("-", " ")  # "robot 7", "monitor"
+        os.write(2, f"fincoop: error: {label}: {type(e).__name__}: {e}\n".encode())
+
+
+def _exit_flushed(code: int) -> NoReturn:
+    """Leave a forked child without running the parent's atexit handlers, its output flushed."""
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(code)
+
+
 def _child(
     rfd: int,
     wfd: int,
@@ -221,15 +238,9 @@ def _child(
             set_cmdline(["fincoop", *args])
             code = run(args)
     except BaseException as e:  # noqa: BLE001 -- report it like a dying process would, then exit
-        with contextlib.suppress(OSError):
-            label = name.replace("-", " ")  # "robot 7", "monitor"
-            os.write(2, f"fincoop: error: {label}: {type(e).__name__}: {e}\n".encode())
+        _report_death(name, e)
     finally:
-        try:
-            sys.stdout.flush()
-            sys.stderr.flush()
-        finally:
-            os._exit(code)
+        _exit_flushed(code)
 
 
 def _read_line(fd: int) -> str:
@@ -535,15 +546,9 @@ def _adopted(qr: int, run: Callable, launcher: int, pipes: tuple[int, int]) -> N
         set_cmdline(["fincoop", *req["args"]])
         code = run(req["args"])
     except BaseException as e:  # noqa: BLE001 -- report it like a dying process would, then exit
-        with contextlib.suppress(OSError):
-            label = name.replace("-", " ")
-            os.write(2, f"fincoop: error: {label}: {type(e).__name__}: {e}\n".encode())
+        _report_death(name, e)
     finally:
-        try:
-            sys.stdout.flush()
-            sys.stderr.flush()
-        finally:
-            os._exit(code)
+        _exit_flushed(code)
 
 
 class SpawnError(RuntimeError):
