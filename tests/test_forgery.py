@@ -18,7 +18,7 @@ import pytest
 import zenoh
 
 from fincoop_net.net import messages as m
-from fincoop_net.net.robot import last_state_in_swarm
+from fincoop_net.net.rejoin import last_state_in_swarm
 from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
 from fincoop_net.runlog import read_log
 from fincoop_net.scenario import load, with_overrides

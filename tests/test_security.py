@@ -233,7 +233,7 @@ def test_rejoin_query_is_answered_only_by_the_monitor_and_only_for_ones_own_key(
     reached, and robot 1 cannot ask for robot 2's state."""
     import logging
 
-    from fincoop_net.net.robot import last_state_in_swarm
+    from fincoop_net.net.rejoin import last_state_in_swarm
 
     cfg, ep, _ = site
     genuine = m.encode_state(m.StateMsg(SW, 2, 42, 0.42, (0.5, -1.0), (0.1, 0.0), (0.5, -1.0)))

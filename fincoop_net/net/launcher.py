@@ -742,7 +742,7 @@ class _Supervisor:
     def _restart(self, c: Child, reason: str) -> None:
         """Start robot ``c.ident`` again (exec'd: forking a process with Zenoh threads is not
         safe). It asks the swarm for its newest state and goes on from there (robot.py,
-        ``last_state_in_swarm``; docs/runtime.md, "Restarts"); the world holds its body still
+        ``rejoin.last_state_in_swarm``; docs/runtime.md, "Restarts"); the world holds its body still
         meanwhile (no command: stopped)."""
         now = time.monotonic()
         t_run = None if self.t_first is None else round(now - self.t_first, 3)

@@ -301,7 +301,7 @@ class _Monitor(Receiver, Follower):
         self.next_ping = 0.0
         # The newest accepted state of each robot, as it came (bytes), answered to a query on
         # its state key: how a robot restarted on its own rejoins from where it was
-        # (robot.last_state_in_swarm). Written by the loop, read on Zenoh's thread: one dict
+        # (rejoin.last_state_in_swarm). Written by the loop, read on Zenoh's thread: one dict
         # lookup and one reply there.
         self.latest: dict[int, bytes] = {}
         latest = self.latest

@@ -1,22 +1,11 @@
 """The robot process: one ``Agent`` driven by the clock, talking only to its graph neighbours.
 
-Protocol (docs/runtime.md): the state at tick k is x(t_k). Once subscribed, the robot
-publishes its state 0 and re-publishes it, every ``REPUBLISH_S`` at first (and at once when a new
-neighbour shows up) until tick 0 arrives, so late joiners still hear it; the copy sent
-once it holds every neighbour's state 0 carries ``ready = True``. On tick k it calls
-``agent.act(tick_k, neighbour states)`` -- the step ``simulate`` uses -- and publishes its
-state k+1.
-
-- ``lockstep``: act on tick k only with every neighbour's state of tick k (deterministic).
-- ``realtime``: act at once on tick k with each neighbour's newest state of a tick <= k; a
-  backlog of up to MAX_CATCHUP ticks (the robot was descheduled) is stepped through in
-  order, a longer one is skipped to the newest tick and counted (``skipped``).
-
-Subscriptions: the clock key and the state key of each graph neighbour, nothing else of
-other robots (with a plant, its pose and command keys too). A realtime controller, whose
-plant poses it on every tick, holds the clock key only while it needs it (``END_LISTEN_S``).
-Every sample is counted per sender (``per_sender``, from the key the sample came on) and
-reported in the stats message sent at exit, so a test can check it.
+It publishes its state 0 until tick 0 comes, acts on tick k with ``agent.act(tick_k,
+neighbour states)`` -- the step ``simulate`` uses -- and publishes its state k+1: the
+protocol and the two modes are docs/runtime.md's "Protocol" and "Modes". It subscribes to
+the clock and its neighbours' state keys only (with a plant, its pose and command keys
+too); what it hears is net/robot_inbox.py's, how it steps net/robot_step.py's, a restarted
+robot's rejoin net/rejoin.py's. Its counters, per sender, go out in its stats message.
 """
 
 from __future__ import annotations
@@ -31,7 +20,6 @@ import queue
 import socket
 import time
 from collections import deque
-from collections.abc import Callable
 
 import zenoh
 
@@ -40,6 +28,7 @@ from fincoop_net.core.controller import Controller
 from fincoop_net.net import MODES, RoleResult, load_role_scenario, role_config, role_entry
 from fincoop_net.net import messages as m
 from fincoop_net.net.options import RobotOptions
+from fincoop_net.net.rejoin import last_state_in_swarm
 from fincoop_net.net.robot_inbox import _ALIVE, END_LISTEN_S, POSE_GAP_S, RobotInbox, _cpu_s
 from fincoop_net.net.robot_step import RobotStep
 from fincoop_net.net.role import role_session
@@ -199,82 +188,6 @@ def start_problem(scn, x: tuple[float, float]) -> str | None:
     """Why a robot of ``scn`` cannot start at ``x`` (scenario.position_problems), or None."""
     problems = position_problems(scn.radius, x, scn.workspace, scn.obstacles)
     return problems[0] if problems else None
-
-
-def last_state_in_swarm(
-    session: zenoh.Session,
-    swarm: str,
-    robot_id: int,
-    timeout_s: float,
-    log: logging.Logger,
-    usable: Callable[[m.StateMsg], str | None] = lambda _: None,
-) -> m.StateMsg | None:
-    """The newest state of robot ``robot_id`` that anyone in the swarm answers for (a query on
-    its state key; the monitor answers, docs/faults.md "Recovery"). Replies are validated like
-    every message, and by ``usable`` (why a state cannot be resumed from, or None): a bad one
-    is logged and ignored. None when no one answers in ``timeout_s``.
-
-    A reply of a tick past the clock's newest (heard for up to ``timeout_s`` when any reply
-    is past tick 0) is refused too: resuming from a forged far-future state would leave the
-    robot waiting for ticks that never come."""
-    best: m.StateMsg | None = None
-    found: list[tuple[m.StateMsg, object]] = []
-    try:
-        replies = session.get(
-            m.state_key(swarm, robot_id), timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
-        )
-        for reply in replies:
-            sample = reply.ok
-            if sample is None:
-                continue
-            try:
-                msg = m.decode_state(sample.payload.to_bytes(), robot_id, swarm)
-                if not isinstance(msg, m.StateMsg):
-                    raise m.BadMessage("not a state")
-                why = usable(msg)
-                if why is not None:
-                    raise m.BadMessage(why)
-            except m.BadMessage as e:
-                log.warning("ignored a bad reply to the rejoin query from %s: %s", reply.replier_id, e)
-                continue
-            found.append((msg, reply.replier_id))
-    except zenoh.ZError as e:  # e.g. an ACL that denies the query: start as configured
-        log.warning("rejoin query failed: %s", e)
-    if any(msg.k > 0 for msg, _ in found):
-        now = clock_tick_now(session, swarm, timeout_s)
-        for msg, who in found:
-            if now is not None and msg.k > now + 1:
-                log.warning(
-                    "ignored a reply to the rejoin query from %s: tick %d is past the clock's %d",
-                    who,
-                    msg.k,
-                    now,
-                )
-                continue
-            if best is None or msg.k > best.k:
-                best = msg
-    elif found:
-        best = found[0][0]
-    return best
-
-
-def clock_tick_now(session: zenoh.Session, swarm: str, timeout_s: float) -> int | None:
-    """The tick of the first valid tick message heard on the clock key within ``timeout_s``
-    (a running clock ticks every dt, a blocked lockstep clock re-sends every RESEND_S)."""
-    got: queue.SimpleQueue = queue.SimpleQueue()
-    sub = session.declare_subscriber(m.clock_key(swarm), zenoh.handlers.Callback(got.put, indirect=False))
-    try:
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                sample = got.get(timeout=left)
-            except queue.Empty:
-                break
-            with contextlib.suppress(m.BadMessage):
-                return m.decode_tick(sample.payload.to_bytes(), swarm).k
-    finally:
-        sub.undeclare()
-    return None
 
 
 def main(opts: RobotOptions) -> RoleResult:

@@ -1,28 +1,11 @@
 """The world process: the plant that owns the robots' bodies (docs/plant.md).
 
-Every tick it publishes to each robot its pose and the robots it senses (``pose`` key),
-takes each robot's command (``cmd`` key, carrying the tick of the pose it was computed
-from), and moves the bodies over the tick with their kinematics (fincoop_net/plant.py, the
-code ``fincoop simulate`` runs in-process). Whatever publishes the poses and obeys the
-commands is the plant: this process, an independent simulator, or a bridge to real robots.
-
-- ``lockstep``: pose k is published once every command of tick k-1 is in (pose 0 at once);
-  the poses of the current tick are published again every RESEND_S to any robot whose
-  command has not come (a robot that joined late, a lost message).
-- ``realtime``: on the clock's tick k the world applies, for each robot, its command of
-  tick k-1; a command that has not arrived is a zero-order hold of the previous one (as a
-  real robot's driver does), counted as ``held``, as long as that command's pose is at
-  most ``max_command_age_ticks`` old -- older, the robot is stopped (zero command) and it is
-  counted as ``stopped``: a command computed from a pose that far back could leave the cell
-  it was safe in. Then pose k is published.
-- ``realtime`` with ``command_lead_ticks`` L > 0 (a slow link): each robot plans its command
-  for tick k + L from pose k, from the pose it predicts there; the world applies each
-  command at its own tick, and only if the body is where the command was planned for
-  (core/controller.py ``same_pose``). A command missing at its tick, or planned for another
-  pose, stops the robot for that tick (``stopped``; the second kind also ``mispredicted``).
-
-The world stops with the clock's stop message, or when the clock has been gone for
-``clock_grace_s``; its counters go out once on its stats key at the end.
+Every tick it publishes each robot's pose and the robots it senses (``pose`` key), takes each
+robot's command (``cmd`` key; net/world_intake.py) and moves the bodies over the tick with
+their kinematics (fincoop_net/plant.py, the code ``fincoop simulate`` runs in-process). When
+it publishes, and which command a body moves with in lockstep, realtime and with a command
+lead: docs/plant.md, "What a plant must do each tick". It stops with the clock's stop, or
+when the clock has been gone for ``clock_grace_s``; its counters go out on its stats key.
 """
 
 from __future__ import annotations
@@ -41,7 +24,8 @@ from fincoop_net.net import messages as m
 from fincoop_net.net.options import WorldOptions
 from fincoop_net.net.plant_role import CMD, MONITOR, RESEND_S, PlantRole, percentiles
 from fincoop_net.net.role import role_session
-from fincoop_net.plant import sensed_by, take_planned
+from fincoop_net.net.world_intake import WorldIntake
+from fincoop_net.plant import sensed_by
 from fincoop_net.summary import Judge
 
 CLOCK_GONE_GRACE_S: float = WorldOptions.clock_grace  # the --clock-grace default
@@ -83,7 +67,10 @@ def main(opts: WorldOptions) -> RoleResult:
     return role_main("world", opts, run)
 
 
-class _World(PlantRole):
+class _World(WorldIntake, PlantRole):
+    """The world's loop: the bodies, what it publishes, and its run until the clock's stop;
+    the commands it takes in are WorldIntake's (net/world_intake.py)."""
+
     role = "world"
 
     def __init__(self, session, scn, swarm: str, mode: str, q, log) -> None:
@@ -203,113 +190,11 @@ class _World(PlantRole):
         if self.k % self.judge_every == 0:
             self._publish_judge(final=False)
 
-    def _sent(self, i: int, c: m.CmdMsg) -> tuple[float, float]:
-        """What robot i's command ``c`` asks of its body: nothing when another command came
-        for the same tick (the body stops: which of the two is genuine is not known)."""
-        return (0.0, 0.0) if c.k in self.conflicted[i] else (c.a, c.b)
-
-    def _realtime_cmds(self, kk: int) -> np.ndarray:
-        """The commands applied over [t_kk, t_kk+1]: each robot's of tick kk, else a hold of
-        the previous one while its pose is at most ``max_age`` ticks old, else zero."""
-        out = np.zeros((self.n, 2))
-        if self.lead:
-            return self._planned_cmds(kk, out)
-        for i in range(self.n):
-            c = self.cmds.get(i)
-            if c is not None and c.k == kk:
-                self.applied[i] = c
-            else:
-                # the newest command there is (a late one, or the one applied last)
-                old = self.applied.get(i)
-                if c is None or (old is not None and old.k > c.k):
-                    c = old
-                if c is None:
-                    continue  # never commanded: the body stays where it is
-                if kk - c.k > self.max_age:
-                    self.stopped += 1
-                    continue
-                self.applied[i] = c
-                self.held += 1
-            out[i] = self._sent(i, c)
-        return out
-
-    def _planned_cmds(self, kk: int, out: np.ndarray) -> np.ndarray:
-        """With a lead: each robot's command planned for tick kk, if the body is where it was
-        planned for; else zero (a late command, a failed prediction)."""
-        poses = self.plant.poses().tolist()
-        for i in range(self.n):
-            c, ok = take_planned(self.ahead[i], kk, tuple(poses[i]), self.body)
-            if not ok:
-                # counted once the robot commands at all (not before its first command)
-                self.stopped += c is not None or self.cmds.get(i) is not None
-                self.mispredicted += c is not None
-                continue
-            self.applied[i] = c
-            out[i] = self._sent(i, c)
-        return out
-
     # ------------------------------------------------------------ receiving
 
     def _on_clock_tick(self, msg: m.TickMsg) -> None:
         if self.mode == "realtime":  # lockstep moves on the commands, not on the ticks
             self._on_tick(msg.k)
-
-    def _on_cmd(self, key: str, payload: bytes, came: float) -> None:
-        rid = self.cmd_ids.get(key)
-        if rid is None:
-            rid = m.parse_robot_key(key, self.swarm, "cmd")  # raises: not one of ours
-        if rid >= self.n:
-            raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
-        try:
-            cmd = m.decode_cmd(payload, rid, self.swarm)
-        except m.BadMessage as e:  # on one of our robots' keys: a command refused
-            self.counts.refuse(rid, "non_finite" if "not finite" in e.reason else "malformed")
-            raise
-        if cmd.k > self.k + self.lead or cmd.k > self.K:
-            self.counts.refuse(rid, "outside_window")
-            raise m.BadMessage(f"command for tick {cmd.k}, but the poses are of tick {self.k}")
-        old = self.cmds.get(rid)
-        if old is not None and cmd.k <= old.k:
-            self._not_newest(rid, cmd, old)
-            return
-        self.cmds[rid] = cmd
-        if self.lead:
-            self.ahead[rid][cmd.k] = cmd
-        # every robot's newest command is of tick >= cmd.k once the robots counted at the
-        # ticks >= cmd.k are all N: counted per tick, not by a scan of N a command
-        if old is not None:
-            self.cmds_in[old.k] -= 1
-            if not self.cmds_in[old.k]:
-                del self.cmds_in[old.k]
-        self.cmds_in[cmd.k] = self.cmds_in.get(cmd.k, 0) + 1
-        at = self.tick_at.get(cmd.k - self.lead)  # the tick of the pose it was computed from
-        if at is not None and sum(c for kk, c in self.cmds_in.items() if kk >= cmd.k) == self.n:
-            self.all_in_ms.append((came - at) * 1e3)
-            del self.tick_at[cmd.k - self.lead]
-
-    def _not_newest(self, rid: int, cmd: m.CmdMsg, old: m.CmdMsg) -> None:
-        """A command of robot ``rid`` for a tick it has commanded already (``old``: its newest).
-        The same message again is a repeat. A different one for that tick is a conflict --
-        a robot sends one command a tick: anyone else on its key is forging, and the body
-        stops for the tick, both refused. One for an older tick comes too late."""
-        if cmd.k < old.k:
-            self.counts.refuse(rid, "outside_window")
-            return
-        if cmd == old:
-            return
-        seen = self.conflicted[rid]
-        self.counts.refuse(rid, "conflict", 1 if cmd.k in seen else 2)  # first: both commands
-        seen.add(cmd.k)
-        for kk in [kk for kk in seen if kk < self.k - 2 * self.lead - 8]:
-            seen.discard(kk)  # applied long ago: bounded
-
-    def _take_cmds(self) -> None:
-        """Realtime: handle the commands queued since the loop last woke (in arrival order)."""
-        cq = self.cq
-        if cq is self.q:
-            return  # lockstep: the commands came through the loop's own queue
-        while not cq.empty():
-            self._handle(cq.get_nowait())
 
     def _handle_woken(self, item: tuple) -> None:
         self._take_cmds()  # first: what came before the item (a tick applies them)
