@@ -196,7 +196,7 @@ def test_a_process_limit_refuses_and_force_insists(tmp_path):
 FORK_FAILS = """
 import errno, os, subprocess, sys
 from fincoop_net.cli import run_args
-from fincoop_net.net import launcher, spawner
+from fincoop_net.net import spawner
 kind, nth = sys.argv[1], int(sys.argv[2])
 calls = [0]
 if kind == "popen":
@@ -206,7 +206,7 @@ if kind == "popen":
         if calls[0] == nth:
             raise BlockingIOError(errno.EAGAIN, os.strerror(errno.EAGAIN))
         return real(*a, **kw)
-    launcher.subprocess.Popen = popen
+    subprocess.Popen = popen  # the module children.py starts every exec'd child with
 else:
     real = os.fork
     def fork():
