@@ -22,14 +22,14 @@ import time
 import zenoh
 
 from fincoop_net.core.agent import tick_of
-from fincoop_net.net import MODES, RoleResult, drain, role_main
+from fincoop_net.net import MODES, RoleResult, role_main
 from fincoop_net.net import messages as m
+from fincoop_net.net.clock_inbox import _ALIVE, _STATE, ClockInbox
 from fincoop_net.net.options import ClockOptions
 from fincoop_net.net.role import role_session
 from fincoop_net.net.ros2_live import Ros2Settings
 from fincoop_net.net.session import StopSignals
 
-_STATE, _ALIVE, _WAKE = "state", "alive", "wake"
 PROBE_BYTES = 8  # the monitor's probe payload: its perf_counter() as a float64
 STOP_LINGER_S = 0.1  # keep the token up a little after the stop, so the stop usually arrives first
 # ... and until every robot's token has gone (each heard the stop and left), up to STOP_WAIT_S,
@@ -102,7 +102,10 @@ def main(opts: ClockOptions) -> RoleResult:
     )  # fmt: skip
 
 
-class _Clock:
+class _Clock(ClockInbox):
+    """The clock: when it starts, how it paces the ticks in each mode, how it stops; what it
+    hears is ClockInbox's (net/clock_inbox.py)."""
+
     def __init__(self, session, scn, swarm: str, mode: str, q, log, wait_monitor: bool) -> None:
         self.scn, self.swarm, self.mode, self.q, self.log = scn, swarm, mode, q, log
         self.session = session
@@ -150,63 +153,6 @@ class _Clock:
 
         self.probe_sub = session.declare_subscriber(m.probe_key(swarm, "ping"), echo)
         self.token = session.liveliness().declare_token(m.alive_key(swarm, "clock", 0))
-
-    # ------------------------------------------------------------ receiving
-
-    def _handle(self, item: tuple) -> None:
-        kind = item[0]
-        if kind == _WAKE:
-            return
-        if kind == _ALIVE:
-            try:
-                role, ident = m.parse_alive_key(item[1], self.swarm)
-            except m.BadMessage:
-                return
-            if role == "monitor":
-                self.monitor_up = item[2]
-            elif role == "robot" and ident.isdigit() and int(ident) < self.n:
-                i = int(ident)
-                if item[2]:
-                    self.alive_robots.add(i)
-                    if self.gone.pop(i, None) is not None:
-                        self.log.info("robot %d is back at tick %d", i, self.k_next)
-                else:
-                    self.alive_robots.discard(i)
-                    self.ready.discard(i)
-                    if self.k_next > 0:
-                        self.left.append(i)
-                        self.gone[i] = time.monotonic()
-            return
-        self.received += 1
-        key, payload = item[1], item[2]
-        try:
-            rid = m.parse_state_key(key, self.swarm)
-            if rid >= self.n:
-                raise m.BadMessage(f"robot id {rid} outside 0..{self.n - 1}")
-            msg = m.decode_state(payload, rid, self.swarm)
-            if isinstance(msg, m.StatsMsg):
-                return
-            self.bounds.check(msg.pos)  # a forged state must not move this robot's TickOrder
-            if self.reach is not None:
-                self.reach.check(rid, msg.k, msg.pos)
-            if msg.k == 0 and msg.ready and self.k_next == 0:
-                self.ready.add(rid)
-            if msg.k == self.order.newest.get(rid, -2) - 1:
-                return  # a lockstep catch-up re-send for a neighbour that lost it (robot.py)
-            if not self.order.accept(rid, msg.k):
-                return
-        except m.BadMessage as e:
-            self.rejected += 1
-            self.rejects.reject(key, e)
-            return
-        if self.reach is not None:
-            self.reach.accept(rid, msg.k, msg.pos)
-        if msg.k >= self.k_next:
-            self.have.setdefault(msg.k, set()).add(rid)
-
-    def _wait(self, timeout: float) -> None:
-        """Handle queue items for up to ``timeout`` s (returns after the first batch)."""
-        drain(self.q, self._handle, timeout)
 
     # ------------------------------------------------------------ publishing
 
