@@ -211,6 +211,10 @@ class _Clock(ClockInbox):
 
     # ------------------------------------------------------------ main loop
 
+    # The clock leads the run, so it runs no Follower loop (net/follower.py follows a clock's
+    # ticks and stop): it shares role_session and drain (``_wait``); its loops are its pacing --
+    # the start, lockstep on the states, realtime on absolute deadlines -- and its stop.
+
     def _can_start(self) -> bool:
         return len(self.ready) == self.n and (self.monitor_up or not self.wait_monitor)
 

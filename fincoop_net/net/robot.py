@@ -424,6 +424,12 @@ class _RobotLoop(RobotInbox, RobotStep):
             return RoleResult(1, f"run stopped: {e}")
 
     def _run(self, sig: StopSignals, start_timeout_s: float | None, stall_s: float) -> RoleResult:
+        # Not Follower.follow (net/follower.py), on purpose -- it would change the robot's timing:
+        # each wait here is as long as the robot's schedule allows (state 0's re-sends, the clock
+        # ring's poll, the pose gap), the Samples are taken straight from the queue and the step
+        # follows them in the same wake, the clock's grace runs from its newest message (a backlog
+        # of late ticks is a live clock), and the start and stall timeouts end the run.
+        # The clock messages themselves go through Follower's _clock_msg and StopGuard.
         a = self.agent
         t_start = time.monotonic()
         self.last_clock = t_start
