@@ -1,23 +1,11 @@
 """The swarm vectorised across robots: eq. (5) for all N robots at once with numpy.
 
-``BatchSwarm`` computes the same law as N ``Agent``s driven by ``sim.Swarm`` (fresh states,
-the paper's or the time-aligned law: identical without delay), on arrays instead of plain
-floats: positions (N,) x and y, cell rows (m + w, N) with obstacles and walls broadcast
-over robots, the graph as sparse index arrays (one entry per directed edge, grouped by robot
-in sorted neighbour order). Sums over cell rows and over neighbours run in the same order as
-the per-robot step, so the two differ only where numpy and libm round tanh, pow and hypot
-differently (1 ulp); with ``exact=True`` those go through the per-robot code too and the
-trajectories are bit-identical (tests/test_bench.py). Without it they agree to ~1e-15,
-except where the swarm sits on a symmetric saddle (static-complete6: the robots line up
-in front of an obstacle and rounding decides which way round they go), which amplifies
-the last bit.
-
-Point bodies moving as single integrators only: the batch has no sensing, so it refuses
-disk bodies (their rows of sensed robots) and unicycles; ``point_variant`` gives the
-scenario it can run.
-
-``simulate_centralised`` runs the whole-swarm reference of core/baselines.py tick by tick.
-``grid_scenario`` builds a large valid scenario (robots on a grid) for throughput runs.
+``BatchSwarm`` computes the same law as N ``Agent``s driven by ``sim.Swarm``, on arrays;
+``exact=True`` makes the trajectories bit-identical to them (tests/test_bench.py). Point
+bodies moving as single integrators only (``point_variant`` gives the scenario it can run).
+``simulate_centralised`` runs core/baselines.py's whole-swarm reference tick by tick;
+``grid_scenario`` builds a large valid scenario for throughput runs. What it rounds
+differently and why: docs/benchmarks.md, "The batch simulator and the safety baselines".
 """
 
 from __future__ import annotations

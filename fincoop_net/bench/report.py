@@ -455,6 +455,36 @@ partial time derivative of grad L_i, the prediction term.)
   rule; when the cells have no common point, each robot moves to its own cell optimum. It has no
   dynamics and no speed limit: it shows what solving the barrier problem exactly each tick gives.
 
+## The batch simulator and the safety baselines
+
+`fincoop_net.batch.BatchSwarm` computes eq. (5) for all N robots at once with numpy: the same
+law as N `Agent`s driven by `sim.Swarm`, on arrays (cell rows with obstacles and walls
+broadcast over robots, the graph as sparse index arrays), its sums in the per-robot step's
+order. It differs from the per-robot simulator only where numpy and libm round tanh, pow and
+hypot differently (1 ulp); `exact=True` rounds those through the per-robot code, and the
+trajectories are bit-identical. Point bodies moving as single integrators only (it has no
+sensing): disk bodies and unicycles are refused, and `point_variant` gives the scenario it
+can run. `grid_scenario(N)` builds the large valid scenarios of the throughput table.
+
+The safety table runs two well-known ways of keeping disk robots apart on the same scenarios,
+judged with the same summary as ours (contacts, settling time, steady tracking error); both
+steer each robot to its formation slot U(t) + d_i (a proportional gain plus the target's
+velocity, limited to v_max) and integrate single-integrator bodies as the built-in plant does
+(x += dt u):
+
+- **orca**: optimal reciprocal collision avoidance (the RVO2 library through `pyrvo`);
+  obstacles are polygons circumscribing the disks, the workspace walls four slabs outside
+  the box.
+- **bc-qp**: Robotarium-style barrier certificates, a QP safety filter on those commands:
+  min sum_i ||u_i - u_i^nom||^2 subject to -2 (x_i - x_j)^T (u_i - u_j) <= gamma h_ij,
+  h_ij = ||x_i - x_j||^2 - (2 r)^2 for robots within sensing range, the same with (r + rho)
+  for obstacles and a linear barrier per wall, solved by cvxopt for the whole swarm, then
+  limited to v_max.
+
+The decision cost per robot-step is one robot's decision with 10 sensed robots and 10
+obstacles: ours one `neurodynamics.step`, ORCA one `do_step` of 11 agents divided by 11,
+BC-QP the robot's own QP with its 10 + 10 + 4 constraints.
+
 ## Metrics
 
 Settling time: first time after which tracking error < 0.01 and consensus error < 0.05 for

@@ -1,22 +1,8 @@
-"""Baselines for inter-robot safety in ``fincoop bench`` (docs/benchmarks.md).
-
-Two well-known ways to keep disk robots apart, run on the same scenarios as our law and
-judged with the same summary (summary.summarize: contacts, settling time, steady tracking error):
-
-- ``orca``: optimal reciprocal collision avoidance (the RVO2 library through ``pyrvo``).
-  Each robot's preferred velocity goes to its formation slot U(t) + d_i (proportional gain
-  plus the target's velocity, limited to v_max); obstacles are polygons circumscribing the
-  disks, the workspace walls four slabs outside the box.
-- ``bc-qp``: Robotarium-style barrier certificates, a QP safety filter on the same
-  goal-seeking commands: min sum_i ||u_i - u_i^nom||^2 subject to
-  -2 (x_i - x_j)^T (u_i - u_j) <= gamma h_ij, h_ij = ||x_i - x_j||^2 - (2 r)^2 for robots
-  within sensing range, the same with (r + rho) for obstacles and a linear barrier per wall
-  (solved by cvxopt for the whole swarm, as the Robotarium does), then limited to v_max.
-
-Both integrate single-integrator bodies exactly as the built-in plant does (x += dt u).
-``step_cost`` times one robot's decision with 10 sensed robots and 10 obstacles for all
-three (ours: neurodynamics.step; ORCA: one do_step of 11 agents, divided by 11; BC-QP: the
-robot's own QP with its 10 + 10 + 4 constraints).
+"""Baselines for inter-robot safety in ``fincoop bench``: ``orca`` (RVO2 through ``pyrvo``)
+and ``bc-qp`` (Robotarium-style barrier certificates solved by cvxopt), run on the same
+scenarios as our law and judged with the same summary; ``step_cost`` times one robot's
+decision for all three. What each does: docs/benchmarks.md, "The batch simulator and the
+safety baselines".
 """
 
 from __future__ import annotations

@@ -1,30 +1,13 @@
 """A robot's controller: its pose and the robots it senses in, a velocity command out.
 
-This is the plant boundary of docs/model.md §10 seen from the robot. The plant (the world
-role, an independent simulator, or a real robot with its localisation) owns the body and
-reports its pose (x, y, heading of the body centre) at tick k, with the poses of the
-robots within ``sensing_range``; the controller runs eq. (5) on its control point and
-answers with a command for the body:
-
-- ``single-integrator``: the control point is the body centre; the command is (vx, vy).
-- ``unicycle`` (docs/model.md §9): the control point p = c + l (cos th, sin th) is steered
-  with the near-identity map; the command is (v, omega), scaled by one common factor to
-  ``max_speed`` / ``max_turn_rate`` (that keeps the direction of p', so the step stays in
-  the cell), and by a second one when the arc the body drives over the tick could leave
-  p farther than ``margin`` from the straight step the law planned. The law runs with the
-  radius r + l + margin: the body disk of radius r around c lies in the disk r + l around
-  p, and the arc stays within the margin.
-
-Robots sensed at a pose that is Δt old, with speeds <= v_max, may have closed 2 v_max Δt
-since: their buffered Voronoi rows use the buffer r_eff + 2 v_max Δt + v_max hold, ``hold``
-the time the plant may keep applying a command after its tick (docs/model.md §8). In
-simulate and lockstep Δt = hold = 0, so both compute the same floats.
-
-With a command lead of L ticks (realtime over a slow link, docs/model.md §10) the command
-computed from pose k is for tick k + L: the controller predicts its own pose there from the
-commands it already sent for ticks k .. k+L-1, applied as the plant applies them (a command
-whose pose is not where the body is stops the body instead: ``same_pose``), and the command
-carries that predicted pose, so the plant can refuse it where the prediction failed.
+The plant boundary of docs/model.md §10 seen from the robot: the plant reports the body's
+pose at tick k, with the poses of the robots within ``sensing_range``; the controller runs
+eq. (5) on its control point and answers with a command for the body -- (vx, vy) for a
+``single-integrator``, (v, omega) through the near-identity map for a ``unicycle``, scaled
+to its limits and to the arc margin (docs/model.md §9). Sensed robots are buffered for their
+age and the plant's hold (§8); with a command lead the command is for tick k + L, from the
+pose it predicts there (§10, "Command lead"). In simulate and lockstep there is no age, hold
+or lead, so both compute the same floats.
 """
 
 from __future__ import annotations

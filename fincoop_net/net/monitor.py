@@ -1,38 +1,13 @@
 """The monitor process: hears the whole swarm, writes the run log and summary.json.
 
-It subscribes to ``fincoop/<swarm>/**`` and to the liveliness tokens, assembles per-tick
-records (record k holds every robot's x(t_k) and the velocity applied from t_k, which
-arrives with state k+1, as ``simulate`` records it) and writes them in tick order to
-``run.fclog`` (fincoop_net.runlog). Robots joining and leaving become ``event`` records.
-It declares its own liveliness token only once it holds every robot's state 0: the clock
-waits for that token, so the monitor never misses the start.
-
-Realtime measures (docs/runtime.md):
-- latency of robot i at tick k: wall time state k+1 of i reached the monitor minus the
-  wall time the clock published tick k (the tick's ``sent``; same host or synced clocks);
-- a *missed tick* is a robot-tick whose state k+1 did not reach the monitor within one
-  period dt of the tick's publication (late or never). Records are written once complete
-  or ``window`` ticks later, with the missing robots listed and their last position held.
-
-At the end (the clock's stop message, the clock leaving, or SIGTERM) it waits briefly
-for every robot's final stats message, writes the ``end`` record and summary.json with
-the keys of a ``run`` (docs/summary.md): processes, messages, latency_ms, missed_ticks.
-
-Faults and recovery (docs/faults.md):
-- fault records published by the launcher on ``fincoop/<swarm>/fault`` become ``event``
-  records (event ``fault``, detail = the record); event records carry ``wall``, the wall
-  time the monitor heard of them, so detection times can be measured from the log;
-- a clock that leaves without a stop message is waited for ``clock_grace_s`` (a restarted
-  clock takes over) before the run is declared over;
-- ``resume=True`` (a restarted monitor) appends to the run log of ``out_dir``: it reloads
-  the tick records already there (the summary covers the whole run), copies in the fault
-  records it missed (from ``faults.jsonl``), and writes a ``monitor_gap`` event for the
-  ticks that went unrecorded while no monitor ran; their records are absent, not invented.
-
-Its parts: net/receiver.py (every message validated, into the recorder), net/recorder.py
-(the per-tick maps and the records), net/gaps.py (a resumed monitor's records and gap),
-net/monitor_summary.py (its summary.json keys, with the world's judgement); this module
-holds the role: the session, the main loop and the end of the run.
+It assembles per-tick records (record k: every robot's x(t_k) and the velocity applied from
+t_k, as ``simulate`` records them) and writes them in tick order to ``run.fclog``; it
+declares its liveliness token only once it holds every robot's state 0, so it never misses
+the start. What it measures (latency, missed and late ticks): docs/runtime.md, "Modes"; its
+summary.json keys: docs/summary.md; fault records, a clock waited for, a resumed monitor's
+``monitor_gap``: docs/faults.md. Its parts: net/receiver.py (messages in), net/recorder.py
+(the records), net/gaps.py (a resumed monitor's gap), net/monitor_summary.py (its summary
+keys); this module holds the role: the session, the main loop and the end of the run.
 """
 
 from __future__ import annotations

@@ -1,25 +1,14 @@
-"""Pre-forked role processes: the interpreter and its imports, paid once (docs/runtime.md).
+"""Pre-forked role processes: the interpreter and its imports, paid once (docs/runtime.md,
+"Supervision"; the start-up it saves: "Performance", item 5).
 
-A robot started as ``python -m fincoop_net robot ...`` spends ~0.4 s of CPU starting Python
-and importing numpy, Zenoh and the project before it does anything (the figures for 100
-robots: docs/runtime.md, "Performance", item 5). ``fincoop run`` has imported all of that
-already. So, before it opens its router, the launcher forks one child per robot
-(``prefork_robots``), and one for each of the monitor, the clock and the world
-(``Prefork.fork`` with their role). Each child is an
-ordinary OS process of its own, with its own Zenoh session -- opened after the fork, as a
-fork copies only the calling thread and a Zenoh session runs threads. A child waits on a
-pipe for the router's endpoint, then runs the very command line an exec'd robot gets
-through ``run`` -- a callable the caller hands over (the CLI's own entry, so the same
-parser reads it; this module imports no CLI) -- and ends with ``os._exit``: it never
-returns into launcher code.
-
-For the launcher a child looks like a ``subprocess.Popen`` (``ForkedProcess``: pid, poll,
-wait, send_signal, returncode); it is the launcher's own child in its own process group,
-its stderr goes to its log file, and ``/proc/<pid>/cmdline`` shows its robot command line
-(the tail ``--id N`` included), as ``ps`` and the tests read it.
-
-Only where it is safe (``can_prefork``): Linux, no Zenoh thread in the process yet and no
-other Python thread. Otherwise, or with ``FINCOOP_PREFORK=0``, the launcher execs robots.
+Before it opens its router the launcher forks one child per robot (``prefork_robots``) and
+one each for the monitor, the clock and the world (``Prefork.fork``). A child is an
+ordinary OS process that opens its own Zenoh session after the fork, waits on a pipe for
+the router's endpoint, runs the exec'd command line through ``run`` (the CLI's entry, handed
+over: this module imports no CLI) and ends with ``os._exit``. To the launcher it looks like
+a ``subprocess.Popen`` (``ForkedProcess``). Only where it is safe (``can_prefork``); else,
+or with ``FINCOOP_PREFORK=0``, the roles are exec'd. ``Zygote`` forks the robots that
+``--restart robots`` starts again, from a process made before the router.
 """
 
 from __future__ import annotations
