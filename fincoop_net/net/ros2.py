@@ -1,21 +1,11 @@
-"""ROS 2 over rmw_zenoh, the wire in one module (docs/ros2.md).
+"""ROS 2 over rmw_zenoh, the wire in one module (docs/ros2.md, "The wire").
 
-rmw_zenoh is ROS 2's Zenoh middleware. A Zenoh session that puts CDR on its keys, with its
-attachment, and declares its liveliness tokens is a ROS 2 node to ``ros2 topic list``,
-``ros2 topic echo`` and RViz, with nothing from ROS installed here:
-
-- data key ``<domain>/<topic without its leading />/<pkg>::msg::dds_::<Name>_/<type hash>``;
-- type hash ``RIHS01_<sha256 hex>`` (REP 2011) from Jazzy on, the literal
-  ``TypeHashNotSupported`` on Humble (so a Humble and a Jazzy key never match);
-- liveliness tokens ``@ros2_lv/<domain>/<zid>/<nid>/<eid>/<NN|MP|MS>/<enclave>/<ns>/<node>``,
-  an endpoint's followed by ``/<topic>/<type>/<hash>/<qos>``, every ``/`` inside a field
-  written ``%``;
-- a 33-byte attachment on every sample: int64 sequence number, int64 source timestamp (ns),
-  the length 16 and the publisher's 16-byte GID (rmw_zenoh drops a sample without one);
-- the payload: CDR (XCDR1, little endian), serialized by ``rosbags`` from the distro's types.
-
-Everything distro-specific is in ``Ros2Wire`` (one ``--ros-distro``), everything
-session-specific (ids, tokens, sequence numbers) in ``Ros2Node``.
+rmw_zenoh is ROS 2's Zenoh middleware: a Zenoh session that puts CDR on the right keys, with
+its attachment, and declares the right liveliness tokens is a ROS 2 node to ``ros2 topic
+list``, ``ros2 topic echo`` and RViz, with nothing from ROS installed here. The keys, type
+hashes, tokens, QoS field, attachment and payload are docs/ros2.md's. Everything
+distro-specific is in ``Ros2Wire`` (one ``--ros-distro``), everything session-specific (ids,
+tokens, sequence numbers) in ``Ros2Node``.
 """
 
 from __future__ import annotations

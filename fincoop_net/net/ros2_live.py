@@ -1,24 +1,9 @@
-"""The swarm as ROS 2 topics (``fincoop run --ros2``, docs/ros2.md): what each role publishes.
+"""The swarm as ROS 2 topics (``fincoop run --ros2``): what each role publishes.
 
-Every robot process is the ROS 2 node ``robot<i>`` in the swarm's namespace (``/fincoop``
-unless ``--ros-namespace`` says otherwise) and the clock process the node ``clock``:
-
-    /fincoop/robot<i>/odom  nav_msgs/msg/Odometry          robot i's body centre in ``map``,
-                                                           child robot<i>/base_link, with its
-                                                           commanded twist (body frame); a tick
-    /tf                     tf2_msgs/msg/TFMessage         map -> robot<i>/base_link; a tick
-    /fincoop/markers        visualization_msgs/MarkerArray robot i's disk (ns "robots", id i)
-                                                           and heading (ns "headings") in its
-                                                           own frame, frame-locked, once a
-                                                           second; the clock's target and
-                                                           formation slots; obstacles and
-                                                           workspace (latched)
-    /fincoop/target         geometry_msgs/msg/PoseStamped  U(t_k), heading along U'; a tick
-    /clock                  rosgraph_msgs/msg/Clock        each tick's wall time
-
-Stamps are the wall clock when the tick's message goes out (so RViz needs no sim time; /clock
-carries the same times for nodes that use it). The clock's markers go out at most MARKER_HZ
-times a second: RViz keeps a marker until it is replaced. ``fincoop export --rosbag2`` writes the same topics
+Every robot process is the ROS 2 node ``robot<i>`` in the swarm's namespace and the clock
+process the node ``clock``; the topics, their types, stamps and QoS are docs/ros2.md's
+("``fincoop run --ros2``: the swarm as ROS 2 topics"). The clock's markers go out at most
+MARKER_HZ times a second. ``fincoop export --rosbag2`` writes the same topics
 (fincoop_net/rosbag.py), built by the same functions below.
 """
 
