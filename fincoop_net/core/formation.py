@@ -16,8 +16,10 @@ which the robot processes rely on to agree on the offsets without exchanging the
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -55,15 +57,17 @@ def _accessible(taken: set[tuple[int, int]], k: int) -> bool:
 
     size = 2 * k + 1
     free = np.ones((size, size), dtype=bool)
-    idx = np.array(sorted(taken), dtype=int).reshape(-1, 2) + k
+    idx = np.array(list(taken), dtype=int).reshape(-1, 2) + k
     free[idx[:, 0], idx[:, 1]] = False
-    labels, _ = ndimage.label(free, structure=_HEX)
-    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
-    out = np.isin(labels, border[border > 0])
-    near = np.zeros_like(out)
-    for di, dj in _NEIGHBOURS:
-        near |= np.roll(out, (-di, -dj), axis=(0, 1))  # near[i, j]: out[i + di, j + dj]
-    return bool(near[idx[:, 0], idx[:, 1]].all())
+    labels, count = ndimage.label(free, structure=_HEX)
+    to_border = np.zeros(count + 1, dtype=bool)  # per label: its component touches the border
+    to_border[labels[0]] = to_border[labels[-1]] = to_border[labels[:, 0]] = to_border[labels[:, -1]] = True
+    to_border[0] = False  # label 0: the taken points
+    out = to_border[labels]
+    near = np.zeros(len(idx), dtype=bool)
+    for di, dj in _NEIGHBOURS:  # a taken point's neighbour (i + di, j + dj) leads out
+        near |= out[(idx[:, 0] + di) % size, (idx[:, 1] + dj) % size]
+    return bool(near.all())
 
 
 # Rounds of "skip the slots that land on a keep-out" (packing's ``blocked``): each round
@@ -153,20 +157,23 @@ def _lattice_points(n: int, accessible: bool, skip: set[tuple[int, int]]) -> np.
     # lies strictly inside that disk (with the access check: the n-th point chosen).
     k = math.isqrt(n) + 1
     while True:
-        keys = sorted(
-            (_lattice_key(i, j), i, j)
-            for i in range(-k, k + 1)
-            for j in range(-k, k + 1)
-            if (i, j) not in skip
-        )
-        chosen = keys[:n] if not check else _choose_accessible(keys, n, k)
+        keys = (e for e in _box_order(k) if (e[1], e[2]) not in skip)  # still in lattice order
+        chosen = list(itertools.islice(keys, n)) if not check else _choose_accessible(keys, n, k)
         if chosen is not None and len(chosen) == n and 4 * chosen[-1][0][0] < 3 * (k + 1) ** 2:
             break
         k *= 2
     return np.array([(i, j) for _, i, j in chosen], dtype=float)
 
 
-def _choose_accessible(keys: list, n: int, k: int) -> list | None:
+@functools.lru_cache(maxsize=16)
+def _box_order(k: int) -> tuple[tuple[tuple[int, float], int, int], ...]:
+    """Every lattice point of the box |i|, |j| <= k as (_lattice_key, i, j), in lattice order.
+    Cached: packing asks for the same box once per round of skipped points (and per try of
+    an orientation), and dropping the skipped points from a sorted list keeps it sorted."""
+    return tuple(sorted((_lattice_key(i, j), i, j) for i in range(-k, k + 1) for j in range(-k, k + 1)))
+
+
+def _choose_accessible(keys: Iterable, n: int, k: int) -> list | None:
     """The first n of ``keys`` (lattice order) that keep every chosen point accessible, or
     None if the box runs out. The search box is two rings wider than the candidates'."""
     chosen: list = []
@@ -389,6 +396,27 @@ def _least_gap(slots: np.ndarray, at: np.ndarray, keep_out, bounds) -> float:
     return gap
 
 
+# Sampled times whose trail slots are computed and checked at once (_trail_slots).
+TRAIL_BLOCK = 50
+
+
+def _trail_slots(target_at, times, lags, spacing: float) -> np.ndarray | None:
+    """(K, N, 2): the slots U(t + tau_i) at every sampled t, or None if two of them come closer
+    than ``spacing`` at some t. Computed a block of times at a time: a pair too close early
+    in the run is found without the rest of the path (each U(t) is a call)."""
+    iu, ju = np.triu_indices(len(lags), 1)  # each pair once: |q_i - q_j| = |q_j - q_i|
+    blocks = []
+    for a in range(0, len(times), TRAIL_BLOCK):
+        q = np.array(
+            [[target_at(float(t + lag)) for lag in lags] for t in times[a : a + TRAIL_BLOCK]], dtype=float
+        )
+        diff = q[:, iu] - q[:, ju]
+        if len(iu) and np.hypot(diff[..., 0], diff[..., 1]).min() < spacing:
+            return None
+        blocks.append(q)
+    return np.concatenate(blocks)
+
+
 def _fit_trail(n, spacing, target_at, times, keep_out, bounds, clearance) -> np.ndarray | None:
     """Lags tau_i (centred on 0: slots ahead of the target and behind it) whose slots
     U(t + tau_i) all lie on the target's own path, at least ``spacing`` apart and
@@ -402,10 +430,8 @@ def _fit_trail(n, spacing, target_at, times, keep_out, bounds, clearance) -> np.
     disks = np.asarray(keep_out, dtype=float).reshape(-1, 3)
     for _ in range(TRAIL_TRIES):
         lags = (np.arange(n) - 0.5 * (n - 1)) * dtau
-        q = np.array([[target_at(float(t + lag)) for lag in lags] for t in times], dtype=float)  # (K, N, 2)
-        diff = q[:, :, None, :] - q[:, None, :, :]
-        dist = np.hypot(diff[..., 0], diff[..., 1]) + np.eye(n)[None] * 1e300
-        if dist.min() < spacing:
+        q = _trail_slots(target_at, times, lags, spacing)
+        if q is None:
             dtau *= TRAIL_STRETCH
             continue
         if bounds is not None:
@@ -487,14 +513,50 @@ def _blocked_by(
         lo = np.asarray(bounds[0], dtype=float) + clearance - np.min(at, axis=0)
         hi = np.asarray(bounds[1], dtype=float) - clearance - np.max(at, axis=0)
 
+    near_disk = _NearDisk(at, clearance)
+
     def blocked(slots: np.ndarray) -> np.ndarray:
         bad = np.zeros(len(slots), dtype=bool)
-        for cx, cy, R in disks:  # the nearest target point to each slot's obstacle
-            dx = at[None, :, 0] + slots[:, None, 0] - cx
-            dy = at[None, :, 1] + slots[:, None, 1] - cy
-            bad |= np.hypot(dx, dy).min(axis=1) - R < clearance
+        for cx, cy, R in disks:
+            bad |= near_disk(slots, float(cx), float(cy), float(R))
         if lo is not None:
             bad |= (slots < lo).any(axis=1) | (slots > hi).any(axis=1)
         return bad
 
     return blocked
+
+
+class _NearDisk:
+    """min_t |U(t) + d - c| - R < clearance for each slot d, over the target points ``at``.
+    Only the points whose x lies within R + clearance (and a slack for rounding) of c - d can
+    come that close: those are found by bisection in the points sorted by x, and the exact
+    comparison runs on them alone (all points if anything is not finite: a NaN decides the
+    minimum)."""
+
+    def __init__(self, at: np.ndarray, clearance: float) -> None:
+        self.at, self.clearance = at, clearance
+        self.order = np.argsort(at[:, 0], kind="stable")
+        self.xs = at[self.order, 0]
+        self.finite = bool(np.isfinite(at).all()) and math.isfinite(clearance)
+        self.scale = float(np.abs(self.xs).max()) if self.finite and len(self.xs) else 0.0
+
+    def __call__(self, slots: np.ndarray, cx: float, cy: float, R: float) -> np.ndarray:
+        at, clearance = self.at, self.clearance
+        w = R + clearance
+        if not (self.finite and len(slots) and math.isfinite(cx + cy + w) and np.isfinite(slots).all()):
+            dx = at[None, :, 0] + slots[:, None, 0] - cx
+            dy = at[None, :, 1] + slots[:, None, 1] - cy
+            return np.hypot(dx, dy).min(axis=1) - R < clearance
+        w += 1e-9 * (1.0 + abs(w) + abs(cx) + self.scale + float(np.abs(slots[:, 0]).max()))
+        qx = cx - slots[:, 0]
+        lo = np.searchsorted(self.xs, qx - w, "left")
+        hi = np.searchsorted(self.xs, qx + w, "right")
+        width = int((hi - lo).max())
+        if width <= 0:
+            return np.zeros(len(slots), dtype=bool)
+        idx = lo[:, None] + np.arange(width)
+        t = self.order[np.minimum(idx, len(self.xs) - 1)]
+        dx = at[t, 0] + slots[:, None, 0] - cx
+        dy = at[t, 1] + slots[:, None, 1] - cy
+        h = np.where(idx < hi[:, None], np.hypot(dx, dy), np.inf)
+        return h.min(axis=1) - R < clearance
