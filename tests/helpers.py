@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import json
 import os
 import socket
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -130,3 +132,64 @@ def world_stops(records: list[dict]) -> list[tuple[float, list[int]]]:
         if idle:
             out.append((r["t"], idle))
     return out
+
+
+class LiveRun:
+    """``fincoop run`` of ``swarm`` on its own router port (``--listen``), and a plain client
+    session of our own on it that follows the clock's newest tick: for tests that put forged
+    or extra messages on a running swarm. ``args``: the run's own options (mode, duration...)."""
+
+    def __init__(self, tmp_path: Path, *args: str, swarm: str = "paper-ring5") -> None:
+        from fincoop_net.net.session import free_port, loopback_endpoint
+
+        self.swarm, self.port = swarm, free_port()
+        self.endpoint = loopback_endpoint(self.port)
+        self.out = Path(tmp_path) / "run"
+        argv = [sys.executable, "-m", "fincoop_net", "run", swarm, *args, "--out", str(self.out)]
+        argv += ["--no-plot", "--no-progress", "--listen", self.endpoint]
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self.newest = -1
+
+    def __enter__(self) -> LiveRun:
+        import zenoh
+
+        from fincoop_net.net import messages as m
+        from fincoop_net.net.session import make_config, open_session
+
+        self.session = open_session(make_config("client", connect=[self.endpoint]), 20)
+        s = self.session.__enter__()
+
+        def on_tick(sample) -> None:
+            with contextlib.suppress(m.BadMessage):
+                self.newest = max(self.newest, m.decode_tick(sample.payload.to_bytes(), self.swarm).k)
+
+        key = m.clock_key(self.swarm)
+        self.sub = s.declare_subscriber(key, on_tick, allowed_origin=zenoh.Locality.REMOTE)
+        return self
+
+    def wait_tick(self, k: int, timeout: float = 60) -> None:
+        deadline = time.monotonic() + timeout
+        while self.newest < k:
+            assert time.monotonic() < deadline and self.proc.poll() is None, "the run did not get there"
+            time.sleep(0.002)
+
+    def put(self, key: str, payload: bytes) -> None:
+        import zenoh
+
+        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def finish(self, timeout: float = 90) -> tuple[int, str]:
+        """Waits for the run to end: (its exit code, the tail of its stderr)."""
+        self.sub.undeclare()
+        _, err = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, err.decode()[-2000:]
+
+    def summary(self) -> dict:
+        return json.loads((self.out / "summary.json").read_text())
+
+    def __exit__(self, *exc: object) -> None:
+        with contextlib.suppress(Exception):
+            self.session.__exit__(None, None, None)
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()

@@ -6,20 +6,16 @@ rejected and counted, and changes nothing: the run stays what it would have been
 
 from __future__ import annotations
 
-import contextlib
-import json
 import logging
-import subprocess
 import sys
 import time
 
 import numpy as np
 import pytest
-import zenoh
+from helpers import LiveRun
 
 from fincoop_net.net import messages as m
 from fincoop_net.net.rejoin import last_state_in_swarm
-from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
 from fincoop_net.runlog import read_log
 from fincoop_net.scenario import load, with_overrides
 from fincoop_net.sim import simulate
@@ -41,49 +37,17 @@ def _forged_state(rid: int, k: int) -> bytes:
     return m.encode_state(m.StateMsg(SW, rid, k, k * 0.01, (0.5, 0.5), (0.0, 0.0), (0.5, 0.5)))
 
 
-class _Live:
-    """``fincoop run`` on its own router port, and a session of our own on it."""
+class _Live(LiveRun):
+    """A run in ``mode`` for ``duration`` s (helpers.LiveRun); finish: its summary, once it
+    exited 0."""
 
     def __init__(self, tmp_path, mode: str, duration: float, *extra: str) -> None:
-        self.port = free_port()
-        self.out = tmp_path / "run"
-        args = [SW, "--mode", mode, "--duration", str(duration), "--out", str(self.out), *extra]
-        args += ["--no-plot", "--no-progress", "--listen", loopback_endpoint(self.port)]
-        self.proc = subprocess.Popen(_cmd("run", *args), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        self.newest = -1
-
-    def __enter__(self):
-        self.session = open_session(make_config("client", connect=[loopback_endpoint(self.port)]), 20)
-        s = self.session.__enter__()
-
-        def on_tick(sample):
-            with contextlib.suppress(m.BadMessage):
-                self.newest = max(self.newest, m.decode_tick(sample.payload.to_bytes(), SW).k)
-
-        self.sub = s.declare_subscriber(m.clock_key(SW), on_tick, allowed_origin=zenoh.Locality.REMOTE)
-        return self
-
-    def wait_tick(self, k: int, timeout: float = 60) -> None:
-        deadline = time.monotonic() + timeout
-        while self.newest < k:
-            assert time.monotonic() < deadline and self.proc.poll() is None, "the run did not get there"
-            time.sleep(0.002)
-
-    def put(self, key: str, payload: bytes) -> None:
-        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        super().__init__(tmp_path, "--mode", mode, "--duration", str(duration), *extra, swarm=SW)
 
     def finish(self, timeout: float = 90) -> dict:
-        self.sub.undeclare()
-        _, err = self.proc.communicate(timeout=timeout)
-        assert self.proc.returncode == 0, err.decode()[-2000:]
-        return json.loads((self.out / "summary.json").read_text())
-
-    def __exit__(self, *exc):
-        with contextlib.suppress(Exception):
-            self.session.__exit__(None, None, None)
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        rc, err = super().finish(timeout)
+        assert rc == 0, err
+        return self.summary()
 
 
 def _forge(live: _Live, K: int) -> int:

@@ -9,7 +9,6 @@ verdict names what happened.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import subprocess
@@ -18,10 +17,9 @@ import time
 
 import msgpack
 import pytest
-import zenoh
+from helpers import LiveRun
 
 from fincoop_net.net import messages as m
-from fincoop_net.net.session import free_port, loopback_endpoint, make_config, open_session
 from fincoop_net.scenario import load
 
 pytestmark = pytest.mark.net
@@ -29,49 +27,7 @@ pytestmark = pytest.mark.net
 SW = "paper-ring5"
 
 
-class _Live:
-    """``fincoop run`` on its own router port, and a plain session of our own on it."""
-
-    def __init__(self, tmp_path, duration: float, *extra: str) -> None:
-        self.port = free_port()
-        self.out = tmp_path / "run"
-        args = [SW, "--duration", str(duration), "--out", str(self.out), "--no-plot", "--no-progress"]
-        args += ["--listen", loopback_endpoint(self.port), *extra]
-        cmd = [sys.executable, "-m", "fincoop_net", "run", *args]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        self.newest = -1
-
-    def __enter__(self):
-        self.session = open_session(make_config("client", connect=[loopback_endpoint(self.port)]), 20)
-        s = self.session.__enter__()
-
-        def on_tick(sample):
-            with contextlib.suppress(m.BadMessage):
-                self.newest = max(self.newest, m.decode_tick(sample.payload.to_bytes(), SW).k)
-
-        self.sub = s.declare_subscriber(m.clock_key(SW), on_tick, allowed_origin=zenoh.Locality.REMOTE)
-        return self
-
-    def wait_tick(self, k: int, timeout: float = 60) -> None:
-        deadline = time.monotonic() + timeout
-        while self.newest < k:
-            assert time.monotonic() < deadline and self.proc.poll() is None, "the run did not get there"
-            time.sleep(0.002)
-
-    def finish(self, timeout: float = 90) -> tuple[int, dict, str]:
-        self.sub.undeclare()
-        _, err = self.proc.communicate(timeout=timeout)
-        return self.proc.returncode, json.loads((self.out / "summary.json").read_text()), err.decode()
-
-    def __exit__(self, *exc):
-        with contextlib.suppress(Exception):
-            self.session.__exit__(None, None, None)
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-
-
-def _burst(live: _Live, seconds: float) -> int:
+def _burst(live: LiveRun, seconds: float) -> int:
     """The issue's forged commands on robot 3's cmd key, every millisecond, after one NaN
     command: the message as a hand-written msgpack map (ints for the velocity, as a plain
     script would send it)."""
@@ -85,11 +41,11 @@ def _burst(live: _Live, seconds: float) -> int:
         "a": math.nan,
         "b": 0.0,
     }
-    live.session.put(key, msgpack.packb(nan), congestion_control=zenoh.CongestionControl.BLOCK)
+    live.put(key, msgpack.packb(nan))
     end, sent = time.monotonic() + seconds, 1
     while time.monotonic() < end:
         d = {"v": m.SCHEMA_VERSION, "type": "cmd", "swarm": SW, "id": 3, "k": live.newest, "a": 0, "b": -5}
-        live.session.put(key, msgpack.packb(d), congestion_control=zenoh.CongestionControl.BLOCK)
+        live.put(key, msgpack.packb(d))
         sent += 1
         time.sleep(0.001)
     return sent
@@ -97,10 +53,11 @@ def _burst(live: _Live, seconds: float) -> int:
 
 def test_a_forged_command_burst_is_clamped_refused_and_judged_by_the_world(tmp_path):
     limit = load(SW).params.max_speed
-    with _Live(tmp_path, 6.0) as live:
+    with LiveRun(tmp_path, "--duration", "6.0") as live:
         live.wait_tick(100)
         sent = _burst(live, 2.0)
-        rc, s, err = live.finish()
+        rc, err = live.finish()
+    s = live.summary()
     assert sent > 100
     # the world's own bodies: no contact, nobody outside the workspace, no body faster than its limit
     assert s["judged_by"] == "world", s.get("judged_by")
