@@ -1,13 +1,15 @@
 """Measure ROS 2 against the built-in world (docs/ros2.md): prints one table of numbers.
 
-    python scripts/ros2_acceptance.py settle  [--rate 20] [SCENARIO ...]   # paper-ring5 unicycle-ring5
+    python scripts/ros2_acceptance.py settle [--rate 20] [--set K=V] [--fleet=ARGS] [--no-world] [SCENARIO..]
     python scripts/ros2_acceptance.py cpu     [--rate 20] [-n 20] [--duration 20] [--repeat 2] [--mode M]
 
 ``settle``: each scenario run twice in realtime at the same rate -- with the built-in world, and
 with ``--plant ros2`` and scripts/ros2_fake_fleet.py (zenoh-ros2-sdk) as the robots -- and for
 each: settling time, contacts, missed ticks, the robots' last command (from the fleet's
 record), and the bridge's pose -> command p50/p99 (native: the command back on the swarm's
-key; ROS 2: its Twist out on cmd_vel).
+key; ROS 2: its Twist out on cmd_vel). ``--set`` goes to both runs, ``--fleet`` to the fake fleet
+(a less ideal robot: ``--fleet="--cmd-delay 0.02 --cmd-jitter 0.01 --odom-noise 0.0005"``);
+the robots' and the monitor's refused messages are counted too (a noisy pose out of reach).
 
 ``cpu``: a swarm of n robots with and without ``--ros2``, alternately, ``--repeat`` times each;
 the CPU time (user + sys) of the whole process tree of each run (the launcher's children
@@ -61,26 +63,22 @@ def _ms(p: dict) -> str:
     return f"{p.get('p50', 0):.1f}/{p.get('p99', 0):.1f}"
 
 
-def settle(scenarios: list[str], rate: float, tmp: Path) -> None:
+def settle(
+    scenarios: list[str], rate: float, tmp: Path, sets: list[str], fleet_args: list[str], world: bool = True
+) -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     fleet_py = str(ROOT / "scripts" / "ros2_fake_fleet.py")
-    _row("scenario", "plant", "settling s", "contacts", "missed ticks", "last commands zero",
+    given = [a for kv in [f"rate={rate:g}", *sets] for a in ("--set", kv)]
+    _row("scenario", "plant", "settling s", "contacts", "missed ticks", "refused", "last commands zero",
          "pose->cmd p50/p99 ms", "pose->cmd_vel p50/p99 ms")  # fmt: skip
-    _row(*["---"] * 8)
+    _row(*["---"] * 9)
     for scn in scenarios:
-        out = tmp / f"{scn}-world"
-        _run([scn, "--set", f"rate={rate:g}"], out)
-        s = _summary(out)
-        _row(
-            scn,
-            "world",
-            s.get("settling_time_s"),
-            sum(s["contacts"].values()),
-            s.get("missed_ticks"),
-            "-",
-            "-",
-            "-",
-        )
+        if world:
+            out = tmp / f"{scn}-world"
+            _run([scn, *given], out)
+            s = _summary(out)
+            _row(scn, "world", s.get("settling_time_s"), sum(s["contacts"].values()), s.get("missed_ticks"),
+                 s["messages"]["rejected"], "-", "-", "-")  # fmt: skip
         port = _free_port()
         rec = tmp / f"{scn}-fleet.json"
         argv = [
@@ -93,10 +91,11 @@ def settle(scenarios: list[str], rate: float, tmp: Path) -> None:
             str(rec),
             "--max-s",
             "400",
+            *fleet_args,
         ]
         fleet = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         out = tmp / f"{scn}-ros2"
-        _run([scn, "--plant", "ros2", "--set", f"rate={rate:g}", "-l", f"tcp/127.0.0.1:{port}"], out)
+        _run([scn, "--plant", "ros2", *given, "-l", f"tcp/127.0.0.1:{port}"], out)
         fleet.send_signal(signal.SIGINT)
         fleet.wait(timeout=30)
         s = _summary(out)
@@ -111,6 +110,7 @@ def settle(scenarios: list[str], rate: float, tmp: Path) -> None:
             s.get("settling_time_s"),
             contacts,
             s.get("missed_ticks"),
+            s["messages"]["rejected"],
             f"{zero}/{len(robots)}",
             *lat,
         )
@@ -152,11 +152,14 @@ def main() -> int:
     ap.add_argument(
         "--mode", default="realtime", help="cpu: lockstep acts on every tick (no misses to skew it)"
     )
-    args = ap.parse_args()
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="settle: KEY=VALUE, both runs")
+    ap.add_argument("--fleet", default="", help="settle: more arguments for scripts/ros2_fake_fleet.py")
+    ap.add_argument("--no-world", action="store_true", help="settle: only the ROS 2 plant's runs")
+    args = ap.parse_intermixed_args()
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="ros2-acceptance-") as d:
         if args.what == "settle":
-            settle(args.scenarios, args.rate, Path(d))
+            settle(args.scenarios, args.rate, Path(d), args.sets, args.fleet.split(), not args.no_world)
         else:
             cpu(args.n, args.rate, args.duration, args.repeat, Path(d), args.mode)
     print(f"({time.monotonic() - t0:.0f} s wall; load average {os.getloadavg()[0]:.1f})")

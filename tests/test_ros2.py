@@ -326,6 +326,65 @@ def test_bridge_safety_rules_on_a_real_session():
         assert [vw(t) for t in msgs[-rp.ZERO_REPEATS :]] == [(0.0, 0.0)] * rp.ZERO_REPEATS, i
 
 
+def test_a_command_late_for_its_tick_stops_the_robot_once():
+    """The built-in world stops a body for a tick its command missed; a ROS robot would drive
+    on with the older command, so the bridge sends it a zero Twist ``late_s`` into that tick
+    (once), and drives the late command when it comes."""
+    import logging
+    import queue
+    import time
+
+    import zenoh
+
+    from fincoop_net.net import messages as m
+    from fincoop_net.net import ros2_plant as rp
+    from fincoop_net.net.ros2 import Ros2Wire
+    from fincoop_net.net.session import make_config
+    from fincoop_net.scenario import resolve
+
+    scn = resolve("unicycle-ring5", settings=["rate=20"])
+    wire = Ros2Wire("jazzy")
+    got: list = []
+    with zenoh.open(make_config("peer")) as session:
+        sub = session.declare_subscriber(
+            wire.data_key("/robot0/cmd_vel", "geometry_msgs/msg/Twist"),
+            lambda s: got.append(wire.deserialize(s.payload.to_bytes(), "geometry_msgs/msg/Twist")),
+        )
+        p = rp._Ros2Plant(
+            session, scn, "s", rp.Ros2PlantConfig(), queue.SimpleQueue(), logging.getLogger("t")
+        )
+        assert p.late_s == 0.025  # half a tick at 20 Hz
+
+        def tick(k: int) -> None:
+            for i in range(scn.n):
+                p.pose[i], p.pose_at[i], p.pose_wall[i] = (0.5 * i, 0.0, 0.0), time.monotonic(), time.time()
+            p._on_tick(k, time.time())
+
+        def cmd(k: int, v: float) -> None:
+            p._on_cmd(m.cmd_key("s", 0), m.encode_cmd(m.CmdMsg("s", 0, k, v, 0.0, None)), time.monotonic())
+
+        def heard() -> list[float]:
+            time.sleep(0.1)
+            return [t.linear.x for t in got]
+
+        tick(1)
+        cmd(1, 0.2)
+        p._woken()  # in time: nothing
+        assert heard() == [0.2]
+        tick(2)
+        p._woken()  # the command of tick 2 is not late yet
+        assert heard() == [0.2] and p.late_stops == 0
+        time.sleep(p.late_s)
+        p._woken()
+        p._woken()  # once
+        assert heard() == [0.2, 0.0] and p.late_stops == 1
+        cmd(2, 0.3)  # late, but for this tick: driven
+        p._woken()
+        assert heard() == [0.2, 0.0, 0.3] and p.late_stops == 1
+        sub.undeclare()
+        p.close()
+
+
 def test_bridge_stats_are_checked():
     from fincoop_net.net import messages as m
     from fincoop_net.net.ros2_plant import checked_stats

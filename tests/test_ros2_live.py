@@ -27,7 +27,9 @@ RATE = "rate=20"  # a rate a loaded two-core host keeps for 5 robots, a bridge a
 class Loop:
     """A fake fleet on a free port and a ``fincoop run --plant ros2`` joined to it."""
 
-    def __init__(self, tmp: Path, scenario: str, duration: float, *extra: str, router: bool = False) -> None:
+    def __init__(
+        self, tmp: Path, scenario: str, duration: float, *extra: str, router: bool = False, fleet: tuple = ()
+    ) -> None:
         self.tmp, self.port = tmp, free_port()
         self.record = tmp / "fleet.json"
         self.out = tmp / "run"
@@ -43,7 +45,7 @@ class Loop:
         with open(tmp / "fleet.log", "wb") as flog, open(tmp / "run.log", "wb") as rlog:  # a file, not a pipe
             self.fleet = subprocess.Popen(
                 [sys.executable, str(FLEET), scenario, "--router", f"127.0.0.1:{self.port}", "--record",
-                 str(self.record), "--max-s", "90"],
+                 str(self.record), "--max-s", "90", *fleet],
                 stdout=subprocess.PIPE, stderr=flog, env=env, text=True,
             )  # fmt: skip
             self.run = subprocess.Popen(
@@ -112,7 +114,9 @@ def _moved(cmds: list) -> list:
 
 
 def test_fake_fleet_closes_the_loop_is_stopped_at_the_end_and_a_peer_sees_the_swarm(loop_factory):
-    lp = loop_factory("unicycle-ring5", 8.0, "--ros2")
+    # TwistStamped on cmd_vel (Jazzy's diff_drive_controller), the fleet subscribing to that type:
+    # a Twist subscriber would hear nothing (another type, another key) and the robots not move
+    lp = loop_factory("unicycle-ring5", 8.0, "--ros2", "--twist", "stamped", fleet=("--twist", "stamped"))
     _peer_sees_the_swarm(lp.tmp, lp.port, lp.tmp / "run.log")  # while the run goes on
     assert lp.run.wait(timeout=90) == 0, (lp.tmp / "run.log").read_text()[-2000:]
     robots = lp.fleet_record()
@@ -133,7 +137,16 @@ def test_fake_fleet_closes_the_loop_is_stopped_at_the_end_and_a_peer_sees_the_sw
 
 
 def test_a_killed_robot_is_stopped_and_sigint_stops_every_robot(loop_factory):
-    lp = loop_factory("paper-ring5", 60.0)
+    # poses as geometry_msgs/PoseStamped (motion capture), not Odometry
+    topic = ("--pose-type", "pose")
+    lp = loop_factory(
+        "paper-ring5",
+        60.0,
+        *topic,
+        "--pose-topic",
+        "/robot{i}/pose",
+        fleet=(*topic, "--odom-topic", "/robot{i}/pose"),
+    )
     lp.wait_moving()
     time.sleep(0.5)
     os.kill(lp.robot_pid(2), signal.SIGKILL)
@@ -202,7 +215,13 @@ def _peer_sees_the_swarm(tmp: Path, port: int, run_log: Path) -> None:
     history (rmw_zenoh's transient-local subscription) gets the latched markers at once."""
     import zenoh
     import zenoh.ext
-    from zenoh_ros2_sdk import ROS2Subscriber, ZenohSession, get_registry, get_topic_names_and_types
+    from zenoh_ros2_sdk import (
+        ROS2Subscriber,
+        ZenohSession,
+        get_registry,
+        get_topic_info,
+        get_topic_names_and_types,
+    )
 
     from fincoop_net.net.ros2 import Ros2Wire
 
@@ -243,6 +262,15 @@ def _peer_sees_the_swarm(tmp: Path, port: int, run_log: Path) -> None:
         for topic, typename in wanted.items():
             assert typename in listed.get(topic, []), (topic, listed.get(topic))
         assert {f"/fincoop/robot{i}/odom" for i in range(5)} <= set(listed)
+        # `ros2 topic info -v`: who publishes, from the node and publisher tokens; the clock's
+        # static markers are transient local, depth 1 (QoS field ":1:,1:...", rmw_zenoh's)
+        where = {"router_ip": "127.0.0.1", "router_port": port, "timeout": 2.0, "verbose": True}
+        odom = get_topic_info("/fincoop/robot3/odom", **where)
+        assert [(p.node_name, p.node_namespace) for p in odom.publishers] == [("robot3", "/fincoop")]
+        markers = get_topic_info("/fincoop/markers", **where)
+        by = {(p.node_name, p.node_namespace) for p in markers.publishers}
+        assert {("clock", "/fincoop"), ("robot0", "/fincoop")} <= by
+        assert any(p.node_name == "clock" and p.qos.startswith(":1:,1:") for p in markers.publishers)
 
         session = ZenohSession.get_instance("127.0.0.1", port).session
         wire = Ros2Wire("jazzy")

@@ -12,6 +12,7 @@ or lead, so both compute the same floats.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -39,6 +40,10 @@ ROW_GAP_OF_R = 0.05
 # fraction of r, at the control point) of it: well inside the gap above, so a plant whose
 # integration differs a little from ours (IR-SIM, hardware) can still apply it safely.
 PREDICTION_TOL_OF_R = 0.01
+# A measured plant's pose error (world.pose_noise) is at most this (a fraction of r): half
+# the gap above, so a body that far off the pose the law saw stays clear of a row, and a
+# command planned that far off (plus the tolerance above) stays within the gap.
+POSE_NOISE_OF_R = 0.5 * ROW_GAP_OF_R
 # With a command lead, robot rows come from the sensed snapshot's pair of positions, which
 # every robot planning the same tick shares; the pair moves between ticks, by at most this
 # many ticks of the control point's top speed at the robot (docs/model.md §8).
@@ -56,6 +61,7 @@ class Body:
     max_speed: float | None
     max_turn_rate: float | None
     disk: bool  # robots must not touch each other (body = "disk")
+    pose_noise: float = 0.0  # m: a measured plant's pose error (world.pose_noise)
 
     @property
     def r_eff(self) -> float:
@@ -77,10 +83,12 @@ class Body:
     @classmethod
     def from_scenario(cls, scn) -> Body:
         """The body of a scenario (``Scenario.body_model`` holds it, made once)."""
-        return cls.of(
+        body = cls.of(
             scn.kinematics, scn.radius, scn.control_offset, scn.params.max_speed, scn.max_turn_rate, scn.dt,
             scn.body == "disk",
         )  # fmt: skip
+        noise = float(getattr(scn, "pose_noise", 0.0))
+        return dataclasses.replace(body, pose_noise=noise) if noise else body
 
     def point(self, pose: Pose) -> Vec:
         """The control point of a body at ``pose``."""
@@ -101,8 +109,9 @@ class Command(NamedTuple):
 
 def same_pose(body: Body, planned: Pose, actual: Pose) -> bool:
     """Whether a command planned at ``planned`` may be applied at ``actual``: the control
-    points (and so the law's step) at most PREDICTION_TOL_OF_R r apart."""
-    tol = PREDICTION_TOL_OF_R * body.radius
+    points (and so the law's step) at most PREDICTION_TOL_OF_R r apart, plus a measured
+    plant's pose error (``body.pose_noise``: the pose compared is off by that much itself)."""
+    tol = PREDICTION_TOL_OF_R * body.radius + body.pose_noise
     dth = abs(math.remainder(actual[2] - planned[2], math.tau)) if body.l else 0.0
     return math.hypot(actual[0] - planned[0], actual[1] - planned[1]) + body.l * dth <= tol
 

@@ -151,7 +151,8 @@ class StateBounds:
 class Reach:
     """How far a sender's position can get from its previous accepted one: at most
     ``speed`` x the ticks elapsed x ``dt``, plus ``slack`` (a control point ahead of its body
-    swings by up to 2 l; a predicted pose misses by up to the body's margin; rounding). A
+    swings by up to 2 l; a predicted pose misses by up to the body's margin; a measured
+    plant's poses are each off by up to ``world.pose_noise``; rounding). A
     position farther away is forged or broken: ``check`` raises BadMessage, recording
     nothing. ``accept`` records a message the receiver took.
 
@@ -180,6 +181,8 @@ class Reach:
             return None
         body = scn.body_model
         slack = 1e-6 + (body.margin if pose else 2.0 * body.l + body.margin)
+        # a measured plant's poses (world.pose_noise): each of the two may be off by that much
+        slack += 2.0 * body.pose_noise
         ahead = scn.command_lead("realtime" if realtime else "lockstep")
         if not pose and ahead:
             # with a command lead a state is a plan from a predicted pose: two plans from

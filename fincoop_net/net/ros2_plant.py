@@ -1,30 +1,11 @@
 """ROS 2 robots as the plant (``fincoop run --plant ros2``, docs/ros2.md).
 
-This process takes the world role's place: it is the bridge between the swarm's keys
-(docs/plant.md) and ROS 2 robots over rmw_zenoh (net/ros2.py). Per robot i:
-
-- poses come in on ``pose_topic`` (nav_msgs/Odometry, or geometry_msgs/PoseStamped from
-  motion capture), are moved from the robot's odometry frame into the scenario's by its
-  origin (none: the poses are in the scenario frame, as a simulator's), and go out as the
-  robot's ``pose`` of the clock's tick k, with the robots it senses;
-- its commands come back on the ``cmd`` key, are limited to the scenario's speed and turn
-  rate (one common factor, core/bodies.py ``limit``) and go out at once on ``cmd_topic``
-  (geometry_msgs/Twist, or TwistStamped as Jazzy's diff_drive_controller takes it).
-
-Safety first -- a ROS robot keeps driving with its last cmd_vel until told otherwise (or its
-own cmd_vel timeout), so this process tells it:
-
-- a robot whose newest pose is older than ``--pose-timeout`` (default the larger of 0.1 s and
-  1 + ``max_command_age_ticks`` ticks) is sent a zero Twist each tick, and is not posed: its
-  controller stops commanding;
-- a robot whose controller has sent no command for its last 1 + ``max_command_age_ticks``
-  ticks (a dead or stalled robot process) is sent a zero Twist each tick;
-- every robot is sent zero Twists when the run ends, on SIGINT/SIGTERM, when this process
-  raises, and when the launcher dies (Linux sends this process SIGTERM then, not the SIGKILL
-  the other roles get, so it can stop the fleet).
-
-Only a SIGKILL of this very process leaves the fleet to its own cmd_vel timeout (every
-ROS 2 base driver has one; docs/ros2.md).
+In the world role's place, the bridge between the swarm's keys (docs/plant.md) and ROS 2
+robots over rmw_zenoh (net/ros2.py): each robot's pose in from its odom (or PoseStamped) topic,
+moved into the scenario frame and out as its ``pose`` of the clock's tick; its command back,
+limited to the scenario's speed and turn rate, out at once on its cmd_vel. A ROS robot drives
+on with its last cmd_vel, so this process sends zero Twists for a stale pose, a late command, a
+silent controller, and at every way out (docs/ros2.md "Safety first").
 """
 
 from __future__ import annotations
@@ -60,6 +41,11 @@ ZERO_REPEATS = 3  # zero Twists sent at the end, 20 ms apart: one lost sample mu
 # 20-100 Hz with jitter, so a tick or two of a 100 Hz scenario would stop it between samples
 POSE_TIMEOUT_S = 0.1
 CLOCK_AGREE_S = 0.5  # a pose's stamp within this of our clock is taken as when it was measured
+# How long into a tick a robot's command for it may come before the robot is stopped: a
+# fraction of the tick, not below what a quiet loopback round trip's p99 is (~10 ms), at most
+# the tick (then the next tick's rule takes over)
+LATE_OF_TICK, LATE_MIN_S = 0.5, 0.02
+WAKE_S = 0.005  # the bridge's loop wakes at least this often: the late-command rule's resolution
 
 
 @dataclass(frozen=True)
@@ -198,6 +184,9 @@ class _Ros2Plant(PlantRole):
         self.disk = scn.body == "disk"
         self.max_age = scn.max_command_age_ticks
         self.stale_s = cfg.pose_timeout_s or max(POSE_TIMEOUT_S, (1 + self.max_age) * self.dt)
+        self.late_s = min(self.dt, max(LATE_OF_TICK * self.dt, LATE_MIN_S))
+        self.late_stopped: dict[int, int] = {}  # robot -> its newest command's tick when stopped late
+        self.tick_seen = 0.0  # when the current tick came (monotonic)
         self.wire = wire_of(cfg.distro, cfg.domain_id)
         self.build = self.wire.build
         self.twist_type = TWIST_TYPES[cfg.twist]
@@ -215,7 +204,7 @@ class _Ros2Plant(PlantRole):
         self.ticked = False
         self.last_cmd_k: dict[int, int] = {}
         self.published = self.received = self.rejected = self.ros_rejected = 0
-        self.stale_stops = self.silent_stops = self.limited = 0
+        self.stale_stops = self.silent_stops = self.limited = self.late_stops = 0
         # the plant's judgement of the run from the robots' own poses (summary.Judge, as the
         # built-in world's), with the commands as the robots were told to move
         self.judge = Judge(scn)
@@ -382,11 +371,27 @@ class _Ros2Plant(PlantRole):
                 continue
             self._zero(i)
 
+    def _late(self) -> None:
+        """A zero Twist, once, to every robot whose command for the current tick has not come
+        ``late_s`` after the tick did here (with max_command_age_ticks N: none for N + 1
+        ticks): the robot would drive on with an older one."""
+        if not self.ticked or time.monotonic() - self.tick_seen < self.late_s:
+            return
+        for i, last in self.last_cmd_k.items():
+            if self.k - last > self.max_age and self.late_stopped.get(i) != last:
+                self.late_stopped[i] = last
+                self.late_stops += 1
+                self._zero(i)
+
+    def _woken(self) -> None:
+        self._late()
+
     def _on_tick(self, k: int, sent: float) -> None:
         self.ticked = True
         if k <= self.k and k:
             return
         self.k = k
+        self.tick_seen = time.monotonic()
         origin = sent - k * self.dt  # the least delayed tick tells the schedule best
         self.t0_wall = origin if self.t0_wall is None else min(self.t0_wall, origin)
         self._safety()
@@ -427,7 +432,7 @@ class _Ros2Plant(PlantRole):
         self._on_tick(msg.k, msg.sent)
 
     def run(self, sig, clock_grace_s: float) -> RoleResult:
-        reason = self.follow(sig, RESEND_S / 2, clock_grace_s)
+        reason = self.follow(sig, WAKE_S, clock_grace_s)
         self.zero_all()
         self.log.info(
             "ros2 plant: %s at tick %d; %d stale-pose stops, %d silent-robot stops, %d limited, %d rejected",
@@ -453,10 +458,12 @@ class _Ros2Plant(PlantRole):
             "v": m.SCHEMA_VERSION, "type": "world", "swarm": self.swarm, "k": self.k, "pid": os.getpid(),
             "published": self.published, "received": self.received,
             "rejected": self.rejected - self.order.withdrawn, "held": 0,
-            "stopped": self.stale_stops + self.silent_stops, "mispredicted": 0, "engine": "ros2",
+            "stopped": self.stale_stops + self.silent_stops + self.late_stops,
+            "mispredicted": 0, "engine": "ros2",
             "engine_collisions": 0, "all_commands_ms": {}, "reason": reason[:200],
             "ros2": {
                 "stale_pose_stops": self.stale_stops, "silent_robot_stops": self.silent_stops,
+                "late_command_stops": self.late_stops,
                 "limited": self.limited, "ros_rejected": self.ros_rejected,
                 "pose_to_cmd_ms": percentiles(self.native_ms),
                 "pose_to_cmd_vel_ms": percentiles(self.cmd_ms),
@@ -544,7 +551,7 @@ def ros_run_options(ros2: bool, distro: str, domain: int, namespace: str, cmd_to
     return {"ros": ros, "ros_plant": plant}
 
 
-_STAT_COUNTS = ("stale_pose_stops", "silent_robot_stops", "limited", "ros_rejected")
+_STAT_COUNTS = ("stale_pose_stops", "silent_robot_stops", "late_command_stops", "limited", "ros_rejected")
 _STAT_LATENCIES = ("pose_to_cmd_ms", "pose_to_cmd_vel_ms")
 
 

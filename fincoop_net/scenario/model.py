@@ -83,6 +83,7 @@ class Scenario:
     # one fits, core/formation.py); formation holds d_i(0)
     formation_kind: str = "rigid"
     formation_lags: tuple[float, ...] = ()
+    pose_noise: float = 0.0  # m: how far a measured plant's poses may be off (world.pose_noise)
     # Where it came from and the dict it was built from: not part of what the scenario *is*.
     source: str = field(default="<dict>", compare=False)
     raw: dict = field(default_factory=dict, compare=False, repr=False)

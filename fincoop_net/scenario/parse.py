@@ -265,6 +265,20 @@ def _build(d: Any, source: str, label: str | None = None) -> Scenario:
             "robots.max_speed is not set: robots that plan ahead cannot bound how far the others "
             "move in the meantime, so their rows do not cover it",
         )
+    from fincoop_net.core.controller import POSE_NOISE_OF_R
+
+    noise = world["pose_noise"] or 0.0
+    if noise > 0 and rv["body"] != "disk":
+        errs.add(
+            "world.pose_noise",
+            'point bodies keep no gap around them to hold a pose error: use robots.body = "disk"',
+        )
+    elif radius is not None and noise > POSE_NOISE_OF_R * radius:
+        errs.add(
+            "world.pose_noise",
+            f"{noise:g} m is more than {POSE_NOISE_OF_R:g} r = {POSE_NOISE_OF_R * radius:g} m, half the gap "
+            "the law keeps around every body: a pose that far off could put a body in contact unseen",
+        )
     if (world["max_command_age_ticks"] or 0) > 0 and lead > 0:
         errs.add(
             "world.command_lead_ticks",
@@ -329,6 +343,7 @@ def _build(d: Any, source: str, label: str | None = None) -> Scenario:
         sensing_delay_ticks=world["sensing_delay_ticks"],
         max_command_age_ticks=world["max_command_age_ticks"],
         command_lead_ticks=world["command_lead_ticks"],
+        pose_noise=float(world["pose_noise"] or 0.0),
         source=source,
         label=label,
         raw=raw,

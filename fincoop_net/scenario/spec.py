@@ -161,6 +161,9 @@ SPEC: tuple[Key, ...] = (
         ge=0),
     Key("world", "command_lead_ticks", "integer", 0, "ticks",
         "realtime: how many ticks ahead of its pose each robot plans its command", ge=0),
+    Key("world", "pose_noise", "number", 0.0, "m",
+        "a measured plant's pose error (ROS 2 robots, motion capture): poses may move this much "
+        "more than the speed allows, and a planned command is applied this much off its pose", ge=0.0),
 )  # fmt: skip
 
 KEYS: dict[str, Key] = {k.path: k for k in SPEC}
