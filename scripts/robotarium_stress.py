@@ -3,6 +3,7 @@ prints numbers). docs/model.md §6 ("Settle bound"), "Arriving" in §8.
 
     python scripts/robotarium_stress.py FIRST LAST [--set KEY=VALUE ...] [--write DIR]
     python scripts/robotarium_stress.py --builtins [--set KEY=VALUE ...]
+    python scripts/robotarium_stress.py FIRST LAST --plant irsim
 
 Seed s: a 3.2 x 2 m arena (the Robotarium's), 4-20 robots of r = 0.055 m (a GRITSbot),
 0-4 obstacles of radius 0.05-0.2 m, starts spread, clustered or in two groups on opposite
@@ -16,96 +17,49 @@ refuses is counted apart; one it warns about is marked ``W``.
 ``--builtins``: the same line for every built-in scenario as shipped. ``--set``: scenario
 overrides for every run (as ``fincoop simulate --set``). ``--write DIR``: each layout as
 DIR/aSEED.toml (replay one with ``fincoop simulate DIR/aSEED.toml``). ``--assign bottleneck``:
-the automatic formations assigned by bottleneck instead of least squares.
+the automatic formations assigned by bottleneck instead of least squares. ``--plant irsim``:
+every layout also with IR-SIM moving the bodies (``[world] engine = "irsim"``, docs/plant.md)
+as an independent judge: the line gives IR-SIM's run (its own collision count beside our
+contacts) and the built-in world's settling time with the difference, then whether the two
+agree within 10 % (settling time, never-settled, contacts).
 """
 
 from __future__ import annotations
 
-import math
-import random
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from fincoop_net.bench.stress_set import layout
 from fincoop_net.core import formation
 from fincoop_net.scenario import ScenarioError, builtin_names, from_dict, load, to_toml, with_settings
 from fincoop_net.sim import simulate
 from fincoop_net.summary import summarize
 
-HALF = (1.6, 1.0)  # the arena's half widths, m
-R = 0.055  # GRITSbot body radius, m
-VMAX, WMAX = 0.15, 0.9  # GRITSbot limits, m/s and rad/s
+AGREE = 0.10  # IR-SIM and the built-in world agree when settling times are within 10 %
 
 
-def layout(seed: int) -> dict:
-    """The scenario dict of seed ``seed`` (deterministic)."""
-    rng = random.Random(seed)
-    n, m = rng.randint(4, 20), rng.randint(0, 4)
-    hx, hy = HALF
-    obstacles: list[tuple[float, float, float]] = []
-    for _ in range(200):
-        if len(obstacles) == m:
-            break
-        rho = rng.uniform(0.05, 0.2)
-        o = (rng.uniform(-hx + 0.4, hx - 0.4), rng.uniform(-hy + 0.3, hy - 0.3), rho)
-        if all(math.hypot(o[0] - a, o[1] - b) > rho + rb + 0.35 for a, b, rb in obstacles):
-            obstacles.append(o)
-    family = ("spread", "cluster", "two-sides")[seed % 3]
-    starts: list[tuple[float, float]] = []
-    cx, cy = rng.uniform(-hx + 0.5, hx - 0.5), rng.uniform(-hy + 0.4, hy - 0.4)
-    for _ in range(20000):
-        if len(starts) == n:
-            break
-        if family == "spread":
-            p = (rng.uniform(-hx + 0.1, hx - 0.1), rng.uniform(-hy + 0.1, hy - 0.1))
-        elif family == "cluster":
-            p = (cx + rng.uniform(-0.5, 0.5), cy + rng.uniform(-0.4, 0.4))
-        else:  # two groups near the left and right walls
-            side = -1.0 if len(starts) % 2 == 0 else 1.0
-            p = (side * rng.uniform(hx - 0.5, hx - 0.1), rng.uniform(-hy + 0.1, hy - 0.1))
-        inside = abs(p[0]) < hx - R - 0.02 and abs(p[1]) < hy - R - 0.02
-        free = all(math.hypot(p[0] - a, p[1] - b) > rho + R + 0.05 for a, b, rho in obstacles)
-        apart = all(math.hypot(p[0] - a, p[1] - b) > 3 * R for a, b in starts)
-        if inside and free and apart:
-            starts.append((round(p[0], 3), round(p[1], 3)))
-    kind = ("static", "line", "circle", "static", "lemniscate")[seed % 5]
-    if kind == "static":
-        near_wall = seed % 2 == 0
-        if near_wall:  # within 0.5 m of a wall
-            x = rng.choice([-1.0, 1.0]) * rng.uniform(hx - 0.5, hx - 0.3)
-            y = rng.uniform(-hy + 0.3, hy - 0.3)
-        else:
-            x, y = rng.uniform(-0.6, 0.6), rng.uniform(-0.3, 0.3)
-        target = {"kind": "static", "point": [round(x, 3), round(y, 3)]}
-    elif kind == "line":
-        speed = rng.uniform(0.01, 0.03)
-        target = {"kind": "line", "start": [-0.6, round(rng.uniform(-0.3, 0.3), 3)], "velocity": [speed, 0.0]}
-    else:
-        radius = rng.uniform(0.3, 0.6)
-        omega = min(0.05 / radius, rng.uniform(0.05, 0.15))
-        target = {"kind": kind, "center": [0.0, 0.0], "radius": round(radius, 3), "omega": round(omega, 4)}
-    robots: dict = {"radius": R, "initial": [list(p) for p in starts], "graph": "ring", "max_speed": VMAX}
-    if seed % 2 == 0:
-        robots.update(kinematics="unicycle", max_turn_rate=WMAX)
-    d: dict = {
-        "name": f"arena{seed}",
-        "duration": 60.0,
-        "rate": 20.0,
-        "robots": robots,
-        "target": target,
-        "workspace": {"min": [-hx, -hy], "max": [hx, hy]},
-    }
-    if obstacles:
-        d["obstacles"] = [
-            {"center": [round(a, 3), round(b, 3)], "radius": round(c, 3)} for a, b, c in obstacles
-        ]
-    return d
-
-
-def run_line(scn) -> tuple[str, dict]:
+def run_sim(scn) -> dict:
+    """The summary of ``fincoop simulate`` on ``scn``, with the plant's own collision count."""
     res = simulate(scn)
     sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    sm["engine_collisions"] = res.plant_collisions
+    return sm
+
+
+def agree(a: dict, b: dict) -> bool:
+    """Do two runs of one layout give the same figures: settling within AGREE (or both never),
+    contact counts within AGREE of each other (so 0 against 0)."""
+    ta, tb = a["settling_time_s"], b["settling_time_s"]
+    if (ta is None) != (tb is None) or (ta is not None and abs(ta - tb) > AGREE * tb):
+        return False
+    ca, cb = sum(a["contacts"].values()), sum(b["contacts"].values())
+    return abs(ca - cb) <= AGREE * max(ca, cb)
+
+
+def run_line(scn, plant: str = "builtin") -> tuple[str, dict]:
+    sm = run_sim(with_settings(scn, ["world.engine=irsim"]) if plant == "irsim" else scn)
     c = sm["contacts"]
     kin = "uni" if scn.kinematics == "unicycle" else "si"
     kind = type(scn.target).__name__.lower()
@@ -116,6 +70,17 @@ def run_line(scn) -> tuple[str, dict]:
         f" settles {fmt(sm['settling_time_s']):>6} bound {fmt(sm['settle_bound_s']):>6}"
         f" ratio {fmt(sm['settle_ratio']):>5} final {sm['tracking_error']['final']:.3g}"
     )
+    if plant == "irsim":  # the same layout in the built-in world, beside
+        ref = run_sim(scn)
+        sm["builtin"] = ref
+        t, tb = sm["settling_time_s"], ref["settling_time_s"]
+        diff = "" if t is None or tb is None else f" ({100 * (t - tb) / tb:+.1f} %)"
+        rc = ref["contacts"]
+        line += (
+            f" | irsim collisions {sm['engine_collisions']} | builtin contacts"
+            f" {rc['robot_obstacle']}/{rc['robot_robot']}/{rc['wall']} settles {fmt(tb)}{diff}"
+            f" {'agree' if agree(sm, ref) else 'DIFFER'}"
+        )
     return line, sm
 
 
@@ -132,12 +97,24 @@ def report(rows: list[dict], refused: int) -> None:
         print(
             "settle ratio of the settled: " + " ".join(f"{a} {b:.2f}" for a, b in zip(names, q, strict=True))
         )
+    pairs = [(s, s["builtin"]) for s in rows if "builtin" in s]
+    if pairs:
+        both = [(s["settling_time_s"], b["settling_time_s"]) for s, b in pairs]
+        diffs = [abs(t - tb) / tb for t, tb in both if t is not None and tb is not None]
+        print(
+            f"IR-SIM against the built-in world: {sum(agree(s, b) for s, b in pairs)} of {len(pairs)} agree"
+            f" within {AGREE:.0%}; settling time |difference| median {np.median(diffs) if diffs else 0:.1%}"
+            f" worst {max(diffs, default=0):.1%} over the {len(diffs)} settled in both;"
+            f" settled in one only: {sum((t is None) != (tb is None) for t, tb in both)};"
+            f" IR-SIM's own collisions: {sum(s['engine_collisions'] for s, _ in pairs)}"
+        )
 
 
 def main(argv: list[str]) -> int:
     settings: list[str] = []
     write: Path | None = None
     rest: list[str] = []
+    plant = "builtin"
     it = iter(argv)
     for a in it:
         if a == "--set":
@@ -146,6 +123,11 @@ def main(argv: list[str]) -> int:
             write = Path(next(it))
         elif a == "--assign":  # the automatic formation's assignment (core/formation.py)
             formation.ASSIGNMENT = next(it)
+        elif a == "--plant":
+            plant = next(it)
+            if plant not in ("builtin", "irsim"):
+                print(f"--plant: builtin or irsim, got {plant!r}", file=sys.stderr)
+                return 2
         else:
             rest.append(a)
     rows, refused = [], 0
@@ -165,7 +147,7 @@ def main(argv: list[str]) -> int:
                 refused += 1
                 print(f"arena{seed}: refused: {str(e).splitlines()[0]}", flush=True)
     for scn in scns:
-        line, sm = run_line(scn)
+        line, sm = run_line(scn, plant)
         rows.append(sm)
         print(line, flush=True)
     report(rows, refused)

@@ -134,7 +134,12 @@ def test_bench_quick_smoke(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "args,msg", [(["--duration", "-1"], "--duration"), (["-s", "no-such-scenario"], "no-such-scenario")]
+    "args,msg",
+    [
+        (["--duration", "-1"], "--duration"),
+        (["-s", "no-such-scenario"], "no-such-scenario"),
+        (["--stress-set", "3-1"], "--stress-set: '3-1'"),
+    ],
 )
 def test_bench_bad_input_is_one_line(args, msg):
     r = CliRunner().invoke(app, ["bench", "--no-runtime", *args])

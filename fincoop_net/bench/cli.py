@@ -13,7 +13,7 @@ from fincoop_net.bench.config import BenchConfig
 from fincoop_net.bench.laws import bench_baselines
 from fincoop_net.bench.report import print_tables, write_outputs
 from fincoop_net.bench.runtime import bench_runtime
-from fincoop_net.bench.safety import bench_safety
+from fincoop_net.bench.safety import bench_safety, bench_stress_set
 from fincoop_net.bench.timing import bench_batch, bench_step, check_batch, machine, machine_info
 from fincoop_net.core.baselines import STEPS
 
@@ -41,6 +41,8 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = lambda s: None) -> 
     res["baselines"] = bench_baselines(cfg.scenarios, cfg.duration, cfg.k_grid, log)
     res["runtime"] = bench_runtime(cfg, log) if cfg.runtime else {"skipped": "not asked for (--no-runtime)"}
     res["safety"] = bench_safety(cfg.safety_scenarios, cfg.duration, log=log)
+    if cfg.stress_seeds:
+        res["stress_set"] = bench_stress_set(cfg.stress_seeds, cfg.stress_duration, log=log)
     res["wall_s"] = time.perf_counter() - t0
     return res
 
@@ -56,15 +58,21 @@ def bench_command(
     scenarios: list[str] | None = None,
     duration: float | None = None,
     runtime: bool = True,
+    stress_set: str | None = None,
 ) -> list[Path]:
     """``fincoop bench``: check the request, run every section with progress on stderr, print
     the tables, write the files asked for. Returns the files written."""
     from rich.console import Console
 
+    from fincoop_net.bench.stress_set import parse_seeds
     from fincoop_net.scenario import DEFAULT_SCENARIO, ScenarioError, builtin_names, load
 
     if duration is not None and not duration > 0:
         raise BenchError(f"--duration: must be > 0 seconds, got {duration!r}")
+    try:
+        seeds = parse_seeds(stress_set) if stress_set else ()
+    except ValueError as e:
+        raise BenchError(f"--stress-set: {e}") from None
     for name in scenarios or []:
         try:
             load(name)
@@ -75,6 +83,7 @@ def bench_command(
     cmd += ([f"--duration {duration:g}"] if duration is not None else []) + (
         [] if runtime else ["--no-runtime"]
     )
+    cmd += [f"--stress-set {stress_set}"] if stress_set else []
     cmd += ([f"--json {json_path}"] if json_path else []) + ([f"--markdown {md_path}"] if md_path else [])
     kw: dict[str, Any] = {"runtime": runtime, "command": " ".join(cmd)}
     if scenarios:
@@ -82,7 +91,9 @@ def bench_command(
     elif not quick:  # every built-in, the paper's first
         kw["scenarios"] = (DEFAULT_SCENARIO, *(n for n in builtin_names() if n != DEFAULT_SCENARIO))
     if duration is not None:
-        kw["duration"] = duration
+        kw["duration"] = kw["stress_duration"] = duration
+    if seeds:
+        kw["stress_seeds"] = seeds
     cfg = BenchConfig.quick_preset(**kw) if quick else BenchConfig.full(**kw)
     err = Console(stderr=True)
     res = run_bench(cfg, log=lambda m: err.print(f"[dim]bench: {m}[/dim]"))

@@ -44,6 +44,9 @@ class BenchConfig:
         "waypoints-path5",
         "lemniscate-ring8",
     )
+    # the stress set (bench/stress_set.py): ours, ORCA and BC-QP on these seeds; none by default
+    stress_seeds: tuple[int, ...] = ()
+    stress_duration: float | None = None  # override the stress layouts' 60 s
     quick: bool = False
     command: str = "fincoop bench"
     extra: dict = field(default_factory=dict)

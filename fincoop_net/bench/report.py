@@ -266,7 +266,7 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
                 ),
             )
         )
-    return out + safety.tables(res)
+    return out + safety.tables(res) + safety.stress_tables(res)
 
 
 def findings(res: dict) -> list[str]:
@@ -480,6 +480,13 @@ velocity, limited to v_max) and integrate single-integrator bodies as the built-
   h_ij = ||x_i - x_j||^2 - (2 r)^2 for robots within sensing range, the same with (r + rho)
   for obstacles and a linear barrier per wall, solved by cvxopt for the whole swarm, then
   limited to v_max.
+
+On a unicycle scenario (the stress set's even seeds, `--stress-set`) both steer the control
+point l ahead of the axle, as ours and the Robotarium do: the same goal velocity for that
+point, kept apart with disks of radius r + l around it (the body lies inside), mapped to
+(v, omega) by the near-identity map (docs/model.md §9, eq. 9.2), scaled into the speed and
+turn limits and integrated along the exact arc (the built-in plant's step). The slots are the
+scenario's own, a trailing formation's d_i(t) = U(t + tau_i) - U(t) included.
 
 The decision cost per robot-step is one robot's decision with 10 sensed robots and 10
 obstacles: ours one `neurodynamics.step`, ORCA one `do_step` of 11 agents divided by 11,

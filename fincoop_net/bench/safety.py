@@ -28,7 +28,14 @@ def _vmax(scn) -> float:
     return float(scn.params.max_speed) if scn.params.max_speed is not None else DEFAULT_VMAX
 
 
-def _goal_velocities(x: np.ndarray, scn, U: np.ndarray, dU: np.ndarray) -> np.ndarray:
+def _goal_velocities(x: np.ndarray, scn, U: np.ndarray, dU: np.ndarray, t: float = 0.0) -> np.ndarray:
+    """K (slot - x) + slot', limited to v_max: slot_i = U + d_i, or U(t + tau_i) for a
+    formation that trails along the target's path (d_i(t) = U(t + tau_i) - U(t))."""
+    if scn.formation_kind == "trail":
+        at = [scn.target.at(t + lag) for lag in scn.formation_lags]
+        slot = np.array([a[0] for a in at], dtype=float).reshape(-1, 2)
+        vel = np.array([a[1] for a in at], dtype=float).reshape(-1, 2)
+        return _limit(GOAL_GAIN * (slot - x) + vel, _vmax(scn))
     off = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
     u = GOAL_GAIN * (U + off - x) + dU
     return _limit(u, _vmax(scn))
@@ -62,11 +69,11 @@ def _wall_polygons(ws, t: float = 1.0) -> list[list[tuple[float, float]]]:
 class Orca:
     """The swarm in one RVO2 simulator."""
 
-    def __init__(self, scn, x0: np.ndarray) -> None:
+    def __init__(self, scn, x0: np.ndarray, radius: float | None = None) -> None:
         import pyrvo
 
         self.pyrvo = pyrvo
-        r = float(scn.radius)
+        r = float(scn.radius) if radius is None else radius
         # RVO2's agents stay apart by their radii only up to its linear-program slack: a
         # small margin, as ROW_GAP_OF_R is for ours.
         self.sim = pyrvo.RVOSimulator(scn.dt, float(scn.sensing_range), 10, 1.0, 0.5, 1.05 * r, _vmax(scn))
@@ -89,13 +96,28 @@ class Orca:
             out[i] = (p.x, p.y) if hasattr(p, "x") else (p[0], p[1])
         return out
 
+    def velocities(self, x: np.ndarray, v: np.ndarray, pref: np.ndarray) -> np.ndarray:
+        """ORCA's new velocities for agents at ``x`` moving with ``v`` (the bodies are moved
+        elsewhere: a unicycle's control point is not where RVO2 would put it)."""
+        for i in range(self.n):
+            self.sim.set_agent_position(i, (float(x[i, 0]), float(x[i, 1])))
+            self.sim.set_agent_velocity(i, (float(v[i, 0]), float(v[i, 1])))
+        self.step(pref)
+        out = np.empty((self.n, 2))
+        for i in range(self.n):
+            q = self.sim.get_agent_velocity(i)
+            out[i] = (q.x, q.y) if hasattr(q, "x") else (q[0], q[1])
+        return out
 
-def bc_filter(x: np.ndarray, u_nom: np.ndarray, scn, gamma: float = BC_GAIN) -> np.ndarray:
+
+def bc_filter(
+    x: np.ndarray, u_nom: np.ndarray, scn, gamma: float = BC_GAIN, radius: float | None = None
+) -> np.ndarray:
     """The barrier-certificate QP for the whole swarm (cvxopt), then the speed limit."""
     from cvxopt import matrix, solvers
 
     n = len(x)
-    r = float(scn.radius)
+    r = float(scn.radius) if radius is None else radius
     rows, rhs = [], []
     R = float(scn.sensing_range)
     for i in range(n):
@@ -135,7 +157,8 @@ def bc_filter(x: np.ndarray, u_nom: np.ndarray, scn, gamma: float = BC_GAIN) -> 
 
 
 def simulate_baseline(scn, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """(times, positions, targets, decision seconds per robot-step) of ``method`` on ``scn``."""
+    """(times, positions, targets, decision seconds per robot-step) of ``method`` on ``scn``
+    (single integrators; ``simulate_unicycle_baseline`` for unicycles)."""
     K, N, dt = scn.ticks, scn.n, scn.dt
     x = np.asarray(scn.initial, dtype=float).copy()
     pos = np.zeros((K + 1, N, 2))
@@ -148,7 +171,7 @@ def simulate_baseline(scn, method: str) -> tuple[np.ndarray, np.ndarray, np.ndar
         tgt[k] = U
         if k == K:
             break
-        pref = _goal_velocities(x, scn, np.asarray(U, float), np.asarray(dU, float))
+        pref = _goal_velocities(x, scn, np.asarray(U, float), np.asarray(dU, float), k * dt)
         t0 = time.perf_counter()
         if orca is not None:
             x = orca.step(pref)
@@ -159,6 +182,50 @@ def simulate_baseline(scn, method: str) -> tuple[np.ndarray, np.ndarray, np.ndar
             x = x + dt * u
         pos[k + 1] = x
     return np.arange(K + 1) / scn.rate, pos, tgt, spent / max(1, K * N)
+
+
+def simulate_unicycle_baseline(
+    scn, method: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """(times, control points, headings, targets, decision seconds per robot-step) of
+    ``method`` on a unicycle scenario: the safe velocity of each control point (ORCA or the
+    BC-QP, disks of r + l) through eq. (9.2), ``bodies.limit`` and the exact arc."""
+    from fincoop_net.core import bodies
+
+    K, N, dt, ell = scn.ticks, scn.n, scn.dt, float(scn.control_offset)
+    vmax, wmax = scn.params.max_speed, scn.max_turn_rate
+    poses = [
+        (float(c[0]), float(c[1]), float(th))
+        for c, th in zip(np.asarray(scn.initial, dtype=float).reshape(N, 2), scn.headings, strict=True)
+    ]
+
+    def points() -> np.ndarray:
+        return np.array([bodies.control_point((p[0], p[1]), p[2], ell) for p in poses]).reshape(N, 2)
+
+    pos, head, tgt = np.zeros((K + 1, N, 2)), np.zeros((K + 1, N)), np.zeros((K + 1, 2))
+    pos[0], head[0] = points(), [p[2] for p in poses]
+    reach = float(scn.radius) + ell  # the body disk lies in this disk around the control point
+    orca = Orca(scn, pos[0], radius=reach) if method == "orca" else None
+    moving = np.zeros((N, 2))  # the control points' velocities of the last tick
+    spent = 0.0
+    for k in range(K + 1):
+        U, dU = scn.target.at(k * dt)
+        tgt[k] = U
+        if k == K:
+            break
+        x = pos[k]
+        pref = _goal_velocities(x, scn, np.asarray(U, float), np.asarray(dU, float), k * dt)
+        t0 = time.perf_counter()
+        u = orca.velocities(x, moving, pref) if orca is not None else bc_filter(x, pref, scn, radius=reach)
+        spent += time.perf_counter() - t0
+        for i in range(N):
+            v, w = bodies.limit(
+                *bodies.si_to_unicycle((float(u[i, 0]), float(u[i, 1])), poses[i][2], ell), vmax, wmax
+            )
+            moving[i] = bodies.control_point_velocity(v, w, poses[i][2], ell)
+            poses[i] = bodies.advance(poses[i], v, w, dt, True)
+        pos[k + 1], head[k + 1] = points(), [p[2] for p in poses]
+    return np.arange(K + 1) / scn.rate, pos, head, tgt, spent / max(1, K * N)
 
 
 def run_one(scn, method: str) -> dict[str, Any]:
@@ -173,6 +240,10 @@ def run_one(scn, method: str) -> dict[str, Any]:
         sm = summarize(scn, r.times, r.positions, r.targets, "simulate", r.headings, r.velocities)
         per = wall / max(1, scn.ticks * scn.n)
         c = sm["contacts"]  # judged on the bodies (a unicycle's centre is behind its point)
+    elif scn.kinematics == "unicycle":
+        times, pos, head, tgt, per = simulate_unicycle_baseline(scn, method)
+        sm = summarize(scn, times, pos, tgt, "simulate", head)
+        c = sm["contacts"]  # judged on the bodies, as for ours
     else:
         times, pos, tgt, per = simulate_baseline(scn, method)
         sm = summarize(scn, times, pos, tgt, "simulate")
@@ -329,5 +400,112 @@ def tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
             ["method", "µs"],
             cost,
             "ours: neurodynamics.step; ORCA: RVO2 do_step of 11 agents / 11; BC-QP: one robot's cvxopt QP.",
+        ),
+    ]
+
+
+def bench_stress_set(
+    seeds: Sequence[int],
+    duration: float | None = None,
+    methods: Sequence[str] = METHODS,
+    log: Callable[[str], None] = lambda s: None,
+) -> dict[str, Any]:
+    """Every layout of the stress set (bench/stress_set.py) under every method, judged as
+    ``bench_safety`` judges; a layout the loader refuses is counted, not run."""
+    from fincoop_net.bench.stress_set import layout
+    from fincoop_net.scenario import ScenarioError, from_dict, with_overrides
+
+    rows, refused = [], []
+    for seed in seeds:
+        try:
+            scn = from_dict(layout(seed), f"arena{seed}.toml")
+        except ScenarioError as e:
+            refused.append({"seed": seed, "error": str(e).splitlines()[0]})
+            continue
+        if duration is not None:
+            scn = with_overrides(scn, duration=min(duration, scn.duration))
+        for m in methods:
+            log(f"stress set: arena{seed} / {m}")
+            kin = "unicycle" if scn.kinematics == "unicycle" else "single-integrator"
+            rows.append(run_one(scn, m) | {"seed": seed, "robots": scn.n, "kinematics": kin})
+    return {"seeds": list(seeds), "duration": duration, "runs": rows, "refused": refused}
+
+
+RATIO_QUANTILES = (("min", 0), ("p25", 25), ("median", 50), ("p75", 75), ("p90", 90), ("worst", 100))
+
+
+def stress_distribution(runs: Sequence[dict], method: str) -> dict[str, Any]:
+    """One method's runs on the stress set: never-settled count, contacts, the settle ratios'
+    quantiles (of the runs that settle)."""
+    mine = [r for r in runs if r["method"] == method]
+    ratios = [r["settle_ratio"] for r in mine if r["settle_ratio"] is not None]
+    q = np.percentile(ratios, [p for _, p in RATIO_QUANTILES]) if ratios else [None] * len(RATIO_QUANTILES)
+    return {
+        "method": method,
+        "runs": len(mine),
+        "never_settled": sum(r["settling_time_s"] is None for r in mine),
+        "contacts": sum(r["robot_robot"] + r["robot_obstacle"] for r in mine),
+        "runs_with_contacts": sum(bool(r["robot_robot"] + r["robot_obstacle"]) for r in mine),
+        "settle_ratio": {
+            name: (None if v is None else float(v)) for (name, _), v in zip(RATIO_QUANTILES, q, strict=True)
+        },
+    }
+
+
+def stress_tables(res: dict) -> list[tuple[str, list[str], list[list[str]], str]]:
+    """The tables of ``bench_stress_set``'s result (report.tables' format)."""
+    s = res.get("stress_set")
+    if not s:
+        return []
+    head = [
+        "layout",
+        "robots",
+        "kinematics",
+        "method",
+        "robot-robot",
+        "robot-obstacle/wall",
+        "settles (s)",
+        "settle ratio",
+    ]
+    body = [
+        [
+            f"arena{r['seed']}",
+            str(r["robots"]),
+            r["kinematics"],
+            r["method"],
+            str(r["robot_robot"]),
+            str(r["robot_obstacle"]),
+            _f(r["settling_time_s"]),
+            _f(r["settle_ratio"]),
+        ]
+        for r in s["runs"]
+    ]
+    dist = [stress_distribution(s["runs"], m) for m in METHODS if any(r["method"] == m for r in s["runs"])]
+    dhead = ["method", "runs", "never settled", "contacts (robot-ticks / runs)"] + [
+        n for n, _ in RATIO_QUANTILES
+    ]
+    dbody = [
+        [d["method"], str(d["runs"]), str(d["never_settled"]), f"{d['contacts']} / {d['runs_with_contacts']}"]
+        + [_f(d["settle_ratio"][n], "{:.2f}") for n, _ in RATIO_QUANTILES]
+        for d in dist
+    ]
+    seeds = s["seeds"]
+    span = (
+        f"seeds {seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else f"seeds {seeds}"
+    )
+    refused = "".join(f" Refused by the loader: arena{x['seed']} ({x['error']})." for x in s["refused"])
+    note = (
+        f"The stress set ({span}: 3.2 x 2 m arena, 4-20 GRITSbots, unicycles on even seeds; "
+        "scripts/robotarium_stress.py), every method steering to the same slots and judged as above. "
+        "On unicycles ORCA and BC-QP steer the control point through the near-identity map, as ours does."
+        + refused
+    )
+    return [
+        ("Arriving on the stress set: ours vs ORCA vs barrier-certificate QP", head, body, note),
+        (
+            "The stress set's distribution per method",
+            dhead,
+            dbody,
+            "Settle ratio quantiles over the runs that settle (never-settled runs are counted apart).",
         ),
     ]

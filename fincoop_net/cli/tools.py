@@ -109,6 +109,9 @@ def bench(
     ),
     duration: float = typer.Option(None, "--duration", help="Override the baseline scenarios' duration (s)."),
     runtime: bool = typer.Option(True, "--runtime/--no-runtime", help="Also time fincoop run subprocesses."),
+    stress_set: str = typer.Option(
+        None, "--stress-set", help="Also ours, ORCA and BC-QP on these stress layouts, e.g. 0-39 (minutes)."
+    ),
     profile: bool = typer.Option(
         False,
         "--profile",
@@ -129,7 +132,7 @@ def bench(
             typer.echo(line)
         return
     try:
-        files = bench_command(quick, json_out, markdown, scenario or None, duration, runtime)
+        files = bench_command(quick, json_out, markdown, scenario or None, duration, runtime, stress_set)
     except BenchError as e:
         fail(str(e))
     for f in files:
