@@ -73,7 +73,8 @@ def test_delay_200ms_run_summary_is_what_its_record_says(tmp_path):
     from fincoop_net.rundata import error_series, load_run
 
     out = tmp_path / "run"
-    argv = [sys.executable, "-m", "fincoop_net", "run", SW, "--mode", "realtime", "--duration", "8"]
+    K = 400  # 4 s at 100 Hz: the summary is checked against the record, no settling needed
+    argv = [sys.executable, "-m", "fincoop_net", "run", SW, "--mode", "realtime", "--duration", str(K / 100)]
     argv += ["--fault", "delay=200ms", "--out", str(out), "--no-plot", "--no-progress"]
     r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
@@ -87,9 +88,9 @@ def test_delay_200ms_run_summary_is_what_its_record_says(tmp_path):
     from fincoop_net.runlog import read_log
 
     recs = [r for r in read_log(out / "run.fclog").records if r.get("kind") == "tick"]
-    assert len(recs) == 801 and recs[-1]["k"] == 800 and not recs[-1].get("missing"), recs[-1]
-    assert s["missing_in_records"] < 0.05 * 5 * 800
-    assert s["ticks"] == 800 and np.isfinite(run.positions[-1]).all()
+    assert len(recs) == K + 1 and recs[-1]["k"] == K and not recs[-1].get("missing"), recs[-1]
+    assert s["missing_in_records"] < 0.05 * 5 * K
+    assert s["ticks"] == K and np.isfinite(run.positions[-1]).all()
     assert abs(s["tracking_error"]["final"] - last) < 1e-9
     # the robots plan each command for the tick it reaches the plant by (a command lead)
     from fincoop_net.net.launcher import command_lead_ticks
@@ -97,11 +98,12 @@ def test_delay_200ms_run_summary_is_what_its_record_says(tmp_path):
 
     assert load(str(out / "scenario.toml")).command_lead_ticks == command_lead_ticks(0.2, 100.0)
     assert s["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
-    # every state was late (200 ms > dt), yet every robot acted on every tick
-    assert s["late_states"] > 0.9 * 5 * 800
+    # every state was late (200 ms > dt) but in the first ~0.45 s, while the delay and the
+    # command lead fill up (222 of 2000 on time in a quiet run), yet every robot acted on every tick
+    assert s["late_states"] > 5 * (K - 60)
     assert s["missed_ticks"] == sum(st["skipped_ticks"] for st in s["robot_stats"].values())
-    assert s["missed_ticks"] < 0.05 * 5 * 800
-    assert s["messages"]["published"] > 5 * 800  # the robots' states count, not the clock's alone
+    assert s["missed_ticks"] < 0.05 * 5 * K
+    assert s["messages"]["published"] > 5 * K  # the robots' states count, not the clock's alone
 
 
 def test_summary_writer_is_atomic_and_nan_safe(tmp_path, monkeypatch):

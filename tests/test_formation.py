@@ -583,3 +583,30 @@ def test_a_trail_settles_where_the_rigid_formation_lagged_each_lap():
     assert sm["formation_kind"] == "trail"
     assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 13.0, sm["settling_time_s"]
     assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+
+
+def test_near_disk_window_decides_as_the_full_comparison():
+    """packing's keep-out test compares only the target points near each disk (a window in x):
+    it must decide every slot as min_t |U(t) + d - c| - R < clearance over all points does,
+    slots exactly at the edge and non-finite slots included."""
+    from fincoop_net.core.formation import _NearDisk
+
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        scale = 10 ** rng.uniform(-2, 3)
+        th = np.sort(rng.uniform(0, 7, int(rng.integers(1, 300))))
+        at = np.column_stack((np.cos(th), np.sin(2 * th))) * scale + rng.normal(0, scale, 2)
+        cx, cy = rng.normal(0, scale, 2)
+        R, clearance = abs(rng.normal(0, scale / 3)), abs(rng.normal(0, scale / 5))
+        slots = rng.normal(0, scale, (40, 2))
+        k, ang = rng.integers(0, len(at), 20), rng.uniform(0, 2 * np.pi, 20)  # on the edge
+        slots[:20] = np.column_stack((cx - at[k, 0], cy - at[k, 1])) + (R + clearance) * np.column_stack(
+            (np.cos(ang), np.sin(ang))
+        )
+        if trial % 10 == 0:
+            slots[0, 0] = np.nan
+        dx = at[None, :, 0] + slots[:, None, 0] - cx
+        dy = at[None, :, 1] + slots[:, None, 1] - cy
+        full = np.hypot(dx, dy).min(axis=1) - R < clearance
+        got = _NearDisk(at, clearance)(slots, float(cx), float(cy), float(R))
+        assert (got == full).all(), (trial, np.flatnonzero(got != full))
