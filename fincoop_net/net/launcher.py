@@ -70,8 +70,6 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
     out = plan.out_dir
     (out / "processes").mkdir(parents=True, exist_ok=True)
     launched_at = time.time()
-    if start_timeout_s is None:
-        start_timeout_s = 20.0 + 0.25 * plan.scn.n
     with _Signals() as sig:
         try:
             pre = _prefork(plan, launched_at)  # before the router: no Zenoh thread may exist at a fork
@@ -79,6 +77,8 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
         except spawner.SpawnError as e:
             _undo_start(plan)
             return RoleResult(EXIT_FAILED, str(e))
+        if start_timeout_s is None:
+            start_timeout_s = start_window_s(plan.scn.n, forked=pre is not None)
         try:
             if plan.connect or plan.config:  # join the given network: no router of our own
                 conf = make_config("client", plan.connect, plan.listen, config_file=plan.config)
@@ -116,6 +116,13 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
                 update_summary(plan.out_dir, restarts=sup.restarts)
         return result
     return _judged(plan.out_dir, result)
+
+
+def start_window_s(n_robots: int, *, forked: bool) -> float:
+    """How long the launcher waits for the first tick. A forked robot is already imported;
+    an exec'd one (with ``--fault``, or ``FINCOOP_PREFORK=0``) starts an interpreter and
+    imports numpy and Zenoh, about a CPU-second each, and the robots share the cores."""
+    return 20.0 + (0.25 if forked else 1.5) * n_robots
 
 
 def _judged(out: Path, result: RoleResult) -> RoleResult:
