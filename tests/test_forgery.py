@@ -130,18 +130,6 @@ def test_forged_rejoin_reply_past_the_clock_is_ignored(tmp_path):
         live.proc.communicate(timeout=30)
 
 
-def test_forged_probe_pongs_are_rejected_and_do_not_make_the_rtt(tmp_path):
-    import struct
-
-    with _Live(tmp_path, "realtime", 4.0) as live:
-        live.wait_tick(50)
-        for _ in range(20):  # a timestamp from a minute ago: a 60 000 ms "round trip"
-            live.put(m.probe_key(SW, "pong"), struct.pack("<d", time.perf_counter() - 59.0))
-        s = live.finish()
-    assert s["zenoh_rtt_ms"]["p99"] < 1000, s["zenoh_rtt_ms"]
-    assert s["messages"]["monitor_rejected_reasons"].get("forged or stale pong") == 20
-
-
 def _state_at(rid: int, k: int, pos: tuple[float, float]) -> bytes:
     return m.encode_state(m.StateMsg(SW, rid, k, k * 0.01, pos, (0.0, 0.0), pos))
 
@@ -217,21 +205,6 @@ def test_forged_stops_do_not_end_a_lockstep_run(tmp_path):
     assert np.abs(np.array([r["pos"] for r in ticks]) - ref.positions).max() <= 1e-9
 
 
-def test_a_forged_stop_done_does_not_end_a_realtime_run(tmp_path):
-    duration = 5.0
-    scn = with_overrides(load(SW), duration=duration)
-    with _Live(tmp_path, "realtime", duration) as live:
-        live.wait_tick(100)
-        live.put(m.clock_key(SW), _stop(scn.ticks, "done"))
-        s = live.finish()
-    assert s["completed"] is True and s["ticks"] == scn.ticks, s["stop_reason"]
-    by = _withdrawn_and_refused(s)
-    # the robots, controllers of a realtime plant, do not hear the clock mid-run while their
-    # poses come: the world, which does, withdraws it and poses on
-    assert by["world"] >= 1 and by["monitor"] >= 1, by
-    assert s["messages"]["monitor_rejected_reasons"].get("stop withdrawn") == 1
-
-
 def _fault_record(seq: int, t: float, fault: str, action: str, target: str) -> bytes:
     from fincoop_net.net.faults import events
 
@@ -241,17 +214,6 @@ def _fault_record(seq: int, t: float, fault: str, action: str, target: str) -> b
 
 def _logged_faults(out) -> list[dict]:
     return [r["detail"] for r in read_log(out / "run.fclog").records if r.get("event") == "fault"]
-
-
-def test_a_forged_fault_record_is_rejected_in_a_run_without_faults(tmp_path):
-    from fincoop_net.net.faults import events
-
-    with _Live(tmp_path, "realtime", 3.0) as live:
-        live.wait_tick(50)
-        live.put(events.fault_key(SW), _fault_record(0, 0.5, "kill=2@0.5s", "kill", "robot/2"))
-        s = live.finish()
-    assert _logged_faults(live.out) == []
-    assert s["messages"]["monitor_rejected_reasons"].get("fault record not in the run's plan") == 1
 
 
 def test_only_the_plans_fault_records_are_logged(tmp_path):
@@ -273,15 +235,35 @@ def test_only_the_plans_fault_records_are_logged(tmp_path):
     assert s["messages"]["monitor_rejected_reasons"].get("fault record not in the run's plan") == 2
 
 
-def test_a_forged_state_that_jumps_is_rejected(tmp_path):
-    """Robot 2's state a few ticks ahead, 2 m from where robot 2 is (inside the workspace,
-    clear of the obstacles): farther than max_speed allows since its last state. The monitor
-    and robot 2's neighbours reject it as unreachable; the monitor keeps taking robot 2's
-    genuine states (a forged state that were taken would refuse them as going backwards)."""
-    duration = 4.0
-    scn = with_overrides(load(SW), duration=duration)
+# ---------------------------------------------------------------- one realtime run, four forgeries
+# Each forgery below is rejected for its own reason (monitor_rejected_reasons) and by its own
+# receivers, so one 5 s run carries them all, at ticks apart; each test reads its own part.
+
+
+RT_DURATION = 5.0
+
+
+@pytest.fixture(scope="module")
+def realtime_forged(tmp_path_factory):
+    """A 5 s realtime run without faults into which an outside session puts, at tick 50, 20
+    probe pongs with a timestamp from a minute ago (a 60 000 ms "round trip") and a fault
+    record of a kill the run never planned; at tick 100 a stop "done" at the run's last tick;
+    at tick 150 robot 2's state a few ticks ahead, 2 m from where robot 2 is (inside the
+    workspace, clear of the obstacles: farther than max_speed allows since its last state).
+    Returns (summary, run directory, the jump's position)."""
+    import struct
+
+    from fincoop_net.net.faults import events
+
+    scn = with_overrides(load(SW), duration=RT_DURATION)
     ref = simulate(scn)
-    with _Live(tmp_path, "realtime", duration) as live:
+    with _Live(tmp_path_factory.mktemp("forged"), "realtime", RT_DURATION) as live:
+        live.wait_tick(50)
+        for _ in range(20):
+            live.put(m.probe_key(SW, "pong"), struct.pack("<d", time.perf_counter() - 59.0))
+        live.put(events.fault_key(SW), _fault_record(0, 0.5, "kill=2@0.5s", "kill", "robot/2"))
+        live.wait_tick(100)
+        live.put(m.clock_key(SW), _stop(scn.ticks, "done"))
         live.wait_tick(150)
         k = live.newest + 3
         x, y = ref.positions[min(k, scn.ticks)][2]
@@ -289,14 +271,45 @@ def test_a_forged_state_that_jumps_is_rejected(tmp_path):
         m.StateBounds.for_scenario(scn).check(pos)  # a position validation alone accepts
         live.put(m.state_key(SW, 2), _state_at(2, k, pos))
         s = live.finish()
+    return s, live.out, pos
+
+
+def test_forged_probe_pongs_are_rejected_and_do_not_make_the_rtt(realtime_forged):
+    s, _, _ = realtime_forged
+    assert s["zenoh_rtt_ms"]["p99"] < 1000, s["zenoh_rtt_ms"]
+    assert s["messages"]["monitor_rejected_reasons"].get("forged or stale pong") == 20
+
+
+def test_a_forged_stop_done_does_not_end_a_realtime_run(realtime_forged):
+    s, _, _ = realtime_forged
+    assert s["completed"] is True and s["ticks"] == int(RT_DURATION * load(SW).rate), s["stop_reason"]
+    by = _withdrawn_and_refused(s)
+    # the robots, controllers of a realtime plant, do not hear the clock mid-run while their
+    # poses come: the world, which does, withdraws it and poses on
+    assert by["world"] >= 1 and by["monitor"] >= 1, by
+    assert s["messages"]["monitor_rejected_reasons"].get("stop withdrawn") == 1
+
+
+def test_a_forged_fault_record_is_rejected_in_a_run_without_faults(realtime_forged):
+    s, out, _ = realtime_forged
+    assert _logged_faults(out) == []
+    assert s["messages"]["monitor_rejected_reasons"].get("fault record not in the run's plan") == 1
+
+
+def test_a_forged_state_that_jumps_is_rejected(realtime_forged):
+    """The monitor and robot 2's neighbours reject the jump as unreachable; the monitor keeps
+    taking robot 2's genuine states (a forged state that were taken would refuse them as
+    going backwards)."""
+    s, out, pos = realtime_forged
     reasons = s["messages"]["monitor_rejected_reasons"]
     assert reasons.get("pos unreachable") == 1, reasons
     assert "tick went backwards for 2" not in reasons, reasons
     by = s["messages"]["rejected_by"]
-    for i in range(scn.n):
-        if 2 in scn.graph[i]:
+    graph = load(SW).graph
+    for i in range(len(graph)):
+        if 2 in graph[i]:
             assert by[f"robot/{i}"] >= 1, (i, by)
-    ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
+    ticks = [r for r in read_log(out / "run.fclog").records if r["kind"] == "tick"]
     assert all(np.hypot(*(np.array(r["pos"][2]) - pos)) > 1.0 for r in ticks)
 
 
