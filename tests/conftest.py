@@ -6,7 +6,10 @@ Budget (CI: a clean clone on 2 cores, README's test command):
   70 s -- about 140 CPU seconds in all. A test here should cost well under a second; one that
   needs more than ~2 s CPU says why in its docstring.
 - the net tier, ``-m "net or netns"``, one test at a time: the rest of ~6 minutes. Every swarm
-  start costs seconds of wall time, a realtime run its ``--duration`` on top.
+  start costs seconds of wall time, a realtime run its ``--duration`` on top. The tier is
+  CPU-bound (~500 CPU s on a quiet host): on both cores it ends only 1.7x sooner and its
+  realtime timing checks fail, so it runs serially. An exec'd role costs ~1 CPU s to start
+  (``--fault`` runs exec every role; other runs fork them from a warm launcher): share a run.
 
 Keeping a new test cheap:
 - Property tests: ``@settings(max_examples=examples(n))`` (helpers.examples), n sized so the
