@@ -7,7 +7,9 @@ Not a test: it prints numbers. docs/plant.md, "The stress set".
     python scripts/stress_acceptance.py table ROOT [ROOT2 ...] [--markdown FILE]
 
 ``run``: layout L in mode M goes to ROOT/L/M/ (``simulate``: ``fincoop simulate``; ``rt0``:
-``fincoop run`` realtime; ``rtD``: the same with ``--fault delay=Dms``). Stress layouts are
+``fincoop run`` realtime; ``rtD``: the same with ``--fault delay=Dms``; ``modelD``: the
+deterministic model of that delayed loop, ``sim.DelayedSwarm`` with the command lead ``fincoop
+run`` plans, as ``scripts/delay_model_table.py`` runs it: cheap, and the same on any host). Stress layouts are
 ``scripts/robotarium_stress.py``'s seeds, written to ROOT/layouts/arenaS.toml first. Beside
 each run, ROOT/L/M/judge-run.json records the command, its return code, its wall time and
 the commit of the code that ran (``--commit``, else ``git rev-parse HEAD`` of the package's
@@ -67,12 +69,32 @@ def parse_layouts(spec: str) -> list[str]:
 
 
 def parse_mode(mode: str) -> float | None:
-    """``simulate`` -> None; ``rtD`` -> the link delay D in ms (``rt0``: none)."""
+    """``simulate`` -> None; ``rtD`` or ``modelD`` -> the link delay D in ms (``rt0``: none)."""
     if mode == "simulate":
         return None
-    if mode.startswith("rt") and mode[2:].isdigit():
-        return float(mode[2:])
-    raise SystemExit(f"--modes: {mode!r} is neither simulate nor rtD (D the link delay in ms, e.g. rt100)")
+    for head in ("rt", "model"):
+        if mode.startswith(head) and mode[len(head) :].isdigit():
+            return float(mode[len(head) :])
+    raise SystemExit(f"--modes: {mode!r} is not simulate, rtD or modelD (D the link delay in ms, e.g. rt100)")
+
+
+def run_model(src: str, out: Path, delay_ms: float) -> None:
+    """``modelD``: the delayed loop in one process (sim.DelayedSwarm), its summary.json in ``out``."""
+    from fincoop_net.net.launcher import command_lead_ticks
+    from fincoop_net.scenario import load, with_settings
+    from fincoop_net.sim import DelayedSwarm, simulate
+    from fincoop_net.summary import summarize, write_summary
+
+    base = load(src)
+    lead = command_lead_ticks(delay_ms / 1e3, base.rate)
+    scn = with_settings(base, [f"world.command_lead_ticks={lead}"])
+    swarm = DelayedSwarm(scn, round(delay_ms / 1e3 * scn.rate), lead)
+    res = simulate(scn, swarm=swarm)
+    s = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    s |= {"completed": True, "model_delay_ms": delay_ms, "command_lead_ticks": lead}
+    s["world"] = {"stopped": swarm.stopped, "mispredicted": swarm.mispredicted}
+    out.mkdir(parents=True, exist_ok=True)
+    write_summary(out, s)
 
 
 def source(name: str, root: Path) -> str:
@@ -111,10 +133,14 @@ def valid(out: Path, max_missed: float) -> bool:
 def run_one(name: str, mode: str, root: Path, commit: str, wrap: list[str]) -> Path:
     out = root / name / mode
     delay = parse_mode(mode)
-    cmd = [sys.executable, "-m", "fincoop_net", "simulate" if delay is None else "run", source(name, root)]
-    cmd += ["--out", str(out), "--no-plot"] + ([] if delay is None else ["--no-progress"])
-    if delay:
-        cmd += ["--fault", f"delay={delay:g}ms"]
+    if mode.startswith("model"):
+        cmd = [sys.executable, __file__, "model", source(name, root), str(out), f"{delay:g}"]
+    else:
+        what = "simulate" if delay is None else "run"
+        cmd = [sys.executable, "-m", "fincoop_net", what, source(name, root)]
+        cmd += ["--out", str(out), "--no-plot"] + ([] if delay is None else ["--no-progress"])
+        if delay:
+            cmd += ["--fault", f"delay={delay:g}ms"]
     t0 = time.time()
     p = subprocess.run(wrap + cmd, capture_output=True, text=True)
     meta = {
@@ -197,8 +223,11 @@ def collect(roots: list[Path]) -> tuple[list[str], list[str], dict[tuple[str, st
         return (0, order.get(name, 10**6), name)
 
     names = sorted({n for n, _ in found}, key=key)
-    mode_key = {"simulate": -1.0}
-    modes = sorted({m for _, m in found}, key=lambda m: mode_key.get(m, parse_mode(m) or 0.0))
+
+    def mode_key(m: str) -> tuple[int, float]:
+        return (0, 0.0) if m == "simulate" else (1 if m.startswith("rt") else 2, parse_mode(m) or 0.0)
+
+    modes = sorted({m for _, m in found}, key=mode_key)
     return names, modes, found
 
 
@@ -218,6 +247,8 @@ def cell(out: Path | None, max_missed: float) -> tuple[str, dict | None]:
     if m is not None:
         stopped = int((s.get("world") or {}).get("stopped", 0))
         text += f" · {100 * m:.2f} % / {stopped}" + ("" if m <= max_missed else " INVALID")
+    elif "model_delay_ms" in s:  # the model's own stopped robot-ticks (a late or mispredicted command)
+        text += f" · stopped {int((s.get('world') or {}).get('stopped', 0))}"
     return text, s
 
 
@@ -313,7 +344,14 @@ def main(argv: list[str]) -> int:
     t.add_argument("--markdown", default="", help="also write the table to this file")
     for p in (r, t):
         p.add_argument("--max-missed", type=float, default=0.01, help="fraction of robot-ticks")
+    mo = sub.add_parser("model", help="one modelD run (what run does for that mode)")
+    mo.add_argument("source")
+    mo.add_argument("out")
+    mo.add_argument("delay_ms", type=float)
     args = ap.parse_args(argv)
+    if args.what == "model":
+        run_model(args.source, Path(args.out), args.delay_ms)
+        return 0
     return cmd_run(args) if args.what == "run" else cmd_table(args)
 
 

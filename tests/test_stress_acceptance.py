@@ -15,7 +15,7 @@ def _run(root, layout, mode, commit="abc1234", **s):
     d = root / layout / mode
     d.mkdir(parents=True)
     summary = {
-        "mode": "simulate" if mode == "simulate" else "realtime",
+        "mode": "realtime" if mode.startswith("rt") else "simulate",
         "robots": 5,
         "ticks": 1000,
         "planned_ticks": 1000,
@@ -41,11 +41,14 @@ def test_the_table_counts_valid_runs_only_and_checks_the_bars(tmp_path, capsys):
     (tmp_path / "arena5" / "rt100").mkdir(parents=True)  # did not start: no summary
     (tmp_path / "arena5" / "rt100" / acc.META).write_text(json.dumps({"commit": "abc1234", "rc": 1}))
     (tmp_path / "arena4" / "rt0.invalid-1").mkdir()  # an earlier invalid try: not a mode
+    _run(tmp_path, "arena4", "model100", model_delay_ms=100.0, world={"stopped": 7})
     assert acc.main(["table", str(tmp_path), "--markdown", str(tmp_path / "t.md")]) == 0
     out = capsys.readouterr().out
     assert out == (tmp_path / "t.md").read_text()
-    assert "| layout | simulate | rt0 | rt100 |" in out
-    assert "| paper-ring5 | 0/0/0 · 10.00 s · 1.20 | 0/0/0 · 10.00 s · 1.20 · 0.10 % / 3 | not run |" in out
+    assert "| layout | simulate | rt0 | rt100 | model100 |" in out
+    assert "| 0/0/0 · 10.00 s · 1.20 · stopped 7 |" in out
+    row = "| paper-ring5 | 0/0/0 · 10.00 s · 1.20 | 0/0/0 · 10.00 s · 1.20 · 0.10 % / 3 | not run | not run |"
+    assert row in out
     assert "8.00 % / 3 INVALID" in out and "no summary (rc 1)" in out
     assert "**rt0** (commit abc1234; left out: 1 invalid, 0 without a summary)" in out
     assert "**rt100** (commit abc1234; left out: 0 invalid, 1 without a summary)" in out
@@ -68,6 +71,7 @@ def test_layout_names_and_modes():
         acc.parse_mode("simulate") is None
         and acc.parse_mode("rt100") == 100.0
         and acc.parse_mode("rt0") == 0.0
+        and acc.parse_mode("model100") == 100.0
     )
 
 
