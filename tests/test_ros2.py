@@ -385,6 +385,40 @@ def test_a_command_late_for_its_tick_stops_the_robot_once():
         p.close()
 
 
+def test_a_pose_the_robots_will_refuse_stops_its_robot_at_once():
+    """A pose farther from the last than max_speed allows is refused by the robots (guards.Reach),
+    which then lose the tick: the bridge runs the same check and stops the robot at once."""
+    import logging
+    import queue
+    import time
+
+    import zenoh
+
+    from fincoop_net.net import ros2_plant as rp
+    from fincoop_net.net.session import make_config
+    from fincoop_net.scenario import resolve
+
+    step = 0.5 / 20  # a tick at max_speed
+    for noise, stops in ((0.0, 1), (0.002, 0)):
+        scn = resolve("paper-ring5", settings=["rate=20", f"world.pose_noise={noise}"])
+        with zenoh.open(make_config("peer")) as session:
+            p = rp._Ros2Plant(
+                session, scn, "s", rp.Ros2PlantConfig(), queue.SimpleQueue(), logging.getLogger("t")
+            )
+            for k, x in ((1, 0.0), (2, step + 0.003)):  # 3 mm too far: 1.5 mm of noise on each pose
+                for i in range(scn.n):
+                    p.pose[i], p.pose_at[i], p.pose_wall[i] = (
+                        (0.3 * i, 0.0, 0.0),
+                        time.monotonic(),
+                        time.time(),
+                    )
+                p.pose[0] = (x, 0.0, 0.0)
+                p._on_tick(k, time.time())
+            assert p.unreachable_stops == stops, noise
+            assert p.applied[0].tolist() == [0.0, 0.0]
+            p.close()
+
+
 def test_bridge_stats_are_checked():
     from fincoop_net.net import messages as m
     from fincoop_net.net.ros2_plant import checked_stats

@@ -204,7 +204,8 @@ class _Ros2Plant(PlantRole):
         self.ticked = False
         self.last_cmd_k: dict[int, int] = {}
         self.published = self.received = self.rejected = self.ros_rejected = 0
-        self.stale_stops = self.silent_stops = self.limited = self.late_stops = 0
+        self.stale_stops = self.silent_stops = self.limited = self.late_stops = self.unreachable_stops = 0
+        self.reach = m.Reach.for_scenario(scn, pose=True)  # the robots' check of our poses
         # the plant's judgement of the run from the robots' own poses (summary.Judge, as the
         # built-in world's), with the commands as the robots were told to move
         self.judge = Judge(scn)
@@ -347,6 +348,7 @@ class _Ros2Plant(PlantRole):
             for j in near[row][: m.MAX_SENSED]:
                 flat.append(ids[j])
                 flat += list(known[ids[j]])
+            self._within_reach(i, known[i])
             self.pubs[i].put(m.pose_payload(self.swarm, i, self.k, t, list(known[i]), self.k, flat))
             self.posed_at[i] = now
             self.published += 1
@@ -356,6 +358,24 @@ class _Ros2Plant(PlantRole):
             self.judge.add(self.k, poses, self.applied.copy() if self.k else None)
             if self.k % self.judge_every == 0:
                 self._publish_judge(final=False)
+
+    def _within_reach(self, i: int, pose: tuple[float, float, float]) -> None:
+        """The robots' own check of a plant's pose (guards.Reach): a pose they will refuse
+        costs robot i this tick's command, so it is stopped now, not ``late_s`` later; and the
+        first time, the likely cause is logged (a noisy pose, and no world.pose_noise)."""
+        if self.reach is None:
+            return
+        try:
+            self.reach.check(i, self.k, pose[:2])
+            self.reach.accept(i, self.k, pose[:2])
+        except m.BadMessage as e:
+            self.unreachable_stops += 1
+            self._zero(i)
+            if self.unreachable_stops == 1:
+                self.log.warning(
+                    "robot %d: %s -- the robots refuse such a pose and lose the tick; if the robots' "
+                    "poses are noisy, say how much with --set world.pose_noise=M (docs/ros2.md)", i, e.reason,
+                )  # fmt: skip
 
     def _safety(self) -> None:
         """Each tick: a zero Twist to every robot whose pose is stale or whose controller fell silent."""
@@ -458,12 +478,12 @@ class _Ros2Plant(PlantRole):
             "v": m.SCHEMA_VERSION, "type": "world", "swarm": self.swarm, "k": self.k, "pid": os.getpid(),
             "published": self.published, "received": self.received,
             "rejected": self.rejected - self.order.withdrawn, "held": 0,
-            "stopped": self.stale_stops + self.silent_stops + self.late_stops,
+            "stopped": self.stale_stops + self.silent_stops + self.late_stops + self.unreachable_stops,
             "mispredicted": 0, "engine": "ros2",
             "engine_collisions": 0, "all_commands_ms": {}, "reason": reason[:200],
             "ros2": {
                 "stale_pose_stops": self.stale_stops, "silent_robot_stops": self.silent_stops,
-                "late_command_stops": self.late_stops,
+                "late_command_stops": self.late_stops, "unreachable_pose_stops": self.unreachable_stops,
                 "limited": self.limited, "ros_rejected": self.ros_rejected,
                 "pose_to_cmd_ms": percentiles(self.native_ms),
                 "pose_to_cmd_vel_ms": percentiles(self.cmd_ms),
@@ -551,7 +571,8 @@ def ros_run_options(ros2: bool, distro: str, domain: int, namespace: str, cmd_to
     return {"ros": ros, "ros_plant": plant}
 
 
-_STAT_COUNTS = ("stale_pose_stops", "silent_robot_stops", "late_command_stops", "limited", "ros_rejected")
+_STAT_COUNTS = ("stale_pose_stops", "silent_robot_stops", "late_command_stops", "unreachable_pose_stops",
+                "limited", "ros_rejected")  # fmt: skip
 _STAT_LATENCIES = ("pose_to_cmd_ms", "pose_to_cmd_vel_ms")
 
 
