@@ -89,6 +89,29 @@ def summarize(
     return _summary_keys(scn, mode, int(N), figures, extra)
 
 
+class _BodyTally:
+    """The bodies' figures over the rows added so far, as ``summarize`` computes them over a
+    whole run: smallest clearance and separation, robot-ticks in collision, contacts by
+    kind, robot-ticks outside the workspace (``SummaryStream`` and ``Judge`` both keep one)."""
+
+    def __init__(self, scn, world: World) -> None:
+        self.scn, self.world = scn, world
+        self.clear = self.sep = math.inf
+        self.collisions = self.outside = 0
+        self.contacts = {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+
+    def add(self, centres: np.ndarray) -> None:
+        """Rows of body centres (T, N, 2)."""
+        clear = _clearances(self.scn, self.world, centres)
+        self.clear = min(self.clear, float(clear.min()))
+        self.collisions += int((clear < 0).sum())
+        if self.scn.n > 1:
+            self.sep = min(self.sep, float(metrics.separation(centres, self.scn.radius).min()))
+        for key, v in count_contacts(centres, self.scn).items():
+            self.contacts[key] += v
+        self.outside += count_outside(centres, self.scn)
+
+
 @dataclass
 class _Figures:
     """What summary.json says of a run's recorded rows (``summarize``, ``SummaryStream``).
@@ -199,9 +222,7 @@ class SummaryStream:
         self._no_cmds = False  # a row came without its command or heading
         self._first_t = self._last_t = 0.0
         self._last: tuple | None = None  # (positions, e_track, e_cons) of the newest row
-        self._clear, self._sep, self._collisions = math.inf, math.inf, 0
-        self._contacts = {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
-        self._outside = 0
+        self._bodies = _BodyTally(scn, self.world)
         # from the row after the newest one over a settling threshold: its time, and the errors
         self._settled_at: float | None = None
         self._band_first: float | None = None
@@ -238,15 +259,7 @@ class SummaryStream:
         offsets = arrival.offsets_at(self.scn, times)
         e_t = metrics.tracking_error(pos, offsets, targets)
         e_c = metrics.consensus_error(pos, offsets)
-        centres = body_centres(self.scn, pos, heads)
-        clear = _clearances(self.scn, self.world, centres)
-        self._clear = min(self._clear, float(clear.min()))
-        self._collisions += int((clear < 0).sum())
-        if self.n > 1:
-            self._sep = min(self._sep, float(metrics.separation(centres, self.scn.radius).min()))
-        for key, v in count_contacts(centres, self.scn).items():
-            self._contacts[key] += v
-        self._outside += count_outside(centres, self.scn)
+        self._bodies.add(body_centres(self.scn, pos, heads))
         ok = (e_t < metrics.SETTLE_TRACK) & (e_c < metrics.SETTLE_CONS)
         prev = np.concatenate([[self._band_prev], ok[:-1]])
         if self._band_first is None and ok.any():
@@ -300,13 +313,13 @@ class SummaryStream:
             track_final=self._last[1],
             cons_final=self._last[2],
             after=after,
-            min_clearance=self._clear,
-            min_separation=self._sep,
-            collisions=self._collisions,
+            min_clearance=self._bodies.clear,
+            min_separation=self._bodies.sep,
+            collisions=self._bodies.collisions,
             final_positions=self._last[0].tolist(),
-            contacts=dict(self._contacts),
+            contacts=dict(self._bodies.contacts),
             peaks=peaks,
-            outside=self._outside,
+            outside=self._bodies.outside,
         )
         return _summary_keys(self.scn, self.mode, self.n, figures, extra)
 
@@ -327,9 +340,7 @@ class Judge:
         self.k = -1  # the newest tick judged
         self._centres: list[np.ndarray] = []
         self._cmds: list[np.ndarray] = []
-        self._contacts = {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
-        self._outside = self._collisions = 0
-        self._clear = self._sep = math.inf
+        self._bodies = _BodyTally(scn, self.world)
         self._peak = [-math.inf, -math.inf]  # speed (unicycle: |v|), |omega|
 
     def add(self, k: int, poses, applied=None) -> None:
@@ -344,16 +355,8 @@ class Judge:
 
     def _fold(self) -> None:
         if self._centres:
-            c = np.stack(self._centres)
+            self._bodies.add(np.stack(self._centres))
             self._centres = []
-            clear = _clearances(self.scn, self.world, c)
-            self._clear = min(self._clear, float(clear.min()))
-            self._collisions += int((clear < 0).sum())
-            if self.n > 1:
-                self._sep = min(self._sep, float(metrics.separation(c, self.scn.radius).min()))
-            for key, v in count_contacts(c, self.scn).items():
-                self._contacts[key] += v
-            self._outside += count_outside(c, self.scn)
         if self._cmds:
             peaks = _peaks(self.scn, np.stack(self._cmds))
             self._cmds = []
@@ -365,11 +368,11 @@ class Judge:
         self._fold()
         out: dict[str, Any] = {
             "judged_ticks": self.k,
-            "contacts": dict(self._contacts),
-            "outside_workspace": self._outside,
-            "collisions": self._collisions,
-            "min_clearance": self._clear,
-            "min_separation": self._sep if self.n > 1 else _diagonal(self.scn),
+            "contacts": dict(self._bodies.contacts),
+            "outside_workspace": self._bodies.outside,
+            "collisions": self._bodies.collisions,
+            "min_clearance": self._bodies.clear,
+            "min_separation": self._bodies.sep if self.n > 1 else _diagonal(self.scn),
         }
         if math.isfinite(self._peak[0]):
             out["peak_speed"] = self._peak[0]
