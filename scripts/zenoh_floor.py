@@ -9,7 +9,9 @@ neighbours' states through ring channels, one 120-byte state out per tick. ``con
 (the world role's robots): its pose through the C ``put`` callback (the stand-in clock
 publishes N poses after each tick, as the world does), the tick and the two states through
 ring channels, a command and a state out, none of them express. ``controller-no-tick``: the
-same without the tick. It prints the mean CPU time per tick of the stand-ins
+same without the tick. ``controller-relay``: the pose alone in (540 bytes: as if the plant put
+the two neighbours' states into it), a command and a state out (the stand-in clock takes
+every state, as a monitor does). It prints the mean CPU time per tick of the stand-ins
 (``time.process_time``, the whole process), to set beside a real robot's
 ``robot_stats[i].cpu_s / ticks`` in summary.json.
 """
@@ -24,7 +26,7 @@ import time
 
 from fincoop_net.net.session import LEAN_RUNTIME, free_port, loopback_endpoint
 
-PATTERNS = ("robot", "controller", "controller-no-tick")
+PATTERNS = ("robot", "controller", "controller-no-tick", "controller-relay")
 
 
 def _config(role: str, endpoint: str):
@@ -59,21 +61,24 @@ def stand_in(role: str, endpoint: str, i: int, n: int, rate: float, ticks: int, 
                     s.declare_publisher(f"floor/pose/{j}", express=False, congestion_control=block)
                     for j in range(n)
                 ]
+            # the states must leave the stand-ins (a publisher with no matching subscriber
+            # sends nothing): here a ring that is never read takes them, as the plant would
+            hear = s.declare_subscriber("floor/state/*", zenoh.handlers.RingChannel(8 * n))
             t0 = time.monotonic()
             for k in range(ticks + 1):
                 if (d := t0 + k / rate - time.monotonic()) > 0:
                     time.sleep(d)
                 pub.put(b"t" * 80)
                 for p in poses:
-                    p.put(b"p" * 300)
+                    p.put(b"p" * (540 if pattern == "controller-relay" else 300))
             time.sleep(0.5)
-            for ent in (pub, *poses):
+            for ent in (pub, *poses, hear):
                 ent.undeclare()
             return
         q: queue.SimpleQueue = queue.SimpleQueue()
         wake = "floor/clock" if pattern == "robot" else f"floor/pose/{i}"
         sub = s.declare_subscriber(wake, zenoh.handlers.Callback(q.put, indirect=False))
-        nbrs = ((i - 1) % n, (i + 1) % n)
+        nbrs = ((i - 1) % n, (i + 1) % n) if pattern != "controller-relay" else ()
         rings = [s.declare_subscriber(f"floor/state/{j}", zenoh.handlers.RingChannel(8)) for j in nbrs]
         if pattern == "controller":
             rings.append(s.declare_subscriber("floor/clock", zenoh.handlers.RingChannel(8)))
