@@ -47,14 +47,17 @@ def _recv_exact(c: socket.socket, n: int) -> bytes:
     return got
 
 
-def _median_rtt(c: socket.socket, count: int = 15) -> float:
+def _least_rtt(c: socket.socket, count: int = 15) -> float:
+    """The least of ``count`` round trips: a busy host only ever adds to a round trip (the
+    shaper's thread or the echo server waiting for a core), so the least is the link's own;
+    a median took that wait in (115.9 ms measured for 100 asked, at a load of 47)."""
     _recv_exact_roundtrip(c)  # warm up: the first chunk also waits for the upstream connect
     rtts = []
     for _ in range(count):
         t = time.perf_counter()
         _recv_exact_roundtrip(c)
         rtts.append(time.perf_counter() - t)
-    return statistics.median(rtts)
+    return min(rtts)
 
 
 def _recv_exact_roundtrip(c: socket.socket) -> None:
@@ -82,9 +85,9 @@ def test_no_shape_forwards_both_ways_and_counts(echo):
 )
 def test_delay_is_added_within_15ms(echo, delay, direction, added):
     with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh) as c:
-        base = _median_rtt(c)
+        base = _least_rtt(c)
         sh.set(delay=delay, direction=direction)
-        shaped = _median_rtt(c)
+        shaped = _least_rtt(c)
     measured = shaped - base
     assert abs(measured - added) <= 0.015, f"asked {added * 1e3:.0f} ms, measured {measured * 1e3:.1f} ms"
 
