@@ -60,23 +60,36 @@ def _forge(live: _Live, K: int) -> int:
     return 2
 
 
-def test_forged_far_future_tick_and_state_change_nothing_in_lockstep(tmp_path):
-    duration = 6.0
-    scn = with_overrides(load(SW), duration=duration)
-    with _Live(tmp_path, "lockstep", duration) as live:
+@pytest.fixture(scope="module")
+def lockstep_forged(tmp_path_factory):
+    """A 6 s lockstep run into which an outside session puts, at tick 100, robot 2's state at
+    (1e300, -1e300) and robot 3's at obstacle 0's centre (two ticks ahead), then _forge's far-
+    future ticks and states. Returns (scenario, summary, the recorded tick records)."""
+    scn = with_overrides(load(SW), duration=6.0)
+    centre = scn.obstacles[0].center
+    with _Live(tmp_path_factory.mktemp("forged"), "lockstep", scn.duration) as live:
         live.wait_tick(100)
+        k = live.newest
+        live.put(m.state_key(SW, 2), _state_at(2, k + 2, (1e300, -1e300)))
+        live.put(m.state_key(SW, 3), _state_at(3, k + 2, tuple(centre)))
         _forge(live, scn.ticks)
         s = live.finish()
+    ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
+    return scn, s, ticks
+
+
+def test_forged_far_future_tick_and_state_change_nothing_in_lockstep(lockstep_forged):
+    scn, s, ticks = lockstep_forged
     assert s["completed"] is True, s["stop_reason"]
     by = s["messages"]["rejected_by"]
-    assert by["monitor"] == 4  # both ticks, both states
-    assert by["clock"] == 2  # both states
-    for i in range(scn.n):
-        want = 2 + (2 if 2 in scn.graph[i] else 0)
+    # both far ticks and both far states (4), the two positions below (2)
+    assert by["monitor"] == 4 + 2
+    assert by["clock"] == 2 + 2  # the states (the clock's wait for states)
+    for i in range(scn.n):  # both ticks; robot 2's two far states and its bad position; robot 3's
+        want = 2 + (3 if 2 in scn.graph[i] else 0) + (3 in scn.graph[i])
         assert by[f"robot/{i}"] == want, (i, by)
         assert s["robot_stats"][str(i)]["skipped_ticks"] == 0
     # bit for bit the simulation: the forgeries changed nothing
-    ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
     assert [r["k"] for r in ticks] == list(range(scn.ticks + 1))
     ref = simulate(scn)
     assert np.abs(np.array([r["pos"] for r in ticks]) - ref.positions).max() <= 1e-9
@@ -134,31 +147,16 @@ def _state_at(rid: int, k: int, pos: tuple[float, float]) -> bytes:
     return m.encode_state(m.StateMsg(SW, rid, k, k * 0.01, pos, (0.0, 0.0), pos))
 
 
-def test_forged_positions_outside_the_workspace_or_in_an_obstacle_are_rejected(tmp_path):
-    """A state at (1e300, -1e300) or at an obstacle's centre is counted as rejected by the
-    monitor and by the robots that hear it, and changes nothing: lockstep stays simulate."""
-    duration = 4.0
-    scn = with_overrides(load(SW), duration=duration)
-    centre = scn.obstacles[0].center
-    with _Live(tmp_path, "lockstep", duration) as live:
-        live.wait_tick(100)
-        k = live.newest
-        live.put(m.state_key(SW, 2), _state_at(2, k + 2, (1e300, -1e300)))
-        live.put(m.state_key(SW, 3), _state_at(3, k + 2, tuple(centre)))
-        s = live.finish()
+def test_forged_positions_outside_the_workspace_or_in_an_obstacle_are_rejected(lockstep_forged):
+    """A state at (1e300, -1e300) or at an obstacle's centre is rejected for what it is, by the
+    monitor and by the robots that hear it (counted with the far-future forgeries of the same
+    run above), and changes nothing: no contact, and lockstep stays simulate (above)."""
+    _, s, _ = lockstep_forged
     assert s["completed"] is True, s["stop_reason"]
     reasons = s["messages"]["monitor_rejected_reasons"]
     assert any("outside the workspace" in r for r in reasons), reasons
     assert any("inside an obstacle" in r for r in reasons), reasons
-    by = s["messages"]["rejected_by"]
-    assert by["monitor"] == 2 and by["clock"] == 2, by  # the clock's wait for states too
-    for i in range(scn.n):  # each robot hears the forgeries of its neighbours 2 and 3
-        want = (2 in scn.graph[i]) + (3 in scn.graph[i])
-        assert by[f"robot/{i}"] == want, (i, by)
     assert s["collisions"] == 0 and s["min_clearance"] > 0
-    ticks = [r for r in read_log(live.out / "run.fclog").records if r["kind"] == "tick"]
-    ref = simulate(scn)
-    assert np.abs(np.array([r["pos"] for r in ticks]) - ref.positions).max() <= 1e-9
 
 
 # ---------------------------------------------------------------- stops and fault records
