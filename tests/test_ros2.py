@@ -214,6 +214,10 @@ def test_plant_frames_limits_and_options():
     v, vy, w = rp.limited_twist(si, 0.0, 1.0, math.pi / 2)  # +y in the world is forward when facing +y
     assert math.isclose(v, 0.5) and abs(vy) < 1e-12 and w == 0.0
     assert rp.clamp_reason(si, 0.3, 0.3) is None and rp.clamp_reason(si, 0.4, 0.4) == "speed"
+    # the law's own saturation, a rounding error over the limit, is not a clamp (as the world's guard)
+    assert (
+        rp.clamp_reason(si, 0.5 * (1 + 1e-12), 0.0) is None and rp.clamp_reason(uni, 0.5 + 1e-13, 3.0) is None
+    )
     assert rp.parse_origin("3=1.5,-2") == (3, (1.5, -2.0, 0.0))
     assert rp.parse_origin("0=0,0,1.57") == (0, (0.0, 0.0, 1.57))
     for bad in ("x=1,2", "1=2", "1=a,b", "-1=0,0", "1=0,0,0,0", "1=nan,0"):

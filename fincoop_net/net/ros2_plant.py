@@ -31,7 +31,7 @@ from fincoop_net.net import messages as m
 from fincoop_net.net.plant_role import CMD, RESEND_S, PlantRole, percentiles
 from fincoop_net.net.role import role_session
 from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, wire_of, yaw_of
-from fincoop_net.plant import CommandCounts, sensed_by
+from fincoop_net.plant import LIMIT_SLACK, CommandCounts, sensed_by
 from fincoop_net.summary import Judge
 
 POSE_TYPES = {"odom": "nav_msgs/msg/Odometry", "pose": "geometry_msgs/msg/PoseStamped"}
@@ -123,14 +123,16 @@ def limited_twist(body: Body, a: float, b: float, heading: float) -> tuple[float
 
 def clamp_reason(body: Body, a: float, b: float) -> str | None:
     """Why a command asks for more than the scenario's limits ("speed", "turn_rate"), or None
-    (``limited_twist`` then scales it)."""
+    (``limited_twist`` then scales it): beyond them by more than rounding (plant.LIMIT_SLACK,
+    as the built-in world's guard counts it)."""
+    over = 1.0 + LIMIT_SLACK
     if body.kinematics == "unicycle":
-        if body.max_speed is not None and abs(a) > body.max_speed:
+        if body.max_speed is not None and abs(a) > body.max_speed * over:
             return "speed"
-        if body.max_turn_rate is not None and abs(b) > body.max_turn_rate:
+        if body.max_turn_rate is not None and abs(b) > body.max_turn_rate * over:
             return "turn_rate"
         return None
-    return "speed" if body.max_speed is not None and math.hypot(a, b) > body.max_speed else None
+    return "speed" if body.max_speed is not None and math.hypot(a, b) > body.max_speed * over else None
 
 
 def _scaled(a: float, b: float, vmax: float | None) -> tuple[float, float]:
