@@ -34,17 +34,20 @@ import numpy as np
 from fincoop_net.bench.stress_set import layout
 from fincoop_net.core import formation
 from fincoop_net.scenario import ScenarioError, builtin_names, from_dict, load, to_toml, with_settings
-from fincoop_net.sim import simulate
+from fincoop_net.sim import Swarm, simulate
 from fincoop_net.summary import summarize
 
 AGREE = 0.10  # IR-SIM and the built-in world agree when settling times are within 10 %
 
 
 def run_sim(scn) -> dict:
-    """The summary of ``fincoop simulate`` on ``scn``, with the plant's own collision count."""
-    res = simulate(scn)
+    """The summary of ``fincoop simulate`` on ``scn``, with the plant's own collision count and
+    the steps its guard refused as a contact (``stopped``: robot-ticks the body stood)."""
+    swarm = Swarm(scn)
+    res = simulate(scn, swarm=swarm)
     sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
     sm["engine_collisions"] = res.plant_collisions
+    sm["stopped"] = sum(c.get("contact", 0) for c in swarm.plant.guard.counts.refused.values())
     return sm
 
 
@@ -67,6 +70,7 @@ def run_line(scn, plant: str = "builtin") -> tuple[str, dict]:
     line = (
         f"{scn.name:<18} n {scn.n:>2} obs {len(scn.obstacles)} {kin:<3} {kind:<10}"
         f" {'W' if scn.warnings else ' '} contacts {c['robot_obstacle']}/{c['robot_robot']}/{c['wall']}"
+        f" stopped {sm['stopped']:>3}"
         f" settles {fmt(sm['settling_time_s']):>6} bound {fmt(sm['settle_bound_s']):>6}"
         f" ratio {fmt(sm['settle_ratio']):>5} final {sm['tracking_error']['final']:.3g}"
     )
@@ -91,6 +95,8 @@ def report(rows: list[dict], refused: int) -> None:
     warned = sum(bool(s["warnings"]) for s in rows)
     print(f"runs {len(rows)} (refused by the loader: {refused}, loaded with a warning: {warned})")
     print(f"never settled: {len(rows) - len(settled)}; contacts (robot-ticks, every kind): {contacts}")
+    stopped = sum(s["stopped"] for s in rows)
+    print(f"steps the plant refused as a contact (robot-ticks, the body stopped): {stopped}")
     if len(ratios):
         q = np.percentile(ratios, [0, 25, 50, 75, 90, 100])
         names = ("min", "p25", "median", "p75", "p90", "worst")

@@ -266,3 +266,53 @@ def test_heading_of_is_the_direction_of_motion(vx, vy, prev):
     s = math.hypot(vx, vy)
     assert math.cos(h) == pytest.approx(vx / s, abs=1e-12)
     assert math.sin(h) == pytest.approx(vy / s, abs=1e-12)
+
+
+def _beside(heading: float, target) -> dict:
+    """A GRITSbot-sized unicycle whose body starts 0.01 m from an obstacle: its control point
+    (0.05 m ahead) is then inside r + l of it, outside the law's cell."""
+    return {
+        "name": "beside", "duration": 6.0, "rate": 20.0,
+        "robots": {"radius": 0.055, "initial": [[0.265, 0.0]], "headings": [heading],
+                   "kinematics": "unicycle", "max_speed": 0.15, "max_turn_rate": 0.9},
+        "target": {"kind": "static", "point": list(target)},
+        "workspace": {"min": [-1.6, -1.0], "max": [1.6, 1.0]},
+        "obstacles": [{"center": [0.0, 0.0], "radius": 0.2}],
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize("heading", [2.0, math.pi, 4.0])
+def test_a_unicycle_starting_beside_an_obstacle_never_needs_the_plant_to_stop_it(heading):
+    """Its control point starts inside r_eff of the obstacle, so the cell keeps the point from
+    closing in but not the body l behind it, which swung into the obstacle as the robot
+    turned at its limit (the plant's guard then stopped it every tick: pinned for good).
+    The controller's body guard (Controller._body_guards, bodies.body_scale) keeps the body's
+    own gap from closing: no command the plant refuses, and the robot gets away."""
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import Swarm, simulate
+
+    scn = from_dict(_beside(heading, (-1.0, 0.0)), "beside.toml")
+    swarm = Swarm(scn)
+    res = simulate(scn, swarm=swarm)
+    assert swarm.plant.guard.counts.refused == {}
+    p = res.positions[:, 0]
+    assert math.hypot(*(p[-1] - p[0])) > 0.3  # it moved on round the obstacle
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(0.0, math.tau), st.floats(-0.15, 0.15), st.floats(-0.9, 0.9), st.floats(0.0, 0.01),
+    st.floats(0.0, math.tau),
+)  # fmt: skip
+def test_body_scale_never_lets_a_guarded_gap_close(theta, v, omega, gap, side):
+    """bodies.body_scale: the scaled command's exact arc closes no guarded gap by more than
+    it allows, so a body beside an obstacle never reaches it."""
+    rho, r = 0.2, 0.055
+    c = ((rho + r + gap) * math.cos(side), (rho + r + gap) * math.sin(side))
+    n = (math.cos(side), math.sin(side))
+    allow = 0.5 * max(gap - 0.025 * r, 0.0)
+    f = bodies.body_scale((c[0], c[1], theta), v, omega, 0.05, [(n[0], n[1], allow)])
+    assert 0.0 <= f <= 1.0
+    e, _ = integrate_unicycle(c, theta, f * v, f * omega, 0.05)
+    assert (e[0] - c[0]) * n[0] + (e[1] - c[1]) * n[1] >= -allow - 1e-15
+    assert math.hypot(*e) - rho - r >= gap - allow - 1e-12 >= -1e-12

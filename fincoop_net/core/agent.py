@@ -60,16 +60,24 @@ class Neighbour(NamedTuple):
 
 
 def offset_schedule(scn, i: int) -> Callable[[float], Vec] | None:
-    """Robot i's d_i(t) = U(t + tau_i) - U(t) of a formation trailing along the target's
-    path (``scn.formation_kind == "trail"``, formation.trail_offset), or None: the constant
-    offset scn.formation[i]."""
-    if scn.formation_kind != "trail":
-        return None
+    """Robot i's time-varying d_i(t), or None: the constant offset scn.formation[i]. A
+    formation trailing along the target's path (``scn.formation_kind == "trail"``) has
+    d_i(t) = U(t + tau_i) - U(t) (formation.trail_offset); a synchronized approach
+    (``scn.approach_plan``, core/approach.py) blends from the robot's start into that."""
     from functools import partial
 
-    from fincoop_net.core.formation import trail_offset
+    final: Callable[[float], Vec] | None = None
+    if scn.formation_kind == "trail":
+        from fincoop_net.core.formation import trail_offset
 
-    return partial(trail_offset, lambda t: scn.target.at(t)[0], scn.formation_lags[i])
+        final = partial(trail_offset, lambda t: scn.target.at(t)[0], scn.formation_lags[i])
+    plan = scn.approach_plan
+    if plan is None:
+        return final
+    from fincoop_net.core.approach import schedule
+
+    d = (float(scn.formation[i][0]), float(scn.formation[i][1]))
+    return schedule(plan, i, final if final is not None else (lambda t: d))
 
 
 def tick_of(scn, k: int) -> Tick:

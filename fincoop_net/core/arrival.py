@@ -49,8 +49,10 @@ SETTLED_REACH = metrics.SETTLE_TRACK + metrics.SETTLE_CONS
 
 
 def offsets_at(scn, times: np.ndarray) -> np.ndarray:
-    """The offsets d_i in use at ``times``: (N, 2) for a rigid formation, (K, N, 2) for one
-    trailing along the target's path (d_i(t) = U(t + tau_i) - U(t), core/formation.py)."""
+    """The offsets d_i at ``times`` that every error and the settle bound is measured
+    against: (N, 2) for a rigid formation, (K, N, 2) for one trailing along the target's path
+    (d_i(t) = U(t + tau_i) - U(t), core/formation.py). A synchronized approach's slots
+    (core/approach.py) are the law's way there, not where the swarm settles: not these."""
     D = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
     if scn.formation_kind != "trail":
         return D
@@ -147,6 +149,9 @@ def formation_line(scn) -> str:
     mx, my = (0.0 if abs(v) < 5e-7 else float(v) for v in mean)  # no "-0.000" for a rounding
     trail = scn.formation_kind == "trail"
     shape = "a trail along the target's path (d_i(t) = U(t + tau_i) - U(t))" if trail else "rigid"
+    if scn.approach_plan is not None:
+        at = scn.approach_plan.arrival
+        shape += f", approached in sync (every slot from its robot, all there at {at:.2f} s)"
     line = f"formation: {kind}, {shape}, mean offset ({mx:.3f}, {my:.3f}) m"
     clear = slot_clearance(scn) if scn.body == "disk" else None
     if clear is not None:

@@ -133,3 +133,78 @@ def heading_of(vx: float, vy: float, previous: float) -> float:
     if math.hypot(vx, vy) < _STILL:
         return previous
     return math.atan2(vy, vx)
+
+
+# A body whose control point is outside its cell may close at most this share of its gap (to
+# the floor below) per tick; robots close on each other from both sides, so half that each.
+BODY_APPROACH_SHARE = 0.5
+# Halvings of a command before it is dropped to (0, 0) (turning on the spot never moves c).
+_BODY_HALVINGS = 30
+
+
+Guard = tuple[float, float, float]  # n_x, n_y (unit, from what is beside to the body), allow (m)
+
+
+Pose = tuple[float, float, float]
+
+
+def body_scale(pose: Pose, v: float, omega: float, dt: float, guards: list[Guard]) -> float:
+    """The largest f in {1, f_lin, f_lin / 2, ..., 0} with which the command (f v, f omega)
+    keeps a unicycle's body centre c from closing on any guard by more than it may:
+
+        (c(dt) - c) . n >= -allow       for every guard (n_x, n_y, allow), |n| = 1,
+
+    n pointing from the obstacle, wall or other body to c, c(dt) the exact arc
+    (integrate_unicycle). Since ||c(dt) - o|| >= (c(dt) - o) . n = ||c - o|| + (c(dt) - c) . n,
+    a gap g that may shrink by at most allow < g stays positive. This covers what the law's
+    cell cannot: a control point that is already inside r + l of an obstacle (a start
+    beside it) leaves the body room to swing into it as the robot turns (docs/model.md §9).
+    Turning on the spot (v = 0) never moves c, so f = 0 always passes."""
+    if not guards:
+        return 1.0
+    c = (pose[0], pose[1])
+
+    def worst(f: float) -> float:  # the largest excess of the closing over what is allowed
+        e, _ = integrate_unicycle(c, pose[2], f * v, f * omega, dt)
+        dx, dy = e[0] - c[0], e[1] - c[1]
+        return max(-(dx * nx + dy * ny) - allow for nx, ny, allow in guards)
+
+    if worst(1.0) <= 0.0:
+        return 1.0
+    e, _ = integrate_unicycle(c, pose[2], v, omega, dt)
+    dx, dy = e[0] - c[0], e[1] - c[1]
+    f = min(
+        (allow / close for nx, ny, allow in guards if (close := -(dx * nx + dy * ny)) > allow),
+        default=1.0,
+    )
+    for _ in range(_BODY_HALVINGS):
+        if worst(f) <= 0.0:
+            return f
+        f *= 0.5
+    return 0.0
+
+
+def turn_towards(theta: float, u: Vec, max_turn_rate: float | None, dt: float) -> float:
+    """The turn rate that brings the heading theta onto the line of u within a tick, forwards
+    or backwards, whichever is the smaller turn (limited to max_turn_rate); 0 when u has no
+    direction. A unicycle that turns on the spot keeps its body centre where it is."""
+    if math.hypot(u[0], u[1]) < _STILL:
+        return 0.0
+    d = math.remainder(math.atan2(u[1], u[0]) - theta, math.tau)
+    if abs(d) > 0.5 * math.pi:
+        d = math.remainder(d + math.pi, math.tau)
+    w = d / dt
+    if max_turn_rate is not None:
+        w = max(-max_turn_rate, min(max_turn_rate, w))
+    return w
+
+
+def along(u: Vec, guards: list[Guard]) -> Vec:
+    """u without its components into the guards' normals (each n with u . n < 0, in turn): the
+    way along what a body is beside, which its centre can drive without closing in."""
+    ux, uy = u
+    for nx, ny, _ in guards:
+        dot = ux * nx + uy * ny
+        if dot < 0.0:
+            ux, uy = ux - dot * nx, uy - dot * ny
+    return (ux, uy)

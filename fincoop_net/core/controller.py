@@ -36,6 +36,12 @@ MAX_MARGIN_OF_R = 0.1
 # a row approaches it geometrically (each step stops a factor tau short), so without a gap
 # the bodies would end a rounding error from touching.
 ROW_GAP_OF_R = 0.05
+# A body whose control point starts outside its cell (Controller._body_guards) closes on what
+# it is beside only down to this gap (a fraction of r), never to contact.
+BODY_GAP_OF_R = 0.025
+# Where that guard leaves less than this share of the law's command, the robot turns on the
+# spot towards the step instead (its body does not move), so it is not pinned facing in.
+BODY_TURN_BELOW = 0.5
 # A command planned for a predicted pose is applied only if the body is within this (a
 # fraction of r, at the control point) of it: well inside the gap above, so a plant whose
 # integration differs a little from ours (IR-SIM, hardware) can still apply it safely.
@@ -256,6 +262,14 @@ class Controller:
                 if _within(ev, b.max_speed) and _within(ew, b.max_turn_rate):
                     cv, cw, s = ev, ew, f * s
                     break
+            guards = self._body_guards(pose, point, sensed if not self.lead else (), rows)
+            if guards:
+                f = bodies.body_scale(pose, cv, cw, self.dt, guards)
+                if f >= BODY_TURN_BELOW:
+                    cv, cw, s = f * cv, f * cw, f * s
+                else:  # turn on the spot (the body stays) onto the step's way past what it is beside
+                    way = bodies.along(u, guards)
+                    cv, cw, s = 0.0, bodies.turn_towards(pose[2], way, b.max_turn_rate, self.dt), 0.0
             if s < 1.0:
                 a.scale_last(s)
             self.cmd = Command(tick.k, cv, cw, at)
@@ -264,6 +278,47 @@ class Controller:
         if self.lead:
             self.sent[tick.k] = self.cmd
         return self.cmd, a.last
+
+    def _body_guards(
+        self, pose: Pose, p: Vec, sensed: Sequence[SensedPose], rows: list[tuple[float, float, float]]
+    ) -> list[tuple[float, float, float]]:
+        """The guards (n_x, n_y, allow) of bodies.body_scale: one per obstacle, wall or sensed
+        robot whose row the control point p is outside of (a unicycle that starts beside an
+        obstacle or another robot: p within r_eff of it while the body is clear). There the
+        cell keeps p from closing in, but not the body l behind it, which swings as the robot
+        turns; the guard keeps the body's own gap from closing by more than
+        bodies.BODY_APPROACH_SHARE of what is left above BODY_GAP_OF_R r per tick (half that
+        each for two robots). Inside every row (every run that starts in its cells) it is
+        empty, and the command is the law's."""
+        w = self.agent.world
+        R = w.radius  # r_eff + the rows' gap: the cell's radius around p
+        r = self.body.radius
+        floor = BODY_GAP_OF_R * r
+        share = bodies.BODY_APPROACH_SHARE
+        cx, cy = pose[0], pose[1]
+        out = []
+        for ox, oy, rho2 in w.rows[0]:
+            rho = math.sqrt(rho2)
+            if math.hypot(p[0] - ox, p[1] - oy) - rho >= R:
+                continue
+            dx, dy = cx - ox, cy - oy
+            d = math.hypot(dx, dy)
+            if d > 0.0:
+                out.append((dx / d, dy / d, share * max(d - rho - r - floor, 0.0)))
+        for nx, ny, h in w.rows[1]:  # unit outward normals, h shrunk by R
+            if nx * p[0] + ny * p[1] <= h:
+                continue
+            gap = h + R - (nx * cx + ny * cy) - r
+            out.append((-nx, -ny, share * max(gap - floor, 0.0)))
+        for (_, x, y, _th), (qx, qy, beta) in zip(sensed, rows, strict=False):
+            if math.hypot(qx - p[0], qy - p[1]) >= 2.0 * beta:
+                continue
+            dx, dy = cx - x, cy - y
+            d = math.hypot(dx, dy)
+            grown = beta - (self.body.r_eff + ROW_GAP_OF_R * r)  # the staleness and hold of its pose
+            if d > 0.0:
+                out.append((dx / d, dy / d, 0.5 * share * max(d - 2.0 * r - 2.0 * grown - floor, 0.0)))
+        return out
 
     def _arc_scale(self, v: float, w: float) -> float:
         """1, or the factor that keeps this tick's arc within the margin (the deviation from

@@ -84,6 +84,9 @@ class Scenario:
     formation_kind: str = "rigid"
     formation_lags: tuple[float, ...] = ()
     pose_noise: float = 0.0  # m: how far a measured plant's poses may be off (world.pose_noise)
+    # "direct": the slots are U(t) + d_i from t = 0 (the paper's approach); "synchronized":
+    # every slot starts at its robot and all reach d_i together (core/approach.py)
+    approach: str = "direct"
     # Where it came from and the dict it was built from: not part of what the scenario *is*.
     source: str = field(default="<dict>", compare=False)
     raw: dict = field(default_factory=dict, compare=False, repr=False)
@@ -115,6 +118,13 @@ class Scenario:
         """The ticks a late command is held for (``max_command_age_ticks``) in realtime; 0 in
         lockstep, where no command is late."""
         return self.max_command_age_ticks if mode == "realtime" else 0
+
+    @cached_property
+    def approach_plan(self):
+        """The synchronized approach (core/approach.Approach), or None: constant offsets."""
+        from fincoop_net.core.approach import from_scenario
+
+        return from_scenario(self)
 
     @cached_property
     def body_model(self) -> Body:

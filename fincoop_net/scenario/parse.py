@@ -339,6 +339,7 @@ def _build(d: Any, source: str, label: str | None = None) -> Scenario:
         formation_auto=formation_auto,
         formation_kind=formation_kind,
         formation_lags=formation_lags,
+        approach=rv["approach"],
         world_engine=world["engine"],
         sensing_delay_ticks=world["sensing_delay_ticks"],
         max_command_age_ticks=world["max_command_age_ticks"],

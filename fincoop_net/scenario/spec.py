@@ -103,6 +103,9 @@ SPEC: tuple[Key, ...] = (
         "one start heading per robot (default: each faces the target at t = 0)"),
     Key("robots", "sensing_range", "number", 1.0, "m", "how far a robot senses obstacles and other robots",
         gt=0.0),
+    Key("robots", "approach", "string", "direct", doc="direct: each robot tracks U(t) + d_i from the start; "
+        "synchronized: every slot starts at its robot and all reach d_i together (disk bodies with "
+        "max_speed)", choices=("direct", "synchronized")),
     # [algorithm]: LawParams' fields (robots.max_speed aside); cross-field rules in validate_params
     Key("algorithm", "xi1", "number", LawParams.xi1, doc="consensus (sliding-mode) gain", gt=0.0),
     Key("algorithm", "xi2", "number", LawParams.xi2, doc="finite-time gradient gain", gt=0.0),
