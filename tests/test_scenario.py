@@ -868,7 +868,7 @@ WORLD_ERRORS = [
     ("max_command_age_ticks = -2", "world.max_command_age_ticks: must be >= 0, got -2"),
     ("command_lead_ticks = -1", "world.command_lead_ticks: must be >= 0, got -1"),
     ("engin = 1", "world.engin: unknown key world.engin (expected one of: engine, sensing_delay_ticks, "
-     "max_command_age_ticks, command_lead_ticks; did you mean engine?)"),
+     "max_command_age_ticks, command_lead_ticks, pose_noise; did you mean engine?)"),
 ]  # fmt: skip
 
 
