@@ -167,20 +167,9 @@ def plot_errors(run: RunData, series: ErrorSeries | None = None) -> Figure:
                 fontsize=7,
                 color="0.35",
             )
-        ax1.axhline(
-            metrics.SETTLE_TRACK,
-            color="C0",
-            ls=":",
-            lw=0.9,
-            label=f"settling: tracking < {metrics.SETTLE_TRACK:g}",
-        )
-        ax1.axhline(
-            metrics.SETTLE_CONS,
-            color="C1",
-            ls=":",
-            lw=0.9,
-            label=f"settling: consensus < {metrics.SETTLE_CONS:g}",
-        )
+        bands = ((metrics.SETTLE_TRACK, "C0", "tracking"), (metrics.SETTLE_CONS, "C1", "consensus"))
+        for band, color, what in bands:
+            ax1.axhline(band, color=color, ls=":", lw=0.9, label=f"settling: {what} < {band:g}")
     if s.settling_time is not None:
         for ax in (ax1, ax2):
             ax.axvline(
