@@ -198,11 +198,12 @@ def test_plant_frames_limits_and_options():
 
     from fincoop_net.core.controller import Body
     from fincoop_net.net import ros2_plant as rp
+    from fincoop_net.net.ros2_poses import to_scenario
 
     # an odometry origin at (1, 2) turned by 90 degrees: odom +x is scenario +y
-    x, y, th = rp.to_scenario((1.0, 2.0, math.pi / 2), 1.0, 0.0, 0.0)
+    x, y, th = to_scenario((1.0, 2.0, math.pi / 2), 1.0, 0.0, 0.0)
     assert (round(x, 12), round(y, 12), round(th, 12)) == (1.0, 3.0, round(math.pi / 2, 12))
-    assert rp.to_scenario(None, 1.0, 2.0, 0.5) == (1.0, 2.0, 0.5)
+    assert to_scenario(None, 1.0, 2.0, 0.5) == (1.0, 2.0, 0.5)
     uni = Body("unicycle", 0.1, 0.05, 0.0, 0.5, 3.0, True)
     v, vy, w = rp.limited_twist(uni, 2.0, 1.0, 0.0)  # twice too fast: scaled by one factor
     assert (v, vy, w) == (0.5, 0.0, 0.25) and rp.clamp_reason(uni, 2.0, 1.0) == "speed"
@@ -294,8 +295,8 @@ def test_bridge_safety_rules_on_a_real_session():
         )
         now = time.monotonic()
         for i in range(scn.n):
-            p.pose[i], p.pose_at[i], p.pose_wall[i] = (0.5 * i, 0.0, 0.0), now, time.time()
-        p.pose_at[4] = now - 1.0  # robot 4's odometry stopped a second ago
+            p.poses.pose[i], p.poses.pose_at[i], p.poses.pose_wall[i] = (0.5 * i, 0.0, 0.0), now, time.time()
+        p.poses.pose_at[4] = now - 1.0  # robot 4's odometry stopped a second ago
         p._on_tick(1, time.time())
 
         def cmd(i: int, k: int, a: float, b: float) -> None:
@@ -305,7 +306,7 @@ def test_bridge_safety_rules_on_a_real_session():
         cmd(1, 1, 0.2, 0.1)
         for i in (2, 3):
             cmd(i, 1, 0.1, 0.0)
-        p.pose_at = {i: time.monotonic() for i in range(scn.n - 1)} | {4: now - 1.0}
+        p.poses.pose_at = {i: time.monotonic() for i in range(scn.n - 1)} | {4: now - 1.0}
         p._on_tick(2, time.time())
         cmd(1, 2, 0.2, 0.1)  # robots 0, 2 and 3 fall silent after tick 1
         p._on_tick(3, time.time())
@@ -325,7 +326,7 @@ def test_bridge_safety_rules_on_a_real_session():
     assert [vw(t) for t in seen[1]] == [(0.2, 0.1), (0.2, 0.1)]
     assert vw(seen[2][-1]) == (0.0, 0.0) and vw(seen[2][0]) == (0.1, 0.0)  # silent at tick 3: stopped
     assert (0.3, 0.0) not in [vw(t) for t in seen[3]]
-    assert p.stale_stops >= 2 and p.silent_stops == 3 and p.limited == 1  # 0, 2 and 3 at tick 3
+    assert p.stops.stale >= 2 and p.stops.silent == 3 and p.limited == 1  # 0, 2 and 3 at tick 3
     for i, msgs in got.items():
         assert [vw(t) for t in msgs[-rp.ZERO_REPEATS :]] == [(0.0, 0.0)] * rp.ZERO_REPEATS, i
 
@@ -357,11 +358,15 @@ def test_a_command_late_for_its_tick_stops_the_robot_once():
         p = rp._Ros2Plant(
             session, scn, "s", rp.Ros2PlantConfig(), queue.SimpleQueue(), logging.getLogger("t")
         )
-        assert p.late_s == 0.025  # half a tick at 20 Hz
+        assert p.stops.late_s == 0.025  # half a tick at 20 Hz
 
         def tick(k: int) -> None:
             for i in range(scn.n):
-                p.pose[i], p.pose_at[i], p.pose_wall[i] = (0.5 * i, 0.0, 0.0), time.monotonic(), time.time()
+                p.poses.pose[i], p.poses.pose_at[i], p.poses.pose_wall[i] = (
+                    (0.5 * i, 0.0, 0.0),
+                    time.monotonic(),
+                    time.time(),
+                )
             p._on_tick(k, time.time())
 
         def cmd(k: int, v: float) -> None:
@@ -377,14 +382,14 @@ def test_a_command_late_for_its_tick_stops_the_robot_once():
         assert heard() == [0.2]
         tick(2)
         p._woken()  # the command of tick 2 is not late yet
-        assert heard() == [0.2] and p.late_stops == 0
-        time.sleep(p.late_s)
+        assert heard() == [0.2] and p.stops.late == 0
+        time.sleep(p.stops.late_s)
         p._woken()
         p._woken()  # once
-        assert heard() == [0.2, 0.0] and p.late_stops == 1
+        assert heard() == [0.2, 0.0] and p.stops.late == 1
         cmd(2, 0.3)  # late, but for this tick: driven
         p._woken()
-        assert heard() == [0.2, 0.0, 0.3] and p.late_stops == 1
+        assert heard() == [0.2, 0.0, 0.3] and p.stops.late == 1
         sub.undeclare()
         p.close()
 
@@ -411,14 +416,14 @@ def test_a_pose_the_robots_will_refuse_stops_its_robot_at_once():
             )
             for k, x in ((1, 0.0), (2, step + 0.003)):  # 3 mm too far: 1.5 mm of noise on each pose
                 for i in range(scn.n):
-                    p.pose[i], p.pose_at[i], p.pose_wall[i] = (
+                    p.poses.pose[i], p.poses.pose_at[i], p.poses.pose_wall[i] = (
                         (0.3 * i, 0.0, 0.0),
                         time.monotonic(),
                         time.time(),
                     )
-                p.pose[0] = (x, 0.0, 0.0)
+                p.poses.pose[0] = (x, 0.0, 0.0)
                 p._on_tick(k, time.time())
-            assert p.unreachable_stops == stops, noise
+            assert p.stops.unreachable == stops, noise
             assert p.applied[0].tolist() == [0.0, 0.0]
             p.close()
 

@@ -17,7 +17,6 @@ import math
 import os
 import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 
@@ -30,7 +29,9 @@ from fincoop_net.net import RoleResult
 from fincoop_net.net import messages as m
 from fincoop_net.net.plant_role import CMD, RESEND_S, PlantRole, percentiles
 from fincoop_net.net.role import role_session
-from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, wire_of, yaw_of
+from fincoop_net.net.ros2 import DEFAULT_DISTRO, Ros2Node, Ros2Wire, wire_of
+from fincoop_net.net.ros2_poses import FleetPoses
+from fincoop_net.net.ros2_safety import SafetyStops
 from fincoop_net.plant import LIMIT_SLACK, CommandCounts, sensed_by
 from fincoop_net.summary import Judge
 
@@ -40,11 +41,6 @@ ZERO_REPEATS = 3  # zero Twists sent at the end, 20 ms apart: one lost sample mu
 # A pose older than this stops its robot, by default: a real base publishes odometry at
 # 20-100 Hz with jitter, so a tick or two of a 100 Hz scenario would stop it between samples
 POSE_TIMEOUT_S = 0.1
-CLOCK_AGREE_S = 0.5  # a pose's stamp within this of our clock is taken as when it was measured
-# How long into a tick a robot's command for it may come before the robot is stopped: a
-# fraction of the tick, not below what a quiet loopback round trip's p99 is (~10 ms), at most
-# the tick (then the next tick's rule takes over)
-LATE_OF_TICK, LATE_MIN_S = 0.5, 0.02
 WAKE_S = 0.005  # the bridge's loop wakes at least this often: the late-command rule's resolution
 
 
@@ -93,18 +89,6 @@ def parse_origin(text: str) -> tuple[int, tuple[float, float, float]]:
     if not sep or i < 0 or len(parts) not in (2, 3) or not all(math.isfinite(p) for p in parts):
         raise ValueError(f"--odom-origin {text!r}: use I=X,Y or I=X,Y,HEADING (robot number, metres, rad)")
     return i, (parts[0], parts[1], parts[2] if len(parts) == 3 else 0.0)
-
-
-def to_scenario(
-    origin: tuple[float, float, float] | None, x: float, y: float, th: float
-) -> tuple[float, float, float]:
-    """A pose in a robot's odometry frame, in the scenario frame: the frame's origin pose
-    (ox, oy, oth) composed with it (a rotation by oth, then a shift)."""
-    if origin is None:
-        return x, y, th
-    ox, oy, oth = origin
-    c, s = math.cos(oth), math.sin(oth)
-    return ox + c * x - s * y, oy + s * x + c * y, math.remainder(th + oth, math.tau)
 
 
 def limited_twist(body: Body, a: float, b: float, heading: float) -> tuple[float, float, float]:
@@ -185,29 +169,23 @@ class _Ros2Plant(PlantRole):
         self.body = scn.body_model
         self.disk = scn.body == "disk"
         self.max_age = scn.max_command_age_ticks
-        self.stale_s = cfg.pose_timeout_s or max(POSE_TIMEOUT_S, (1 + self.max_age) * self.dt)
-        self.late_s = min(self.dt, max(LATE_OF_TICK * self.dt, LATE_MIN_S))
-        self.late_stopped: dict[int, int] = {}  # robot -> its newest command's tick when stopped late
         self.tick_seen = 0.0  # when the current tick came (monotonic)
         self.wire = wire_of(cfg.distro, cfg.domain_id)
         self.build = self.wire.build
         self.twist_type = TWIST_TYPES[cfg.twist]
-        self.pose_type = POSE_TYPES[cfg.pose_type]
-        self.lock = threading.Lock()
-        # robot -> (x, y, heading) in the scenario frame, and when it came (monotonic)
-        self.pose: dict[int, tuple[float, float, float]] = {}
-        self.pose_at: dict[int, float] = {}
-        # ... when it came by the wall clock, and the velocity it was moving with (scenario frame)
-        self.pose_wall: dict[int, float] = {}
-        self.vel: dict[int, tuple[float, float, float]] = {}
+        self.poses = FleetPoses(
+            self.wire.deserialize, POSE_TYPES[cfg.pose_type], cfg.origins,
+            cfg.pose_timeout_s or max(POSE_TIMEOUT_S, (1 + self.max_age) * self.dt), self.body.max_speed,
+            self._bad_ros_pose,
+        )  # fmt: skip
+        self.stops = SafetyStops(
+            self.n, self.dt, self.max_age, m.Reach.for_scenario(scn, pose=True), self._zero, log
+        )
         self.t0_wall: float | None = None  # the clock's schedule: tick k is due at t0 + k dt
-        self.has_twist = self.pose_type.endswith("Odometry")
         self.k = 0  # the clock's newest tick
         self.ticked = False
         self.last_cmd_k: dict[int, int] = {}
-        self.published = self.received = self.rejected = self.ros_rejected = 0
-        self.stale_stops = self.silent_stops = self.limited = self.late_stops = self.unreachable_stops = 0
-        self.reach = m.Reach.for_scenario(scn, pose=True)  # the robots' check of our poses
+        self.published = self.received = self.rejected = self.ros_rejected = self.limited = 0
         # the plant's judgement of the run from the robots' own poses (summary.Judge, as the
         # built-in world's), with the commands as the robots were told to move
         self.judge = Judge(scn)
@@ -232,7 +210,7 @@ class _Ros2Plant(PlantRole):
             self.node.publisher(cfg.topic(cfg.cmd_topic, i), self.twist_type) for i in range(self.n)
         ]
         for i in range(self.n):
-            self.node.subscribe(cfg.topic(cfg.pose_topic, i), self.pose_type, self._on_ros_pose(i))
+            self.node.subscribe(cfg.topic(cfg.pose_topic, i), self.poses.typename, self.poses.callback(i))
         self.cmd_ids = {m.cmd_key(swarm, i): i for i in range(self.n)}
         self.subs = [
             session.declare_subscriber(
@@ -246,39 +224,9 @@ class _Ros2Plant(PlantRole):
 
     # ------------------------------------------------------------ ROS side
 
-    def _on_ros_pose(self, i: int):
-        origin = self.cfg.origins.get(i)
-        typename = self.pose_type
-
-        def cb(cdr: bytes, _attachment: bytes | None) -> None:
-            try:
-                msg = self.wire.deserialize(cdr, typename)
-                p = msg.pose.pose if typename.endswith("Odometry") else msg.pose
-                x, y, th = p.position.x, p.position.y, yaw_of(p.orientation)
-                tw = msg.twist.twist if typename.endswith("Odometry") else None
-                body = (tw.linear.x, tw.linear.y, tw.angular.z) if tw is not None else (0.0, 0.0, 0.0)
-                if not all(math.isfinite(v) for v in (x, y, th, *body)):
-                    raise ValueError("a pose that is not finite")
-            except Exception as e:  # noqa: BLE001 -- a malformed sample is counted, never fatal
-                self.ros_rejected += 1
-                self.rejects.reject(
-                    f"ROS {self.cfg.topic(self.cfg.pose_topic, i)}", m.BadMessage(str(e)[:120])
-                )
-                return
-            pose = to_scenario(origin, x, y, th)
-            c, s = math.cos(pose[2]), math.sin(pose[2])
-            now = time.time()
-            # when the pose was measured: its stamp, if this host's clock and the robot's agree
-            # (a callback may run well after the sample came on a loaded host), else now
-            st = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            measured = st if abs(now - st) < CLOCK_AGREE_S else now
-            with self.lock:
-                self.pose[i] = pose
-                self.pose_at[i], self.pose_wall[i] = time.monotonic() - (now - min(now, measured)), measured
-                if tw is not None:  # the twist is in the body frame: turned into the scenario's
-                    self.vel[i] = (c * body[0] - s * body[1], s * body[0] + c * body[1], body[2])
-
-        return cb
+    def _bad_ros_pose(self, i: int, e: Exception) -> None:
+        self.ros_rejected += 1
+        self.rejects.reject(f"ROS {self.cfg.topic(self.cfg.pose_topic, i)}", m.BadMessage(str(e)[:120]))
 
     def _twist(
         self, i: int, v: float, vy: float, w: float, applied: tuple[float, float] = (0.0, 0.0)
@@ -289,11 +237,7 @@ class _Ros2Plant(PlantRole):
         else:
             msg = self.build.twist(v, w, vy)
         self.cmd_vel[i].put(msg)
-        if not self.has_twist:  # a bare pose says nothing of the velocity: take the commanded one
-            with self.lock:
-                th = self.pose.get(i, (0.0, 0.0, 0.0))[2]
-                c, s = math.cos(th), math.sin(th)
-                self.vel[i] = (c * v - s * vy, s * v + c * vy, w)
+        self.poses.commanded(i, v, vy, w)
 
     def _zero(self, i: int) -> None:
         self._twist(i, 0.0, 0.0, 0.0)
@@ -307,36 +251,12 @@ class _Ros2Plant(PlantRole):
 
     # ------------------------------------------------------------ swarm side
 
-    def _fresh(self, now: float) -> dict[int, tuple[float, float, float]]:
-        with self.lock:
-            return {i: p for i, p in self.pose.items() if now - self.pose_at[i] <= self.stale_s}
-
-    def _aligned(self) -> dict[int, tuple[float, float, float]]:
-        """Every robot's newest pose moved to the time its tick is due (t0 + k dt), along the
-        velocity it reported (at most max_speed, over at most the pose timeout): a robot's
-        odometry is sampled on its own clock, and without this two poses a tick apart could be
-        up to an odometry period more or less than a tick apart -- farther than the robot can
-        move in a tick, which the robots and the monitor refuse as unreachable."""
-        with self.lock:
-            known, wall, vel = dict(self.pose), dict(self.pose_wall), dict(self.vel)
-        due = time.time() if self.t0_wall is None else self.t0_wall + self.k * self.dt
-        vmax = self.body.max_speed
-        out = {}
-        for i, (x, y, th) in known.items():
-            vx, vy, w = vel.get(i, (0.0, 0.0, 0.0))
-            sp = math.hypot(vx, vy)
-            if vmax is not None and sp > vmax:
-                vx, vy = vx * vmax / sp, vy * vmax / sp
-            h = min(max(due - wall[i], -self.stale_s), self.stale_s)
-            out[i] = (x + vx * h, y + vy * h, math.remainder(th + w * h, math.tau))
-        return out
-
     def _publish(self) -> None:
         """Pose of the current tick of every robot with a fresh pose, with the robots it senses
         (every robot's newest pose, stale or not: a stopped robot is still where it stopped)."""
         now = time.monotonic()
-        fresh = self._fresh(now)
-        known = self._aligned()
+        fresh = self.poses.fresh(now)
+        known = self.poses.aligned(time.time() if self.t0_wall is None else self.t0_wall + self.k * self.dt)
         if not known:
             return
         ids = sorted(known)
@@ -350,7 +270,7 @@ class _Ros2Plant(PlantRole):
             for j in near[row][: m.MAX_SENSED]:
                 flat.append(ids[j])
                 flat += list(known[ids[j]])
-            self._within_reach(i, known[i])
+            self.stops.within_reach(i, self.k, known[i][:2])
             self.pubs[i].put(m.pose_payload(self.swarm, i, self.k, t, list(known[i]), self.k, flat))
             self.posed_at[i] = now
             self.published += 1
@@ -361,52 +281,9 @@ class _Ros2Plant(PlantRole):
             if self.k % self.judge_every == 0:
                 self._publish_judge(final=False)
 
-    def _within_reach(self, i: int, pose: tuple[float, float, float]) -> None:
-        """The robots' own check of a plant's pose (guards.Reach): a pose they will refuse
-        costs robot i this tick's command, so it is stopped now, not ``late_s`` later; and the
-        first time, the likely cause is logged (a noisy pose, and no world.pose_noise)."""
-        if self.reach is None:
-            return
-        try:
-            self.reach.check(i, self.k, pose[:2])
-            self.reach.accept(i, self.k, pose[:2])
-        except m.BadMessage as e:
-            self.unreachable_stops += 1
-            self._zero(i)
-            if self.unreachable_stops == 1:
-                self.log.warning(
-                    "robot %d: %s -- the robots refuse such a pose and lose the tick; if the robots' "
-                    "poses are noisy, say how much with --set world.pose_noise=M (docs/ros2.md)", i, e.reason,
-                )  # fmt: skip
-
-    def _safety(self) -> None:
-        """Each tick: a zero Twist to every robot whose pose is stale or whose controller fell silent."""
-        now = time.monotonic()
-        fresh = self._fresh(now)
-        for i in range(self.n):
-            last = self.last_cmd_k.get(i)
-            if i not in fresh and (i in self.pose or last is not None):
-                self.stale_stops += 1
-            elif last is not None and self.k - last > 1 + self.max_age:
-                self.silent_stops += 1
-            else:
-                continue
-            self._zero(i)
-
-    def _late(self) -> None:
-        """A zero Twist, once, to every robot whose command for the current tick has not come
-        ``late_s`` after the tick did here (with max_command_age_ticks N: none for N + 1
-        ticks): the robot would drive on with an older one."""
-        if not self.ticked or time.monotonic() - self.tick_seen < self.late_s:
-            return
-        for i, last in self.last_cmd_k.items():
-            if self.k - last > self.max_age and self.late_stopped.get(i) != last:
-                self.late_stopped[i] = last
-                self.late_stops += 1
-                self._zero(i)
-
     def _woken(self) -> None:
-        self._late()
+        if self.ticked:
+            self.stops.late_commands(self.k, self.tick_seen, self.last_cmd_k)
 
     def _on_tick(self, k: int, sent: float) -> None:
         self.ticked = True
@@ -416,7 +293,7 @@ class _Ros2Plant(PlantRole):
         self.tick_seen = time.monotonic()
         origin = sent - k * self.dt  # the least delayed tick tells the schedule best
         self.t0_wall = origin if self.t0_wall is None else min(self.t0_wall, origin)
-        self._safety()
+        self.stops.each_tick(k, self.poses.fresh(self.tick_seen), self.poses.pose, self.last_cmd_k)
         self._publish()
 
     def _on_cmd(self, key: str, payload: bytes, came: float) -> None:
@@ -435,9 +312,7 @@ class _Ros2Plant(PlantRole):
         if self.k - cmd.k > 1 + self.max_age:
             return  # too old to drive with (the world's rule: a command of tick k drives until
             # tick k + 1 + max_command_age_ticks)
-        with self.lock:
-            heading = self.pose.get(rid, (0.0, 0.0, 0.0))[2]
-        v, vy, w = limited_twist(self.body, cmd.a, cmd.b, heading)
+        v, vy, w = limited_twist(self.body, cmd.a, cmd.b, self.poses.heading(rid))
         a, b = cmd.a, cmd.b
         why = clamp_reason(self.body, a, b)
         if why is not None:
@@ -458,7 +333,7 @@ class _Ros2Plant(PlantRole):
         self.zero_all()
         self.log.info(
             "ros2 plant: %s at tick %d; %d stale-pose stops, %d silent-robot stops, %d limited, %d rejected",
-            reason, self.k, self.stale_stops, self.silent_stops, self.limited, self.rejected,
+            reason, self.k, self.stops.stale, self.stops.silent, self.limited, self.rejected,
         )  # fmt: skip
         self._publish_judge(final=True)  # before the counters: the monitor waits for those
         self._publish_stats(reason)
@@ -480,13 +355,10 @@ class _Ros2Plant(PlantRole):
             "v": m.SCHEMA_VERSION, "type": "world", "swarm": self.swarm, "k": self.k, "pid": os.getpid(),
             "published": self.published, "received": self.received,
             "rejected": self.rejected - self.order.withdrawn, "held": 0,
-            "stopped": self.stale_stops + self.silent_stops + self.late_stops + self.unreachable_stops,
-            "mispredicted": 0, "engine": "ros2",
+            "stopped": self.stops.total, "mispredicted": 0, "engine": "ros2",
             "engine_collisions": 0, "all_commands_ms": {}, "reason": reason[:200],
             "ros2": {
-                "stale_pose_stops": self.stale_stops, "silent_robot_stops": self.silent_stops,
-                "late_command_stops": self.late_stops, "unreachable_pose_stops": self.unreachable_stops,
-                "limited": self.limited, "ros_rejected": self.ros_rejected,
+                **self.stops.counts(), "limited": self.limited, "ros_rejected": self.ros_rejected,
                 "pose_to_cmd_ms": percentiles(self.native_ms),
                 "pose_to_cmd_vel_ms": percentiles(self.cmd_ms),
             },
