@@ -31,11 +31,14 @@ Keeping a new test cheap:
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import pytest
 from helpers import EXAMPLES_SCALE, HYPOTHESIS_PROFILE, LoopbackServer
 from hypothesis import settings
+
+REALTIME_GROUP = "realtime"
 
 if HYPOTHESIS_PROFILE not in EXAMPLES_SCALE:
     raise pytest.UsageError(f"HYPOTHESIS_PROFILE={HYPOTHESIS_PROFILE!r}: not one of {sorted(EXAMPLES_SCALE)}")
@@ -61,3 +64,85 @@ def sink():
     s = LoopbackServer(echo=False)
     yield s
     s.close()
+
+
+# ---------------------------------------------------------------- --realtime-apart
+# The whole suite in one call on both cores: the tests with a wall-clock bound (marker
+# ``realtime``) run one at a time on one worker at normal priority, every other test on the
+# other workers at idle priority (SCHED_IDLE: the kernel runs them only when no normal task
+# wants the core, and a waking realtime role preempts them at once). The realtime runs then see
+# a nearly quiet machine while the CPU-bound rest fills what they leave.
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--realtime-apart",
+        action="store_true",
+        help="with -n: the realtime-marked tests one at a time on one worker at normal priority, "
+        "every other test at idle priority on the others (Linux SCHED_IDLE)",
+    )
+
+
+def _apart(config: pytest.Config) -> bool:
+    return bool(config.getoption("realtime_apart", False))
+
+
+def _group(item: pytest.Item) -> str | None:
+    """The xdist group of ``item`` under --realtime-apart: the realtime tests one group; a
+    net module's other tests one group per module (its module fixtures set up once); a quick
+    test none (spread one by one)."""
+    if item.get_closest_marker("realtime"):
+        return REALTIME_GROUP
+    if item.get_closest_marker("net") or item.get_closest_marker("netns"):
+        return item.nodeid.split("::", 1)[0]
+    return None
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not _apart(config):
+        return
+    # Realtime first (the first unit, so the first worker takes it and starts it at once), then
+    # the net modules (the longest units), then the quick tests that fill the tail.
+    rank = {REALTIME_GROUP: 0}
+    items.sort(key=lambda it: 2 if (g := _group(it)) is None else rank.get(g, 1))
+    for it in items:
+        if (g := _group(it)) is not None:
+            it.add_marker(pytest.mark.xdist_group(g))
+    # a worker sends these groups only under --dist loadgroup (xdist reads this option of the
+    # worker's own command line, where addopts says worksteal)
+    config.option.loadgroup = True
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist's own (--dist from addopts)
+def pytest_xdist_make_scheduler(config: pytest.Config, log):
+    if not _apart(config):
+        return None
+    from xdist.scheduler import LoadGroupScheduling
+
+    config.option.loadscopereorder = False  # keep the order above: realtime first
+    return LoadGroupScheduling(config, log)
+
+
+_worker_priority: list[str] = []  # "normal" or "idle", decided by the worker's first test
+
+
+def _set_idle() -> None:
+    """Every thread of this process to SCHED_IDLE (children inherit it). Irreversible without
+    privilege, so a worker only does it before its first test that is not realtime."""
+    for tid in os.listdir("/proc/self/task"):
+        with contextlib.suppress(ProcessLookupError):  # a thread that just ended
+            os.sched_setscheduler(int(tid), os.SCHED_IDLE, os.sched_param(0))
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    if not _apart(item.config) or not hasattr(os, "SCHED_IDLE"):
+        return
+    realtime = item.get_closest_marker("realtime") is not None
+    if not _worker_priority:
+        _worker_priority.append("normal" if realtime else "idle")
+        if not realtime:
+            _set_idle()
+    elif realtime and _worker_priority[0] == "idle":
+        pytest.fail("--realtime-apart: a realtime test on an idle-priority worker (realtime must come first)")

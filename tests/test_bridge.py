@@ -79,6 +79,7 @@ class FakeFleet:
             self.log.append((robot, v, omega))
 
 
+@pytest.mark.realtime
 def test_the_example_bridge_drives_a_fake_fleet_to_the_target(tmp_path):
     from fincoop_net.core.controller import initial_pose
     from fincoop_net.scenario import load

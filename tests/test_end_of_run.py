@@ -26,6 +26,7 @@ def _reset_close(c: socket.socket) -> None:
 
 
 @pytest.mark.parametrize("how", ["reset", "close"])
+@pytest.mark.realtime
 def test_shaper_delivers_its_delay_queue_when_the_sender_resets_or_the_shaper_closes(how, sink):
     delay = 1.0  # long enough that the bytes are still held when the reset or the close comes
     sh = LinkShaper(upstream=("127.0.0.1", sink.port), up=Shape(delay_s=delay), name="t")
@@ -65,6 +66,7 @@ def test_summary_figures_separate_late_lost_and_not_acted():
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_delay_200ms_run_summary_is_what_its_record_says(tmp_path):
     """The summary of a run whose states are all late is computed from what arrived: its
     final tracking error is the error of the last record (every robot's pose and state in

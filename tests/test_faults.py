@@ -83,6 +83,7 @@ def test_no_shape_forwards_both_ways_and_counts(echo):
     ("delay", "direction", "added"),
     [(0.05, "up", 0.05), (0.1, "down", 0.1), (0.05, "both", 0.1)],
 )
+@pytest.mark.realtime
 def test_delay_is_added_within_15ms(echo, delay, direction, added):
     with LinkShaper(upstream=("127.0.0.1", echo.port)) as sh, _client(sh) as c:
         base = _least_rtt(c)
@@ -113,6 +114,7 @@ def _one_way(sh: LinkShaper, sink: LoopbackServer, count: int, gap_s: float) -> 
     return out
 
 
+@pytest.mark.realtime
 def test_jitter_keeps_order_and_spreads_latency(sink):
     with LinkShaper(upstream=("127.0.0.1", sink.port), up=Shape(0.03, 0.02), seed=7) as sh:
         got = _one_way(sh, sink, 120, 0.004)
@@ -132,6 +134,7 @@ def test_jitter_keeps_order_and_spreads_latency(sink):
     )
 
 
+@pytest.mark.realtime
 def test_bandwidth_cap_within_20_percent(sink):
     rate = 200e3
     total = 240_000
@@ -253,6 +256,7 @@ _ECHO_ROUTER = textwrap.dedent(
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_zenoh_pubsub_round_trip_carries_the_delay():
     import json
     import queue
@@ -623,6 +627,7 @@ def link_fault_run(tmp_path_factory):
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_link_faults_realtime_run_completes_without_collision(link_fault_run):
     import json
 
@@ -657,6 +662,7 @@ def test_link_faults_realtime_run_completes_without_collision(link_fault_run):
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_paused_robot_is_detected_after_the_lease_and_comes_back(link_fault_run):
     out, r = link_fault_run
     assert r.returncode == 0, r.stderr
@@ -668,6 +674,7 @@ def test_paused_robot_is_detected_after_the_lease_and_comes_back(link_fault_run)
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_realtime_robust_law_under_100ms_delay_tracks_as_without(tmp_path):
     """docs/model.md §7: 100 ms on every link; the robust law's tracking error stays within 1.5x of
     the no-delay one (simulate's, over the same window), with 0 collisions. The consensus
@@ -744,6 +751,7 @@ def test_fault_records_round_trip_and_junk_is_refused(tmp_path):
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_slow_monitor_link_does_not_slow_the_swarm(tmp_path):
     """A monitor behind a 20 kB/s link with a 64 kB queue (so TCP back-pressure reaches the
     router: the swarm sends it more than that) falls seconds behind, while a second
@@ -827,6 +835,7 @@ def test_the_world_waits_for_a_restarted_clock_as_the_monitor_does(tmp_path):
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_realtime_controllers_follow_a_restarted_clock(tmp_path):
     """A realtime run with a world: the robots do not hear the clock mid-run while their poses
     come; when the clock restarts the poses stop, the robots listen, and the run goes on with

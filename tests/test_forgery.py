@@ -95,6 +95,7 @@ def test_forged_far_future_tick_and_state_change_nothing_in_lockstep(lockstep_fo
     assert np.abs(np.array([r["pos"] for r in ticks]) - ref.positions).max() <= 1e-9
 
 
+@pytest.mark.realtime
 def test_forged_far_future_tick_and_state_realtime_keeps_tracking(tmp_path):
     # 11 s: simulate has settled by ~8.2 s (tracking error 0.037 at 8 s, 7e-5 at 11 s). A
     # realtime run on a loaded host converges up to a second or two later (its states are

@@ -142,6 +142,7 @@ def test_the_delayed_model_without_delay_is_the_swarm():
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_realtime_100ms_delay_plans_ahead(tmp_path):
     """`fincoop run --fault delay=100ms` on the default scenario: the launcher sets the lead,
     the world applies planned commands, nothing touches, and the swarm gets through the

@@ -21,7 +21,7 @@ from fincoop_net.rundata import load_run
 from fincoop_net.runlog import read_log
 from fincoop_net.scenario import load, with_overrides
 
-pytestmark = pytest.mark.net
+pytestmark = [pytest.mark.net, pytest.mark.realtime]  # every test reads one realtime run's timing
 
 # The paper's point robots (the recovery of the runtime, not bodies, is measured here: a
 # killed disk robot's body stays where it stopped and may block a passage, a different

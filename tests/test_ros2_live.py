@@ -136,6 +136,7 @@ def test_fake_fleet_closes_the_loop_is_stopped_at_the_end_and_a_peer_sees_the_sw
     assert len({tuple(round(v, 3) for v in p) for p in moved}) == len(moved)
 
 
+@pytest.mark.realtime
 def test_a_killed_robot_is_stopped_and_sigint_stops_every_robot(loop_factory):
     # poses as geometry_msgs/PoseStamped (motion capture), not Odometry
     topic = ("--pose-type", "pose")
@@ -247,8 +248,17 @@ def _peer_sees_the_swarm(tmp: Path, port: int, run_log: Path) -> None:
                     router_port=port,
                 )  # fmt: skip
             )
+
+        def spaces_heard() -> set[str]:
+            return {mk.ns for m in list(got.get("/fincoop/markers", [])) for mk in m.markers}
+
+        # the static markers (obstacles, workspace) come again every STATIC_EVERY_S for a plain
+        # subscriber like these: one that subscribed after their first copy hears them only then,
+        # while > 5 of every other topic can come sooner (the markers at the run's rate)
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (all(len(got.get(t, [])) > 5 for t in wanted)):
+        while time.monotonic() < deadline and not (
+            all(len(got.get(t, [])) > 5 for t in wanted) and {"obstacles", "workspace"} <= spaces_heard()
+        ):
             time.sleep(0.1)
         assert set(got) == set(wanted), f"heard only {sorted(got)}: {run_log.read_text()[-1500:]}"
         odom = got["/fincoop/robot3/odom"][-1]

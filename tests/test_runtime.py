@@ -225,6 +225,7 @@ def realtime_run(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text()), wall
 
 
+@pytest.mark.realtime
 def test_realtime_completes_settles_without_collision(realtime_run):
     out, s, wall = realtime_run
     _contract_ok(out)
@@ -266,6 +267,7 @@ def test_realtime_completes_settles_without_collision(realtime_run):
     assert (np.median(lat_by_robot, axis=0) < period_ms).all(), np.median(lat_by_robot, axis=0)
 
 
+@pytest.mark.realtime
 def test_realtime_robots_hear_only_neighbours(realtime_run):
     _, s, _ = realtime_run
     graph = load(SW).graph
@@ -651,6 +653,7 @@ def test_bad_poses_are_rejected_counted_and_change_nothing(tmp_path):
     assert np.abs(pos - ref.positions).max() <= 1e-9
 
 
+@pytest.mark.realtime
 def test_state_zero_is_resent_less_and_less_often_before_the_clock_starts():
     """Before tick 0 a robot re-sends its state 0 at growing intervals (robot.REPUBLISH_S
     doubling up to REPUBLISH_MAX_S): late joiners still hear it, and a large swarm waiting

@@ -21,6 +21,7 @@ def test_schedule_gives_every_fault_once_and_keeps_the_last_interval_free():
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_a_short_soak_exercises_every_fault_and_passes(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "scripts" / "soak.py"), "--minutes", "0.25", "--every", "3",

@@ -147,6 +147,7 @@ def _robot_pid(launcher: int, i: int) -> int:
 
 
 @pytest.mark.net
+@pytest.mark.realtime
 def test_a_killed_robot_is_restarted_and_rejoins_while_the_swarm_goes_on(tmp_path):
     """--restart robots: SIGKILL robot 2 mid-run. The run completes (rc 0, where without the
     flag it fails), summary.json lists the restart and its time to rejoin, the world held the

@@ -233,6 +233,7 @@ def _run_realtime(
 
 
 @pytest.mark.timeout(240)
+@pytest.mark.realtime
 def test_stuck_client_does_not_slow_the_swarm(tmp_path) -> None:
     port = free_port()
     base, _, _ = _run_realtime(tmp_path, "plain")
@@ -261,6 +262,7 @@ def test_stuck_client_does_not_slow_the_swarm(tmp_path) -> None:
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.realtime
 def test_stuck_client_drops_frames_without_blocking() -> None:
     """The view's server (fincoop_net.view.foxglove_server) with a client that never reads: 100-robot
     frames logged as fast as they can be built never wait for it, and most of them never reach it."""
