@@ -67,19 +67,26 @@ def sink():
 
 
 # ---------------------------------------------------------------- --realtime-apart
-# The whole suite in one call on both cores: the tests with a wall-clock bound (marker
-# ``realtime``) run one at a time on one worker at normal priority, every other test on the
-# other workers at idle priority (SCHED_IDLE: the kernel runs them only when no normal task
-# wants the core, and a waking realtime role preempts them at once). The realtime runs then see
-# a nearly quiet machine while the CPU-bound rest fills what they leave.
+# The whole suite in one call on both cores, in three lanes by priority. The tests with a
+# wall-clock bound (marker ``realtime``) run one at a time on one worker at normal priority;
+# the tests that run a realtime swarm to its end with no bound of their own (marker ``paced``:
+# a clock starved for seconds still ends the run as overrun) one at a time on a second worker
+# at nice PACED_NICE; every other test on the other workers at idle priority (SCHED_IDLE: the
+# kernel runs them only when no other task wants the core, and a waking role of a realtime run
+# preempts them at once). The realtime runs then see a nearly quiet machine while the
+# CPU-bound rest fills what they leave.
+
+PACED_GROUP = "paced"
+PACED_NICE = 10  # a tenth of a nice-0 task's share when both want the core
+_LANES = {REALTIME_GROUP: 0, PACED_GROUP: 1}  # the order the lanes start in; the rest after
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--realtime-apart",
         action="store_true",
-        help="with -n: the realtime-marked tests one at a time on one worker at normal priority, "
-        "every other test at idle priority on the others (Linux SCHED_IDLE)",
+        help="with -n 4: the realtime tests one at a time at normal priority, the paced ones one "
+        "at a time at nice 10, every other test at idle priority (Linux SCHED_IDLE)",
     )
 
 
@@ -88,11 +95,12 @@ def _apart(config: pytest.Config) -> bool:
 
 
 def _group(item: pytest.Item) -> str | None:
-    """The xdist group of ``item`` under --realtime-apart: the realtime tests one group; a
-    net module's other tests one group per module (its module fixtures set up once); a quick
-    test none (spread one by one)."""
-    if item.get_closest_marker("realtime"):
-        return REALTIME_GROUP
+    """The xdist group of ``item`` under --realtime-apart: the realtime tests one group, the
+    paced ones another; a net module's other tests one group per module (its module fixtures
+    set up once); a quick test none (spread one by one)."""
+    for lane in _LANES:
+        if item.get_closest_marker(lane):
+            return lane
     if item.get_closest_marker("net") or item.get_closest_marker("netns"):
         return item.nodeid.split("::", 1)[0]
     return None
@@ -102,10 +110,11 @@ def _group(item: pytest.Item) -> str | None:
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     if not _apart(config):
         return
-    # Realtime first (the first unit, so the first worker takes it and starts it at once), then
-    # the net modules (the longest units), then the quick tests that fill the tail.
-    rank = {REALTIME_GROUP: 0}
-    items.sort(key=lambda it: 2 if (g := _group(it)) is None else rank.get(g, 1))
+    # The lanes first (the first units: one worker each takes them and starts them at once),
+    # then the net modules (the longest units), then the quick tests that fill the tail.
+    items.sort(
+        key=lambda it: len(_LANES) + (_group(it) is None) if _group(it) not in _LANES else _LANES[_group(it)]
+    )
     for it in items:
         if (g := _group(it)) is not None:
             it.add_marker(pytest.mark.xdist_group(g))
@@ -120,29 +129,35 @@ def pytest_xdist_make_scheduler(config: pytest.Config, log):
         return None
     from xdist.scheduler import LoadGroupScheduling
 
-    config.option.loadscopereorder = False  # keep the order above: realtime first
+    config.option.loadscopereorder = False  # keep the order above: the lanes first
     return LoadGroupScheduling(config, log)
 
 
-_worker_priority: list[str] = []  # "normal" or "idle", decided by the worker's first test
+_worker_level: list[int] = []  # this worker's priority: 0 normal, 1 nice, 2 idle
 
 
-def _set_idle() -> None:
-    """Every thread of this process to SCHED_IDLE (children inherit it). Irreversible without
-    privilege, so a worker only does it before its first test that is not realtime."""
-    for tid in os.listdir("/proc/self/task"):
+def _lower_to(level: int) -> None:
+    """Every thread of this process (children inherit it) to ``level``. Without privilege a
+    process can only lower its priority, so a worker goes down a level when a test needs it
+    and the lanes come first."""
+    for tid in map(int, os.listdir("/proc/self/task")):
         with contextlib.suppress(ProcessLookupError):  # a thread that just ended
-            os.sched_setscheduler(int(tid), os.SCHED_IDLE, os.sched_param(0))
+            if level == 1:
+                os.setpriority(os.PRIO_PROCESS, tid, PACED_NICE)  # per thread on Linux
+            else:
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item: pytest.Item) -> None:
     if not _apart(item.config) or not hasattr(os, "SCHED_IDLE"):
         return
-    realtime = item.get_closest_marker("realtime") is not None
-    if not _worker_priority:
-        _worker_priority.append("normal" if realtime else "idle")
-        if not realtime:
-            _set_idle()
-    elif realtime and _worker_priority[0] == "idle":
-        pytest.fail("--realtime-apart: a realtime test on an idle-priority worker (realtime must come first)")
+    level = _LANES.get(_group(item), 2)
+    now = _worker_level[0] if _worker_level else 0
+    if level < now:
+        pytest.fail(
+            f"--realtime-apart: a {_group(item)} test on a lower-priority worker (the lanes come first)"
+        )
+    if level > now:
+        _lower_to(level)
+        _worker_level[:] = [level]

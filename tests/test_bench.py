@@ -187,6 +187,7 @@ def test_monitor_growth_uses_the_samples_inside_the_ticks():
 
 
 @pytest.mark.net
+@pytest.mark.paced
 def test_runtime_row_of_a_real_run(tmp_path):
     """One real `fincoop run` as the runtime table measures it: its numbers, and the table
     and headline sentences drawn from them. 2.5 s: the monitor's memory is read from a second

@@ -215,6 +215,7 @@ def _logged_faults(out) -> list[dict]:
     return [r["detail"] for r in read_log(out / "run.fclog").records if r.get("event") == "fault"]
 
 
+@pytest.mark.paced
 def test_only_the_plans_fault_records_are_logged(tmp_path):
     """A run with --fault: the launcher's records are logged; a forged record of another
     time, and a copy of a genuine one under a new number, are rejected and counted."""
@@ -273,12 +274,14 @@ def realtime_forged(tmp_path_factory):
     return s, live.out, pos
 
 
+@pytest.mark.paced
 def test_forged_probe_pongs_are_rejected_and_do_not_make_the_rtt(realtime_forged):
     s, _, _ = realtime_forged
     assert s["zenoh_rtt_ms"]["p99"] < 1000, s["zenoh_rtt_ms"]
     assert s["messages"]["monitor_rejected_reasons"].get("forged or stale pong") == 20
 
 
+@pytest.mark.paced
 def test_a_forged_stop_done_does_not_end_a_realtime_run(realtime_forged):
     s, _, _ = realtime_forged
     assert s["completed"] is True and s["ticks"] == int(RT_DURATION * load(SW).rate), s["stop_reason"]
@@ -289,12 +292,14 @@ def test_a_forged_stop_done_does_not_end_a_realtime_run(realtime_forged):
     assert s["messages"]["monitor_rejected_reasons"].get("stop withdrawn") == 1
 
 
+@pytest.mark.paced
 def test_a_forged_fault_record_is_rejected_in_a_run_without_faults(realtime_forged):
     s, out, _ = realtime_forged
     assert _logged_faults(out) == []
     assert s["messages"]["monitor_rejected_reasons"].get("fault record not in the run's plan") == 1
 
 
+@pytest.mark.paced
 def test_a_forged_state_that_jumps_is_rejected(realtime_forged):
     """The monitor and robot 2's neighbours reject the jump as unreachable; the monitor keeps
     taking robot 2's genuine states (a forged state that were taken would refuse them as

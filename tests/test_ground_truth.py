@@ -51,6 +51,7 @@ def _burst(live: LiveRun, seconds: float) -> int:
     return sent
 
 
+@pytest.mark.paced
 def test_a_forged_command_burst_is_clamped_refused_and_judged_by_the_world(tmp_path):
     limit = load(SW).params.max_speed
     with LiveRun(tmp_path, "--duration", "6.0") as live:

@@ -235,7 +235,7 @@ def test_builtin_scenario_starts_clear_and_no_leftovers(tmp_path, monkeypatch):
     assert os.listdir(tmp_path) == []
     assert set(os.listdir(tempfile.gettempdir())) - before_tmp == set()
     assert plt.get_fignums() == []
-    assert matplotlib.get_backend() == backend
+    assert matplotlib.get_backend().lower() == backend.lower()  # names are case-blind: "Agg" is "agg"
 
 
 @pytest.mark.parametrize("kinematics", ["unicycle", "single-integrator"])

@@ -60,6 +60,7 @@ def test_bench_profile_prints_the_split_and_the_messages():
 
 
 @pytest.mark.net
+@pytest.mark.paced
 def test_live_profile_reads_every_role(tmp_path):
     res = live_profile("paper-ring5", 3, 20.0, 3.0, tmp_path / "run")
     assert "error" not in res, res

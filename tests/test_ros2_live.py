@@ -113,6 +113,7 @@ def _moved(cmds: list) -> list:
     return [c for c in cmds if any(c[1:])]
 
 
+@pytest.mark.paced
 def test_fake_fleet_closes_the_loop_is_stopped_at_the_end_and_a_peer_sees_the_swarm(loop_factory):
     # TwistStamped on cmd_vel (Jazzy's diff_drive_controller), the fleet subscribing to that type:
     # a Twist subscriber would hear nothing (another type, another key) and the robots not move

@@ -12,6 +12,7 @@ def _main(argv: list[str]) -> int:
     return load_file("scripts/runtime_sweep.py").main(argv)
 
 
+@pytest.mark.paced
 def test_a_seed_passes_every_check_again_into_the_same_out(tmp_path, capsys):
     """Twice into one --out: each sweep runs afresh in a directory of its own (a run
     directory must be new; the second once failed on the first's and read its summaries)."""

@@ -209,6 +209,7 @@ def _children_cmdlines(pid: int) -> dict[int, list[str]]:
 
 
 @pytest.mark.parametrize("prefork", ["1", "0"])
+@pytest.mark.paced
 def test_every_role_is_forked_unless_turned_off(tmp_path, prefork):
     """fincoop run forks the monitor, clock, world and robots (each shows ``fincoop ROLE``);
     with FINCOOP_PREFORK=0 each is exec'd as ``python -m fincoop_net ROLE``. Either way the

@@ -86,6 +86,7 @@ def test_cli_refuses_it_in_one_line_with_exit_2(tmp_path):
 
 
 @pytest.mark.net
+@pytest.mark.paced
 def test_an_overloaded_clock_stops_at_its_duration_plus_a_grace_with_a_summary(tmp_path):
     """rate=100000 with --force: the clock cannot publish its ticks in time; the run ends
     within duration + 15 s, with a summary that says why and is not complete."""

@@ -46,6 +46,7 @@ def test_row_reads_the_shares_of_the_robot_ticks(tmp_path):
 
 
 @pytest.mark.net
+@pytest.mark.paced
 def test_a_real_run_is_one_row_of_its_own_figures(tmp_path, capsys):
     mod = _script()
     rc = mod.main(["--runs", "1", "--robots", "5", "--duration", "1", "--probe", "--out", str(tmp_path)])

@@ -137,6 +137,7 @@ def _stop(*procs: subprocess.Popen) -> None:
 
 
 @pytest.mark.timeout(180)
+@pytest.mark.paced
 def test_view_shows_the_robots_where_the_log_has_them(tmp_path) -> None:
     ep = loopback_endpoint(free_port())
     ws_port = free_port()
