@@ -9,7 +9,8 @@ Budget (CI: a clean clone on 2 cores, README's test command):
   start costs seconds of wall time, a realtime run its ``--duration`` on top. The tier is
   CPU-bound (~500 CPU s on a quiet host): on both cores it ends only 1.7x sooner and its
   realtime timing checks fail, so it runs serially. An exec'd role costs ~1 CPU s to start
-  (``--fault`` runs exec every role; other runs fork them from a warm launcher): share a run.
+  (``fincoop run`` forks its roles from a warm launcher, ``--fault`` runs too; a role started
+  by hand, or with FINCOOP_PREFORK=0, is exec'd): share a run.
 
 Keeping a new test cheap:
 - Property tests: ``@settings(max_examples=examples(n))`` (helpers.examples), n sized so the

@@ -48,6 +48,7 @@ def test_forked_child_waits_shows_its_command_line_and_reports_its_exit(tmp_path
         env = {{**os.environ, "FINCOOP_PARENT_PID": str(os.getpid())}}
         ok = pre.fork(7, argv, tmp / "robot-7.log", env)
         killed = pre.fork(8, argv[:-1] + ["8"], tmp / "robot-8.log", env)
+        own = pre.fork(9, argv[:-1] + ["9"], tmp / "robot-9.log", env)
         def read_cmdline():
             return Path(f"/proc/{{ok.pid}}/cmdline").read_bytes().decode().rstrip("\\0").split("\\0")
 
@@ -59,9 +60,11 @@ def test_forked_child_waits_shows_its_command_line_and_reports_its_exit(tmp_path
         cmdline = read_cmdline()
         pgid = os.getpgid(ok.pid)
         killed.send_signal(signal.SIGKILL)
-        # robot 7 gets a malformed endpoint: the CLI's own one-line error, exit 2, naming it
-        pre.release("bogus-endpoint")
-        rc = [ok.wait(timeout=40), killed.wait(timeout=10)]
+        # robot 7 gets a malformed endpoint in its slot: the CLI's own one-line error, exit 2,
+        # naming it; robot 9 gets a command line of its own (as a robot behind its shaper does)
+        own_argv = argv[:3] + ["robot", "--connect", "bogus-nine", "--id", "9"]
+        pre.release("bogus-endpoint", {{("robot", 9): own_argv}})
+        rc = [ok.wait(timeout=40), killed.wait(timeout=10), own.wait(timeout=40)]
         print(json.dumps(dict(waiting=waiting, cmdline=cmdline, pgid=pgid, pid=ok.pid, rc=rc)))
         """,
         timeout=120,
@@ -69,9 +72,11 @@ def test_forked_child_waits_shows_its_command_line_and_reports_its_exit(tmp_path
     assert out["waiting"] == [None, None]  # both wait for the endpoint
     assert out["cmdline"][:2] == ["fincoop", "robot"] and out["cmdline"][-2:] == ["--id", "7"]
     assert out["pgid"] == out["pid"]  # its own process group, like Popen(process_group=0)
-    assert out["rc"] == [2, -9]
+    assert out["rc"] == [2, -9, 2]
     log = (tmp_path / "robot-7.log").read_text().strip().splitlines()
     assert log and log[-1].startswith("fincoop: error: robot 7: ") and "bogus-endpoint" in log[-1]
+    log = (tmp_path / "robot-9.log").read_text().strip().splitlines()
+    assert log and log[-1].startswith("fincoop: error: robot 9: ") and "bogus-nine" in log[-1], log
 
 
 def test_aborted_children_exit_without_running(tmp_path):
@@ -211,7 +216,8 @@ def _children_cmdlines(pid: int) -> dict[int, list[str]]:
 @pytest.mark.parametrize("prefork", ["1", "0"])
 @pytest.mark.paced
 def test_every_role_is_forked_unless_turned_off(tmp_path, prefork):
-    """fincoop run forks the monitor, clock, world and robots (each shows ``fincoop ROLE``);
+    """fincoop run forks the monitor, clock, world and robots (each shows ``fincoop ROLE``),
+    also under ``--fault``, where each robot is released with its own shaper's endpoint;
     with FINCOOP_PREFORK=0 each is exec'd as ``python -m fincoop_net ROLE``. Either way the
     summary's processes are exactly the launcher's children, one per role."""
     import time
@@ -219,6 +225,8 @@ def test_every_role_is_forked_unless_turned_off(tmp_path, prefork):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--mode", "realtime", "--duration", "3"]
     cmd += ["--out", str(out), "--no-plot", "--no-progress"]
+    if prefork == "1":
+        cmd += ["--fault", "delay=20ms"]  # every robot behind a shaper of its own
     p = subprocess.Popen(
         cmd,
         stdout=subprocess.DEVNULL,
@@ -253,6 +261,9 @@ def test_every_role_is_forked_unless_turned_off(tmp_path, prefork):
     assert procs.pop("launcher") == p.pid
     assert set(procs.values()) == set(kids)
     assert all(procs[r] == roles[r][0] for r in ("monitor", "clock", "world"))
+    if prefork == "1":  # each robot's traffic crossed its own shaper: it had that endpoint
+        links = s["faults"]["links"]
+        assert all(links[f"access/{i}"]["up"]["bytes_out"] > 5000 for i in range(5)), links
 
 
 def test_forked_robots_take_the_launchers_resolution_of_an_unchanged_file(tmp_path, monkeypatch):

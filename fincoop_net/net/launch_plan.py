@@ -151,7 +151,7 @@ def plan_run(
                     f"{flag} {ep!r}: a Zenoh endpoint is <protocol>/<address>, e.g. tcp/0.0.0.0:7447"
                 )
     make_config("router", connect=list(connect), listen=list(listen))
-    forked = plan is None and run_args is not None and os.environ.get(spawner.PREFORK_ENV, "1").strip() != "0"
+    forked = run_args is not None and os.environ.get(spawner.PREFORK_ENV, "1").strip() != "0"
     if plant not in PLANTS:
         raise ValueError(f"--plant must be one of {', '.join(PLANTS)}, got {plant!r}")
     ros, ros_plant = ros or {}, ros_plant or {}

@@ -45,6 +45,8 @@ __all__ = [
 ]
 
 EXIT_USAGE = 2
+# the --fault kinds that start a role process again while the run goes on
+RESTART_FAULTS = frozenset({"restart", "clock-restart", "monitor-restart"})
 
 
 class _Signals:
@@ -120,8 +122,9 @@ def run_swarm(plan: LaunchPlan, *, start_timeout_s: float | None = None, grace_s
 
 def start_window_s(n_robots: int, *, forked: bool) -> float:
     """How long the launcher waits for the first tick. A forked robot is already imported;
-    an exec'd one (with ``--fault``, or ``FINCOOP_PREFORK=0``) starts an interpreter and
-    imports numpy and Zenoh, about a CPU-second each, and the robots share the cores."""
+    an exec'd one (``FINCOOP_PREFORK=0``, or a launcher that could not fork) starts an
+    interpreter and imports numpy and Zenoh, about a CPU-second each, and the robots share
+    the cores."""
     return 20.0 + (0.25 if forked else 1.5) * n_robots
 
 
@@ -163,9 +166,11 @@ def _undo_start(plan: LaunchPlan) -> None:
 def _prefork(plan: LaunchPlan, launched_at: float) -> spawner.Prefork | None:
     """The monitor, clock, world and robots forked from this process, already imported
     (net/spawner.py: no interpreter start and no imports per child, docs/runtime.md
-    "Performance"), or None: then they are exec'd. Not with faults: their endpoints
-    are the shapers', known only later. Their argvs are the exec'd ones without faults."""
-    if plan.faults is not None or plan.run_args is None:
+    "Performance"), or None: then they are exec'd. The argvs they are forked with are what
+    ``ps`` shows while they wait; each is released with its own exec'd command line
+    (_Supervisor.run: under ``--fault`` a robot's endpoint is its shaper's, known only once
+    the router is up)."""
+    if plan.run_args is None:
         return None
     env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **plan.extra_env}
     preload_role_scenario(plan.scenario_arg)  # once here, not once in every forked process
@@ -202,10 +207,12 @@ def _prefork(plan: LaunchPlan, launched_at: float) -> spawner.Prefork | None:
 
 
 def _zygote(plan: LaunchPlan) -> spawner.Zygote | None:
-    """With --restart robots, the zygote that forks restarted robots once this process runs
-    Zenoh threads (net/spawner.py), made before the router; None where forking is not safe
-    (they are exec'd then)."""
-    if not plan.restart or plan.run_args is None or not spawner.can_prefork():
+    """With --restart robots or a --fault that starts a role again (restart, clock-restart,
+    monitor-restart), the zygote that forks those roles once this process runs Zenoh threads
+    (net/spawner.py), made before the router; None where forking is not safe (they are
+    exec'd then)."""
+    restarts = plan.faults is not None and bool(plan.faults.kinds() & RESTART_FAULTS)
+    if not (plan.restart or restarts) or plan.run_args is None or not spawner.can_prefork():
         return None
     preload_role_scenario(plan.scenario_arg)  # resolved once, here, for every restarted robot
     try:

@@ -4,11 +4,13 @@
 Before it opens its router the launcher forks one child per robot (``prefork_robots``) and
 one each for the monitor, the clock and the world (``Prefork.fork``). A child is an
 ordinary OS process that opens its own Zenoh session after the fork, waits on a pipe for
-the router's endpoint, runs the exec'd command line through ``run`` (the CLI's entry, handed
-over: this module imports no CLI) and ends with ``os._exit``. To the launcher it looks like
-a ``subprocess.Popen`` (``ForkedProcess``). Only where it is safe (``can_prefork``); else,
-or with ``FINCOOP_PREFORK=0``, the roles are exec'd. ``Zygote`` forks the robots that
-``--restart robots`` starts again, from a process made before the router.
+its command line (``Prefork.release``: each child its own, e.g. a robot's shaper endpoint
+under ``--fault``), runs it through ``run`` (the CLI's entry, handed over: this module
+imports no CLI) and ends with ``os._exit``. To the launcher it looks like a
+``subprocess.Popen`` (``ForkedProcess``). Only where it is safe (``can_prefork``); else, or
+with ``FINCOOP_PREFORK=0``, the roles are exec'd. ``Zygote`` forks the roles that are
+started again while the run goes on (``--restart robots``, a ``--fault`` restart), from a
+process made before the router.
 """
 
 from __future__ import annotations
@@ -16,13 +18,14 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import gc
+import json
 import os
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import NoReturn
 
@@ -105,7 +108,8 @@ class Prefork:
         self.run = run
         # (role, ident) -> the child and its log: ("robot", i), or (role, None) for the others
         self.children: dict[tuple[str, int | None], tuple[ForkedProcess, Path]] = {}
-        self._pipes: list[int] = []  # the write ends of the children's pipes
+        # (role, ident) -> the write end of the child's pipe and the argv it was forked with
+        self._pipes: dict[tuple[str, int | None], tuple[int, list[str]]] = {}
 
     def fork(
         self,
@@ -117,9 +121,9 @@ class Prefork:
         keep_stdout: bool = False,
     ) -> ForkedProcess:
         """Fork the child that will run ``argv`` (``[python, -m, fincoop_net, ROLE, ...]``,
-        with ENDPOINT_SLOT where the endpoint goes) with ``env``, stderr to ``log_path``;
-        stdout to /dev/null unless ``keep_stdout`` (the monitor's progress panel). It is
-        ``children[(role, ident)]``."""
+        with ENDPOINT_SLOT where the endpoint goes), or the argv ``release`` gives it, with
+        ``env``, stderr to ``log_path``; stdout to /dev/null unless ``keep_stdout`` (the
+        monitor's progress panel). It is ``children[(role, ident)]``."""
         name = role if ident is None else f"{role}-{ident}"
         rfd, wfd = os.pipe()
         log_fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -134,21 +138,25 @@ class Prefork:
             os.setpgid(pid, pid)  # also done in the child: whichever runs first
         proc = ForkedProcess(pid)
         self.children[(role, ident)] = (proc, log_path)
-        self._pipes.append(wfd)
+        self._pipes[(role, ident)] = (wfd, list(argv))
         return proc
 
-    def release(self, endpoint: str) -> None:
-        """Give every waiting child the router's endpoint: they start now."""
-        line = (endpoint + "\n").encode()
-        for wfd in self._pipes:
+    def release(self, endpoint: str, argvs: Mapping[tuple[str, int | None], Sequence[str]] | None = None):
+        """Every waiting child starts now: the one of ``(role, ident)`` runs ``argvs[(role,
+        ident)]`` if given (its own command line, ``[python, -m, fincoop_net, ROLE, ...]``:
+        the exec'd one), else the argv it was forked with, ENDPOINT_SLOT replaced by
+        ``endpoint``."""
+        for key, (wfd, forked_argv) in self._pipes.items():
+            argv = argvs[key] if argvs is not None and key in argvs else forked_argv
+            args = [endpoint if a == ENDPOINT_SLOT else a for a in argv[3:]]
             with contextlib.suppress(OSError):  # a child that is gone: the launcher sees its exit
-                os.write(wfd, line)
+                _write_all(wfd, (json.dumps(args) + "\n").encode())
             os.close(wfd)
         self._pipes.clear()
 
     def cancel(self) -> None:
         """Children still waiting read end-of-file and exit 1 (no-op once released)."""
-        for wfd in self._pipes:
+        for wfd, _ in self._pipes.values():
             os.close(wfd)
         self._pipes.clear()
 
@@ -218,12 +226,12 @@ def _child(
         os.close(wfd)
         _become_role(log_fd, rfd, env, name, keep_stdout)
         set_cmdline(["fincoop", *("?" if a == ENDPOINT_SLOT else a for a in argv[3:])])
-        endpoint = _read_line(rfd)
+        line = _read_line(rfd)  # its command line (JSON), once the router is up
         os.close(rfd)
-        if not endpoint:
+        if not line:
             code = 1  # the launcher gave up (no router): leave quietly
         else:
-            args = [endpoint if a == ENDPOINT_SLOT else a for a in argv[3:]]
+            args = [str(a) for a in json.loads(line)]
             set_cmdline(["fincoop", *args])
             code = run(args)
     except BaseException as e:  # noqa: BLE001 -- report it like a dying process would, then exit
@@ -240,6 +248,13 @@ def _read_line(fd: int) -> str:
             return ""
         data += chunk
     return data.decode().strip()
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    """All of ``data`` to ``fd`` (a pipe takes a long command line in more than one write)."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
 
 
 def _max_fd() -> int:
@@ -369,13 +384,15 @@ class Zygote:
             os.setpgid(pid, pid)
         self._buf = b""
 
-    def spawn(self, argv: Sequence[str], log_path: Path, env: dict[str, str], name: str) -> ForkedProcess:
+    def spawn(
+        self, argv: Sequence[str], log_path: Path, env: dict[str, str], name: str, keep_stdout: bool = False
+    ) -> ForkedProcess:
         """A role process running ``argv`` (``[python, -m, fincoop_net, ROLE, ...]``), stderr to
-        ``log_path``; raises OSError if the zygote cannot make one."""
-        import json
+        ``log_path``, stdout to /dev/null unless ``keep_stdout`` (a monitor's progress panel);
+        raises OSError if the zygote cannot make one."""
         import select
 
-        req = {"args": list(argv[3:]), "log": str(log_path), "env": env, "name": name}
+        req = {"args": list(argv[3:]), "log": str(log_path), "env": env, "name": name, "stdout": keep_stdout}
         os.write(self._req, (json.dumps(req) + "\n").encode())
         deadline = time.monotonic() + 10.0
         while b"\n" not in self._buf:
@@ -395,7 +412,6 @@ class Zygote:
     def close(self) -> None:
         """The zygote reads end-of-file and exits, its spare too; both reaped here (the spare
         is this process's child: adopted)."""
-        import json
         import select
 
         with contextlib.suppress(OSError):
@@ -422,8 +438,6 @@ class Zygote:
 
 
 def _zygote(req_r: int, resp_w: int, run: Callable, launcher: int, warm: Callable[[], None] | None) -> None:
-    import json
-
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None, use_errno=True).prctl(15, b"fincoop-zygote", 0, 0, 0)
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
@@ -510,8 +524,6 @@ def _fork_waiting(run: Callable, launcher: int, pipes: tuple[int, int]) -> tuple
 
 
 def _adopted(qr: int, run: Callable, launcher: int, pipes: tuple[int, int]) -> None:
-    import json
-
     code = 1
     name = "robot"
     try:
@@ -531,7 +543,7 @@ def _adopted(qr: int, run: Callable, launcher: int, pipes: tuple[int, int]) -> N
         req = json.loads(line)
         name = req["name"]
         log_fd = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        _become_role(log_fd, -1, req["env"], name, False)
+        _become_role(log_fd, -1, req["env"], name, bool(req.get("stdout")))
         set_cmdline(["fincoop", *req["args"]])
         code = run(req["args"])
     except BaseException as e:  # noqa: BLE001 -- report it like a dying process would, then exit

@@ -156,12 +156,15 @@ class _Supervisor(SupervisorRestarts, SupervisorFaults):
                 return RoleResult(EXIT_FAILED, f"cannot start the link shapers: {e}")
             self.injector = FaultInjector(fp, self.net, self.on_process, self._record)
         forked = self.prefork.children if self.prefork is not None else {}
+        argvs: dict[tuple[str, int | None], list[str]] = {}  # the forked children's command lines
         total = 2 + plan.world + plan.scn.n
 
         def start(role: str, ident: int | None, argv: Callable[[], list[str]], stdout: bool = False) -> None:
-            """The forked child of this role, waiting for its endpoint, or one exec'd now."""
+            """The forked child of this role, waiting for its command line, or one exec'd now:
+            the same command line either way."""
             pf = forked.get((role, ident))
             if pf is not None:
+                argvs[(role, ident)] = argv()
                 self.children.append(Child(role, ident, *pf))
             else:
                 self.children.append(_spawn(plan, role, ident, argv(), inherit_stdout=stdout))
@@ -178,7 +181,7 @@ class _Supervisor(SupervisorRestarts, SupervisorFaults):
                 name = f"robot {i}"
                 start("robot", i, lambda i=i: self._robot_argv(i))
             if self.prefork is not None:
-                self.prefork.release(self.endpoint or "-")  # "-": no slot to fill
+                self.prefork.release(self.endpoint or "-", argvs)
         except OSError as e:  # EAGAIN/ENOMEM from fork (a process limit), EMFILE, ...: one line
             adopted = {(c.role, c.ident) for c in self.children}
             # the forked ones run already: shutdown() stops them with everyone else

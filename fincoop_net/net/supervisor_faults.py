@@ -13,7 +13,7 @@ import time
 from collections import deque
 
 from fincoop_net.net import messages as m
-from fincoop_net.net.children import Child, _group_signal, _spawn
+from fincoop_net.net.children import Child, _group_signal
 from fincoop_net.net.faults.events import FAULTS_FILE, encode_fault_event
 from fincoop_net.net.faults.plan import Action
 
@@ -95,7 +95,7 @@ class SupervisorFaults:
         else:
             argv = self._monitor_argv(resume=True)
             inherit = True
-        new = _spawn(self.plan, c.role, c.ident, argv, inherit, life=c.life + 1)
+        new = self._start_again(c, argv, inherit)
         self.retired.append(c)
         self.children[self.children.index(c)] = new
         detail["pid"] = new.proc.pid

@@ -31,29 +31,35 @@ class SupervisorRestarts:
             return False  # the run is ending: its robots end too
         return sum(r["robot"] == c.ident for r in self.restarts) < MAX_RESTARTS
 
+    def _start_again(self, c: Child, argv: list[str], inherit_stdout: bool = False) -> Child:
+        """The next life of ``c`` running ``argv``: forked by the zygote (this process runs
+        Zenoh threads and may not fork itself), or exec'd without one or if it fails (slower,
+        but the run goes on). Its log is ``ROLE[-ID].LIFE.log``."""
+        life = c.life + 1
+        zygote = self.zygote
+        if zygote is not None:
+            name = c.role if c.ident is None else f"{c.role}-{c.ident}"
+            log_path = self.plan.out_dir / "processes" / f"{name}.{life}.log"
+            env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **self.plan.extra_env}
+            try:
+                proc = zygote.spawn(argv, log_path, env, name, keep_stdout=inherit_stdout)
+                return Child(c.role, c.ident, proc, log_path, life=life)
+            except OSError as e:
+                print(f"fincoop: warning: {e}; {c.name} exec'd instead", file=sys.stderr)
+        return _spawn(self.plan, c.role, c.ident, argv, inherit_stdout, life=life)
+
     def _restart(self, c: Child, reason: str) -> None:
-        """Start robot ``c.ident`` again (exec'd: forking a process with Zenoh threads is not
-        safe). It asks the swarm for its newest state and goes on from there (robot.py,
-        ``rejoin.last_state_in_swarm``; docs/runtime.md, "Restarts"); the world holds its body still
-        meanwhile (no command: stopped)."""
+        """Start robot ``c.ident`` again (``_start_again``). It asks the swarm for its newest
+        state and goes on from there (robot.py, ``rejoin.last_state_in_swarm``;
+        docs/runtime.md, "Restarts"); the world holds its body still meanwhile (no command:
+        stopped)."""
         now = time.monotonic()
         t_run = None if self.t_first is None else round(now - self.t_first, 3)
         rec = {"robot": c.ident, "old_pid": c.proc.pid, "died": reason, "at_s": t_run}
         old = self._rejoining.pop(c.ident, None)
         if old is not None:  # it died again before it rejoined
             old.close()
-        zygote = self.zygote
-        new = None
-        if zygote is not None:
-            log_path = self.plan.out_dir / "processes" / f"robot-{c.ident}.{c.life + 1}.log"
-            env = {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1", **self.plan.extra_env}
-            try:
-                proc = zygote.spawn(self._robot_argv(c.ident), log_path, env, f"robot-{c.ident}")
-                new = Child("robot", c.ident, proc, log_path, life=c.life + 1)
-            except OSError as e:  # exec'd instead: slower, but the run goes on
-                print(f"fincoop: warning: {e}; robot {c.ident} exec'd instead", file=sys.stderr)
-        if new is None:
-            new = _spawn(self.plan, "robot", c.ident, self._robot_argv(c.ident), False, life=c.life + 1)
+        new = self._start_again(c, self._robot_argv(c.ident))
         self.retired.append(c)
         self.children[self.children.index(c)] = new
         rec |= {"pid": new.proc.pid, "life": new.life, "rejoined_s": None, "rejoin_tick": None}
