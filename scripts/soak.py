@@ -13,8 +13,8 @@ every ``--every`` seconds of run time, in turn:
 3. **delay**: delay spikes on every link: the router -- the launcher's process, which every
    message of the run crosses -- is SIGSTOPped for 150 ms five times in 2 s, so whatever is in
    flight then waits up to 150 ms in the sockets. (``--fault delay=...`` shapes links in a
-   finer way, docs/faults.md, but a fault plan execs every role instead of forking it, and
-   20 interpreters starting on a loaded 2-core host outlast the start timeout.)
+   finer way, docs/faults.md; this soak's spikes need no shaper between the roles and the
+   router.)
 4. **forge**: a burst of forged commands for 1 s from an outside session on ``--listen``:
    every tick, robot j's command key gets {a: 0, b: -5} (ten times a paper robot's speed
    limit) for three robots; the world clamps or refuses them (docs/plant.md).
