@@ -30,6 +30,10 @@ from fincoop_net.summary import Judge
 
 CLOCK_GONE_GRACE_S: float = WorldOptions.clock_grace  # the --clock-grace default
 FINAL_CMDS_S = 0.5  # how long the last commands are waited for after the stop
+# Realtime: the share of a tick each robot has from its pose going out to its command coming
+# in, however soon the next tick follows (a tick the world took in late, then one on time):
+# the world waits for the commands until then rather than stop robots that answered in time.
+COMMAND_GRACE_OF_DT = 0.75
 
 
 def run_world(
@@ -99,6 +103,7 @@ class _World(WorldIntake, PlantRole):
         self.order = m.TickOrder(self.K, slack=2 if mode == "lockstep" else 10, dt=None)
         self._follow_clock(self.K, self.dt)
         self.last_put = 0.0
+        self.pose_at = 0.0  # realtime: when the poses of tick k went out (monotonic)
         self.prestart_every = RESEND_S  # the pose-0 re-send interval before the first command
         self.engine_collisions = 0
         self.ticked = False  # realtime: the clock's first tick has come
@@ -171,6 +176,8 @@ class _World(WorldIntake, PlantRole):
                 self.frame_pub.put(part)
                 self.published += 1
         self.last_put = time.monotonic()
+        if only is None:
+            self.pose_at = self.last_put
 
     def _remember(self) -> None:
         """The poses of the current tick enter the sensing history."""
@@ -206,10 +213,34 @@ class _World(WorldIntake, PlantRole):
         if k < self.k:
             return
         while self.k < k:
+            if self.k == k - 1:  # the poses of self.k went out: their commands may be on the way
+                self._await_cmds()
             self._apply(self._realtime_cmds(self.k))
         self._publish()
         self.tick_at = {kk: t for kk, t in self.tick_at.items() if kk > k - 100}  # bounded
         self.tick_at[k] = time.monotonic()
+
+    def _await_cmds(self) -> None:
+        """Realtime, before the commands of tick k are applied: wait for those still missing
+        until COMMAND_GRACE_OF_DT dt after pose k went out. A tick taken in late (the host
+        stalled this process) is followed by the next one on time; without the wait the world
+        would stop every robot for its own lateness. Bounded: a world on time does not wait
+        (the next tick comes a whole dt after its pose), and after a stall the poses catch up
+        on the clock by a quarter tick a tick. With a command lead a command is for a later
+        tick than the pose it was planned from, so there is nothing to wait for."""
+        if self.lead or self.cq is self.q or not self.cmds:
+            return
+        kk = self.k
+        deadline = self.pose_at + COMMAND_GRACE_OF_DT * self.dt
+        while sum(c for kj, c in self.cmds_in.items() if kj >= kk) < self.n:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return
+            try:
+                item = self.cq.get(timeout=left)
+            except queue.Empty:
+                return
+            self._handle(item)
 
     # ------------------------------------------------------------ main loop
 
