@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
-"""A Zenoh router in Python (no zenohd needed): ``fincoop-router.py -c router.json5 [-l EP]``.
+"""A Zenoh router in Python (no zenohd needed): ``fincoop-router.py -c router.json5 [-l EP] [-e EP]``.
 
-Opens one session in router mode from the config file (``-l`` replaces its listen endpoints) and
+Opens one session in router mode from the config file (``-l`` replaces its listen endpoints,
+``-e`` its connect endpoints: the routers of other hosts this one peers with) and
 holds it until SIGTERM or SIGINT. Needs only the ``eclipse-zenoh`` package. Exit status 0
 on a signal, 2 on a bad config, 1 when the session cannot open (port in use, bad cert).
 """
@@ -25,6 +26,13 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         help="listen endpoint, replaces the config's (repeatable)",
     )
+    p.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        default=[],
+        help="another router to connect to, replaces the config's (repeatable)",
+    )
     args = p.parse_args(argv)
     import zenoh
 
@@ -32,6 +40,8 @@ def main(argv: list[str] | None = None) -> int:
         conf = zenoh.Config.from_file(args.config)
         if args.listen:
             conf.insert_json5("listen/endpoints", json.dumps(args.listen))
+        if args.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(args.connect))
         conf.insert_json5("mode", '"router"')
     except Exception as e:  # noqa: BLE001 -- zenoh raises its own error types
         print(f"fincoop-router: bad config {args.config!r}: {str(e).split(' at /')[0]}", file=sys.stderr)
