@@ -610,3 +610,62 @@ def test_near_disk_window_decides_as_the_full_comparison():
         full = np.hypot(dx, dy).min(axis=1) - R < clearance
         got = _NearDisk(at, clearance)(slots, float(cx), float(cy), float(R))
         assert (got == full).all(), (trial, np.flatnonzero(got != full))
+
+
+UNI16_BESIDE_A_WALL_AND_AN_OBSTACLE = """
+name = "uni16-beside-a-wall-and-an-obstacle"
+duration = 10.0
+rate = 20.0
+[robots]
+radius = 0.055
+initial = [[0.098, 0.369], [0.306, -0.635], [-1.204, -0.767], [1.051, -0.306], [0.179, -0.263],
+  [-0.551, 0.253], [-0.887, 0.095], [-0.172, 0.038], [-1.313, 0.753], [1.248, -0.732], [1.02, 0.378],
+  [0.855, 0.225], [0.336, 0.591], [-0.501, 0.415], [0.611, -0.787], [1.251, -0.501]]
+graph = "ring"
+max_speed = 0.15
+kinematics = "unicycle"
+max_turn_rate = 0.9
+[target]
+kind = "static"
+point = [-1.261, -0.073]
+[workspace]
+min = [-1.6, -1.0]
+max = [1.6, 1.0]
+[[obstacles]]
+center = [1.117, -0.02]
+radius = 0.056
+[[obstacles]]
+center = [0.792, 0.655]
+radius = 0.188
+[[obstacles]]
+center = [-0.865, -0.567]
+radius = 0.071
+"""
+
+
+def test_sixteen_beside_a_wall_and_an_obstacle_take_the_nearest_clear_lattice_points():
+    """16 GRITSbot unicycles onto a static target 0.34 m from a wall with an obstacle 0.6 m
+    away (scripts/robotarium_stress.py seed 0). Skipping the blocked points and re-centring
+    never settles there (each round's centring moves the slots into new blocked points: the
+    packing spread over 10 m, 6 slots outside the walls, and the swarm never settled in 60 s);
+    the clear lattice points nearest the target (formation.nearest_clear) keep every slot
+    inside the walls and off the obstacles, and the swarm settles near its bound."""
+    import tomllib
+
+    from fincoop_net.core.arrival import slot_clearance
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    scn = from_dict(tomllib.loads(UNI16_BESIDE_A_WALL_AND_AN_OBSTACLE), "uni16.toml")
+    assert scn.warnings == ()
+    assert slot_clearance(scn)[0] > 0.0
+    d = np.array(scn.formation)
+    assert np.ptp(d, axis=0).max() < 2.0  # a 16-slot patch (1.8 x 1.4 m), not spread over 10 m
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    assert sm["settling_time_s"] is not None and sm["settle_ratio"] < 1.2, (
+        sm["settling_time_s"],
+        sm["settle_bound_s"],
+    )
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}

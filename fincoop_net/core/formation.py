@@ -139,6 +139,46 @@ def packing(
         skip |= {(int(i), int(j)) for i, j in ij[bad]}
 
 
+def nearest_clear(
+    n: int,
+    spacing: float,
+    blocked: Callable[[np.ndarray], np.ndarray],
+    rotation: float,
+    bounds: tuple[Sequence[float], Sequence[float]] | None,
+) -> np.ndarray | None:
+    """(n, 2) offsets from a static target: the n points of the lattice through the target
+    (turned by ``rotation``) nearest to it that are clear (not ``blocked``) and keep every
+    chosen point accessible (``_accessible``), with no re-centring: their mean is a mean
+    offset, the swarm's centroid then is not U. None if n such points do not exist.
+
+    packing's skip-and-re-centre cannot settle where the target is nearer a wall than the
+    swarm's radius and an obstacle is near: each round's centring moves the slots into new
+    blocked points, and after KEEP_OUT_ROUNDS the packing is spread over metres. Here the
+    lattice does not move, so the blocked points are known at once: every point of the box
+    |i|, |j| <= k that covers the workspace (beyond it every point lies outside the walls)."""
+    lo, hi = (np.array([-10.0, -10.0]), np.array([10.0, 10.0])) if bounds is None else bounds
+    reach = float(np.max(np.asarray(hi, dtype=float) - np.asarray(lo, dtype=float)))
+    k = int(math.ceil(2.0 * reach / max(spacing, 1e-9))) + 2
+    if not math.isfinite(reach) or (2 * k + 1) ** 2 > 40000:
+        return None
+    keys = _box_order(k)
+    ij = np.array([(i, j) for _, i, j in keys], dtype=float)
+    pts = np.empty((len(ij), 2))
+    pts[:, 0] = spacing * (ij[:, 0] + 0.5 * ij[:, 1])
+    pts[:, 1] = spacing * (_SQRT3_2 * ij[:, 1])
+    if rotation:
+        c, s_ = math.cos(rotation), math.sin(rotation)
+        pts = pts @ np.array([[c, s_], [-s_, c]])
+    bad = np.asarray(blocked(pts), dtype=bool)
+    free = [key for key, b in zip(keys, bad, strict=True) if not b]
+    check = n <= ACCESS_CHECK_MAX_N
+    chosen = _choose_accessible(free, n, k) if check else free[:n]
+    if chosen is None or len(chosen) < n:
+        return None
+    where = {(i, j): m for m, (_, i, j) in enumerate(keys)}
+    return pts[[where[(i, j)] for _, i, j in chosen]]
+
+
 def box_shift(pts: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """The smallest shift c (per axis) with lo <= pts + c <= hi; on an axis where the points
     span more than the box, the shift that centres them on it."""
@@ -367,6 +407,11 @@ def fit_formation(
                     lag[rows] = lags[cols]
                     offs = tuple(trail_offset(target_at, float(x), 0.0) for x in lag)
                     return Fit(offs, "trail", tuple(float(x) for x in lag))
+        if pts is None and len(at) == 1:  # a static target: the clear lattice points nearest it
+            near = [nearest_clear(n, spacing, blocked, rot, bounds) for rot in ROTATIONS]
+            near = [q for q in near if q is not None]
+            if near:
+                pts = min(near, key=lambda q: cost.bottleneck(q, how)[0])
     pts = packing(n, spacing) if pts is None else pts
     slots = assign(pts, starts, target0) if how == "squares" else pts[cost.bottleneck(pts, how)[1]]
     return Fit(tuple((float(x), float(y)) for x, y in slots), "rigid", ())
