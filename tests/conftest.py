@@ -7,10 +7,15 @@ Budget (CI: a clean clone on 2 cores, README's test command):
   needs more than ~2 s CPU says why in its docstring.
 - the net tier, ``-m "net or netns"``, one test at a time: the rest of ~6 minutes. Every swarm
   start costs seconds of wall time, a realtime run its ``--duration`` on top. The tier is
-  CPU-bound (~500 CPU s on a quiet host): on both cores it ends only 1.7x sooner and its
-  realtime timing checks fail, so it runs serially. An exec'd role costs ~1 CPU s to start
+  CPU-bound (~500 CPU s on a quiet host): on both cores as equals its realtime timing checks
+  fail, so it runs serially (``--realtime-apart``, below, runs the whole suite in one call in
+  ~6 minutes). An exec'd role costs ~1 CPU s to start
   (``fincoop run`` forks its roles from a warm launcher, ``--fault`` runs too; a role started
   by hand, or with FINCOOP_PREFORK=0, is exec'd): share a run.
+- a test with a wall-clock bound (missed ticks, latency, a realtime run's tracking, a deadline
+  of seconds) is ``@pytest.mark.realtime``; one that runs a realtime swarm to its end without
+  such a bound is ``@pytest.mark.paced`` (a starved clock ends its run as overrun). Under
+  ``--realtime-apart`` neither runs beside its own kind: each costs its full wall time.
 
 Keeping a new test cheap:
 - Property tests: ``@settings(max_examples=examples(n))`` (helpers.examples), n sized so the
@@ -96,13 +101,17 @@ def _apart(config: pytest.Config) -> bool:
 
 
 def _group(item: pytest.Item) -> str | None:
-    """The xdist group of ``item`` under --realtime-apart: the realtime tests one group, the
-    paced ones another; a net module's other tests one group per module (its module fixtures
-    set up once); a quick test none (spread one by one)."""
+    """The xdist group of ``item`` under --realtime-apart: the realtime tests one group (with
+    the netns ones), the paced ones another; a net module's other tests one group per module
+    (its module fixtures set up once); a quick test none (spread one by one)."""
     for lane in _LANES:
         if item.get_closest_marker(lane):
             return lane
-    if item.get_closest_marker("net") or item.get_closest_marker("netns"):
+    if item.get_closest_marker("netns"):
+        # namespaces are made and torn down by the kernel's own threads, at normal priority:
+        # never beside a realtime test
+        return REALTIME_GROUP
+    if item.get_closest_marker("net"):
         return item.nodeid.split("::", 1)[0]
     return None
 

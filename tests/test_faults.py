@@ -832,24 +832,3 @@ def test_the_world_waits_for_a_restarted_clock_as_the_monitor_does(tmp_path):
     assert argv[argv.index("--clock-grace") + 1] == "30.0"
     plain = launcher.plan_run(SW, mode="lockstep", out=tmp_path / "b")
     assert launcher._world_options(plain, ep, None).clock_grace == 2.0
-
-
-@pytest.mark.net
-@pytest.mark.realtime
-def test_realtime_controllers_follow_a_restarted_clock(tmp_path):
-    """A realtime run with a world: the robots do not hear the clock mid-run while their poses
-    come; when the clock restarts the poses stop, the robots listen, and the run goes on with
-    the new clock to its end (every process exits 0, the last tick is the run's)."""
-    import json
-
-    out = tmp_path / "run"
-    r = _fincoop_run(out, "--mode", "realtime", "--duration", "5", "--fault", "clock-restart@2s")
-    assert r.returncode == 0, r.stderr
-    s = _summary(out)
-    assert s["completed"] and s["stop_reason"] == "done" and s["ticks"] == 500, s["stop_reason"]
-    rec = [e for e in s["recovery"] if e["target"] == "clock"]
-    assert len(rec) == 1 and rec[0]["back_s"] is not None, s["recovery"]
-    procs = json.loads((out / "processes.json").read_text())
-    assert all(v["exit"] == 0 for k, v in procs.items() if k != "router" and not v.get("killed_by_fault"))
-    for rs in s["robot_stats"].values():  # they took their ticks from the scenario
-        assert rs["per_sender"]["clock"] < 250 < rs["per_sender"]["world"], rs["per_sender"]

@@ -172,6 +172,18 @@ def test_restarted_clock_resumes_at_the_current_tick(run):
     assert first_back["t"] > silent[0]["t"]
 
 
+def test_realtime_controllers_hear_the_restarted_clock_only_while_their_poses_stop(run):
+    """The run has a world: its robots, realtime controllers, take their ticks from the
+    scenario while their poses come and listen to the clock only before the start, while the
+    clock is down (the world poses no more then) and over the run's end; the run goes on with
+    the new clock to its end (test_run_completes_...: stop reason "done", every process that
+    no fault killed exits 0)."""
+    _, _, s, _ = run
+    assert len(s["robot_stats"]) == 5
+    for i, rs in s["robot_stats"].items():
+        assert rs["per_sender"]["clock"] < 250 < rs["per_sender"]["world"], (i, rs["per_sender"])
+
+
 def test_restarted_monitor_appends_and_records_its_gap(run):
     out, lg, s, rec = run
     assert lg.header is not None and lg.skipped_records == 0

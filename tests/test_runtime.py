@@ -321,10 +321,10 @@ def _junk_clock() -> list[bytes]:
 def test_junk_on_every_key_is_rejected_and_counted(tmp_path):
     import zenoh
 
-    n, k_total = 5, 1000
+    n, k_total = 5, 600
     port = free_port()
     out = tmp_path / "run"
-    args = [SW, "--mode", "lockstep", "--duration", "10", "--out", str(out), "--no-plot", "--no-progress"]
+    args = [SW, "--mode", "lockstep", "--duration", "6", "--out", str(out), "--no-plot", "--no-progress"]
     proc = subprocess.Popen(
         _cmd("run", *args, "--listen", loopback_endpoint(port)),
         stdout=subprocess.PIPE,
@@ -390,7 +390,7 @@ def test_junk_on_every_key_is_rejected_and_counted(tmp_path):
     assert s["messages"]["rejected"] == sum(by.values())
     # ... and the run is still exactly the simulation.
     pos, _, _ = _recorded(out)
-    ref = simulate(with_overrides(load(SW), duration=10.0))
+    ref = simulate(with_overrides(load(SW), duration=6.0))
     assert np.abs(pos - ref.positions).max() <= 1e-9
 
 

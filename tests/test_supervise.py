@@ -86,13 +86,13 @@ def test_cli_refuses_it_in_one_line_with_exit_2(tmp_path):
 
 
 @pytest.mark.net
-@pytest.mark.paced
 def test_an_overloaded_clock_stops_at_its_duration_plus_a_grace_with_a_summary(tmp_path):
     """rate=100000 with --force: the clock cannot publish its ticks in time; the run ends
-    within duration + 15 s, with a summary that says why and is not complete."""
+    within duration + 15 s, with a summary that says why and is not complete. (Two robots:
+    every role of an overloaded run spins, and the overrun is the clock's alone.)"""
     out = tmp_path / "run"
-    with _launched(SW, "--set", "rate=100000", "--duration", "2", "--force", "--no-plot", "--no-progress",
-                   "--out", str(out)) as proc:  # fmt: skip
+    with _launched(SW, "--set", "rate=100000", "--robots", "2", "--duration", "2", "--force", "--no-plot",
+                   "--no-progress", "--out", str(out)) as proc:  # fmt: skip
         try:
             _, err = proc.communicate(timeout=2 + 15 + 30)  # +30: imports and start-up on a loaded host
         except subprocess.TimeoutExpired:
@@ -111,8 +111,8 @@ def test_an_overloaded_clock_stops_at_its_duration_plus_a_grace_with_a_summary(t
 @pytest.mark.net
 def test_sigterm_of_an_overloaded_run_leaves_a_partial_summary(tmp_path):
     out = tmp_path / "run"
-    with _launched(SW, "--set", "rate=100000", "--duration", "60", "--force", "--no-plot", "--no-progress",
-                   "--out", str(out)) as proc:  # fmt: skip
+    with _launched(SW, "--set", "rate=100000", "--robots", "2", "--duration", "60", "--force", "--no-plot",
+                   "--no-progress", "--out", str(out)) as proc:  # fmt: skip
         _wait_started(out, proc)
         time.sleep(1.5)  # the roles' queues are flooded by now
         proc.send_signal(signal.SIGTERM)

@@ -137,7 +137,7 @@ def _stop(*procs: subprocess.Popen) -> None:
 
 
 @pytest.mark.timeout(180)
-@pytest.mark.paced
+@pytest.mark.realtime  # the view keeps up with the run to its end (a tick of its last second)
 def test_view_shows_the_robots_where_the_log_has_them(tmp_path) -> None:
     ep = loopback_endpoint(free_port())
     ws_port = free_port()
