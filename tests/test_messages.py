@@ -360,6 +360,59 @@ def test_fast_paths_take_the_common_shape():
         assert plant_messages._fast_cmd(cmd, 3, SW) == plant_messages._walk_cmd(cmd, 3, SW) is not None
 
 
+_wire_float = st.floats(allow_nan=False, allow_infinity=False) | st.sampled_from([-0.0, 5e-324, 1.7e308])
+_wire_vec = st.tuples(_wire_float, _wire_float)
+
+
+@settings(max_examples=examples(150), deadline=None)
+@given(
+    st.sampled_from([SW, "s", "x" * 64, "é"]),
+    st.sampled_from([0, 3, 127, 128, 255, 256, 65535, 65536, 10**6]),
+    st.integers(1, 10**9) | st.sampled_from([1, 127, 128, 255, 256, 65535, 65536, 10**9]),
+    _wire_float,
+    _wire_vec,
+    _wire_vec,
+    _wire_vec,
+)
+def test_state_payload_is_encode_states_bytes_and_decodes_as_the_map_would(sw, ident, k, t, pos, vel, z):
+    """The robot's per-tick state (wire.state_payload) is encode_state's bytes, and the
+    template read of decode_state gives what msgpack and the flat test give."""
+    s = m.StateMsg(sw, ident, k, t, pos, vel, z)
+    data = m.encode_state(s)
+    assert m.state_payload(sw, ident, k, t, pos, vel, z) == data
+    d = wire._unpack(data)
+    want = wire._fast_state(d, ident, sw)
+    assert m.decode_state(data, ident, sw) == want
+    got = wire._template_state(data, ident, sw)
+    # only a sum of the floats that overflows (each finite) leaves the decision to msgpack
+    assert got == want or (got is None and not math.isfinite(t + sum(pos) + sum(vel) + sum(z)))
+
+
+@settings(max_examples=examples(300), deadline=None)
+@given(st.integers(0, 121), st.integers(0, 255), st.sampled_from([None, 1, -1, 3]))
+def test_state_template_accepts_only_what_the_map_path_accepts(at, byte, cut):
+    """Any byte of a state changed, or its length: the template read takes it only as the
+    msgpack path would (the same message), else msgpack and the checks decide."""
+    good = m.encode_state(_state(k=300))
+    data = bytearray(good)
+    data[min(at, len(data) - 1)] = byte
+    data = bytes(data)
+    if cut is not None:
+        data = data[:-cut] if cut > 0 else data + b"\x00"
+    data = data[: len(data) if at % 7 else at]  # and cut anywhere, down to nothing
+    got = wire._template_state(data, 3, SW)
+    try:
+        d = wire._unpack(data)
+        want = wire._fast_state(d, 3, SW) or wire._walk_state(d, 3, SW)
+    except m.BadMessage as e:
+        assert got is None, e
+        with pytest.raises(m.BadMessage):
+            m.decode_state(data, 3, SW)
+        return
+    assert got is None or got == want
+    assert m.decode_state(data, 3, SW) == want
+
+
 @settings(max_examples=examples(100), deadline=None)
 @given(
     st.lists(

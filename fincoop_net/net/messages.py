@@ -68,6 +68,7 @@ from fincoop_net.net.wire import (
     encode_stats,
     encode_stop,
     encode_tick,
+    state_payload,
 )
 
 __all__ = [
@@ -126,6 +127,7 @@ __all__ = [
     "pose_payload",
     "probe_key",
     "state_key",
+    "state_payload",
     "states_pattern",
     "swarm_pattern",
     "world_stats_key",

@@ -373,21 +373,13 @@ class _RobotLoop(RobotInbox, RobotStep):
         a = self.agent
         k = a.k
         t = 0.0 if k == 0 else k * self._dt
-        posed = self.ctrl is None or 0 in self.poses  # a controller needs its pose 0 too
-        ready = k == 0 and all(0 in self.buf[j] for j in self.nbr_ids) and posed
-        msg = m.StateMsg(
-            self.swarm,
-            a.id,
-            k,
-            t,
-            self.x,
-            self.vel,
-            a.z_tuple,
-            ready=ready,
-            pid=self.pid if k == 0 else None,
-            host=self.host if k == 0 else None,
-        )
-        payload = m.encode_state(msg)
+        if k:  # every tick's: floats and ints already, the same bytes as encode_state's
+            payload = m.state_payload(self.swarm, a.id, k, t, self.x, self.vel, a.z_tuple)
+        else:
+            posed = self.ctrl is None or 0 in self.poses  # a controller needs its pose 0 too
+            ready = all(0 in self.buf[j] for j in self.nbr_ids) and posed
+            msg = m.StateMsg(self.swarm, a.id, k, t, self.x, self.vel, a.z_tuple, ready, self.pid, self.host)
+            payload = m.encode_state(msg)
         if self.sent and self.sent[-1][0] == k:
             self.sent[-1] = (k, payload)
         else:

@@ -10,6 +10,7 @@ bytes it is given.
 from __future__ import annotations
 
 import math
+import struct
 import threading
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -135,6 +136,73 @@ def encode_state(m: StateMsg) -> bytes:
     if m.host is not None:
         d["host"] = str(m.host)[:64]
     return _pack(d)
+
+
+# A state of tick k > 0 in the shape every robot sends each tick (the 9 keys of encode_state
+# in its order, floats as float64) is one fixed byte layout but for the swarm, the sender's
+# id and k: the robot packs it and its neighbours read it with one struct each, no map or
+# list objects (decode_state falls back to msgpack for any other bytes).
+_STATE_TAIL = struct.Struct(">3sd6sdBd6sdBd4sdBd")  # t, pos, vel, z: constants between floats
+_STATE_SEPS = (b"\xa1t\xcb", b"\xa3pos\x92\xcb", 0xCB, b"\xa3vel\x92\xcb", 0xCB, b"\xa1z\x92\xcb", 0xCB)
+_state_heads: dict[tuple[str, int], bytes] = {}
+
+
+def _state_head(swarm: str, ident: int) -> bytes:
+    """The bytes of a 9-key state of ``swarm``'s robot ``ident`` up to the value of ``k``."""
+    head = _state_heads.get((swarm, ident))
+    if head is None:
+        p = msgpack.Packer(use_bin_type=True)
+        parts = [p.pack_map_header(9)]
+        for key, value in (("v", SCHEMA_VERSION), ("type", "state"), ("swarm", swarm), ("id", ident)):
+            parts += [p.pack(key), p.pack(value)]
+        head = _state_heads[(swarm, ident)] = b"".join(parts) + p.pack("k")
+    return head
+
+
+def state_payload(swarm: str, ident: int, k: int, t: float, pos: Vec, vel: Vec, z: Vec) -> bytes:
+    """``encode_state`` of a state of tick ``k`` > 0 (no ``ready``, ``pid`` or ``host``) from
+    parts already of the wire's types -- ints, and floats for every number of ``t``, ``pos``,
+    ``vel`` and ``z`` -- the same bytes without a ``StateMsg``, a map or its lists (the
+    robot's per-tick path; tests/test_messages.py)."""
+    packer = getattr(_packers, "p", None)
+    if packer is None:
+        packer = _packers.p = msgpack.Packer(use_bin_type=True)
+    c = _STATE_SEPS
+    tail = _STATE_TAIL.pack(
+        c[0], t, c[1], pos[0], 0xCB, pos[1], c[3], vel[0], 0xCB, vel[1], c[5], z[0], 0xCB, z[1]
+    )
+    return _state_head(swarm, ident) + packer.pack(k) + tail
+
+
+def _template_state(p: bytes, key_id: int, swarm: str) -> StateMsg | None:
+    """The state in ``p`` if it has exactly the layout ``state_payload`` writes, every float
+    finite; else None (then msgpack and the checks decide). It accepts only bytes that the
+    flat test of the unpacked map accepts too, and builds the same message."""
+    head = _state_head(swarm, key_id)
+    at = len(head)
+    if len(p) <= at + _STATE_TAIL.size or not p.startswith(head):
+        return None  # (k takes 1 to 5 bytes: every index below is inside p)
+    b = p[at]
+    if b < 0x80:  # msgpack writes an int in the shortest of these forms
+        k, at = b, at + 1
+    elif b == 0xCC:
+        k, at = p[at + 1], at + 2
+    elif b == 0xCD:
+        k, at = int.from_bytes(p[at + 1 : at + 3], "big"), at + 3
+    elif b == 0xCE:
+        k, at = int.from_bytes(p[at + 1 : at + 5], "big"), at + 5
+    else:
+        return None
+    if len(p) - at != _STATE_TAIL.size or k > MAX_TICK:
+        return None
+    v = _STATE_TAIL.unpack_from(p, at)
+    if v[0::2] != _STATE_SEPS:
+        return None
+    t, px, py, vx, vy, zx, zy = v[1::2]
+    # an inf or a nan anywhere makes the sum so (a finite sum that overflows: msgpack decides)
+    if not _isfinite(t + px + py + vx + vy + zx + zy):
+        return None
+    return StateMsg(swarm, key_id, k, t, (px, py), (vx, vy), (zx, zy), False)
 
 
 def encode_stats(m: StatsMsg) -> bytes:
@@ -324,6 +392,10 @@ def _fast_state(d: dict, key_id: int, swarm: str | None) -> StateMsg | None:
 
 def decode_state(payload, key_id: int, swarm: str | None = None) -> StateMsg | StatsMsg:
     """A message from a robot's state key; its ``id`` must equal ``key_id`` (the key's id)."""
+    if type(payload) is bytes and swarm is not None and len(swarm) <= 64 and 0 <= key_id <= MAX_ID:
+        msg = _template_state(payload, key_id, swarm)
+        if msg is not None:
+            return msg
     d = _unpack(payload)
     return _fast_state(d, key_id, swarm) or _walk_state(d, key_id, swarm)
 
