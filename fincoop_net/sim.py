@@ -101,19 +101,29 @@ class Swarm:
 
 
 class DelayedSwarm(Swarm):
-    """The swarm over links of a constant delay of ``delay`` ticks each way -- what
-    ``fincoop run --fault delay=D`` does in realtime, as a deterministic model in one process
-    (docs/model.md §10). A pose reaches its robot ``delay`` ticks after its tick, the command
-    back reaches the plant ``delay`` ticks later, a state crosses two such links. Each robot
-    plans its command ``lead`` ticks ahead of its newest pose (``Controller.predict``); the
-    plant applies a command at its tick if it has arrived and the body is where it was
-    planned for (``same_pose``), else stops the body for that tick -- the world's rule.
-    Commands in ``drop`` ((robot, tick) pairs) are lost on the way."""
+    """The swarm over robot links of a constant delay, as a deterministic model in one
+    process (docs/model.md §10): what a robot sends (its command, its state) arrives
+    ``delay`` ticks later, and a pose reaches its robot ``pose_delay`` ticks after its tick
+    (default ``delay``: links delayed both ways, as on a network; ``fincoop run --fault
+    delay=D`` delays what robots send only, ``pose_delay = 0``). A state crosses the
+    sender's link and, with ``pose_delay``, the receiver's. Each robot plans its command
+    ``lead`` ticks ahead of its newest pose (``Controller.predict``); the plant applies a
+    command at its tick if it has arrived and the body is where it was planned for
+    (``same_pose``), else stops the body for that tick -- the world's rule. Commands in
+    ``drop`` ((robot, tick) pairs) are lost on the way."""
 
-    def __init__(self, scn, delay: int, lead: int | None = None, drop: frozenset = frozenset()) -> None:
+    def __init__(
+        self,
+        scn,
+        delay: int,
+        lead: int | None = None,
+        drop: frozenset = frozenset(),
+        pose_delay: int | None = None,
+    ) -> None:
         super().__init__(scn)
         self.link = int(delay)
-        self.lead = 2 * self.link + 1 if lead is None else int(lead)
+        self.down = self.link if pose_delay is None else int(pose_delay)
+        self.lead = self.down + self.link + 1 if lead is None else int(lead)
         self.drop = drop
         self.controllers = [Controller.from_scenario(scn, i, lead_ticks=self.lead) for i in range(scn.n)]
         self.agents = [c.agent for c in self.controllers]
@@ -128,10 +138,10 @@ class DelayedSwarm(Swarm):
         poses = self.plant.poses()
         near = sensed_by(poses, scn.sensing_range) if self.body.disk else [[] for _ in self.agents]
         self._poses.append((poses.tolist(), near))
-        j = k - self.link  # the newest pose the robots have
+        j = k - self.down  # the newest pose the robots have
         heard: dict[int, list[Neighbour]] = {}  # by robot: the states that have crossed both links
         for kp, n in self._states:
-            if kp <= k - 2 * self.link - 1:
+            if kp <= k - self.link - self.down - 1:
                 heard.setdefault(n.id, []).append(n)
         if j >= 0:
             pz, nz = self._poses[j]
@@ -152,7 +162,9 @@ class DelayedSwarm(Swarm):
                 t = a.k * (1.0 / scn.rate)
                 self._states.append((k, Neighbour(i, a.k, t, a.z_tuple)))
         # states older than every robot's use (two links): no longer needed
-        self._states = [(kp, n) for kp, n in self._states if kp > k - 2 * self.link - 1 - 4 * self.lead]
+        self._states = [
+            (kp, n) for kp, n in self._states if kp > k - self.link - self.down - 1 - 4 * self.lead
+        ]
         for i, cmd in self._inflight.pop(k, []):
             self._ahead[i][cmd.k] = cmd
         pl = poses.tolist()

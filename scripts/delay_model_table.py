@@ -1,4 +1,5 @@
-"""Every built-in over links of a constant delay, in the deterministic model of the realtime
+"""Every built-in over robot links of a constant delay (what robots send; the poses are not
+delayed, as `fincoop run --fault` shapes them), in the deterministic model of the realtime
 runtime (sim.DelayedSwarm: commands planned a lead ahead, applied at their tick where they
 were planned for) beside the closed loop without delay (fincoop simulate).
 
@@ -26,7 +27,7 @@ def row(name: str, delay_s: float) -> list[str]:
         if delayed:
             lead = command_lead_ticks(delay_s, base.rate)
             scn = with_settings(base, [f"world.command_lead_ticks={lead}"])
-            swarm = DelayedSwarm(scn, round(delay_s * scn.rate), lead)
+            swarm = DelayedSwarm(scn, round(delay_s * scn.rate), lead, pose_delay=0)
             res = simulate(scn, swarm=swarm)
         else:
             scn, swarm = base, None

@@ -88,7 +88,7 @@ def run_model(src: str, out: Path, delay_ms: float) -> None:
     base = load(src)
     lead = command_lead_ticks(delay_ms / 1e3, base.rate)
     scn = with_settings(base, [f"world.command_lead_ticks={lead}"])
-    swarm = DelayedSwarm(scn, round(delay_ms / 1e3 * scn.rate), lead)
+    swarm = DelayedSwarm(scn, round(delay_ms / 1e3 * scn.rate), lead, pose_delay=0)
     res = simulate(scn, swarm=swarm)
     s = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
     s |= {"completed": True, "model_delay_ms": delay_ms, "command_lead_ticks": lead}

@@ -44,7 +44,7 @@ def test_stress_settles_without_contact(name: str) -> None:
 
 @pytest.mark.parametrize("name", ["stress-rotate6", "stress-ring12"])
 def test_stress_under_100ms_links(name: str) -> None:
-    """Over links of 100 ms each way (the model of the realtime runtime, sim.DelayedSwarm):
+    """Over robot links of 100 ms (the model of `fincoop run --fault delay=100ms`, sim.DelayedSwarm):
     stress-rotate6 jammed for good with right_hand = 0.3, stress-ring12 on its enclosed
     centre slot."""
     from fincoop_net.net.launcher import command_lead_ticks
@@ -54,7 +54,7 @@ def test_stress_under_100ms_links(name: str) -> None:
     base = load(name)
     lead = command_lead_ticks(0.1, base.rate)
     scn = with_settings(base, [f"world.command_lead_ticks={lead}"])
-    r = simulate(scn, swarm=DelayedSwarm(scn, round(0.1 * scn.rate), lead))
+    r = simulate(scn, swarm=DelayedSwarm(scn, round(0.1 * scn.rate), lead, pose_delay=0))
     sm = summarize(scn, r.times, r.positions, r.targets, "simulate", r.headings, r.velocities)
     assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
     assert sm["settling_time_s"] is not None, name

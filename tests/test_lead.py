@@ -162,3 +162,34 @@ def test_realtime_100ms_delay_plans_ahead(tmp_path):
     assert s["tracking_error"]["final"] < 0.1, s["tracking_error"]
     # a plan's state may be far from the one before it, never "unreachable": nothing rejected
     assert s["messages"]["rejected"] == 0, s["messages"]
+
+
+def test_fincoop_run_plans_for_one_crossing_of_the_shaped_link():
+    """`--fault delay=D` shapes what a robot sends, not the poses: a command lands D after
+    its pose (the lead is D + 20 ms of jitter, and one tick), whatever the rate's rounding."""
+    assert command_lead_ticks(0.1, 100.0) == 13
+    assert command_lead_ticks(0.1, 50.0) == 7  # (0.1 + 0.02) * 50 = 6.000000000000001
+    assert command_lead_ticks(0.1, 20.0) == 4
+    assert command_lead_ticks(0.0, 100.0) == 3
+
+
+def _slot_gap(scn) -> float:
+    d = np.array(scn.formation)
+    return float(min(np.linalg.norm(a - b) for i, a in enumerate(d) for b in d[i + 1 :]))
+
+
+def test_a_delayed_run_keeps_the_automatic_formation_where_it_holds_the_snapshot_rows():
+    """The snapshot's rows on slots moving at the target's speed fit in half the pass room:
+    the formation is the one of the run without delay (widening it by v_max L dt had the
+    search find other slots: stress seed 1 settled at 39.6 s against 9.15 s). Where they do
+    not (lemniscate-ring8's target at 0.47 m/s), the slots are wider apart."""
+    from fincoop_net.bench.stress_set import layout
+    from fincoop_net.scenario import from_dict
+
+    cases = ((load("paper-ring5"), True), (from_dict(layout(1)), True), (load("lemniscate-ring8"), False))
+    for base, same in cases:
+        scn = with_settings(base, [f"world.command_lead_ticks={command_lead_ticks(0.1, base.rate)}"])
+        if same:
+            assert scn.formation == base.formation, base.name
+        else:
+            assert _slot_gap(scn) > _slot_gap(base) + 0.05, base.name

@@ -394,7 +394,9 @@ def snapshot_buffer(body: Body, dt: float) -> float:
 PASS_ROOM_OF_R_EFF = 1.2
 
 
-def formation_margin(body: Body, hold: float, lag: float = 0.0, dt: float = 0.0) -> float:
+def formation_margin(
+    body: Body, hold: float, lag: float = 0.0, dt: float = 0.0, slot_speed: float | None = None
+) -> float:
     """The gap between two automatic formation slots (core/formation.py): half r_eff, and
     at least what the two rows' buffers need plus a quarter r_eff of slack, so robots on
     their slots are never pressed against each other's rows, in realtime as in lockstep;
@@ -402,13 +404,21 @@ def formation_margin(body: Body, hold: float, lag: float = 0.0, dt: float = 0.0)
     already on their slots instead of stalling at them.
     ``hold``: s a command may be held. ``lag``: s the sensed snapshot is older than the tick
     a command is planned for (a command lead of lag / dt ticks): the rows then keep the
-    snapshot's bisector, which trails a formation moving at up to v_max by v_max lag."""
+    snapshot's bisector, which trails slots moving at ``slot_speed`` (the target's top
+    speed; None: v_max) by slot_speed lag. While that takes at most half the pass room, the
+    gap stays the one without a lead (a delayed run keeps the formation of the same run
+    without delay); beyond, the gap holds those rows and the whole pass room."""
     vmax = body.max_speed or 0.0
+    need = 2.0 * (row_buffer(body, vmax, 0.0, hold) - body.r_eff)
+    base = max(0.5 * body.r_eff, need + 0.25 * body.r_eff)
+    room = PASS_ROOM_OF_R_EFF * body.r_eff
     if lag > 0.0:
-        need = 2.0 * (snapshot_buffer(body, dt) - body.r_eff) + vmax * lag
-    else:
-        need = 2.0 * (row_buffer(body, vmax, 0.0, hold) - body.r_eff)
-    return max(0.5 * body.r_eff, need + 0.25 * body.r_eff) + PASS_ROOM_OF_R_EFF * body.r_eff
+        speed = vmax if slot_speed is None else slot_speed
+        need = 2.0 * (snapshot_buffer(body, dt) - body.r_eff) + speed * lag
+        lead_base = max(0.5 * body.r_eff, need + 0.25 * body.r_eff)
+        if lead_base > base + 0.5 * room:
+            base = lead_base
+    return base + room
 
 
 def initial_pose(scn, i: int) -> Pose:

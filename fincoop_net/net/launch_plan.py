@@ -74,9 +74,12 @@ LEAD_JITTER_S = 0.02
 
 
 def command_lead_ticks(delay_s: float, rate: float) -> int:
-    """The command lead for links of ``delay_s`` each way (docs/plant.md): the pose goes out
-    and the command comes back over the delayed link, so it lands 2 delay_s after its pose."""
-    return math.ceil((2.0 * delay_s + LEAD_JITTER_S) * rate) + 1
+    """The command lead of a run whose robots' links add ``delay_s`` to what they send
+    (docs/faults.md): the pose reaches a robot at once and its command crosses the shaped
+    link once, so it lands delay_s after its pose. Links delayed both ways (a real network)
+    need the round trip instead: ``world.command_lead_ticks`` from the measured one
+    (docs/model.md §10)."""
+    return math.ceil(round((delay_s + LEAD_JITTER_S) * rate, 9)) + 1
 
 
 def plan_run(
@@ -123,8 +126,8 @@ def plan_run(
         and "command_lead_ticks" not in world_keys
         and plan.max_added_delay_s() > 0
     ):
-        # Commands cross a shaped link twice (pose out, command back): the robots plan each
-        # one for the tick it will reach the plant by, from their predicted pose (docs/plant.md).
+        # Commands cross a shaped link (a robot's own, up): the robots plan each one for the
+        # tick it will reach the plant by, from their predicted pose (docs/plant.md).
         lead = command_lead_ticks(plan.max_added_delay_s(), scn.rate)
         try:
             scn = with_lead(scn, lead)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import fields
 from types import SimpleNamespace
 from typing import Any
@@ -372,7 +373,8 @@ def _auto_formation(
         starts = [bodies.control_point(c, th, body.l) for c, th in zip(initial, headings, strict=True)]
     U0, _ = target.at(0.0)
     hold, lag = (world["max_command_age_ticks"] or 0) / rate, (world["command_lead_ticks"] or 0) / rate
-    margin = formation_margin(body, hold, lag, 1.0 / rate)
+    slots = _slot_speed(target, duration, vmax) if lag else None
+    margin = formation_margin(body, hold, lag, 1.0 / rate, slots)
     disks = tuple((o.center[0], o.center[1], o.radius) for o in obstacles)
     path = None
     if duration is not None and not isinstance(target, Static):
@@ -390,6 +392,25 @@ def _auto_formation(
         headings if uni else None, rv["max_turn_rate"] if uni else None, None,
         (lambda t: target.at(t)[0]) if path is not None else None,
     )  # fmt: skip
+
+
+def _slot_speed(target: Trajectory, duration: float | None, vmax: float | None) -> float | None:
+    """The target's top speed over the run (at FORMATION_PATH_SAMPLES times), the most a slot
+    U(t) + d_i moves (trail slots move along the same path), at most v_max. None (v_max)
+    without a run's span or a finite speed."""
+    if isinstance(target, Static):
+        return 0.0
+    if duration is None:
+        return None
+    n = FORMATION_PATH_SAMPLES
+    try:
+        with np.errstate(all="ignore"):
+            top = max(math.hypot(*target.at(duration * i / (n - 1))[1]) for i in range(n))
+    except (ValueError, OverflowError, ArithmeticError):
+        return None
+    if not math.isfinite(top):
+        return None
+    return top if vmax is None else min(top, vmax)
 
 
 def from_dict(d: dict, source: str = "<dict>") -> Scenario:
