@@ -176,6 +176,13 @@ def _summary_keys(scn, mode: str, n: int, f: _Figures, extra: Mapping[str, Any] 
         "formation_auto": scn.formation_auto,
         "formation_kind": scn.formation_kind,
         "formation_lags_s": list(scn.formation_lags),
+        "formation_lanes_m": list(scn.formation_lanes),
+        # the lanes' sideways shift along the path: [[s, delta m], ...] knots, [] for none
+        "formation_shift": (
+            []
+            if scn.formation_shift is None
+            else [[s, v] for s, v in zip(scn.formation_shift.times, scn.formation_shift.values, strict=True)]
+        ),
         "formation_approach": scn.approach if scn.approach_plan is not None else "direct",
         # the swarm's centroid rides this far from U(t) (t = 0 for a trail): an automatic
         # formation beside a wall may need it (docs/model.md §8)

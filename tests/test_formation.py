@@ -669,3 +669,150 @@ def test_sixteen_beside_a_wall_and_an_obstacle_take_the_nearest_clear_lattice_po
         sm["settle_bound_s"],
     )
     assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+
+
+def test_lane_offset_on_the_path_is_the_trail_offset_and_beside_it_a_normal_away():
+    """lane_offset with w = 0 gives trail_offset's floats exactly (a trail on the path is
+    unchanged); with w != 0 the slot is |w| from U(t + tau), along the normal of U'(t + tau),
+    left of the heading for w > 0; lane_velocity is its time derivative."""
+    from fincoop_net.core.formation import lane_offset, lane_velocity, trail_offset
+    from fincoop_net.core.trajectories import Circle, Lemniscate
+
+    for traj in (Circle((0.1, -0.2), 0.5, 0.1), Lemniscate((0.0, 0.0), 0.4, 0.12)):
+        for lag, t in ((-3.0, 0.0), (4.5, 17.3)):
+            on_path = trail_offset(lambda s, f=traj.at: f(s)[0], lag, t)
+            assert lane_offset(traj.at, lag, 0.0, t) == on_path
+            w = 0.2
+            d = np.array(lane_offset(traj.at, lag, w, t))
+            U, dU = (np.array(v) for v in traj.at(t + lag))
+            side = d + np.array(traj.at(t)[0]) - U
+            assert np.hypot(*side) == pytest.approx(w, abs=1e-12)
+            assert side @ dU == pytest.approx(0.0, abs=1e-12)
+            assert dU[0] * side[1] - dU[1] * side[0] > 0.0  # to the left
+            h = 1e-5
+            ahead, behind = (
+                np.array(lane_offset(traj.at, lag, w, s)) + np.array(traj.at(s)[0]) for s in (t + h, t - h)
+            )
+            fd = (ahead - behind) / (2 * h)
+            assert np.array(lane_velocity(traj.at, lag, w, t)) == pytest.approx(fd, abs=1e-6)
+
+
+def _lanes_ok(scn) -> tuple[float, float, float]:
+    """(least clearance of the slot paths, least pairwise slot distance, top slot speed) over
+    every tick of ``scn``'s run, its formation's d_i(t) (arrival.offsets_at)."""
+    from fincoop_net.core import arrival
+
+    times, U = arrival.tick_targets(scn)
+    q = U[:, None, :] + arrival.offsets_at(scn, times)
+    gaps = np.hypot(*(q[:, :, None, :] - q[:, None, :, :]).transpose(3, 0, 1, 2)) + 9 * np.eye(scn.n)
+    speed = np.hypot(*np.diff(q, axis=0).transpose(2, 0, 1)) * scn.rate
+    return arrival.slot_clearance(scn)[0], float(gaps.min()), float(speed.max())
+
+
+@pytest.mark.parametrize(
+    ("seed", "why"),
+    [
+        (37, "a circle of 3.1 m too short for 6 slots on it, obstacles on and beside it"),
+        (22, "8 unicycles on a circle whose rigid formation reaches a wall"),
+        (36, "a line target heading for a wall, 14 unicycles"),
+        (26, "a line past an obstacle, 10 unicycles"),
+    ],
+)
+def test_where_no_rigid_formation_or_trail_fits_a_trail_in_lanes_does(seed, why):
+    """Stress layouts whose rigid formations all meet an obstacle or wall and whose single
+    trail does not fit (the loader warned, the swarm never settled): the slots ride on curves
+    beside the target's path, d_i(t) = U(t + tau_i) + w_i n(t + tau_i) - U(t). Every slot path
+    keeps clear of every obstacle and wall, every two slots stay a spacing apart at every tick
+    (no two cross), no slot moves faster than LANE_SPEED_OF_VMAX v_max, and the loader no
+    longer warns."""
+    from fincoop_net.bench.stress_set import layout
+    from fincoop_net.core.arrival import formation_line
+    from fincoop_net.core.controller import Body, formation_margin
+    from fincoop_net.core.formation import LANE_SPEED_OF_VMAX, lane_offset
+    from fincoop_net.scenario import from_dict
+
+    scn = from_dict(layout(seed), f"arena{seed}")
+    assert scn.warnings == (), why
+    assert scn.formation_kind == "trail" and any(scn.formation_lanes), why
+    pairs = zip(scn.formation_lags, scn.formation_lanes, strict=True)
+    assert scn.formation == tuple(lane_offset(scn.target.at, a, w, 0.0) for a, w in pairs)
+    body = Body.from_scenario(scn)
+    spacing = 2 * body.r_eff + formation_margin(body, 0.0, 0.0, 1.0 / scn.rate)
+    clear, apart, speed = _lanes_ok(scn)
+    assert clear > 0.0 and apart >= spacing - 1e-3, (clear, apart, spacing)
+    assert speed <= LANE_SPEED_OF_VMAX * scn.params.max_speed * 1.01
+    line = formation_line(scn)
+    assert "a trail in" in line and "lane" in line and "least slot clearance over the run" in line, line
+
+
+def test_a_trail_in_lanes_is_the_same_in_every_process():
+    """The lanes are computed from the scenario alone: two loads (in two processes) give the
+    same floats, and the Agent's d_i(t) is the summary's."""
+    from fincoop_net.bench.stress_set import layout
+    from fincoop_net.core import arrival
+    from fincoop_net.core.agent import offset_schedule
+    from fincoop_net.scenario import from_dict
+
+    code = (
+        "from fincoop_net.bench.stress_set import layout; from fincoop_net.scenario import from_dict;"
+        "s = from_dict(layout(37)); print(repr((s.formation, s.formation_lags, s.formation_lanes)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    scn = from_dict(layout(37))
+    assert out.strip() == repr((scn.formation, scn.formation_lags, scn.formation_lanes))
+    t = np.array([0.0, 12.35, 59.95])
+    d = arrival.offsets_at(scn, t)
+    for k, x in enumerate(t):
+        assert [offset_schedule(scn, i)(float(x)) for i in range(scn.n)] == [tuple(v) for v in d[k]]
+
+
+SLALOM = """
+name = "slalom"
+duration = 50.0
+rate = 20.0
+[robots]
+radius = 0.05
+initial = [[-0.9, -0.3], [-0.9, 0.0], [-0.9, 0.3]]
+max_speed = 0.5
+[target]
+kind = "line"
+start = [-0.5, 0.0]
+velocity = [0.05, 0.0]
+[workspace]
+min = [-1.2, -0.5]
+max = [2.6, 0.5]
+[[obstacles]]
+center = [0.5, 0.15]
+radius = 0.15
+[[obstacles]]
+center = [1.5, -0.15]
+radius = 0.15
+"""
+
+
+def test_lanes_bend_round_obstacles_on_either_side_of_the_path_one_slot_after_the_other():
+    """A target running along a corridor past an obstacle above its path, then one below: no
+    rigid formation, trail or lanes at constant distances keeps clear, so the lanes take a
+    common sideways shift delta(s) along the path (down past the first, up past the second).
+    Every slot keeps clear, no two come closer than the spacing, and slots meet delta where
+    they pass the same point of the path (the same shift at the same path time)."""
+    import tomllib
+
+    from fincoop_net.core.formation import Shift
+    from fincoop_net.scenario import from_dict
+
+    scn = from_dict(tomllib.loads(SLALOM), "slalom.toml")
+    assert scn.warnings == ()
+    sh = scn.formation_shift
+    assert scn.formation_kind == "trail" and isinstance(sh, Shift)
+    # U(s) passes x = 0.5 at s = 20 s and x = 1.5 at s = 40 s: every slot that gets there in the
+    # run passes below the first obstacle (y < 0, left of the heading is +y) and above the second
+    for lag, w in zip(scn.formation_lags, scn.formation_lanes, strict=True):
+        for s, side in ((20.0, -1.0), (40.0, 1.0)):
+            if lag <= s <= lag + scn.duration:
+                assert side * (w + sh(s)) > 0.0, (lag, w, s, sh(s))
+    steps = np.abs(np.diff(sh.values)) / np.diff(sh.times)
+    assert steps.max() <= 0.25 * 0.5 * 1.001  # SHIFT_SPEED_OF_VMAX v_max
+    clear, apart, speed = _lanes_ok(scn)
+    assert clear > 0.0 and apart > 0.2, (clear, apart)
+    assert speed <= 0.6 * 0.5 * 1.01

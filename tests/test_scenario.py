@@ -695,7 +695,12 @@ def spot_gap(s: S.Scenario) -> float:
     u = np.asarray(sample_path(s.target, s.duration, n), dtype=float)
     gaps = [math.inf]
     for i, d in enumerate(s.formation or ((0.0, 0.0),)):
-        if s.formation_lags:
+        if s.formation_lanes:  # a trail in lanes: beside the path
+            from fincoop_net.core.formation import lane_offset
+
+            lag, w, sh = s.formation_lags[i], s.formation_lanes[i], s.formation_shift
+            q = u + np.array([lane_offset(s.target.at, lag, w, float(t), sh) for t in ts], dtype=float)
+        elif s.formation_lags:
             q = np.array([s.target.at(float(t) + s.formation_lags[i])[0] for t in ts], dtype=float)
         else:
             q = u + np.asarray(d)

@@ -35,6 +35,13 @@ def _goal_velocities(x: np.ndarray, scn, U: np.ndarray, dU: np.ndarray, t: float
         at = [scn.target.at(t + lag) for lag in scn.formation_lags]
         slot = np.array([a[0] for a in at], dtype=float).reshape(-1, 2)
         vel = np.array([a[1] for a in at], dtype=float).reshape(-1, 2)
+        if scn.formation_lanes:  # a trail in lanes: beside the path (formation.lane_offset)
+            from fincoop_net.core.formation import lane_offset, lane_velocity
+
+            pairs = tuple(zip(scn.formation_lags, scn.formation_lanes, strict=True))
+            sh = scn.formation_shift
+            slot = U + np.array([lane_offset(scn.target.at, a, w, t, sh) for a, w in pairs], dtype=float)
+            vel = np.array([lane_velocity(scn.target.at, a, w, t, sh) for a, w in pairs], dtype=float)
         return _limit(GOAL_GAIN * (slot - x) + vel, _vmax(scn))
     off = np.asarray(scn.formation, dtype=float).reshape(-1, 2)
     u = GOAL_GAIN * (U + off - x) + dU

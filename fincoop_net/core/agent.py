@@ -71,6 +71,9 @@ def offset_schedule(scn, i: int) -> Callable[[float], Vec] | None:
         from fincoop_net.core.formation import trail_offset
 
         final = partial(trail_offset, lambda t: scn.target.at(t)[0], scn.formation_lags[i])
+        if scn.formation_lanes:  # a trail in lanes: beside the path (formation.lane_offset)
+            lag, lane = scn.formation_lags[i], scn.formation_lanes[i]
+            final = partial(_shifted, scn.target.at, lag, lane, scn.formation_shift)
     plan = scn.approach_plan
     if plan is None:
         return final
@@ -78,6 +81,12 @@ def offset_schedule(scn, i: int) -> Callable[[float], Vec] | None:
 
     d = (float(scn.formation[i][0]), float(scn.formation[i][1]))
     return schedule(plan, i, final if final is not None else (lambda t: d))
+
+
+def _shifted(motion, lag: float, lane: float, shift, t: float) -> Vec:
+    from fincoop_net.core.formation import lane_offset
+
+    return lane_offset(motion, lag, lane, t, shift)
 
 
 def tick_of(scn, k: int) -> Tick:

@@ -62,6 +62,15 @@ def offsets_at(scn, times: np.ndarray) -> np.ndarray:
         return scn.target.at(t)[0]
 
     t = np.asarray(times, dtype=float).reshape(-1)
+    if scn.formation_lanes:  # a trail in lanes, beside the path (formation.lane_offset)
+        from fincoop_net.core.formation import lane_offset
+
+        pairs = tuple(zip(scn.formation_lags, scn.formation_lanes, strict=True))
+        at, sh = scn.target.at, scn.formation_shift
+        return np.array(
+            [[lane_offset(at, lag, w, float(x), sh) for lag, w in pairs] for x in t],
+            dtype=float,
+        ).reshape(len(t), len(D), 2)
     return np.array(
         [[trail_offset(U, lag, float(x)) for lag in scn.formation_lags] for x in t], dtype=float
     ).reshape(len(t), len(D), 2)
@@ -149,6 +158,15 @@ def formation_line(scn) -> str:
     mx, my = (0.0 if abs(v) < 5e-7 else float(v) for v in mean)  # no "-0.000" for a rounding
     trail = scn.formation_kind == "trail"
     shape = "a trail along the target's path (d_i(t) = U(t + tau_i) - U(t))" if trail else "rigid"
+    if trail and scn.formation_lanes:
+        k = len(set(scn.formation_lanes))
+        shape = (
+            f"a trail in {k} lane{'s' if k > 1 else ''} beside the target's path "
+            "(d_i(t) = U(t + tau_i) + w_i n(t + tau_i) - U(t))"
+        )
+        if scn.formation_shift is not None:
+            top = max(abs(v) for v in scn.formation_shift.values)
+            shape += f" with a sideways shift along the path of up to {top:.2f} m"
     if scn.approach_plan is not None:
         at = scn.approach_plan.arrival
         shape += f", approached in sync (every slot from its robot, all there at {at:.2f} s)"

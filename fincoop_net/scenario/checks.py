@@ -148,9 +148,12 @@ def _check_target_path(
     obs: tuple[Obstacle, ...],
     errs: _Errors,
     lags: tuple[float, ...] = (),
+    lanes: tuple[float, ...] = (),
+    shift=None,
 ) -> None:
     """Warn where a spot U(t) + d_i a robot is sent to is not collision-free for radius r
-    (``lags``: a trail, d_i(t) = U(t + lags_i) - U(t), core/formation.py).
+    (``lags``: a trail, d_i(t) = U(t + lags_i) - U(t); ``lanes``: beside the path,
+    + w_i n(t + lags_i), core/formation.py).
 
     Not an error: the barrier keeps the robot clear whatever the target does, so such a
     run is safe; the swarm only lags while the spot is out of reach (and may settle after)."""
@@ -169,8 +172,14 @@ def _check_target_path(
             what = "path" if d == (0.0, 0.0) else f"path + formation[{offsets.index(d)}]"
             q = path + np.asarray(d)
             if lags:
-                lag = lags[offsets.index(d)]
-                q = np.array([traj.at(float(t) + lag)[0] for t in ts], dtype=float)
+                i = offsets.index(d)
+                if lanes:
+                    from fincoop_net.core.formation import lane_offset
+
+                    a, w = lags[i], lanes[i]
+                    q = path + np.array([lane_offset(traj.at, a, w, float(t), shift) for t in ts])
+                else:
+                    q = np.array([traj.at(float(t) + lags[i])[0] for t in ts], dtype=float)
             if not np.isfinite(q).all():
                 errs.add("target", f"{what} leaves the range of finite numbers during the run")
                 continue

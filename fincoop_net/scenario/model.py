@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 from fincoop_net.core.controller import Body
 from fincoop_net.core.params import LawParams
@@ -83,6 +84,11 @@ class Scenario:
     # one fits, core/formation.py); formation holds d_i(0)
     formation_kind: str = "rigid"
     formation_lags: tuple[float, ...] = ()
+    # a trail in lanes: slot i on the curve formation_lanes[i] m left of the path,
+    # d_i(t) = U(t + tau_i) + w_i n(t + tau_i) - U(t) (core/formation.py); (): all on the path
+    formation_lanes: tuple[float, ...] = ()
+    # the lanes' common sideways shift delta(s) along the path (formation.Shift), or None
+    formation_shift: Any = None
     pose_noise: float = 0.0  # m: how far a measured plant's poses may be off (world.pose_noise)
     # "direct": the slots are U(t) + d_i from t = 0 (the paper's approach); "synchronized":
     # every slot starts at its robot and all reach d_i together (core/approach.py)

@@ -237,7 +237,7 @@ def _build(d: Any, source: str, label: str | None = None) -> Scenario:
     if headings is not None and n is not None and len(headings) != n:
         errs.add("robots.headings", f"has {len(headings)} headings for {n} robots (need one per robot)")
     formation_auto = rv["body"] == "disk" and robots is not None and "formation" not in robots
-    formation_kind, formation_lags = "rigid", ()
+    formation_kind, formation_lags, formation_lanes, formation_shift = "rigid", (), (), None
     world = _read_table(_table(raw, "world", errs, required=False), "world", errs)
 
     params = _parse_params(_table(raw, "algorithm", errs, required=False), rv["max_speed"], errs)
@@ -249,7 +249,7 @@ def _build(d: Any, source: str, label: str | None = None) -> Scenario:
         headings = _face_target(target, initial)
     if formation_auto and n is not None and radius is not None and target is not None and not errs.items:
         span = duration if ticks is not None else None
-        formation, formation_kind, formation_lags = _auto_formation(
+        formation, formation_kind, formation_lags, formation_lanes, formation_shift = _auto_formation(
             rv, radius, initial, headings, target, params, rate, world, obstacles, workspace, span
         )
     if rv["body"] == "disk" and radius is not None and rate is not None and params is not None:
@@ -311,6 +311,8 @@ def _build(d: Any, source: str, label: str | None = None) -> Scenario:
                 obstacles,
                 errs,
                 formation_lags,
+                formation_lanes,
+                formation_shift,
             )
     if target is not None and ticks is not None and params is not None and params.max_speed is not None:
         _check_target_speed(target, duration, ticks, params.max_speed, errs)
@@ -340,6 +342,8 @@ def _build(d: Any, source: str, label: str | None = None) -> Scenario:
         formation_auto=formation_auto,
         formation_kind=formation_kind,
         formation_lags=formation_lags,
+        formation_lanes=formation_lanes,
+        formation_shift=formation_shift,
         approach=rv["approach"],
         world_engine=world["engine"],
         sensing_delay_ticks=world["sensing_delay_ticks"],
@@ -360,7 +364,7 @@ def _auto_formation(
     radius the law protects (a unicycle's r + l + margin), room for the rows' realtime
     buffers (controller.formation_margin), the control points at t = 0; no slot U(t) + d_i
     on an obstacle or at a wall over the run's ``duration`` (None: at t = 0 only), where a
-    packing allows it. Returns fit_formation's (offsets, kind, lags)."""
+    packing allows it. Returns fit_formation's (offsets, kind, lags, lanes, shift)."""
     from fincoop_net.core import bodies
     from fincoop_net.core.controller import Body, formation_margin
     from fincoop_net.core.formation import fit_formation
@@ -391,6 +395,7 @@ def _auto_formation(
         len(initial), body.r_eff, starts, target0, margin, disks, (ws.min, ws.max), path, duration, vmax,
         headings if uni else None, rv["max_turn_rate"] if uni else None, None,
         (lambda t: target.at(t)[0]) if path is not None else None,
+        target.at if path is not None else None,
     )  # fmt: skip
 
 
