@@ -813,6 +813,10 @@ def test_lanes_bend_round_obstacles_on_either_side_of_the_path_one_slot_after_th
                 assert side * (w + sh(s)) > 0.0, (lag, w, s, sh(s))
     steps = np.abs(np.diff(sh.values)) / np.diff(sh.times)
     assert steps.max() <= 0.25 * 0.5 * 1.001  # SHIFT_SPEED_OF_VMAX v_max
+    from fincoop_net.core.controller import Body, formation_margin
+
+    body = Body.from_scenario(scn)
+    spacing = 2 * body.r_eff + formation_margin(body, 0.0, 0.0, 1.0 / scn.rate)
     clear, apart, speed = _lanes_ok(scn)
-    assert clear > 0.0 and apart > 0.2, (clear, apart)
+    assert clear > 0.0 and apart >= spacing - 1e-3, (clear, apart, spacing)
     assert speed <= 0.6 * 0.5 * 1.01

@@ -597,6 +597,8 @@ LANE_WINDOWS = (0, -1, 1)
 SHIFT_STEP = 0.02
 SHIFT_MAX = 1.0
 SHIFT_SPEED_OF_VMAX = 0.25
+# Lanes farther than this (m) from the path are not shifted (the table of free cells ends).
+LANE_REACH_MAX = 4.0
 
 
 class _Lanes:
@@ -682,7 +684,7 @@ class _Lanes:
         stride = max(1, math.ceil(eps / (SHIFT_SPEED_OF_VMAX * vmax * self.h)))
         n_shift = int(round(SHIFT_MAX / eps))
         if self._free is None:  # free[u, g]: the point u eps beside the path at sample g is clear
-            widest = (0.5 * LANES_MAX + max(map(abs, LANE_SHIFTS))) * self.spacing
+            widest = min((0.5 * LANES_MAX + max(map(abs, LANE_SHIFTS))) * self.spacing, LANE_REACH_MAX)
             reach = n_shift + int(math.ceil(widest / eps)) + 2
             self._reach = reach
             u = np.arange(-reach, reach + 1) * eps
@@ -776,8 +778,10 @@ def _fit_lanes(n, spacing, motion, duration, K, keep_out, bounds, clearance, vma
     crossing one at a time), the one of least settle bound T* (ties: the first tried),
     assigned as ``how``. If none: the same with the lanes' common sideways shift delta(s)
     (_Lanes.shift) that keeps them clear. None if none fits either way."""
+    if K < 2 or not spacing < LANE_REACH_MAX:  # slots that far apart: no lanes to fit
+        return None
     lanes = _Lanes(motion, duration, K, keep_out, bounds, clearance, LANE_SPEED_OF_VMAX * vmax, spacing)
-    if not lanes.ok or K < 2:
+    if not lanes.ok:
         return None
     iu, ju = np.triu_indices(n, 1)
     best = None
