@@ -354,12 +354,13 @@ def fit_formation(
     ``target_at`` (t -> U(t)) is given for a moving target, a formation that *trails* along
     the target's path (kind "trail", ``trail_offset``: d_i(t) = U(t + tau_i) - U(t), the
     slots one behind the other on the path itself, ``_fit_trail``), assigned by least
-    squares at t = 0; the offsets returned are d_i(0). Else the plain packing (a
-    half-skipped one can be spread far wider than the swarm needs). Where no single trail
-    fits either (a path too short for the swarm, one that crosses itself, obstacles beside
-    it) and ``target_motion`` (t -> (U(t), U'(t))) and ``max_speed`` are given, a trail in
-    *lanes* (``_fit_lanes``): the slots on curves beside the path, d_i(t) = U(t + tau_i) +
-    w_i n(t + tau_i) - U(t) (``lane_offset``)."""
+    squares at t = 0; the offsets returned are d_i(0). Where no single trail fits either (a
+    path too short for the swarm, one that crosses itself, obstacles beside it) and
+    ``target_motion`` (t -> (U(t), U'(t))) and ``max_speed`` are given, a trail in *lanes*
+    (``_fit_lanes``): the slots on curves beside the path, d_i(t) = U(t + tau_i) +
+    w_i n(t + tau_i) - U(t) (``lane_offset``). For a static target, the clear lattice points
+    nearest it (``nearest_clear``, least T* over ROTATIONS: a mean offset). Else the plain
+    packing (a half-skipped one can be spread far wider than the swarm needs)."""
     if n == 1:
         return Fit(((0.0, 0.0),), "rigid", ())
     if margin is None:
