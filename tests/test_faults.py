@@ -680,7 +680,7 @@ def test_realtime_robust_law_under_100ms_delay_tracks_as_without(tmp_path):
     the no-delay one (simulate's, over the same window), with 0 collisions. The consensus
     exchange under delay is measured here, on the paper's point robots moving themselves
     (--plant self): with a plant, the delay also reaches the control loop (a command lands
-    200 ms after its pose), which the law must plan for and which makes it slower
+    100 ms after its pose), which the law must plan for and which makes it slower
     (docs/model.md §10) -- another experiment."""
     import numpy as np
 
@@ -696,10 +696,10 @@ def test_realtime_robust_law_under_100ms_delay_tracks_as_without(tmp_path):
     s = _summary(out)
     assert s["collisions"] == 0 and s["completed"]
     assert s["latency_ms"]["p50"] >= 95.0  # the delay was there
-    # the run table: the fault, the lead the launcher chose for it (ceil((2 D + 0.02 s) rate) + 1)
+    # the run table: the fault, the lead the launcher chose for it (ceil((D + 0.02 s) rate) + 1)
     assert "(realtime; fault delay=100ms)" in r.stdout, r.stdout
-    assert s["faults"]["command_lead_ticks"] == 23
-    lead_row = r"command lead \(commands planned ahead\)\s*│\s*23 ticks \(0\.23 s\)"
+    assert s["faults"]["command_lead_ticks"] == 13
+    lead_row = r"command lead \(commands planned ahead\)\s*│\s*13 ticks \(0\.13 s\)"
     assert re.search(lead_row, r.stdout), r.stdout
     assert f"late states (robot-ticks) │ {s['late_states']}".replace(" ", "") in r.stdout.replace(" ", "")
     ks, pos = _positions(_records(out))
