@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 from helpers import examples
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from fincoop_net.core.formation import assign, auto_formation, packing
@@ -243,6 +243,7 @@ def test_the_access_rule_keeps_packings_compact():
 @given(
     st.integers(2, 30), st.floats(0.05, 0.3), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(0.1, 0.6)
 )
+@example(2, 0.0546875, 0.0, 0.0, 0.5)  # the target deep inside the disk: 64 rounds were too few
 def test_static_slots_keep_clear_of_a_keep_out_disk(n, r, cx, cy, R):
     """Every slot target0 + d_i is at least radius + margin from the disk's edge, and the
     packing is still one: spacing kept, mean 0."""

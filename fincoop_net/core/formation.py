@@ -73,8 +73,10 @@ def _accessible(taken: set[tuple[int, int]], k: int) -> bool:
 
 
 # Rounds of "skip the slots that land on a keep-out" (packing's ``blocked``): each round
-# skips at least one more lattice point, and a few suffice for obstacles of a robot's size.
-KEEP_OUT_ROUNDS = 64
+# skips at least one more lattice point; a few suffice for obstacles of a robot's size, a
+# target deep inside a disk of several spacings' radius needs ~100 (2 robots of r = 0.055 m
+# at the centre of a disk of R = 0.5 m: 64 rounds left the pair 0.43 m inside it).
+KEEP_OUT_ROUNDS = 256
 
 
 def packing(
