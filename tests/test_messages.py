@@ -9,7 +9,7 @@ import time
 import msgpack
 import pytest
 from helpers import examples
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from fincoop_net.net import messages as m
@@ -374,6 +374,7 @@ _wire_vec = st.tuples(_wire_float, _wire_float)
     _wire_vec,
     _wire_vec,
 )
+@example("paper-ring5", 0, 1, 1.7e308, (0.0, 0.0), (0.0, 0.0), (1.7e308, -1.6023068651376842e308))
 def test_state_payload_is_encode_states_bytes_and_decodes_as_the_map_would(sw, ident, k, t, pos, vel, z):
     """The robot's per-tick state (wire.state_payload) is encode_state's bytes, and the
     template read of decode_state gives what msgpack and the flat test give."""
@@ -384,8 +385,10 @@ def test_state_payload_is_encode_states_bytes_and_decodes_as_the_map_would(sw, i
     want = wire._fast_state(d, ident, sw)
     assert m.decode_state(data, ident, sw) == want
     got = wire._template_state(data, ident, sw)
-    # only a sum of the floats that overflows (each finite) leaves the decision to msgpack
-    assert got == want or (got is None and not math.isfinite(t + sum(pos) + sum(vel) + sum(z)))
+    # only a sum of the floats that overflows (each finite) leaves the decision to msgpack: the
+    # template's own sum, in its order (another order can stay finite where this one overflows)
+    total = t + pos[0] + pos[1] + vel[0] + vel[1] + z[0] + z[1]
+    assert got == want or (got is None and not math.isfinite(total))
 
 
 @settings(max_examples=examples(300), deadline=None)
