@@ -73,10 +73,12 @@ def _accessible(taken: set[tuple[int, int]], k: int) -> bool:
 
 
 # Rounds of "skip the slots that land on a keep-out" (packing's ``blocked``): each round
-# skips at least one more lattice point; a few suffice for obstacles of a robot's size, a
-# target deep inside a disk of several spacings' radius needs ~100 (2 robots of r = 0.055 m
-# at the centre of a disk of R = 0.5 m: 64 rounds left the pair 0.43 m inside it).
-KEEP_OUT_ROUNDS = 256
+# skips at least one more lattice point; a few suffice for obstacles of a robot's size. A
+# static target deep inside a disk of several spacings' radius needs ~100 (2 robots of
+# r = 0.055 m at the centre of a disk of R = 0.5 m: 64 rounds left the pair 0.43 m inside
+# it). Along a moving target's path the rounds rarely end clear (the lanes take over), and
+# each costs a pass over the path: there the first bound.
+KEEP_OUT_ROUNDS, KEEP_OUT_ROUNDS_STATIC = 64, 256
 
 
 def packing(
@@ -86,6 +88,7 @@ def packing(
     blocked: Callable[[np.ndarray], np.ndarray] | None = None,
     rotation: float = 0.0,
     box: tuple[np.ndarray, np.ndarray] | None = None,
+    rounds_max: int = KEEP_OUT_ROUNDS,
 ) -> np.ndarray:
     """(n, 2) disk centres on the triangular (hexagonal) lattice of the given spacing,
     shifted so their mean is 0: the lattice points nearest to the origin lattice point (ties
@@ -99,7 +102,7 @@ def packing(
     ``blocked``: (m, 2) centred slots -> (m,) mask of those no robot can sit on (an obstacle
     at a static target). Such lattice points are skipped and the rest re-centred, until no
     chosen slot is blocked (the centring moves the slots, so this repeats: at most
-    KEEP_OUT_ROUNDS rounds, after which the last packing is returned as it is).
+    ``rounds_max`` rounds, after which the last packing is returned as it is).
 
     ``rotation``: the lattice turned by this angle (rad) about the origin lattice point.
     ``box`` (lo, hi): the packing is moved by the smallest shift that puts every point inside
@@ -138,7 +141,7 @@ def packing(
                 return pts
             access = accessible
             continue
-        if rounds >= KEEP_OUT_ROUNDS:
+        if rounds >= rounds_max:
             return pts
         skip |= {(int(i), int(j)) for i, j in ij[bad]}
 
@@ -390,14 +393,15 @@ def fit_formation(
     pts = None
     if keep_out or bounds:
         blocked = _blocked_by(keep_out, bounds, at, radius + margin)
-        clear = packing(n, spacing, blocked=blocked)
+        rounds_max = KEEP_OUT_ROUNDS_STATIC if len(at) == 1 else KEEP_OUT_ROUNDS
+        clear = packing(n, spacing, blocked=blocked, rounds_max=rounds_max)
         if not blocked(clear).any():
             pts = clear
         else:
             box = _slot_box(bounds, at, radius + margin)
             best = None
             for rot in ROTATIONS:
-                cand = packing(n, spacing, blocked=blocked, rotation=rot, box=box)
+                cand = packing(n, spacing, blocked=blocked, rotation=rot, box=box, rounds_max=rounds_max)
                 key = (int(blocked(cand).sum()), cost.bottleneck(cand, how)[0])
                 if best is None or key < best[0]:
                     best = (key, cand)
