@@ -135,6 +135,7 @@ def _forgeries() -> list[tuple[str, bytes]]:
     return out
 
 
+@pytest.mark.realtime  # its round-trip bound (rtt p99 < 1 s) is a wall-clock bound
 def test_forged_state_cannot_reach_a_secured_swarm(site, tmp_path):
     cfg, ep, passwords = site
     # 1. no credentials at all, and robot 1's certificate with robot 2's password: refused
