@@ -676,7 +676,8 @@ def test_lane_offset_on_the_path_is_the_trail_offset_and_beside_it_a_normal_away
     """lane_offset with w = 0 gives trail_offset's floats exactly (a trail on the path is
     unchanged); with w != 0 the slot is |w| from U(t + tau), along the normal of U'(t + tau),
     left of the heading for w > 0; lane_velocity is its time derivative."""
-    from fincoop_net.core.formation import lane_offset, lane_velocity, trail_offset
+    from fincoop_net.core.formation import trail_offset
+    from fincoop_net.core.lanes import lane_offset, lane_velocity
     from fincoop_net.core.trajectories import Circle, Lemniscate
 
     for traj in (Circle((0.1, -0.2), 0.5, 0.1), Lemniscate((0.0, 0.0), 0.4, 0.12)):
@@ -729,7 +730,7 @@ def test_where_no_rigid_formation_or_trail_fits_a_trail_in_lanes_does(seed, why)
     from fincoop_net.bench.stress_set import layout
     from fincoop_net.core.arrival import formation_line
     from fincoop_net.core.controller import Body, formation_margin
-    from fincoop_net.core.formation import LANE_SPEED_OF_VMAX, lane_offset
+    from fincoop_net.core.lanes import LANE_SPEED_OF_VMAX, lane_offset
     from fincoop_net.scenario import from_dict
 
     scn = from_dict(layout(seed), f"arena{seed}")
@@ -799,7 +800,7 @@ def test_lanes_bend_round_obstacles_on_either_side_of_the_path_one_slot_after_th
     they pass the same point of the path (the same shift at the same path time)."""
     import tomllib
 
-    from fincoop_net.core.formation import Shift
+    from fincoop_net.core.lanes import Shift
     from fincoop_net.scenario import from_dict
 
     scn = from_dict(tomllib.loads(SLALOM), "slalom.toml")

@@ -696,7 +696,7 @@ def spot_gap(s: S.Scenario) -> float:
     gaps = [math.inf]
     for i, d in enumerate(s.formation or ((0.0, 0.0),)):
         if s.formation_lanes:  # a trail in lanes: beside the path
-            from fincoop_net.core.formation import lane_offset
+            from fincoop_net.core.lanes import lane_offset
 
             lag, w, sh = s.formation_lags[i], s.formation_lanes[i], s.formation_shift
             q = u + np.array([lane_offset(s.target.at, lag, w, float(t), sh) for t in ts], dtype=float)

@@ -35,8 +35,8 @@ def _goal_velocities(x: np.ndarray, scn, U: np.ndarray, dU: np.ndarray, t: float
         at = [scn.target.at(t + lag) for lag in scn.formation_lags]
         slot = np.array([a[0] for a in at], dtype=float).reshape(-1, 2)
         vel = np.array([a[1] for a in at], dtype=float).reshape(-1, 2)
-        if scn.formation_lanes:  # a trail in lanes: beside the path (formation.lane_offset)
-            from fincoop_net.core.formation import lane_offset, lane_velocity
+        if scn.formation_lanes:  # a trail in lanes: beside the path (lanes.lane_offset)
+            from fincoop_net.core.lanes import lane_offset, lane_velocity
 
             pairs = tuple(zip(scn.formation_lags, scn.formation_lanes, strict=True))
             sh = scn.formation_shift

@@ -71,7 +71,7 @@ def offset_schedule(scn, i: int) -> Callable[[float], Vec] | None:
         from fincoop_net.core.formation import trail_offset
 
         final = partial(trail_offset, lambda t: scn.target.at(t)[0], scn.formation_lags[i])
-        if scn.formation_lanes:  # a trail in lanes: beside the path (formation.lane_offset)
+        if scn.formation_lanes:  # a trail in lanes: beside the path (lanes.lane_offset)
             lag, lane = scn.formation_lags[i], scn.formation_lanes[i]
             final = partial(_shifted, scn.target.at, lag, lane, scn.formation_shift)
     plan = scn.approach_plan
@@ -84,7 +84,7 @@ def offset_schedule(scn, i: int) -> Callable[[float], Vec] | None:
 
 
 def _shifted(motion, lag: float, lane: float, shift, t: float) -> Vec:
-    from fincoop_net.core.formation import lane_offset
+    from fincoop_net.core.lanes import lane_offset
 
     return lane_offset(motion, lag, lane, t, shift)
 

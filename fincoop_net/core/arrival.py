@@ -62,8 +62,8 @@ def offsets_at(scn, times: np.ndarray) -> np.ndarray:
         return scn.target.at(t)[0]
 
     t = np.asarray(times, dtype=float).reshape(-1)
-    if scn.formation_lanes:  # a trail in lanes, beside the path (formation.lane_offset)
-        from fincoop_net.core.formation import lane_offset
+    if scn.formation_lanes:  # a trail in lanes, beside the path (lanes.lane_offset)
+        from fincoop_net.core.lanes import lane_offset
 
         pairs = tuple(zip(scn.formation_lags, scn.formation_lanes, strict=True))
         at, sh = scn.target.at, scn.formation_shift

@@ -174,7 +174,7 @@ def _check_target_path(
             if lags:
                 i = offsets.index(d)
                 if lanes:
-                    from fincoop_net.core.formation import lane_offset
+                    from fincoop_net.core.lanes import lane_offset
 
                     a, w = lags[i], lanes[i]
                     q = path + np.array([lane_offset(traj.at, a, w, float(t), shift) for t in ts])

@@ -87,7 +87,7 @@ class Scenario:
     # a trail in lanes: slot i on the curve formation_lanes[i] m left of the path,
     # d_i(t) = U(t + tau_i) + w_i n(t + tau_i) - U(t) (core/formation.py); (): all on the path
     formation_lanes: tuple[float, ...] = ()
-    # the lanes' common sideways shift delta(s) along the path (formation.Shift), or None
+    # the lanes' common sideways shift delta(s) along the path (lanes.Shift), or None
     formation_shift: Any = None
     pose_noise: float = 0.0  # m: how far a measured plant's poses may be off (world.pose_noise)
     # "direct": the slots are U(t) + d_i from t = 0 (the paper's approach); "synchronized":
