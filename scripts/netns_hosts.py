@@ -43,6 +43,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from fincoop_net.bench.netns import bridged_hosts
+
 NET = "198.18.1"  # only ever configured inside the namespaces this script makes
 PORT = 7447
 LOCAL = f"tcp/127.0.0.1:{PORT}"  # every role is a client of its own host's router
@@ -56,43 +58,13 @@ ROUTER = [
 ]
 
 
-def _ip(*args: str) -> None:
-    r = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20)
-    if r.returncode != 0:
-        raise RuntimeError(f"ip {' '.join(args)}: {r.stderr.strip()}")
-
-
 @contextlib.contextmanager
 def lan(names: list[str]):
     """A bridge namespace and one namespace per name (198.18.1.1, then .11, .12, ...);
     yields {name: (netns, address)}; deletes them all."""
     tag = f"fcs{os.getpid()}{secrets.token_hex(2)}"
-    br = f"{tag}-br"
-    made: list[str] = []
-    try:
-        _ip("netns", "add", br)
-        made.append(br)
-        _ip("-n", br, "link", "add", "br0", "type", "bridge")
-        _ip("-n", br, "link", "set", "br0", "up")
-        hosts = {}
-        for k, name in enumerate(names):
-            octet = 1 if k == 0 else 10 + k
-            ns = f"{tag}-{name}"
-            _ip("netns", "add", ns)
-            made.append(ns)
-            # both veth ends are made inside namespaces: the root namespace never sees them
-            _ip("-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", f"v{octet}", "netns", br)
-            _ip("-n", br, "link", "set", f"v{octet}", "master", "br0")
-            _ip("-n", br, "link", "set", f"v{octet}", "up")
-            _ip("-n", ns, "addr", "add", f"{NET}.{octet}/24", "dev", "eth0")
-            _ip("-n", ns, "link", "set", "eth0", "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
-            hosts[name] = (ns, f"{NET}.{octet}")
+    with bridged_hosts(tag, {name: 1 if k == 0 else 10 + k for k, name in enumerate(names)}, NET) as hosts:
         yield hosts
-    finally:
-        for ns in reversed(made):
-            with contextlib.suppress(Exception):
-                subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
 
 
 def robot_host(argv_file: str, log_dir: str, scenario: str) -> int:

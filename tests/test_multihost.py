@@ -4,7 +4,7 @@ Layout (docs/deploy.md, "Testing a LAN on one machine"), all names unique to thi
 (pid + random tag) and every address inside the namespaces only, from 198.18.0.0/24 (the
 RFC 2544 benchmarking range): nothing is added to or changed in the root namespace.
 
-    <tag>-br   a bridge br0 and one veth end per host (p1, p2, p3)
+    <tag>-br   a bridge br0 and one veth end per host (v1, v2, v3; fincoop_net/bench/netns.py)
     <tag>-h1   198.18.0.1: router (deploy/fincoop-router.py), clock, world, monitor
     <tag>-h2   198.18.0.2: robots 0, 1, 2
     <tag>-h3   198.18.0.3: robots 3, 4
@@ -30,6 +30,7 @@ import numpy as np
 import pytest
 from helpers import RoleProcesses
 
+from fincoop_net.bench.netns import NetnsUnavailable, bridged_hosts
 from fincoop_net.runlog import read_log
 from fincoop_net.scenario import load, with_overrides
 from fincoop_net.sim import simulate
@@ -49,12 +50,6 @@ def _cannot(why: str) -> None:
     pytest.skip(why)
 
 
-def _ip(*args: str) -> None:
-    r = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20)
-    if r.returncode != 0:
-        raise RuntimeError(f"ip {' '.join(args)}: {r.stderr.strip()}")
-
-
 @pytest.fixture
 def lan():
     """Three namespaces on a bridge; yields {host: (netns name, address)}; removes them all."""
@@ -63,34 +58,12 @@ def lan():
     if shutil.which("ip") is None:
         _cannot("needs the ip command (iproute2)")
     tag = f"fc{os.getpid()}{secrets.token_hex(2)}"
-    br = f"{tag}-br"
-    made: list[str] = []
-    try:
+    with contextlib.ExitStack() as stack:
         try:
-            _ip("netns", "add", br)
-            made.append(br)
-        except RuntimeError as e:
+            hosts = stack.enter_context(bridged_hosts(tag, {h: o for h, (o, _) in HOSTS.items()}, NET))
+        except NetnsUnavailable as e:
             _cannot(f"network namespaces are not available here: {e}")
-        _ip("-n", br, "link", "add", "br0", "type", "bridge")
-        _ip("-n", br, "link", "set", "br0", "up")
-        hosts = {}
-        for name, (octet, _) in HOSTS.items():
-            ns = f"{tag}-{name}"
-            _ip("netns", "add", ns)
-            made.append(ns)
-            # both veth ends are created inside namespaces: the root namespace never sees them
-            _ip("-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", f"p{octet}", "netns", br)
-            _ip("-n", br, "link", "set", f"p{octet}", "master", "br0")
-            _ip("-n", br, "link", "set", f"p{octet}", "up")
-            _ip("-n", ns, "addr", "add", f"{NET}.{octet}/24", "dev", "eth0")
-            _ip("-n", ns, "link", "set", "eth0", "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
-            hosts[name] = (ns, f"{NET}.{octet}")
         yield hosts
-    finally:
-        for ns in reversed(made):
-            with contextlib.suppress(Exception):
-                subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
 
 
 def _pids_in(ns: str) -> set[int]:
