@@ -43,6 +43,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from fincoop_net.bench.live import run_figures
 from fincoop_net.bench.netns import bridged_hosts
 
 NET = "198.18.1"  # only ever configured inside the namespaces this script makes
@@ -179,17 +180,10 @@ def measure(args: argparse.Namespace) -> dict:
                     p.kill()
                     p.wait()
     s = json.loads((out / "summary.json").read_text())
-    lat, rtt = s.get("latency_ms") or {}, s.get("zenoh_rtt_ms") or {}
     row.update(
         {
             "completed": s.get("completed"),
-            "missed_ticks": s.get("missed_ticks"),
-            "robot_ticks_run": n * s.get("ticks", 0),
-            "latency_p50_ms": lat.get("p50"),
-            "latency_p99_ms": lat.get("p99"),
-            "rtt_p50_ms": rtt.get("p50"),
-            "rtt_p99_ms": rtt.get("p99"),
-            "world_stopped": (s.get("world") or {}).get("stopped"),
+            **run_figures(s, n),
             "rejected": (s.get("messages") or {}).get("rejected"),
             "out": str(out),
         }

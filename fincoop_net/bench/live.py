@@ -189,8 +189,6 @@ def live_profile(
         by_role[role] = d
     # the robots' figure is one robot's per robot-tick; the others' their share per robot-tick
     total = sum(d["cpu_us"] for d in by_role.values())
-    lat = s.get("latency_ms") or {}
-    rtt = s.get("zenoh_rtt_ms") or {}
     # On a loaded host robots skip ticks (realtime catches up to the newest): the CPU of the
     # ticks a robot did act on, from its own stats (tick 0 to the stop), is the robust figure
     acted = [
@@ -205,14 +203,23 @@ def live_profile(
             "processes": dict(counts),
             "per_robot_tick": by_role,
             "cpu_us_per_robot_tick": total,
-            "missed_ticks": s.get("missed_ticks"),
-            "robot_ticks_run": robots * s.get("ticks", 0),
-            "latency_p50_ms": lat.get("p50"),
-            "latency_p99_ms": lat.get("p99"),
-            "rtt_p50_ms": rtt.get("p50"),
-            "rtt_p99_ms": rtt.get("p99"),
-            "world_stopped": (s.get("world") or {}).get("stopped"),
+            **run_figures(s, robots),
             "world_held": (s.get("world") or {}).get("held"),
         }
     )
     return row
+
+
+def run_figures(s: dict, robots: int) -> dict:
+    """A live run's figures from its summary.json ``s``: missed and run robot-ticks, latency
+    and Zenoh round trip (p50, p99, ms), and what the world stopped."""
+    lat, rtt = s.get("latency_ms") or {}, s.get("zenoh_rtt_ms") or {}
+    return {
+        "missed_ticks": s.get("missed_ticks"),
+        "robot_ticks_run": robots * s.get("ticks", 0),
+        "latency_p50_ms": lat.get("p50"),
+        "latency_p99_ms": lat.get("p99"),
+        "rtt_p50_ms": rtt.get("p50"),
+        "rtt_p99_ms": rtt.get("p99"),
+        "world_stopped": (s.get("world") or {}).get("stopped"),
+    }
