@@ -128,9 +128,7 @@ def slot_clearance(scn, samples: int = 1001) -> tuple[float, str, float] | None:
     ||U(t) + d_i - o_k|| - rho_k - r_eff, and of the walls' distance - r_eff, with r_eff the
     radius the law protects (a unicycle's r + l + margin). (clearance m, what it is nearest
     to, t s); < 0: a slot its robot cannot hold there. None with no obstacles and no walls."""
-    from fincoop_net.core.controller import Body
-
-    r_eff = Body.from_scenario(scn).r_eff
+    r_eff = scn.body_model.r_eff
     times = np.linspace(0.0, float(scn.duration), samples)
     U = np.array([scn.target.at(float(t))[0] for t in times], dtype=float)
     d = offsets_at(scn, times)

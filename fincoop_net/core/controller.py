@@ -93,7 +93,7 @@ class Body:
             scn.kinematics, scn.radius, scn.control_offset, scn.params.max_speed, scn.max_turn_rate, scn.dt,
             scn.body == "disk",
         )  # fmt: skip
-        noise = float(getattr(scn, "pose_noise", 0.0))
+        noise = float(scn.pose_noise)
         return dataclasses.replace(body, pose_noise=noise) if noise else body
 
     def point(self, pose: Pose) -> Vec:
@@ -156,7 +156,7 @@ class Controller:
 
     @classmethod
     def from_scenario(cls, scn, i: int, hold_ticks: int = 0, lead_ticks: int = 0) -> Controller:
-        body = Body.from_scenario(scn)
+        body = scn.body_model
         pose = initial_pose(scn, i)
         agent = Agent(
             i, body.point(pose), scn.formation[i], scn.graph[i], scn.params, agent_world(scn, body), scn.rate,
