@@ -95,30 +95,36 @@ def test_forged_far_future_tick_and_state_change_nothing_in_lockstep(lockstep_fo
     assert np.abs(np.array([r["pos"] for r in ticks]) - ref.positions).max() <= 1e-9
 
 
-@pytest.mark.realtime
-def test_forged_far_future_tick_and_state_realtime_keeps_tracking(tmp_path):
-    # 11 s: simulate has settled by ~8.2 s (tracking error 0.037 at 8 s, 7e-5 at 11 s). A
-    # realtime run on a loaded host converges up to a second or two later (its states are
-    # older, the world stops late commands), so an end at 8 s, on the steep part of the
-    # curve, measured the host (0.18 beside a CPU hog, 0.31 with a second test run too) more
-    # than the forgeries; a forgery that took hold would leave the swarm stopped or skipping,
-    # far off at any end.
-    duration = 11.0
+@pytest.mark.paced
+def test_forged_far_future_tick_and_state_are_refused_by_every_realtime_receiver(tmp_path):
+    """A realtime run has no reference to equal, so this checks what the forgeries could do:
+    every receiver refuses each one it hears, and nothing after it. A forgery that took hold
+    would be someone's newest tick, and every genuine message after it refused as going
+    backwards: extra rejections, or a run that ended early. (The swarm's tracking at the end
+    measured the host, not the forgeries: under shared load, five runs with these forgeries
+    and five without, interleaved, all ended 1.0-3.2 m off, where simulate ends at 7e-5.) 8 s:
+    the forged tick K-5 stays 700 ticks ahead, beyond what a receiver stalled for seconds takes
+    as a catch-up (TickOrder)."""
+    duration = 8.0
     scn = with_overrides(load(SW), duration=duration)
     with _Live(tmp_path, "realtime", duration) as live:
         live.wait_tick(100)
         _forge(live, scn.ticks)
         s = live.finish()
-    ref = simulate(scn)
-    assert s["completed"] is True
-    skipped = [st["skipped_ticks"] for st in s["robot_stats"].values()]
-    assert max(skipped) < 50, skipped
+    assert s["completed"] is True and s["ticks"] == scn.ticks, s["stop_reason"]
+    reasons = s["messages"]["monitor_rejected_reasons"]
+    assert not [r for r in reasons if "backwards" in r], reasons
+    # the monitor hears all four: two ticks and a state outside the run, a tick far ahead, and
+    # the state 60 ticks ahead: refused as far ahead, or first as a jump no body makes
+    outside = sum(v for r, v in reasons.items() if "outside the run" in r)
+    far = sum(v for r, v in reasons.items() if "implausibly far ahead" in r or r == "pos unreachable")
+    assert (outside, far, sum(reasons.values())) == (2, 2, 4), reasons
     by = s["messages"]["rejected_by"]
-    # the world and the monitor hear every tick: both forged ticks; 2's neighbours both
-    # forged states (a realtime controller hears the clock mid-run only when its poses stop)
-    assert by["monitor"] >= 4 and by["world"] >= 2, by
-    assert all(by[f"robot/{i}"] >= 2 for i in range(scn.n) if 2 in scn.graph[i]), by
-    assert s["tracking_error"]["final"] < ref.tracking_error[-1] + 0.02, s["tracking_error"]
+    assert by["monitor"] == 4 and by["world"] == 2, by  # the world hears the ticks
+    for i in range(scn.n):
+        # 2's neighbours both forged states; a controller hears the clock mid-run only while
+        # its poses stop (into a ring: the newest few), so at most the two forged ticks too
+        assert 0 <= by[f"robot/{i}"] - (2 if 2 in scn.graph[i] else 0) <= 2, (i, by)
 
 
 def test_forged_rejoin_reply_past_the_clock_is_ignored(tmp_path):
