@@ -10,10 +10,11 @@ import contextlib
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
-from helpers import world_stops
+from helpers import LiveRun, world_stops
 
 from fincoop_net.core import metrics
 from fincoop_net.net.faults.recovery import on_track_series
@@ -38,16 +39,29 @@ FAULTS = ["clock-restart@1s", "monitor-restart@3s", "kill=2@5s", "restart=2@9.5s
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("recovery") / "run"
-    argv = [sys.executable, "-m", "fincoop_net", "run", SW, "--duration", str(DURATION), "--out", str(out)]
-    argv += ["--no-plot", "--no-progress", *(a for f in FAULTS for a in ("--fault", f))]
-    r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr  # a launcher-initiated kill does not fail the run
+    """The run, and robot 2's states as a session of our own on it heard them: (wall, k, pos)."""
+    from fincoop_net.net import messages as m
+
+    heard: list[tuple[float, int, list[float]]] = []
+
+    def on_state(sample) -> None:
+        with contextlib.suppress(m.BadMessage):
+            st = m.decode_state(sample.payload.to_bytes(), 2, SW)
+            if isinstance(st, m.StateMsg):
+                heard.append((time.time(), st.k, list(st.pos)))
+
+    faults = [a for f in FAULTS for a in ("--fault", f)]
+    with LiveRun(tmp_path_factory.mktemp("recovery"), "--duration", str(DURATION), *faults, swarm=SW) as live:
+        sub = live.session.declare_subscriber(m.state_key(SW, 2), on_state)
+        rc, err = live.finish(timeout=120)
+        sub.undeclare()
+    assert rc == 0, err  # a launcher-initiated kill does not fail the run
+    out = live.out
     lg = read_log(out / "run.fclog")
     s = json.loads((out / "summary.json").read_text())
     rec = {(e["action"], e["target"]): e for e in s["recovery"]}
     print("recovery:", json.dumps(s["recovery"], indent=1))
-    return out, lg, s, rec
+    return out, lg, s, rec, heard
 
 
 def _ticks(lg):
@@ -58,8 +72,30 @@ def _events(lg, name: str) -> list[dict]:
     return [r for r in lg.records if r["kind"] == "event" and r["event"] == name]
 
 
+def _stretches(ticks: list[dict], gone) -> list[list[dict]]:
+    """The runs of consecutive tick records for which ``gone(record)`` holds."""
+    runs: list[list[dict]] = []
+    for r in ticks:
+        if gone(r):
+            if runs and runs[-1][-1]["k"] == r["k"] - 1:
+                runs[-1].append(r)
+            else:
+                runs.append([r])
+    return runs
+
+
+def _outage(ticks: list[dict], i: int = 2) -> list[int]:
+    """The ticks of robot ``i``'s outage: the longest stretch of tick records without it. A
+    single state a loaded machine delivered late is "missing" too, and no outage; and no run
+    time splits before from after: a lagging swarm's ticks run behind the wall clock, so a
+    restarted robot's first ticks can have a t before the moment of its restart."""
+    runs = _stretches(ticks, lambda r: i in r["missing"])
+    assert runs, f"robot {i} was never missing: the kill did not happen"
+    return [r["k"] for r in max(runs, key=len)]
+
+
 def test_run_completes_without_collision_and_logs_every_fault(run):
-    out, lg, s, rec = run
+    out, lg, s, rec, _ = run
     # ran to its end; the monitor's restart left ticks unrecorded: not completed, degraded
     assert s["stop_reason"] == "done" and s["collisions"] == 0 and s["ticks"] == int(DURATION * 100)
     lost = sum(g["detail"]["lost_ticks"] for g in _events(lg, "monitor_gap"))
@@ -74,7 +110,7 @@ def test_run_completes_without_collision_and_logs_every_fault(run):
 
 
 def test_killed_robot_is_detected_within_2s(run):
-    _, lg, _, rec = run
+    _, lg, _, rec, _ = run
     kill = rec[("kill", "robot/2")]
     assert kill["detected_s"] is not None and 0 <= kill["detected_s"] < 2.0, kill
     left = [e for e in _events(lg, "left") if e["detail"] == {"role": "robot", "id": "2"}]
@@ -87,9 +123,10 @@ def test_neighbours_drop_the_dead_robots_stale_state(run):
     a simulation of this very outage: live tracking error 0.009 mean with the timeout,
     0.027 when the dead robot's last state keeps counting, once the robust law's 2 s of own
     history no longer covers its tick.)"""
-    _, lg, _, rec = run
+    _, lg, _, rec, _ = run
     t_kill, t_restart = rec[("kill", "robot/2")]["t"], rec[("restart", "robot/2")]["t"]
-    ticks = [r for r in _ticks(lg) if t_kill + 2.5 <= r["t"] <= t_restart - 0.1]
+    gone = _outage(_ticks(lg))  # up to its return (a lagging swarm's ticks come before t_restart)
+    ticks = [r for r in _ticks(lg) if t_kill + 2.5 <= r["t"] <= t_restart - 0.1 and r["k"] <= gone[-1]]
     assert len(ticks) > 100
     assert all(2 in r["missing"] for r in ticks)
     live = np.array([[r["pos"][i] for i in (0, 1, 3, 4)] for r in ticks])
@@ -112,19 +149,27 @@ def test_neighbours_drop_the_dead_robots_stale_state(run):
 
 
 def test_restarted_robot_rejoins_from_its_last_position_and_swarm_reconverges(run):
-    out, lg, s, rec = run
+    out, lg, s, rec, heard = run
     restart = rec[("restart", "robot/2")]
-    fault = next(
-        e["detail"]
-        for e in _events(lg, "fault")
-        if e["detail"]["target"] == "robot/2" and "start" in e["detail"]
+    kill, fault = (
+        next(e["detail"] for e in _events(lg, "fault") if e["detail"]["fault"] == f) for f in FAULTS[2:4]
     )
     ticks = _ticks(lg)
-    before = [r for r in ticks if 2 not in r["missing"] and r["t"] < fault["at"]]
-    after = [r for r in ticks if 2 not in r["missing"] and r["t"] > fault["at"]]
+    gone = _outage(ticks)
+    before = [r for r in ticks if 2 not in r["missing"] and r["k"] < gone[0]]
+    after = [r for r in ticks if 2 not in r["missing"] and r["k"] > gone[-1]]
     assert after, "robot 2 never came back"
-    assert fault["start"] == before[-1]["pos"][2]  # the launcher handed over its last state, exactly
-    assert fault["start_tick"] == before[-1]["k"]
+    # the launcher handed over robot 2's newest state, exactly: the one our own session heard
+    # last before the restart (its old process's states, the kill halfway between them)
+    old = [(k, pos) for wall, k, pos in heard if wall < (kill["wall"] + fault["wall"]) / 2]
+    assert old, "our session heard no state of robot 2 before its kill"
+    assert (fault["start_tick"], fault["start"]) == max(old), (max(old), fault)
+    # ... of the tick the monitor last recorded it at. That record, with a world, holds the
+    # body's pose, and the state the robot's plan of it (its pose one tick before and the step
+    # commanded): the same where the world applied the step; when the command came late the
+    # world stopped the body instead, one step short of the plan
+    assert fault["start_tick"] == before[-1]["k"], (fault, before[-1]["k"])
+    assert np.linalg.norm(np.array(before[-1]["pos"][2]) - fault["start"]) < 0.15, (before[-1], fault)
     # its first step starts there, not at its scenario start: one step of the law (~0.05 at
     # 100 Hz; a first step after seconds away may be a little longer) and far from the start
     first = np.array(after[0]["pos"][2])
@@ -158,14 +203,19 @@ def _stalled_after_reconverging(out, lg, t_restart: float) -> None:
 
 
 def test_restarted_clock_resumes_at_the_current_tick(run):
-    _, lg, _, rec = run
+    _, lg, _, rec, _ = run
     clk = rec[("restart", "clock")]
     assert clk["back_s"] is not None and clk["back_s"] < 5.0, clk
     fault = next(e["detail"] for e in _events(lg, "fault") if e["detail"]["target"] == "clock")
     ticks = _ticks(lg)
-    # the old clock's last tick, then the ticks no one published while no clock ran
-    silent = [r for r in ticks if len(r["missing"]) == 5 and fault["at"] - 0.05 <= r["t"] <= fault["at"] + 5]
-    assert silent, "no tick was lost: the clock did not really go"
+    # the old clock's last tick, then the ticks no one published while no clock ran: the
+    # longest stretch without any robot from then on (a loaded host's swarm also skips a tick
+    # now and then, every robot at once: no outage, and no end of this one)
+    runs = _stretches(
+        ticks, lambda r: len(r["missing"]) == 5 and fault["at"] - 0.05 <= r["t"] <= fault["at"] + 5
+    )
+    assert runs, "no tick was lost: the clock did not really go"
+    silent = max(runs, key=len)
     first_back = next(r for r in ticks if r["t"] > silent[-1]["t"] and len(r["missing"]) < 5)
     # realtime keeps its time origin: the first tick after the restart is the one due then
     assert abs(first_back["t"] - (fault["at"] + clk["back_s"])) < 0.5, (first_back["t"], clk)
@@ -178,14 +228,14 @@ def test_realtime_controllers_hear_the_restarted_clock_only_while_their_poses_st
     clock is down (the world poses no more then) and over the run's end; the run goes on with
     the new clock to its end (test_run_completes_...: stop reason "done", every process that
     no fault killed exits 0)."""
-    _, _, s, _ = run
+    _, _, s, _, _ = run
     assert len(s["robot_stats"]) == 5
     for i, rs in s["robot_stats"].items():
         assert rs["per_sender"]["clock"] < 250 < rs["per_sender"]["world"], (i, rs["per_sender"])
 
 
 def test_restarted_monitor_appends_and_records_its_gap(run):
-    out, lg, s, rec = run
+    out, lg, s, rec, _ = run
     assert lg.header is not None and lg.skipped_records == 0
     assert sum(1 for r in lg.records if r.get("kind") == "end") == 1
     gaps = _events(lg, "monitor_gap")
@@ -203,9 +253,11 @@ def test_restarted_monitor_appends_and_records_its_gap(run):
         "clock-restart@1s",
         "monitor-restart@3s",
     }
-    # summary.json covers the whole run, the first monitor's records included
+    # summary.json covers the whole run, the first monitor's records included (from t = 0, not
+    # from its restart at 3 s). Its figures take the records that hold every robot: on a loaded
+    # host the last few may miss one (realtime may lose a window's worth of final states)
     scn = with_overrides(load(SW), duration=DURATION)
-    assert s["duration_s"] == pytest.approx(scn.duration)
+    assert scn.duration - 1.0 < s["duration_s"] <= scn.duration, s["duration_s"]
 
 
 def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path):
@@ -270,17 +322,7 @@ def test_robot_restarted_by_hand_rejoins_from_the_state_the_swarm_holds(tmp_path
                 p.wait()
     lg = read_log(out / "run.fclog")
     ticks = _ticks(lg)
-    # the outage is the longest stretch of ticks without robot 2: a single state a loaded
-    # machine delivered late, before or after it, is "missing" too, and no outage
-    runs: list[list[int]] = []
-    for r in ticks:
-        if 2 in r["missing"]:
-            if runs and runs[-1][-1] == r["k"] - 1:
-                runs[-1].append(r["k"])
-            else:
-                runs.append([r["k"]])
-    assert runs, "robot 2 was never missing: the kill did not happen"
-    gone = max(runs, key=len)
+    gone = _outage(ticks)
     before = [r for r in ticks if 2 not in r["missing"] and r["k"] < gone[0]]
     after = [r for r in ticks if 2 not in r["missing"] and r["k"] > gone[-1]]
     assert after, "robot 2 never came back"
