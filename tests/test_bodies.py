@@ -299,6 +299,31 @@ def test_a_unicycle_starting_beside_an_obstacle_never_needs_the_plant_to_stop_it
     assert math.hypot(*(p[-1] - p[0])) > 0.3  # it moved on round the obstacle
 
 
+def test_a_control_point_that_starts_outside_its_cell_leaves_instead_of_circling():
+    """Stress seed 20's robot 0: a GRITSbot whose body starts 0.08 m from an obstacle, its
+    control point 0.02 m inside r_eff of it, the target beyond. With that row's slack floored
+    the barrier pinned the point's motion along the normal and the element-wise finite-time
+    term drove it round the obstacle at full speed: one whole orbit (never settled in 16 s).
+    The relieved row (Controller.relief) pushes it out: settled near the bound, no contact."""
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    d = {
+        "name": "orbit", "duration": 16.0, "rate": 20.0,
+        "robots": {"radius": 0.055, "initial": [[-1.265, -0.54]], "headings": [0.32],
+                   "kinematics": "unicycle", "max_speed": 0.15, "max_turn_rate": 0.9},
+        "target": {"kind": "static", "point": [0.34, 0.02]},
+        "workspace": {"min": [-1.6, -1.0], "max": [1.6, 1.0]},
+        "obstacles": [{"center": [-1.02, -0.525], "radius": 0.111}],
+    }  # fmt: skip
+    scn = from_dict(d, "orbit.toml")
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    assert sum(sm["contacts"].values()) == 0
+    assert sm["settling_time_s"] is not None and sm["settle_ratio"] < 1.3
+
+
 @settings(max_examples=200, deadline=None)
 @given(
     st.floats(0.0, math.tau), st.floats(-0.15, 0.15), st.floats(-0.9, 0.9), st.floats(0.0, 0.01),

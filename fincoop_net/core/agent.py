@@ -237,10 +237,13 @@ class Agent:
         nbrs: dict[int, Neighbour],
         sensed: Sequence[tuple[float, float, float]] = (),
         horizon: float = 1.0,
+        world: World | None = None,
     ) -> StepResult:
         """One eq. (5) step from x(t_k) with the neighbour states heard (missing ones skipped).
         ``sensed``: (q_x, q_y, buffer) of nearby robots (their buffered Voronoi rows);
-        ``horizon``: ticks the velocity must keep the robot in its cell (neurodynamics.finish)."""
+        ``horizon``: ticks the velocity must keep the robot in its cell (neurodynamics.finish);
+        ``world``: the cell's static rows for this tick instead of ``self.world`` (a control
+        point that started outside its cell, Controller.relief)."""
         heard = [nbrs[j] for j in self.neighbours if j in nbrs]
         z_now = self.z_tuple
         nbr_z = [n.z for n in heard]
@@ -258,7 +261,7 @@ class Agent:
             ff = (ff[0] + (d_next[0] - self.d[0]) / tick.dt, ff[1] + (d_next[1] - self.d[1]) / tick.dt)
         inp = LawInput(
             self._x, self._v, self.d, ref, nbr_z, tick.U, ff, tick.t, tick.dt,
-            self.world, self.phi(), sensed, horizon,
+            self.world if world is None else world, self.phi(), sensed, horizon,
         )  # fmt: skip
         if self.params.controller == "fincoop":
             res = step(inp, self.params)

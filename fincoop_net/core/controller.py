@@ -42,6 +42,11 @@ BODY_GAP_OF_R = 0.025
 # Where that guard leaves less than this share of the law's command, the robot turns on the
 # spot towards the step instead (its body does not move), so it is not pinned facing in.
 BODY_TURN_BELOW = 0.5
+# A unicycle's control point that starts outside its cell (l ahead of a body beside an
+# obstacle or a wall) gets that row relieved (Controller.relief): moved back to this far
+# (a fraction of r) behind the point, so the barrier pushes the point out instead of
+# pinning it at a floored slack.
+RELIEF_CLEAR_OF_R = 0.5
 # A command planned for a predicted pose is applied only if the body is within this (a
 # fraction of r, at the control point) of it: well inside the gap above, so a plant whose
 # integration differs a little from ours (IR-SIM, hardware) can still apply it safely.
@@ -153,6 +158,10 @@ class Controller:
         self.tick_at = tick_at  # the clock's tick k, for planning ahead of the ticks heard
         self.cmd: Command | None = None
         self.sent: dict[int, Command] = {}  # with a lead: the commands not yet applied, by tick
+        # per obstacle and per wall, how far the law's row is moved back (m; relief()); None
+        # until the first command, () once every row is back where it belongs
+        self._relief: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+        self._clear: tuple[float, ...] = ()  # per row (obstacles, then walls): p's clearance in it
 
     @classmethod
     def from_scenario(cls, scn, i: int, hold_ticks: int = 0, lead_ticks: int = 0) -> Controller:
@@ -245,7 +254,7 @@ class Controller:
         point = self.body.point(pose)
         a.observe(point, pose_k)
         rows = self.sensed_rows(tick, sensed, sensed_k, snapshot, point)
-        res = a.act(tick, nbrs, rows, 1.0 + self.hold_ticks)
+        res = a.act(tick, nbrs, rows, 1.0 + self.hold_ticks, self.relief(pose, point))
         u = res.v
         if self.body.kinematics == "unicycle":
             b = self.body
@@ -278,6 +287,54 @@ class Controller:
         if self.lead:
             self.sent[tick.k] = self.cmd
         return self.cmd, a.last
+
+    def relief(self, pose: Pose, p: Vec) -> World | None:
+        """The cell's static rows for a unicycle whose control point p started outside them
+        (docs/model.md §9, "A body that starts beside something"); None: the agent's own.
+
+        With l ahead of a body that starts beside an obstacle or a wall, p can be within
+        r_eff of it from tick 0. Its slack is then floored (neurodynamics.SLACK_FLOOR): the
+        barrier's Hessian pins p's motion along the row's normal to ~0, while the element-wise
+        finite-time term keeps a large part across it, so p circles the obstacle at full speed
+        instead of moving away (a whole orbit before it leaves). Each row p starts outside of is
+        therefore moved back until p is a clearance inside it: RELIEF_CLEAR_OF_R r, at most
+        half the body's own gap above BODY_GAP_OF_R r (the point may close that much, and the
+        body must keep clear of the body guard's floor). As p moves away the row follows it
+        back, never forwards; once p is that far inside the true row the row is the true one
+        for good. The body guard keeps the body clear meanwhile, as before. Only unicycles, and
+        only rows p is outside of at its first command: every other run's cell is unchanged."""
+        if self._relief == ():
+            return None
+        w = self.agent.world
+        R = w.radius
+        obs, walls = w.rows
+        dist = [math.hypot(p[0] - ox, p[1] - oy) for ox, oy, _ in obs]
+        rho = [math.sqrt(rho2) for _, _, rho2 in obs]
+        beyond = [nx * p[0] + ny * p[1] - h for nx, ny, h in walls]  # > 0: p outside the wall's row
+        if self._relief is None:
+            if self.body.l == 0.0 or not self.body.disk:
+                self._relief = ()
+                return None
+            r = self.body.radius
+            top, floor = RELIEF_CLEAR_OF_R * r, BODY_GAP_OF_R * r
+            cx, cy = pose[0], pose[1]
+            gaps = [math.hypot(cx - ox, cy - oy) - rk - r for (ox, oy, _), rk in zip(obs, rho, strict=True)]
+            gaps += [h + R - (nx * cx + ny * cy) - r for nx, ny, h in walls]
+            outside = [rk + R - d for rk, d in zip(rho, dist, strict=True)] + beyond
+            self._clear = tuple(
+                min(top, 0.5 * (g - floor)) if o > 0.0 else 0.0 for g, o in zip(gaps, outside, strict=True)
+            )
+            prev = [math.inf] * len(self._clear)
+        else:
+            prev = list(self._relief[0]) + list(self._relief[1])
+        need = [rk + R - d for rk, d in zip(rho, dist, strict=True)] + beyond
+        rows = zip(prev, need, self._clear, strict=True)
+        e = tuple(max(0.0, min(a, n + c)) if c > 0.0 else 0.0 for a, n, c in rows)
+        if not any(e):
+            self._relief = ()
+            return None
+        self._relief = (e[: len(obs)], e[len(obs) :])
+        return w.relieved(*self._relief)
 
     def _body_guards(
         self, pose: Pose, p: Vec, sensed: Sequence[SensedPose], rows: list[tuple[float, float, float]]

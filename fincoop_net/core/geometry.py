@@ -52,6 +52,16 @@ class World:
             object.__setattr__(self, "_rows", cached)
         return cached
 
+    def relieved(self, obstacles: tuple[float, ...], walls: tuple[float, ...]) -> World:
+        """This world with obstacle k's radius less ``obstacles[k]`` (not below 0) and wall w
+        moved out by ``walls[w]`` (m, >= 0): the cell of a control point that starts outside
+        its own (a unicycle beside something, core/controller.py ``Controller.relief``)."""
+        rho = np.maximum(self.obs_r - np.asarray(obstacles, dtype=float).reshape(-1), 0.0)
+        h = self.wall_h + np.asarray(walls, dtype=float).reshape(-1)
+        for a in (rho, h):
+            a.setflags(write=False)
+        return World(self.radius, self.obs_c, rho, self.wall_n, h)
+
     @classmethod
     def build(
         cls,
