@@ -198,6 +198,7 @@ def test_runtime_row_of_a_real_run(tmp_path):
     assert row["latency_samples"] > 0 and 0 < row["latency_p50_ms"] <= row["latency_p99_ms"]
     assert row["rtt_samples"] > 0 and row["startup_s"] > 0
     assert row["robot_processes_sampled"] == 5 and row["robot_rss_mib"] > 10
+    assert row["monitor_rss_start_mib"] is not None, row  # two samples inside the ticks
     assert 10 < row["monitor_rss_start_mib"] <= row["monitor_rss_end_mib"] + 1, row
     assert row["monitor_rss_ticks"] > 0 and row["monitor_rss_kib_per_1000_ticks"] is not None
     assert row["host"]["probe_s"] > 1.0 and row["host"]["stalls"] >= row["host"]["stalls_over_50ms"] >= 0

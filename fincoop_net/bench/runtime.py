@@ -98,11 +98,33 @@ def _rss_now_kib(pid: int) -> int | None:
     return None
 
 
-# startup_s counts from the launcher's own start, which comes after our Popen by its import
-# time, and the monitor allocates its per-record arrays and first figures during the first
-# ticks: its start sample is taken this long after t0 + startup_s, so that it measures what
-# the ticks add and not the start-up.
+# The monitor allocates its per-record arrays and first figures during the first ticks: its
+# start sample is taken this long after tick 0, so that it measures what the ticks add and
+# not the start-up.
 MONITOR_START_MARGIN_S = 1.0
+
+
+def _find_monitor(root: int) -> tuple[int | None, float | None]:
+    """The monitor among ``root``'s descendants, and the launcher's start on its command line
+    (``--launched-at``, the wall time its ``startup_s`` counts from); (None, None) before it
+    runs. Command lines only: cheap enough every 0.1 s, unlike the memory maps."""
+    for pid in _descendants(root):
+        try:
+            words = (
+                Path(f"/proc/{pid}/cmdline")
+                .read_bytes()
+                .replace(b"\0", b" ")
+                .decode(errors="replace")
+                .split()
+            )
+        except OSError:
+            continue
+        if "monitor" in words:
+            try:
+                return pid, float(words[words.index("--launched-at") + 1])
+            except (ValueError, IndexError):
+                return pid, None
+    return None, None
 
 
 def monitor_growth(
@@ -198,12 +220,13 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
     its wall time."""
     cmd = [*_fincoop_cmd(), "run", scenario_arg, "--robots", str(robots), "--mode", "realtime"]
     cmd += ["--duration", f"{duration:g}", "--out", str(out_dir), "--no-progress", "--no-plot"]
-    t0 = time.perf_counter()
+    t0, t0_wall = time.perf_counter(), time.time()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peak: dict[int, tuple[int, int]] = {}  # pid -> peak (RSS, PSS) KiB
     cmdline: dict[int, str] = {}
-    monitor: list[tuple[float, int]] = []  # (seconds since t0, RSS KiB) of the monitor process
+    monitor: list[tuple[float, int]] = []  # (wall time, RSS KiB) of the monitor process
     monitor_pid: int | None = None
+    launched_at: float | None = None  # the launcher's start, which startup_s counts from
     try:
         with StallProbe() as probe:
             while proc.poll() is None:
@@ -220,15 +243,15 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
                         old = peak.get(pid, (0, 0))
                         peak[pid] = (max(old[0], rss), max(old[1], pss))
                         cmdline[pid] = c  # a forked child sets its own a moment after the fork
-                        if monitor_pid is None and " monitor " in f" {c} ":
-                            monitor_pid = pid
                 for _ in range(10):  # poll the exit every 0.1 s, sample memory every 1 s
                     if proc.poll() is not None:
                         break
+                    if monitor_pid is None:  # from its start: a loaded host starts it late
+                        monitor_pid, launched_at = _find_monitor(proc.pid)
                     if monitor_pid is not None:
                         rss = _rss_now_kib(monitor_pid)
                         if rss is not None:
-                            monitor.append((time.perf_counter() - t0, rss))
+                            monitor.append((time.time(), rss))
                     time.sleep(0.1)
         stdout, stderr = proc.communicate(timeout=30)
     finally:
@@ -281,7 +304,11 @@ def run_once(scenario_arg: str, robots: int, duration: float, out_dir: Path, tim
         row["world_p99_over_rtt"] = row["world_p99_ms"] / row["rtt_p99_ms"]
     # the series is one process's: a monitor restarted during the run has another pid
     same = (s.get("processes") or {}).get("monitor", monitor_pid) == monitor_pid
-    row.update(monitor_growth(monitor if same else [], s.get("startup_s"), duration, row["rate_hz"]))
+    # in startup_s's time: since the launcher's start, which comes after our Popen by its own
+    # start-up (a second or more on a loaded host; our Popen's time if the monitor had no --launched-at)
+    base = t0_wall if launched_at is None else launched_at
+    series = [(w - base, rss) for w, rss in monitor] if same else []
+    row.update(monitor_growth(series, s.get("startup_s"), duration, row["rate_hz"]))
     return row
 
 
