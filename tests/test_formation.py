@@ -822,3 +822,59 @@ def test_lanes_bend_round_obstacles_on_either_side_of_the_path_one_slot_after_th
     clear, apart, speed = _lanes_ok(scn)
     assert clear > 0.0 and apart >= spacing - 1e-3, (clear, apart, spacing)
     assert speed <= 0.6 * 0.5 * 1.01
+
+
+@pytest.mark.parametrize(
+    ("seed", "why"),
+    [
+        (6, "two lanes round a line target's obstacles: a spacing apart, refused by 1 ulp of it"),
+        (29, "6 single integrators on a figure eight: spaced at the lobe's speed they met at the crossing"),
+        (19, "5 on a figure eight through an obstacle: round the loop, bent out round it, above 0.6 v_max"),
+    ],
+)
+def test_lanes_round_a_loop_or_a_spacing_apart_fit_and_settle(seed, why):
+    """Stress layouts that got no lanes (the loader warned; 6 and 19 never settled, 29 at
+    27.4 s): lanes exactly a spacing apart are kept (SPACING_TOLERANCE), a closed path's slots
+    are spread evenly round the whole loop (_loop_candidates), and shifted lanes may move at
+    SHIFTED_LANE_SPEED_OF_VMAX. The reference is feasible (every slot clear, every two a
+    spacing apart, no slot faster than its cap) and the run settles, touching nothing."""
+    from fincoop_net.bench.stress_set import layout
+    from fincoop_net.core.controller import Body, formation_margin
+    from fincoop_net.core.lanes import LANE_SPEED_OF_VMAX, SHIFTED_LANE_SPEED_OF_VMAX
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    scn = from_dict(layout(seed), f"arena{seed}")
+    assert scn.warnings == (), why
+    assert scn.formation_kind == "trail", why
+    body = Body.from_scenario(scn)
+    spacing = 2 * body.r_eff + formation_margin(body, 0.0, 0.0, 1.0 / scn.rate)
+    clear, apart, speed = _lanes_ok(scn)
+    cap = LANE_SPEED_OF_VMAX if scn.formation_shift is None else SHIFTED_LANE_SPEED_OF_VMAX
+    assert clear > 0.0 and apart >= spacing - 1e-3, (clear, apart, spacing)
+    assert speed <= cap * scn.params.max_speed * 1.01, speed
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 15.0, (why, sm["settling_time_s"])
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}
+
+
+def test_a_closed_paths_period_is_found_and_a_line_has_none():
+    """_loop_period: a circle comes back after 2 pi / omega (to the sample), a figure eight
+    too (it passes its crossing twice a period, but the whole path is back only after one),
+    a line never."""
+    from fincoop_net.core.lanes import _Lanes, _loop_period
+    from fincoop_net.core.trajectories import Circle, Lemniscate, Line
+
+    for traj, period in (
+        (Circle((0.0, 0.0), 0.5, 0.2), 2 * math.pi / 0.2),
+        (Lemniscate((0.0, 0.0), 0.4, 0.13), 2 * math.pi / 0.13),
+        (Line((0.0, 0.0), (0.03, 0.0)), None),
+    ):
+        lanes = _Lanes(traj.at, 60.0, 1001, (), None, 0.1, 0.1, 0.2)
+        got = _loop_period(lanes, 0.2)
+        if period is None:
+            assert got is None
+        else:
+            assert got is not None and abs(got * lanes.h - period) <= lanes.h, (got * lanes.h, period)

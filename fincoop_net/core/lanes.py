@@ -10,6 +10,7 @@ same floats from the scenario alone.
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -105,6 +106,11 @@ class LaneFit(NamedTuple):
 # a lane's spacing in time stretched by these factors; the lags centred on the target, all
 # behind it, all ahead of it.
 LANE_SPEED_OF_VMAX = 0.6
+# The same for lanes with a sideways shift (tried only where no unshifted lanes fit): bent
+# round an obstacle on a curve's outside a lane runs faster than the path (|U'| (1 - w kappa)
+# and the shift's own speed), which 0.6 v_max leaves no room for on a figure eight's lobes;
+# 0.8 v_max still leaves a robot a fifth of its speed to catch up with.
+SHIFTED_LANE_SPEED_OF_VMAX = 0.8
 LANES_MAX = 6
 LANE_SHIFTS = (0.0, 0.5, -0.5, 1.0, -1.0, 1.5, -1.5)
 LANE_STRETCHES = (1.0, 1.3, 1.69)
@@ -116,6 +122,10 @@ LANE_WINDOWS = (0, -1, 1)
 SHIFT_STEP = 0.02
 SHIFT_MAX = 1.0
 SHIFT_SPEED_OF_VMAX = 0.25
+# Slots of neighbouring lanes at one lag, and a staggered patch's diagonal neighbours, are a
+# spacing apart by construction: compared with that share of it, not by the last bit of a
+# rounding (exactly, every two-lane candidate on a straight path was refused by 1 ulp).
+SPACING_TOLERANCE = 1.0 - 1e-9
 # Lanes farther than this (m) from the path are not shifted (the table of free cells ends).
 LANE_REACH_MAX = 4.0
 
@@ -289,16 +299,67 @@ def _lane_candidates(n: int, spacing: float, lanes: _Lanes):
                         yield out_w, out_a
 
 
+def _loop_period(lanes: _Lanes, spacing: float) -> int | None:
+    """The closed path's period in whole samples: the least lag a, once the path has moved
+    a spacing away from itself (max_g |U(t_g + a h) - U(t_g)| > spacing), at which it is back
+    within one sample's step at every sampled t (a circle, a figure eight); None if it never
+    comes back within twice the run (a line, waypoints)."""
+    P = lanes.P
+    step = float(np.hypot(*np.diff(P, axis=0).T).max())
+    away = False
+    for a in range(1, 2 * lanes.G + 1):
+        d = P[a:] - P[:-a]
+        far = float(np.hypot(d[:, 0], d[:, 1]).max())
+        if far > spacing:
+            away = True
+        elif away and far <= step:
+            return a
+    return None
+
+
+def _loop_candidates(n: int, spacing: float, lanes: _Lanes):
+    """(lanes w_i, lag indices a_i) spread evenly in time round a closed path: 1 to LANES_MAX
+    lanes as _lane_candidates, lane k's slots a period / per_k apart (every other lane
+    staggered by half of that), centred on the target. A lane's slots spaced at its least
+    speed crowd a figure eight's lobe (the path is faster elsewhere) and, with enough of them,
+    meet themselves at the crossing; spread over the whole loop they take the least room there
+    is, and slots of one lane still follow each other on one curve."""
+    period = _loop_period(lanes, spacing)
+    if period is None:
+        return
+    for count in range(1, min(n, LANES_MAX) + 1):
+        base, extra = divmod(n, count)
+        mid = 0.5 * (count - 1)
+        fuller = sorted(range(count), key=lambda k: (abs(k - mid), k))[:extra]
+        per = [base + (k in fuller) for k in range(count)]
+        for step, stagger in ((spacing, 0.0), (_SQRT3_2 * spacing, 0.5)):
+            if count == 1 and stagger:
+                continue
+            for shift in LANE_SHIFTS:
+                out_w: list[float] = []
+                out_a: list[int] = []
+                for k in range(count):
+                    w = float((k - mid + shift) * step)
+                    gap = period / per[k]
+                    st = stagger * (k % 2) - 0.5 * stagger if count > 1 else 0.0
+                    for j in range(per[k]):
+                        out_w.append(w)
+                        out_a.append(int(round((j - 0.5 * (per[k] - 1) + st) * gap)))
+                yield out_w, out_a
+
+
 def fit_lanes(
     n, spacing, motion, duration, K, keep_out, bounds, clearance, vmax, cost, how
 ) -> LaneFit | None:
-    """A trail in lanes (formation.fit_formation): of the candidates (_lane_candidates) whose every slot
-    U(t + tau_i) + w_i n(t + tau_i) stays ``clearance`` from every disk and wall and slower
-    than LANE_SPEED_OF_VMAX ``vmax`` at every sample of the run, and whose slots are at least
-    ``spacing`` apart at every sample (lanes beside a path that crosses itself pass the
-    crossing one at a time), the one of least settle bound T* (ties: the first tried),
-    assigned as ``how``. If none: the same with the lanes' common sideways shift delta(s)
-    (_Lanes.shift) that keeps them clear. None if none fits either way."""
+    """A trail in lanes (formation.fit_formation): of the candidates (_lane_candidates, then on
+    a closed path _loop_candidates) whose every slot U(t + tau_i) + w_i n(t + tau_i) stays
+    ``clearance`` from every disk and wall and slower than LANE_SPEED_OF_VMAX ``vmax`` at
+    every sample of the run, and whose slots are at least ``spacing`` apart at every sample
+    (up to SPACING_TOLERANCE; lanes beside a path that crosses itself pass the crossing one at
+    a time), the one of least settle bound T* (ties: the first tried), assigned as ``how``.
+    If none: the same with the lanes' common sideways shift delta(s) (_Lanes.shift) that
+    keeps them clear, slower than SHIFTED_LANE_SPEED_OF_VMAX ``vmax``. None if none fits
+    either way."""
     if K < 2 or not spacing < LANE_REACH_MAX:  # slots that far apart: no lanes to fit
         return None
     lanes = _Lanes(motion, duration, K, keep_out, bounds, clearance, LANE_SPEED_OF_VMAX * vmax, spacing)
@@ -307,7 +368,12 @@ def fit_lanes(
     iu, ju = np.triu_indices(n, 1)
     best = None
     for shifted in (False, True):
-        for ws, lags in _lane_candidates(n, spacing, lanes):
+        if shifted:  # lanes bent round an obstacle move faster where they bend outwards
+            lanes = _Lanes(
+                motion, duration, K, keep_out, bounds, clearance, SHIFTED_LANE_SPEED_OF_VMAX * vmax, spacing
+            )
+        candidates = itertools.chain(_lane_candidates(n, spacing, lanes), _loop_candidates(n, spacing, lanes))
+        for ws, lags in candidates:
             if any(abs(a) > lanes.G for a in lags):
                 continue
             shift = lanes.shift(ws, lags, vmax) if shifted else None
@@ -317,7 +383,7 @@ def fit_lanes(
                 continue
             q = lanes.slots(ws, lags, shift)
             diff = q[:, iu] - q[:, ju]
-            if len(iu) and not np.hypot(diff[..., 0], diff[..., 1]).min() >= spacing:
+            if len(iu) and not np.hypot(diff[..., 0], diff[..., 1]).min() >= spacing * SPACING_TOLERANCE:
                 continue
             d = q - lanes.P[lanes.G : lanes.G + K][:, None, :]
             T, cols = cost.bottleneck(d, how)
