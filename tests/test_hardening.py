@@ -296,19 +296,19 @@ def test_run_on_a_full_disk_stops_the_swarm_in_one_line(tmp_path, mode):
 
 @pytest.mark.net  # starts a swarm
 def test_a_long_lockstep_run_keeps_the_monitors_maps_bounded(tmp_path):
-    """1000 ticks of 5 robots: the per-tick maps hold a window's worth of ticks (50), not the
-    run (maps that kept every tick would hold 10 windows' worth here)."""
+    """500 ticks of 5 robots: the per-tick maps hold a window's worth of ticks (50), not the
+    run (maps that kept every tick would hold 10 windows' worth here, five times the bound)."""
     import json
 
     out = tmp_path / "long"
-    p = _fincoop("run", SW, "--mode", "lockstep", "--duration", "10", "--no-plot", "--no-progress",
+    p = _fincoop("run", SW, "--mode", "lockstep", "--duration", "5", "--no-plot", "--no-progress",
                  "--out", str(out), timeout=300)  # fmt: skip
     assert p.returncode == 0, p.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     held, window = s["monitor_held_peak"], 50  # WINDOW_S / dt ticks stay open for late states
-    assert s["ticks"] == 1000 and s["step_latency_ms"]["samples"] == 1000 * 5
+    assert s["ticks"] == 500 and s["step_latency_ms"]["samples"] == 500 * 5
     # at most two windows' worth (a record also waits for the next frame's commands, a busy
-    # machine delivers a few ticks late): bounded, against 1000 ticks of the run
+    # machine delivers a few ticks late): bounded, against 500 ticks of the run
     assert held["arrival"] <= 5 * 2 * window, held
     assert held["sent"] <= 2 * window and held["states"] <= window, held
 

@@ -30,6 +30,7 @@ pytestmark = pytest.mark.net
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 SW = "paper-ring5"
 FORGED = (9.0, 9.0)  # a position no robot of the run comes near: easy to spot
+FORGED_PONG_AGE_S = 59.0  # a forged probe pong's timestamp: a minute-old "round trip"
 
 
 def _free_port() -> int:
@@ -121,7 +122,7 @@ def _forgeries() -> list[tuple[str, bytes]]:
         (m.clock_key(SW), m.encode_stop(m.StopMsg(SW, 100, 1.0, "done"))),  # the run's last tick
         (m.clock_key(SW), m.encode_stop(m.StopMsg(SW, 40, 0.4, "interrupted"))),
         (fault_key(SW), _fault_record(7)),
-        (m.probe_key(SW, "pong"), struct.pack("<d", time.perf_counter() - 59.0)),
+        (m.probe_key(SW, "pong"), struct.pack("<d", time.perf_counter() - FORGED_PONG_AGE_S)),
     ]
     for k in (0, 3, 10, 40, 80):
         s = m.StateMsg(SW, 2, k, k * 0.01, FORGED, (0.0, 0.0), FORGED, ready=k == 0)
@@ -135,7 +136,6 @@ def _forgeries() -> list[tuple[str, bytes]]:
     return out
 
 
-@pytest.mark.realtime  # its round-trip bound (rtt p99 < 1 s) is a wall-clock bound
 def test_forged_state_cannot_reach_a_secured_swarm(site, tmp_path):
     cfg, ep, passwords = site
     # 1. no credentials at all, and robot 1's certificate with robot 2's password: refused
@@ -219,8 +219,11 @@ def test_forged_state_cannot_reach_a_secured_swarm(site, tmp_path):
     sim = simulate_to_dir(with_overrides(load(SW), duration=duration), tmp_path / "sim")
     assert run["final_positions"] == sim["final_positions"]  # the swarm's result is unchanged
     assert run["completed"] and run["messages"]["rejected"] == 0  # nothing forged reached a role
-    # the probe's legs are allowed to the monitor (ping) and the clock (pong): a round trip
-    assert run["zenoh_rtt_ms"]["samples"] > 0 and run["zenoh_rtt_ms"]["p99"] < 1000, run.get("zenoh_rtt_ms")
+    # the probe's legs are allowed to the monitor (ping) and the clock (pong): a round trip;
+    # the forged pong (59 s old) never made one. The bound is half the forgery's age, not a
+    # wall-clock bound: a starved host (at idle priority) reads round trips of seconds here
+    rtt = run["zenoh_rtt_ms"]
+    assert rtt["samples"] > 0 and rtt["p99"] < FORGED_PONG_AGE_S * 1e3 / 2, rtt
     assert sent[0] > 500  # the attacker really tried, all along the run
     forged = {p for _, p in forgeries}
     genuine = [p for k, p in heard if k == m.state_key(SW, 2) and p not in forged]

@@ -6,6 +6,7 @@ and a fork is only safe from a process with one thread (spawner.can_prefork).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -183,26 +184,6 @@ def test_configs_built_here_turn_shared_memory_off(tmp_path):
     assert make_config(config_file=conf_file).get_json("transport/shared_memory/enabled") == "true"
 
 
-def test_exec_fallback_lockstep_still_equals_simulate(tmp_path):
-    """FINCOOP_PREFORK=0: every robot exec'd, as before; the run is still simulate's."""
-    import numpy as np
-
-    from fincoop_net.runlog import read_log
-    from fincoop_net.scenario import load, with_overrides
-    from fincoop_net.sim import simulate
-
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--mode", "lockstep", "--duration", "1"]
-    cmd += ["--out", str(out), "--no-plot", "--no-progress"]
-    r = subprocess.run(
-        cmd, capture_output=True, text=True, timeout=90, env={**os.environ, "FINCOOP_PREFORK": "0"}
-    )
-    assert r.returncode == 0, r.stderr
-    ticks = [rec for rec in read_log(out / "run.fclog").records if rec["kind"] == "tick"]
-    ref = simulate(with_overrides(load("paper-ring5"), duration=1.0))
-    assert np.abs(np.array([t["pos"] for t in ticks]) - ref.positions).max() <= 1e-9
-
-
 def _children_cmdlines(pid: int) -> dict[int, list[str]]:
     out = {}
     for t in os.listdir(f"/proc/{pid}/task"):
@@ -213,19 +194,43 @@ def _children_cmdlines(pid: int) -> dict[int, list[str]]:
     return out
 
 
-@pytest.mark.parametrize("prefork", ["1", "0"])
-@pytest.mark.paced
+def _roles(kids: dict[int, list[str]], forked: bool) -> dict[str, list[int]]:
+    """The launcher's children by role: a forked one shows ``fincoop ROLE``, an exec'd one
+    ``python -m fincoop_net ROLE`` (a child between its fork and its exec shows the
+    launcher's own command line, ``run``)."""
+    roles: dict[str, list[int]] = {}
+    for pid, argv in kids.items():
+        if forked:
+            role = argv[1] if argv[:1] == ["fincoop"] else "?"
+        else:
+            role = argv[3] if argv[1:3] == ["-m", "fincoop_net"] else "?"
+        roles.setdefault(role, []).append(pid)
+    return roles
+
+
+@pytest.mark.parametrize(
+    "prefork", [pytest.param("1", marks=pytest.mark.paced), pytest.param("0", id="0-lockstep")]
+)
 def test_every_role_is_forked_unless_turned_off(tmp_path, prefork):
     """fincoop run forks the monitor, clock, world and robots (each shows ``fincoop ROLE``),
-    also under ``--fault``, where each robot is released with its own shaper's endpoint;
-    with FINCOOP_PREFORK=0 each is exec'd as ``python -m fincoop_net ROLE``. Either way the
-    summary's processes are exactly the launcher's children, one per role."""
+    also under ``--fault``, where each robot is released with its own shaper's endpoint (a
+    realtime run); with FINCOOP_PREFORK=0 each is exec'd as ``python -m fincoop_net ROLE``, and
+    that lockstep run is still simulate's bit for bit. Either way the summary's processes
+    are exactly the launcher's children, one per role."""
     import time
 
+    import numpy as np
+
+    from fincoop_net.runlog import read_log
+    from fincoop_net.scenario import load, with_overrides
+    from fincoop_net.sim import simulate
+
+    forked = prefork == "1"
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--mode", "realtime", "--duration", "3"]
+    mode, duration = ("realtime", "3") if forked else ("lockstep", "1")
+    cmd = [sys.executable, "-m", "fincoop_net", "run", "paper-ring5", "--mode", mode, "--duration", duration]
     cmd += ["--out", str(out), "--no-plot", "--no-progress"]
-    if prefork == "1":
+    if forked:
         cmd += ["--fault", "delay=20ms"]  # every robot behind a shaper of its own
     p = subprocess.Popen(
         cmd,
@@ -236,34 +241,42 @@ def test_every_role_is_forked_unless_turned_off(tmp_path, prefork):
     )
     try:
         deadline = time.monotonic() + 60
-        while not (out / "run.fclog").is_file() or (out / "run.fclog").stat().st_size < 2_000:
-            assert time.monotonic() < deadline and p.poll() is None, "no ticks"
-            time.sleep(0.05)
-        kids = _children_cmdlines(p.pid)
-        _, err = p.communicate(timeout=60)
+        if forked:
+            while not (out / "run.fclog").is_file() or (out / "run.fclog").stat().st_size < 2_000:
+                assert time.monotonic() < deadline and p.poll() is None, "no ticks"
+                time.sleep(0.05)
+            kids = _children_cmdlines(p.pid)
+        else:
+            # a lockstep run ticks only once every robot is up, and every role stays to its
+            # end: the children are all there, exec'd, before the first tick
+            while True:
+                assert time.monotonic() < deadline and p.poll() is None, "the roles never all started"
+                with contextlib.suppress(OSError):  # a child that just ended or just forked
+                    kids = _children_cmdlines(p.pid)
+                    roles = _roles(kids, forked)
+                    if len(roles.get("robot", ())) == 5 and len(kids) == 8 and "?" not in roles:
+                        break
+                time.sleep(0.05)
+        _, err = p.communicate(timeout=90)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
     assert p.returncode == 0, err
-    roles = {}
-    for pid, argv in kids.items():
-        if prefork == "1":
-            assert argv[0] == "fincoop", argv
-            role = argv[1]
-        else:
-            assert argv[1:3] == ["-m", "fincoop_net"], argv
-            role = argv[3]
-        roles.setdefault(role, []).append(pid)
-    assert sorted(roles) == ["clock", "monitor", "robot", "world"] and len(roles["robot"]) == 5, roles
+    roles = _roles(kids, forked)
+    assert sorted(roles) == ["clock", "monitor", "robot", "world"] and len(roles["robot"]) == 5, (roles, kids)
     s = json.loads((out / "summary.json").read_text())
     procs = dict(s["processes"])
     assert procs.pop("launcher") == p.pid
     assert set(procs.values()) == set(kids)
     assert all(procs[r] == roles[r][0] for r in ("monitor", "clock", "world"))
-    if prefork == "1":  # each robot's traffic crossed its own shaper: it had that endpoint
+    if forked:  # each robot's traffic crossed its own shaper: it had that endpoint
         links = s["faults"]["links"]
         assert all(links[f"access/{i}"]["up"]["bytes_out"] > 5000 for i in range(5)), links
+    else:  # the exec fallback: every role exec'd, as before; the run is still simulate's
+        ticks = [rec for rec in read_log(out / "run.fclog").records if rec["kind"] == "tick"]
+        ref = simulate(with_overrides(load("paper-ring5"), duration=1.0))
+        assert np.abs(np.array([t["pos"] for t in ticks]) - ref.positions).max() <= 1e-9
 
 
 def test_forked_robots_take_the_launchers_resolution_of_an_unchanged_file(tmp_path, monkeypatch):

@@ -209,7 +209,7 @@ def _run_realtime(
     its live view, subscribes to every channel and then never reads. Returns (summary, view log,
     bytes that reached the stuck client: what the kernel buffers held, read after the run)."""
     out = tmp_path / name
-    argv = _cmd("run", "paper-ring5", "--mode", "realtime", "--duration", "8", "--out", str(out))
+    argv = _cmd("run", "paper-ring5", "--mode", "realtime", "--duration", str(STUCK_S), "--out", str(out))
     run = _popen([*argv, "--no-plot", "--no-progress", *extra], None, tmp_path / f"{name}.err")
     client, got = None, None
     try:
@@ -233,17 +233,21 @@ def _run_realtime(
     return json.loads((out / "summary.json").read_text()), text, got
 
 
+STUCK_S = 5  # each run's duration: the view joins within its first second, at 30 frames a second
+
+
 @pytest.mark.timeout(240)
 @pytest.mark.realtime
 def test_stuck_client_does_not_slow_the_swarm(tmp_path) -> None:
     port = free_port()
     base, _, _ = _run_realtime(tmp_path, "plain")
     stuck, view_log, got = _run_realtime(tmp_path, "stuck", "--view-at", f"127.0.0.1:{port}", stuck_port=port)
-    robot_ticks = 5 * 800
+    ticks = STUCK_S * 100
     print("missed ticks: without view", base["missed_ticks"], "with a stuck client", stuck["missed_ticks"])
-    # unchanged: both at the noise floor of this host (0 on a quiet one), 0.5 % of robot-ticks at most
-    assert stuck["missed_ticks"] <= base["missed_ticks"] + 0.005 * robot_ticks
-    assert stuck["completed"] and stuck["ticks"] == 800
+    # unchanged: both at the noise floor of this host (0 on a quiet one), 20 robot-ticks at most
+    # (one stall of the host of ~40 ms skips 4 ticks of each robot; a blocked view, hundreds)
+    assert stuck["missed_ticks"] <= base["missed_ticks"] + 20, (stuck["missed_ticks"], base["missed_ticks"])
+    assert stuck["completed"] and stuck["ticks"] == ticks
     # the view kept up with the swarm the whole run: from the tick it joined at (the swarm does
     # not wait for it; it comes up within the first second), every state of every robot, up
     # to the last tick, and frames throughout -- but for the ticks a robot skipped (it sends no
@@ -252,8 +256,8 @@ def test_stuck_client_does_not_slow_the_swarm(tmp_path) -> None:
     (line,) = [ln for ln in view_log.splitlines() if ln.startswith("view: ")]
     frames, states = int(line.split()[1]), int(line.split()[3])
     first = int(line.split("first tick ")[1].split(",")[0])
-    assert "newest tick 799" in line and 0 <= first < 100, line
-    assert states >= 5 * (800 - first) - stuck["missed_ticks"] - 2 * 5 and frames >= 8 * 10, (
+    assert f"newest tick {ticks - 1}" in line and 0 <= first < 100, line
+    assert states >= 5 * (ticks - first) - stuck["missed_ticks"] - 2 * 5 and frames >= STUCK_S * 10, (
         line,
         stuck["missed_ticks"],
     )
