@@ -437,6 +437,132 @@ def test_the_worlds_pose_payload_is_encode_pose(sensed):
     assert m.pose_payload(SW, 3, 7, 0.35, pose, 6, flat) == want
 
 
+def _pose_map(sensed) -> dict:
+    flat = [v for g in sensed for v in g]
+    return dict(v=1, type="pose", swarm=SW, id=3, k=300, t=3.0, pose=[0.25, -1.5, 0.3], ks=299, sensed=flat)
+
+
+_SENSED = st.lists(
+    st.tuples(
+        st.integers(0, 299),
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.floats(-5, 5, allow_nan=False),
+        st.floats(-4, 4, allow_nan=False),
+    ),
+    max_size=m.MAX_SENSED + 2,
+)
+
+
+@settings(max_examples=examples(200), deadline=None)
+@given(_SENSED)
+@example([(299, 1.7e308, 0.0, 0.0), (4, 1.7e308, 0.0, 0.0)])  # finite, but the sum overflows
+@example([(3, 0.0, 0.0, 0.0)])  # the robot itself among the sensed: refused either way
+def test_pose_template_is_the_map_and_decodes_as_msgpack_would(sensed):
+    """A plant's pose (plant_messages.pose_payload, the template's layout) unpacks to the map
+    msgpack would write, and decode_pose's template read gives what the map path gives --
+    or leaves the decision to it (None), never taking what it refuses."""
+    d = _pose_map(sensed[: m.MAX_SENSED])
+    data = m.pose_payload(SW, 3, d["k"], d["t"], d["pose"], d["ks"], d["sensed"])
+    assert _raw(msgpack.unpackb(data)) == _raw(d)  # (as bytes: a nan is not equal to itself)
+    got = plant_messages._template_pose(data, 3, SW, 299, True)
+    try:
+        want = m.decode_pose(_raw(d), 3, SW, 300)  # the same map in msgpack's bytes: the map path
+    except m.BadMessage:
+        assert got is None
+        with pytest.raises(m.BadMessage):
+            m.decode_pose(data, 3, SW, 300)
+        return
+    # only a sum of the floats that overflows (each finite) leaves the decision to msgpack: the
+    # template's own sums, in its order
+    xs, ys, ths = ([g[i] for g in sensed[: m.MAX_SENSED]] for i in (1, 2, 3))
+    assert got == want or (got is None and not math.isfinite(sum(xs) + sum(ys) + sum(ths)))
+    assert m.decode_pose(data, 3, SW, 300) == want
+    assert m.decode_pose(data, 3, SW, 300, sensed=False) == want._replace(sensed=())
+
+
+@settings(max_examples=examples(300), deadline=None)
+@given(st.integers(0, 200), st.integers(0, 255), st.sampled_from([None, 1, -1, 30]))
+def test_pose_template_accepts_only_what_the_map_path_accepts(at, byte, cut):
+    """Any byte of a pose changed, or its length: the template read takes it only as the
+    msgpack path would (the same message), else msgpack and the checks decide."""
+    d = _pose_map([(1, 0.5, 0.5, 0.0), (200, -1.0, 2.0, 3.0), (7, 0.0, 0.0, 0.0), (4, 1.0, 1.0, 1.0)])
+    good = m.pose_payload(SW, 3, d["k"], d["t"], d["pose"], d["ks"], d["sensed"])
+    data = bytearray(good)
+    data[min(at, len(data) - 1)] = byte
+    data = bytes(data)
+    if cut is not None:
+        data = data[:-cut] if cut > 0 else data + b"\x00"
+    data = data[: len(data) if at % 7 else at]  # and cut anywhere, down to nothing
+    got = plant_messages._template_pose(data, 3, SW, 299, True)
+    try:
+        want = m.decode_pose(data, 3, SW, 300)
+    except m.BadMessage:
+        assert got is None
+        return
+    assert got is None or got == want
+    # the map path alone (no template) decides the same
+    d2 = plant_messages.msgpack.unpackb(data, strict_map_key=False)
+    assert m.decode_pose(_raw(d2), 3, SW, 300) == want
+
+
+_FLOAT = st.floats(allow_nan=True, allow_infinity=True)
+
+
+@settings(max_examples=examples(200), deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    _FLOAT,
+    _FLOAT,
+    st.none() | st.tuples(_FLOAT, st.floats(-5, 5, allow_nan=False), st.floats(-4, 4, allow_nan=False)),
+)
+@example(7, 1.7e308, 1.7e308, None)  # finite, but the sum overflows
+def test_cmd_template_is_the_map_and_decodes_as_msgpack_would(k, a, b, at):
+    """A robot's command (encode_cmd, by the template) is the bytes msgpack writes for its map,
+    and decode_cmd's template read gives what the map path gives, or leaves it to it."""
+    d = dict(v=1, type="cmd", swarm=SW, id=3, k=k, a=a, b=b)
+    if at is not None:
+        d["at"] = list(at)
+    data = m.encode_cmd(m.CmdMsg(SW, 3, k, a, b, at))
+    assert data == _raw(d)
+    got = plant_messages._template_cmd(data, 3, SW)
+    try:
+        u = wire._unpack(data)
+        want = plant_messages._fast_cmd(u, 3, SW) or plant_messages._walk_cmd(u, 3, SW)
+    except m.BadMessage:
+        assert got is None
+        with pytest.raises(m.BadMessage):
+            m.decode_cmd(data, 3, SW)
+        return
+    total = [a + b] + ([] if at is None else [sum(at)])
+    assert got == want or (got is None and not all(map(math.isfinite, total)))
+    assert m.decode_cmd(data, 3, SW) == want
+
+
+@settings(max_examples=examples(300), deadline=None)
+@given(st.integers(0, 90), st.integers(0, 255), st.sampled_from([None, 1, -1, 3]), st.booleans())
+def test_cmd_template_accepts_only_what_the_map_path_accepts(at, byte, cut, planned):
+    """Any byte of a command changed, or its length: the template read takes it only as the
+    msgpack path would (the same message), else msgpack and the checks decide."""
+    good = m.encode_cmd(m.CmdMsg(SW, 3, 300, 0.25, -0.5, (1.0, 2.0, 0.5) if planned else None))
+    data = bytearray(good)
+    data[min(at, len(data) - 1)] = byte
+    data = bytes(data)
+    if cut is not None:
+        data = data[:-cut] if cut > 0 else data + b"\x00"
+    data = data[: len(data) if at % 7 else at]  # and cut anywhere, down to nothing
+    got = plant_messages._template_cmd(data, 3, SW)
+    try:
+        u = wire._unpack(data)
+        want = plant_messages._fast_cmd(u, 3, SW) or plant_messages._walk_cmd(u, 3, SW)
+    except m.BadMessage:
+        assert got is None
+        with pytest.raises(m.BadMessage):
+            m.decode_cmd(data, 3, SW)
+        return
+    assert got is None or got == want
+    assert m.decode_cmd(data, 3, SW) == want
+
+
 def _number(x) -> bool:
     return type(x) in (int, float) and math.isfinite(x)
 

@@ -47,7 +47,9 @@ from fincoop_net.net.plant_messages import (
     encode_judge,
     encode_pose,
     judge_message,
+    pose_group,
     pose_payload,
+    pose_template,
 )
 from fincoop_net.net.wire import (
     MAX_ID,
@@ -124,7 +126,9 @@ __all__ = [
     "parse_robot_key",
     "parse_state_key",
     "pose_key",
+    "pose_group",
     "pose_payload",
+    "pose_template",
     "probe_key",
     "state_key",
     "state_payload",

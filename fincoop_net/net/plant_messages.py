@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -23,6 +24,9 @@ from fincoop_net.net.wire import (
     _num,
     _pack,
     _unpack,
+    fixed_head,
+    packer,
+    uint_at,
 )
 from fincoop_net.plant import CLAMP_REASONS, REFUSE_REASONS
 
@@ -72,8 +76,24 @@ def encode_pose(m: PoseMsg) -> bytes:
 def pose_payload(swarm: str, ident: int, k: int, t: float, pose: list, ks: int, flat: list) -> bytes:
     """The pose message from parts already of the wire's types: ints, floats, ``pose`` as
     [x, y, heading] and the sensed robots as one flat [id, x, y, heading, ...] list of at
-    most MAX_SENSED groups. The world's per-tick path (N of these a tick), without the
-    ``PoseMsg`` and the conversions of ``encode_pose``."""
+    most MAX_SENSED groups. The per-tick path of a plant (N of these a tick), without the
+    ``PoseMsg`` and the conversions of ``encode_pose``; in the template's layout
+    (``pose_template``) when every part has the types it takes."""
+    ids = flat[0::4]
+    if (
+        type(t) is float
+        and len(flat) % 4 == 0
+        and len(ids) <= MAX_SENSED
+        and len(pose) == 3
+        and set(map(type, pose)) == {float}
+        and set(map(type, ids)) <= {int}
+        and (not ids or (min(ids) >= 0 and max(ids) <= 0xFFFF))
+        and set(map(type, flat[1::4])) | set(map(type, flat[2::4])) | set(map(type, flat[3::4])) <= {float}
+    ):
+        groups = b"".join([pose_group(*flat[g : g + 4]) for g in range(0, len(flat), 4)])
+        out = pose_template(swarm, ident, k, t, pose, ks, groups, len(ids))
+        if out is not None:
+            return out
     d = {
         "v": SCHEMA_VERSION,
         "type": "pose",
@@ -88,12 +108,95 @@ def pose_payload(swarm: str, ident: int, k: int, t: float, pose: list, ks: int, 
     return _pack(d)
 
 
-def encode_cmd(m: CmdMsg) -> bytes:
-    d = {"v": SCHEMA_VERSION, "type": "cmd", "swarm": m.swarm, "id": int(m.id), "k": int(m.k)}
-    d["a"], d["b"] = float(m.a), float(m.b)
-    if m.at is not None:
-        d["at"] = [float(m.at[0]), float(m.at[1]), float(m.at[2])]
-    return _pack(d)
+# A pose of the 9 keys of pose_payload in its order, floats as float64 and every sensed
+# robot's id as a uint16, is one byte layout but for the swarm, the robot's id, k, ks and
+# how many robots it senses: the plant packs each sensed robot's group once a tick (every
+# robot that senses it gets the same 30 bytes) and a robot reads its pose with one struct
+# for the header and one for the groups, no map or list objects. Still msgpack: any decoder
+# reads the same map (a uint16 where the shortest form would be a fixint is the same int).
+_POSE_MID = struct.Struct(">3sd7sdBdBd3s")  # t, pose: the constants between the floats, up to ks
+_POSE_SEPS = (b"\xa1t\xcb", b"\xa4pose\x93\xcb", 0xCB, 0xCB, b"\xa2ks")
+_SENSED_KEY = b"\xa6sensed"
+_POSE_GROUP = struct.Struct(">BHBdBdBd")  # one sensed robot: uint16 id, x, y, heading
+_CD = [b"\xcd" * i for i in range(MAX_SENSED + 1)]
+_CB = [b"\xcb" * i for i in range(MAX_SENSED + 1)]
+_group_structs: dict[int, struct.Struct] = {}
+
+
+def pose_group(j: int, x: float, y: float, th: float) -> bytes:
+    """One sensed robot's bytes in a pose (``pose_template``): 0 <= j <= 0xFFFF, floats."""
+    return _POSE_GROUP.pack(0xCD, j, 0xCB, x, 0xCB, y, 0xCB, th)
+
+
+def pose_template(
+    swarm: str, ident: int, k: int, t: float, pose: list, ks: int, groups: bytes, count: int
+) -> bytes | None:
+    """The pose message of ``pose_payload`` from ``count`` <= MAX_SENSED sensed robots'
+    ``groups`` (``pose_group`` each, joined); None if it would exceed MAX_PAYLOAD."""
+    p = packer()
+    mid = _POSE_MID.pack(
+        _POSE_SEPS[0], t, _POSE_SEPS[1], pose[0], 0xCB, pose[1], 0xCB, pose[2], _POSE_SEPS[4]
+    )
+    n = 4 * count
+    arr = bytes((0x90 | n,)) if n < 16 else b"\xdc" + n.to_bytes(2, "big")
+    out = fixed_head("pose", 9, swarm, ident) + p.pack(k) + mid + p.pack(ks) + _SENSED_KEY + arr + groups
+    return out if len(out) <= MAX_PAYLOAD else None
+
+
+def _groups_struct(count: int) -> struct.Struct:
+    """``count`` groups' ids and floats; the markers between them are read as pad bytes
+    (checked by the caller on the bytes themselves)."""
+    got = _group_structs.get(count)
+    if got is None:
+        got = _group_structs[count] = struct.Struct(">" + "xHxdxdxd" * count)
+    return got
+
+
+def _template_pose(p: bytes, key_id: int, swarm: str, hi: int, sensed: bool) -> PoseMsg | None:
+    """The pose in ``p`` if it has exactly the layout ``pose_template`` writes, every float
+    finite, every sensed id <= ``hi`` and not ``key_id``; else None (then msgpack and the
+    checks decide). It accepts only bytes that the flat test of the unpacked map accepts too,
+    and builds the same message."""
+    head = fixed_head("pose", 9, swarm, key_id)
+    if not p.startswith(head) or (got := uint_at(p, len(head))) is None:
+        return None
+    k, at = got
+    end = at + _POSE_MID.size
+    if k > MAX_TICK or len(p) < end:
+        return None
+    v = _POSE_MID.unpack_from(p, at)
+    if v[0::2] != _POSE_SEPS or (got := uint_at(p, end)) is None:
+        return None
+    ks, at = got
+    t, x, y, th = v[1::2]
+    if ks > k or p[at : at + 7] != _SENSED_KEY or len(p) <= at + 7 or not _isfinite(t + x + y + th):
+        return None
+    b, at = p[at + 7], at + 8
+    if 0x90 <= b <= 0x9F:
+        n = b - 0x90
+    elif b == 0xDC and len(p) >= at + 2:
+        n, at = int.from_bytes(p[at : at + 2], "big"), at + 2
+    else:
+        return None
+    count = n // 4
+    if n % 4 or count > MAX_SENSED or len(p) - at != _POSE_GROUP.size * count:
+        return None
+    pose = (x, y, th)
+    if not count:
+        return PoseMsg(swarm, key_id, k, t, pose, ks, ())
+    size = _POSE_GROUP.size
+    if (
+        p[at::size] != _CD[count]  # each group's uint16 marker, then its three float64 markers
+        or p[at + 3 :: size] != _CB[count]
+        or p[at + 12 :: size] != _CB[count]
+        or p[at + 21 :: size] != _CB[count]
+    ):
+        return None
+    g = _groups_struct(count).unpack_from(p, at)
+    ids, xs, ys, ths = g[0::4], g[1::4], g[2::4], g[3::4]
+    if max(ids) > hi or key_id in ids or not _isfinite(sum(xs) + sum(ys) + sum(ths)):
+        return None
+    return PoseMsg(swarm, key_id, k, t, pose, ks, tuple(zip(ids, xs, ys, ths, strict=True)) if sensed else ())
 
 
 def decode_pose(
@@ -101,6 +204,11 @@ def decode_pose(
 ) -> PoseMsg:
     """A message from a robot's pose key; its ``id`` must equal the key's, sensed ids < n.
     ``sensed=False``: the sensed robots are not read (a recorder that only needs the pose)."""
+    hi = MAX_ID if n is None else n - 1
+    if type(payload) is bytes and swarm is not None and len(swarm) <= 64 and 0 <= key_id <= MAX_ID:
+        msg = _template_pose(payload, key_id, swarm, hi, sensed)
+        if msg is not None:
+            return msg
     if isinstance(payload, bytes | bytearray | memoryview) and 0 < len(payload) <= MAX_PAYLOAD:
         try:
             d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, **_POSE_LIMITS)
@@ -141,7 +249,6 @@ def decode_pose(
     flat = d.get("sensed")
     if not isinstance(flat, list) or len(flat) % 4:
         raise BadMessage("sensed: want a flat list of [id, x, y, heading] groups")
-    hi = MAX_ID if n is None else n - 1
     # Every robot decodes one of these a tick: whole-list checks first (a few C loops, not
     # four Python calls a sensed robot); only a list that fails them is walked for the reason.
     ids = flat[0::4]
@@ -180,10 +287,59 @@ def decode_pose(
     return PoseMsg(sw, ident, k, t, pose, ks, tuple(sensed))
 
 
+# A command is one byte layout but for the swarm, the robot's id and k (the 7 keys of
+# encode_cmd, or 8 with ``at``; floats as float64): the robot packs it with one struct and the
+# plant reads it back with one (decode_cmd falls back to msgpack for any other bytes).
+_CMD_TAIL = struct.Struct(">3sd3sd")  # a, b
+_CMD_AT_TAIL = struct.Struct(">3sd3sd5sdBdBd")  # a, b, at
+_CMD_SEPS = (b"\xa1a\xcb", b"\xa1b\xcb")
+_CMD_AT_SEPS = (*_CMD_SEPS, b"\xa2at\x93\xcb", 0xCB, 0xCB)
+
+
+def encode_cmd(m: CmdMsg) -> bytes:
+    """The command as msgpack's map of its fields would be, ints and float64s (the bytes of
+    ``_pack`` of that map), by the template."""
+    head = fixed_head("cmd", 7 if m.at is None else 8, m.swarm, int(m.id)) + packer().pack(int(m.k))
+    c = _CMD_AT_SEPS
+    if m.at is None:
+        return head + _CMD_TAIL.pack(c[0], m.a, c[1], m.b)
+    at = m.at
+    return head + _CMD_AT_TAIL.pack(c[0], m.a, c[1], m.b, c[2], at[0], 0xCB, at[1], 0xCB, at[2])
+
+
 def decode_cmd(payload, key_id: int, swarm: str | None = None) -> CmdMsg:
     """A message from a robot's cmd key; its ``id`` must equal the key's."""
+    if type(payload) is bytes and swarm is not None and len(swarm) <= 64 and 0 <= key_id <= MAX_ID:
+        msg = _template_cmd(payload, key_id, swarm)
+        if msg is not None:
+            return msg
     d = _unpack(payload)
     return _fast_cmd(d, key_id, swarm) or _walk_cmd(d, key_id, swarm)
+
+
+def _template_cmd(p: bytes, key_id: int, swarm: str) -> CmdMsg | None:
+    """The command in ``p`` if it has exactly the layout ``encode_cmd`` writes, every float
+    finite; else None (then msgpack and the checks decide). It accepts only bytes that the
+    flat test of the unpacked map accepts too, and builds the same message."""
+    for keys in (7, 8):
+        head = fixed_head("cmd", keys, swarm, key_id)
+        if p.startswith(head):
+            break
+    else:
+        return None
+    tail = _CMD_TAIL if keys == 7 else _CMD_AT_TAIL
+    got = uint_at(p, len(head))
+    if got is None or got[0] > MAX_TICK or len(p) - got[1] != tail.size:
+        return None
+    k, at = got
+    v = tail.unpack_from(p, at)
+    if keys == 7:
+        if v[0::2] != _CMD_SEPS or not _isfinite(v[1] + v[3]):
+            return None
+        return CmdMsg(swarm, key_id, k, v[1], v[3], None)
+    if v[0::2] != _CMD_AT_SEPS or not _isfinite(v[1] + v[3]) or not _isfinite(v[5] + v[7] + v[9]):
+        return None
+    return CmdMsg(swarm, key_id, k, v[1], v[3], (v[5], v[7], v[9]))
 
 
 def _fast_cmd(d: dict, key_id: int, swarm: str | None) -> CmdMsg | None:

@@ -108,10 +108,7 @@ _packers = threading.local()
 
 
 def _pack(obj: dict) -> bytes:
-    packer = getattr(_packers, "p", None)
-    if packer is None:
-        packer = _packers.p = msgpack.Packer(use_bin_type=True)
-    out = packer.pack(obj)
+    out = packer().pack(obj)
     if len(out) > MAX_PAYLOAD:  # never send what a receiver must reject
         raise ValueError(f"message of {len(out)} bytes exceeds MAX_PAYLOAD ({MAX_PAYLOAD})")
     return out
@@ -144,19 +141,51 @@ def encode_state(m: StateMsg) -> bytes:
 # list objects (decode_state falls back to msgpack for any other bytes).
 _STATE_TAIL = struct.Struct(">3sd6sdBd6sdBd4sdBd")  # t, pos, vel, z: constants between floats
 _STATE_SEPS = (b"\xa1t\xcb", b"\xa3pos\x92\xcb", 0xCB, b"\xa3vel\x92\xcb", 0xCB, b"\xa1z\x92\xcb", 0xCB)
-_state_heads: dict[tuple[str, int], bytes] = {}
+_heads: dict[tuple[str, int, str, int], bytes] = {}
+
+
+def fixed_head(kind: str, keys: int, swarm: str, ident: int) -> bytes:
+    """The bytes of a map of ``keys`` keys whose first are ``v``, ``type`` = ``kind``,
+    ``swarm`` and ``id`` = ``ident``, up to the value of its next key, ``k``: the part of a
+    per-tick message fixed by the swarm and the sender (the templates of state, pose, cmd)."""
+    head = _heads.get((kind, keys, swarm, ident))
+    if head is None:
+        p = msgpack.Packer(use_bin_type=True)
+        parts = [p.pack_map_header(keys)]
+        for key, value in (("v", SCHEMA_VERSION), ("type", kind), ("swarm", swarm), ("id", ident)):
+            parts += [p.pack(key), p.pack(value)]
+        head = _heads[(kind, keys, swarm, ident)] = b"".join(parts) + p.pack("k")
+    return head
 
 
 def _state_head(swarm: str, ident: int) -> bytes:
     """The bytes of a 9-key state of ``swarm``'s robot ``ident`` up to the value of ``k``."""
-    head = _state_heads.get((swarm, ident))
-    if head is None:
-        p = msgpack.Packer(use_bin_type=True)
-        parts = [p.pack_map_header(9)]
-        for key, value in (("v", SCHEMA_VERSION), ("type", "state"), ("swarm", swarm), ("id", ident)):
-            parts += [p.pack(key), p.pack(value)]
-        head = _state_heads[(swarm, ident)] = b"".join(parts) + p.pack("k")
-    return head
+    return fixed_head("state", 9, swarm, ident)
+
+
+def packer() -> msgpack.Packer:
+    """This thread's msgpack packer (one per thread, reused: see _pack)."""
+    p = getattr(_packers, "p", None)
+    if p is None:
+        p = _packers.p = msgpack.Packer(use_bin_type=True)
+    return p
+
+
+def uint_at(p: bytes, at: int) -> tuple[int, int] | None:
+    """The msgpack unsigned int that starts at ``p[at]`` (a positive fixint, uint8, uint16 or
+    uint32: what msgpack writes for 0 .. 2**32-1) and the index after it, or None."""
+    if at >= len(p):
+        return None
+    b = p[at]
+    if b < 0x80:
+        return b, at + 1
+    size = _UINT_SIZES.get(b)
+    if size is None or at + 1 + size > len(p):
+        return None
+    return int.from_bytes(p[at + 1 : at + 1 + size], "big"), at + 1 + size
+
+
+_UINT_SIZES = {0xCC: 1, 0xCD: 2, 0xCE: 4}
 
 
 def state_payload(swarm: str, ident: int, k: int, t: float, pos: Vec, vel: Vec, z: Vec) -> bytes:
@@ -164,14 +193,11 @@ def state_payload(swarm: str, ident: int, k: int, t: float, pos: Vec, vel: Vec, 
     parts already of the wire's types -- ints, and floats for every number of ``t``, ``pos``,
     ``vel`` and ``z`` -- the same bytes without a ``StateMsg``, a map or its lists (the
     robot's per-tick path; tests/test_messages.py)."""
-    packer = getattr(_packers, "p", None)
-    if packer is None:
-        packer = _packers.p = msgpack.Packer(use_bin_type=True)
     c = _STATE_SEPS
     tail = _STATE_TAIL.pack(
         c[0], t, c[1], pos[0], 0xCB, pos[1], c[3], vel[0], 0xCB, vel[1], c[5], z[0], 0xCB, z[1]
     )
-    return _state_head(swarm, ident) + packer.pack(k) + tail
+    return _state_head(swarm, ident) + packer().pack(k) + tail
 
 
 def _template_state(p: bytes, key_id: int, swarm: str) -> StateMsg | None:

@@ -161,14 +161,24 @@ class _World(WorldIntake, PlantRole):
         # numpy scalars a tick
         pl = poses.tolist()
         sl = pl if seen is poses else seen.tolist()
+        if self.n <= 0xFFFF:  # every robot's bytes as sensed, packed once: each pose joins its own
+            group = m.pose_group
+            groups = [group(j, s[0], s[1], s[2]) for j, s in enumerate(sl)]
         for i in range(self.n):
             if only is not None and i not in only:
                 continue
-            flat: list = []
-            for j in near[i][: m.MAX_SENSED]:  # ints and floats already (tolist)
-                flat.append(j)
-                flat += sl[j]
-            self.pubs[i].put(m.pose_payload(self.swarm, i, self.k, t, pl[i], ks, flat))
+            seen_i = near[i][: m.MAX_SENSED]
+            payload = None
+            if self.n <= 0xFFFF:
+                joined = b"".join([groups[j] for j in seen_i])
+                payload = m.pose_template(self.swarm, i, self.k, t, pl[i], ks, joined, len(seen_i))
+            if payload is None:
+                flat: list = []
+                for j in seen_i:  # ints and floats already (tolist)
+                    flat.append(j)
+                    flat += sl[j]
+                payload = m.pose_payload(self.swarm, i, self.k, t, pl[i], ks, flat)
+            self.pubs[i].put(payload)
             self.published += 1
         if only is None:
             applied = None if self.applied_cmds is None else self.applied_cmds.tolist()
