@@ -15,7 +15,7 @@ Budget (CI: a clean clone on 2 cores, README's test command):
 - a test with a wall-clock bound (missed ticks, latency, a realtime run's tracking, a deadline
   of seconds) is ``@pytest.mark.realtime``; one that runs a realtime swarm to its end without
   such a bound is ``@pytest.mark.paced`` (a starved clock ends its run as overrun). Under
-  ``--realtime-apart`` neither runs beside its own kind: each costs its full wall time.
+  ``--realtime-apart`` both run in one lane, one at a time: each costs its full wall time.
 
 Keeping a new test cheap:
 - Property tests: ``@settings(max_examples=examples(n))`` (helpers.examples), n sized so the
@@ -73,26 +73,25 @@ def sink():
 
 
 # ---------------------------------------------------------------- --realtime-apart
-# The whole suite in one call on both cores, in three lanes by priority. The tests with a
-# wall-clock bound (marker ``realtime``) run one at a time on one worker at normal priority;
-# the tests that run a realtime swarm to its end with no bound of their own (marker ``paced``:
-# a clock starved for seconds still ends the run as overrun) one at a time on a second worker
-# at nice PACED_NICE; every other test on the other workers at idle priority (SCHED_IDLE: the
-# kernel runs them only when no other task wants the core, and a waking role of a realtime run
-# preempts them at once). The realtime runs then see a nearly quiet machine while the
-# CPU-bound rest fills what they leave.
+# The whole suite in one call on both cores, in two lanes by priority. The tests with a
+# wall-clock bound (marker ``realtime``), those that run a realtime swarm to its end with no
+# bound of their own (marker ``paced``: a clock starved for seconds still ends the run as
+# overrun) and the netns ones run one at a time on one worker at normal priority; every other
+# test on the other workers at idle priority (SCHED_IDLE: the kernel runs them only when no
+# other task wants the core, and a waking role of a timed run preempts them at once). A
+# niced neighbour is not preempted at every wake-up (only an idle-priority one is), so the
+# paced tests share the realtime lane rather than run beside it at a lower nice level.
 
-PACED_GROUP = "paced"
-PACED_NICE = 10  # a tenth of a nice-0 task's share when both want the core
-_LANES = {REALTIME_GROUP: 0, PACED_GROUP: 1}  # the order the lanes start in; the rest after
+TIMED_GROUP = REALTIME_GROUP  # the one lane: realtime, paced and netns tests, one at a time
+_TIMED_MARKERS = ("realtime", "paced", "netns")
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--realtime-apart",
         action="store_true",
-        help="with -n 4: the realtime tests one at a time at normal priority, the paced ones one "
-        "at a time at nice 10, every other test at idle priority (Linux SCHED_IDLE)",
+        help="with -n 4: the realtime, paced and netns tests one at a time at normal priority, every "
+        "other test at idle priority (Linux SCHED_IDLE)",
     )
 
 
@@ -101,30 +100,29 @@ def _apart(config: pytest.Config) -> bool:
 
 
 def _group(item: pytest.Item) -> str | None:
-    """The xdist group of ``item`` under --realtime-apart: the realtime tests one group (with
-    the netns ones), the paced ones another; a net module's other tests one group per module
+    """The xdist group of ``item`` under --realtime-apart: the timed tests one group (netns
+    ones too: namespaces are made and torn down by the kernel's own threads, at normal
+    priority, never beside a realtime test); a net module's other tests one group per module
     (its module fixtures set up once); a quick test none (spread one by one)."""
-    for lane in _LANES:
-        if item.get_closest_marker(lane):
-            return lane
-    if item.get_closest_marker("netns"):
-        # namespaces are made and torn down by the kernel's own threads, at normal priority:
-        # never beside a realtime test
-        return REALTIME_GROUP
+    if any(item.get_closest_marker(m) for m in _TIMED_MARKERS):
+        return TIMED_GROUP
     if item.get_closest_marker("net"):
         return item.nodeid.split("::", 1)[0]
     return None
+
+
+def _order(item: pytest.Item) -> int:
+    """The timed lane first (one worker takes it and starts it at once), then the net
+    modules (the longest units), then the quick tests that fill the tail."""
+    g = _group(item)
+    return 0 if g == TIMED_GROUP else 1 if g is not None else 2
 
 
 @pytest.hookimpl(trylast=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     if not _apart(config):
         return
-    # The lanes first (the first units: one worker each takes them and starts them at once),
-    # then the net modules (the longest units), then the quick tests that fill the tail.
-    items.sort(
-        key=lambda it: len(_LANES) + (_group(it) is None) if _group(it) not in _LANES else _LANES[_group(it)]
-    )
+    items.sort(key=_order)
     for it in items:
         if (g := _group(it)) is not None:
             it.add_marker(pytest.mark.xdist_group(g))
@@ -139,35 +137,29 @@ def pytest_xdist_make_scheduler(config: pytest.Config, log):
         return None
     from xdist.scheduler import LoadGroupScheduling
 
-    config.option.loadscopereorder = False  # keep the order above: the lanes first
+    config.option.loadscopereorder = False  # keep the order above: the timed lane first
     return LoadGroupScheduling(config, log)
 
 
-_worker_level: list[int] = []  # this worker's priority: 0 normal, 1 nice, 2 idle
+_lowered: list[bool] = []  # this worker went to idle priority (it never comes back)
 
 
-def _lower_to(level: int) -> None:
-    """Every thread of this process (children inherit it) to ``level``. Without privilege a
-    process can only lower its priority, so a worker goes down a level when a test needs it
-    and the lanes come first."""
+def _to_idle() -> None:
+    """Every thread of this process (children inherit it) to SCHED_IDLE. Without privilege a
+    process can only lower its priority, so a worker goes down once, when it first runs an
+    untimed test, and the timed lane comes first."""
     for tid in map(int, os.listdir("/proc/self/task")):
         with contextlib.suppress(ProcessLookupError):  # a thread that just ended
-            if level == 1:
-                os.setpriority(os.PRIO_PROCESS, tid, PACED_NICE)  # per thread on Linux
-            else:
-                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+            os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item: pytest.Item) -> None:
     if not _apart(item.config) or not hasattr(os, "SCHED_IDLE"):
         return
-    level = _LANES.get(_group(item), 2)
-    now = _worker_level[0] if _worker_level else 0
-    if level < now:
-        pytest.fail(
-            f"--realtime-apart: a {_group(item)} test on a lower-priority worker (the lanes come first)"
-        )
-    if level > now:
-        _lower_to(level)
-        _worker_level[:] = [level]
+    timed = _group(item) == TIMED_GROUP
+    if timed and _lowered:
+        pytest.fail("--realtime-apart: a timed test on an idle-priority worker (the timed lane comes first)")
+    if not timed and not _lowered:
+        _to_idle()
+        _lowered.append(True)
