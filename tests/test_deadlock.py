@@ -138,3 +138,21 @@ def test_three_robots_in_a_chain_get_past_each_other_to_their_slots() -> None:
     d = np.array(scn.formation)
     gaps = [np.linalg.norm(d[i] - d[j]) for i in range(3) for j in range(i + 1, 3)]
     assert min(gaps) >= (2.0 + PASS_ROOM_OF_R_EFF) * CHAIN3["robots"]["radius"]
+
+
+def test_the_dense_crossing_layouts_load_clean() -> None:
+    """scripts/dense_crossings.py (docs/model.md §8, "Dense crossings"): every layout is a valid
+    scenario with no warning (starts apart and inside, slots reachable), each robot's offset
+    across the arena for the given formations."""
+    from fincoop_net.scenario import from_dict
+    from tests.helpers import load_file
+
+    dense = load_file("scripts/dense_crossings.py")
+    for kind, n, uni in dense.LAYOUTS:
+        d = dense.layout(kind, n, uni)
+        scn = from_dict(d, d["name"] + ".toml")
+        assert scn.n == n and not scn.warnings, (d["name"], scn.warnings)
+        assert scn.kinematics == ("unicycle" if uni else "single-integrator")
+        if kind != "close":
+            moves = np.hypot(*(np.array(scn.formation) - np.array(scn.initial)).T)
+            assert moves.min() > 1.0, d["name"]  # every robot crosses
