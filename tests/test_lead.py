@@ -164,6 +164,20 @@ def test_realtime_100ms_delay_plans_ahead(tmp_path):
     assert s["messages"]["rejected"] == 0, s["messages"]
 
 
+def test_a_robot_counts_as_skipped_only_the_ticks_it_could_have_planned():
+    """With a command lead L a robot's first command is for tick L (from pose 0): the ticks
+    before it are no skip, whichever pose it first acts on. A robot that first acted on pose
+    1 (a loaded host) was counted L + 1 skipped ticks, where its records miss one: the delay
+    run's missed_ticks exceeded its records' missing by 23 = L."""
+    from fincoop_net.net.robot_step import ticks_skipped
+
+    lead = command_lead_ticks(0.2, 100.0)
+    assert [ticks_skipped(0, lead + j, lead) for j in range(3)] == [0, 1, 2]  # first act on pose j
+    assert ticks_skipped(0, 3, 0) == 3 and ticks_skipped(0, 0, 0) == 0  # no lead: from tick 0
+    assert ticks_skipped(40, 40, lead) == 0 and ticks_skipped(40, 43, lead) == 3  # later: the gap
+    assert ticks_skipped(501, 943, lead) == 442  # a robot restarted at tick 501
+
+
 def test_fincoop_run_plans_for_one_crossing_of_the_shaped_link():
     """`--fault delay=D` shapes what a robot sends, not the poses: a command lands D after
     its pose (the lead is D + 20 ms of jitter, and one tick), whatever the rate's rounding."""

@@ -24,6 +24,15 @@ def _refuse_non_finite(k: int, i: int, what: str, values: tuple[float, float]) -
         raise NonFiniteState(f"tick {k}: robot {i}'s {what} is not finite ({', '.join(map(repr, values))})")
 
 
+def ticks_skipped(k_next: int, k: int, lead: int) -> int:
+    """The ticks a robot whose next tick is ``k_next`` skips by acting on tick ``k``. Before
+    its first act none of ticks 0..L-1 can be had with a command lead L (its first command,
+    from pose 0, is for tick L; the records hold the plant's poses there): only the ticks from
+    L on count, whichever pose it first acts on."""
+    first = lead if k_next == 0 else k_next
+    return max(0, k - first)
+
+
 class RobotStep:
     """How the robot acts on a tick (``_advance``: every step it can take now)."""
 
@@ -32,9 +41,7 @@ class RobotStep:
     ) -> None:
         a = self.agent
         x0 = self.x
-        if tick.k > a.k and not (a.k == 0 and self.ctrl is not None and tick.k <= self.ctrl.lead):
-            # (with a command lead L the first command is for tick L: ticks 0..L-1 cannot be had)
-            self.c.skipped += tick.k - a.k
+        self.c.skipped += ticks_skipped(a.k, tick.k, self.ctrl.lead if self.ctrl is not None else 0)
         self._dt = tick.dt
         # A state message is a Neighbour as the law reads one (its k, t and z): no copy a tick
         tk = tick if type(tick) is Tick else Tick(tick.k, tick.t, tick.dt, tick.U, tick.dU, tick.U_next)
