@@ -18,7 +18,7 @@ import os
 import struct
 import sys
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from pathlib import Path
 
 import numpy as np
@@ -258,7 +258,11 @@ class _Monitor(Receiver, Follower):
             congestion_control=zenoh.CongestionControl.BLOCK,
             allowed_destination=zenoh.Locality.REMOTE,
         )
-        rtts = self.rtts
+        # The pong callback runs on Zenoh's thread: it only queues the round trip (a deque's
+        # append is atomic), the loop folds the queue into ``rtts`` (``_fold_rtts``), so no add
+        # races the summary's read of the bins.
+        self.rtts_heard: deque[float] = deque()
+        rtts_heard = self.rtts_heard
         # Only an echo of a ping this monitor sent (each once) is a round trip; anything else
         # on the pong key is forged or stale and counted as rejected.
         self.pings_out: dict[bytes, None] = {}
@@ -268,7 +272,7 @@ class _Monitor(Receiver, Follower):
         def pong(sample) -> None:
             payload = sample.payload.to_bytes()
             if pings_out.pop(payload, False) is None:
-                rtts.add((time.perf_counter() - struct.unpack("<d", payload)[0]) * 1e3)
+                rtts_heard.append((time.perf_counter() - struct.unpack("<d", payload)[0]) * 1e3)
             else:
                 self.pong_rejected += 1
 
@@ -412,6 +416,7 @@ class _Monitor(Receiver, Follower):
 
     def _probe(self) -> None:
         """While ticks flow, send a round-trip probe every PROBE_EVERY_S."""
+        self._fold_rtts()
         now = time.perf_counter()
         if self.rec.sent and self.stop is None and now >= self.next_ping:
             payload = struct.pack("<d", now)
@@ -422,6 +427,11 @@ class _Monitor(Receiver, Follower):
                     self.pings_out.pop(next(iter(self.pings_out)), None)
             self.ping.put(payload)
             self.next_ping = now + PROBE_EVERY_S
+
+    def _fold_rtts(self) -> None:
+        heard, add = self.rtts_heard, self.rtts.add
+        while heard:
+            add(heard.popleft())
 
     def _all_in(self, reason: str) -> bool:
         """Every live robot's final stats are in and, after a clean stop, every state K."""
@@ -440,6 +450,7 @@ class _Monitor(Receiver, Follower):
         for ent in (*self.subs, self.queryable, self.alive_sub, self.pong_sub, self.ping, self.token):
             if ent is not None:
                 ent.undeclare()
+        self._fold_rtts()  # the pong subscriber is gone: nothing is added after this
         self.rejected += self.pong_rejected
         if self.pong_rejected:
             self.rejects.by_reason["forged or stale pong"] = self.pong_rejected
