@@ -878,3 +878,26 @@ def test_a_closed_paths_period_is_found_and_a_line_has_none():
             assert got is None
         else:
             assert got is not None and abs(got * lanes.h - period) <= lanes.h, (got * lanes.h, period)
+
+
+def test_a_figure_eight_with_no_lanes_takes_the_nearest_clear_lattice_points_and_settles():
+    """Stress seed 39: 10 single integrators on a figure eight past two obstacles; no packing,
+    trail or lanes keeps clear, so the plain packing's slots swept the obstacles (the loader
+    warned; settled only at 52.95 s). The clear lattice points nearest the target, judged over
+    the whole path (formation.nearest_clear, as for a static target), are a rigid formation
+    with a mean offset whose every slot path keeps clear: it settles near the bound."""
+    from fincoop_net.bench.stress_set import layout
+    from fincoop_net.core import arrival
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    scn = from_dict(layout(39), "arena39")
+    assert scn.warnings == ()
+    assert scn.formation_kind == "rigid"
+    assert arrival.slot_clearance(scn)[0] > 0.0
+    assert np.hypot(*np.mean(scn.formation, axis=0)) > 1e-6  # not re-centred: a mean offset
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    assert sm["settling_time_s"] is not None and sm["settling_time_s"] < 15.0, sm["settling_time_s"]
+    assert sm["contacts"] == {"robot_obstacle": 0, "robot_robot": 0, "wall": 0}

@@ -153,10 +153,12 @@ def nearest_clear(
     rotation: float,
     bounds: tuple[Sequence[float], Sequence[float]] | None,
 ) -> np.ndarray | None:
-    """(n, 2) offsets from a static target: the n points of the lattice through the target
+    """(n, 2) offsets from the target: the n points of the lattice through the target
     (turned by ``rotation``) nearest to it that are clear (not ``blocked``) and keep every
     chosen point accessible (``_accessible``), with no re-centring: their mean is a mean
-    offset, the swarm's centroid then is not U. None if n such points do not exist.
+    offset, the swarm's centroid then is not U. ``blocked`` judges a slot over the whole path
+    of a moving target, so the slots are clear over the run. None if n such points do not
+    exist.
 
     packing's skip-and-re-centre cannot settle where the target is nearer a wall than the
     swarm's radius and an obstacle is near: each round's centring moves the slots into new
@@ -363,9 +365,11 @@ def fit_formation(
     path too short for the swarm, one that crosses itself, obstacles beside it) and
     ``target_motion`` (t -> (U(t), U'(t))) and ``max_speed`` are given, a trail in *lanes*
     (``lanes.fit_lanes``): the slots on curves beside the path, d_i(t) = U(t + tau_i) +
-    w_i n(t + tau_i) - U(t) (``lane_offset``). For a static target, the clear lattice points
-    nearest it (``nearest_clear``, least T* over ROTATIONS: a mean offset). Else the plain
-    packing (a half-skipped one can be spread far wider than the swarm needs)."""
+    w_i n(t + tau_i) - U(t) (``lane_offset``). For a static target, and a moving one that got
+    no trail or lanes where the plain packing's slots come within TRAIL_CLEARANCE_OF_R radius
+    of an obstacle or wall, the clear lattice points nearest it (``nearest_clear``, least T*
+    over ROTATIONS: a mean offset). Else the plain packing (a half-skipped one can be spread far
+    wider than the swarm needs)."""
     if n == 1:
         return Fit(((0.0, 0.0),), "rigid", ())
     if margin is None:
@@ -432,7 +436,10 @@ def fit_formation(
                     )  # fmt: skip
                     if lanes is not None:
                         return Fit(lanes.offsets, "trail", lanes.lags, lanes.lanes, lanes.shift)
-        if pts is None and len(at) == 1:  # a static target: the clear lattice points nearest it
+        if pts is None and (  # the clear lattice points nearest the target (a mean offset)
+            len(at) == 1  # a static target; a moving one whose plain packing would sweep an obstacle
+            or _least_gap(packing(n, spacing), at, keep_out, bounds) < TRAIL_CLEARANCE_OF_R * radius
+        ):
             near = [nearest_clear(n, spacing, blocked, rot, bounds) for rot in ROTATIONS]
             near = [q for q in near if q is not None]
             if near:
