@@ -482,7 +482,11 @@ def test_sigterm_of_the_clock_alone_stops_every_robot_cleanly(tmp_path):
         time.sleep(1.0)
         os.kill(clock, signal.SIGTERM)
         _, stderr = proc.communicate(timeout=30)
-        assert proc.returncode == 1 and "clock (pid" in stderr.decode()  # the clock's 143
+        # the launcher's line names the first role that ended failed: the clock (its 143), or
+        # the monitor with the clock's stop as its reason when it ended first (the clock stays
+        # while robots are up, clock.SIGNAL_STOP_WAIT_S)
+        err = stderr.decode()
+        assert proc.returncode == 1 and ("clock (pid" in err or "clock stopped by signal 15" in err), err
         assert _wait_gone(kids, 5) == []
     procs = json.loads((out / "processes.json").read_text())
     ended = {k: v["exit"] for k, v in procs.items() if k.startswith(("robot/", "world"))}

@@ -42,6 +42,12 @@ STOP_LINGER_S = 0.1  # keep the token up a little after the stop, so the stop us
 # before the launcher, 1 s after the clock's SIGTERM, signals everyone.
 STOP_WAIT_S = 10.0
 STOP_RESEND_S = 0.25
+# Stopped by a signal mid-run, the clock stays up to this long for the robots to leave: a robot
+# the host starved for a second after the stop still has its poses' gap and a copy to come.
+# Signalled by the launcher, the rest get their SIGTERM 1 s later anyway (and leave); signalled
+# alone, nobody else ends them: with 1 s, a robot SIGSTOPped for 1.5 s at the clock's SIGTERM
+# missed every copy and was ended by the launcher's SIGTERM (exit -15) instead of exiting 0.
+SIGNAL_STOP_WAIT_S = 3.0
 RESEND_S = 0.25  # lockstep: re-publish the newest tick after this long without progress
 # Realtime: a clock still this far behind its deadlines after the run's last one stops
 # (docs/runtime.md, "Supervision": every overload stops in bounded time).
@@ -280,7 +286,7 @@ class _Clock(ClockInbox):
                 continue
             self._wait(RESEND_S)
             if sig.signum is not None:
-                self._stop(f"clock stopped by signal {sig.signum}", wait_s=1.0)
+                self._stop(f"clock stopped by signal {sig.signum}", wait_s=SIGNAL_STOP_WAIT_S)
                 return RoleResult(128 + sig.signum, f"clock: stopped by signal {sig.signum}")
             now = time.monotonic()
             if self.last_tick is not None and now - self.last_put >= RESEND_S:
@@ -320,7 +326,7 @@ class _Clock(ClockInbox):
                 if sig.signum is not None:
                     break
             if sig.signum is not None:  # checked on every tick: a late clock never waits above
-                self._stop(f"clock stopped by signal {sig.signum}", wait_s=1.0)
+                self._stop(f"clock stopped by signal {sig.signum}", wait_s=SIGNAL_STOP_WAIT_S)
                 return RoleResult(128 + sig.signum, f"clock: stopped by signal {sig.signum}")
             if now > end:
                 # a rate this machine cannot serve: the run ends at its duration plus a grace,
