@@ -9,7 +9,7 @@ Budget (CI: a clean clone on 2 cores, README's test command):
   start costs seconds of wall time, a realtime run its ``--duration`` on top. The tier is
   CPU-bound (~500 CPU s on a quiet host): on both cores as equals its realtime timing checks
   fail, so it runs serially (``--realtime-apart``, below, runs the whole suite in one call in
-  ~6 minutes). An exec'd role costs ~1 CPU s to start
+  326-342 s alone on the machine). An exec'd role costs ~1 CPU s to start
   (``fincoop run`` forks its roles from a warm launcher, ``--fault`` runs too; a role started
   by hand, or with FINCOOP_PREFORK=0, is exec'd): share a run.
 - a test with a wall-clock bound (missed ticks, latency, a realtime run's tracking, a deadline
