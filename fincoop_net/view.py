@@ -30,6 +30,12 @@ __all__ = ["DEFAULT_WS", "LiveView", "ViewError", "ViewStats", "main", "parse_ws
 DEFAULT_WS = "127.0.0.1:8765"
 WORLD_EVERY_S = 2.0  # the static scene again, for clients that joined since
 BACKLOG = 64  # messages queued per client before the oldest is dropped (SDK default: 1024)
+# States in flight at the clock's stop (a lagging swarm's last ticks) still come: they are
+# taken until every robot's is of the clock's newest tick, or none has come for
+# STRAGGLER_GAP_S (STRAGGLER_MAX_S at most), so the final frame and the count hold them, as
+# the monitor waits for them.
+STRAGGLER_GAP_S = 0.5
+STRAGGLER_MAX_S = 3.0
 _WAKE = ("wake", b"")
 _SUBSCRIBED = ("subscribed", b"")
 
@@ -297,6 +303,8 @@ def _serve(session, sig, swarm: str, scn, q, chans, sw: _Swarm, stats: ViewStats
                     stats.frames += 1
                 sw.changed = False
                 next_frame = now + period
+        if sw.stopped is not None:
+            _stragglers(sig, swarm, q, sw, stats)
         if sw.stopped is not None and sw.changed and (sw.robots or sw.poses):
             ns = time.time_ns()  # the final states, after the stop message
             scene, poses, tfs = frame(sw, radius, colors, ns)
@@ -305,6 +313,28 @@ def _serve(session, sig, swarm: str, scn, q, chans, sw: _Swarm, stats: ViewStats
     finally:
         for s in subs:
             s.undeclare()
+
+
+def _stragglers(sig, swarm: str, q, sw: _Swarm, stats: ViewStats) -> None:
+    """After the stop: what is still coming, until every robot's newest state is of the
+    clock's newest tick, no state has come for STRAGGLER_GAP_S (the clock's copies of its stop
+    do not count) or STRAGGLER_MAX_S has passed."""
+
+    def all_in() -> bool:
+        return len(sw.robots) == sw.n and min(r.k for r in sw.robots.values()) >= sw.tick_k
+
+    now = time.monotonic()
+    end, quiet_at = now + STRAGGLER_MAX_S, now + STRAGGLER_GAP_S
+    while sig.signum is None and not all_in() and (now := time.monotonic()) < min(end, quiet_at):
+        try:
+            item = q.get(timeout=min(end, quiet_at) - now)
+        except queue.Empty:
+            return
+        if item is _WAKE or item is _SUBSCRIBED:
+            continue
+        handle(sw, swarm, item[0], item[1], stats)
+        if item[0].endswith("/state"):
+            quiet_at = time.monotonic() + STRAGGLER_GAP_S
 
 
 def _scenario(scenario: str | None, robots: int | None, duration: float | None):
