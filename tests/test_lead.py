@@ -20,7 +20,7 @@ from fincoop_net.core.controller import PREDICTION_TOL_OF_R, Command, Controller
 from fincoop_net.net import messages as m
 from fincoop_net.net.launcher import command_lead_ticks
 from fincoop_net.plant import BuiltinPlant, count_contacts
-from fincoop_net.scenario import ScenarioError, load, with_settings
+from fincoop_net.scenario import ScenarioError, load, with_overrides, with_settings
 from fincoop_net.sim import DelayedSwarm, simulate
 from fincoop_net.summary import summarize
 
@@ -131,8 +131,9 @@ def test_lost_commands_stop_the_robot_and_the_prediction_recovers():
 
 def test_the_delayed_model_without_delay_is_the_swarm():
     """DelayedSwarm with no delay and a one-tick lead is a plain closed loop: it tracks as
-    simulate does (the same law, one tick of planning ahead)."""
-    scn = load("paper-ring5")
+    simulate does (the same law, one tick of planning ahead). 15 s of the scenario's 40: the
+    swarm has settled by ~8 s, and tracking at the end is what is compared (2.4e-5 both)."""
+    scn = with_overrides(load("paper-ring5"), duration=15.0)
     plain = simulate(scn)
     scn1 = with_settings(scn, ["world.command_lead_ticks=1"])
     sw = DelayedSwarm(scn1, 0, 1)
