@@ -324,6 +324,32 @@ def test_a_control_point_that_starts_outside_its_cell_leaves_instead_of_circling
     assert sm["settling_time_s"] is not None and sm["settle_ratio"] < 1.3
 
 
+def test_a_control_point_pressed_against_an_obstacle_row_slides_off_it():
+    """unicycle-ring5's robot 3 at 0.45 s: its control point 0.7 mm inside an obstacle's row
+    (r = 0.1 m, l = 0.1 m), the target past the obstacle. The law skims the row: each tick
+    steered in halves the slack (the fraction-to-boundary rule) down to the floor, where the
+    robot stood (1.5 s in unicycle-ring5; here settled 4.82 s against a bound of 2.11). A
+    point within PIN_OF_R r of a row gets it relieved as one that starts outside it
+    (Controller.relief): settled at 2.71 s, no contact."""
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    d = {
+        "name": "pin", "duration": 6.0, "rate": 100.0,
+        "robots": {"radius": 0.1, "initial": [[-0.44, -2.042]], "headings": [2.41], "control_offset": 0.1,
+                   "kinematics": "unicycle", "max_speed": 0.5, "max_turn_rate": 3.0},
+        "target": {"kind": "static", "point": [-1.5, -2.0]},
+        "workspace": {"min": [-3.0, -3.0], "max": [3.0, 3.0]},
+        "obstacles": [{"center": [-0.35, -1.55], "radius": 0.25}],
+    }  # fmt: skip
+    scn = from_dict(d, "pin.toml")
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    assert sum(sm["contacts"].values()) == 0
+    assert sm["settling_time_s"] is not None and sm["settle_ratio"] < 1.5
+
+
 @settings(max_examples=200, deadline=None)
 @given(
     st.floats(0.0, math.tau), st.floats(-0.15, 0.15), st.floats(-0.9, 0.9), st.floats(0.0, 0.01),

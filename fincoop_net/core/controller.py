@@ -47,6 +47,9 @@ BODY_TURN_BELOW = 0.5
 # (a fraction of r) behind the point, so the barrier pushes the point out instead of
 # pinning it at a floored slack.
 RELIEF_CLEAR_OF_R = 0.5
+# ... and so does one that ends up pressed against a row, within this (a fraction of r): the
+# fraction-to-boundary rule halves its slack every tick it is steered in, down to the floor.
+PIN_OF_R = 0.01
 # A command planned for a predicted pose is applied only if the body is within this (a
 # fraction of r, at the control point) of it: well inside the gap above, so a plant whose
 # integration differs a little from ours (IR-SIM, hardware) can still apply it safely.
@@ -289,51 +292,59 @@ class Controller:
         return self.cmd, a.last
 
     def relief(self, pose: Pose, p: Vec) -> World | None:
-        """The cell's static rows for a unicycle whose control point p started outside them
-        (docs/model.md §9, "A body that starts beside something"); None: the agent's own.
+        """The cell's static rows for a unicycle whose control point p is outside them, or
+        pressed against one (docs/model.md §9, "Its row relieved"); None: the agent's own.
 
         With l ahead of a body that starts beside an obstacle or a wall, p can be within
         r_eff of it from tick 0. Its slack is then floored (neurodynamics.SLACK_FLOOR): the
         barrier's Hessian pins p's motion along the row's normal to ~0, while the element-wise
         finite-time term keeps a large part across it, so p circles the obstacle at full speed
-        instead of moving away (a whole orbit before it leaves). Each row p starts outside of is
-        therefore moved back until p is a clearance inside it: RELIEF_CLEAR_OF_R r, at most
-        half the body's own gap above BODY_GAP_OF_R r (the point may close that much, and the
-        body must keep clear of the body guard's floor). As p moves away the row follows it
-        back, never forwards; once p is that far inside the true row the row is the true one
-        for good. The body guard keeps the body clear meanwhile, as before. Only unicycles, and
-        only rows p is outside of at its first command: every other run's cell is unchanged."""
-        if self._relief == ():
+        instead of moving away (a whole orbit before it leaves). A point the law steers along
+        a row ends there too: each tick steered in halves its slack, down to the floor, and the
+        robot stands. Each row p is outside of, or within PIN_OF_R r of, is therefore moved
+        back until p is a clearance inside it: RELIEF_CLEAR_OF_R r, at most half the body's
+        own gap above BODY_GAP_OF_R r (the point may close that much, and the body must keep
+        clear of the body guard's floor). As p moves away the row follows it back, never
+        forwards; once p is that far inside the true row the row is the true one again. The
+        body guard keeps the body clear meanwhile, as before. Only unicycles: a single
+        integrator's cell is unchanged."""
+        if self._relief == () or self.body.l == 0.0 or not self.body.disk:
+            self._relief = ()
             return None
         w = self.agent.world
         R = w.radius
         obs, walls = w.rows
-        dist = [math.hypot(p[0] - ox, p[1] - oy) for ox, oy, _ in obs]
-        rho = [math.sqrt(rho2) for _, _, rho2 in obs]
-        beyond = [nx * p[0] + ny * p[1] - h for nx, ny, h in walls]  # > 0: p outside the wall's row
+        r = self.body.radius
+        top, floor = RELIEF_CLEAR_OF_R * r, BODY_GAP_OF_R * r
+        cx, cy = pose[0], pose[1]
+        # how far p is outside each row (obstacles, then walls; < 0: inside by that much)
+        need = [math.sqrt(rho2) + R - math.hypot(p[0] - ox, p[1] - oy) for ox, oy, rho2 in obs]
+        need += [nx * p[0] + ny * p[1] - h for nx, ny, h in walls]
         if self._relief is None:
-            if self.body.l == 0.0 or not self.body.disk:
-                self._relief = ()
-                return None
-            r = self.body.radius
-            top, floor = RELIEF_CLEAR_OF_R * r, BODY_GAP_OF_R * r
-            cx, cy = pose[0], pose[1]
-            gaps = [math.hypot(cx - ox, cy - oy) - rk - r for (ox, oy, _), rk in zip(obs, rho, strict=True)]
-            gaps += [h + R - (nx * cx + ny * cy) - r for nx, ny, h in walls]
-            outside = [rk + R - d for rk, d in zip(rho, dist, strict=True)] + beyond
-            self._clear = tuple(
-                min(top, 0.5 * (g - floor)) if o > 0.0 else 0.0 for g, o in zip(gaps, outside, strict=True)
-            )
-            prev = [math.inf] * len(self._clear)
-        else:
-            prev = list(self._relief[0]) + list(self._relief[1])
-        need = [rk + R - d for rk, d in zip(rho, dist, strict=True)] + beyond
-        rows = zip(prev, need, self._clear, strict=True)
-        e = tuple(max(0.0, min(a, n + c)) if c > 0.0 else 0.0 for a, n, c in rows)
+            self._relief = ((0.0,) * len(obs), (0.0,) * len(walls))
+            self._clear = (0.0,) * len(need)
+        prev = self._relief[0] + self._relief[1]
+        clear = list(self._clear)
+        e = []
+        for k, (a, n) in enumerate(zip(prev, need, strict=True)):
+            if a > 0.0:  # relieved: the row follows p back, never forwards
+                e.append(max(0.0, min(a, n + clear[k])))
+                continue
+            if n <= -PIN_OF_R * r:
+                e.append(0.0)
+                continue
+            if k < len(obs):  # the body's own gap to what the row keeps p from
+                ox, oy, rho2 = obs[k]
+                gap = math.hypot(cx - ox, cy - oy) - math.sqrt(rho2) - r
+            else:
+                nx, ny, h = walls[k - len(obs)]
+                gap = h + R - (nx * cx + ny * cy) - r
+            clear[k] = min(top, 0.5 * (gap - floor))
+            e.append(n + clear[k] if clear[k] > 0.0 else 0.0)
+        self._clear = tuple(clear)
+        self._relief = (tuple(e[: len(obs)]), tuple(e[len(obs) :]))
         if not any(e):
-            self._relief = ()
             return None
-        self._relief = (e[: len(obs)], e[len(obs) :])
         return w.relieved(*self._relief)
 
     def _body_guards(
