@@ -1,17 +1,17 @@
 """Fixtures shared by several test modules (plain helpers: helpers.py), the Hypothesis profiles,
 and the suite's time budget.
 
-Budget (CI: a clean clone on 2 cores, README's test command):
-- the quick tier, ``-m "not net and not netns"`` on both cores (``-n 2``): under 90 s, aimed at
-  70 s -- about 140 CPU seconds in all. A test here should cost well under a second; one that
-  needs more than ~2 s CPU says why in its docstring.
-- the net tier, ``-m "net or netns"``, one test at a time: the rest of ~6 minutes. Every swarm
-  start costs seconds of wall time, a realtime run its ``--duration`` on top. The tier is
-  CPU-bound (~500 CPU s on a quiet host): on both cores as equals its realtime timing checks
-  fail, so it runs serially (``--realtime-apart``, below, runs the whole suite in one call in
-  326-342 s alone on the machine). An exec'd role costs ~1 CPU s to start
-  (``fincoop run`` forks its roles from a warm launcher, ``--fault`` runs too; a role started
-  by hand, or with FINCOOP_PREFORK=0, is exec'd): share a run.
+Budget (CI: a clean clone on 2 cores, README's test command, ``-n 4 --realtime-apart``, below):
+- the whole suite in ~6 minutes: the timed lane (realtime, paced and netns tests, one at a
+  time at normal priority) takes ~290 s of it and sets the floor; every other test runs beside
+  it at idle priority, in the CPU the timed runs leave. Every swarm start costs seconds of wall
+  time, a realtime run its ``--duration`` on top: a new timed test lengthens the run by its
+  whole wall time. An exec'd role costs ~1 CPU s to start (``fincoop run`` forks its roles
+  from a warm launcher, ``--fault`` runs too; a role started by hand, or with
+  FINCOOP_PREFORK=0, is exec'd): share a run.
+- the quick inner loop, ``-m "not net and not netns"`` on both cores (``-n 2``): under 90 s,
+  aimed at 70 s -- about 140 CPU seconds in all. A test here should cost well under a second;
+  one that needs more than ~2 s CPU says why in its docstring.
 - a test with a wall-clock bound (missed ticks, latency, a realtime run's tracking, a deadline
   of seconds) is ``@pytest.mark.realtime``; one that runs a realtime swarm to its end without
   such a bound is ``@pytest.mark.paced`` (a starved clock ends its run as overrun). Under
