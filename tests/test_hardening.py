@@ -1,9 +1,13 @@
 """Bad input and broken environments end in one line, never a traceback (docs/runtime.md).
 
-Every case runs the real command line (``python -m fincoop_net``); the distributed ones start
-real processes over real Zenoh sessions. Cases that need a mount (a read-only or a tiny
-filesystem) skip when this machine refuses ``mount``; with FINCOOP_REQUIRE_MOUNT=1 (set by
-.ci/run, which runs as root) that skip is a failure.
+A refusal that starts nothing runs the command line's own entry (the app ``python -m
+fincoop_net`` runs) in this process through typer's CliRunner: the message is the case, and a
+``python -m fincoop_net`` process costs a second of imports to refuse. An escaping exception
+counts as a traceback. The real process is run where it is the case (a file-descriptor limit
+on it) and by every distributed case, which starts real processes over real Zenoh sessions.
+Cases that need a mount (a read-only or a tiny filesystem) skip when this machine refuses
+``mount``; with FINCOOP_REQUIRE_MOUNT=1 (set by .ci/run, which runs as root) that skip is a
+failure.
 """
 
 from __future__ import annotations
@@ -12,9 +16,13 @@ import contextlib
 import os
 import subprocess
 import sys
+import traceback
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
+
+from fincoop_net.cli import app
 
 SW = "paper-ring5"
 
@@ -27,6 +35,16 @@ def _fincoop(*args: str, timeout: float = 120.0, cwd: Path | None = None) -> sub
         timeout=timeout,
         cwd=cwd,
     )
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    """``fincoop ARGS`` in this process, as a finished process: exit code and stderr; an
+    exception that escapes the app is put on stderr as the traceback a process would print."""
+    r = CliRunner().invoke(app, list(args), prog_name="fincoop")
+    err = r.stderr
+    if r.exception is not None and not isinstance(r.exception, SystemExit):
+        err += "".join(traceback.format_exception(r.exception))
+    return subprocess.CompletedProcess(list(args), r.exit_code, r.stdout, err)
 
 
 def _one_line(p: subprocess.CompletedProcess, rc: int, *needles: str) -> str:
@@ -70,29 +88,29 @@ def test_out_not_a_directory(tmp_path, cmd):
     f.write_text("x")
     for out, needle in ((f, "exists and is not a directory"), ("/dev/null", "exists and is not a directory"),
                         ("/proc/x", "cannot create a run directory")):  # fmt: skip
-        _one_line(_fincoop(*cmd, "--out", str(out)), 2, f"--out {out}", needle)
+        _one_line(_cli(*cmd, "--out", str(out)), 2, f"--out {out}", needle)
     assert f.read_text() == "x"
 
 
 @pytest.mark.parametrize("cmd", [SIM, RUN], ids=["simulate", "run"])
 def test_out_on_a_read_only_mount(tmp_path, cmd):
     with _mounted(tmp_path / "ro", "ro,size=64k") as ro:
-        _one_line(_fincoop(*cmd, "--out", str(ro / "run")), 2, "Read-only file system")
+        _one_line(_cli(*cmd, "--out", str(ro / "run")), 2, "Read-only file system")
 
 
 def test_simulate_and_run_refuse_a_run_directory_alike(tmp_path):
     out = tmp_path / "done"
-    assert _fincoop(*SIM, "--out", str(out)).returncode == 0
+    assert _cli(*SIM, "--out", str(out)).returncode == 0
     before = sorted(p.name for p in out.iterdir())
     needle = "directory exists and is not empty"
-    lines = {_one_line(_fincoop(*cmd, "--out", str(out)), 2, needle) for cmd in (SIM, RUN)}
+    lines = {_one_line(_cli(*cmd, "--out", str(out)), 2, needle) for cmd in (SIM, RUN)}
     assert len(lines) == 1, lines  # the same line from both
     assert sorted(p.name for p in out.iterdir()) == before
 
 
 def test_listen_garbage_is_usage_and_creates_nothing(tmp_path):
     out = tmp_path / "lg"
-    _one_line(_fincoop(*RUN, "--out", str(out), "--listen", "garbage"), 2, "--listen 'garbage'")
+    _one_line(_cli(*RUN, "--out", str(out), "--listen", "garbage"), 2, "--listen 'garbage'")
     assert not out.exists()
 
 
@@ -114,7 +132,7 @@ XI = ("--set", "algorithm.xi2=1e308")
 
 def test_simulate_stops_on_a_non_finite_state(tmp_path):
     out = tmp_path / "nan"
-    _one_line(_fincoop(*SIM, *XI, "--out", str(out)), 1, "tick 0", "robot 0", "not finite")
+    _one_line(_cli(*SIM, *XI, "--out", str(out)), 1, "tick 0", "robot 0", "not finite")
     assert not (out / "summary.json").exists()  # no summary judged on NaN positions
     from fincoop_net.runlog import read_log
 
@@ -268,7 +286,7 @@ def _procs_mentioning(text: str) -> list[int]:
 def test_simulate_on_a_full_disk(tmp_path):
     with _mounted(tmp_path / "full", "size=200k") as full:
         out = full / "sim"
-        _one_line(_fincoop("simulate", SW, "--duration", "20", "--no-plot", "--out", str(out)), 1,
+        _one_line(_cli("simulate", SW, "--duration", "20", "--no-plot", "--out", str(out)), 1,
                   "no space left on device writing run.fclog")  # fmt: skip
         assert not (out / "summary.json").exists()
 
@@ -374,7 +392,7 @@ def test_stop_reason_names_the_first_failure(tmp_path, victim, needle, says):
 def test_a_fault_after_the_end_of_the_run_is_refused(tmp_path):
     out = tmp_path / "f"
     _one_line(
-        _fincoop("run", SW, "--duration", "5", "--fault", "kill=2@10s", "--out", str(out), "--no-plot"),
+        _cli("run", SW, "--duration", "5", "--fault", "kill=2@10s", "--out", str(out), "--no-plot"),
         2, "kill=2@10s", "after the end of the run", "never happen",
     )  # fmt: skip
     assert not out.exists()
