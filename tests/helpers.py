@@ -28,6 +28,24 @@ def examples(n: int) -> int:
     return n * EXAMPLES_SCALE.get(HYPOTHESIS_PROFILE, 1)
 
 
+def fincoop_in_process(*args: str) -> subprocess.CompletedProcess:
+    """``fincoop ARGS`` run by the app itself in this process (typer's CliRunner), as a
+    finished process: exit code, stdout, stderr. An exception that escapes the app is put on
+    stderr as the traceback a process would print. For a refusal that starts nothing, where the
+    message is the case: a ``python -m fincoop_net`` process costs a second of imports first."""
+    import traceback
+
+    from typer.testing import CliRunner
+
+    from fincoop_net.cli import app
+
+    r = CliRunner().invoke(app, list(args), prog_name="fincoop")
+    err = r.stderr
+    if r.exception is not None and not isinstance(r.exception, SystemExit):
+        err += "".join(traceback.format_exception(r.exception))
+    return subprocess.CompletedProcess(list(args), r.exit_code, r.stdout, err)
+
+
 def load_file(relpath: str) -> ModuleType:
     """A script of the repository (``scripts/...``, ``deploy/...``) imported as a module."""
     path = ROOT / relpath

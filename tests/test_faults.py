@@ -13,7 +13,7 @@ import textwrap
 import time
 
 import pytest
-from helpers import LoopbackServer, examples, world_stops
+from helpers import LoopbackServer, examples, fincoop_in_process, world_stops
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -719,7 +719,8 @@ def test_run_refuses_bad_faults_in_one_line(tmp_path):
         (["--fault", "cut=0-2@1s"], "not an edge of the graph"),
         (["--mode", "lockstep", "--fault", "kill=1@1s"], "lockstep cannot finish without robot 1"),
     ]:
-        r = _fincoop_run(tmp_path / "x", *args, timeout=60)
+        # refused before anything starts: the app in this process says what the process would
+        r = fincoop_in_process("run", SW, "--out", str(tmp_path / "x"), "--no-plot", "--no-progress", *args)
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and says in lines[0], r.stderr
         assert not (tmp_path / "x").exists()

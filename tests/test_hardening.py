@@ -16,13 +16,10 @@ import contextlib
 import os
 import subprocess
 import sys
-import traceback
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
-
-from fincoop_net.cli import app
+from helpers import fincoop_in_process
 
 SW = "paper-ring5"
 
@@ -37,14 +34,7 @@ def _fincoop(*args: str, timeout: float = 120.0, cwd: Path | None = None) -> sub
     )
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    """``fincoop ARGS`` in this process, as a finished process: exit code and stderr; an
-    exception that escapes the app is put on stderr as the traceback a process would print."""
-    r = CliRunner().invoke(app, list(args), prog_name="fincoop")
-    err = r.stderr
-    if r.exception is not None and not isinstance(r.exception, SystemExit):
-        err += "".join(traceback.format_exception(r.exception))
-    return subprocess.CompletedProcess(list(args), r.exit_code, r.stdout, err)
+_cli = fincoop_in_process
 
 
 def _one_line(p: subprocess.CompletedProcess, rc: int, *needles: str) -> str:

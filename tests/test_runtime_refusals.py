@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+from helpers import fincoop_in_process
 
 
 def _cmd(*args: str) -> list[str]:
@@ -26,8 +27,15 @@ def _cmd(*args: str) -> list[str]:
         (["robot", "--id", "0", "-c", "/nonexistent.json5"], "does not exist"),
     ],
 )
-def test_bad_input_is_one_line(tmp_path, args, words):
-    r = subprocess.run(_cmd(*args), capture_output=True, text=True, timeout=30, cwd=tmp_path)
+def test_bad_input_is_one_line(tmp_path, monkeypatch, args, words):
+    monkeypatch.chdir(tmp_path)
+    # refused before anything starts: `run`'s refusals by the app in this process, the role
+    # commands' by a real process, as a role is started
+    r = (
+        fincoop_in_process(*args)
+        if args[0] == "run"
+        else subprocess.run(_cmd(*args), capture_output=True, text=True, timeout=30)
+    )
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], r.stderr

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import fincoop_in_process
 
 from fincoop_net.net.host import rate_problem
 from fincoop_net.net.launcher import plan_run
@@ -74,10 +75,9 @@ def test_rate_problem_only_far_beyond_the_load_warning():
 
 
 def test_cli_refuses_it_in_one_line_with_exit_2(tmp_path):
-    r = subprocess.run(
-        _cmd("run", "--set", "rate=100000", "--duration", "2", "--no-plot", "--out", str(tmp_path / "r")),
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+    r = fincoop_in_process(
+        "run", "--set", "rate=100000", "--duration", "2", "--no-plot", "--out", str(tmp_path / "r")
+    )
     assert r.returncode == 2, r.stderr
     assert r.stderr.count("\n") == 1 and r.stderr.startswith("fincoop: error: a realtime clock at 100000 Hz")
 
