@@ -75,6 +75,9 @@ def _blind(s: Mapping[str, Any]) -> list[str]:
         reporting = msgs.get("robots_reporting")
         if isinstance(reporting, int) and reporting < robots:
             out.append(f"{robots - reporting} of {robots} robots sent no final counters")
-    if s.get("judged_by") == "records" and isinstance(w, Mapping) and "published" in w:
+    missing = s.get("world_counters_missing")
+    if isinstance(missing, str):
+        out.append(missing)
+    if s.get("judged_by") == "records" and (isinstance(w, Mapping) and "published" in w or missing):
         out.append("the world's judgement did not reach the monitor: judged from the records")
     return out

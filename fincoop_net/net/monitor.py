@@ -234,6 +234,7 @@ class _Monitor(Receiver, Follower):
         self.have0: set[int] = set()
         self.token = None
         self.summary_dict: dict | None = None
+        self.end_wait_s = 0.0  # how long the counters were waited for after the stop (run)
 
         def data(s):
             q.put((_DATA, str(s.key_expr), s.payload.to_bytes(), time.time()))
@@ -373,6 +374,7 @@ class _Monitor(Receiver, Follower):
         try:
             reason = self.follow(sig, 0.25, max(0.3, self.clock_grace_s))
             self.rec.event("stop", reason=reason)
+            stopped_at = time.monotonic()
             # Stragglers: late states and every live robot's final stats.
             # States still in flight take the run's own latency to arrive: wait that long too
             deadline = time.monotonic() + stop_grace_s + self.rec.in_flight_s()
@@ -382,17 +384,24 @@ class _Monitor(Receiver, Follower):
                 self._pump(0.05)
             # "done" is the clock's word for a run that reached tick K; the states say whether
             # it did (realtime may lose the very last ones: a window's worth is allowed). An
-            # overloaded machine delivers them seconds after the stop: wait while they still come.
+            # overloaded machine delivers them seconds after the stop: wait while they still
+            # come. A world behind the clock sends its counters only after its pose K, which
+            # comes after the robots' states of the window before it: wait for the counters
+            # too while the world's frames, the states or the counters still come.
             short = self.K - (self.rec.window if self.mode == "realtime" else 0)
-            rec = self.rec
-            progress_at, seen_k, give_up = time.monotonic(), rec.newest_k, time.monotonic() + LAG_WAIT_MAX_S
-            while reason == "done" and self.rec.newest_k < short and sig.signum is None:
+            progress_at, seen, give_up = time.monotonic(), self._progress(), time.monotonic() + LAG_WAIT_MAX_S
+            while (
+                reason == "done"
+                and (self.rec.newest_k < short or not self._counters_in())
+                and sig.signum is None
+            ):
                 now = time.monotonic()
                 if now - progress_at > LAG_WAIT_S or now > give_up:
                     break
                 self._pump(0.05)
-                if self.rec.newest_k > seen_k:
-                    progress_at, seen_k = time.monotonic(), self.rec.newest_k
+                if (at := self._progress()) != seen:
+                    progress_at, seen = time.monotonic(), at
+            self.end_wait_s = time.monotonic() - stopped_at
             # The clock publishes every tick before its stop (one publisher: in order), so a
             # genuine "done" comes after tick K-1; a lagging swarm's states may not have.
             clock_k = self.order.newest.get("clock", -1)
@@ -434,14 +443,26 @@ class _Monitor(Receiver, Follower):
             add(heard.popleft())
 
     def _all_in(self, reason: str) -> bool:
-        """Every live robot's final stats are in and, after a clean stop, every state K."""
+        """Every live robot's final stats are in and, after a clean stop, the world's final
+        judgement and counters and every state K."""
+        if not self._counters_in(world=reason == "done"):
+            return False
+        return reason != "done" or self.rec.next_k > self.K or len(self.rec.states.get(self.K, ())) == self.n
+
+    def _counters_in(self, world: bool = True) -> bool:
+        """Every live robot's final stats and (``world``, with the world role) the world's final
+        judgement and counters are in."""
         # The token's DELETE may overtake the stats message: wait for every robot that did
         # not leave before the stop, gone or not.
         if not all(i in self.stats for i in (self.have0 | self.seen) - self.died):
             return False
-        if self.rec.with_world and reason == "done" and (self.world_stats is None or not self._judged()):
-            return False  # the world's last poses, judgement and counters come once it has stopped
-        return reason != "done" or self.rec.next_k > self.K or len(self.rec.states.get(self.K, ())) == self.n
+        # the world's last poses, judgement and counters come once it has stopped
+        return not (world and self.rec.with_world and (self.world_stats is None or not self._judged()))
+
+    def _progress(self) -> tuple:
+        """The figures that, still changing after the stop, show the swarm is still sending."""
+        judged = -1 if self.judge is None else self.judge.k
+        return self.rec.newest_k, self.rec.framed_k, len(self.stats), self.world_stats is None, judged
 
     def _judged(self) -> bool:
         return self.judge is not None and self.judge.final

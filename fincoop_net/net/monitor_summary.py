@@ -22,6 +22,11 @@ def run_summary(mon: Any, reason: str, launched_at: float | None) -> dict | None
         return None
     if mon.world_stats is not None:
         s["world"] = mon.world_stats
+    elif rec.with_world:  # never silently absent: the verdict names it (verdict._blind)
+        s["world_counters_missing"] = (
+            f"the world's final counters did not reach the monitor in the {mon.end_wait_s:.1f} s "
+            f"it waited after the stop ({reason[:120]})"
+        )
     # the log's records, complete or not (recorded_ticks_complete counts the others)
     s["ticks"] = int(rec.last_k)
     s["recorded_ticks"] = int(rec.records)
