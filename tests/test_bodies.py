@@ -367,3 +367,41 @@ def test_body_scale_never_lets_a_guarded_gap_close(theta, v, omega, gap, side):
     e, _ = integrate_unicycle(c, theta, f * v, f * omega, 0.05)
     assert (e[0] - c[0]) * n[0] + (e[1] - c[1]) * n[1] >= -allow - 1e-15
     assert math.hypot(*e) - rho - r >= gap - allow - 1e-12 >= -1e-12
+
+
+def _turning_at_the_slot(monkeypatch, deadbeat: bool) -> tuple[float, int, float | None]:
+    """One GRITSbot driving 0.4 m to a static target at 20 Hz: its turning sum |omega| dt (rad)
+    and v's sign flips over the last 3 s (well after it arrives), and its settling time."""
+    import numpy as np
+
+    from fincoop_net.core import controller
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    monkeypatch.setattr(controller, "DEADBEAT", deadbeat)
+    d = {
+        "name": "slot", "duration": 8.0, "rate": 20.0,
+        "robots": {"radius": 0.055, "initial": [[-0.2, 0.1]], "headings": [0.5],
+                   "kinematics": "unicycle", "max_speed": 0.15, "max_turn_rate": 0.9},
+        "target": {"kind": "static", "point": [0.2, 0.0]},
+        "workspace": {"min": [-1.6, -1.0], "max": [1.6, 1.0]},
+    }  # fmt: skip
+    scn = from_dict(d, "slot.toml")
+    res = simulate(scn)
+    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    tail = res.velocities[-61:-1, 0]  # the commands of the last 3 s
+    sv = np.sign(tail[:, 0])
+    return float(np.abs(tail[:, 1]).sum() * scn.dt), int((sv[1:] * sv[:-1] < 0).sum()), sm["settling_time_s"]
+
+
+def test_a_unicycle_on_its_slot_does_not_shake(monkeypatch):
+    """At its slot the finite-time term xi2 ||g||^(2 kappa - 1) outgrows ||g|| / dt, so each
+    tick stepped past the slot and back: the control point chattered about it and the unicycle
+    map turned that into v and omega changing sign every tick (about 1 rad of turning a second
+    here). Capped at half a Newton step (neurodynamics.LawInput.deadbeat), the robot stands."""
+    turn0, flips0, settled0 = _turning_at_the_slot(monkeypatch, False)
+    turn, flips, settled = _turning_at_the_slot(monkeypatch, True)
+    assert settled0 is not None and settled is not None and settled <= settled0 + 0.1
+    assert turn0 > 0.5 and flips0 > 20  # the shake the cap removes
+    assert turn < 0.01 and flips < flips0 / 5

@@ -133,6 +133,9 @@ class Agent:
         self.k = 0  # tick of self.x
         self.last: StepResult | None = None
         self.last_dt = 1.0 / rate
+        # cap the finite-time term at half a Newton step (a unicycle's control point:
+        # neurodynamics.LawInput.deadbeat, set by core/controller.py)
+        self.deadbeat = False
         self.delay_s = 0.0  # smoothed age of neighbour states at use (realtime runs)
         self._hist: deque[tuple[int, Vec]] = deque(maxlen=max(2, int(HISTORY_S * rate)))
         self._hist.append((0, self.z_tuple))
@@ -261,7 +264,7 @@ class Agent:
             ff = (ff[0] + (d_next[0] - self.d[0]) / tick.dt, ff[1] + (d_next[1] - self.d[1]) / tick.dt)
         inp = LawInput(
             self._x, self._v, self.d, ref, nbr_z, tick.U, ff, tick.t, tick.dt,
-            self.world if world is None else world, self.phi(), sensed, horizon,
+            self.world if world is None else world, self.phi(), sensed, horizon, self.deadbeat,
         )  # fmt: skip
         if self.params.controller == "fincoop":
             res = step(inp, self.params)

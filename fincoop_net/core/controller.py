@@ -62,6 +62,9 @@ POSE_NOISE_OF_R = 0.5 * ROW_GAP_OF_R
 # every robot planning the same tick shares; the pair moves between ticks, by at most this
 # many ticks of the control point's top speed at the robot (docs/model.md §8).
 DRIFT_TICKS = 2.0
+# A unicycle's law caps its finite-time term at half a Newton step (docs/model.md §9, "At the
+# slot"): without it the control point chatters about its slot and the body shakes.
+DEADBEAT = True
 
 
 @dataclass(frozen=True)
@@ -174,6 +177,7 @@ class Controller:
             i, body.point(pose), scn.formation[i], scn.graph[i], scn.params, agent_world(scn, body), scn.rate,
             offset_schedule(scn, i),
         )  # fmt: skip
+        agent.deadbeat = DEADBEAT and body.kinematics == "unicycle"
         return cls(agent, body, scn.dt, hold_ticks, lead_ticks, partial(tick_of, scn))
 
     def predict(self, pose: Pose, k: int) -> Pose:
