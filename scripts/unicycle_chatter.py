@@ -9,7 +9,7 @@ the swarm's settling time (the whole run when it never settles) per robot: the t
 sum |omega| dt (rad), the number of sign flips of v between two commands of |v| >= 1 mm/s
 (smaller ones are rounding, not motion), and the rms of v and omega. One line
 per robot, then the swarm's totals. ``--no-deadbeat``: without the cap of the finite-time term
-at half a Newton step (core/controller.py DEADBEAT), to compare.
+at 3/4 of a Newton step (core/controller.py DEADBEAT), to compare.
 """
 
 from __future__ import annotations

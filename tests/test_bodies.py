@@ -399,7 +399,7 @@ def test_a_unicycle_on_its_slot_does_not_shake(monkeypatch):
     """At its slot the finite-time term xi2 ||g||^(2 kappa - 1) outgrows ||g|| / dt, so each
     tick stepped past the slot and back: the control point chattered about it and the unicycle
     map turned that into v and omega changing sign every tick (about 1 rad of turning a second
-    here). Capped at half a Newton step (neurodynamics.LawInput.deadbeat), the robot stands."""
+    here). Capped at 3/4 of a Newton step (neurodynamics.LawInput.deadbeat), the robot stands."""
     turn0, flips0, settled0 = _turning_at_the_slot(monkeypatch, False)
     turn, flips, settled = _turning_at_the_slot(monkeypatch, True)
     assert settled0 is not None and settled is not None and settled <= settled0 + 0.1

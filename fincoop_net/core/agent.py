@@ -133,7 +133,7 @@ class Agent:
         self.k = 0  # tick of self.x
         self.last: StepResult | None = None
         self.last_dt = 1.0 / rate
-        # cap the finite-time term at half a Newton step (a unicycle's control point:
+        # cap the finite-time term at 3/4 of a Newton step (a unicycle's control point:
         # neurodynamics.LawInput.deadbeat, set by core/controller.py)
         self.deadbeat = False
         self.delay_s = 0.0  # smoothed age of neighbour states at use (realtime runs)

@@ -62,7 +62,7 @@ POSE_NOISE_OF_R = 0.5 * ROW_GAP_OF_R
 # every robot planning the same tick shares; the pair moves between ticks, by at most this
 # many ticks of the control point's top speed at the robot (docs/model.md §8).
 DRIFT_TICKS = 2.0
-# A unicycle's law caps its finite-time term at half a Newton step (docs/model.md §9, "At the
+# A unicycle's law caps its finite-time term at 3/4 of a Newton step (docs/model.md §9, "At the
 # slot"): without it the control point chatters about its slot and the body shakes.
 DEADBEAT = True
 

@@ -47,8 +47,8 @@ class LawInput(NamedTuple):
     sensed:       (q_x, q_y, buffer) of each robot sensed nearby: one buffered Voronoi row
                   each (geometry.sensed_rows, docs/model.md §8).
     horizon:      ticks the velocity must stay inside the cell (``finish``).
-    deadbeat:     cap the finite-time term at DEADBEAT_SHARE ||g|| / dt, half the step to the
-                  zero of g Newton predicts (unicycles, docs/model.md §9 "At the slot").
+    deadbeat:     cap the finite-time term at DEADBEAT_SHARE ||g|| / dt, a share of the step
+                  to the zero of g Newton predicts (unicycles, docs/model.md §9 "At the slot").
 
     Agent.act builds one a tick, positionally (cheaper than by keyword).
     """
@@ -71,8 +71,9 @@ class LawInput(NamedTuple):
 
 # The share of a full Newton step (to the zero of g) a tick's finite-time term may take when
 # LawInput.deadbeat is set (docs/model.md §9, "At the slot"): with a full step the consensus
-# term's own step on top still overshoots, so the point keeps chattering; half of one contracts.
-DEADBEAT_SHARE = 0.5
+# term's own step on top still overshoots, so the point keeps chattering; three quarters of one
+# contract (g by 1/4 a tick) while costing the approach at most a tick or two (half of one cost more).
+DEADBEAT_SHARE = 0.75
 
 
 def _sgn(e: float) -> float:
@@ -418,8 +419,8 @@ def step(inp: LawInput, params: LawParams) -> StepResult:
     if inp.deadbeat:
         # xi2 ||g||^(2 kappa - 1) outgrows ||g|| / dt near g = 0: uncapped, a tick steps past
         # the zero and back, a limit cycle that the unicycle map turns into +-v and
-        # +-omega = lateral / l. Capped at half a Newton step, g contracts by 1/2 a tick
-        # inside the ball ||g|| < (2 xi2 dt)^(1 / (2 - 2 kappa)) with room for the consensus
+        # +-omega = lateral / l. Capped at DEADBEAT_SHARE of a Newton step, g contracts
+        # inside the ball ||g|| < (xi2 dt / share)^(1 / (2 - 2 kappa)) with room for the consensus
         # term's own step; outside it the cap never binds (the paper's term and Theorem 1).
         ne = math.hypot(ex, ey)
         cap = DEADBEAT_SHARE * math.hypot(gx, gy) / inp.dt
