@@ -219,7 +219,11 @@ def test_limits_never_clip_silently():
 
 def test_builtin_scenario_starts_clear_and_no_leftovers(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    before_tmp = set(os.listdir(tempfile.gettempdir()))
+    # a temporary directory of this test's own: the suite's other workers make theirs in the
+    # machine's at the same time (an IR-SIM plant of another test is a fincoop-irsim-* too)
+    own_tmp = tmp_path.parent / f"{tmp_path.name}-tmp"
+    own_tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(own_tmp))
     backend = matplotlib.get_backend()
     import matplotlib.pyplot as plt
 
@@ -233,7 +237,7 @@ def test_builtin_scenario_starts_clear_and_no_leftovers(tmp_path, monkeypatch):
     plant.close()
     plant.close()  # idempotent
     assert os.listdir(tmp_path) == []
-    assert set(os.listdir(tempfile.gettempdir())) - before_tmp == set()
+    assert os.listdir(own_tmp) == []  # the plant's world file and its directory are gone
     assert plt.get_fignums() == []
     assert matplotlib.get_backend().lower() == backend.lower()  # names are case-blind: "Agg" is "agg"
 
