@@ -299,16 +299,23 @@ def test_a_unicycle_starting_beside_an_obstacle_never_needs_the_plant_to_stop_it
     assert math.hypot(*(p[-1] - p[0])) > 0.3  # it moved on round the obstacle
 
 
+def _summary_of(d: dict) -> dict:
+    """summary.json's figures of simulating the scenario table ``d``."""
+    from fincoop_net.scenario import from_dict
+    from fincoop_net.sim import simulate
+    from fincoop_net.summary import summarize
+
+    scn = from_dict(d, f"{d['name']}.toml")
+    res = simulate(scn)
+    return summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+
+
 def test_a_control_point_that_starts_outside_its_cell_leaves_instead_of_circling():
     """Stress seed 20's robot 0: a GRITSbot whose body starts 0.08 m from an obstacle, its
     control point 0.02 m inside r_eff of it, the target beyond. With that row's slack floored
     the barrier pinned the point's motion along the normal and the element-wise finite-time
     term drove it round the obstacle at full speed: one whole orbit (never settled in 16 s).
     The relieved row (Controller.relief) pushes it out: settled near the bound, no contact."""
-    from fincoop_net.scenario import from_dict
-    from fincoop_net.sim import simulate
-    from fincoop_net.summary import summarize
-
     d = {
         "name": "orbit", "duration": 16.0, "rate": 20.0,
         "robots": {"radius": 0.055, "initial": [[-1.265, -0.54]], "headings": [0.32],
@@ -317,9 +324,7 @@ def test_a_control_point_that_starts_outside_its_cell_leaves_instead_of_circling
         "workspace": {"min": [-1.6, -1.0], "max": [1.6, 1.0]},
         "obstacles": [{"center": [-1.02, -0.525], "radius": 0.111}],
     }  # fmt: skip
-    scn = from_dict(d, "orbit.toml")
-    res = simulate(scn)
-    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    sm = _summary_of(d)
     assert sum(sm["contacts"].values()) == 0
     assert sm["settling_time_s"] is not None and sm["settle_ratio"] < 1.3
 
@@ -331,10 +336,6 @@ def test_a_control_point_pressed_against_an_obstacle_row_slides_off_it():
     robot stood (1.5 s in unicycle-ring5; here settled 4.82 s against a bound of 2.11). A
     point within PIN_OF_R r of a row gets it relieved as one that starts outside it
     (Controller.relief): settled at 2.71 s, no contact."""
-    from fincoop_net.scenario import from_dict
-    from fincoop_net.sim import simulate
-    from fincoop_net.summary import summarize
-
     d = {
         "name": "pin", "duration": 6.0, "rate": 100.0,
         "robots": {"radius": 0.1, "initial": [[-0.44, -2.042]], "headings": [2.41], "control_offset": 0.1,
@@ -343,9 +344,7 @@ def test_a_control_point_pressed_against_an_obstacle_row_slides_off_it():
         "workspace": {"min": [-3.0, -3.0], "max": [3.0, 3.0]},
         "obstacles": [{"center": [-0.35, -1.55], "radius": 0.25}],
     }  # fmt: skip
-    scn = from_dict(d, "pin.toml")
-    res = simulate(scn)
-    sm = summarize(scn, res.times, res.positions, res.targets, "simulate", res.headings, res.velocities)
+    sm = _summary_of(d)
     assert sum(sm["contacts"].values()) == 0
     assert sm["settling_time_s"] is not None and sm["settle_ratio"] < 1.5
 

@@ -391,18 +391,24 @@ def test_state_payload_is_encode_states_bytes_and_decodes_as_the_map_would(sw, i
     assert got == want or (got is None and not math.isfinite(total))
 
 
+def _mutated(good: bytes, at: int, byte: int, cut: int | None) -> bytes:
+    """``good`` with byte ``at`` set to ``byte``, then ``cut`` bytes off its end (-1: one
+    appended), then, unless ``at % 7``, cut at ``at``: down to nothing."""
+    data = bytearray(good)
+    data[min(at, len(data) - 1)] = byte
+    data = bytes(data)
+    if cut is not None:
+        data = data[:-cut] if cut > 0 else data + b"\x00"
+    return data[: len(data) if at % 7 else at]
+
+
 @settings(max_examples=examples(300), deadline=None)
 @given(st.integers(0, 121), st.integers(0, 255), st.sampled_from([None, 1, -1, 3]))
 def test_state_template_accepts_only_what_the_map_path_accepts(at, byte, cut):
     """Any byte of a state changed, or its length: the template read takes it only as the
     msgpack path would (the same message), else msgpack and the checks decide."""
     good = m.encode_state(_state(k=300))
-    data = bytearray(good)
-    data[min(at, len(data) - 1)] = byte
-    data = bytes(data)
-    if cut is not None:
-        data = data[:-cut] if cut > 0 else data + b"\x00"
-    data = data[: len(data) if at % 7 else at]  # and cut anywhere, down to nothing
+    data = _mutated(good, at, byte, cut)
     got = wire._template_state(data, 3, SW)
     try:
         d = wire._unpack(data)
@@ -487,12 +493,7 @@ def test_pose_template_accepts_only_what_the_map_path_accepts(at, byte, cut):
     msgpack path would (the same message), else msgpack and the checks decide."""
     d = _pose_map([(1, 0.5, 0.5, 0.0), (200, -1.0, 2.0, 3.0), (7, 0.0, 0.0, 0.0), (4, 1.0, 1.0, 1.0)])
     good = m.pose_payload(SW, 3, d["k"], d["t"], d["pose"], d["ks"], d["sensed"])
-    data = bytearray(good)
-    data[min(at, len(data) - 1)] = byte
-    data = bytes(data)
-    if cut is not None:
-        data = data[:-cut] if cut > 0 else data + b"\x00"
-    data = data[: len(data) if at % 7 else at]  # and cut anywhere, down to nothing
+    data = _mutated(good, at, byte, cut)
     got = plant_messages._template_pose(data, 3, SW, 299, True)
     try:
         want = m.decode_pose(data, 3, SW, 300)
@@ -544,12 +545,7 @@ def test_cmd_template_accepts_only_what_the_map_path_accepts(at, byte, cut, plan
     """Any byte of a command changed, or its length: the template read takes it only as the
     msgpack path would (the same message), else msgpack and the checks decide."""
     good = m.encode_cmd(m.CmdMsg(SW, 3, 300, 0.25, -0.5, (1.0, 2.0, 0.5) if planned else None))
-    data = bytearray(good)
-    data[min(at, len(data) - 1)] = byte
-    data = bytes(data)
-    if cut is not None:
-        data = data[:-cut] if cut > 0 else data + b"\x00"
-    data = data[: len(data) if at % 7 else at]  # and cut anywhere, down to nothing
+    data = _mutated(good, at, byte, cut)
     got = plant_messages._template_cmd(data, 3, SW)
     try:
         u = wire._unpack(data)
