@@ -509,6 +509,15 @@ def test_pose_template_accepts_only_what_the_map_path_accepts(at, byte, cut):
 _FLOAT = st.floats(allow_nan=True, allow_infinity=True)
 
 
+def _cmd_by_map(data: bytes):
+    """Robot 3's command as the msgpack (map) path reads ``data``; None where it refuses it."""
+    try:
+        u = wire._unpack(data)
+        return plant_messages._fast_cmd(u, 3, SW) or plant_messages._walk_cmd(u, 3, SW)
+    except m.BadMessage:
+        return None
+
+
 @settings(max_examples=examples(200), deadline=None)
 @given(
     st.integers(0, 2**32 - 1),
@@ -526,10 +535,8 @@ def test_cmd_template_is_the_map_and_decodes_as_msgpack_would(k, a, b, at):
     data = m.encode_cmd(m.CmdMsg(SW, 3, k, a, b, at))
     assert data == _raw(d)
     got = plant_messages._template_cmd(data, 3, SW)
-    try:
-        u = wire._unpack(data)
-        want = plant_messages._fast_cmd(u, 3, SW) or plant_messages._walk_cmd(u, 3, SW)
-    except m.BadMessage:
+    want = _cmd_by_map(data)
+    if want is None:  # refused by the map path: by the template and decode_cmd too
         assert got is None
         with pytest.raises(m.BadMessage):
             m.decode_cmd(data, 3, SW)
@@ -547,10 +554,8 @@ def test_cmd_template_accepts_only_what_the_map_path_accepts(at, byte, cut, plan
     good = m.encode_cmd(m.CmdMsg(SW, 3, 300, 0.25, -0.5, (1.0, 2.0, 0.5) if planned else None))
     data = _mutated(good, at, byte, cut)
     got = plant_messages._template_cmd(data, 3, SW)
-    try:
-        u = wire._unpack(data)
-        want = plant_messages._fast_cmd(u, 3, SW) or plant_messages._walk_cmd(u, 3, SW)
-    except m.BadMessage:
+    want = _cmd_by_map(data)
+    if want is None:  # refused by the map path: by the template and decode_cmd too
         assert got is None
         with pytest.raises(m.BadMessage):
             m.decode_cmd(data, 3, SW)

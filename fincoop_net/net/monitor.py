@@ -15,10 +15,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import struct
 import sys
 import time
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -34,15 +33,15 @@ from fincoop_net.net.follower import Follower
 from fincoop_net.net.gaps import Gaps
 from fincoop_net.net.monitor_summary import run_summary
 from fincoop_net.net.options import MonitorOptions
+from fincoop_net.net.probe import RoundTrip
 from fincoop_net.net.receiver import _ALIVE, _DATA, Receiver
 from fincoop_net.net.recorder import Recorder
 from fincoop_net.net.role import role_session
 from fincoop_net.rundata import load_run
 from fincoop_net.rundir import run_header, write_error_line
 from fincoop_net.runlog import LOG_NAME, RunLogWriter
-from fincoop_net.summary import SUMMARY_NAME, Quantiles, update_summary
+from fincoop_net.summary import SUMMARY_NAME, update_summary
 
-PROBE_EVERY_S = 0.02  # round-trip probe period (50 Hz: well below the swarm's own traffic)
 # realtime: a record is written at the latest this long after newer states arrive (--window)
 WINDOW_S: float = MonitorOptions.window
 # a clock gone without a stop message is waited for this long, a restart (--clock-grace)
@@ -247,38 +246,8 @@ class _Monitor(Receiver, Follower):
         self.overlap_until = 0.0  # until then the accepted messages are remembered (_narrow)
         # oldest first, dropped from the front in O(1) (a dict's front is found by a scan)
         self.overlap_seen: OrderedDict[tuple[str, bytes], None] = OrderedDict()
-        # Raw round trip beside the swarm's traffic: monitor -> router -> clock -> router -> monitor,
-        # the same two hops as tick -> robot -> state at the monitor, minus the robot's work.
-        self.rtts = Quantiles()
+        self.probe = RoundTrip(session, swarm)
         self.probe_prefix = m.probe_key(swarm, "")
-        # REMOTE: the ping is for the clock; delivered to this session's own subscriber on the
-        # swarm's keys it would only wake the loop to be dropped there
-        self.ping = session.declare_publisher(
-            m.probe_key(swarm, "ping"),
-            express=True,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            allowed_destination=zenoh.Locality.REMOTE,
-        )
-        # The pong callback runs on Zenoh's thread: it only queues the round trip (a deque's
-        # append is atomic), the loop folds the queue into ``rtts`` (``_fold_rtts``), so no add
-        # races the summary's read of the bins.
-        self.rtts_heard: deque[float] = deque()
-        rtts_heard = self.rtts_heard
-        # Only an echo of a ping this monitor sent (each once) is a round trip; anything else
-        # on the pong key is forged or stale and counted as rejected.
-        self.pings_out: dict[bytes, None] = {}
-        self.pong_rejected = 0
-        pings_out = self.pings_out
-
-        def pong(sample) -> None:
-            payload = sample.payload.to_bytes()
-            if pings_out.pop(payload, False) is None:
-                rtts_heard.append((time.perf_counter() - struct.unpack("<d", payload)[0]) * 1e3)
-            else:
-                self.pong_rejected += 1
-
-        self.pong_sub = session.declare_subscriber(m.probe_key(swarm, "pong"), pong)
-        self.next_ping = 0.0
         # The newest accepted state of each robot, as it came (bytes), answered to a query on
         # its state key: how a robot restarted on its own rejoins from where it was
         # (rejoin.last_state_in_swarm). Written by the loop, read on Zenoh's thread: one dict
@@ -357,7 +326,7 @@ class _Monitor(Receiver, Follower):
             self.token = self.session.liveliness().declare_token(m.alive_key(self.swarm, "monitor", 0))
             self.log.info("all %d robots seen; monitor ready", self.n)
         self._flush()
-        self._probe()
+        self.probe.step(bool(self.rec.sent) and self.stop is None)  # while ticks flow
         if self.view:
             self.view.update()
 
@@ -423,25 +392,6 @@ class _Monitor(Receiver, Follower):
                 view.close()
         return reason
 
-    def _probe(self) -> None:
-        """While ticks flow, send a round-trip probe every PROBE_EVERY_S."""
-        self._fold_rtts()
-        now = time.perf_counter()
-        if self.rec.sent and self.stop is None and now >= self.next_ping:
-            payload = struct.pack("<d", now)
-            self.pings_out[payload] = None
-            # unanswered pings: forget the oldest (the pong callback pops on its own thread)
-            with contextlib.suppress(StopIteration, RuntimeError):
-                while len(self.pings_out) > 256:
-                    self.pings_out.pop(next(iter(self.pings_out)), None)
-            self.ping.put(payload)
-            self.next_ping = now + PROBE_EVERY_S
-
-    def _fold_rtts(self) -> None:
-        heard, add = self.rtts_heard, self.rtts.add
-        while heard:
-            add(heard.popleft())
-
     def _all_in(self, reason: str) -> bool:
         """Every live robot's final stats are in and, after a clean stop, the world's final
         judgement and counters and every state K."""
@@ -468,13 +418,13 @@ class _Monitor(Receiver, Follower):
         return self.judge is not None and self.judge.final
 
     def close(self) -> None:
-        for ent in (*self.subs, self.queryable, self.alive_sub, self.pong_sub, self.ping, self.token):
+        for ent in (*self.subs, self.queryable, self.alive_sub, self.token):
             if ent is not None:
                 ent.undeclare()
-        self._fold_rtts()  # the pong subscriber is gone: nothing is added after this
-        self.rejected += self.pong_rejected
-        if self.pong_rejected:
-            self.rejects.by_reason["forged or stale pong"] = self.pong_rejected
+        self.probe.close()
+        self.rejected += self.probe.rejected
+        if self.probe.rejected:
+            self.rejects.by_reason["forged or stale pong"] = self.probe.rejected
         # a restarted monitor's catch-up: each sender's first far-ahead message was refused,
         # then corroborated by its next one (TickOrder): genuine, not rejected
         self.rejected -= self.order.withdrawn

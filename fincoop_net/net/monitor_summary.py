@@ -61,8 +61,8 @@ def run_summary(mon: Any, reason: str, launched_at: float | None) -> dict | None
         s["late_states"] = rec.late_states
         s["lost_states"] = sum(rec.lost_by_robot.values())
         s["missing_in_records"] = int(rec.missing_total)
-    if mon.rtts.samples:
-        r = mon.rtts.figures()
+    if mon.probe.rtts.samples:
+        r = mon.probe.rtts.figures()
         s["zenoh_rtt_ms"] = {"p50": r["p50"], "p99": r["p99"], "samples": r["samples"]}
     if launched_at is not None and rec.sent0 is not None:
         s["startup_s"] = rec.sent0 - launched_at
